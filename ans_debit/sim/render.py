@@ -1,0 +1,188 @@
+"""CPU ray-cast rendering of a ``Scene`` with open3d's ``RaycastingScene`` (Embree): RGB uint8 and depth.
+
+One ray per pixel centre (``mapping.frames.pixel_rays``); depth is the camera-frame z of the first hit
+(metres, 0 where a ray hits nothing). Shading per hit: nearest-texel albedo at the interpolated texture
+coordinates, times ambient + Lambertian from the triangle's room light (two-sided: the normal is flipped
+towards the camera) with 1 / (1 + k d^2) fall-off, times the light's colour.
+
+Where the time goes (112 x 112, see ``ans-debit bench sim``): the Embree cast itself (~half), one gather
+of a packed per-triangle table (corner UVs, material tile, normal, light), the texel gather, and a few
+element-wise numpy passes. ``render_batch`` casts many views at once to amortise the per-call overhead.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from mapping.frames import Pose2D, camera_to_world, pixel_rays
+
+from .scene import Scene, triangle_normals
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """A pinhole camera mounted on the agent."""
+
+    width_px: int = 112
+    """Image width (pixels)."""
+    height_px: int = 112
+    """Image height (pixels)."""
+    hfov_deg: float = 90.0
+    """Horizontal field of view (degrees); pixels are square."""
+    height_m: float = 1.25
+    """Height of the optical centre above the floor (metres)."""
+    pitch_deg: float = 0.0
+    """Pitch (degrees, > 0 looks up)."""
+
+
+class Frame(tuple):
+    """(rgb (H, W, 3) uint8, depth (H, W) float32 metres)."""
+
+    __slots__ = ()
+
+    def __new__(cls, rgb, depth):
+        return super().__new__(cls, (rgb, depth))
+
+    @property
+    def rgb(self) -> np.ndarray:
+        return self[0]
+
+    @property
+    def depth(self) -> np.ndarray:
+        return self[1]
+
+
+class Renderer:
+    """Renders one scene; create once per scene (it builds the BVH and packs the textures)."""
+
+    def __init__(self, scene: Scene, nthreads: int = 0):
+        self.scene = scene
+        self.nthreads = nthreads
+        self._rc = o3d.t.geometry.RaycastingScene()
+        self._rc.add_triangles(o3d.core.Tensor(np.ascontiguousarray(scene.vertices, np.float32)),
+                               o3d.core.Tensor(np.ascontiguousarray(scene.triangles, np.uint32)))
+        # texture atlas: all materials flattened back to back
+        sizes = [m.texture.shape[:2] for m in scene.materials]
+        offs = np.cumsum([0] + [h * w for h, w in sizes])[:-1]
+        rgb = np.concatenate([m.texture.reshape(-1, 3) for m in scene.materials])
+        rgba = np.concatenate([rgb, np.zeros((len(rgb), 1), np.uint8)], 1)
+        self._atlas = np.ascontiguousarray(rgba).view(np.uint32).reshape(-1)  # one 4-byte texel per entry
+        T = len(scene.triangles)
+        lt = scene.lighting
+        # per-triangle tables, one row per triangle plus a last row for misses; contiguous so np.take is fast
+        cu = np.concatenate([scene.corner_uv, np.zeros((1, 3, 2), np.float32)]).astype(np.float32)
+        # u and v at corner 0 and their increments towards corners 1 and 2: six 1-D arrays
+        self._uvt = [np.ascontiguousarray(x) for x in (cu[:, 0, 0], cu[:, 0, 1], cu[:, 1, 0] - cu[:, 0, 0],
+                                                        cu[:, 1, 1] - cu[:, 0, 1], cu[:, 2, 0] - cu[:, 0, 0],
+                                                        cu[:, 2, 1] - cu[:, 0, 1])]
+        mat = np.concatenate([scene.tri_material, [0]])
+        mh = np.array([s[0] for s in sizes], np.float32)
+        mw = np.array([s[1] for s in sizes], np.float32)
+        self._mh, self._mw = mh[mat], mw[mat]
+        self._moff = offs[mat].astype(np.int64)
+        normal = np.concatenate([triangle_normals(scene.vertices.astype(np.float64), scene.triangles),
+                                 np.zeros((1, 3))]).astype(np.float32)
+        self._n = [np.ascontiguousarray(normal[:, k]) for k in range(3)]
+        has_pt = (scene.tri_light >= 0) & (scene.tri_light < len(lt.positions))
+        li = np.where(has_pt, scene.tri_light, 0)
+        lpos = np.zeros((T + 1, 3), np.float32)
+        lcol = np.ones((T + 1, 3), np.float32)
+        if len(lt.positions):
+            lpos[:T] = lt.positions[li]
+            lcol[:T] = np.where(has_pt[:, None], lt.colors[li], 1.0)
+        self._lpos = [np.ascontiguousarray(lpos[:, k]) for k in range(3)]
+        self._lcol = [np.ascontiguousarray(lcol[:, k]) for k in range(3)]
+        self._isdir = np.concatenate([(~has_pt).astype(np.float32), [0.0]]).astype(np.float32)
+        self._miss = T
+        self._corner_color = None
+        if scene.corner_color is not None:
+            self._corner_color = np.concatenate([scene.corner_color.reshape(T, 9), np.zeros((1, 9))]).astype(np.float32)
+        d = np.asarray(lt.directional, np.float32)
+        self._dir = d / np.linalg.norm(d)
+        self._rays_cache: dict = {}
+
+    def _cam_rays(self, camera: CameraConfig) -> np.ndarray:
+        key = (camera.width_px, camera.height_px, camera.hfov_deg)
+        if key not in self._rays_cache:
+            self._rays_cache[key] = pixel_rays(*key).astype(np.float32)
+        return self._rays_cache[key]
+
+    def camera_pose(self, pose: Pose2D, camera: CameraConfig, pitch_deg: float | None = None) -> np.ndarray:
+        """4x4 camera-to-world transform of the agent camera at ``pose``."""
+        pitch = camera.pitch_deg if pitch_deg is None else pitch_deg
+        return camera_to_world(pose.x, pose.z, pose.yaw, camera.height_m, np.radians(pitch), self.scene.floor_y)
+
+    def render(self, pose: Pose2D, camera: CameraConfig = CameraConfig(), pitch_deg: float | None = None) -> Frame:
+        """RGB and depth of the agent camera at ``pose``."""
+        return self.render_batch_T(self.camera_pose(pose, camera, pitch_deg)[None], camera)[0]
+
+    def render_T(self, T_wc: np.ndarray, camera: CameraConfig = CameraConfig()) -> Frame:
+        """RGB and depth for a camera-to-world transform ``T_wc`` (4x4, OpenCV camera axes)."""
+        return self.render_batch_T(np.asarray(T_wc)[None], camera)[0]
+
+    def render_batch(self, poses: list[Pose2D], camera: CameraConfig = CameraConfig()) -> list[Frame]:
+        return self.render_batch_T(np.stack([self.camera_pose(p, camera) for p in poses]), camera)
+
+    def cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict:
+        """Raw ray cast: (N, 3) origins and directions -> open3d's result dict as numpy arrays."""
+        rays = np.concatenate([origins, dirs], -1).astype(np.float32)
+        out = self._rc.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+        return {k: v.numpy() for k, v in out.items()}
+
+    def render_batch_T(self, T_wc: np.ndarray, camera: CameraConfig = CameraConfig()) -> list[Frame]:
+        """Render B views: ``T_wc`` (B, 4, 4) -> B frames."""
+        B = len(T_wc)
+        H, W = camera.height_px, camera.width_px
+        cam = self._cam_rays(camera)  # (N, 3)
+        R = T_wc[:, :3, :3].astype(np.float32)
+        o = T_wc[:, :3, 3].astype(np.float32)  # (B, 3)
+        dirs = np.matmul(R, cam.T[None])  # (B, 3, N): structure-of-arrays, the fast layout for the shading
+        rays = np.empty((B, H * W, 6), np.float32)
+        rays[..., :3] = o[:, None, :]
+        rays[..., 3:] = dirs.transpose(0, 2, 1)
+        res = self._rc.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
+        t = res["t_hit"].numpy().reshape(B, -1)
+        prim = res["primitive_ids"].numpy().reshape(-1).astype(np.int64)
+        bary = res["primitive_uvs"].numpy().reshape(-1, 2)
+        hit = np.isfinite(t).reshape(-1)
+        prim[~hit] = self._miss
+        t[~np.isfinite(t)] = 0.0
+        take = np.take
+        a, b = np.ascontiguousarray(bary[:, 0]), np.ascontiguousarray(bary[:, 1])
+        u0, v0, u1, v1, u2, v2 = (take(x, prim) for x in self._uvt)
+        u = u0 + a * u1 + b * u2
+        v = v0 + a * v1 + b * v2
+        u -= np.floor(u)
+        v -= np.floor(v)
+        mh, mw = take(self._mh, prim), take(self._mw, prim)
+        tx = np.minimum(u * mw, mw - 1).astype(np.int64)
+        ty = np.minimum((1.0 - v) * mh, mh - 1).astype(np.int64)
+        texel = take(self._atlas, take(self._moff, prim) + ty * mw.astype(np.int64) + tx)
+        albedo = texel.view(np.uint8).reshape(-1, 4)[:, :3].astype(np.float32)
+        if self._corner_color is not None:
+            cc = take(self._corner_color, prim, axis=0)
+            albedo *= cc[:, 0:3] * (1.0 - a - b)[:, None] + cc[:, 3:6] * a[:, None] + cc[:, 6:9] * b[:, None]
+        nx, ny, nz = (take(x, prim) for x in self._n)
+        dx, dy, dz = (dirs[:, k].reshape(-1) for k in range(3))
+        tf = t.reshape(-1)
+        ob = np.repeat(o, H * W, axis=0) if B > 1 else np.broadcast_to(o, (H * W, 3))
+        lx = take(self._lpos[0], prim) - (ob[:, 0] + dx * tf)
+        ly = take(self._lpos[1], prim) - (ob[:, 1] + dy * tf)
+        lz = take(self._lpos[2], prim) - (ob[:, 2] + dz * tf)
+        d2 = lx * lx + ly * ly + lz * lz
+        # two-sided Lambert: the normal is flipped towards the camera, i.e. n.L counts with -sign(n.d)
+        ndl = (nx * lx + ny * ly + nz * lz) * -np.sign(nx * dx + ny * dy + nz * dz)
+        lt = self.scene.lighting
+        lam_pt = np.maximum(ndl, 0.0) / (np.sqrt(np.maximum(d2, 1e-6)) * (1.0 + lt.falloff_per_m2 * d2))
+        isdir = take(self._isdir, prim)
+        lam_dir = np.abs(nx * self._dir[0] + ny * self._dir[1] + nz * self._dir[2]) * lt.directional_strength
+        s = lt.ambient + lam_pt + isdir * (lam_dir - lam_pt)
+        shade = np.stack([s * take(c, prim) for c in self._lcol], -1)
+        rgb = np.minimum(albedo * shade, 255.0).astype(np.uint8)
+        rgb[~hit] = 0
+        rgb = rgb.reshape(B, H, W, 3)
+        depth = t.reshape(B, H, W)
+        return [Frame(rgb[i], depth[i]) for i in range(B)]
