@@ -141,7 +141,11 @@ class NavGrid:
         if key is not None and key in self._fields:
             return self._fields[key]
         phi = np.where(goal_mask, -0.5, 0.5) * self.spec.resolution_m
-        field = self._fmm(phi, self.navigable | goal_mask) + 0.5 * self.spec.resolution_m
+        # the clearance band around the mask joins it to the navigable cells
+        k = int(math.ceil(self.config.agent_radius_m / self.spec.resolution_m)) + 2
+        near = cv2.dilate(goal_mask.astype(np.uint8), np.ones((2 * k + 1, 2 * k + 1), np.uint8)) > 0
+        domain = self.navigable | goal_mask | (self.free & near)
+        field = self._fmm(phi, domain) + 0.5 * self.spec.resolution_m
         field[goal_mask] = 0.0
         return self._remember(key, field) if key is not None else field
 
@@ -150,7 +154,12 @@ class NavGrid:
             out = np.full(phi.shape, np.inf)
             out[domain & (phi <= 0)] = 0.0
             return out
-        d = skfmm.distance(np.ma.MaskedArray(phi, ~domain), dx=self.spec.resolution_m, order=2)
+        try:
+            d = skfmm.distance(np.ma.MaskedArray(phi, ~domain), dx=self.spec.resolution_m, order=2)
+        except ValueError:  # the goal set does not touch the domain: nothing is reachable
+            out = np.full(phi.shape, np.inf)
+            out[domain & (phi <= 0)] = 0.0
+            return out
         out = np.asarray(np.ma.filled(d.astype(float), np.inf))
         out[~domain] = np.inf
         out[np.ma.getmaskarray(d)] = np.inf

@@ -407,6 +407,7 @@ class _Furnisher:
             cyl.append(((0.0, 0.0, 0.2), 0.16, 0.03, metal))
             cyl.append(((0.0, 0.03, 0.2), 0.02, 1.45, metal))
             cyl.append(((0.0, 1.45, 0.2), 0.2, 0.3, m["shade"]))
+        self.b.current_object = len(self.objects)
         lo_all, hi_all = np.full(3, np.inf), np.full(3, -np.inf)
         for lo, hi, mat in boxes:
             wlo, whi = self._to_world(o, ex, ez, lo, hi)
@@ -422,6 +423,7 @@ class _Furnisher:
             self.b.sphere((p[0], ly, p[1]), r, mat)
             lo_all = np.minimum(lo_all, (p[0] - r, ly - r, p[1] - r))
             hi_all = np.maximum(hi_all, (p[0] + r, ly + r, p[1] + r))
+        self.b.current_object = -1
         self.objects.append(SceneObject(len(self.objects), kind, self.room.index, tuple(map(float, lo_all)),
                                         tuple(map(float, hi_all))))
 
@@ -449,6 +451,7 @@ class _Furnisher:
                 tex = self.b.material(f"poster{len(self.b.materials)}", tx.poster(rng, 160, int(160 * pw / ph)), 1.0)
                 lo, hi = self._to_world(o, ex, ez, (-pw / 2 - 0.03, yc - ph / 2 - 0.03, 0.0),
                                         (pw / 2 + 0.03, yc + ph / 2 + 0.03, 0.025))
+                self.b.current_object = len(self.objects)
                 self.b.box(lo, hi, self.mats["frame"])
                 # the picture: a quad 1 mm in front of the frame, corners CCW seen from the room
                 f = o + ez * 0.026
@@ -459,6 +462,7 @@ class _Furnisher:
                     a, c = c, a
                 y0, y1 = yc - ph / 2, yc + ph / 2
                 self.b.quad((a[0], y0, a[1]), (c[0], y0, c[1]), (c[0], y1, c[1]), (a[0], y1, a[1]), tex)
+                self.b.current_object = -1
                 self.objects.append(SceneObject(len(self.objects), "picture", self.room.index,
                                                 tuple(map(float, lo)), tuple(map(float, hi))))
                 break

@@ -90,6 +90,7 @@ class Scene:
     lighting: Lighting
     floor_y: float = 0.0
     corner_color: np.ndarray | None = None  # (T, 3, 3) float32 in [0, 1], or None
+    tri_object: np.ndarray | None = None  # (T,) int32 index into ``objects``, -1 = none
     rooms: list[Room] = field(default_factory=list)
     objects: list[SceneObject] = field(default_factory=list)
     meta: dict = field(default_factory=dict)
@@ -100,6 +101,9 @@ class Scene:
         assert self.triangles.shape == (T, 3) and self.tri_material.shape == (T,)
         assert self.corner_uv.shape == (T, 3, 2) and self.tri_light.shape == (T,)
         assert self.corner_color is None or self.corner_color.shape == (T, 3, 3)
+        if self.tri_object is None:
+            self.tri_object = np.full(T, -1, np.int32)
+        assert self.tri_object.shape == (T,)
         self._navgrid = None
 
     @property
@@ -139,7 +143,9 @@ class MeshBuilder:
         self._v: list[np.ndarray] = []
         self._uv: list[np.ndarray] = []
         self._mat: list[int] = []
-        self._nv = 0
+        self._obj: list[int] = []
+        self.current_object = -1
+        """Object id given to the triangles emitted from now on (-1 = none)."""
 
     def material(self, name: str, texture: np.ndarray, tile_m: float) -> int:
         self.materials.append(Material(name, texture, tile_m))
@@ -150,6 +156,7 @@ class MeshBuilder:
         self._v.append(np.asarray(corners, np.float32).reshape(-1, 3, 3))
         self._uv.append(np.asarray(uvs, np.float32).reshape(-1, 3, 2))
         self._mat.extend([mat] * len(self._v[-1]))
+        self._obj.extend([self.current_object] * len(self._v[-1]))
 
     def quad(self, p0, p1, p2, p3, mat: int, uv=((0, 0), (1, 0), (1, 1), (0, 1))) -> None:
         """A planar quad with corners in counter-clockwise order seen from its front, and their UVs."""
@@ -246,6 +253,7 @@ class MeshBuilder:
             corner_uv=np.concatenate(self._uv).astype(np.float32) if self._uv else np.zeros((0, 3, 2), np.float32),
             materials=self.materials,
             tri_light=np.full(T, -1, np.int32) if tri_light is None else tri_light,
+            tri_object=np.asarray(self._obj, np.int32),
             lighting=lighting,
             **kw,
         )

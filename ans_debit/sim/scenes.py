@@ -1,0 +1,83 @@
+"""Scene resolution: a scene id or a path -> ``Scene``, with an in-process cache, and the data splits.
+
+Scene specs
+    ``procedural:v1/<seed>``   an embedded apartment (``procedural.generate``);
+    a file path                a mesh (.glb/.gltf/.obj/.ply) or a ROS map (.yaml), see ``meshio``.
+Relative paths are tried as given, then under ``scenes_dir``.
+
+Splits (procedural seeds; disjoint)
+    train: 0 - 9,999 (and any seed >= 1,000,000)
+    val:   the 14 seeds 10,000 - 10,013 (mirroring Gibson val's 14 scenes)
+    test:  20,000 - 20,099 (never used for tuning; the shipped test episodes use the first 14)
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from pathlib import Path
+
+from . import procedural
+from .meshio import SceneLoadError, load_scene_file
+from .scene import Scene
+
+VAL_SEEDS = tuple(range(10_000, 10_014))
+TEST_SEEDS = tuple(range(20_000, 20_100))
+TRAIN_SEED_RANGE = (0, 10_000)
+SPLITS = ("train", "val", "test")
+
+
+def split_of(seed: int) -> str:
+    """The split a procedural seed belongs to ("train", "val", "test" or "unassigned")."""
+    if seed in VAL_SEEDS:
+        return "val"
+    if seed in TEST_SEEDS:
+        return "test"
+    if TRAIN_SEED_RANGE[0] <= seed < TRAIN_SEED_RANGE[1] or seed >= 1_000_000:
+        return "train"
+    return "unassigned"
+
+
+def split_scene_ids(split: str) -> list[str]:
+    """Scene ids of a split (train: its first 10,000 seeds)."""
+    if split == "val":
+        seeds = VAL_SEEDS
+    elif split == "test":
+        seeds = TEST_SEEDS
+    elif split == "train":
+        seeds = range(*TRAIN_SEED_RANGE)
+    else:
+        raise ValueError(f"unknown split '{split}'; choose one of {', '.join(SPLITS)}")
+    return [procedural.scene_id_for(s) for s in seeds]
+
+
+_CACHE: OrderedDict = OrderedDict()
+_CACHE_SIZE = 4
+
+
+def load_scene(spec: str, up: str = "y", scale: float = 1.0, scenes_dir: str | Path | None = None) -> Scene:
+    """The scene named by ``spec`` (cached: the last few scenes stay in memory). Raises
+    ``SceneLoadError`` with a one-line message for anything unusable."""
+    key = (spec, up, float(scale), str(scenes_dir) if scenes_dir else None)
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    try:
+        seed = procedural.parse_scene_id(spec)
+    except ValueError as e:
+        raise SceneLoadError(str(e)) from None
+    if seed is not None:
+        scene = procedural.generate(seed)
+    else:
+        path = Path(spec)
+        cands = [path] + ([Path(scenes_dir) / path, Path(scenes_dir) / path.name] if scenes_dir else [])
+        found = next((c for c in cands if c.is_file()), None)
+        if found is None:
+            hint = f" (also looked under '{scenes_dir}')" if scenes_dir else " (pass --scenes-dir DIR where it lives)"
+            raise SceneLoadError(f"scene '{spec}' is neither a procedural id like '{procedural.SCENE_PREFIX}123' "
+                                 f"nor an existing file{hint}")
+        scene = load_scene_file(found, up=up, scale=scale)
+        scene.scene_id = spec
+    _CACHE[key] = scene
+    while len(_CACHE) > _CACHE_SIZE:
+        _CACHE.popitem(last=False)
+    return scene
