@@ -200,29 +200,30 @@ class NavGrid:
         """Points (N, 2) world (x, z) from start to goal along the steepest descent of the geodesic field
         (8-connected steps between cell centres, start and goal included). Empty if unreachable."""
         field = self.geodesic_field(goal_x, goal_z)
-        r, c = self.spec.world_to_cell(start_x, start_z)
+        path = self.descend(field, start_x, start_z)
+        if len(path) == 0:
+            return path
+        return np.concatenate([path, [[goal_x, goal_z]]])
+
+    def descend(self, field: np.ndarray, x: float, z: float, max_steps: int | None = None) -> np.ndarray:
+        """Steepest-descent walk over cell centres of a distance ``field`` from world (x, z) until a local
+        minimum (the goal): points (N, 2), the start included. Empty if the start is unreachable."""
+        r, c = self.spec.world_to_cell(x, z)
         if not (self.spec.in_bounds(r, c) and math.isfinite(field[r, c])):
             return np.zeros((0, 2))
-        gx, gz = self.snap(goal_x, goal_z)
-        gr, gc = self.spec.world_to_cell(gx, gz)
-        pts = [(start_x, start_z)]
-        seen = set()
+        pts = [(x, z)]
         pad = np.pad(field, 1, constant_values=np.inf)
-        diag = math.sqrt(2)
-        while (r, c) != (gr, gc) and (r, c) not in seen:
-            seen.add((r, c))
+        steps = 0
+        limit = max_steps if max_steps is not None else self.spec.rows * self.spec.cols
+        while steps < limit:
             win = pad[r:r + 3, c:c + 3]
-            best, br, bc = field[r, c], r, c
-            for dr in (-1, 0, 1):
-                for dc in (-1, 0, 1):
-                    v = win[dr + 1, dc + 1]
-                    if (dr or dc) and v < best - 1e-9 * (diag if dr and dc else 1):
-                        best, br, bc = v, r + dr, c + dc
-            if (br, bc) == (r, c):
+            k = int(np.argmin(win))
+            dr, dc = divmod(k, 3)
+            if win[dr, dc] >= field[r, c]:
                 break
-            r, c = br, bc
+            r, c = r + dr - 1, c + dc - 1
             pts.append(self.spec.cell_to_world(r, c))
-        pts.append((goal_x, goal_z))
+            steps += 1
         return np.asarray(pts, float)
 
     def components(self) -> int:

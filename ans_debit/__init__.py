@@ -1,0 +1,17 @@
+"""ans-debit: modular image-goal navigation (Active Neural SLAM + the DEBiT goal detector) on an embedded
+simulator. Importing the package registers the gymnasium environments ``ans_debit/ImageNav-v0`` and
+``ans_debit/InstanceImageNav-v0`` (a dictionary entry each; nothing is loaded)."""
+
+__version__ = "0.1.0"
+
+
+def _register() -> None:
+    import gymnasium as gym
+
+    for env_id, entry in (("ans_debit/ImageNav-v0", "ans_debit.envs:ImageNavEnv"),
+                          ("ans_debit/InstanceImageNav-v0", "ans_debit.envs:InstanceImageNavEnv")):
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry, max_episode_steps=1000)
+
+
+_register()

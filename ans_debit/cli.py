@@ -1,0 +1,249 @@
+"""The ``ans-debit`` command line. User mistakes print one line (``ans-debit: error: ...``) and exit 2."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .runner import UserError
+
+
+def _scene_arg(args):
+    from .sim.meshio import SceneLoadError
+    from .sim.scenes import load_scene
+
+    try:
+        return load_scene(args.scene, up=args.up, scale=args.scale)
+    except SceneLoadError as e:
+        raise UserError(str(e)) from None
+
+
+def _check_out(path: str) -> Path:
+    p = Path(path)
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.exists():
+        raise UserError(f"output folder '{parent}' does not exist; create it or choose another path")
+    if p.is_dir():
+        raise UserError(f"output '{p}' is a directory; give a file name")
+    return p
+
+
+# ---------------------------------------------------------------------------------------------- run
+def cmd_run(args) -> int:
+    from .runner import RunConfig, run_episodes
+
+    if args.split not in ("val", "test") and not args.episodes_file:
+        raise UserError(f"unknown split '{args.split}' for shipped episodes; choose val or test, or give --episodes-file")
+    cfg = RunConfig(agent=args.agent, task=args.task, split=None if args.episodes_file else args.split,
+                    episodes_file=args.episodes_file, num_episodes=args.episodes, seed=args.seed,
+                    max_steps=args.max_steps, odometry_noise=args.odometry_noise, scenes_dir=args.scenes_dir, up=args.up)
+    out = Path(args.out) if args.out else Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
+    summary = run_episodes(cfg, out, show_progress=not args.json)
+    if args.json:
+        print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
+    else:
+        print(f"{summary['episodes']} episodes: SR {summary['success_rate']:.3f}  SPL {summary['spl']:.3f}  "
+              f"soft-SPL {summary['soft_spl']:.3f}  DTG {summary['distance_to_goal']:.2f} m  -> {out}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------- sim
+def cmd_sim_view(args) -> int:
+    import numpy as np
+
+    from mapping.frames import Pose2D
+    from viz.figures import scene_overview
+
+    from .sim.render import CameraConfig, Renderer
+
+    out = _check_out(args.out)
+    scene = _scene_arg(args)
+    grid = scene.navgrid
+    rng = np.random.default_rng(args.seed)
+    r = Renderer(scene)
+    cam = CameraConfig(width_px=args.size, height_px=args.size)
+    # spread the views over rooms when the scene has them
+    pts = []
+    if scene.rooms:
+        order = rng.permutation(len(scene.rooms))
+        for k in order[: args.views]:
+            x0, z0, x1, z1 = scene.rooms[k].rect
+            rr, cc = np.nonzero(grid.navigable)
+            xs, zs = grid.spec.cell_to_world(rr, cc)
+            m = (xs > x0) & (xs < x1) & (zs > z0) & (zs < z1)
+            if m.any():
+                j = rng.choice(np.nonzero(m)[0])
+                pts.append((xs[j], zs[j]))
+    while len(pts) < args.views:
+        pts.append(tuple(grid.sample_navigable(rng, 1)[0]))
+    poses = []
+    for x, z in pts:  # look towards the farthest open direction
+        best = max(np.linspace(-np.pi, np.pi, 12, endpoint=False),
+                   key=lambda a: float(np.median(r.render(Pose2D(x, z, a), CameraConfig(width_px=16, height_px=16)).depth)))
+        poses.append(Pose2D(float(x), float(z), float(best)))
+    frames = [r.render(p, cam) for p in poses]
+    s = grid.spec
+    extent = (s.origin_x, s.origin_x + s.cols * s.resolution_m, s.origin_z + s.rows * s.resolution_m, s.origin_z)
+    rooms = [(f"{rm.kind}", rm.rect) for rm in scene.rooms]
+    title = (f"{scene.scene_id}: {len(scene.rooms) or '-'} rooms, {grid.navigable_area_m2:.1f} m^2 navigable, "
+             f"{len(scene.triangles)} triangles, {len(scene.objects)} objects")
+    scene_overview(out, title, [f.rgb for f in frames], poses, grid.navigable, grid.obstacle, extent, rooms,
+                   depths=[f.depth for f in frames] if args.depth else None)
+    print(f"wrote {out}")
+    return 0
+
+
+def cmd_bench_sim(args) -> int:
+    from .bench import bench_sim
+
+    res = bench_sim(args.scene, seconds=args.seconds, width=args.size, batch=args.batch)
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+    return 0
+
+
+# ----------------------------------------------------------------------------------------- episodes
+def cmd_episodes_generate(args) -> int:
+    from .sim.episodes import EpisodeGenConfig, generate_episodes, generate_instance_episodes, write_episodes
+    from .sim.render import Renderer
+
+    out = _check_out(args.out)
+    if args.n < 1:
+        raise UserError(f"--n must be at least 1, not {args.n}")
+    scene = _scene_arg(args)
+    bins = tuple(b.strip() for b in args.bins.split(",") if b.strip())
+    gen = generate_instance_episodes if args.task == "instance_imagenav" else generate_episodes
+    try:
+        eps = gen(scene, args.n, args.seed, EpisodeGenConfig(bins=bins), renderer=Renderer(scene))
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    write_episodes(eps, out)
+    print(f"wrote {len(eps)} episodes to {out}")
+    return 0
+
+
+def cmd_episodes_make_split(args) -> int:
+    """The committed command that makes the shipped episode sets (one scene after another)."""
+    from tqdm import tqdm
+
+    from .sim.episodes import EpisodeGenConfig, generate_episodes, generate_instance_episodes, write_episodes
+    from .sim.render import Renderer
+    from .sim.scenes import load_scene, split_scene_ids
+
+    out = _check_out(args.out)
+    ids = split_scene_ids(args.split)[: args.scenes]
+    bins = tuple(b.strip() for b in args.bins.split(",") if b.strip())
+    gen = generate_instance_episodes if args.task == "instance_imagenav" else generate_episodes
+    eps = []
+    for k, sid in enumerate(tqdm(ids, desc=f"{args.split} scenes")):
+        scene = load_scene(sid)
+        eps += gen(scene, args.per_bin * len(bins), args.seed + k, EpisodeGenConfig(bins=bins), renderer=Renderer(scene),
+                   id_prefix=f"{args.split}-{scene.meta['seed']}-")
+    write_episodes(eps, out)
+    print(f"wrote {len(eps)} episodes from {len(ids)} scenes to {out}")
+    return 0
+
+
+def cmd_episodes_info(args) -> int:
+    from .sim.episodes import EpisodeFileError, episodes_info, read_episodes
+
+    try:
+        eps = read_episodes(args.file)
+    except EpisodeFileError as e:
+        raise UserError(str(e)) from None
+    info = episodes_info(eps)
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print(f"{info['count']} episodes in {info['num_scenes']} scenes; difficulty {info['difficulty']}; "
+              f"geodesic {info['geodesic_distance_m']}")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------- parser
+def _add_scene_args(p):
+    p.add_argument("--scene", required=True, help="procedural:v1/<seed>, or a .glb/.gltf/.obj/.ply mesh, or a ROS map.yaml")
+    p.add_argument("--up", choices=("y", "z"), default="y", help="up axis of a mesh file (default y, the glTF convention)")
+    p.add_argument("--scale", type=float, default=1.0, help="scale factor for a mesh file (default 1)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="ans-debit", description="Modular image-goal navigation (ANS + DEBiT) on an embedded simulator.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run an agent over an episode set and write a run directory")
+    r.add_argument("--episodes", type=int, default=None, help="number of episodes (default: the whole set)")
+    r.add_argument("--split", default="val", help="shipped episode set: val or test (default val)")
+    r.add_argument("--episodes-file", default=None, help="a habitat episode file instead of a shipped split")
+    r.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
+    r.add_argument("--agent", default="shortest-path", help="agent (this build: shortest-path, a privileged oracle)")
+    r.add_argument("--out", default=None, help="run directory (default runs/run-<time>)")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--max-steps", type=int, default=1000)
+    r.add_argument("--odometry-noise", type=float, default=1.0, help="odometry noise level (0 = none, 1 = LoCoBot-like)")
+    r.add_argument("--scenes-dir", default=None, help="where mesh files named by an episode file live")
+    r.add_argument("--up", choices=("y", "z"), default="y", help="up axis of mesh scenes named by episodes")
+    r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    r.set_defaults(func=cmd_run)
+
+    s = sub.add_parser("sim", help="the embedded simulator").add_subparsers(dest="sim_command", required=True)
+    v = s.add_parser("view", help="a PNG of a scene: agent views and the top-down navigable grid")
+    _add_scene_args(v)
+    v.add_argument("--out", required=True, help="PNG file to write")
+    v.add_argument("--views", type=int, default=8)
+    v.add_argument("--size", type=int, default=224, help="view size in pixels")
+    v.add_argument("--depth", action="store_true", help="also show the depth of each view")
+    v.add_argument("--seed", type=int, default=0)
+    v.set_defaults(func=cmd_sim_view)
+
+    b = sub.add_parser("bench", help="performance figures as JSON").add_subparsers(dest="bench_command", required=True)
+    bs = b.add_parser("sim", help="rendering frames/s (RGB + depth)")
+    bs.add_argument("--scene", default="procedural:v1/10000")
+    bs.add_argument("--seconds", type=float, default=3.0)
+    bs.add_argument("--size", type=int, default=112)
+    bs.add_argument("--batch", type=int, default=8)
+    bs.add_argument("--json", action="store_true", help="one line of JSON")
+    bs.set_defaults(func=cmd_bench_sim)
+
+    e = sub.add_parser("episodes", help="episode sets").add_subparsers(dest="episodes_command", required=True)
+    g = e.add_parser("generate", help="generate episodes in one scene")
+    _add_scene_args(g)
+    g.add_argument("--n", type=int, required=True, help="number of episodes")
+    g.add_argument("--seed", type=int, required=True)
+    g.add_argument("--out", required=True, help="episode file (.json.gz)")
+    g.add_argument("--bins", default="easy,medium,hard", help="difficulty bins, comma-separated (easy, medium, hard, extra)")
+    g.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
+    g.set_defaults(func=cmd_episodes_generate)
+    ms = e.add_parser("make-split", help="the shipped episode set of a split (scenes of the split, per-bin counts)")
+    ms.add_argument("--split", choices=("val", "test"), required=True)
+    ms.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
+    ms.add_argument("--scenes", type=int, default=14)
+    ms.add_argument("--per-bin", type=int, default=10)
+    ms.add_argument("--bins", default="easy,medium,hard")
+    ms.add_argument("--seed", type=int, default=0)
+    ms.add_argument("--out", required=True)
+    ms.set_defaults(func=cmd_episodes_make_split)
+    i = e.add_parser("info", help="count, scenes, difficulty histogram, geodesic statistics")
+    i.add_argument("file")
+    i.add_argument("--json", action="store_true")
+    i.set_defaults(func=cmd_episodes_info)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except UserError as e:
+        print(f"ans-debit: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("ans-debit: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,68 @@
+"""A scripted shortest-path agent (privileged: it reads the true pose and the geodesic field).
+
+It follows the steepest descent of the goal's geodesic field: it aims at the farthest point of the
+descent path, up to ``lookahead_m`` ahead, that it can reach in a straight line, turns towards it when
+the heading error exceeds half a turn step, else moves forward, and calls STOP once the geodesic
+distance is below ``stop_distance_m``. It is the reference the navigator is compared to, and the
+embedded default of ``ans-debit run`` until the navigator lands.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from mapping.frames import wrap_angle
+
+from .sim.motion import Action, step
+
+
+@dataclass(frozen=True)
+class ShortestPathConfig:
+    lookahead_m: float = 0.75
+    """How far along the geodesic path to aim (metres)."""
+    stop_distance_m: float = 0.5
+    """Call STOP below this geodesic distance to the goal (metres)."""
+
+
+class ShortestPathAgent:
+    def __init__(self, config: ShortestPathConfig = ShortestPathConfig()):
+        self.config = config
+        self._turn_dir = 0  # set while working around an obstacle: keep turning this way
+
+    def reset(self) -> None:
+        self._turn_dir = 0
+
+    def act(self, env) -> int:
+        """The next action for an ``ImageNavEnv`` (or subclass) after reset/step."""
+        grid, pose = env.grid, env.pose
+        if env._dist < self.config.stop_distance_m:
+            return int(Action.STOP)
+        path = grid.descend(env._goal_field, pose.x, pose.z, max_steps=int(self.config.lookahead_m / grid.spec.resolution_m) + 2)
+        if len(path) < 2:
+            return int(Action.STOP)
+        target = path[1]
+        for p in path[1:]:
+            if math.hypot(p[0] - pose.x, p[1] - pose.z) > self.config.lookahead_m:
+                break
+            if grid.segment_free(pose.x, pose.z, p[0], p[1]):
+                target = p
+        want = math.atan2(-(target[0] - pose.x), -(target[1] - pose.z))
+        err = float(wrap_angle(want - pose.yaw))
+        half = math.radians(env.motion.turn_angle_deg) / 2
+        nxt = step(grid, pose, Action.MOVE_FORWARD, env.motion)
+        gain = env._dist - grid.sample_field(env._goal_field, nxt.pose.x, nxt.pose.z)
+        forward_ok = nxt.moved_m > 0.5 * env.motion.forward_step_m and gain > 0.02
+        if self._turn_dir:
+            if forward_ok:
+                self._turn_dir = 0
+                return int(Action.MOVE_FORWARD)
+            return int(Action.TURN_LEFT if self._turn_dir > 0 else Action.TURN_RIGHT)
+        if err > half:
+            return int(Action.TURN_LEFT)
+        if err < -half:
+            return int(Action.TURN_RIGHT)
+        if forward_ok:
+            return int(Action.MOVE_FORWARD)
+        self._turn_dir = 1 if err >= 0 else -1  # aligned but blocked: work around the corner
+        return int(Action.TURN_LEFT if self._turn_dir > 0 else Action.TURN_RIGHT)

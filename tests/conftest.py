@@ -1,0 +1,37 @@
+import numpy as np
+import pytest
+
+from ans_debit.sim import textures as tx
+from ans_debit.sim.scene import Lighting, MeshBuilder
+
+
+def box_room(width=6.0, depth=4.0, height=2.7, wall_t=0.1, obstacles=(), seed=0, scene_id="test:box"):
+    """A closed rectangular room [0, width] x [0, depth] (inner faces), walls wall_t thick, optional boxes
+    (lo, hi) inside. Textured like the procedural scenes so renders are not flat."""
+    rng = np.random.default_rng(seed)
+    b = MeshBuilder(rng)
+    m = b.material("wall", tx.wallpaper(rng, 128), 2.0)
+    f = b.material("floor", tx.wood(rng, 128), 2.0)
+    b.box((-wall_t, -0.05, -wall_t), (width + wall_t, 0.0, depth + wall_t), f)
+    b.box((-wall_t, height, -wall_t), (width + wall_t, height + 0.05, depth + wall_t), m)
+    b.box((-wall_t, 0, -wall_t), (0, height, depth + wall_t), m)
+    b.box((width, 0, -wall_t), (width + wall_t, height, depth + wall_t), m)
+    b.box((0, 0, -wall_t), (width, height, 0), m)
+    b.box((0, 0, depth), (width, height, depth + wall_t), m)
+    for lo, hi in obstacles:
+        b.box(lo, hi, m)
+    return b.build(scene_id, Lighting(positions=np.array([[width / 2, height - 0.3, depth / 2]], np.float32),
+                                      colors=np.ones((1, 3), np.float32)),
+                   tri_light=None)
+
+
+@pytest.fixture(scope="session")
+def apartment():
+    from ans_debit.sim.scenes import load_scene
+
+    return load_scene("procedural:v1/10000")
+
+
+@pytest.fixture(scope="session")
+def empty_room():
+    return box_room()

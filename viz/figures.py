@@ -1,0 +1,60 @@
+"""Matplotlib figures (PNG): the scene overview of ``ans-debit sim view``."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def scene_overview(out: str | Path, title: str, views: list[np.ndarray], view_poses: list[tuple[float, float, float]],
+                   navigable: np.ndarray, obstacle: np.ndarray, extent: tuple[float, float, float, float],
+                   rooms: list[tuple[str, tuple[float, float, float, float]]] | None = None,
+                   depths: list[np.ndarray] | None = None) -> None:
+    """A figure with agent views (and their depth) and the top-down navigable grid with the view poses.
+
+    ``extent`` = (x_min, x_max, z_max, z_min) in world metres for ``imshow`` (rows grow with +Z, drawn
+    downwards); poses are world (x, z, yaw)."""
+    n = len(views)
+    cols = max(4, math.ceil(n / 2))
+    rows_views = math.ceil(n / cols) * (2 if depths else 1)
+    fig = plt.figure(figsize=(3.2 * cols, 3.2 * rows_views + 6.5), dpi=110)
+    gs = fig.add_gridspec(rows_views + 2, cols)
+    for i, im in enumerate(views):
+        r, c = divmod(i, cols)
+        rr = r * (2 if depths else 1)
+        ax = fig.add_subplot(gs[rr, c])
+        ax.imshow(im)
+        ax.set_title(f"view {i}", fontsize=9)
+        ax.axis("off")
+        if depths:
+            ax = fig.add_subplot(gs[rr + 1, c])
+            ax.imshow(depths[i], cmap="magma")
+            ax.set_title(f"depth {i} (max {depths[i].max():.1f} m)", fontsize=8)
+            ax.axis("off")
+    ax = fig.add_subplot(gs[rows_views:, :])
+    img = np.ones(navigable.shape + (3,))
+    img[obstacle] = (0.25, 0.25, 0.3)
+    img[navigable] = (0.75, 0.9, 0.75)
+    ax.imshow(img, extent=extent, interpolation="nearest")
+    for name, (x0, z0, x1, z1) in rooms or []:
+        ax.text((x0 + x1) / 2, (z0 + z1) / 2, name, ha="center", va="center", fontsize=8, color="0.3")
+    for i, (x, z, yaw) in enumerate(view_poses):
+        ax.plot([x], [z], "o", color="tab:red", ms=5)
+        ax.arrow(x, z, -0.6 * math.sin(yaw), -0.6 * math.cos(yaw), width=0.04, color="tab:red")
+        ax.text(x + 0.15, z + 0.15, str(i), color="tab:red", fontsize=9)
+    ax.set_xlabel("world X (m)")
+    ax.set_ylabel("world Z (m)")
+    ax.set_title("navigable grid (green), obstacles (dark), view poses (red)", fontsize=10)
+    fig.suptitle(title)
+    fig.tight_layout()
+    out = Path(out)
+    tmp = out.with_name(out.name + ".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(out)
