@@ -8,8 +8,10 @@ __version__ = "0.1.0"
 def _register() -> None:
     import gymnasium as gym
 
-    for env_id, entry in (("ans_debit/ImageNav-v0", "ans_debit.envs:ImageNavEnv"),
-                          ("ans_debit/InstanceImageNav-v0", "ans_debit.envs:InstanceImageNavEnv")):
+    for env_id, entry in (
+        ("ans_debit/ImageNav-v0", "ans_debit.envs:ImageNavEnv"),
+        ("ans_debit/InstanceImageNav-v0", "ans_debit.envs:InstanceImageNavEnv"),
+    ):
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=entry, max_episode_steps=1000)
 

@@ -67,8 +67,10 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
         "batch": batch,
         "resolution": [width, width],
         "outputs": ["rgb uint8", "depth float32"],
-        "time_split_ms_per_frame": {"embree_cast": round(1000 / cast_fps, 3),
-                                    "shading_and_rest": round(1000 / single - 1000 / cast_fps, 3)},
+        "time_split_ms_per_frame": {
+            "embree_cast": round(1000 / cast_fps, 3),
+            "shading_and_rest": round(1000 / single - 1000 / cast_fps, 3),
+        },
         "scene": scene_spec,
         "triangles": int(len(scene.triangles)),
         "scene_load_s": round(load_s, 3),

@@ -36,17 +36,30 @@ def cmd_run(args) -> int:
     from .runner import RunConfig, run_episodes
 
     if args.split not in ("val", "test") and not args.episodes_file:
-        raise UserError(f"unknown split '{args.split}' for shipped episodes; choose val or test, or give --episodes-file")
-    cfg = RunConfig(agent=args.agent, task=args.task, split=None if args.episodes_file else args.split,
-                    episodes_file=args.episodes_file, num_episodes=args.episodes, seed=args.seed,
-                    max_steps=args.max_steps, odometry_noise=args.odometry_noise, scenes_dir=args.scenes_dir, up=args.up)
+        raise UserError(
+            f"unknown split '{args.split}' for shipped episodes; choose val or test, or give --episodes-file"
+        )
+    cfg = RunConfig(
+        agent=args.agent,
+        task=args.task,
+        split=None if args.episodes_file else args.split,
+        episodes_file=args.episodes_file,
+        num_episodes=args.episodes,
+        seed=args.seed,
+        max_steps=args.max_steps,
+        odometry_noise=args.odometry_noise,
+        scenes_dir=args.scenes_dir,
+        up=args.up,
+    )
     out = Path(args.out) if args.out else Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
     summary = run_episodes(cfg, out, show_progress=not args.json)
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
     else:
-        print(f"{summary['episodes']} episodes: SR {summary['success_rate']:.3f}  SPL {summary['spl']:.3f}  "
-              f"soft-SPL {summary['soft_spl']:.3f}  DTG {summary['distance_to_goal']:.2f} m  -> {out}")
+        print(
+            f"{summary['episodes']} episodes: SR {summary['success_rate']:.3f}  SPL {summary['spl']:.3f}  "
+            f"soft-SPL {summary['soft_spl']:.3f}  DTG {summary['distance_to_goal']:.2f} m  -> {out}"
+        )
     return 0
 
 
@@ -81,17 +94,30 @@ def cmd_sim_view(args) -> int:
         pts.append(tuple(grid.sample_navigable(rng, 1)[0]))
     poses = []
     for x, z in pts:  # look towards the farthest open direction
-        best = max(np.linspace(-np.pi, np.pi, 12, endpoint=False),
-                   key=lambda a: float(np.median(r.render(Pose2D(x, z, a), CameraConfig(width_px=16, height_px=16)).depth)))
+        best = max(
+            np.linspace(-np.pi, np.pi, 12, endpoint=False),
+            key=lambda a: float(np.median(r.render(Pose2D(x, z, a), CameraConfig(width_px=16, height_px=16)).depth)),
+        )
         poses.append(Pose2D(float(x), float(z), float(best)))
     frames = [r.render(p, cam) for p in poses]
     s = grid.spec
     extent = (s.origin_x, s.origin_x + s.cols * s.resolution_m, s.origin_z + s.rows * s.resolution_m, s.origin_z)
     rooms = [(f"{rm.kind}", rm.rect) for rm in scene.rooms]
-    title = (f"{scene.scene_id}: {len(scene.rooms) or '-'} rooms, {grid.navigable_area_m2:.1f} m^2 navigable, "
-             f"{len(scene.triangles)} triangles, {len(scene.objects)} objects")
-    scene_overview(out, title, [f.rgb for f in frames], poses, grid.navigable, grid.obstacle, extent, rooms,
-                   depths=[f.depth for f in frames] if args.depth else None)
+    title = (
+        f"{scene.scene_id}: {len(scene.rooms) or '-'} rooms, {grid.navigable_area_m2:.1f} m^2 navigable, "
+        f"{len(scene.triangles)} triangles, {len(scene.objects)} objects"
+    )
+    scene_overview(
+        out,
+        title,
+        [f.rgb for f in frames],
+        poses,
+        grid.navigable,
+        grid.obstacle,
+        extent,
+        rooms,
+        depths=[f.depth for f in frames] if args.depth else None,
+    )
     print(f"wrote {out}")
     return 0
 
@@ -139,8 +165,14 @@ def cmd_episodes_make_split(args) -> int:
     eps = []
     for k, sid in enumerate(tqdm(ids, desc=f"{args.split} scenes")):
         scene = load_scene(sid)
-        eps += gen(scene, args.per_bin * len(bins), args.seed + k, EpisodeGenConfig(bins=bins), renderer=Renderer(scene),
-                   id_prefix=f"{args.split}-{scene.meta['seed']}-")
+        eps += gen(
+            scene,
+            args.per_bin * len(bins),
+            args.seed + k,
+            EpisodeGenConfig(bins=bins),
+            renderer=Renderer(scene),
+            id_prefix=f"{args.split}-{scene.meta['seed']}-",
+        )
     write_episodes(eps, out)
     print(f"wrote {len(eps)} episodes from {len(ids)} scenes to {out}")
     return 0
@@ -157,20 +189,28 @@ def cmd_episodes_info(args) -> int:
     if args.json:
         print(json.dumps(info))
     else:
-        print(f"{info['count']} episodes in {info['num_scenes']} scenes; difficulty {info['difficulty']}; "
-              f"geodesic {info['geodesic_distance_m']}")
+        print(
+            f"{info['count']} episodes in {info['num_scenes']} scenes; difficulty {info['difficulty']}; "
+            f"geodesic {info['geodesic_distance_m']}"
+        )
     return 0
 
 
 # ------------------------------------------------------------------------------------------- parser
 def _add_scene_args(p):
-    p.add_argument("--scene", required=True, help="procedural:v1/<seed>, or a .glb/.gltf/.obj/.ply mesh, or a ROS map.yaml")
-    p.add_argument("--up", choices=("y", "z"), default="y", help="up axis of a mesh file (default y, the glTF convention)")
+    p.add_argument(
+        "--scene", required=True, help="procedural:v1/<seed>, or a .glb/.gltf/.obj/.ply mesh, or a ROS map.yaml"
+    )
+    p.add_argument(
+        "--up", choices=("y", "z"), default="y", help="up axis of a mesh file (default y, the glTF convention)"
+    )
     p.add_argument("--scale", type=float, default=1.0, help="scale factor for a mesh file (default 1)")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="ans-debit", description="Modular image-goal navigation (ANS + DEBiT) on an embedded simulator.")
+    p = argparse.ArgumentParser(
+        prog="ans-debit", description="Modular image-goal navigation (ANS + DEBiT) on an embedded simulator."
+    )
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="run an agent over an episode set and write a run directory")
@@ -182,7 +222,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None, help="run directory (default runs/run-<time>)")
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--max-steps", type=int, default=1000)
-    r.add_argument("--odometry-noise", type=float, default=1.0, help="odometry noise level (0 = none, 1 = LoCoBot-like)")
+    r.add_argument(
+        "--odometry-noise", type=float, default=1.0, help="odometry noise level (0 = none, 1 = LoCoBot-like)"
+    )
     r.add_argument("--scenes-dir", default=None, help="where mesh files named by an episode file live")
     r.add_argument("--up", choices=("y", "z"), default="y", help="up axis of mesh scenes named by episodes")
     r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -213,7 +255,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--n", type=int, required=True, help="number of episodes")
     g.add_argument("--seed", type=int, required=True)
     g.add_argument("--out", required=True, help="episode file (.json.gz)")
-    g.add_argument("--bins", default="easy,medium,hard", help="difficulty bins, comma-separated (easy, medium, hard, extra)")
+    g.add_argument(
+        "--bins", default="easy,medium,hard", help="difficulty bins, comma-separated (easy, medium, hard, extra)"
+    )
     g.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
     g.set_defaults(func=cmd_episodes_generate)
     ms = e.add_parser("make-split", help="the shipped episode set of a split (scenes of the split, per-bin counts)")

@@ -6,7 +6,6 @@ registers them), with a 1000-step time limit set at registration.
 
 from __future__ import annotations
 
-
 from importlib import resources
 from pathlib import Path
 
@@ -23,17 +22,22 @@ from .sim.motion import Action, MotionConfig, Odometry, OdometryConfig, step, to
 from .sim.render import CameraConfig, Renderer
 from .sim.scenes import TRAIN_SEED_RANGE, load_scene
 
-SHIPPED = {("imagenav", "val"): "imagenav_val.json.gz", ("imagenav", "test"): "imagenav_test.json.gz",
-           ("instance_imagenav", "val"): "instance_imagenav_val.json.gz",
-           ("instance_imagenav", "test"): "instance_imagenav_test.json.gz"}
+SHIPPED = {
+    ("imagenav", "val"): "imagenav_val.json.gz",
+    ("imagenav", "test"): "imagenav_test.json.gz",
+    ("instance_imagenav", "val"): "instance_imagenav_val.json.gz",
+    ("instance_imagenav", "test"): "instance_imagenav_test.json.gz",
+}
 
 
 def shipped_episodes_path(split: str, task: str = "imagenav") -> Path:
     """Path of an episode set shipped in the package (``ans_debit/data``)."""
     if (task, split) not in SHIPPED:
         choices = sorted({s for t, s in SHIPPED if t == task})
-        raise ValueError(f"no shipped {task} episodes for split '{split}'; choose one of {', '.join(choices)}, "
-                         f"or give an episode file")
+        raise ValueError(
+            f"no shipped {task} episodes for split '{split}'; choose one of {', '.join(choices)}, "
+            f"or give an episode file"
+        )
     return Path(str(resources.files("ans_debit") / "data" / SHIPPED[(task, split)]))
 
 
@@ -82,12 +86,22 @@ class ImageNavEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     task = "imagenav"
 
-    def __init__(self, split: str | None = "val", episodes: list[Episode] | None = None,
-                 episodes_file: str | None = None, scenes_dir: str | None = None, up: str = "y",
-                 camera: CameraConfig = CameraConfig(), motion: MotionConfig = MotionConfig(),
-                 odometry: OdometryConfig = OdometryConfig(), success_distance_m: float = 1.0,
-                 info_depth: bool = False, info_labels: bool = False, render_mode: str | None = None,
-                 num_train_scenes: int = 1000):
+    def __init__(
+        self,
+        split: str | None = "val",
+        episodes: list[Episode] | None = None,
+        episodes_file: str | None = None,
+        scenes_dir: str | None = None,
+        up: str = "y",
+        camera: CameraConfig = CameraConfig(),
+        motion: MotionConfig = MotionConfig(),
+        odometry: OdometryConfig = OdometryConfig(),
+        success_distance_m: float = 1.0,
+        info_depth: bool = False,
+        info_labels: bool = False,
+        render_mode: str | None = None,
+        num_train_scenes: int = 1000,
+    ):
         super().__init__()
         if episodes is not None:
             self.episodes = list(episodes)
@@ -108,11 +122,17 @@ class ImageNavEnv(gym.Env):
         self.num_train_scenes = num_train_scenes
         H, W = camera.height_px, camera.width_px
         self.action_space = spaces.Discrete(self._n_actions())
-        self.observation_space = spaces.Dict({
-            "rgb": spaces.Box(0, 255, (H, W, 3), np.uint8),
-            "imagegoal": spaces.Box(0, 255, (H, W, 3), np.uint8),
-            "pose": spaces.Box(-np.inf, np.inf, (3,), np.float32),
-        })
+        self.observation_space = spaces.Dict(
+            {
+                "rgb": spaces.Box(0, 255, (H, W, 3), np.uint8),
+                "imagegoal": spaces.Box(0, 255, (H, W, 3), np.uint8),
+                "pose": spaces.Box(
+                    np.array([-1e4, -1e4, -np.pi], np.float32),
+                    np.array([1e4, 1e4, np.pi], np.float32),
+                    dtype=np.float32,
+                ),
+            }
+        )
         self._renderers: dict = {}
         self.episode: Episode | None = None
 
@@ -146,24 +166,40 @@ class ImageNavEnv(gym.Env):
         return T
 
     def _obs(self) -> dict:
-        return {"rgb": self._frame.rgb, "imagegoal": self._goal_frame.rgb,
-                "pose": np.array(self.odom.pose, np.float32)}
+        # copies: every call returns new arrays (users keep what they are given)
+        return {
+            "rgb": self._frame.rgb.copy(),
+            "imagegoal": self._goal_frame.rgb.copy(),
+            "pose": np.array(self.odom.pose, np.float32),
+        }
 
     def _cam_T(self):
         return self.renderer.camera_pose(self.pose, self.camera, pitch_deg=self.pitch_deg)
 
     def _info(self) -> dict:
-        info = {"agent_pose": np.array(self.pose, np.float64), "geodesic_distance": float(self._dist),
-                "collided": bool(self._collided), "path_length": float(self._path_length),
-                "episode_id": self.episode.episode_id, "scene_id": self.episode.scene_id,
-                "pitch_deg": float(self.pitch_deg), "steps": int(self._steps)}
+        info = {
+            "agent_pose": np.array(self.pose, np.float64),
+            "geodesic_distance": float(self._dist),
+            "collided": bool(self._collided),
+            "path_length": float(self._path_length),
+            "episode_id": self.episode.episode_id,
+            "scene_id": self.episode.scene_id,
+            "pitch_deg": float(self.pitch_deg),
+            "steps": int(self._steps),
+        }
         if self.info_depth:
-            info["depth"] = self._frame.depth
+            info["depth"] = self._frame.depth.copy()
         if self.info_labels:
             T_cur = self._cam_T()
             rp = relative_pose(T_cur, self._goal_T)
-            vis = visibility(self._goal_frame.depth, self._goal_cam.hfov_deg, self._goal_T,
-                             self._frame.depth, self.camera.hfov_deg, T_cur)
+            vis = visibility(
+                self._goal_frame.depth,
+                self._goal_cam.hfov_deg,
+                self._goal_T,
+                self._frame.depth,
+                self.camera.hfov_deg,
+                T_cur,
+            )
             info["goal_relative_pose"] = {"t": rp.t, "R": rp.R}
             info["visibility"] = vis.v
         return info
@@ -274,9 +310,14 @@ class InstanceImageNavEnv(ImageNavEnv):
         if not ep.is_instance:
             raise ValueError(f"episode {ep.episode_id} has no goal object; Instance-ImageNav needs goals[0].object_id")
         obj = self.scene.objects[int(ep.goal_object_id)]
-        self._goal_field = self.grid.geodesic_field_to_mask(object_footprint(self.grid, obj),
-                                                            key=("obj", ep.scene_id, int(ep.goal_object_id)))
+        self._goal_field = self.grid.geodesic_field_to_mask(
+            object_footprint(self.grid, obj), key=("obj", ep.scene_id, int(ep.goal_object_id))
+        )
         cam = ep.goal_camera or {}
-        self._goal_cam = CameraConfig(width_px=self.camera.width_px, height_px=self.camera.height_px,
-                                      hfov_deg=float(cam.get("hfov_deg", 90.0)), height_m=float(cam.get("height_m", 1.25)))
+        self._goal_cam = CameraConfig(
+            width_px=self.camera.width_px,
+            height_px=self.camera.height_px,
+            hfov_deg=float(cam.get("hfov_deg", 90.0)),
+            height_m=float(cam.get("height_m", 1.25)),
+        )
         return goal_camera_pose(ep, self.grid.floor_y)

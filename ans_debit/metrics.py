@@ -50,12 +50,23 @@ class EpisodeMetrics(NamedTuple):
     steps: int
 
 
-def episode_metrics(called_stop: bool, start_geodesic_m: float, final_geodesic_m: float, path_length_m: float,
-                    steps: int, success_distance_m: float = 1.0) -> EpisodeMetrics:
+def episode_metrics(
+    called_stop: bool,
+    start_geodesic_m: float,
+    final_geodesic_m: float,
+    path_length_m: float,
+    steps: int,
+    success_distance_m: float = 1.0,
+) -> EpisodeMetrics:
     s = success(called_stop, final_geodesic_m, success_distance_m)
-    return EpisodeMetrics(s, spl(s, start_geodesic_m, path_length_m),
-                          soft_spl(start_geodesic_m, final_geodesic_m, start_geodesic_m, path_length_m),
-                          float(final_geodesic_m), float(path_length_m), int(steps))
+    return EpisodeMetrics(
+        s,
+        spl(s, start_geodesic_m, path_length_m),
+        soft_spl(start_geodesic_m, final_geodesic_m, start_geodesic_m, path_length_m),
+        float(final_geodesic_m),
+        float(path_length_m),
+        int(steps),
+    )
 
 
 def wilson_interval(k: float, n: int, z: float = 1.959964) -> tuple[float, float]:

@@ -3,8 +3,9 @@
 It follows the steepest descent of the goal's geodesic field: it aims at the farthest point of the
 descent path, up to ``lookahead_m`` ahead, that it can reach in a straight line, turns towards it when
 the heading error exceeds half a turn step, else moves forward, and calls STOP once the geodesic
-distance is below ``stop_distance_m``. It is the reference the navigator is compared to, and the
-embedded default of ``ans-debit run`` until the navigator lands.
+distance is below ``stop_distance_m``. When aligned but blocked it keeps turning one way until a forward
+step gets it closer (and stops after a full circle without one). It is the reference the navigator is
+compared to, and the embedded default of ``ans-debit run`` until the navigator lands.
 """
 
 from __future__ import annotations
@@ -29,16 +30,20 @@ class ShortestPathAgent:
     def __init__(self, config: ShortestPathConfig = ShortestPathConfig()):
         self.config = config
         self._turn_dir = 0  # set while working around an obstacle: keep turning this way
+        self._turns = 0  # turns made in that mode
 
     def reset(self) -> None:
         self._turn_dir = 0
+        self._turns = 0
 
     def act(self, env) -> int:
         """The next action for an ``ImageNavEnv`` (or subclass) after reset/step."""
         grid, pose = env.grid, env.pose
         if env._dist < self.config.stop_distance_m:
             return int(Action.STOP)
-        path = grid.descend(env._goal_field, pose.x, pose.z, max_steps=int(self.config.lookahead_m / grid.spec.resolution_m) + 2)
+        path = grid.descend(
+            env._goal_field, pose.x, pose.z, max_steps=int(self.config.lookahead_m / grid.spec.resolution_m) + 2
+        )
         if len(path) < 2:
             return int(Action.STOP)
         target = path[1]
@@ -52,11 +57,14 @@ class ShortestPathAgent:
         half = math.radians(env.motion.turn_angle_deg) / 2
         nxt = step(grid, pose, Action.MOVE_FORWARD, env.motion)
         gain = env._dist - grid.sample_field(env._goal_field, nxt.pose.x, nxt.pose.z)
-        forward_ok = nxt.moved_m > 0.5 * env.motion.forward_step_m and gain > 0.02
+        forward_ok = gain > 0.02
         if self._turn_dir:
             if forward_ok:
                 self._turn_dir = 0
                 return int(Action.MOVE_FORWARD)
+            self._turns += 1
+            if self._turns * env.motion.turn_angle_deg > 360:  # a full circle and no way closer: stop here
+                return int(Action.STOP)
             return int(Action.TURN_LEFT if self._turn_dir > 0 else Action.TURN_RIGHT)
         if err > half:
             return int(Action.TURN_LEFT)
@@ -65,4 +73,5 @@ class ShortestPathAgent:
         if forward_ok:
             return int(Action.MOVE_FORWARD)
         self._turn_dir = 1 if err >= 0 else -1  # aligned but blocked: work around the corner
+        self._turns = 0
         return int(Action.TURN_LEFT if self._turn_dir > 0 else Action.TURN_RIGHT)

@@ -76,7 +76,7 @@ def select_episodes(cfg: RunConfig) -> list[Episode]:
     if cfg.num_episodes is not None:
         if cfg.num_episodes < 1:
             raise UserError(f"--episodes must be at least 1, not {cfg.num_episodes}")
-        eps = eps[:cfg.num_episodes]
+        eps = eps[: cfg.num_episodes]
     return eps
 
 
@@ -89,7 +89,14 @@ def run_episodes(cfg: RunConfig, out_dir: Path, show_progress: bool = True) -> d
 
     if cfg.agent != "shortest-path":
         raise UserError(f"unknown agent '{cfg.agent}'; this build has: shortest-path")
+    from .sim.scenes import resolve_scene_path
+
     episodes = select_episodes(cfg)
+    for spec in sorted({e.scene_id for e in episodes}):  # fail before anything is written
+        try:
+            resolve_scene_path(spec, cfg.scenes_dir)
+        except SceneLoadError as e:
+            raise UserError(str(e)) from None
     out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()):
         raise UserError(f"run directory '{out_dir}' already exists and is not empty; choose another --out")
@@ -99,12 +106,13 @@ def run_episodes(cfg: RunConfig, out_dir: Path, show_progress: bool = True) -> d
     except OSError as e:
         raise UserError(f"cannot write to run directory '{out_dir}': {e.strerror}") from None
     env_cls = InstanceImageNavEnv if cfg.task == "instance_imagenav" else ImageNavEnv
-    env = env_cls(episodes=episodes, scenes_dir=cfg.scenes_dir, up=cfg.up,
-                  odometry=OdometryConfig(noise_level=cfg.odometry_noise))
+    env = env_cls(
+        episodes=episodes, scenes_dir=cfg.scenes_dir, up=cfg.up, odometry=OdometryConfig(noise_level=cfg.odometry_noise)
+    )
     agent = ShortestPathAgent()
     records = []
     bar = tqdm(total=len(episodes), desc="episodes", unit="ep", disable=not show_progress)
-    with open(out_dir / "episodes.jsonl", "a") as f:
+    with bar, open(out_dir / "episodes.jsonl", "a") as f:
         for i, ep in enumerate(episodes):
             try:
                 obs, info = env.reset(seed=cfg.seed * 100_003 + i, options={"episode": ep})
@@ -120,14 +128,19 @@ def run_episodes(cfg: RunConfig, out_dir: Path, show_progress: bool = True) -> d
                     stopped = True
                     break
             m = episode_metrics(stopped, d0, info["geodesic_distance"], info["path_length"], steps)
-            rec = {"episode_id": ep.episode_id, "scene_id": ep.scene_id, "difficulty": ep.difficulty,
-                   "geodesic_distance": ep.geodesic_distance, "called_stop": stopped, **m._asdict()}
+            rec = {
+                "episode_id": ep.episode_id,
+                "scene_id": ep.scene_id,
+                "difficulty": ep.difficulty,
+                "geodesic_distance": ep.geodesic_distance,
+                "called_stop": stopped,
+                **m._asdict(),
+            }
             f.write(json.dumps(rec) + "\n")
             f.flush()
             records.append(rec)
             bar.update(1)
             bar.set_postfix(SR=f"{sum(r['success'] for r in records) / len(records):.2f}")
-    bar.close()
     summary = summarize(records)
     summary["config"] = asdict(cfg)
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
@@ -146,6 +159,12 @@ def summary_markdown(summary: dict) -> str:
     rows = [("all", summary)] + list(summary.get("by_difficulty", {}).items())
     lines = ["| subset | episodes | SR | SPL | soft-SPL | DTG (m) |", "|---|---|---|---|---|---|"]
     for name, s in rows:
-        lines.append(f"| {name} | {s['episodes']} | {_fmt(s, 'success_rate')} | {_fmt(s, 'spl')} | "
-                     f"{_fmt(s, 'soft_spl')} | {_fmt(s, 'distance_to_goal')} |")
-    return "# Run summary\n\nMeans with 95% intervals (Wilson for SR, bootstrap for the others).\n\n" + "\n".join(lines) + "\n"
+        lines.append(
+            f"| {name} | {s['episodes']} | {_fmt(s, 'success_rate')} | {_fmt(s, 'spl')} | "
+            f"{_fmt(s, 'soft_spl')} | {_fmt(s, 'distance_to_goal')} |"
+        )
+    return (
+        "# Run summary\n\nMeans with 95% intervals (Wilson for SR, bootstrap for the others).\n\n"
+        + "\n".join(lines)
+        + "\n"
+    )

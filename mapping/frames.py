@@ -42,9 +42,11 @@ class Pose2D(NamedTuple):
 
 def wrap_angle(a: float | np.ndarray) -> float | np.ndarray:
     """Wrap angles to [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi if isinstance(a, np.ndarray) else (a + math.pi) % (
-        2 * math.pi
-    ) - math.pi
+    return (
+        (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+        if isinstance(a, np.ndarray)
+        else (a + math.pi) % (2 * math.pi) - math.pi
+    )
 
 
 def yaw_to_quat(yaw: float) -> list[float]:
@@ -91,8 +93,9 @@ def camera_rotation(yaw: float, pitch: float = 0.0) -> np.ndarray:
     return rot_y(yaw) @ rot_x(pitch) @ _CAM_AXES_AT_ZERO
 
 
-def camera_to_world(x: float, z: float, yaw: float, height_m: float, pitch: float = 0.0,
-                    floor_y: float = 0.0) -> np.ndarray:
+def camera_to_world(
+    x: float, z: float, yaw: float, height_m: float, pitch: float = 0.0, floor_y: float = 0.0
+) -> np.ndarray:
     """4x4 camera-to-world transform of a camera ``height_m`` above a floor at ``floor_y``."""
     T = np.eye(4)
     T[:3, :3] = camera_rotation(yaw, pitch)

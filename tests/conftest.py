@@ -20,9 +20,13 @@ def box_room(width=6.0, depth=4.0, height=2.7, wall_t=0.1, obstacles=(), seed=0,
     b.box((0, 0, depth), (width, height, depth + wall_t), m)
     for lo, hi in obstacles:
         b.box(lo, hi, m)
-    return b.build(scene_id, Lighting(positions=np.array([[width / 2, height - 0.3, depth / 2]], np.float32),
-                                      colors=np.ones((1, 3), np.float32)),
-                   tri_light=None)
+    return b.build(
+        scene_id,
+        Lighting(
+            positions=np.array([[width / 2, height - 0.3, depth / 2]], np.float32), colors=np.ones((1, 3), np.float32)
+        ),
+        tri_light=None,
+    )
 
 
 @pytest.fixture(scope="session")

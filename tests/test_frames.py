@@ -3,8 +3,20 @@ import math
 import numpy as np
 import pytest
 
-from mapping.frames import (GridSpec, Pose2D, camera_rotation, camera_to_world, focal_length_px, forward_vector,
-                            pixel_rays, quat_to_yaw, relative_transform, rot_y, wrap_angle, yaw_to_quat)
+from mapping.frames import (
+    GridSpec,
+    Pose2D,
+    camera_rotation,
+    camera_to_world,
+    focal_length_px,
+    forward_vector,
+    pixel_rays,
+    quat_to_yaw,
+    relative_transform,
+    rot_y,
+    wrap_angle,
+    yaw_to_quat,
+)
 
 
 @pytest.mark.parametrize("yaw", np.linspace(-3.1, 3.1, 13))

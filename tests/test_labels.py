@@ -2,9 +2,9 @@ import math
 
 import numpy as np
 
-from mapping.frames import camera_to_world
 from ans_debit.sim.labels import relative_pose, visibility
 from ans_debit.sim.render import CameraConfig, Renderer
+from mapping.frames import camera_to_world
 
 
 def test_relative_pose_known_cases():

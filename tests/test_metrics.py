@@ -2,8 +2,7 @@ import math
 
 import numpy as np
 
-from ans_debit.metrics import (bootstrap_interval, episode_metrics, soft_spl, spl, success, summarize,
-                               wilson_interval)
+from ans_debit.metrics import bootstrap_interval, episode_metrics, soft_spl, spl, success, summarize, wilson_interval
 
 
 def test_formulas_against_hand_values():
@@ -28,8 +27,10 @@ def test_wilson_and_bootstrap():
 
 
 def test_summary_groups():
-    recs = [{"success": 1.0, "spl": 0.5, "soft_spl": 0.6, "distance_to_goal": 0.2, "difficulty": "easy"},
-            {"success": 0.0, "spl": 0.0, "soft_spl": 0.1, "distance_to_goal": 3.0, "difficulty": "hard"}]
+    recs = [
+        {"success": 1.0, "spl": 0.5, "soft_spl": 0.6, "distance_to_goal": 0.2, "difficulty": "easy"},
+        {"success": 0.0, "spl": 0.0, "soft_spl": 0.1, "distance_to_goal": 3.0, "difficulty": "hard"},
+    ]
     s = summarize(recs)
     assert s["episodes"] == 2 and s["success_rate"] == 0.5 and s["spl"] == 0.25
     assert s["by_difficulty"]["easy"]["success_rate"] == 1.0 and s["by_difficulty"]["hard"]["episodes"] == 1

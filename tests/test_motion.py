@@ -3,9 +3,17 @@ import math
 import numpy as np
 import pytest
 
-from mapping.frames import Pose2D
-from ans_debit.sim.motion import Action, MotionConfig, Odometry, OdometryConfig, from_episode_frame, step, to_episode_frame
+from ans_debit.sim.motion import (
+    Action,
+    MotionConfig,
+    Odometry,
+    OdometryConfig,
+    from_episode_frame,
+    step,
+    to_episode_frame,
+)
 from ans_debit.sim.navgrid import navgrid_from_scene
+from mapping.frames import Pose2D
 
 
 def test_forward_and_turns(empty_room):

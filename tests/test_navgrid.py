@@ -9,8 +9,12 @@ from tests.conftest import box_room
 
 def dijkstra(nav, start, res, neighbours=16):
     """Reference geodesic on the cell graph (16-connected: knight moves too), metres."""
-    steps = [(dr, dc) for dr in range(-2, 3) for dc in range(-2, 3)
-             if (dr or dc) and math.gcd(abs(dr), abs(dc)) == 1 and (neighbours == 16 or max(abs(dr), abs(dc)) == 1)]
+    steps = [
+        (dr, dc)
+        for dr in range(-2, 3)
+        for dc in range(-2, 3)
+        if (dr or dc) and math.gcd(abs(dr), abs(dc)) == 1 and (neighbours == 16 or max(abs(dr), abs(dc)) == 1)
+    ]
     dist = np.full(nav.shape, np.inf)
     dist[start] = 0.0
     pq = [(0.0, start)]
@@ -79,6 +83,7 @@ def test_geodesic_against_dijkstra_around_a_wall():
     ratio = field[far] / ref[far]
     assert ratio.max() < 1.04 and ratio.min() > 0.965, (ratio.min(), ratio.max())
     d = g.geodesic_distance(*start, *goal)
+
     # detour around the wall's end (x 2.4-2.6, ends at z = 3.0): between the taut string over the bare
     # corners and the one over corners pushed out by 0.2 m (clearance 0.125 m plus up to a cell of rasterisation)
     def around(k):

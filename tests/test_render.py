@@ -2,8 +2,8 @@ import math
 
 import numpy as np
 
-from mapping.frames import Pose2D, camera_to_world
 from ans_debit.sim.render import CameraConfig, Renderer
+from mapping.frames import Pose2D, camera_to_world
 
 
 def test_depth_matches_analytic_plane(empty_room):

@@ -12,10 +12,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def scene_overview(out: str | Path, title: str, views: list[np.ndarray], view_poses: list[tuple[float, float, float]],
-                   navigable: np.ndarray, obstacle: np.ndarray, extent: tuple[float, float, float, float],
-                   rooms: list[tuple[str, tuple[float, float, float, float]]] | None = None,
-                   depths: list[np.ndarray] | None = None) -> None:
+def scene_overview(
+    out: str | Path,
+    title: str,
+    views: list[np.ndarray],
+    view_poses: list[tuple[float, float, float]],
+    navigable: np.ndarray,
+    obstacle: np.ndarray,
+    extent: tuple[float, float, float, float],
+    rooms: list[tuple[str, tuple[float, float, float, float]]] | None = None,
+    depths: list[np.ndarray] | None = None,
+) -> None:
     """A figure with agent views (and their depth) and the top-down navigable grid with the view poses.
 
     ``extent`` = (x_min, x_max, z_max, z_min) in world metres for ``imshow`` (rows grow with +Z, drawn

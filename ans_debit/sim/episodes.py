@@ -73,18 +73,31 @@ class Episode:
         return self.goal_object_id is not None
 
     def to_habitat(self) -> dict:
-        goal = {"position": [float(v) for v in self.goal_position], "radius": self.goal_radius,
-                "rotation": [float(v) for v in self.goal_rotation]}
+        goal = {
+            "position": [float(v) for v in self.goal_position],
+            "radius": self.goal_radius,
+            "rotation": [float(v) for v in self.goal_rotation],
+        }
         if self.is_instance:
-            goal.update(object_id=int(self.goal_object_id), object_category=self.goal_object_category,
-                        camera=self.goal_camera)
+            goal.update(
+                object_id=int(self.goal_object_id), object_category=self.goal_object_category, camera=self.goal_camera
+            )
         info = dict(self.info)
-        info.update(geodesic_distance=float(self.geodesic_distance), euclidean_distance=float(self.euclidean_distance),
-                    difficulty=self.difficulty)
-        return {"episode_id": self.episode_id, "scene_id": self.scene_id,
-                "start_position": [float(v) for v in self.start_position],
-                "start_rotation": [float(v) for v in self.start_rotation],
-                "info": info, "goals": [goal], "shortest_paths": None, "start_room": None}
+        info.update(
+            geodesic_distance=float(self.geodesic_distance),
+            euclidean_distance=float(self.euclidean_distance),
+            difficulty=self.difficulty,
+        )
+        return {
+            "episode_id": self.episode_id,
+            "scene_id": self.scene_id,
+            "start_position": [float(v) for v in self.start_position],
+            "start_rotation": [float(v) for v in self.start_rotation],
+            "info": info,
+            "goals": [goal],
+            "shortest_paths": None,
+            "start_room": None,
+        }
 
     @classmethod
     def from_habitat(cls, d: dict, where: str = "episode") -> Episode:
@@ -100,7 +113,7 @@ class Episode:
                 raise EpisodeFileError(f"{where}: episode {eid}: start_rotation must be a quaternion [x, y, z, w]")
             rot = g.get("rotation")
             if rot is None:
-                yaw = (zlib.crc32(eid.encode()) / 2 ** 32) * 2 * math.pi - math.pi
+                yaw = (zlib.crc32(eid.encode()) / 2**32) * 2 * math.pi - math.pi
                 rot = yaw_to_quat(yaw)
             geo = info.get("geodesic_distance")
             geo = float(geo) if geo is not None else float("nan")
@@ -112,18 +125,30 @@ class Episode:
             if len(start) != 3 or len(goal) != 3:
                 raise EpisodeFileError(f"{where}: episode {eid}: positions must be [x, y, z]")
             return cls(
-                episode_id=eid, scene_id=str(d["scene_id"]), start_position=start, start_rotation=start_rot,
-                goal_position=goal, goal_rotation=[float(v) for v in rot], geodesic_distance=geo,
+                episode_id=eid,
+                scene_id=str(d["scene_id"]),
+                start_position=start,
+                start_rotation=start_rot,
+                goal_position=goal,
+                goal_rotation=[float(v) for v in rot],
+                geodesic_distance=geo,
                 euclidean_distance=float(info.get("euclidean_distance", math.dist(start[::2], goal[::2]))),
-                difficulty=str(diff), goal_radius=g.get("radius"), goal_object_id=g.get("object_id"),
-                goal_object_category=g.get("object_category"), goal_camera=g.get("camera"),
-                info={k: v for k, v in info.items() if k not in ("geodesic_distance", "euclidean_distance", "difficulty")},
+                difficulty=str(diff),
+                goal_radius=g.get("radius"),
+                goal_object_id=g.get("object_id"),
+                goal_object_category=g.get("object_category"),
+                goal_camera=g.get("camera"),
+                info={
+                    k: v for k, v in info.items() if k not in ("geodesic_distance", "euclidean_distance", "difficulty")
+                },
             )
         except EpisodeFileError:
             raise
         except (KeyError, TypeError, ValueError) as e:
-            raise EpisodeFileError(f"{where}: malformed episode ({type(e).__name__}: {e}); habitat episodes need "
-                                   f"episode_id, scene_id, start_position, start_rotation and goals") from None
+            raise EpisodeFileError(
+                f"{where}: malformed episode ({type(e).__name__}: {e}); habitat episodes need "
+                f"episode_id, scene_id, start_position, start_rotation and goals"
+            ) from None
 
 
 def difficulty_of(geodesic_m: float) -> str:
@@ -187,8 +212,9 @@ def episodes_info(episodes: list[Episode]) -> dict:
         "difficulty": dict(sorted(Counter(e.difficulty for e in episodes).items())),
         "instance_goals": sum(e.is_instance for e in episodes),
         "geodesic_distance_m": stats,
-        "geodesic_to_euclidean_ratio": ({"mean": float(ratio.mean()), "frac_ge_1.1": float((ratio >= 1.1).mean())}
-                                        if len(ratio) else {}),
+        "geodesic_to_euclidean_ratio": (
+            {"mean": float(ratio.mean()), "frac_ge_1.1": float((ratio >= 1.1).mean())} if len(ratio) else {}
+        ),
     }
 
 
@@ -218,8 +244,9 @@ def _goal_view_ok(renderer, pose: Pose2D, min_depth: float) -> bool:
     return float(np.median(d)) >= min_depth
 
 
-def generate_episodes(scene, n: int, seed: int, config: EpisodeGenConfig = EpisodeGenConfig(), renderer=None,
-                      id_prefix: str = "") -> list[Episode]:
+def generate_episodes(
+    scene, n: int, seed: int, config: EpisodeGenConfig = EpisodeGenConfig(), renderer=None, id_prefix: str = ""
+) -> list[Episode]:
     """``n`` ImageNav episodes in ``scene``, spread over ``config.bins`` in turn, all from ``seed``."""
     for b in config.bins:
         if b not in DIFFICULTY_BINS:
@@ -251,23 +278,44 @@ def generate_episodes(scene, n: int, seed: int, config: EpisodeGenConfig = Episo
                     break
                 gyaw = float(rng.uniform(-math.pi, math.pi))
             syaw = float(rng.uniform(-math.pi, math.pi))
-            out.append(Episode(
-                episode_id=f"{id_prefix}{i}", scene_id=scene.scene_id,
-                start_position=[float(s[0]), fy, float(s[1])], start_rotation=yaw_to_quat(syaw),
-                goal_position=[float(gx), fy, float(gz)], goal_rotation=yaw_to_quat(gyaw),
-                geodesic_distance=float(geo), euclidean_distance=float(eu), difficulty=name,
-                goal_radius=SUCCESS_DISTANCE_M, info={"seed": int(seed)},
-            ))
+            out.append(
+                Episode(
+                    episode_id=f"{id_prefix}{i}",
+                    scene_id=scene.scene_id,
+                    start_position=[float(s[0]), fy, float(s[1])],
+                    start_rotation=yaw_to_quat(syaw),
+                    goal_position=[float(gx), fy, float(gz)],
+                    goal_rotation=yaw_to_quat(gyaw),
+                    geodesic_distance=float(geo),
+                    euclidean_distance=float(eu),
+                    difficulty=name,
+                    goal_radius=SUCCESS_DISTANCE_M,
+                    info={"seed": int(seed)},
+                )
+            )
             break
         else:
-            raise ValueError(f"scene '{scene.scene_id}': no start/goal pair with geodesic distance in "
-                             f"[{lo}, {hi}) m after {config.max_tries_per_episode} tries (navigable area "
-                             f"{grid.navigable_area_m2:.1f} m^2); ask for other bins (--bins)")
+            raise ValueError(
+                f"scene '{scene.scene_id}': no start/goal pair with geodesic distance in "
+                f"[{lo}, {hi}) m after {config.max_tries_per_episode} tries (navigable area "
+                f"{grid.navigable_area_m2:.1f} m^2); ask for other bins (--bins)"
+            )
     return out
 
 
-INSTANCE_CATEGORIES = ("sofa", "bed", "shelf", "cabinet", "counter", "bathtub", "desk", "table", "plant", "lamp",
-                       "picture")
+INSTANCE_CATEGORIES = (
+    "sofa",
+    "bed",
+    "shelf",
+    "cabinet",
+    "counter",
+    "bathtub",
+    "desk",
+    "table",
+    "plant",
+    "lamp",
+    "picture",
+)
 
 
 def object_footprint(grid, obj, pad_m: float = 0.0) -> np.ndarray:
@@ -277,7 +325,7 @@ def object_footprint(grid, obj, pad_m: float = 0.0) -> np.ndarray:
     r0, c0 = spec.world_to_cell(x0 - pad_m, z0 - pad_m)
     r1, c1 = spec.world_to_cell(x1 + pad_m, z1 + pad_m)
     m = np.zeros(spec.shape, bool)
-    m[max(r0, 0):min(r1 + 1, spec.rows), max(c0, 0):min(c1 + 1, spec.cols)] = True
+    m[max(r0, 0) : min(r1 + 1, spec.rows), max(c0, 0) : min(c1 + 1, spec.cols)] = True
     return m
 
 
@@ -285,12 +333,14 @@ def goal_camera_pose(ep: Episode, floor_y: float) -> np.ndarray:
     """4x4 camera-to-world transform of an episode's goal camera."""
     cam = ep.goal_camera or {}
     g = ep.goal_pose
-    return camera_to_world(g.x, g.z, g.yaw, float(cam.get("height_m", 1.25)), math.radians(float(cam.get("pitch_deg", 0.0))),
-                           floor_y)
+    return camera_to_world(
+        g.x, g.z, g.yaw, float(cam.get("height_m", 1.25)), math.radians(float(cam.get("pitch_deg", 0.0))), floor_y
+    )
 
 
-def generate_instance_episodes(scene, n: int, seed: int, config: EpisodeGenConfig = EpisodeGenConfig(), renderer=None,
-                               id_prefix: str = "") -> list[Episode]:
+def generate_instance_episodes(
+    scene, n: int, seed: int, config: EpisodeGenConfig = EpisodeGenConfig(), renderer=None, id_prefix: str = ""
+) -> list[Episode]:
     """``n`` Instance-ImageNav episodes: a goal object, a goal camera looking at it, a start in a bin."""
     from .render import CameraConfig
 
@@ -320,8 +370,7 @@ def generate_instance_episodes(scene, n: int, seed: int, config: EpisodeGenConfi
             if renderer is not None:
                 T = camera_to_world(cx, cz, yaw, h, math.radians(pitch), fy)
                 cam = CameraConfig(width_px=48, height_px=48, hfov_deg=hfov)
-                res = renderer.cast(np.repeat(T[None, :3, 3], 48 * 48, 0),
-                                    renderer._cam_rays(cam) @ T[:3, :3].T)
+                res = renderer.cast(np.repeat(T[None, :3, 3], 48 * 48, 0), renderer._cam_rays(cam) @ T[:3, :3].T)
                 pid = res["primitive_ids"].reshape(-1)
                 ok = pid < len(scene.triangles)
                 frac = float(np.mean(ok & (scene.tri_object[np.where(ok, pid, 0)] == obj.object_id)))
@@ -336,17 +385,28 @@ def generate_instance_episodes(scene, n: int, seed: int, config: EpisodeGenConfi
             sx, sz = grid.spec.cell_to_world(r, c)
             geo = float(field[r, c])
             syaw = float(rng.uniform(-math.pi, math.pi))
-            out.append(Episode(
-                episode_id=f"{id_prefix}{i}", scene_id=scene.scene_id,
-                start_position=[float(sx), fy, float(sz)], start_rotation=yaw_to_quat(syaw),
-                goal_position=[float(cx), fy, float(cz)], goal_rotation=yaw_to_quat(yaw),
-                geodesic_distance=geo, euclidean_distance=float(math.hypot(oc[0] - sx, oc[2] - sz)),
-                difficulty=name, goal_radius=SUCCESS_DISTANCE_M, goal_object_id=int(obj.object_id),
-                goal_object_category=obj.category,
-                goal_camera={"hfov_deg": hfov, "height_m": h, "pitch_deg": float(pitch)}, info={"seed": int(seed)},
-            ))
+            out.append(
+                Episode(
+                    episode_id=f"{id_prefix}{i}",
+                    scene_id=scene.scene_id,
+                    start_position=[float(sx), fy, float(sz)],
+                    start_rotation=yaw_to_quat(syaw),
+                    goal_position=[float(cx), fy, float(cz)],
+                    goal_rotation=yaw_to_quat(yaw),
+                    geodesic_distance=geo,
+                    euclidean_distance=float(math.hypot(oc[0] - sx, oc[2] - sz)),
+                    difficulty=name,
+                    goal_radius=SUCCESS_DISTANCE_M,
+                    goal_object_id=int(obj.object_id),
+                    goal_object_category=obj.category,
+                    goal_camera={"hfov_deg": hfov, "height_m": h, "pitch_deg": float(pitch)},
+                    info={"seed": int(seed)},
+                )
+            )
             break
         else:
-            raise ValueError(f"scene '{scene.scene_id}': no Instance-ImageNav episode in bin '{name}' after "
-                             f"{config.max_tries_per_episode} tries; ask for other bins (--bins)")
+            raise ValueError(
+                f"scene '{scene.scene_id}': no Instance-ImageNav episode in bin '{name}' after "
+                f"{config.max_tries_per_episode} tries; ask for other bins (--bins)"
+            )
     return out

@@ -60,9 +60,15 @@ class Visibility(NamedTuple):
     samples: float
 
 
-def visibility(goal_depth: np.ndarray, goal_hfov_deg: float, T_w_goal: np.ndarray,
-               cur_depth: np.ndarray, cur_hfov_deg: float, T_w_cur: np.ndarray,
-               config: VisibilityConfig = VisibilityConfig()) -> Visibility:
+def visibility(
+    goal_depth: np.ndarray,
+    goal_hfov_deg: float,
+    T_w_goal: np.ndarray,
+    cur_depth: np.ndarray,
+    cur_hfov_deg: float,
+    T_w_cur: np.ndarray,
+    config: VisibilityConfig = VisibilityConfig(),
+) -> Visibility:
     """v*: fraction of goal-image patches visible in the current view (see the module docstring)."""
     Hg, Wg = goal_depth.shape
     H, W = cur_depth.shape

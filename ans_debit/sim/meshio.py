@@ -52,8 +52,13 @@ def _material_texture(visual) -> tuple[np.ndarray | None, np.ndarray]:
     return img, base
 
 
-def load_mesh(path: str | Path, up: str = "y", scale: float = 1.0, start: tuple[float, float, float] | None = None,
-              floor_y: float | None = None) -> Scene:
+def load_mesh(
+    path: str | Path,
+    up: str = "y",
+    scale: float = 1.0,
+    start: tuple[float, float, float] | None = None,
+    floor_y: float | None = None,
+) -> Scene:
     """Read a mesh file into a ``Scene`` (see the module docstring). ``start`` is a world point (x, y, z)."""
     import trimesh
 
@@ -61,8 +66,10 @@ def load_mesh(path: str | Path, up: str = "y", scale: float = 1.0, start: tuple[
     if not path.is_file():
         raise SceneLoadError(f"scene file '{path}' does not exist; give the path to a .glb/.gltf/.obj/.ply file")
     if path.suffix.lower() not in MESH_SUFFIXES:
-        raise SceneLoadError(f"scene file '{path}' has suffix '{path.suffix}'; supported: {', '.join(MESH_SUFFIXES)}"
-                             f" meshes and ROS map .yaml files")
+        raise SceneLoadError(
+            f"scene file '{path}' has suffix '{path.suffix}'; supported: {', '.join(MESH_SUFFIXES)}"
+            f" meshes and ROS map .yaml files"
+        )
     if up not in ("y", "z"):
         raise SceneLoadError(f"--up must be 'y' or 'z', not '{up}'")
     if not (scale > 0 and math.isfinite(scale)):
@@ -112,7 +119,9 @@ def load_mesh(path: str | Path, up: str = "y", scale: float = 1.0, start: tuple[
                 m = b.material(f"tex{len(b.materials)}", tex, 1.0)
                 uvc = np.asarray(uv, np.float32)[f]
             else:
-                m = b.material(f"col{len(b.materials)}", np.clip(base * 255 + 0.5, 0, 255).astype(np.uint8)[None, None], 1.0)
+                m = b.material(
+                    f"col{len(b.materials)}", np.clip(base * 255 + 0.5, 0, 255).astype(np.uint8)[None, None], 1.0
+                )
                 uvc = np.zeros((len(f), 3, 2), np.float32)
         all_corners.append(corners.astype(np.float32))
         all_uv.append(uvc.astype(np.float32))
@@ -144,16 +153,22 @@ def detect_floor(scene: Scene, start: tuple[float, float, float] | None = None, 
     a = triangle_areas(scene.vertices.astype(np.float64), scene.triangles)
     up = (n[:, 1] > 0.9) & (a > 0)
     if not np.any(up):
-        raise SceneLoadError(f"scene '{scene.scene_id}' has no upward-facing surface to stand on; "
-                             f"check --up (y or z) for this file")
+        raise SceneLoadError(
+            f"scene '{scene.scene_id}' has no upward-facing surface to stand on; check --up (y or z) for this file"
+        )
     y = scene.vertices[scene.triangles[up]].mean(1)[:, 1]
     w = a[up]
     lo = y.min()
     idx = np.floor((y - lo) / bin_m).astype(int)
     hist = np.bincount(idx, weights=w)
     if start is not None:
-        cand = [k for k in range(len(hist)) if hist[k] >= 0.05 * hist.max() and lo + (k + 0.5) * bin_m <= start[1] + 0.1
-                and lo + (k + 0.5) * bin_m >= start[1] - 2.0]
+        cand = [
+            k
+            for k in range(len(hist))
+            if hist[k] >= 0.05 * hist.max()
+            and lo + (k + 0.5) * bin_m <= start[1] + 0.1
+            and lo + (k + 0.5) * bin_m >= start[1] - 2.0
+        ]
         if not cand:
             raise SceneLoadError(f"no floor found below the start point {start} in '{scene.scene_id}'")
         k = max(cand)
@@ -174,8 +189,10 @@ def _parse_map_yaml(path: Path) -> dict:
         raise SceneLoadError(f"ROS map file '{path}' is not a YAML mapping")
     missing = [k for k in ("image", "resolution", "origin") if k not in meta]
     if missing:
-        raise SceneLoadError(f"ROS map file '{path}' lacks {', '.join(missing)}; a map_server map.yaml names "
-                             f"image, resolution and origin")
+        raise SceneLoadError(
+            f"ROS map file '{path}' lacks {', '.join(missing)}; a map_server map.yaml names "
+            f"image, resolution and origin"
+        )
     return meta
 
 
@@ -214,8 +231,11 @@ def load_ros_map(path: str | Path, wall_height_m: float = 2.5, seed: int = 0) ->
         y = oy + (H - row) * res
         return x, -y
 
-    for rows_mask, mat, y0, y1 in ((occupied, m_wall, 0.0, wall_height_m), (known, m_floor, -0.05, 0.0),
-                                   (known, m_ceil, wall_height_m, wall_height_m + 0.05)):
+    for rows_mask, mat, y0, y1 in (
+        (occupied, m_wall, 0.0, wall_height_m),
+        (known, m_floor, -0.05, 0.0),
+        (known, m_ceil, wall_height_m, wall_height_m + 0.05),
+    ):
         # merge runs along rows, then identical runs over consecutive rows, into boxes
         open_runs: dict[tuple[int, int], int] = {}
         for r in range(H + 1):
@@ -230,17 +250,23 @@ def load_ros_map(path: str | Path, wall_height_m: float = 2.5, seed: int = 0) ->
                     r0 = open_runs.pop(run)
                     xa, za = world(run[0], r)
                     xb, zb = world(run[1], r0)
-                    b.box((xa, y0, za), (xb, y1, zb), mat)
+                    b.box((min(xa, xb), y0, min(za, zb)), (max(xa, xb), y1, max(za, zb)), mat)
             for run in runs:
                 open_runs.setdefault(run, r)
-    scene = b.build(str(path), Lighting(ambient=0.55, directional_strength=0.5),
-                    meta={"source": str(path), "kind": "ros_map", "resolution": res, "wall_height_m": wall_height_m})
+    if not b._v:
+        raise SceneLoadError(f"map '{path}' produced no geometry")
+    scene = b.build(
+        str(path),
+        Lighting(ambient=0.55, directional_strength=0.5),
+        meta={"source": str(path), "kind": "ros_map", "resolution": res, "wall_height_m": wall_height_m},
+    )
     scene.floor_y = 0.0
     return scene
 
 
-def load_scene_file(path: str | Path, up: str = "y", scale: float = 1.0,
-                    start: tuple[float, float, float] | None = None) -> Scene:
+def load_scene_file(
+    path: str | Path, up: str = "y", scale: float = 1.0, start: tuple[float, float, float] | None = None
+) -> Scene:
     """A mesh or a ROS map by file suffix."""
     path = Path(path)
     if path.suffix.lower() in MAP_SUFFIXES:

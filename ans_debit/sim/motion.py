@@ -97,11 +97,13 @@ def step(grid: NavGrid, pose: Pose2D, action: int, config: MotionConfig = Motion
     """Apply one action to ``pose`` on ``grid``. Camera tilt actions do not change the pose."""
     action = Action(int(action))
     if action == Action.TURN_LEFT:
-        return StepResult(Pose2D(pose.x, pose.z, float(wrap_angle(pose.yaw + math.radians(config.turn_angle_deg)))),
-                          0.0, False)
+        return StepResult(
+            Pose2D(pose.x, pose.z, float(wrap_angle(pose.yaw + math.radians(config.turn_angle_deg)))), 0.0, False
+        )
     if action == Action.TURN_RIGHT:
-        return StepResult(Pose2D(pose.x, pose.z, float(wrap_angle(pose.yaw - math.radians(config.turn_angle_deg)))),
-                          0.0, False)
+        return StepResult(
+            Pose2D(pose.x, pose.z, float(wrap_angle(pose.yaw - math.radians(config.turn_angle_deg)))), 0.0, False
+        )
     if action != Action.MOVE_FORWARD:
         return StepResult(pose, 0.0, False)
     fx, fz = -math.sin(pose.yaw), -math.cos(pose.yaw)

@@ -58,8 +58,15 @@ class NavGrid:
     """Boolean grids over ``spec``: ``floor``, ``obstacle``, ``free`` (= floor and not obstacle, all
     components, no clearance) and ``navigable`` (where the agent's centre may be)."""
 
-    def __init__(self, spec: GridSpec, floor: np.ndarray, obstacle: np.ndarray, navigable: np.ndarray,
-                 config: NavGridConfig, floor_y: float = 0.0):
+    def __init__(
+        self,
+        spec: GridSpec,
+        floor: np.ndarray,
+        obstacle: np.ndarray,
+        navigable: np.ndarray,
+        config: NavGridConfig,
+        floor_y: float = 0.0,
+    ):
         assert floor.shape == obstacle.shape == navigable.shape == spec.shape
         self.spec = spec
         self.floor = floor
@@ -74,7 +81,7 @@ class NavGrid:
     # ------------------------------------------------------------------ queries
     @property
     def navigable_area_m2(self) -> float:
-        return float(self.navigable.sum()) * self.spec.resolution_m ** 2
+        return float(self.navigable.sum()) * self.spec.resolution_m**2
 
     def is_navigable(self, x, z):
         """Whether world point(s) (x, z) lie in navigable cells (False outside the grid)."""
@@ -193,8 +200,11 @@ class NavGrid:
         return math.inf
 
     def geodesic_distance(self, start_x: float, start_z: float, goal_x: float, goal_z: float) -> float:
-        """Geodesic distance (metres) between two points over navigable cells (``inf`` if unreachable)."""
-        return self.sample_field(self.geodesic_field(goal_x, goal_z), start_x, start_z)
+        """Geodesic distance (metres) between two points over navigable cells (``inf`` if unreachable). Never
+        less than the straight-line distance (which the first-order error of fast marching can undercut)."""
+        gx, gz = self.snap(goal_x, goal_z)
+        d = self.sample_field(self.geodesic_field(gx, gz), start_x, start_z)
+        return max(d, math.hypot(start_x - gx, start_z - gz)) if math.isfinite(d) else d
 
     def shortest_path(self, start_x: float, start_z: float, goal_x: float, goal_z: float) -> np.ndarray:
         """Points (N, 2) world (x, z) from start to goal along the steepest descent of the geodesic field
@@ -216,7 +226,7 @@ class NavGrid:
         steps = 0
         limit = max_steps if max_steps is not None else self.spec.rows * self.spec.cols
         while steps < limit:
-            win = pad[r:r + 3, c:c + 3]
+            win = pad[r : r + 3, c : c + 3]
             k = int(np.argmin(win))
             dr, dc = divmod(k, 3)
             if win[dr, dc] >= field[r, c]:
@@ -239,8 +249,14 @@ def _band_points(V: np.ndarray, lo: float, hi: float, spacing: float, chunk: int
     V = V[(ymax >= lo) & (ymin <= hi)]
     if len(V) == 0:
         return np.zeros((0, 3))
-    e = np.stack([np.linalg.norm(V[:, 1] - V[:, 0], axis=1), np.linalg.norm(V[:, 2] - V[:, 1], axis=1),
-                  np.linalg.norm(V[:, 0] - V[:, 2], axis=1)], 1).max(1)
+    e = np.stack(
+        [
+            np.linalg.norm(V[:, 1] - V[:, 0], axis=1),
+            np.linalg.norm(V[:, 2] - V[:, 1], axis=1),
+            np.linalg.norm(V[:, 0] - V[:, 2], axis=1),
+        ],
+        1,
+    ).max(1)
     n = np.clip(np.ceil(e / spacing), 1, 800).astype(int)
     out = []
     for k in np.unique(n):
@@ -250,7 +266,7 @@ def _band_points(V: np.ndarray, lo: float, hi: float, spacing: float, chunk: int
         tris = V[n == k]
         step = max(1, chunk // len(bary))
         for s in range(0, len(tris), step):
-            P = np.einsum("kc,tcd->tkd", bary, tris[s:s + step]).reshape(-1, 3)
+            P = np.einsum("kc,tcd->tkd", bary, tris[s : s + step]).reshape(-1, 3)
             out.append(P[(P[:, 1] >= lo) & (P[:, 1] <= hi)])
     return np.concatenate(out) if out else np.zeros((0, 3))
 
@@ -263,19 +279,24 @@ def grid_spec_for(scene: Scene, resolution_m: float, margin_m: float) -> GridSpe
     return GridSpec(ox, oz, resolution_m, rows, cols)
 
 
-def navgrid_from_scene(scene: Scene, config: NavGridConfig = NavGridConfig(),
-                       start: tuple[float, float] | None = None) -> NavGrid:
+def navgrid_from_scene(
+    scene: Scene, config: NavGridConfig = NavGridConfig(), start: tuple[float, float] | None = None
+) -> NavGrid:
     """Derive the navigable grid of ``scene`` (see the module docstring). ``start`` = world (x, z)."""
     res = config.resolution_m
     spec = grid_spec_for(scene, res, config.margin_m)
     if spec.rows * spec.cols > 40_000_000:
-        raise ValueError(f"scene {scene.scene_id!r} spans {spec.cols * res:.0f} x {spec.rows * res:.0f} m: too large "
-                         f"for a {res} m grid; check the scale factor and --up axis")
+        raise ValueError(
+            f"scene {scene.scene_id!r} spans {spec.cols * res:.0f} x {spec.rows * res:.0f} m: too large "
+            f"for a {res} m grid; check the scale factor and --up axis"
+        )
     fy = scene.floor_y
     # 1. floor: downward rays from just above the floor
     rc = o3d.t.geometry.RaycastingScene()
-    rc.add_triangles(o3d.core.Tensor(np.ascontiguousarray(scene.vertices, np.float32)),
-                     o3d.core.Tensor(np.ascontiguousarray(scene.triangles, np.uint32)))
+    rc.add_triangles(
+        o3d.core.Tensor(np.ascontiguousarray(scene.vertices, np.float32)),
+        o3d.core.Tensor(np.ascontiguousarray(scene.triangles, np.uint32)),
+    )
     xs = spec.origin_x + (np.arange(spec.cols) + 0.5) * res
     zs = spec.origin_z + (np.arange(spec.rows) + 0.5) * res
     X, Z = np.meshgrid(xs, zs)
@@ -309,8 +330,10 @@ def navgrid_from_scene(scene: Scene, config: NavGridConfig = NavGridConfig(),
             if spec.in_bounds(sr, sc) and labels[sr, sc] > 0:
                 keep = labels[sr, sc]
             else:
-                raise ValueError(f"start point ({start[0]:.2f}, {start[1]:.2f}) is not navigable in scene "
-                                 f"{scene.scene_id!r}; choose a point on the floor away from obstacles")
+                raise ValueError(
+                    f"start point ({start[0]:.2f}, {start[1]:.2f}) is not navigable in scene "
+                    f"{scene.scene_id!r}; choose a point on the floor away from obstacles"
+                )
         if keep is None:
             counts = np.bincount(labels.ravel())
             counts[0] = 0

@@ -45,11 +45,13 @@ def parse_scene_id(scene_id: str) -> int | None:
     """The seed of a procedural scene id, or None if ``scene_id`` is not one. Raises on a bad version."""
     if not scene_id.startswith("procedural:"):
         return None
-    rest = scene_id[len("procedural:"):]
+    rest = scene_id[len("procedural:") :]
     version, _, seed = rest.partition("/")
     if version != GENERATOR_VERSION:
-        raise ValueError(f"scene '{scene_id}': unknown procedural generator version '{version}'; "
-                         f"this build has '{GENERATOR_VERSION}' (ids look like '{SCENE_PREFIX}123')")
+        raise ValueError(
+            f"scene '{scene_id}': unknown procedural generator version '{version}'; "
+            f"this build has '{GENERATOR_VERSION}' (ids look like '{SCENE_PREFIX}123')"
+        )
     if not seed.isdigit():
         raise ValueError(f"scene '{scene_id}': the seed must be a non-negative integer, e.g. '{SCENE_PREFIX}123'")
     return int(seed)
@@ -97,7 +99,7 @@ def _layout(rng) -> tuple[list[tuple[float, float, float, float]], int | None]:
         da, db = max(da, 2.6), max(db, 2.6)
         rects: list[tuple[float, float, float, float]] = []
         z_c0, z_c1 = da, da + cw
-        for (z0, z1, cols, split, toward) in ((0.0, da, cols_a, split_a, 1), (z_c1, z_c1 + db, cols_b, split_b, -1)):
+        for z0, z1, cols, split in ((0.0, da, cols_a, split_a), (z_c1, z_c1 + db, cols_b, split_b)):
             xs = _split_row(rng, 0.0, L, cols, 2.4)
             sj = int(rng.integers(0, cols)) if split else -1
             for j in range(cols):
@@ -202,8 +204,11 @@ def _walls(rects, doors):
                 merged[-1][1] = max(merged[-1][1], hi)
             else:
                 merged.append([lo, hi])
-        gaps = sorted((d.center - d.width / 2, d.center + d.width / 2) for d in doors
-                      if d.axis == axis and abs(d.coord - coord) < 1e-6)
+        gaps = sorted(
+            (d.center - d.width / 2, d.center + d.width / 2)
+            for d in doors
+            if d.axis == axis and abs(d.coord - coord) < 1e-6
+        )
         for lo, hi in merged:
             cur = lo - WALL_T / 2
             end = hi + WALL_T / 2
@@ -234,8 +239,9 @@ class _Furnisher:
     """Places pieces in one room. Local piece frame: x along the wall, z out of the wall (0 = wall side),
     y up. Mapped to the world by the wall's frame; all boxes stay axis-aligned."""
 
-    def __init__(self, b: MeshBuilder, rng, mats: dict, room: Room, doors: list[Door], objects: list[SceneObject],
-                 wall_h: float):
+    def __init__(
+        self, b: MeshBuilder, rng, mats: dict, room: Room, doors: list[Door], objects: list[SceneObject], wall_h: float
+    ):
         self.b, self.rng, self.mats, self.room, self.objects = b, rng, mats, room, objects
         self.wall_h = wall_h
         x0, z0, x1, z1 = room.rect
@@ -333,7 +339,10 @@ class _Furnisher:
             ix0, iz0, ix1, iz1 = self.inner
             if ix1 - ix0 < w + 0.4 or iz1 - iz0 < d + 0.4:
                 return
-            cx, cz = rng.uniform(ix0 + 0.2 + w / 2, ix1 - 0.2 - w / 2), rng.uniform(iz0 + 0.2 + d / 2, iz1 - 0.2 - d / 2)
+            cx, cz = (
+                rng.uniform(ix0 + 0.2 + w / 2, ix1 - 0.2 - w / 2),
+                rng.uniform(iz0 + 0.2 + d / 2, iz1 - 0.2 - d / 2),
+            )
             self.b.box((cx - w / 2, 0.0, cz - d / 2), (cx + w / 2, 0.012, cz + d / 2), m["rug"], skip_bottom=True)
             return
         spot = self.place(kind, w, d, mode)
@@ -347,27 +356,44 @@ class _Furnisher:
         wood, fab, metal, accent = m["wood"], m["fabric"], m["metal"], m["accent"]
         hw = w / 2
         if kind == "sofa":
-            boxes += [((-hw, 0, 0), (hw, 0.42, d), fab), ((-hw, 0, 0), (hw, 0.85, 0.2), fab),
-                      ((-hw, 0, 0), (-hw + 0.16, 0.62, d), fab), ((hw - 0.16, 0, 0), (hw, 0.62, d), fab)]
+            boxes += [
+                ((-hw, 0, 0), (hw, 0.42, d), fab),
+                ((-hw, 0, 0), (hw, 0.85, 0.2), fab),
+                ((-hw, 0, 0), (-hw + 0.16, 0.62, d), fab),
+                ((hw - 0.16, 0, 0), (hw, 0.62, d), fab),
+            ]
         elif kind == "bed":
-            boxes += [((-hw, 0, 0), (hw, 0.3, d), wood), ((-hw + 0.03, 0.3, 0.05), (hw - 0.03, 0.52, d - 0.03), m["sheet"]),
-                      ((-hw, 0, 0), (hw, 1.0, 0.06), wood), ((-hw + 0.15, 0.52, 0.1), (hw - 0.15, 0.64, 0.5), fab)]
+            boxes += [
+                ((-hw, 0, 0), (hw, 0.3, d), wood),
+                ((-hw + 0.03, 0.3, 0.05), (hw - 0.03, 0.52, d - 0.03), m["sheet"]),
+                ((-hw, 0, 0), (hw, 1.0, 0.06), wood),
+                ((-hw + 0.15, 0.52, 0.1), (hw - 0.15, 0.64, 0.5), fab),
+            ]
         elif kind in ("shelf",):
             h = rng.uniform(1.6, 2.1)
-            boxes += [((-hw, 0, 0), (-hw + 0.03, h, d), wood), ((hw - 0.03, 0, 0), (hw, h, d), wood),
-                      ((-hw, 0, 0), (hw, h, 0.02), m["books"])]
+            boxes += [
+                ((-hw, 0, 0), (-hw + 0.03, h, d), wood),
+                ((hw - 0.03, 0, 0), (hw, h, d), wood),
+                ((-hw, 0, 0), (hw, h, 0.02), m["books"]),
+            ]
             for k in range(5):
                 y = 0.05 + k * (h - 0.08) / 4
                 boxes.append(((-hw, y, 0), (hw, y + 0.025, d), wood))
         elif kind == "cabinet":
             h = rng.uniform(0.8, 1.0) if rng.random() < 0.7 else rng.uniform(1.6, 1.9)
-            boxes += [((-hw, 0, 0), (hw, h, d), wood), ((-hw + 0.03, 0.08, d), (-0.01, h - 0.04, d + 0.015), accent),
-                      ((0.01, 0.08, d), (hw - 0.03, h - 0.04, d + 0.015), accent),
-                      ((-0.06, h * 0.6, d + 0.015), (-0.03, h * 0.6 + 0.12, d + 0.035), metal),
-                      ((0.03, h * 0.6, d + 0.015), (0.06, h * 0.6 + 0.12, d + 0.035), metal)]
+            boxes += [
+                ((-hw, 0, 0), (hw, h, d), wood),
+                ((-hw + 0.03, 0.08, d), (-0.01, h - 0.04, d + 0.015), accent),
+                ((0.01, 0.08, d), (hw - 0.03, h - 0.04, d + 0.015), accent),
+                ((-0.06, h * 0.6, d + 0.015), (-0.03, h * 0.6 + 0.12, d + 0.035), metal),
+                ((0.03, h * 0.6, d + 0.015), (0.06, h * 0.6 + 0.12, d + 0.035), metal),
+            ]
         elif kind == "counter":
-            boxes += [((-hw, 0, 0), (hw, 0.86, d), accent), ((-hw, 0.86, 0), (hw, 0.9, d + 0.02), m["top"]),
-                      ((-hw, 1.45, 0), (hw, 2.1, 0.35), wood)]
+            boxes += [
+                ((-hw, 0, 0), (hw, 0.86, d), accent),
+                ((-hw, 0.86, 0), (hw, 0.9, d + 0.02), m["top"]),
+                ((-hw, 1.45, 0), (hw, 2.1, 0.35), wood),
+            ]
         elif kind == "bathtub":
             boxes += [((-hw, 0, 0), (hw, 0.55, d), m["ceramic"])]
         elif kind in ("table", "desk"):
@@ -424,8 +450,9 @@ class _Furnisher:
             lo_all = np.minimum(lo_all, (p[0] - r, ly - r, p[1] - r))
             hi_all = np.maximum(hi_all, (p[0] + r, ly + r, p[1] + r))
         self.b.current_object = -1
-        self.objects.append(SceneObject(len(self.objects), kind, self.room.index, tuple(map(float, lo_all)),
-                                        tuple(map(float, hi_all))))
+        self.objects.append(
+            SceneObject(len(self.objects), kind, self.room.index, tuple(map(float, lo_all)), tuple(map(float, hi_all)))
+        )
 
     def pictures(self, n: int) -> None:
         rng = self.rng
@@ -449,8 +476,9 @@ class _Furnisher:
                 if near_door:
                     continue
                 tex = self.b.material(f"poster{len(self.b.materials)}", tx.poster(rng, 160, int(160 * pw / ph)), 1.0)
-                lo, hi = self._to_world(o, ex, ez, (-pw / 2 - 0.03, yc - ph / 2 - 0.03, 0.0),
-                                        (pw / 2 + 0.03, yc + ph / 2 + 0.03, 0.025))
+                lo, hi = self._to_world(
+                    o, ex, ez, (-pw / 2 - 0.03, yc - ph / 2 - 0.03, 0.0), (pw / 2 + 0.03, yc + ph / 2 + 0.03, 0.025)
+                )
                 self.b.current_object = len(self.objects)
                 self.b.box(lo, hi, self.mats["frame"])
                 # the picture: a quad 1 mm in front of the frame, corners CCW seen from the room
@@ -463,8 +491,11 @@ class _Furnisher:
                 y0, y1 = yc - ph / 2, yc + ph / 2
                 self.b.quad((a[0], y0, a[1]), (c[0], y0, c[1]), (c[0], y1, c[1]), (a[0], y1, a[1]), tex)
                 self.b.current_object = -1
-                self.objects.append(SceneObject(len(self.objects), "picture", self.room.index,
-                                                tuple(map(float, lo)), tuple(map(float, hi))))
+                self.objects.append(
+                    SceneObject(
+                        len(self.objects), "picture", self.room.index, tuple(map(float, lo)), tuple(map(float, hi))
+                    )
+                )
                 break
 
 
@@ -475,7 +506,9 @@ def _scene_materials(b: MeshBuilder, rng) -> dict:
     m["metal"] = b.material("metal", tx.solid(rng, 64, color=tx.random_color(rng, sat=(0, 0.15), val=(0.2, 0.8))), 0.5)
     m["frame"] = b.material("frame", tx.solid(rng, 64, color=tx.random_color(rng, sat=(0, 0.3), val=(0.05, 0.4))), 0.5)
     m["ceramic"] = b.material("ceramic", tx.tiles(rng, 256, n=8), 0.6)
-    m["pot"] = b.material("pot", tx.solid(rng, 64, color=tx.random_color(rng, hue=(0.0, 0.1), val=(0.3, 0.7)), noise=0.3), 0.4)
+    m["pot"] = b.material(
+        "pot", tx.solid(rng, 64, color=tx.random_color(rng, hue=(0.0, 0.1), val=(0.3, 0.7)), noise=0.3), 0.4
+    )
     m["leaves"] = b.material("leaves", tx.leaves(rng, 256), 0.6)
     m["shade"] = b.material("shade", tx.fabric(rng, 128), 0.5)
     return m
@@ -488,7 +521,9 @@ def _room_materials(b: MeshBuilder, rng, kind: str, base: dict) -> dict:
     elif kind in ("bedroom", "office") and rng.random() < 0.6:
         m["floor"] = b.material(f"{kind}-floor", tx.carpet(rng, 512), rng.uniform(3.0, 5.0))
     else:
-        m["floor"] = b.material(f"{kind}-floor", tx.wood(rng, 512, planks=int(rng.integers(4, 9))), rng.uniform(3.0, 5.0))
+        m["floor"] = b.material(
+            f"{kind}-floor", tx.wood(rng, 512, planks=int(rng.integers(4, 9))), rng.uniform(3.0, 5.0)
+        )
     m["wall"] = b.material(f"{kind}-wall", tx.wallpaper(rng, 512), rng.uniform(3.0, 5.0))
     m["wood"] = b.material(f"{kind}-wood", tx.wood(rng, 256, planks=int(rng.integers(2, 5))), rng.uniform(0.8, 1.5))
     m["fabric"] = b.material(f"{kind}-fabric", tx.fabric(rng, 256), rng.uniform(0.6, 1.2))
@@ -521,16 +556,20 @@ def build_apartment(seed: int, attempt: int = 0) -> Scene:
         if i == corridor:
             kinds.append("corridor")
         else:
-            kinds.append(str(order[len([k for k in kinds if k != "corridor"]) % len(order)]) if i < 6
-                         else str(rng.choice(["bedroom", "office", "living", "dining"])))
+            kinds.append(
+                str(order[len([k for k in kinds if k != "corridor"]) % len(order)])
+                if i < 6
+                else str(rng.choice(["bedroom", "office", "living", "dining"]))
+            )
     rooms = [Room(i, kinds[i], tuple(map(float, r))) for i, r in enumerate(rects)]
     room_mats = [_room_materials(b, rng, r.kind, base) for r in rooms]
     # floors and ceilings
     for r, m in zip(rooms, room_mats):
         x0, z0, x1, z1 = r.rect
         b.box((x0 - WALL_T / 2, -0.05, z0 - WALL_T / 2), (x1 + WALL_T / 2, 0.0, z1 + WALL_T / 2), m["floor"])
-        b.box((x0 - WALL_T / 2, wall_h, z0 - WALL_T / 2), (x1 + WALL_T / 2, wall_h + 0.05, z1 + WALL_T / 2),
-              m["ceiling"])
+        b.box(
+            (x0 - WALL_T / 2, wall_h, z0 - WALL_T / 2), (x1 + WALL_T / 2, wall_h + 0.05, z1 + WALL_T / 2), m["ceiling"]
+        )
     # walls: each piece is split into one box per room side so that each side gets that room's material
     for axis, coord, lo, hi in _walls(rects, doors):
         if hi - lo <= 1e-6:
@@ -561,15 +600,26 @@ def build_apartment(seed: int, attempt: int = 0) -> Scene:
             f.add(kind)
         f.pictures(int(rng.integers(1, 4)) if r.kind != "corridor" else int(rng.integers(1, 3)))
     lights = Lighting(
-        positions=np.array([[(r.rect[0] + r.rect[2]) / 2, wall_h - 0.3, (r.rect[1] + r.rect[3]) / 2] for r in rooms],
-                           np.float32),
+        positions=np.array(
+            [[(r.rect[0] + r.rect[2]) / 2, wall_h - 0.3, (r.rect[1] + r.rect[3]) / 2] for r in rooms], np.float32
+        ),
         colors=np.stack([_light_color(rng) for _ in rooms]),
         ambient=float(rng.uniform(0.3, 0.4)),
     )
-    scene = b.build(scene_id_for(seed), lights, rooms=rooms, objects=objects,
-                    meta={"generator": GENERATOR_VERSION, "seed": int(seed), "attempt": int(attempt),
-                          "wall_height_m": wall_h, "doors": [d.__dict__ for d in doors],
-                          "corridor": corridor})
+    scene = b.build(
+        scene_id_for(seed),
+        lights,
+        rooms=rooms,
+        objects=objects,
+        meta={
+            "generator": GENERATOR_VERSION,
+            "seed": int(seed),
+            "attempt": int(attempt),
+            "wall_height_m": wall_h,
+            "doors": [d.__dict__ for d in doors],
+            "corridor": corridor,
+        },
+    )
     scene.tri_light = assign_room_lights(scene.vertices, scene.triangles, rooms)
     return scene
 
@@ -588,13 +638,15 @@ def generate(seed: int) -> Scene:
             scene.attach_navgrid(grid)
             return scene
         last = scene
-    raise RuntimeError(f"procedural:{GENERATOR_VERSION}/{seed}: no valid layout in {MAX_ATTEMPTS} attempts "
-                       f"(last attempt {last.meta['attempt']}); this is a generator bug, please report the seed")
+    raise RuntimeError(
+        f"procedural:{GENERATOR_VERSION}/{seed}: no valid layout in {MAX_ATTEMPTS} attempts "
+        f"(last attempt {last.meta['attempt']}); this is a generator bug, please report the seed"
+    )
 
 
 def rooms_reachable(scene: Scene, grid, min_area_m2: float = 1.0) -> bool:
     """True if every room holds at least ``min_area_m2`` of floor in the grid's navigable component."""
-    cell_area = grid.spec.resolution_m ** 2
+    cell_area = grid.spec.resolution_m**2
     rows, cols = np.nonzero(grid.navigable)
     x, z = grid.spec.cell_to_world(rows, cols)
     for r in scene.rooms:

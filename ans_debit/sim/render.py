@@ -62,8 +62,10 @@ class Renderer:
         self.scene = scene
         self.nthreads = nthreads
         self._rc = o3d.t.geometry.RaycastingScene()
-        self._rc.add_triangles(o3d.core.Tensor(np.ascontiguousarray(scene.vertices, np.float32)),
-                               o3d.core.Tensor(np.ascontiguousarray(scene.triangles, np.uint32)))
+        self._rc.add_triangles(
+            o3d.core.Tensor(np.ascontiguousarray(scene.vertices, np.float32)),
+            o3d.core.Tensor(np.ascontiguousarray(scene.triangles, np.uint32)),
+        )
         # texture atlas: all materials flattened back to back
         sizes = [m.texture.shape[:2] for m in scene.materials]
         offs = np.cumsum([0] + [h * w for h, w in sizes])[:-1]
@@ -75,16 +77,25 @@ class Renderer:
         # per-triangle tables, one row per triangle plus a last row for misses; contiguous so np.take is fast
         cu = np.concatenate([scene.corner_uv, np.zeros((1, 3, 2), np.float32)]).astype(np.float32)
         # u and v at corner 0 and their increments towards corners 1 and 2: six 1-D arrays
-        self._uvt = [np.ascontiguousarray(x) for x in (cu[:, 0, 0], cu[:, 0, 1], cu[:, 1, 0] - cu[:, 0, 0],
-                                                        cu[:, 1, 1] - cu[:, 0, 1], cu[:, 2, 0] - cu[:, 0, 0],
-                                                        cu[:, 2, 1] - cu[:, 0, 1])]
+        self._uvt = [
+            np.ascontiguousarray(x)
+            for x in (
+                cu[:, 0, 0],
+                cu[:, 0, 1],
+                cu[:, 1, 0] - cu[:, 0, 0],
+                cu[:, 1, 1] - cu[:, 0, 1],
+                cu[:, 2, 0] - cu[:, 0, 0],
+                cu[:, 2, 1] - cu[:, 0, 1],
+            )
+        ]
         mat = np.concatenate([scene.tri_material, [0]])
         mh = np.array([s[0] for s in sizes], np.float32)
         mw = np.array([s[1] for s in sizes], np.float32)
         self._mh, self._mw = mh[mat], mw[mat]
         self._moff = offs[mat].astype(np.int64)
-        normal = np.concatenate([triangle_normals(scene.vertices.astype(np.float64), scene.triangles),
-                                 np.zeros((1, 3))]).astype(np.float32)
+        normal = np.concatenate(
+            [triangle_normals(scene.vertices.astype(np.float64), scene.triangles), np.zeros((1, 3))]
+        ).astype(np.float32)
         self._n = [np.ascontiguousarray(normal[:, k]) for k in range(3)]
         has_pt = (scene.tri_light >= 0) & (scene.tri_light < len(lt.positions))
         li = np.where(has_pt, scene.tri_light, 0)

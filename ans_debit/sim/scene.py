@@ -11,7 +11,6 @@ ambient; triangles with ``tri_light == -1`` use the scene's directional light.
 from __future__ import annotations
 
 import hashlib
-
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -197,7 +196,9 @@ class MeshBuilder:
             P = np.array(corners, float)
             self.quad(*P, mat, uv=self._planar_uv(P, np.array(n, float), tile, off))
 
-    def cylinder(self, base, radius: float, height: float, mat: int, segments: int = 16, cap_mat: int | None = None) -> None:
+    def cylinder(
+        self, base, radius: float, height: float, mat: int, segments: int = 16, cap_mat: int | None = None
+    ) -> None:
         """A vertical cylinder standing on ``base`` (x, y, z), with top and bottom caps."""
         bx, by, bz = base
         tile = self.materials[mat].tile_m
@@ -224,16 +225,33 @@ class MeshBuilder:
                 uvs.append([(p[0] / ctile, -p[2] / ctile) for p in tri])
             self._emit(np.array(tris), np.array(uvs), cm)
 
-    def sphere(self, center, radius: float, mat: int, rings: int = 8, segments: int = 12, squash_y: float = 1.0) -> None:
+    def sphere(
+        self, center, radius: float, mat: int, rings: int = 8, segments: int = 12, squash_y: float = 1.0
+    ) -> None:
         """A UV sphere (optionally squashed vertically), texture wrapped by longitude/latitude."""
         c = np.asarray(center, float)
         tile = self.materials[mat].tile_m
         th = np.linspace(0, np.pi, rings + 1)
         ph = np.linspace(0, 2 * np.pi, segments + 1)
-        P = np.stack([np.sin(th)[:, None] * np.cos(ph)[None], np.cos(th)[:, None] * np.ones_like(ph)[None] * squash_y,
-                      -np.sin(th)[:, None] * np.sin(ph)[None]], -1) * radius + c
-        UV = np.stack([np.broadcast_to(ph[None] * radius / tile, (rings + 1, segments + 1)),
-                       np.broadcast_to((np.pi - th)[:, None] * radius / tile, (rings + 1, segments + 1))], -1)
+        P = (
+            np.stack(
+                [
+                    np.sin(th)[:, None] * np.cos(ph)[None],
+                    np.cos(th)[:, None] * np.ones_like(ph)[None] * squash_y,
+                    -np.sin(th)[:, None] * np.sin(ph)[None],
+                ],
+                -1,
+            )
+            * radius
+            + c
+        )
+        UV = np.stack(
+            [
+                np.broadcast_to(ph[None] * radius / tile, (rings + 1, segments + 1)),
+                np.broadcast_to((np.pi - th)[:, None] * radius / tile, (rings + 1, segments + 1)),
+            ],
+            -1,
+        )
         tris, uvs = [], []
         for i in range(rings):
             for j in range(segments):
@@ -285,5 +303,3 @@ def assign_room_lights(scene_vertices: np.ndarray, triangles: np.ndarray, rooms:
             inside = (p[:, 0] >= x0) & (p[:, 0] <= x1) & (p[:, 2] >= z0) & (p[:, 2] <= z1) & (out < 0)
             out[inside] = r.index
     return out
-
-

@@ -50,6 +50,26 @@ def split_scene_ids(split: str) -> list[str]:
     return [procedural.scene_id_for(s) for s in seeds]
 
 
+def resolve_scene_path(spec: str, scenes_dir: str | Path | None = None) -> Path | None:
+    """The file a non-procedural scene spec names (None for procedural ids); raises ``SceneLoadError``
+    if it names neither (cheap: nothing is loaded)."""
+    try:
+        seed = procedural.parse_scene_id(spec)
+    except ValueError as e:
+        raise SceneLoadError(str(e)) from None
+    if seed is not None:
+        return None
+    path = Path(spec)
+    cands = [path] + ([Path(scenes_dir) / path, Path(scenes_dir) / path.name] if scenes_dir else [])
+    found = next((c for c in cands if c.is_file()), None)
+    if found is None:
+        hint = f" (also looked under '{scenes_dir}')" if scenes_dir else " (pass --scenes-dir DIR where it lives)"
+        raise SceneLoadError(
+            f"scene '{spec}' is neither a procedural id like '{procedural.SCENE_PREFIX}123' nor an existing file{hint}"
+        )
+    return found
+
+
 _CACHE: OrderedDict = OrderedDict()
 _CACHE_SIZE = 4
 
@@ -61,20 +81,10 @@ def load_scene(spec: str, up: str = "y", scale: float = 1.0, scenes_dir: str | P
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
-    try:
-        seed = procedural.parse_scene_id(spec)
-    except ValueError as e:
-        raise SceneLoadError(str(e)) from None
-    if seed is not None:
-        scene = procedural.generate(seed)
+    found = resolve_scene_path(spec, scenes_dir)
+    if found is None:
+        scene = procedural.generate(procedural.parse_scene_id(spec))
     else:
-        path = Path(spec)
-        cands = [path] + ([Path(scenes_dir) / path, Path(scenes_dir) / path.name] if scenes_dir else [])
-        found = next((c for c in cands if c.is_file()), None)
-        if found is None:
-            hint = f" (also looked under '{scenes_dir}')" if scenes_dir else " (pass --scenes-dir DIR where it lives)"
-            raise SceneLoadError(f"scene '{spec}' is neither a procedural id like '{procedural.SCENE_PREFIX}123' "
-                                 f"nor an existing file{hint}")
         scene = load_scene_file(found, up=up, scale=scale)
         scene.scene_id = spec
     _CACHE[key] = scene

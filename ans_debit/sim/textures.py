@@ -28,10 +28,11 @@ def fbm(rng: np.random.Generator, size: int, base_cells: int = 4, octaves: int =
         grid = rng.random((cells, cells)).astype(np.float32)
         pad = np.pad(grid, 2, mode="wrap")
         scale = size / cells
-        up = cv2.resize(pad, (int(round(pad.shape[1] * scale)), int(round(pad.shape[0] * scale))),
-                        interpolation=cv2.INTER_CUBIC)
+        up = cv2.resize(
+            pad, (int(round(pad.shape[1] * scale)), int(round(pad.shape[0] * scale))), interpolation=cv2.INTER_CUBIC
+        )
         o = int(round(2 * scale))
-        out += amp * up[o:o + size, o:o + size]
+        out += amp * up[o : o + size, o : o + size]
         total += amp
         amp *= gain
         cells *= 2
@@ -73,10 +74,10 @@ def wood(rng: np.random.Generator, size: int = 512, planks: int = 6) -> Texture:
     for p in range(planks):
         y0, y1 = p * plank_h, (p + 1) * plank_h if p < planks - 1 else size
         img[y0:y1] *= rng.uniform(0.78, 1.18)
-        img[y0:y0 + 2] *= 0.45
+        img[y0 : y0 + 2] *= 0.45
         for cut in rng.uniform(0, size, size=rng.integers(1, 3)):
             c = int(cut)
-            img[y0:y1, max(c - 1, 0):c + 1] *= 0.5
+            img[y0:y1, max(c - 1, 0) : c + 1] *= 0.5
     return _to_uint8(img)
 
 
@@ -95,8 +96,8 @@ def tiles(rng: np.random.Generator, size: int = 512, n: int | None = None) -> Te
     grout = random_color(rng, sat=(0.0, 0.1), val=(0.25, 0.6))
     g = max(2, t // 24)
     for k in range(n):
-        img[k * t:k * t + g, :] = grout
-        img[:, k * t:k * t + g] = grout
+        img[k * t : k * t + g, :] = grout
+        img[:, k * t : k * t + g] = grout
     return _to_uint8(img)
 
 
@@ -111,8 +112,9 @@ def carpet(rng: np.random.Generator, size: int = 512) -> Texture:
     if rng.random() < 0.5:
         period = int(rng.choice([32, 64]))
         y, x = np.mgrid[0:size, 0:size]
-        motif = ((x // period + y // period) % 2 == 0) & (((x % period) - period / 2) ** 2 + ((y % period) - period / 2) ** 2
-                                                          < (period / 3) ** 2)
+        motif = ((x // period + y // period) % 2 == 0) & (
+            ((x % period) - period / 2) ** 2 + ((y % period) - period / 2) ** 2 < (period / 3) ** 2
+        )
         img[motif] *= 0.7
     return _to_uint8(img)
 
@@ -141,8 +143,16 @@ def wallpaper(rng: np.random.Generator, size: int = 512) -> Texture:
         for cy in range(0, size, cell):
             for cx in range(0, size, cell):
                 ch = rng.choice(list("XO+*#%&@"))
-                cv2.putText(canvas, ch, (cx + cell // 5, cy + 4 * cell // 5), cv2.FONT_HERSHEY_SIMPLEX,
-                            cell / 40.0, 255, max(1, cell // 16), cv2.LINE_AA)
+                cv2.putText(
+                    canvas,
+                    ch,
+                    (cx + cell // 5, cy + 4 * cell // 5),
+                    cv2.FONT_HERSHEY_SIMPLEX,
+                    cell / 40.0,
+                    255,
+                    max(1, cell // 16),
+                    cv2.LINE_AA,
+                )
         mask = canvas > 127
     else:  # plain plaster: only the mottle plus cracks/stains
         mask = fbm(rng, size, base_cells=16, octaves=3) > 0.8
@@ -234,9 +244,9 @@ def books(rng: np.random.Generator, size: int = 256) -> Texture:
             bw = int(rng.integers(6, 20))
             c = random_color(rng, sat=(0.3, 0.9), val=(0.2, 0.85))
             top = r * rh + int(rng.integers(0, rh // 4))
-            img[top:(r + 1) * rh, x:x + bw] = c
+            img[top : (r + 1) * rh, x : x + bw] = c
             band = top + int(rng.integers(4, max(5, rh // 2)))
-            img[band:band + 3, x:x + bw] = c * 0.4 + 0.5
+            img[band : band + 3, x : x + bw] = c * 0.4 + 0.5
             x += bw + 1
-        img[(r + 1) * rh - 3:(r + 1) * rh] = 0.25
+        img[(r + 1) * rh - 3 : (r + 1) * rh] = 0.25
     return _to_uint8(img)

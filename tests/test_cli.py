@@ -1,0 +1,169 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from ans_debit.cli import main
+
+REAL = "tests/data/pointnav_gibson_v1_val_mini.json.gz"
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "ans_debit.cli", *args], capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        [],
+        ["run"],
+        ["sim"],
+        ["sim", "view"],
+        ["bench"],
+        ["bench", "sim"],
+        ["episodes"],
+        ["episodes", "generate"],
+        ["episodes", "info"],
+        ["episodes", "make-split"],
+    ],
+)
+def test_help_everywhere(args, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([*args, "--help"])
+    assert e.value.code == 0
+    assert "usage: ans-debit" in capsys.readouterr().out
+
+
+def test_episodes_generate_and_info(tmp_path, capsys):
+    out = tmp_path / "eps.json.gz"
+    assert (
+        main(["episodes", "generate", "--scene", "procedural:v1/10000", "--n", "6", "--seed", "1", "--out", str(out)])
+        == 0
+    )
+    capsys.readouterr()
+    assert main(["episodes", "info", str(out), "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["count"] == 6 and info["difficulty"] == {"easy": 2, "hard": 2, "medium": 2}
+    assert set(info["geodesic_distance_m"]) == {"min", "mean", "median", "max"}
+
+
+def test_episodes_info_on_real_file(capsys):
+    assert main(["episodes", "info", REAL, "--json"]) == 0
+    info = json.loads(capsys.readouterr().out)
+    assert info["count"] == 30 and info["num_scenes"] == 3
+
+
+def test_generate_on_a_mesh_with_up_axis(tmp_path, capsys):
+    out = tmp_path / "room.json.gz"
+    assert (
+        main(
+            [
+                "episodes",
+                "generate",
+                "--scene",
+                "tests/data/simple_room.glb",
+                "--up",
+                "z",
+                "--n",
+                "3",
+                "--seed",
+                "0",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
+
+
+def test_sim_view_writes_png(tmp_path):
+    out = tmp_path / "scene.png"
+    assert (
+        main(["sim", "view", "--scene", "procedural:v1/10000", "--out", str(out), "--views", "4", "--size", "96"]) == 0
+    )
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 20_000
+
+
+def test_run_writes_run_directory(tmp_path):
+    out = tmp_path / "run"
+    p = run_cli("run", "--episodes", "3", "--out", str(out), "--json")
+    assert p.returncode == 0, p.stderr
+    summary = json.loads(p.stdout)
+    assert summary["episodes"] == 3 and {"success_rate", "spl", "soft_spl"} <= set(summary)
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 3 and all("spl" in json.loads(x) for x in lines)
+    assert json.loads((out / "config.json").read_text())["num_episodes"] == 3
+    assert (out / "summary.md").read_text().startswith("# Run summary")
+    # the same run again into a fresh directory gives identical per-episode lines
+    p2 = run_cli("run", "--episodes", "3", "--out", str(tmp_path / "run2"), "--json")
+    assert (tmp_path / "run2" / "episodes.jsonl").read_text() == (out / "episodes.jsonl").read_text()
+    # an existing run directory is refused and left as it was
+    before = (out / "episodes.jsonl").read_text()
+    p3 = run_cli("run", "--episodes", "3", "--out", str(out))
+    assert p3.returncode == 2 and "already exists" in p3.stderr and "Traceback" not in p3.stderr
+    assert (out / "episodes.jsonl").read_text() == before
+    assert p2.returncode == 0
+
+
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["episodes", "info", "missing.json.gz"], "does not exist"),
+        (
+            [
+                "episodes",
+                "generate",
+                "--scene",
+                "procedural:v1/x",
+                "--n",
+                "2",
+                "--seed",
+                "0",
+                "--out",
+                "/tmp/x.json.gz",
+            ],
+            "non-negative integer",
+        ),
+        (
+            ["episodes", "generate", "--scene", "nowhere.glb", "--n", "2", "--seed", "0", "--out", "/tmp/x.json.gz"],
+            "neither a procedural id",
+        ),
+        (
+            [
+                "episodes",
+                "generate",
+                "--scene",
+                "procedural:v1/1",
+                "--n",
+                "2",
+                "--seed",
+                "0",
+                "--out",
+                "/no/such/dir/x.json.gz",
+            ],
+            "does not exist",
+        ),
+        (["run", "--split", "bogus", "--episodes", "1"], "unknown split"),
+        (
+            ["run", "--episodes-file", REAL, "--episodes", "1", "--out", "/tmp/ans-debit-test-real"],
+            "neither a procedural id",
+        ),
+        (["sim", "view", "--scene", "tests/data/PROVENANCE.md", "--out", "/tmp/x.png"], "suffix"),
+    ],
+)
+def test_user_errors_are_one_line(args, msg, tmp_path):
+    import shutil
+
+    shutil.rmtree("/tmp/ans-debit-test-real", ignore_errors=True)
+    p = run_cli(*args)
+    assert p.returncode == 2, p.stderr
+    err = p.stderr.strip().splitlines()
+    assert err[-1].startswith("ans-debit: error:") and msg in err[-1] and "Traceback" not in p.stderr
+
+
+def test_bench_sim_json():
+    p = run_cli("bench", "sim", "--seconds", "0.3", "--json")
+    assert p.returncode == 0, p.stderr
+    res = json.loads(p.stdout)
+    assert res["frames_per_s"] > 0 and res["resolution"] == [112, 112] and "machine" in res
