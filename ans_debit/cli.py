@@ -15,8 +15,17 @@ def _scene_arg(args):
     from .sim.meshio import SceneLoadError
     from .sim.scenes import load_scene
 
+    start = None
+    if args.start:
+        try:
+            start = tuple(float(v) for v in args.start.split(","))
+            assert len(start) == 3
+        except (ValueError, AssertionError):
+            raise UserError(
+                f"--start must be three comma-separated numbers x,y,z (world metres), not '{args.start}'"
+            ) from None
     try:
-        return load_scene(args.scene, up=args.up, scale=args.scale)
+        return load_scene(args.scene, up=args.up, scale=args.scale, start=start)
     except SceneLoadError as e:
         raise UserError(str(e)) from None
 
@@ -205,6 +214,11 @@ def _add_scene_args(p):
         "--up", choices=("y", "z"), default="y", help="up axis of a mesh file (default y, the glTF convention)"
     )
     p.add_argument("--scale", type=float, default=1.0, help="scale factor for a mesh file (default 1)")
+    p.add_argument(
+        "--start",
+        default=None,
+        help="x,y,z world point: use the floor under it and its navigable component (default: the largest)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:

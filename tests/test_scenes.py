@@ -141,3 +141,29 @@ def test_many_seeds_generate_valid_apartments():
         s = procedural.generate(seed)
         assert procedural.rooms_reachable(s, s.navgrid)
         assert 3 <= len([r for r in s.rooms if r.kind != "corridor"]) <= 8
+
+
+def test_start_picks_the_component(tmp_path):
+    from tests.conftest import box_room
+
+    # an enclosed 1 x 1 m cell inside a room: its own component, smaller than the room
+    room = box_room(
+        width=6.0,
+        depth=4.0,
+        obstacles=[
+            ((3.9, 0, 1.4), (5.5, 2.7, 1.5)),
+            ((3.9, 0, 2.9), (5.5, 2.7, 3.0)),
+            ((3.9, 0, 1.4), (4.0, 2.7, 3.0)),
+            ((5.4, 0, 1.4), (5.5, 2.7, 3.0)),
+        ],
+    )
+    import trimesh
+
+    path = tmp_path / "room.ply"
+    trimesh.Trimesh(room.vertices, room.triangles, process=False).export(path)
+    big = load_scene(str(path))
+    assert big.navgrid.is_navigable(1.0, 1.0) and not big.navgrid.is_navigable(4.7, 2.2)
+    small = load_scene(str(path), start=(4.7, 0.0, 2.2))
+    assert small.navgrid.is_navigable(4.7, 2.2) and not small.navgrid.is_navigable(1.0, 1.0)
+    with pytest.raises(SceneLoadError, match="not navigable"):
+        load_scene(str(path), start=(3.95, 0.0, 2.2))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from . import procedural
 from .meshio import SceneLoadError, load_scene_file
+from .navgrid import NavGridConfig, navgrid_from_scene
 from .scene import Scene
 
 VAL_SEEDS = tuple(range(10_000, 10_014))
@@ -74,10 +75,17 @@ _CACHE: OrderedDict = OrderedDict()
 _CACHE_SIZE = 4
 
 
-def load_scene(spec: str, up: str = "y", scale: float = 1.0, scenes_dir: str | Path | None = None) -> Scene:
-    """The scene named by ``spec`` (cached: the last few scenes stay in memory). Raises
+def load_scene(
+    spec: str,
+    up: str = "y",
+    scale: float = 1.0,
+    scenes_dir: str | Path | None = None,
+    start: tuple[float, float, float] | None = None,
+) -> Scene:
+    """The scene named by ``spec`` (cached: the last few scenes stay in memory). ``start`` (world x, y, z)
+    picks the floor under it and the navigable component holding it (default: the largest). Raises
     ``SceneLoadError`` with a one-line message for anything unusable."""
-    key = (spec, up, float(scale), str(scenes_dir) if scenes_dir else None)
+    key = (spec, up, float(scale), str(scenes_dir) if scenes_dir else None, start)
     if key in _CACHE:
         _CACHE.move_to_end(key)
         return _CACHE[key]
@@ -85,8 +93,13 @@ def load_scene(spec: str, up: str = "y", scale: float = 1.0, scenes_dir: str | P
     if found is None:
         scene = procedural.generate(procedural.parse_scene_id(spec))
     else:
-        scene = load_scene_file(found, up=up, scale=scale)
+        scene = load_scene_file(found, up=up, scale=scale, start=start)
         scene.scene_id = spec
+    if start is not None:
+        try:
+            scene.attach_navgrid(navgrid_from_scene(scene, NavGridConfig(), start=(start[0], start[2])))
+        except ValueError as e:
+            raise SceneLoadError(str(e)) from None
     _CACHE[key] = scene
     while len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)
