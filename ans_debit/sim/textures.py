@@ -138,7 +138,7 @@ def wallpaper(rng: np.random.Generator, size: int = 512) -> Texture:
         mask = (np.abs((x % period) - period / 2) + np.abs((y % period) - period / 2)) < period * 0.3
     elif kind == 3:  # stencilled random glyph motifs
         mask = np.zeros((size, size), bool)
-        cell = int(period * 2)
+        cell = int(period)
         canvas = np.zeros((size, size), np.uint8)
         for cy in range(0, size, cell):
             for cx in range(0, size, cell):
@@ -148,7 +148,7 @@ def wallpaper(rng: np.random.Generator, size: int = 512) -> Texture:
                     ch,
                     (cx + cell // 5, cy + 4 * cell // 5),
                     cv2.FONT_HERSHEY_SIMPLEX,
-                    cell / 40.0,
+                    cell / 32.0,
                     255,
                     max(1, cell // 16),
                     cv2.LINE_AA,
