@@ -1,13 +1,15 @@
 """CPU ray-cast rendering of a ``Scene`` with open3d's ``RaycastingScene`` (Embree): RGB uint8 and depth.
 
 One ray per pixel centre (``mapping.frames.pixel_rays``); depth is the camera-frame z of the first hit
-(metres, 0 where a ray hits nothing). Shading per hit: nearest-texel albedo at the interpolated texture
-coordinates, times ambient + Lambertian from the triangle's room light (two-sided: the normal is flipped
-towards the camera) with 1 / (1 + k d^2) fall-off, times the light's colour.
+(metres, 0 where a ray hits nothing). Colour per hit: nearest-texel albedo at the interpolated texture
+coordinates, times the interpolated corner lighting, times the light's colour. Lighting is static, so it
+is evaluated once per triangle corner at set-up: ambient + Lambertian from the triangle's room light with
+1 / (1 + k d^2) fall-off (or the directional light), for both sides of the triangle (two-sided: a camera
+sees the side its centre is on). The procedural builder tessellates faces to <= 1 m so this per-vertex
+lighting stays smooth.
 
-Where the time goes (112 x 112, see ``ans-debit bench sim``): the Embree cast itself (~half), one gather
-of a packed per-triangle table (corner UVs, material tile, normal, light), the texel gather, and a few
-element-wise numpy passes. ``render_batch`` casts many views at once to amortise the per-call overhead.
+Where the time goes (112 x 112, see ``ans-debit bench sim``): about 55% the Embree cast, the rest a
+dozen gathers (``np.take`` on contiguous per-triangle tables) and element-wise numpy passes.
 """
 
 from __future__ import annotations
@@ -93,32 +95,51 @@ class Renderer:
         mw = np.array([s[1] for s in sizes], np.float32)
         self._mh, self._mw = mh[mat], mw[mat]
         self._moff = offs[mat].astype(np.int64)
-        normal = np.concatenate(
-            [triangle_normals(scene.vertices.astype(np.float64), scene.triangles), np.zeros((1, 3))]
-        ).astype(np.float32)
-        self._n = [np.ascontiguousarray(normal[:, k]) for k in range(3)]
+        # Lighting is static, so it is evaluated once per triangle corner, for both sides of each triangle
+        # (two-sided Lambert), and interpolated per pixel like the texture coordinates.
+        V = scene.vertices.astype(np.float64)
+        normal = triangle_normals(V, scene.triangles)
+        corners = V[scene.triangles]  # (T, 3, 3)
         has_pt = (scene.tri_light >= 0) & (scene.tri_light < len(lt.positions))
         li = np.where(has_pt, scene.tri_light, 0)
-        lpos = np.zeros((T + 1, 3), np.float32)
         lcol = np.ones((T + 1, 3), np.float32)
+        shade = np.zeros((2, T + 1, 3), np.float32)  # (side: 0 front / 1 back, triangle, corner)
+        dirl = np.asarray(lt.directional, np.float64)
+        dirl = dirl / np.linalg.norm(dirl)
+        lam_dir = np.abs(normal @ dirl) * lt.directional_strength  # (T,)
+        for side, sgn in ((0, 1.0), (1, -1.0)):
+            lam = np.repeat(lam_dir[:, None], 3, 1)
+            if len(lt.positions):
+                L = lt.positions[li][:, None, :].astype(np.float64) - corners  # (T, 3, 3)
+                d2 = (L * L).sum(-1)
+                ndl = sgn * np.einsum("tk,tck->tc", normal, L)
+                lam_pt = np.maximum(ndl, 0.0) / (np.sqrt(np.maximum(d2, 1e-6)) * (1.0 + lt.falloff_per_m2 * d2))
+                lam = np.where(has_pt[:, None], lam_pt, lam)
+            shade[side, :T] = lt.ambient + lam
         if len(lt.positions):
-            lpos[:T] = lt.positions[li]
             lcol[:T] = np.where(has_pt[:, None], lt.colors[li], 1.0)
-        self._lpos = [np.ascontiguousarray(lpos[:, k]) for k in range(3)]
-        self._lcol = [np.ascontiguousarray(lcol[:, k]) for k in range(3)]
-        self._isdir = np.concatenate([(~has_pt).astype(np.float32), [0.0]]).astype(np.float32)
+        # flattened (side * (T + 1) + triangle) tables, one per corner
+        self._shade = [np.ascontiguousarray(shade[:, :, k].reshape(-1)) for k in range(3)]
+        self._lcol = lcol
+        self._plane_n = np.concatenate([normal, np.zeros((1, 3))]).astype(np.float64)  # (T + 1, 3)
+        self._plane_c = np.concatenate([np.einsum("tk,tk->t", normal, corners[:, 0]), [0.0]])
         self._miss = T
         self._corner_color = None
         if scene.corner_color is not None:
             self._corner_color = np.concatenate([scene.corner_color.reshape(T, 9), np.zeros((1, 9))]).astype(np.float32)
-        d = np.asarray(lt.directional, np.float32)
-        self._dir = d / np.linalg.norm(d)
         self._rays_cache: dict = {}
 
     def _cam_rays(self, camera: CameraConfig) -> np.ndarray:
         key = (camera.width_px, camera.height_px, camera.hfov_deg)
         if key not in self._rays_cache:
             self._rays_cache[key] = pixel_rays(*key).astype(np.float32)
+        return self._rays_cache[key]
+
+    def _cam_rays_h(self, camera: CameraConfig) -> np.ndarray:
+        key = ("h", camera.width_px, camera.height_px, camera.hfov_deg)
+        if key not in self._rays_cache:
+            d = self._cam_rays(camera)
+            self._rays_cache[key] = np.concatenate([d, np.ones((len(d), 1), np.float32)], 1)
         return self._rays_cache[key]
 
     def camera_pose(self, pose: Pose2D, camera: CameraConfig, pitch_deg: float | None = None) -> np.ndarray:
@@ -147,13 +168,13 @@ class Renderer:
         """Render B views: ``T_wc`` (B, 4, 4) -> B frames."""
         B = len(T_wc)
         H, W = camera.height_px, camera.width_px
-        cam = self._cam_rays(camera)  # (N, 3)
-        R = T_wc[:, :3, :3].astype(np.float32)
         o = T_wc[:, :3, 3].astype(np.float32)  # (B, 3)
-        dirs = np.matmul(R, cam.T[None])  # (B, 3, N): structure-of-arrays, the fast layout for the shading
-        rays = np.empty((B, H * W, 6), np.float32)
-        rays[..., :3] = o[:, None, :]
-        rays[..., 3:] = dirs.transpose(0, 2, 1)
+        # rays = [o, R @ d] for every pixel direction d, as one matmul: [d, 1] @ [[R^T, 0], [0, o]]
+        M = np.zeros((B, 4, 6), np.float32)
+        M[:, :3, 3:] = T_wc[:, :3, :3].transpose(0, 2, 1)
+        M[:, 3, :3] = o
+        cam_h = self._cam_rays_h(camera)
+        rays = np.matmul(cam_h[None], M)  # (B, N, 6)
         res = self._rc.cast_rays(o3d.core.Tensor(rays), nthreads=self.nthreads)
         t = res["t_hit"].numpy().reshape(B, -1)
         prim = res["primitive_ids"].numpy().reshape(-1).astype(np.int64)
@@ -161,6 +182,7 @@ class Renderer:
         hit = np.isfinite(t).reshape(-1)
         prim[~hit] = self._miss
         t[~np.isfinite(t)] = 0.0
+        T = self._miss
         take = np.take
         a, b = np.ascontiguousarray(bary[:, 0]), np.ascontiguousarray(bary[:, 1])
         u0, v0, u1, v1, u2, v2 = (take(x, prim) for x in self._uvt)
@@ -172,26 +194,17 @@ class Renderer:
         tx = np.minimum(u * mw, mw - 1).astype(np.int64)
         ty = np.minimum((1.0 - v) * mh, mh - 1).astype(np.int64)
         texel = take(self._atlas, take(self._moff, prim) + ty * mw.astype(np.int64) + tx)
-        albedo = texel.view(np.uint8).reshape(-1, 4)[:, :3].astype(np.float32)
+        albedo = texel.view(np.uint8).reshape(-1, 4)[:, :3]
+        # the side of each triangle that each camera sees (per view, per triangle: one small matmul)
+        back = (o.astype(np.float64) @ self._plane_n.T - self._plane_c) < 0  # (B, T + 1)
+        side = take(back.reshape(-1), prim + np.repeat(np.arange(B) * (T + 1), H * W)) if B > 1 else take(back[0], prim)
+        sidx = prim + side * (T + 1)
+        s0, s1, s2 = (take(x, sidx) for x in self._shade)
+        sh = s0 + a * (s1 - s0) + b * (s2 - s0)
+        shade = take(self._lcol, prim, axis=0) * sh[:, None]
         if self._corner_color is not None:
             cc = take(self._corner_color, prim, axis=0)
-            albedo *= cc[:, 0:3] * (1.0 - a - b)[:, None] + cc[:, 3:6] * a[:, None] + cc[:, 6:9] * b[:, None]
-        nx, ny, nz = (take(x, prim) for x in self._n)
-        dx, dy, dz = (dirs[:, k].reshape(-1) for k in range(3))
-        tf = t.reshape(-1)
-        ob = np.repeat(o, H * W, axis=0) if B > 1 else np.broadcast_to(o, (H * W, 3))
-        lx = take(self._lpos[0], prim) - (ob[:, 0] + dx * tf)
-        ly = take(self._lpos[1], prim) - (ob[:, 1] + dy * tf)
-        lz = take(self._lpos[2], prim) - (ob[:, 2] + dz * tf)
-        d2 = lx * lx + ly * ly + lz * lz
-        # two-sided Lambert: the normal is flipped towards the camera, i.e. n.L counts with -sign(n.d)
-        ndl = (nx * lx + ny * ly + nz * lz) * -np.sign(nx * dx + ny * dy + nz * dz)
-        lt = self.scene.lighting
-        lam_pt = np.maximum(ndl, 0.0) / (np.sqrt(np.maximum(d2, 1e-6)) * (1.0 + lt.falloff_per_m2 * d2))
-        isdir = take(self._isdir, prim)
-        lam_dir = np.abs(nx * self._dir[0] + ny * self._dir[1] + nz * self._dir[2]) * lt.directional_strength
-        s = lt.ambient + lam_pt + isdir * (lam_dir - lam_pt)
-        shade = np.stack([s * take(c, prim) for c in self._lcol], -1)
+            shade *= cc[:, 0:3] * (1.0 - a - b)[:, None] + cc[:, 3:6] * a[:, None] + cc[:, 6:9] * b[:, None]
         rgb = np.minimum(albedo * shade, 255.0).astype(np.uint8)
         rgb[~hit] = 0
         rgb = rgb.reshape(B, H, W, 3)

@@ -136,8 +136,10 @@ class MeshBuilder:
     """Accumulates textured primitives. Procedural UVs are planar in metres / ``tile_m`` with a random
     offset per primitive (so one material never shows the same patch twice)."""
 
-    def __init__(self, rng: np.random.Generator):
+    def __init__(self, rng: np.random.Generator, max_edge_m: float = 1.0):
         self.rng = rng
+        self.max_edge_m = max_edge_m
+        """Quads are tessellated into cells no longer than this, so per-vertex lighting stays smooth."""
         self.materials: list[Material] = []
         self._v: list[np.ndarray] = []
         self._uv: list[np.ndarray] = []
@@ -158,10 +160,30 @@ class MeshBuilder:
         self._obj.extend([self.current_object] * len(self._v[-1]))
 
     def quad(self, p0, p1, p2, p3, mat: int, uv=((0, 0), (1, 0), (1, 1), (0, 1))) -> None:
-        """A planar quad with corners in counter-clockwise order seen from its front, and their UVs."""
-        P = np.array([p0, p1, p2, p3], np.float32)
-        U = np.array(uv, np.float32)
-        self._emit(np.stack([P[[0, 1, 2]], P[[0, 2, 3]]]), np.stack([U[[0, 1, 2]], U[[0, 2, 3]]]), mat)
+        """A planar quad with corners in counter-clockwise order seen from its front, and their UVs;
+        tessellated (bilinearly) into cells no longer than ``max_edge_m``."""
+        P = np.array([p0, p1, p2, p3], np.float64)
+        U = np.array(uv, np.float64)
+        nu = max(1, int(np.ceil(max(np.linalg.norm(P[1] - P[0]), np.linalg.norm(P[2] - P[3])) / self.max_edge_m)))
+        nv = max(1, int(np.ceil(max(np.linalg.norm(P[3] - P[0]), np.linalg.norm(P[2] - P[1])) / self.max_edge_m)))
+        su, sv = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
+
+        def bil(C):  # (4, k) corners -> (nu + 1, nv + 1, k)
+            return (
+                ((1 - su) * (1 - sv))[..., None] * C[0]
+                + (su * (1 - sv))[..., None] * C[1]
+                + (su * sv)[..., None] * C[2]
+                + ((1 - su) * sv)[..., None] * C[3]
+            )
+
+        G, GU = bil(P), bil(U)
+        a, b, c, d = (G[:-1, :-1], G[1:, :-1], G[1:, 1:], G[:-1, 1:])
+        ua, ub, uc, ud = (GU[:-1, :-1], GU[1:, :-1], GU[1:, 1:], GU[:-1, 1:])
+        tris = np.concatenate([np.stack([a, b, c], -2).reshape(-1, 3, 3), np.stack([a, c, d], -2).reshape(-1, 3, 3)])
+        uvs = np.concatenate(
+            [np.stack([ua, ub, uc], -2).reshape(-1, 3, 2), np.stack([ua, uc, ud], -2).reshape(-1, 3, 2)]
+        )
+        self._emit(tris, uvs, mat)
 
     def _planar_uv(self, P: np.ndarray, normal: np.ndarray, tile_m: float, offset: np.ndarray) -> np.ndarray:
         n = normal / np.linalg.norm(normal)
