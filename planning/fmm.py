@@ -1,0 +1,261 @@
+"""The fast-marching local planner (ANS / SemExp style) on an obstacle map, with a collision map.
+
+Per plan:
+
+1. traversible = not (obstacles dilated by a disk of ``dilation`` cells) and not collision cells; the
+   visited cells and a 3 x 3 block around the agent are forced free (the agent has been there);
+   unexplored cells count as free (optimistic planning);
+2. the goal cells (a disk of ``goal_radius_cells`` around a point, or any mask) are the zero set of
+   ``skfmm.distance`` over the traversible cells (dx = 1 cell); unreachable cells get ``inf``;
+3. short-term goal: the farthest point, within ``step_size_cells`` of the agent, of the field's
+   steepest-descent path that the agent can reach in a straight traversible line (so no shortcut through
+   a wall; the first path cell when none is);
+4. action: TURN_LEFT / TURN_RIGHT if the relative angle to the short-term goal exceeds half a turn
+   (0.55 of it, so an error of exactly half a turn cannot flip-flop), else MOVE_FORWARD.
+
+Planning runs in a window around the agent and the goal (``window_margin_cells`` around both) instead
+of the whole map when ``use_window`` is on; ``ans-debit bench planner`` measures both.
+
+Replanning. A forward step that moved less than ``collision_threshold_m`` marks a strip of cells ahead
+of the agent in the collision map (its width grows while the agent stays stuck). When the distance to the
+goal has not improved for ``stuck_steps`` forward steps, the dilation shrinks by one cell (down to
+``min_dilation_cells``, the body radius). When collision cells close every way to the goal, the
+collision map is cleared.
+
+Map conventions: ``mapping.frames`` (episode frame, rows along +Z, columns along +X); headings are yaw
+(0 faces -Z).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+import skfmm
+
+STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """FMM planner settings (cells are map cells)."""
+
+    step_size_cells: int = 10
+    """Radius of the short-term goal window (cells)."""
+    dilation_cells: int = 3
+    """Obstacle dilation radius at the start of an episode (cells): agent radius plus a margin."""
+    min_dilation_cells: int = 2
+    """The dilation never shrinks below this (cells): the agent's body radius."""
+    goal_radius_cells: int = 2
+    """Point goals become disks of this radius (cells)."""
+    turn_angle_deg: float = 10.0
+    """The agent's turn step (degrees): it turns while the error exceeds half of it."""
+    collision_threshold_m: float = 0.20
+    """A forward step that moved less than this is a collision (metres)."""
+    collision_length_cells: int = 3
+    """Length of the strip marked ahead of the agent on a collision (cells)."""
+    stuck_steps: int = 10
+    """Plans without progress before the dilation shrinks."""
+    use_window: bool = True
+    """Plan in a window around agent and goal rather than on the whole map."""
+    window_margin_cells: int = 60
+    """Margin of the planning window around agent and goal (cells)."""
+
+
+class PlannerOutput(NamedTuple):
+    """``action`` (0 STOP .. 3 TURN_RIGHT, never STOP from the planner itself), ``short_term_goal``
+    (row, col), ``distance_cells`` from the agent to the goal (``inf`` if unreachable), ``field`` the
+    distance field over ``window`` = (r0, r1, c0, c1)."""
+
+    action: int
+    short_term_goal: tuple[int, int]
+    distance_cells: float
+    reachable: bool
+    field: np.ndarray
+    window: tuple[int, int, int, int]
+
+
+def disk(radius: int) -> np.ndarray:
+    r = int(radius)
+    y, x = np.mgrid[-r:r + 1, -r:r + 1]
+    return ((x * x + y * y) <= r * r + r).astype(np.uint8)
+
+
+def fmm_distance(traversible: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Distance (cells) from every traversible cell to the goal cells through traversible cells (4-
+    connected fast marching, dx = 1); ``inf`` elsewhere and where unreachable."""
+    trav = traversible | goal
+    if not goal.any():
+        return np.full(goal.shape, np.inf)
+    phi = np.where(goal, 0.0, 1.0)
+    try:
+        d = skfmm.distance(np.ma.MaskedArray(phi, ~trav), dx=1.0)
+    except ValueError:
+        out = np.full(goal.shape, np.inf)
+        out[goal] = 0.0
+        return out
+    out = np.asarray(np.ma.filled(d.astype(float), np.inf))
+    out[np.ma.getmaskarray(d) | ~trav] = np.inf
+    out[goal] = 0.0
+    return out
+
+
+def line_free(trav: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool:
+    n = max(abs(b[0] - a[0]), abs(b[1] - a[1])) * 2 + 1
+    rr = np.round(np.linspace(a[0], b[0], n)).astype(int)
+    cc = np.round(np.linspace(a[1], b[1], n)).astype(int)
+    return bool(trav[rr, cc].all())
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class FMMPlanner:
+    """Stateful local planner for one episode (its collision map and current dilation)."""
+
+    def __init__(self, config: PlannerConfig, shape: tuple[int, int], resolution_m: float):
+        self.config = config
+        self.shape = shape
+        self.res = resolution_m
+        self.reset()
+
+    def reset(self) -> None:
+        self.collision = np.zeros(self.shape, bool)
+        self.dilation = self.config.dilation_cells
+        self._best = math.inf
+        self._since_best = 0
+        self._goal_key = None
+        self._stuck_width = 1
+        self._tried_forward = False
+        self.replans = 0
+
+    def note_motion(self, cell: tuple[float, float], yaw: float, action: int, moved_m: float) -> None:
+        """After an action: a short forward step marks the cells ahead as blocked."""
+        if action != FORWARD:
+            return
+        self._tried_forward = True
+        if moved_m >= self.config.collision_threshold_m:
+            self._stuck_width = 1
+            return
+        w = self._stuck_width
+        # forward (x, z) = (-sin, -cos) and right (x, z) = (cos, -sin), as (d_row, d_col) = (dz, dx)
+        fr, fc = -math.cos(yaw), -math.sin(yaw)
+        right = (-math.sin(yaw), math.cos(yaw))
+        for i in range(2, 2 + self.config.collision_length_cells):
+            for j in range(-w, w + 1):
+                r = int(round(cell[0] + fr * i + right[0] * j))
+                c = int(round(cell[1] + fc * i + right[1] * j))
+                if 0 <= r < self.shape[0] and 0 <= c < self.shape[1]:
+                    self.collision[r, c] = True
+        self._stuck_width = min(w + 1, 3)
+
+    def traversible(self, obstacle: np.ndarray, visited: np.ndarray | None, agent: tuple[int, int],
+                    collision: np.ndarray | None = None) -> np.ndarray:
+        """Traversible cells of an obstacle (sub)map; ``agent`` is the agent's cell in that (sub)map."""
+        ob = (obstacle > 0.5).astype(np.uint8)
+        if self.dilation > 0:
+            ob = cv2.dilate(ob, disk(self.dilation))
+        trav = (ob == 0) & ~(self.collision if collision is None else collision)
+        if visited is not None:
+            trav |= visited > 0.5
+        r, c = agent
+        trav[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2] = True
+        return trav
+
+    def plan(self, obstacle: np.ndarray, agent_cell: tuple[float, float], yaw: float, goal_cells: np.ndarray,
+             visited: np.ndarray | None = None) -> PlannerOutput:
+        """Plan from ``agent_cell`` (row, col, fractional) towards the goal cells ``goal_cells`` (N, 2)."""
+        cfg = self.config
+        ar, ac = int(agent_cell[0]), int(agent_cell[1])
+        goal_cells = np.asarray(goal_cells, int).reshape(-1, 2)
+        inb = (goal_cells[:, 0] >= 0) & (goal_cells[:, 0] < self.shape[0]) & (goal_cells[:, 1] >= 0) & (
+            goal_cells[:, 1] < self.shape[1])
+        goal_cells = goal_cells[inb]
+        key = (len(goal_cells), tuple(goal_cells[0]) if len(goal_cells) else None)
+        if key != self._goal_key:
+            self._goal_key, self._best, self._since_best = key, math.inf, 0
+        if cfg.use_window and len(goal_cells):
+            m = cfg.window_margin_cells
+            r0 = max(min(ar, goal_cells[:, 0].min()) - m, 0)
+            r1 = min(max(ar, goal_cells[:, 0].max()) + m + 1, self.shape[0])
+            c0 = max(min(ac, goal_cells[:, 1].min()) - m, 0)
+            c1 = min(max(ac, goal_cells[:, 1].max()) + m + 1, self.shape[1])
+        else:
+            r0, r1, c0, c1 = 0, self.shape[0], 0, self.shape[1]
+        sl = (slice(r0, r1), slice(c0, c1))
+        trav = self.traversible(obstacle[sl], None if visited is None else visited[sl], (ar - r0, ac - c0),
+                                self.collision[sl])
+        goal = np.zeros(trav.shape, bool)
+        goal[goal_cells[:, 0] - r0, goal_cells[:, 1] - c0] = True
+        field = fmm_distance(trav, goal)
+        la, lc = ar - r0, ac - c0
+        d_agent = float(field[la, lc])
+        if not math.isfinite(d_agent) and self.collision[sl].any():  # collisions closed every way: forget them
+            self.collision[:] = False
+            trav = self.traversible(obstacle[sl], None if visited is None else visited[sl], (la, lc), self.collision[sl])
+            field = fmm_distance(trav, goal)
+            d_agent = float(field[la, lc])
+        # progress bookkeeping and replanning
+        if d_agent < self._best - 0.5:
+            self._best, self._since_best = d_agent, 0
+        elif self._tried_forward:  # turning in place is not being stuck
+            self._since_best += 1
+        self._tried_forward = False
+        if self._since_best >= cfg.stuck_steps:
+            self._since_best = 0
+            self.replans += 1
+            if self.dilation > cfg.min_dilation_cells:
+                self.dilation -= 1
+        if not math.isfinite(d_agent):
+            return PlannerOutput(LEFT, (ar, ac), math.inf, False, field, (r0, r1, c0, c1))
+        # short-term goal: the farthest point, within step_size of the agent, of the descent path that the
+        # agent can reach in a straight traversible line
+        s = cfg.step_size_cells
+        path = self._descend(field, la, lc, 3 * s)
+        stg = tuple(path[1]) if len(path) > 1 else (la, lc)
+        for r, c in path[1:]:
+            if (r - la) ** 2 + (c - lc) ** 2 > s * s:
+                break
+            if line_free(trav, (la, lc), (r, c)):
+                stg = (r, c)
+        dr = stg[0] + 0.5 - (agent_cell[0] - r0)
+        dc = stg[1] + 0.5 - (agent_cell[1] - c0)
+        if abs(dr) < 1e-6 and abs(dc) < 1e-6:
+            action = FORWARD
+        else:
+            want = math.atan2(-dc, -dr)  # yaw whose forward (-sin, -cos) in (x, z) = (col, row) points at it
+            err = wrap(want - yaw)
+            # a little over half a turn, so that an error of exactly half a turn cannot flip-flop
+            half = 0.55 * math.radians(cfg.turn_angle_deg)
+            action = LEFT if err > half else RIGHT if err < -half else FORWARD
+        return PlannerOutput(action, (stg[0] + r0, stg[1] + c0), d_agent, True, field, (r0, r1, c0, c1))
+
+    @staticmethod
+    def _descend(f: np.ndarray, r: int, c: int, max_len: int) -> list[tuple[int, int]]:
+        """Steepest descent over 8-neighbours of a distance field from (r, c)."""
+        pts = [(r, c)]
+        H, W = f.shape
+        for _ in range(max_len):
+            if not math.isfinite(f[r, c]) or f[r, c] <= 0:
+                break
+            best, br, bc = f[r, c], r, c
+            for dr in (-1, 0, 1):
+                for dc in (-1, 0, 1):
+                    rr, cc = r + dr, c + dc
+                    if (dr or dc) and 0 <= rr < H and 0 <= cc < W and f[rr, cc] < best:
+                        best, br, bc = f[rr, cc], rr, cc
+            if (br, bc) == (r, c):
+                break
+            r, c = br, bc
+            pts.append((r, c))
+        return pts
+
+    def path(self, out: PlannerOutput, agent_cell: tuple[float, float], max_len: int = 2000) -> np.ndarray:
+        """Cells (N, 2) along the steepest descent of the last plan's field from the agent (for display)."""
+        r0, r1, c0, c1 = out.window
+        pts = self._descend(out.field, int(agent_cell[0]) - r0, int(agent_cell[1]) - c0, max_len)
+        return np.asarray(pts) + [r0, c0]
