@@ -41,34 +41,66 @@ def _check_out(path: str) -> Path:
 
 
 # ---------------------------------------------------------------------------------------------- run
-def cmd_run(args) -> int:
-    from .runner import RunConfig, run_episodes
+def _run_config(args):
+    from .runner import RunConfig
 
-    if args.split not in ("val", "test") and not args.episodes_file:
-        raise UserError(
-            f"unknown split '{args.split}' for shipped episodes; choose val or test, or give --episodes-file"
-        )
-    cfg = RunConfig(
-        agent=args.agent,
-        task=args.task,
-        split=None if args.episodes_file else args.split,
-        episodes_file=args.episodes_file,
-        num_episodes=args.episodes,
-        seed=args.seed,
-        max_steps=args.max_steps,
-        odometry_noise=args.odometry_noise,
-        scenes_dir=args.scenes_dir,
-        up=args.up,
-    )
+    if args.episodes_file and not Path(args.episodes_file).is_file():
+        raise UserError(f"episode file '{args.episodes_file}' does not exist")
+    return RunConfig(agent=args.agent, task=args.task, split=None if args.episodes_file else args.split,
+                     episodes_file=args.episodes_file, num_episodes=args.episodes, seed=args.seed,
+                     max_steps=args.max_steps, odometry_noise=args.odometry_noise, scenes_dir=args.scenes_dir,
+                     up=args.up, threshold=getattr(args, "threshold", 0.5), mapper=args.mapper, pose=args.pose,
+                     perception=args.perception, perception_noise=args.perception_noise)
+
+
+def cmd_run(args) -> int:
+    from .runner import run_episodes, validate
+
+    cfg = _run_config(args)
+    validate(cfg)
     out = Path(args.out) if args.out else Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
-    summary = run_episodes(cfg, out, show_progress=not args.json)
+    recorder = None
+    if args.rrd or args.spawn:
+        from viz.recorder import RerunRecorder
+
+        if args.workers > 1:
+            raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
+        if args.rrd and not Path(args.rrd).resolve().parent.exists():
+            raise UserError(f"folder of --rrd '{args.rrd}' does not exist")
+        recorder = RerunRecorder(args.rrd, spawn=args.spawn)
+    try:
+        summary = run_episodes(cfg, out, workers=args.workers, resume=args.resume, recorder=recorder,
+                               show_progress=not args.json)
+    except KeyboardInterrupt:
+        print(f"ans-debit: interrupted; the summary of the finished episodes is in {out}", file=sys.stderr)
+        return 130
+    finally:
+        if recorder is not None:
+            recorder.close()
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
     else:
-        print(
-            f"{summary['episodes']} episodes: SR {summary['success_rate']:.3f}  SPL {summary['spl']:.3f}  "
-            f"soft-SPL {summary['soft_spl']:.3f}  DTG {summary['distance_to_goal']:.2f} m  -> {out}"
-        )
+        print(f"{summary['episodes']} episodes: SR {summary['success_rate']:.3f}  SPL {summary['spl']:.3f}  "
+              f"soft-SPL {summary['soft_spl']:.3f}  DTG {summary['distance_to_goal']:.2f} m  -> {out}")
+    return 0
+
+
+def cmd_sweep(args) -> int:
+    from .runner import parse_thresholds, run_sweep, validate
+
+    ts = parse_thresholds(args.thresholds)
+    cfg = _run_config(args)
+    validate(cfg)
+    out = Path(args.out) if args.out else Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
+    try:
+        rows = run_sweep(cfg, ts, out, workers=args.workers, resume=args.resume, show_progress=not args.json)
+    except KeyboardInterrupt:
+        print(f"ans-debit: interrupted; finished thresholds are in {out} (continue with --resume)", file=sys.stderr)
+        return 130
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print((out / "sweep.md").read_text())
     return 0
 
 
@@ -227,22 +259,38 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("run", help="run an agent over an episode set and write a run directory")
-    r.add_argument("--episodes", type=int, default=None, help="number of episodes (default: the whole set)")
-    r.add_argument("--split", default="val", help="shipped episode set: val or test (default val)")
-    r.add_argument("--episodes-file", default=None, help="a habitat episode file instead of a shipped split")
-    r.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
-    r.add_argument("--agent", default="shortest-path", help="agent (this build: shortest-path, a privileged oracle)")
-    r.add_argument("--out", default=None, help="run directory (default runs/run-<time>)")
-    r.add_argument("--seed", type=int, default=0)
-    r.add_argument("--max-steps", type=int, default=1000)
-    r.add_argument(
-        "--odometry-noise", type=float, default=1.0, help="odometry noise level (0 = none, 1 = LoCoBot-like)"
-    )
-    r.add_argument("--scenes-dir", default=None, help="where mesh files named by an episode file live")
-    r.add_argument("--up", choices=("y", "z"), default="y", help="up axis of mesh scenes named by episodes")
-    r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    def add_run_args(r, threshold: bool = True):
+        r.add_argument("--episodes", type=int, default=None, help="number of episodes (default: the whole set)")
+        r.add_argument("--split", default="val", help="val or test (shipped episodes) or train (generated)")
+        r.add_argument("--episodes-file", default=None, help="a habitat episode file instead of a split")
+        r.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
+        r.add_argument("--agent", default="ans", help="ans (the navigator, default) or shortest-path (privileged oracle)")
+        if threshold:
+            r.add_argument("--threshold", type=float, default=0.5, help="visibility threshold T in [0, 1] (default 0.5)")
+        r.add_argument("--mapper", default="depth", help="depth (project the depth sensor) or gt (true map)")
+        r.add_argument("--pose", default="odometry", help="odometry (noisy sensor) or gt")
+        r.add_argument("--perception", default="oracle", help="oracle (simulator labels)")
+        r.add_argument("--perception-noise", type=float, default=0.0, help="noise level of the oracle perception")
+        r.add_argument("--out", default=None, help="run directory (default runs/<kind>-<time>)")
+        r.add_argument("--workers", type=int, default=1, help="worker processes (results do not depend on it)")
+        r.add_argument("--resume", action="store_true", help="continue an existing run directory")
+        r.add_argument("--seed", type=int, default=0)
+        r.add_argument("--max-steps", type=int, default=1000)
+        r.add_argument("--odometry-noise", type=float, default=1.0, help="odometry noise level (0 = none, 1 = LoCoBot-like)")
+        r.add_argument("--scenes-dir", default=None, help="where mesh files named by an episode file live")
+        r.add_argument("--up", choices=("y", "z"), default="y", help="up axis of mesh scenes named by episodes")
+        r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+
+    r = sub.add_parser("run", help="run the navigator over an episode set and write a run directory")
+    add_run_args(r)
+    r.add_argument("--rrd", default=None, help="save a rerun recording of the run to this .rrd file")
+    r.add_argument("--spawn", action="store_true", help="open a rerun viewer and stream the run to it")
     r.set_defaults(func=cmd_run)
+
+    sw = sub.add_parser("sweep", help="threshold sensitivity: one run per T, sweep.csv/md/png")
+    sw.add_argument("--thresholds", required=True, help="lo:hi:step (e.g. 0.1:0.9:0.1) or a list (0.2,0.5,0.8)")
+    add_run_args(sw, threshold=False)
+    sw.set_defaults(func=cmd_sweep)
 
     s = sub.add_parser("sim", help="the embedded simulator").add_subparsers(dest="sim_command", required=True)
     v = s.add_parser("view", help="a PNG of a scene: agent views and the top-down navigable grid")

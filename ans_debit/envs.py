@@ -111,7 +111,7 @@ class ImageNavEnv(gym.Env):
             self.episodes = []
         else:
             self.episodes = shipped_episodes(split, self.task)
-        if split != "train" and not self.episodes:
+        if episodes is None and split != "train" and not self.episodes:
             raise ValueError("the episode set is empty")
         self.split = split
         self.scenes_dir, self.up = scenes_dir, up
@@ -214,6 +214,8 @@ class ImageNavEnv(gym.Env):
             self.episode = self.episodes[int(options["episode_index"])]
         elif self.split == "train" and not self.episodes:
             self.episode = self._train_episode()
+        elif not self.episodes:
+            raise ValueError("this env has no episode set: pass options={'episode': Episode} to reset()")
         else:
             self.episode = self.episodes[int(self.np_random.integers(len(self.episodes)))]
         self.scene = load_scene(self.episode.scene_id, up=self.up, scenes_dir=self.scenes_dir)

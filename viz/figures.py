@@ -65,3 +65,26 @@ def scene_overview(
     fig.savefig(tmp)
     plt.close(fig)
     tmp.replace(out)
+
+
+def sweep_plot(out: str | Path, rows: list[dict]) -> None:
+    """SR and SPL against the visibility threshold T, with 95% intervals (a PNG)."""
+    t = np.array([r["threshold"] for r in rows])
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+    for key, lo, hi, label, color in (("success_rate", "sr_lo", "sr_hi", "SR", "tab:blue"),
+                                      ("spl", "spl_lo", "spl_hi", "SPL", "tab:orange")):
+        y = np.array([r[key] for r in rows])
+        ax.plot(t, y, "o-", color=color, label=label)
+        ax.fill_between(t, [r[lo] for r in rows], [r[hi] for r in rows], color=color, alpha=0.2)
+    ax.set_xlabel("visibility threshold T")
+    ax.set_ylabel("metric (95% interval shaded)")
+    ax.set_ylim(0, 1)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(f"threshold sensitivity ({rows[0]['episodes']} episodes per T)")
+    fig.tight_layout()
+    out = Path(out)
+    tmp = out.with_name(out.name + ".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(out)
