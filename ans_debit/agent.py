@@ -120,8 +120,11 @@ def goal_point_from_t(pose: Pose2D, t: np.ndarray) -> tuple[float, float]:
 
 class ANSAgent:
     def __init__(self, config: AgentConfig = AgentConfig()):
-        for name, val, ok in (("mapper", config.mapper, MAPPERS), ("pose", config.pose, POSES),
-                              ("perception", config.perception, PERCEPTIONS)):
+        for name, val, ok in (
+            ("mapper", config.mapper, MAPPERS),
+            ("pose", config.pose, POSES),
+            ("perception", config.perception, PERCEPTIONS),
+        ):
             if val not in ok:
                 raise ValueError(f"unknown {name} '{val}'; choose one of {', '.join(ok)}")
         if not 0.0 <= config.switch.threshold <= 1.0:
@@ -164,7 +167,7 @@ class ANSAgent:
         """The scene's obstacle map (everything not free floor) resampled into the episode-frame map."""
         spec = self.map.spec
         grid = self.env.grid
-        rows, cols = np.mgrid[0:spec.rows, 0:spec.cols]
+        rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
         x, z = spec.cell_to_world(rows.ravel(), cols.ravel())
         s = self.start  # episode frame -> world, as motion.from_episode_frame
         c, si = math.cos(s.yaw), math.sin(s.yaw)
@@ -196,8 +199,13 @@ class ANSAgent:
             moved = math.hypot(pose.x - self.last_pose.x, pose.z - self.last_pose.z)
             self.planner.note_motion(self._cell(self.last_pose), self.last_pose.yaw, self.last_action, moved)
         # map
-        ego = project_depth(info["depth"], cfg.camera_hfov_deg, cfg.camera_height_m, cfg.projection,
-                            math.radians(float(info.get("pitch_deg", 0.0))))
+        ego = project_depth(
+            info["depth"],
+            cfg.camera_hfov_deg,
+            cfg.camera_height_m,
+            cfg.projection,
+            math.radians(float(info.get("pitch_deg", 0.0))),
+        )
         self.map.register(ego, pose, cfg.projection.resolution_m)
         self.map.mark_agent(pose)
         if self.gt_obstacle is not None:
@@ -275,7 +283,8 @@ class ANSAgent:
     def _explore(self, pose: Pose2D, cell) -> int:
         cfg = self.config
         rc = (int(cell[0]), int(cell[1]))
-        if self.ltg is not None and math.hypot(self.ltg[0] - cell[0], self.ltg[1] - cell[1]) * self.map.spec.resolution_m < 0.5:
+        res = self.map.spec.resolution_m
+        if self.ltg is not None and math.hypot(self.ltg[0] - cell[0], self.ltg[1] - cell[1]) * res < 0.5:
             if self.revisiting:  # arrived at a revisit point: look around
                 self.spin_left = int(round(360.0 / self.env.motion.turn_angle_deg))
                 self.revisit_done.append(self.ltg)

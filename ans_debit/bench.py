@@ -78,3 +78,81 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
         "open3d_threads": "all",
         "machine": machine_info(),
     }
+
+
+def _episode_state(n_steps: int = 150, mapper: str = "depth", pose: str = "gt"):
+    """An ANS agent after ``n_steps`` steps of a val episode (a realistic map to plan on)."""
+    from .agent import AgentConfig, ANSAgent
+    from .envs import ImageNavEnv, shipped_episodes
+    from .runner import interleave_by_scene
+
+    ep = interleave_by_scene(shipped_episodes("val"))[3]
+    env = ImageNavEnv(episodes=[ep], info_depth=True, info_labels=True)
+    obs, info = env.reset(seed=0, options={"episode_index": 0})
+    agent = ANSAgent(AgentConfig(mapper=mapper, pose=pose))
+    agent.reset(env, 0)
+    for _ in range(n_steps):
+        obs, _, term, _, info = env.step(agent.act(obs, info))
+        if term:
+            break
+    return env, agent
+
+
+def bench_planner(repeats: int = 30) -> dict:
+    """Milliseconds per FMM plan on a map from a real episode, whole map vs a window around agent and goal,
+    for goals 1, 3 and 6 m away."""
+    from dataclasses import replace
+
+    from planning.fmm import FMMPlanner
+
+    env, agent = _episode_state()
+    m = agent.map
+    cell = agent._cell(agent.last_pose)
+    free = np.argwhere((m.explored > 0.5) & (m.obstacle < 0.5))
+    out = {}
+    rng = np.random.default_rng(0)
+    for dist_m in (1.0, 3.0, 6.0):
+        d = np.hypot(free[:, 0] - cell[0], free[:, 1] - cell[1]) * m.spec.resolution_m
+        k = int(np.argmin(np.abs(d - dist_m) + rng.random(len(d)) * 1e-6))
+        goal = free[k][None]
+        row = {}
+        for name, use_window in (("full_map", False), ("window", True)):
+            pl = FMMPlanner(replace(agent.config.planner, use_window=use_window), m.spec.shape, m.spec.resolution_m)
+            pl.plan(m.obstacle, cell, agent.last_pose.yaw, goal, m.data[3])
+            t = time.perf_counter()
+            for _ in range(repeats):
+                pl.plan(m.obstacle, cell, agent.last_pose.yaw, goal, m.data[3])
+            row[name] = round((time.perf_counter() - t) / repeats * 1000, 2)
+        out[f"goal_{dist_m:.0f}m"] = row
+    return {
+        "ms_per_plan": out,
+        "map_cells": list(m.spec.shape),
+        "window_margin_cells": agent.config.planner.window_margin_cells,
+        "machine": machine_info(),
+    }
+
+
+def bench_agent(episodes: int = 3, max_steps: int = 200) -> dict:
+    """Agent steps/s (simulator step + mapping + perception + planning) on val episodes, two settings."""
+    from .agent import AgentConfig, ANSAgent
+    from .envs import ImageNavEnv, shipped_episodes
+    from .runner import interleave_by_scene
+
+    eps = interleave_by_scene(shipped_episodes("val"))[:episodes]
+    res = {}
+    for mapper, pose in (("gt", "gt"), ("depth", "odometry")):
+        env = ImageNavEnv(episodes=eps, info_depth=True, info_labels=True)
+        agent = ANSAgent(AgentConfig(mapper=mapper, pose=pose))
+        steps, t_total = 0, 0.0
+        for i in range(len(eps)):
+            obs, info = env.reset(seed=i, options={"episode_index": i})
+            agent.reset(env, i)
+            t = time.perf_counter()
+            for _ in range(max_steps):
+                obs, _, term, _, info = env.step(agent.act(obs, info))
+                steps += 1
+                if term:
+                    break
+            t_total += time.perf_counter() - t
+        res[f"{mapper}_map_{pose}_pose"] = {"steps_per_s": round(steps / t_total, 1), "steps": steps}
+    return {"agent_steps_per_s": res, "perception": "oracle", "machine": machine_info()}

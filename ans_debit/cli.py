@@ -46,11 +46,23 @@ def _run_config(args):
 
     if args.episodes_file and not Path(args.episodes_file).is_file():
         raise UserError(f"episode file '{args.episodes_file}' does not exist")
-    return RunConfig(agent=args.agent, task=args.task, split=None if args.episodes_file else args.split,
-                     episodes_file=args.episodes_file, num_episodes=args.episodes, seed=args.seed,
-                     max_steps=args.max_steps, odometry_noise=args.odometry_noise, scenes_dir=args.scenes_dir,
-                     up=args.up, threshold=getattr(args, "threshold", 0.5), mapper=args.mapper, pose=args.pose,
-                     perception=args.perception, perception_noise=args.perception_noise)
+    return RunConfig(
+        agent=args.agent,
+        task=args.task,
+        split=None if args.episodes_file else args.split,
+        episodes_file=args.episodes_file,
+        num_episodes=args.episodes,
+        seed=args.seed,
+        max_steps=args.max_steps,
+        odometry_noise=args.odometry_noise,
+        scenes_dir=args.scenes_dir,
+        up=args.up,
+        threshold=getattr(args, "threshold", 0.5),
+        mapper=args.mapper,
+        pose=args.pose,
+        perception=args.perception,
+        perception_noise=args.perception_noise,
+    )
 
 
 def cmd_run(args) -> int:
@@ -69,8 +81,9 @@ def cmd_run(args) -> int:
             raise UserError(f"folder of --rrd '{args.rrd}' does not exist")
         recorder = RerunRecorder(args.rrd, spawn=args.spawn)
     try:
-        summary = run_episodes(cfg, out, workers=args.workers, resume=args.resume, recorder=recorder,
-                               show_progress=not args.json)
+        summary = run_episodes(
+            cfg, out, workers=args.workers, resume=args.resume, recorder=recorder, show_progress=not args.json
+        )
     except KeyboardInterrupt:
         print(f"ans-debit: interrupted; the summary of the finished episodes is in {out}", file=sys.stderr)
         return 130
@@ -80,8 +93,10 @@ def cmd_run(args) -> int:
     if args.json:
         print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
     else:
-        print(f"{summary['episodes']} episodes: SR {summary['success_rate']:.3f}  SPL {summary['spl']:.3f}  "
-              f"soft-SPL {summary['soft_spl']:.3f}  DTG {summary['distance_to_goal']:.2f} m  -> {out}")
+        print(
+            f"{summary['episodes']} episodes: SR {summary['success_rate']:.3f}  SPL {summary['spl']:.3f}  "
+            f"soft-SPL {summary['soft_spl']:.3f}  DTG {summary['distance_to_goal']:.2f} m  -> {out}"
+        )
     return 0
 
 
@@ -160,6 +175,22 @@ def cmd_sim_view(args) -> int:
         depths=[f.depth for f in frames] if args.depth else None,
     )
     print(f"wrote {out}")
+    return 0
+
+
+def cmd_bench_planner(args) -> int:
+    from .bench import bench_planner
+
+    res = bench_planner(repeats=args.repeats)
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+    return 0
+
+
+def cmd_bench_agent(args) -> int:
+    from .bench import bench_agent
+
+    res = bench_agent(episodes=args.episodes, max_steps=args.max_steps)
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
     return 0
 
 
@@ -264,9 +295,13 @@ def build_parser() -> argparse.ArgumentParser:
         r.add_argument("--split", default="val", help="val or test (shipped episodes) or train (generated)")
         r.add_argument("--episodes-file", default=None, help="a habitat episode file instead of a split")
         r.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
-        r.add_argument("--agent", default="ans", help="ans (the navigator, default) or shortest-path (privileged oracle)")
+        r.add_argument(
+            "--agent", default="ans", help="ans (the navigator, default) or shortest-path (privileged oracle)"
+        )
         if threshold:
-            r.add_argument("--threshold", type=float, default=0.5, help="visibility threshold T in [0, 1] (default 0.5)")
+            r.add_argument(
+                "--threshold", type=float, default=0.5, help="visibility threshold T in [0, 1] (default 0.5)"
+            )
         r.add_argument("--mapper", default="depth", help="depth (project the depth sensor) or gt (true map)")
         r.add_argument("--pose", default="odometry", help="odometry (noisy sensor) or gt")
         r.add_argument("--perception", default="oracle", help="oracle (simulator labels)")
@@ -276,7 +311,9 @@ def build_parser() -> argparse.ArgumentParser:
         r.add_argument("--resume", action="store_true", help="continue an existing run directory")
         r.add_argument("--seed", type=int, default=0)
         r.add_argument("--max-steps", type=int, default=1000)
-        r.add_argument("--odometry-noise", type=float, default=1.0, help="odometry noise level (0 = none, 1 = LoCoBot-like)")
+        r.add_argument(
+            "--odometry-noise", type=float, default=1.0, help="odometry noise level (0 = none, 1 = LoCoBot-like)"
+        )
         r.add_argument("--scenes-dir", default=None, help="where mesh files named by an episode file live")
         r.add_argument("--up", choices=("y", "z"), default="y", help="up axis of mesh scenes named by episodes")
         r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
@@ -310,6 +347,15 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--batch", type=int, default=8)
     bs.add_argument("--json", action="store_true", help="one line of JSON")
     bs.set_defaults(func=cmd_bench_sim)
+    bp = b.add_parser("planner", help="ms per FMM plan, whole map vs window")
+    bp.add_argument("--repeats", type=int, default=30)
+    bp.add_argument("--json", action="store_true", help="one line of JSON")
+    bp.set_defaults(func=cmd_bench_planner)
+    ba = b.add_parser("agent", help="navigator steps/s")
+    ba.add_argument("--episodes", type=int, default=3)
+    ba.add_argument("--max-steps", type=int, default=200)
+    ba.add_argument("--json", action="store_true", help="one line of JSON")
+    ba.set_defaults(func=cmd_bench_agent)
 
     e = sub.add_parser("episodes", help="episode sets").add_subparsers(dest="episodes_command", required=True)
     g = e.add_parser("generate", help="generate episodes in one scene")

@@ -1,7 +1,7 @@
 """Running agents over episode sets: run directories, resume, worker processes, sweeps.
 
 A run directory holds ``config.json`` (a ``RunConfig``: everything that decides the results),
-``episodes.jsonl`` (one line per finished episode, appended and flushed in episode order),
+``episodes.jsonl`` (one line per finished episode, appended and flushed; episodes run scene by scene),
 ``summary.json`` and ``summary.md`` (written atomically, also on Ctrl-C with what is done so far).
 ``--resume`` reads ``episodes.jsonl`` (a torn last line is dropped), checks that ``config.json`` matches,
 and runs only the missing episodes; the summary is computed over all episodes in episode order, so a
@@ -125,8 +125,11 @@ def validate(cfg: RunConfig) -> None:
         raise UserError(f"unknown agent '{cfg.agent}'; choose ans or shortest-path")
     if not (0.0 <= cfg.threshold <= 1.0) or math.isnan(cfg.threshold):
         raise UserError(f"--threshold {cfg.threshold} is outside [0, 1]; the visibility threshold T is a fraction")
-    for name, val, ok in (("mapper", cfg.mapper, MAPPERS), ("pose", cfg.pose, POSES),
-                          ("perception", cfg.perception, PERCEPTIONS)):
+    for name, val, ok in (
+        ("mapper", cfg.mapper, MAPPERS),
+        ("pose", cfg.pose, POSES),
+        ("perception", cfg.perception, PERCEPTIONS),
+    ):
         if val not in ok:
             raise UserError(f"unknown --{name} '{val}'; choose one of {', '.join(ok)}")
     if cfg.split not in (None, "val", "test", "train"):
@@ -148,9 +151,15 @@ def _env_for(cfg: RunConfig):
         _ENV_CACHE.clear()
         cls = InstanceImageNavEnv if cfg.task == "instance_imagenav" else ImageNavEnv
         ans = cfg.agent == "ans"
-        _ENV_CACHE[key] = cls(episodes=[], split=None, scenes_dir=cfg.scenes_dir, up=cfg.up,
-                              odometry=OdometryConfig(noise_level=cfg.odometry_noise), info_depth=ans,
-                              info_labels=ans)
+        _ENV_CACHE[key] = cls(
+            episodes=[],
+            split=None,
+            scenes_dir=cfg.scenes_dir,
+            up=cfg.up,
+            odometry=OdometryConfig(noise_level=cfg.odometry_noise),
+            info_depth=ans,
+            info_labels=ans,
+        )
     return _ENV_CACHE[key]
 
 
@@ -167,9 +176,15 @@ def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
     s = episode_seed(cfg.seed, index)
     obs, info = env.reset(seed=s, options={"episode": ep})
     if cfg.agent == "ans":
-        agent = ANSAgent(AgentConfig(mapper=cfg.mapper, pose=cfg.pose, perception=cfg.perception,
-                                     perception_noise=cfg.perception_noise,
-                                     switch=SwitchConfig(threshold=cfg.threshold)))
+        agent = ANSAgent(
+            AgentConfig(
+                mapper=cfg.mapper,
+                pose=cfg.pose,
+                perception=cfg.perception,
+                perception_noise=cfg.perception_noise,
+                switch=SwitchConfig(threshold=cfg.threshold),
+            )
+        )
         agent.reset(env, s)
         act = lambda o, i: agent.act(o, i)  # noqa: E731
     else:
@@ -193,11 +208,19 @@ def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
             stopped = True
             break
     m = episode_metrics(stopped, d0, info["geodesic_distance"], info["path_length"], steps)
-    rec = {"index": index, "episode_id": ep.episode_id, "scene_id": ep.scene_id, "difficulty": ep.difficulty,
-           "geodesic_distance": ep.geodesic_distance, "called_stop": stopped, **m._asdict(),
-           "switch_step": getattr(agent, "switch_step", None), "switch_true_visibility": switch_vis,
-           "false_switch": None if switch_vis is None else bool(switch_vis < FALSE_SWITCH_VISIBILITY),
-           "final_mode": getattr(agent, "mode", None)}
+    rec = {
+        "index": index,
+        "episode_id": ep.episode_id,
+        "scene_id": ep.scene_id,
+        "difficulty": ep.difficulty,
+        "geodesic_distance": ep.geodesic_distance,
+        "called_stop": stopped,
+        **m._asdict(),
+        "switch_step": getattr(agent, "switch_step", None),
+        "switch_true_visibility": switch_vis,
+        "false_switch": None if switch_vis is None else bool(switch_vis < FALSE_SWITCH_VISIBILITY),
+        "final_mode": getattr(agent, "mode", None),
+    }
     if recorder is not None:
         recorder.end_episode(rec)
     return rec
@@ -249,8 +272,9 @@ def write_summary(out_dir: Path, records: list[dict], cfg: RunConfig) -> dict:
     return summary
 
 
-def run_episodes(cfg: RunConfig, out_dir: Path, workers: int = 1, resume: bool = False, recorder=None,
-                 show_progress: bool = True) -> dict:
+def run_episodes(
+    cfg: RunConfig, out_dir: Path, workers: int = 1, resume: bool = False, recorder=None, show_progress: bool = True
+) -> dict:
     """Run ``cfg`` into ``out_dir`` and return the summary (see the module docstring)."""
     from .sim.meshio import SceneLoadError
     from .sim.scenes import resolve_scene_path
@@ -263,13 +287,17 @@ def run_episodes(cfg: RunConfig, out_dir: Path, workers: int = 1, resume: bool =
     out_dir = Path(out_dir)
     cfg_path = out_dir / "config.json"
     if out_dir.exists() and any(out_dir.iterdir()) and not resume:
-        raise UserError(f"run directory '{out_dir}' already exists; pass --resume to continue it or choose another --out")
+        raise UserError(
+            f"run directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
+        )
     if resume and cfg_path.exists():
         old = json.loads(cfg_path.read_text())
         if old != asdict(cfg):
             diff = sorted(k for k in set(old) | set(asdict(cfg)) if old.get(k) != asdict(cfg).get(k))
-            raise UserError(f"--resume: '{cfg_path}' was made with other settings ({', '.join(diff)}); rerun with the "
-                            f"same options or choose another --out")
+            raise UserError(
+                f"--resume: '{cfg_path}' was made with other settings ({', '.join(diff)}); rerun with the "
+                f"same options or choose another --out"
+            )
     episodes = select_episodes(cfg)
     for spec in sorted({e.scene_id for e in episodes}):  # fail before anything is written
         try:
@@ -287,10 +315,17 @@ def run_episodes(cfg: RunConfig, out_dir: Path, workers: int = 1, resume: bool =
         raise UserError(f"cannot write to run directory '{out_dir}': {e.strerror}") from None
     jsonl = out_dir / "episodes.jsonl"
     records = read_records(jsonl)
-    if records and jsonl.read_text().count("\n") != len(records):  # drop a torn line before appending
+    text = jsonl.read_text() if jsonl.exists() else ""
+    if text and (not text.endswith("\n") or text.count("\n") != len(records)):  # drop a torn line first
         atomic_write_text(jsonl, "".join(json.dumps(r) + "\n" for r in records))
     done = {r["index"] for r in records}
-    todo = [(i, e) for i, e in enumerate(episodes) if i not in done]
+    # execute scene by scene (scenes are generated once per process), in a fixed order
+    first = {}
+    for i, e in enumerate(episodes):
+        first.setdefault(e.scene_id, i)
+    todo = sorted(
+        ((i, e) for i, e in enumerate(episodes) if i not in done), key=lambda ie: (first[ie[1].scene_id], ie[0])
+    )
     bar = tqdm(total=len(episodes), initial=len(done), desc="episodes", unit="ep", disable=not show_progress)
 
     def sr():
@@ -337,15 +372,21 @@ def summary_markdown(summary: dict) -> str:
     rows = [("all", summary)] + list(summary.get("by_difficulty", {}).items())
     lines = ["| subset | episodes | SR | SPL | soft-SPL | DTG (m) |", "|---|---|---|---|---|---|"]
     for name, s in rows:
-        lines.append(f"| {name} | {s['episodes']} | {_fmt(s, 'success_rate')} | {_fmt(s, 'spl')} | "
-                     f"{_fmt(s, 'soft_spl')} | {_fmt(s, 'distance_to_goal')} |")
+        lines.append(
+            f"| {name} | {s['episodes']} | {_fmt(s, 'success_rate')} | {_fmt(s, 'spl')} | "
+            f"{_fmt(s, 'soft_spl')} | {_fmt(s, 'distance_to_goal')} |"
+        )
     cfg = summary.get("config", {})
-    head = (f"# Run summary\n\nagent {cfg.get('agent')}, mapper {cfg.get('mapper')}, pose {cfg.get('pose')}, "
-            f"perception {cfg.get('perception')}, T = {cfg.get('threshold')}, split {cfg.get('split')}\n\n"
-            "Means with 95% intervals (Wilson for SR, bootstrap for the others).\n\n")
-    tail = (f"\nswitched in {summary.get('switched_fraction', float('nan')):.3f} of the episodes, mean switch step "
-            f"{summary.get('mean_switch_step', float('nan')):.1f}, false-switch rate "
-            f"{summary.get('false_switch_rate', float('nan')):.3f}\n")
+    head = (
+        f"# Run summary\n\nagent {cfg.get('agent')}, mapper {cfg.get('mapper')}, pose {cfg.get('pose')}, "
+        f"perception {cfg.get('perception')}, T = {cfg.get('threshold')}, split {cfg.get('split')}\n\n"
+        "Means with 95% intervals (Wilson for SR, bootstrap for the others).\n\n"
+    )
+    tail = (
+        f"\nswitched in {summary.get('switched_fraction', float('nan')):.3f} of the episodes, mean switch step "
+        f"{summary.get('mean_switch_step', float('nan')):.1f}, false-switch rate "
+        f"{summary.get('false_switch_rate', float('nan')):.3f}\n"
+    )
     return head + "\n".join(lines) + "\n" + tail
 
 
@@ -371,13 +412,35 @@ def parse_thresholds(spec: str) -> list[float]:
     return ts
 
 
-SWEEP_COLUMNS = ["threshold", "episodes", "success_rate", "sr_lo", "sr_hi", "spl", "spl_lo", "spl_hi", "soft_spl",
-                 "soft_spl_lo", "soft_spl_hi", "dtg", "dtg_lo", "dtg_hi", "mean_switch_step", "false_switch_rate",
-                 "switched_fraction"]
+SWEEP_COLUMNS = [
+    "threshold",
+    "episodes",
+    "success_rate",
+    "sr_lo",
+    "sr_hi",
+    "spl",
+    "spl_lo",
+    "spl_hi",
+    "soft_spl",
+    "soft_spl_lo",
+    "soft_spl_hi",
+    "dtg",
+    "dtg_lo",
+    "dtg_hi",
+    "mean_switch_step",
+    "false_switch_rate",
+    "switched_fraction",
+]
 
 
-def run_sweep(cfg: RunConfig, thresholds: list[float], out_dir: Path, workers: int = 1, resume: bool = False,
-              show_progress: bool = True) -> list[dict]:
+def run_sweep(
+    cfg: RunConfig,
+    thresholds: list[float],
+    out_dir: Path,
+    workers: int = 1,
+    resume: bool = False,
+    show_progress: bool = True,
+) -> list[dict]:
     """One run per threshold under ``out_dir/T_<t>``; then sweep.csv, sweep.md and sweep.png."""
     from dataclasses import replace
 
@@ -385,32 +448,63 @@ def run_sweep(cfg: RunConfig, thresholds: list[float], out_dir: Path, workers: i
 
     out_dir = Path(out_dir)
     if out_dir.exists() and any(out_dir.iterdir()) and not resume:
-        raise UserError(f"sweep directory '{out_dir}' already exists; pass --resume to continue it or choose another --out")
+        raise UserError(
+            f"sweep directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
+        )
     rows = []
     for t in thresholds:
         sub = out_dir / f"T_{t:.2f}"
         if show_progress:
             print(f"threshold {t:.2f} -> {sub}")
-        s = run_episodes(replace(cfg, threshold=t), sub, workers=workers, resume=resume or sub.exists(),
-                         show_progress=show_progress)
-        rows.append({"threshold": t, "episodes": s["episodes"], "success_rate": s["success_rate"],
-                     "sr_lo": s["success_rate_ci95"][0], "sr_hi": s["success_rate_ci95"][1], "spl": s["spl"],
-                     "spl_lo": s["spl_ci95"][0], "spl_hi": s["spl_ci95"][1], "soft_spl": s["soft_spl"],
-                     "soft_spl_lo": s["soft_spl_ci95"][0], "soft_spl_hi": s["soft_spl_ci95"][1],
-                     "dtg": s["distance_to_goal"], "dtg_lo": s["distance_to_goal_ci95"][0],
-                     "dtg_hi": s["distance_to_goal_ci95"][1], "mean_switch_step": s["mean_switch_step"],
-                     "false_switch_rate": s["false_switch_rate"], "switched_fraction": s["switched_fraction"]})
-    csv = ",".join(SWEEP_COLUMNS) + "\n" + "".join(
-        ",".join(f"{r[c]:.6g}" if isinstance(r[c], float) else str(r[c]) for c in SWEEP_COLUMNS) + "\n" for r in rows)
+        s = run_episodes(
+            replace(cfg, threshold=t), sub, workers=workers, resume=resume or sub.exists(), show_progress=show_progress
+        )
+        rows.append(
+            {
+                "threshold": t,
+                "episodes": s["episodes"],
+                "success_rate": s["success_rate"],
+                "sr_lo": s["success_rate_ci95"][0],
+                "sr_hi": s["success_rate_ci95"][1],
+                "spl": s["spl"],
+                "spl_lo": s["spl_ci95"][0],
+                "spl_hi": s["spl_ci95"][1],
+                "soft_spl": s["soft_spl"],
+                "soft_spl_lo": s["soft_spl_ci95"][0],
+                "soft_spl_hi": s["soft_spl_ci95"][1],
+                "dtg": s["distance_to_goal"],
+                "dtg_lo": s["distance_to_goal_ci95"][0],
+                "dtg_hi": s["distance_to_goal_ci95"][1],
+                "mean_switch_step": s["mean_switch_step"],
+                "false_switch_rate": s["false_switch_rate"],
+                "switched_fraction": s["switched_fraction"],
+            }
+        )
+    csv = (
+        ",".join(SWEEP_COLUMNS)
+        + "\n"
+        + "".join(
+            ",".join(f"{r[c]:.6g}" if isinstance(r[c], float) else str(r[c]) for c in SWEEP_COLUMNS) + "\n"
+            for r in rows
+        )
+    )
     atomic_write_text(out_dir / "sweep.csv", csv)
-    md = ["# Threshold sweep", "", f"agent {cfg.agent}, mapper {cfg.mapper}, pose {cfg.pose}, perception "
-          f"{cfg.perception} (noise {cfg.perception_noise}), split {cfg.split}, {rows[0]['episodes']} episodes per T",
-          "", "| T | SR | SPL | soft-SPL | DTG (m) | mean switch step | false-switch rate |", "|---|---|---|---|---|---|---|"]
+    md = [
+        "# Threshold sweep",
+        "",
+        f"agent {cfg.agent}, mapper {cfg.mapper}, pose {cfg.pose}, perception "
+        f"{cfg.perception} (noise {cfg.perception_noise}), split {cfg.split}, {rows[0]['episodes']} episodes per T",
+        "",
+        "| T | SR | SPL | soft-SPL | DTG (m) | mean switch step | false-switch rate |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        md.append(f"| {r['threshold']:.2f} | {r['success_rate']:.3f} [{r['sr_lo']:.3f}, {r['sr_hi']:.3f}] | "
-                  f"{r['spl']:.3f} [{r['spl_lo']:.3f}, {r['spl_hi']:.3f}] | {r['soft_spl']:.3f} [{r['soft_spl_lo']:.3f}, "
-                  f"{r['soft_spl_hi']:.3f}] | {r['dtg']:.2f} [{r['dtg_lo']:.2f}, {r['dtg_hi']:.2f}] | "
-                  f"{r['mean_switch_step']:.1f} | {r['false_switch_rate']:.3f} |")
+        md.append(
+            f"| {r['threshold']:.2f} | {r['success_rate']:.3f} [{r['sr_lo']:.3f}, {r['sr_hi']:.3f}] | "
+            f"{r['spl']:.3f} [{r['spl_lo']:.3f}, {r['spl_hi']:.3f}] | {r['soft_spl']:.3f} [{r['soft_spl_lo']:.3f}, "
+            f"{r['soft_spl_hi']:.3f}] | {r['dtg']:.2f} [{r['dtg_lo']:.2f}, {r['dtg_hi']:.2f}] | "
+            f"{r['mean_switch_step']:.1f} | {r['false_switch_rate']:.3f} |"
+        )
     atomic_write_text(out_dir / "sweep.md", "\n".join(md) + "\n")
     sweep_plot(out_dir / "sweep.png", rows)
     return rows

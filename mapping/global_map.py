@@ -107,8 +107,9 @@ class GlobalMap:
         Aw[0, 2] -= c0
         Aw[1, 2] -= r0
         stack = np.stack([ego.obstacle, ego.explored], -1).astype(np.float32)
-        warped = cv2.warpAffine(stack, Aw, (c1 - c0, r1 - r0), flags=cv2.INTER_NEAREST,
-                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        warped = cv2.warpAffine(
+            stack, Aw, (c1 - c0, r1 - r0), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+        )
         if warped.ndim == 2:
             warped = warped[..., None]
         win = self.data[:2, r0:r1, c0:c1]
@@ -119,5 +120,5 @@ class GlobalMap:
         r, c = self.spec.world_to_cell(pose.x, pose.z)
         self.data[CURRENT].fill(0.0)
         if self.spec.in_bounds(r, c):
-            self.data[CURRENT, max(r - 1, 0):r + 2, max(c - 1, 0):c + 2] = 1.0
+            self.data[CURRENT, max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2] = 1.0
             self.data[VISITED, r, c] = 1.0

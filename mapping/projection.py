@@ -63,8 +63,13 @@ def depth_to_points(depth: np.ndarray, hfov_deg: float, camera_height_m: float, 
     return forward, x, camera_height_m + up
 
 
-def project_depth(depth: np.ndarray, hfov_deg: float, camera_height_m: float, config: MapperConfig = MapperConfig(),
-                  pitch_rad: float = 0.0) -> EgoMap:
+def project_depth(
+    depth: np.ndarray,
+    hfov_deg: float,
+    camera_height_m: float,
+    config: MapperConfig = MapperConfig(),
+    pitch_rad: float = 0.0,
+) -> EgoMap:
     """The egocentric obstacle / explored patch seen in one depth image."""
     V, res = config.vision_range_cells, config.resolution_m
     valid = (depth > 0) & (depth <= config.max_depth_m)

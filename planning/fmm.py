@@ -80,7 +80,7 @@ class PlannerOutput(NamedTuple):
 
 def disk(radius: int) -> np.ndarray:
     r = int(radius)
-    y, x = np.mgrid[-r:r + 1, -r:r + 1]
+    y, x = np.mgrid[-r : r + 1, -r : r + 1]
     return ((x * x + y * y) <= r * r + r).astype(np.uint8)
 
 
@@ -153,8 +153,13 @@ class FMMPlanner:
                     self.collision[r, c] = True
         self._stuck_width = min(w + 1, 3)
 
-    def traversible(self, obstacle: np.ndarray, visited: np.ndarray | None, agent: tuple[int, int],
-                    collision: np.ndarray | None = None) -> np.ndarray:
+    def traversible(
+        self,
+        obstacle: np.ndarray,
+        visited: np.ndarray | None,
+        agent: tuple[int, int],
+        collision: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Traversible cells of an obstacle (sub)map; ``agent`` is the agent's cell in that (sub)map."""
         ob = (obstacle > 0.5).astype(np.uint8)
         if self.dilation > 0:
@@ -163,17 +168,27 @@ class FMMPlanner:
         if visited is not None:
             trav |= visited > 0.5
         r, c = agent
-        trav[max(r - 1, 0):r + 2, max(c - 1, 0):c + 2] = True
+        trav[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2] = True
         return trav
 
-    def plan(self, obstacle: np.ndarray, agent_cell: tuple[float, float], yaw: float, goal_cells: np.ndarray,
-             visited: np.ndarray | None = None) -> PlannerOutput:
+    def plan(
+        self,
+        obstacle: np.ndarray,
+        agent_cell: tuple[float, float],
+        yaw: float,
+        goal_cells: np.ndarray,
+        visited: np.ndarray | None = None,
+    ) -> PlannerOutput:
         """Plan from ``agent_cell`` (row, col, fractional) towards the goal cells ``goal_cells`` (N, 2)."""
         cfg = self.config
         ar, ac = int(agent_cell[0]), int(agent_cell[1])
         goal_cells = np.asarray(goal_cells, int).reshape(-1, 2)
-        inb = (goal_cells[:, 0] >= 0) & (goal_cells[:, 0] < self.shape[0]) & (goal_cells[:, 1] >= 0) & (
-            goal_cells[:, 1] < self.shape[1])
+        inb = (
+            (goal_cells[:, 0] >= 0)
+            & (goal_cells[:, 0] < self.shape[0])
+            & (goal_cells[:, 1] >= 0)
+            & (goal_cells[:, 1] < self.shape[1])
+        )
         goal_cells = goal_cells[inb]
         key = (len(goal_cells), tuple(goal_cells[0]) if len(goal_cells) else None)
         if key != self._goal_key:
@@ -187,8 +202,9 @@ class FMMPlanner:
         else:
             r0, r1, c0, c1 = 0, self.shape[0], 0, self.shape[1]
         sl = (slice(r0, r1), slice(c0, c1))
-        trav = self.traversible(obstacle[sl], None if visited is None else visited[sl], (ar - r0, ac - c0),
-                                self.collision[sl])
+        trav = self.traversible(
+            obstacle[sl], None if visited is None else visited[sl], (ar - r0, ac - c0), self.collision[sl]
+        )
         goal = np.zeros(trav.shape, bool)
         goal[goal_cells[:, 0] - r0, goal_cells[:, 1] - c0] = True
         field = fmm_distance(trav, goal)
@@ -196,7 +212,9 @@ class FMMPlanner:
         d_agent = float(field[la, lc])
         if not math.isfinite(d_agent) and self.collision[sl].any():  # collisions closed every way: forget them
             self.collision[:] = False
-            trav = self.traversible(obstacle[sl], None if visited is None else visited[sl], (la, lc), self.collision[sl])
+            trav = self.traversible(
+                obstacle[sl], None if visited is None else visited[sl], (la, lc), self.collision[sl]
+            )
             field = fmm_distance(trav, goal)
             d_agent = float(field[la, lc])
         # progress bookkeeping and replanning

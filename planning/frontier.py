@@ -19,7 +19,6 @@ dropped). Without frontiers it returns None.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -32,8 +31,9 @@ from .fmm import disk, fmm_distance
 class GlobalPolicy(Protocol):
     def reset(self) -> None: ...
 
-    def __call__(self, obstacle: np.ndarray, explored: np.ndarray, agent_cell: tuple[int, int]) -> tuple[int, int] | None:
-        ...
+    def __call__(
+        self, obstacle: np.ndarray, explored: np.ndarray, agent_cell: tuple[int, int]
+    ) -> tuple[int, int] | None: ...
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,9 @@ class FrontierPolicy:
             self.blacklist.append(self.goal)
         self.goal = None
 
-    def frontier_cells(self, obstacle: np.ndarray, explored: np.ndarray, offset: tuple[int, int] = (0, 0)) -> np.ndarray:
+    def frontier_cells(
+        self, obstacle: np.ndarray, explored: np.ndarray, offset: tuple[int, int] = (0, 0)
+    ) -> np.ndarray:
         """Frontier mask of a (sub)map whose cell (0, 0) is map cell ``offset``."""
         cfg = self.config
         ob = cv2.dilate((obstacle > 0.5).astype(np.uint8), disk(cfg.obstacle_dilation_cells)) > 0
@@ -88,10 +90,12 @@ class FrontierPolicy:
             rows = np.arange(fr.shape[0])[:, None] + offset[0]
             cols = np.arange(fr.shape[1])[None, :] + offset[1]
             for r, c in self.blacklist:
-                fr &= (rows - r) ** 2 + (cols - c) ** 2 > cfg.blacklist_radius_cells ** 2
+                fr &= (rows - r) ** 2 + (cols - c) ** 2 > cfg.blacklist_radius_cells**2
         return fr
 
-    def __call__(self, obstacle: np.ndarray, explored: np.ndarray, agent_cell: tuple[int, int]) -> tuple[int, int] | None:
+    def __call__(
+        self, obstacle: np.ndarray, explored: np.ndarray, agent_cell: tuple[int, int]
+    ) -> tuple[int, int] | None:
         cfg = self.config
         ar, ac = int(agent_cell[0]), int(agent_cell[1])
         # work in the bounding box of the explored area (plus the agent), with a margin
@@ -112,7 +116,7 @@ class FrontierPolicy:
             return None
         trav = ~(cv2.dilate((ob_w > 0.5).astype(np.uint8), disk(cfg.obstacle_dilation_cells)) > 0)
         la, lc = ar - r0, ac - c0
-        trav[max(la - 1, 0):la + 2, max(lc - 1, 0):lc + 2] = True
+        trav[max(la - 1, 0) : la + 2, max(lc - 1, 0) : lc + 2] = True
         src = np.zeros(fr.shape, bool)
         src[la, lc] = True
         dist = fmm_distance(trav, src)
@@ -127,7 +131,7 @@ class FrontierPolicy:
             size = stats[k, cv2.CC_STAT_AREA]
             if size < cfg.min_cluster_cells:
                 continue
-            cy_, cx_ = ys[bounds[k - 1]:bounds[k]], xs[bounds[k - 1]:bounds[k]]
+            cy_, cx_ = ys[bounds[k - 1] : bounds[k]], xs[bounds[k - 1] : bounds[k]]
             d = dist[cy_, cx_]
             fin = np.isfinite(d)
             if not fin.any():

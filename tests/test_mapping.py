@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.sim.render import CameraConfig, Renderer
+from ans_debit.sim.render import Renderer
 from mapping.frames import Pose2D
 from mapping.global_map import GlobalMap, MapConfig, agent_to_frame, ego_cell_to_agent, map_size_for
 from mapping.projection import EgoMap, MapperConfig, project_depth
@@ -50,7 +50,7 @@ def random_ego(rng, V=64, n=25):
     for _ in range(n):
         r, c = rng.integers(0, V, 2)
         h, w = rng.integers(2, 9, 2)
-        ob[r:r + h, c:c + w] = 1.0
+        ob[r : r + h, c : c + w] = 1.0
     r0 = rng.integers(0, V // 3)
     ex[r0:, :] = 1.0
     return EgoMap(ob * ex, np.maximum(ob, ex))

@@ -71,8 +71,10 @@ def sweep_plot(out: str | Path, rows: list[dict]) -> None:
     """SR and SPL against the visibility threshold T, with 95% intervals (a PNG)."""
     t = np.array([r["threshold"] for r in rows])
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
-    for key, lo, hi, label, color in (("success_rate", "sr_lo", "sr_hi", "SR", "tab:blue"),
-                                      ("spl", "spl_lo", "spl_hi", "SPL", "tab:orange")):
+    for key, lo, hi, label, color in (
+        ("success_rate", "sr_lo", "sr_hi", "SR", "tab:blue"),
+        ("spl", "spl_lo", "spl_hi", "SPL", "tab:orange"),
+    ):
         y = np.array([r[key] for r in rows])
         ax.plot(t, y, "o-", color=color, label=label)
         ax.fill_between(t, [r[lo] for r in rows], [r[hi] for r in rows], color=color, alpha=0.2)

@@ -65,8 +65,9 @@ class RerunRecorder:
     """Writes a .rrd file (``path``) and/or spawns a viewer (``spawn``). Episodes follow each other on the
     ``step`` timeline (``episode`` timeline = episode index)."""
 
-    def __init__(self, path: str | None = None, spawn: bool = False, application_id: str = "ans-debit",
-                 map_every: int = 1):
+    def __init__(
+        self, path: str | None = None, spawn: bool = False, application_id: str = "ans-debit", map_every: int = 1
+    ):
         import rerun as rr
 
         self.rr = rr
@@ -90,15 +91,27 @@ class RerunRecorder:
         self.rec.set_time("step", sequence=self.global_step)
         sc = env.scene
         colors = np.array([m.texture.reshape(-1, 3).mean(0) for m in sc.materials], np.uint8)[sc.tri_material]
-        self.rec.log("world/scene", rr.Mesh3D(vertex_positions=sc.vertices, triangle_indices=sc.triangles,
-                                              vertex_colors=np.repeat(colors, 3, axis=0)), static=False)
+        self.rec.log(
+            "world/scene",
+            rr.Mesh3D(
+                vertex_positions=sc.vertices, triangle_indices=sc.triangles, vertex_colors=np.repeat(colors, 3, axis=0)
+            ),
+            static=False,
+        )
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
         self.rec.log("goal/image", rr.Image(env._goal_frame.rgb))
         g = env.episode.goal_pose
-        self.rec.log("world/goal_true", rr.Points3D([[g.x, env.grid.floor_y + 0.05, g.z]], colors=[[0, 200, 0]],
-                                                    radii=0.15, labels=["goal"]))
-        self.rec.log("log/mode", rr.TextLog(f"episode {index} ({env.episode.episode_id}, {env.episode.scene_id}, "
-                                            f"{env.episode.difficulty}) starts", level="INFO"))
+        self.rec.log(
+            "world/goal_true",
+            rr.Points3D([[g.x, env.grid.floor_y + 0.05, g.z]], colors=[[0, 200, 0]], radii=0.15, labels=["goal"]),
+        )
+        self.rec.log(
+            "log/mode",
+            rr.TextLog(
+                f"episode {index} ({env.episode.episode_id}, {env.episode.scene_id}, {env.episode.difficulty}) starts",
+                level="INFO",
+            ),
+        )
 
     def _map_image(self, agent) -> np.ndarray:
         m = agent.map
@@ -118,8 +131,16 @@ class RerunRecorder:
         self.rec.log("world/agent", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         cam = env.camera
         f = cam.width_px / 2 / math.tan(math.radians(cam.hfov_deg) / 2)
-        self.rec.log("world/agent/camera", rr.Pinhole(focal_length=f, width=cam.width_px, height=cam.height_px,
-                                                      camera_xyz=rr.ViewCoordinates.RDF, image_plane_distance=0.3))
+        self.rec.log(
+            "world/agent/camera",
+            rr.Pinhole(
+                focal_length=f,
+                width=cam.width_px,
+                height=cam.height_px,
+                camera_xyz=rr.ViewCoordinates.RDF,
+                image_plane_distance=0.3,
+            ),
+        )
         self.rec.log("world/agent/camera/rgb", rr.Image(obs["rgb"]))
         p = info["agent_pose"]
         self.traj_world.append([p[0], env.grid.floor_y + 0.05, p[1]])
@@ -142,8 +163,12 @@ class RerunRecorder:
         traj = [px(x, z) for x, z in agent.trajectory]
         self.rec.log("map/trajectory", rr.LineStrips2D([traj], colors=[[255, 60, 60]]))
         if agent.ltg is not None:
-            self.rec.log("map/long_term_goal", rr.Points2D([[agent.ltg[1] + 0.5, agent.ltg[0] + 0.5]],
-                                                           colors=[[255, 160, 0]], radii=4, labels=["LTG"]))
+            self.rec.log(
+                "map/long_term_goal",
+                rr.Points2D(
+                    [[agent.ltg[1] + 0.5, agent.ltg[0] + 0.5]], colors=[[255, 160, 0]], radii=4, labels=["LTG"]
+                ),
+            )
         else:
             self.rec.log("map/long_term_goal", rr.Clear(recursive=False))
         plan = agent.last_plan
@@ -156,16 +181,22 @@ class RerunRecorder:
         fr = agent.policy.last_frontiers
         if fr is not None:
             ys, xs = np.nonzero(fr[::2, ::2])
-            self.rec.log("map/frontiers", rr.Points2D(np.stack([xs * 2 + 0.5, ys * 2 + 0.5], -1), colors=[[255, 0, 255]],
-                                                      radii=0.8))
+            self.rec.log(
+                "map/frontiers",
+                rr.Points2D(np.stack([xs * 2 + 0.5, ys * 2 + 0.5], -1), colors=[[255, 0, 255]], radii=0.8),
+            )
         if agent.fused is not None:
             gx, gz = float(agent.fused[0]), float(agent.fused[1])
-            self.rec.log("map/goal_estimate", rr.Points2D([px(gx, gz)], colors=[[0, 220, 0]], radii=4, labels=["goal?"]))
+            self.rec.log(
+                "map/goal_estimate", rr.Points2D([px(gx, gz)], colors=[[0, 220, 0]], radii=4, labels=["goal?"])
+            )
             st = agent.start  # episode frame -> world (as ans_debit.sim.motion.from_episode_frame)
             c, s = math.cos(st.yaw), math.sin(st.yaw)
             wx, wz = st.x + c * gx + s * gz, st.z - s * gx + c * gz
-            self.rec.log("world/goal_estimate", rr.Points3D([[wx, self.env.grid.floor_y + 0.1, wz]],
-                                                            colors=[[0, 220, 0]], radii=0.12))
+            self.rec.log(
+                "world/goal_estimate",
+                rr.Points3D([[wx, self.env.grid.floor_y + 0.1, wz]], colors=[[0, 220, 0]], radii=0.12),
+            )
         v = agent.last_rpev.v if agent.last_rpev is not None else float("nan")
         self.rec.log("plots/visibility", rr.Scalars(float(v)))
         self.rec.log("plots/threshold", rr.Scalars(float(agent.config.switch.threshold)))
@@ -173,8 +204,10 @@ class RerunRecorder:
 
     def end_episode(self, record) -> None:
         rr = self.rr
-        msg = (f"episode {record['index']} ends: success {record['success']:.0f}, SPL {record['spl']:.3f}, "
-               f"steps {record['steps']}, switch step {record['switch_step']}")
+        msg = (
+            f"episode {record['index']} ends: success {record['success']:.0f}, SPL {record['spl']:.3f}, "
+            f"steps {record['steps']}, switch step {record['switch_step']}"
+        )
         self.rec.log("log/mode", rr.TextLog(msg, level="INFO"))
         self.rec.log("map/goal_estimate", rr.Clear(recursive=False))
 

@@ -1,0 +1,92 @@
+import math
+
+import numpy as np
+import pytest
+
+from ans_debit.agent import AgentConfig, ANSAgent, SwitchConfig, goal_point_from_t
+from ans_debit.envs import ImageNavEnv, shipped_episodes
+from ans_debit.runner import interleave_by_scene
+from mapping.frames import Pose2D
+
+
+def test_goal_point_from_camera_translation():
+    # at yaw 0 the agent looks along -Z; t = 2 m forward, 1 m right
+    x, z = goal_point_from_t(Pose2D(1.0, 1.0, 0.0), np.array([1.0, 0.3, 2.0]))
+    assert math.isclose(x, 2.0) and math.isclose(z, -1.0)
+    x, z = goal_point_from_t(Pose2D(0.0, 0.0, math.pi / 2), np.array([0.0, 0.0, 1.0]))  # facing -X
+    assert math.isclose(x, -1.0) and abs(z) < 1e-12
+
+
+def test_bad_config_is_refused():
+    with pytest.raises(ValueError, match="unknown mapper"):
+        ANSAgent(AgentConfig(mapper="lidar"))
+    with pytest.raises(ValueError, match="outside"):
+        ANSAgent(AgentConfig(switch=SwitchConfig(threshold=1.5)))
+
+
+@pytest.fixture(scope="module")
+def eps():
+    return interleave_by_scene(shipped_episodes("val"))[:3]
+
+
+def rollout(eps, i, cfg, noise_perception=0.0):
+    env = ImageNavEnv(episodes=eps, info_depth=True, info_labels=True)
+    agent = ANSAgent(cfg)
+    obs, info = env.reset(seed=i, options={"episode_index": i})
+    agent.reset(env, i)
+    traj, modes = [], []
+    term = False
+    for _ in range(400):
+        a = agent.act(obs, info)
+        traj.append(tuple(info["agent_pose"]))
+        modes.append(agent.mode)
+        assert env.grid.is_navigable(info["agent_pose"][0], info["agent_pose"][1])
+        assert 0.0 <= agent.map.data.min() and agent.map.data.max() <= 1.0
+        obs, _, term, _, info = env.step(a)
+        if term:
+            break
+    return term, info, traj, modes, agent
+
+
+def test_oracle_navigator_succeeds_and_is_deterministic(eps):
+    cfg = AgentConfig(mapper="gt", pose="gt")
+    for i in range(len(eps)):
+        term, info, traj, modes, agent = rollout(eps, i, cfg)
+        assert term and info["success"], (i, info["geodesic_distance"])
+        assert agent.switch_step is not None and modes[-1] == "stop"
+        # latch: once seeking, the agent does not go back to exploring in these episodes
+        k = modes.index("seek")
+        assert all(m in ("seek", "stop") for m in modes[k:])
+    a = rollout(eps, 1, AgentConfig(mapper="depth", pose="odometry"))[2]
+    b = rollout(eps, 1, AgentConfig(mapper="depth", pose="odometry"))[2]
+    assert a == b
+
+
+def test_threshold_one_never_switches(eps):
+    term, info, traj, modes, agent = rollout(
+        eps, 0, AgentConfig(mapper="gt", pose="gt", switch=SwitchConfig(threshold=1.0))
+    )
+    assert agent.switch_step is None and "seek" not in modes
+
+
+def test_fusion_gates_outliers(eps):
+    env = ImageNavEnv(episodes=eps, info_depth=True, info_labels=True)
+    agent = ANSAgent(AgentConfig(mapper="gt", pose="gt"))
+    obs, info = env.reset(seed=0, options={"episode_index": 0})
+    agent.reset(env, 0)
+    seq = iter([np.array([0.0, 0.0, 2.0])] * 5 + [np.array([0.0, 0.0, 8.0])])
+
+    class Fake:
+        def __call__(self, o, i):
+            from perception.types import RPEV
+
+            return RPEV(next(seq), np.eye(3), 0.9)
+
+    agent.perception = Fake()
+    agent.config.__class__  # frozen config untouched
+    for _ in range(6):
+        agent.act(obs, info)
+    pose = agent.current_pose(obs, info)
+    expect = np.array(goal_point_from_t(pose, np.array([0.0, 0.0, 2.0])))
+    # five estimates at 2 m and one outlier at 8 m: the fused point moves by less than 0.15 m
+    assert np.linalg.norm(agent.fused - expect) < 0.15
