@@ -83,7 +83,6 @@ def test_fusion_gates_outliers(eps):
             return RPEV(next(seq), np.eye(3), 0.9)
 
     agent.perception = Fake()
-    agent.config.__class__  # frozen config untouched
     for _ in range(6):
         agent.act(obs, info)
     pose = agent.current_pose(obs, info)
