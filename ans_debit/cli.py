@@ -77,8 +77,11 @@ def cmd_run(args) -> int:
 
         if args.workers > 1:
             raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
-        if args.rrd and not Path(args.rrd).resolve().parent.exists():
-            raise UserError(f"folder of --rrd '{args.rrd}' does not exist")
+        if args.rrd:
+            try:
+                Path(args.rrd).resolve().parent.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise UserError(f"cannot create the folder of --rrd '{args.rrd}': {e.strerror}") from None
         recorder = RerunRecorder(args.rrd, spawn=args.spawn)
     try:
         summary = run_episodes(
