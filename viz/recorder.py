@@ -6,7 +6,8 @@ Entity paths (static things logged once per episode):
 - ``world/agent`` (Transform3D) / ``world/agent/camera`` (Pinhole, OpenCV axes) / ``.../camera/rgb``;
 - ``world/trajectory`` (LineStrips3D) and ``world/goal_estimate`` (Points3D) in world coordinates;
 - ``goal/image`` (static per episode): the goal image;
-- ``map/image``: the occupancy map (obstacle dark, explored light, unknown grey), rows = +Z down;
+- ``map/image``: the occupancy map as class ids (unknown / explored / obstacle / visited, colours from
+  the ``map`` annotation context; every ``map_every`` steps), rows = +Z down;
   ``map/trajectory``, ``map/long_term_goal``, ``map/short_term_goal``, ``map/path``, ``map/frontiers``,
   ``map/goal_estimate`` in map pixel coordinates;
 - ``plots/visibility`` and ``plots/threshold`` (Scalars): v against T;
@@ -99,6 +100,9 @@ class RerunRecorder:
             static=False,
         )
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
+        self.rec.log("map", rr.AnnotationContext([(0, "unknown", (128, 128, 128)), (1, "explored", (235, 235, 225)),
+                                                  (2, "obstacle", (40, 40, 60)), (3, "visited", (120, 170, 255))]),
+                     static=True)
         self.rec.log("goal/image", rr.Image(env._goal_frame.rgb))
         g = env.episode.goal_pose
         self.rec.log(
@@ -114,11 +118,12 @@ class RerunRecorder:
         )
 
     def _map_image(self, agent) -> np.ndarray:
+        """Map classes (uint8, one byte a cell): 0 unknown, 1 explored, 2 obstacle, 3 visited."""
         m = agent.map
-        img = np.full(m.obstacle.shape + (3,), 128, np.uint8)
-        img[m.explored > 0.5] = (235, 235, 225)
-        img[m.obstacle > 0.5] = (40, 40, 60)
-        img[m.data[3] > 0.5] = (120, 170, 255)
+        img = np.zeros(m.obstacle.shape, np.uint8)
+        img[m.explored > 0.5] = 1
+        img[m.obstacle > 0.5] = 2
+        img[m.data[3] > 0.5] = 3
         return img
 
     def log_step(self, step, obs, info, agent, action) -> None:
@@ -141,7 +146,7 @@ class RerunRecorder:
                 image_plane_distance=0.3,
             ),
         )
-        self.rec.log("world/agent/camera/rgb", rr.Image(obs["rgb"]))
+        self.rec.log("world/agent/camera/rgb", rr.Image(obs["rgb"]).compress(jpeg_quality=90))
         p = info["agent_pose"]
         self.traj_world.append([p[0], env.grid.floor_y + 0.05, p[1]])
         self.rec.log("world/trajectory", rr.LineStrips3D([self.traj_world], colors=[[255, 80, 80]]))
@@ -154,7 +159,7 @@ class RerunRecorder:
     def _log_agent(self, agent, step) -> None:
         rr = self.rr
         if step % self.map_every == 0:
-            self.rec.log("map/image", rr.Image(self._map_image(agent)))
+            self.rec.log("map/image", rr.SegmentationImage(self._map_image(agent)))
         spec = agent.map.spec
 
         def px(x, z):
