@@ -112,3 +112,23 @@ def test_sweep_writes_csv_md_png_and_resumes(tmp_path):
     mtime = os.path.getmtime(tmp_path / "sw" / "T_0.30" / "episodes.jsonl")
     again = run_sweep(cfg, [0.3, 0.9], tmp_path / "sw", resume=True, show_progress=False)
     assert again == rows and os.path.getmtime(tmp_path / "sw" / "T_0.30" / "episodes.jsonl") == mtime
+
+
+def test_ctrl_c_writes_the_summary_so_far(tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "r"
+    p = subprocess.Popen([sys.executable, "-m", "ans_debit.cli", "run", "--episodes", "40", "--mapper", "gt", "--pose",
+                          "gt", "--max-steps", "60", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    jsonl = out / "episodes.jsonl"
+    t = time.time()
+    while time.time() - t < 300 and not (jsonl.exists() and jsonl.read_text().count("\n") >= 2):
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    s = json.loads((out / "summary.json").read_text())
+    n = len(jsonl.read_text().splitlines())
+    assert 2 <= s["episodes"] == n < 40
