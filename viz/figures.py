@@ -12,6 +12,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 
+def save_png(fig, out: str | Path) -> None:
+    """Write a figure atomically (a temporary file, then a rename) and close it."""
+    fig.tight_layout()
+    out = Path(out)
+    tmp = out.with_name(out.name + ".tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(out)
+
+
 def scene_overview(
     out: str | Path,
     title: str,
@@ -59,12 +69,7 @@ def scene_overview(
     ax.set_ylabel("world Z (m)")
     ax.set_title("navigable grid (green), obstacles (dark), view poses (red)", fontsize=10)
     fig.suptitle(title)
-    fig.tight_layout()
-    out = Path(out)
-    tmp = out.with_name(out.name + ".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(out)
+    save_png(fig, out)
 
 
 def sweep_plot(out: str | Path, rows: list[dict]) -> None:
@@ -84,9 +89,4 @@ def sweep_plot(out: str | Path, rows: list[dict]) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     ax.set_title(f"threshold sensitivity ({rows[0]['episodes']} episodes per T)")
-    fig.tight_layout()
-    out = Path(out)
-    tmp = out.with_name(out.name + ".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(out)
+    save_png(fig, out)

@@ -235,6 +235,12 @@ class EpisodeGenConfig:
     """Give up on a bin after this many start draws."""
 
 
+def _check_bins(bins) -> None:
+    for b in bins:
+        if b not in DIFFICULTY_BINS:
+            raise ValueError(f"unknown difficulty bin '{b}'; choose from {', '.join(DIFFICULTY_BINS)}")
+
+
 def _goal_view_ok(renderer, pose: Pose2D, min_depth: float) -> bool:
     if renderer is None:
         return True
@@ -248,9 +254,7 @@ def generate_episodes(
     scene, n: int, seed: int, config: EpisodeGenConfig = EpisodeGenConfig(), renderer=None, id_prefix: str = ""
 ) -> list[Episode]:
     """``n`` ImageNav episodes in ``scene``, spread over ``config.bins`` in turn, all from ``seed``."""
-    for b in config.bins:
-        if b not in DIFFICULTY_BINS:
-            raise ValueError(f"unknown difficulty bin '{b}'; choose from {', '.join(DIFFICULTY_BINS)}")
+    _check_bins(config.bins)
     grid = scene.navgrid
     rng = np.random.default_rng(np.random.SeedSequence([0xE915, int(seed)]))
     fy = grid.floor_y
@@ -344,6 +348,7 @@ def generate_instance_episodes(
     """``n`` Instance-ImageNav episodes: a goal object, a goal camera looking at it, a start in a bin."""
     from .render import CameraConfig
 
+    _check_bins(config.bins)
     grid = scene.navgrid
     objs = [o for o in scene.objects if o.category in INSTANCE_CATEGORIES]
     if not objs:
