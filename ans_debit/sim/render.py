@@ -94,6 +94,8 @@ class Renderer:
         mh = np.array([s[0] for s in sizes], np.float32)
         mw = np.array([s[1] for s in sizes], np.float32)
         self._mh, self._mw = mh[mat], mw[mat]
+        self._mh1, self._mw1 = self._mh - 1, self._mw - 1
+        self._mwi = self._mw.astype(np.int64)
         self._moff = offs[mat].astype(np.int64)
         # Lighting is static, so it is evaluated once per triangle corner, for both sides of each triangle
         # (two-sided Lambert), and interpolated per pixel like the texture coordinates.
@@ -119,7 +121,9 @@ class Renderer:
         if len(lt.positions):
             lcol[:T] = np.where(has_pt[:, None], lt.colors[li], 1.0)
         # flattened (side * (T + 1) + triangle) tables, one per corner
-        self._shade = [np.ascontiguousarray(shade[:, :, k].reshape(-1)) for k in range(3)]
+        # corner 0 and the increments towards corners 1 and 2, like the texture coordinates
+        self._shade = [np.ascontiguousarray(x.reshape(-1)) for x in
+                       (shade[:, :, 0], shade[:, :, 1] - shade[:, :, 0], shade[:, :, 2] - shade[:, :, 0])]
         self._lcol = lcol
         self._plane_n = np.concatenate([normal, np.zeros((1, 3))]).astype(np.float64)  # (T + 1, 3)
         self._plane_c = np.concatenate([np.einsum("tk,tk->t", normal, corners[:, 0]), [0.0]])
@@ -180,8 +184,9 @@ class Renderer:
         prim = res["primitive_ids"].numpy().reshape(-1).astype(np.int64)
         bary = res["primitive_uvs"].numpy().reshape(-1, 2)
         hit = np.isfinite(t).reshape(-1)
-        prim[~hit] = self._miss
-        t[~np.isfinite(t)] = 0.0
+        miss = ~hit
+        prim[miss] = self._miss
+        t.reshape(-1)[miss] = 0.0
         T = self._miss
         take = np.take
         a, b = np.ascontiguousarray(bary[:, 0]), np.ascontiguousarray(bary[:, 1])
@@ -191,16 +196,16 @@ class Renderer:
         u -= np.floor(u)
         v -= np.floor(v)
         mh, mw = take(self._mh, prim), take(self._mw, prim)
-        tx = np.minimum(u * mw, mw - 1).astype(np.int64)
-        ty = np.minimum((1.0 - v) * mh, mh - 1).astype(np.int64)
-        texel = take(self._atlas, take(self._moff, prim) + ty * mw.astype(np.int64) + tx)
+        tx = np.minimum(u * mw, take(self._mw1, prim)).astype(np.int64)
+        ty = np.minimum((1.0 - v) * mh, take(self._mh1, prim)).astype(np.int64)
+        texel = take(self._atlas, take(self._moff, prim) + ty * take(self._mwi, prim) + tx)
         albedo = texel.view(np.uint8).reshape(-1, 4)[:, :3]
         # the side of each triangle that each camera sees (per view, per triangle: one small matmul)
         back = (o.astype(np.float64) @ self._plane_n.T - self._plane_c) < 0  # (B, T + 1)
         side = take(back.reshape(-1), prim + np.repeat(np.arange(B) * (T + 1), H * W)) if B > 1 else take(back[0], prim)
         sidx = prim + side * (T + 1)
-        s0, s1, s2 = (take(x, sidx) for x in self._shade)
-        sh = s0 + a * (s1 - s0) + b * (s2 - s0)
+        s0, ds1, ds2 = (take(x, sidx) for x in self._shade)
+        sh = s0 + a * ds1 + b * ds2
         shade = take(self._lcol, prim, axis=0) * sh[:, None]
         if self._corner_color is not None:
             cc = take(self._corner_color, prim, axis=0)
