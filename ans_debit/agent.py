@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from mapping.frames import Pose2D
@@ -266,8 +267,6 @@ class ANSAgent:
     def _revisit_goal(self, rc) -> tuple[int, int] | None:
         """Once no frontier is left: the explored free cell farthest from every visited cell (and from earlier
         revisit points), at least 1.5 m away; the agent goes there and turns a full circle."""
-        import cv2
-
         res = self.map.spec.resolution_m
         free = (self.map.explored > 0.5) & ~(cv2.dilate((self.map.obstacle > 0.5).astype(np.uint8), disk(4)) > 0)
         seen = (self.map.data[3] > 0.5).astype(np.uint8)

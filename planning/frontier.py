@@ -73,11 +73,20 @@ class FrontierPolicy:
         self.goal = None
 
     def frontier_cells(
-        self, obstacle: np.ndarray, explored: np.ndarray, offset: tuple[int, int] = (0, 0)
+        self,
+        obstacle: np.ndarray,
+        explored: np.ndarray,
+        offset: tuple[int, int] = (0, 0),
+        dilated: np.ndarray | None = None,
     ) -> np.ndarray:
-        """Frontier mask of a (sub)map whose cell (0, 0) is map cell ``offset``."""
+        """Frontier mask of a (sub)map whose cell (0, 0) is map cell ``offset`` (``dilated``: the obstacles
+        already dilated by ``obstacle_dilation_cells``, if the caller has them)."""
         cfg = self.config
-        ob = cv2.dilate((obstacle > 0.5).astype(np.uint8), disk(cfg.obstacle_dilation_cells)) > 0
+        ob = (
+            dilated
+            if dilated is not None
+            else (cv2.dilate((obstacle > 0.5).astype(np.uint8), disk(cfg.obstacle_dilation_cells)) > 0)
+        )
         ex = explored > 0.5
         unk = ~ex
         nb = np.zeros_like(ex)
@@ -106,7 +115,8 @@ class FrontierPolicy:
         c0 = max(min(ac, ec.min() * 4 if len(ec) else ac) - m, 0)
         c1 = min(max(ac, ec.max() * 4 + 3 if len(ec) else ac) + m + 1, explored.shape[1])
         ob_w, ex_w = obstacle[r0:r1, c0:c1], explored[r0:r1, c0:c1]
-        fr = self.frontier_cells(ob_w, ex_w, (r0, c0))
+        dil = cv2.dilate((ob_w > 0.5).astype(np.uint8), disk(cfg.obstacle_dilation_cells)) > 0
+        fr = self.frontier_cells(ob_w, ex_w, (r0, c0), dilated=dil)
         full = np.zeros(explored.shape, bool)
         full[r0:r1, c0:c1] = fr
         self.last_frontiers = full
@@ -114,7 +124,7 @@ class FrontierPolicy:
         if n <= 1:
             self.goal = None
             return None
-        trav = ~(cv2.dilate((ob_w > 0.5).astype(np.uint8), disk(cfg.obstacle_dilation_cells)) > 0)
+        trav = ~dil
         la, lc = ar - r0, ac - c0
         trav[max(la - 1, 0) : la + 2, max(lc - 1, 0) : lc + 2] = True
         src = np.zeros(fr.shape, bool)

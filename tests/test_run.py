@@ -119,9 +119,27 @@ def test_ctrl_c_writes_the_summary_so_far(tmp_path):
     import time
 
     out = tmp_path / "r"
-    p = subprocess.Popen([sys.executable, "-m", "ans_debit.cli", "run", "--episodes", "40", "--mapper", "gt", "--pose",
-                          "gt", "--max-steps", "60", "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "ans_debit.cli",
+            "run",
+            "--episodes",
+            "40",
+            "--mapper",
+            "gt",
+            "--pose",
+            "gt",
+            "--max-steps",
+            "60",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     jsonl = out / "episodes.jsonl"
     t = time.time()
     while time.time() - t < 300 and not (jsonl.exists() and jsonl.read_text().count("\n") >= 2):

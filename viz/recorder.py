@@ -100,9 +100,18 @@ class RerunRecorder:
             static=False,
         )
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
-        self.rec.log("map", rr.AnnotationContext([(0, "unknown", (128, 128, 128)), (1, "explored", (235, 235, 225)),
-                                                  (2, "obstacle", (40, 40, 60)), (3, "visited", (120, 170, 255))]),
-                     static=True)
+        self.rec.log(
+            "map",
+            rr.AnnotationContext(
+                [
+                    (0, "unknown", (128, 128, 128)),
+                    (1, "explored", (235, 235, 225)),
+                    (2, "obstacle", (40, 40, 60)),
+                    (3, "visited", (120, 170, 255)),
+                ]
+            ),
+            static=True,
+        )
         self.rec.log("goal/image", rr.Image(env._goal_frame.rgb))
         g = env.episode.goal_pose
         self.rec.log(

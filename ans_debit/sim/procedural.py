@@ -312,7 +312,6 @@ class _Furnisher:
                 cx = rng.uniform(ix0 + 0.6 + w / 2, ix1 - 0.6 - w / 2)
                 cz = rng.uniform(iz0 + 0.6 + d / 2, iz1 - 0.6 - d / 2)
                 o, ex, ez = np.array([cx, cz - d / 2]), np.array([1.0, 0.0]), np.array([0.0, 1.0])
-                o = o - ex * 0  # centred in x by the local box (-w/2, w/2)
             lo, hi = self._to_world(o, ex, ez, (-w / 2, 0, 0), (w / 2, 1, d))
             fp = (lo[0], lo[2], hi[0], hi[2])
             if self._free(fp, margin=0.05 if kind in ("plant", "lamp") else 0.5):

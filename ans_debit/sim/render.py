@@ -122,8 +122,10 @@ class Renderer:
             lcol[:T] = np.where(has_pt[:, None], lt.colors[li], 1.0)
         # flattened (side * (T + 1) + triangle) tables, one per corner
         # corner 0 and the increments towards corners 1 and 2, like the texture coordinates
-        self._shade = [np.ascontiguousarray(x.reshape(-1)) for x in
-                       (shade[:, :, 0], shade[:, :, 1] - shade[:, :, 0], shade[:, :, 2] - shade[:, :, 0])]
+        self._shade = [
+            np.ascontiguousarray(x.reshape(-1))
+            for x in (shade[:, :, 0], shade[:, :, 1] - shade[:, :, 0], shade[:, :, 2] - shade[:, :, 0])
+        ]
         self._lcol = lcol
         self._plane_n = np.concatenate([normal, np.zeros((1, 3))]).astype(np.float64)  # (T + 1, 3)
         self._plane_c = np.concatenate([np.einsum("tk,tk->t", normal, corners[:, 0]), [0.0]])
