@@ -1,13 +1,18 @@
 """The ANS + DEBiT navigator: mapper, pose source, perception, frontier global policy, FMM planner,
 and the visibility switch that turns exploration into goal seeking.
 
+The agent contract (habitat-lab's): ``reset`` starts an episode, ``act(obs)`` returns an action, and
+``obs`` carries only the agent's sensors (``sensors``: rgb, imagegoal, the odometry pose, and depth where
+the configured mapper declares a depth sensor). The components come from ``ans_debit.components``;
+oracle components (named gt / oracle) get the privileged handle, the others see nothing but ``obs``.
+The map starts at ``agent.map.size_m`` around the start pose and grows when the agent nears an edge.
+
 One step (``ANSAgent.act``):
 
-1. pose from odometry (``pose="odometry"``, the observation) or ground truth (``pose="gt"``), both in
-   the episode frame;
-2. egocentric patch from depth (``mapper="depth"``), registered into the global map; ``mapper="gt"``
-   replaces the obstacle channel by the scene's true map (explored still comes from what was seen);
-3. perception gives (t, R, v) (``perception="oracle"``: the simulator's labels, optionally noisy);
+1. pose from the pose component (``odometry``: the observation; ``gt``: the truth), episode frame;
+2. the mapper registers the observation into the global map (``depth``: the depth projection; ``gt``:
+   the scene's true obstacles, explored still from what was seen);
+3. perception gives (t, R, v) (``oracle``: the simulator's labels, optionally noisy; ``none``: v = 0);
 4. the switch (below) decides between explore and seek;
 5. explore: the frontier policy picks a long-term goal every ``global_every_steps`` steps (or when the
    goal was reached or became unreachable); when no frontier is left, the agent revisits the explored
@@ -31,124 +36,63 @@ stands within ``stale_radius_m`` of the fused point without having stopped.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from enum import Enum
 
 import cv2
 import numpy as np
 
-from mapping.frames import Pose2D
-from mapping.global_map import GlobalMap, MapConfig, map_size_for
-from mapping.projection import MapperConfig, project_depth
+from mapping.frames import Pose2D, agent_to_frame
+from mapping.global_map import GlobalMap
 from perception.types import RPEV
-from planning.fmm import FORWARD, STOP, FMMPlanner, PlannerConfig, disk
-from planning.frontier import FrontierConfig, FrontierPolicy
+from planning.fmm import FORWARD, LEFT, STOP, FMMPlanner, disk
 
-from .sim.motion import to_episode_frame
-
-MAPPERS = ("depth", "gt")
-POSES = ("odometry", "gt")
-PERCEPTIONS = ("oracle",)
+from .components import AgentConfig, BuildContext, build, check_name, sensors_of
+from .sim.render import CameraConfig
 
 
-@dataclass(frozen=True)
-class SwitchConfig:
-    """The explore -> seek switch."""
+class Mode(str, Enum):
+    """The navigator's mode (a str, so it compares equal to and serialises as its value)."""
 
-    threshold: float = 0.5
-    """T: the first estimate with v > T switches to seek."""
-    release_ratio: float = 0.8
-    """Hysteresis: in seek mode estimates with v > release_ratio * T keep being fused."""
-    gate_m: float = 1.5
-    """Estimates farther than this from the fused goal count with 0.1 of their weight (metres)."""
-    stop_distance_m: float = 0.35
-    """STOP when the planner's distance to the fused goal is below this (metres)."""
-    unreachable_steps: int = 20
-    """Fall back to exploring after this many consecutive plans with the goal unreachable."""
-    stale_steps: int = 60
-    """...or after this many steps without a supporting estimate..."""
-    stale_radius_m: float = 1.0
-    """...while standing within this of the fused goal (metres)."""
-
-
-@dataclass(frozen=True)
-class AgentConfig:
-    """The navigator; nested component configs, each component receives only its own."""
-
-    mapper: str = "depth"
-    """Mapper: depth (project the depth sensor) or gt (the scene's true obstacle map)."""
-    pose: str = "odometry"
-    """Pose source: odometry (noisy sensor) or gt."""
-    perception: str = "oracle"
-    """Goal detector: oracle (simulator labels)."""
-    perception_noise: float = 0.0
-    """Oracle noise level: t gets N(0, (0.1 m * level * (1 + |t|/2))^2) per axis, v gets N(0, (0.1 * level)^2)."""
-    global_every_steps: int = 25
-    """Long-term goal period (steps)."""
-    initial_spin: bool = True
-    """Turn a full circle at the start (turns cost no path length) to map the surroundings and look for
-    the goal before choosing where to go."""
-    camera_hfov_deg: float = 90.0
-    camera_height_m: float = 1.25
-    switch: SwitchConfig = field(default_factory=SwitchConfig)
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
-    frontier: FrontierConfig = field(default_factory=FrontierConfig)
-    projection: MapperConfig = field(default_factory=MapperConfig)
-    map: MapConfig = field(default_factory=MapConfig)
-
-
-class OraclePerception:
-    """(t, R, v) from the simulator's labels (``info_labels``), with optional noise."""
-
-    def __init__(self, noise: float, rng: np.random.Generator):
-        self.noise, self.rng = noise, rng
-
-    def __call__(self, obs: dict, info: dict) -> RPEV:
-        t = np.asarray(info["goal_relative_pose"]["t"], float).copy()
-        R = np.asarray(info["goal_relative_pose"]["R"], float)
-        v = float(info["visibility"])
-        if self.noise > 0:
-            t += self.rng.normal(0.0, 0.1 * self.noise * (1 + np.linalg.norm(t) / 2), 3)
-            v = float(v + self.rng.normal(0.0, 0.1 * self.noise))
-        return RPEV(t, R, v)
+    EXPLORE = "explore"
+    SEEK = "seek"
+    STOP = "stop"
 
 
 def goal_point_from_t(pose: Pose2D, t: np.ndarray) -> tuple[float, float]:
     """Episode-frame (x, z) of a camera-frame point t seen by the agent at ``pose`` (camera level)."""
-    fwd, right = float(t[2]), float(t[0])
-    s, c = math.sin(pose.yaw), math.cos(pose.yaw)
-    return pose.x - s * fwd + c * right, pose.z - c * fwd - s * right
+    return agent_to_frame(pose, float(t[2]), float(t[0]))
 
 
 class ANSAgent:
-    def __init__(self, config: AgentConfig = AgentConfig()):
-        for name, val, ok in (
-            ("mapper", config.mapper, MAPPERS),
-            ("pose", config.pose, POSES),
-            ("perception", config.perception, PERCEPTIONS),
-        ):
-            if val not in ok:
-                raise ValueError(f"unknown {name} '{val}'; choose one of {', '.join(ok)}")
+    """The navigator. ``reset(seed, privileged)`` starts an episode, ``act(obs)`` gives the next action;
+    ``obs`` holds the keys in ``sensors`` and nothing else reaches the agent. ``privileged`` is the handle
+    for oracle components (``ans_debit.privileged``); it may be None when none is configured."""
+
+    def __init__(self, config: AgentConfig = AgentConfig(), camera: CameraConfig = CameraConfig()):
+        for kind in ("mapper", "pose", "perception", "policy"):
+            check_name(kind, getattr(config, kind))
         if not 0.0 <= config.switch.threshold <= 1.0:
             raise ValueError(f"threshold {config.switch.threshold} is outside [0, 1]")
+        if not 0.0 < config.turn_angle_deg <= 180.0:
+            raise ValueError(f"turn_angle_deg {config.turn_angle_deg} is outside (0, 180]")
         self.config = config
+        self.camera = camera
+        self.sensors = sensors_of(config)
 
     # ----------------------------------------------------------------------------------- episode
-    def reset(self, env, seed: int) -> None:
-        """Start an episode in ``env`` (after ``env.reset``): sizes the map to the scene, builds the GT
-        map for ``mapper="gt"``."""
+    def reset(self, seed: int, privileged=None) -> None:
+        """Start an episode: an empty map of the configured size around the start pose, fresh components."""
         cfg = self.config
-        self.env = env
-        self.start = env.start_pose
-        lo, hi = env.scene.bounds
-        corners = [(x, z) for x in (lo[0], hi[0]) for z in (lo[2], hi[2])]
-        extent = max(math.hypot(x - self.start.x, z - self.start.z) for x, z in corners)
-        self.map = GlobalMap.centred(cfg.map, map_size_for(extent, cfg.map.size_m))
-        self.planner = FMMPlanner(cfg.planner, self.map.spec.shape, self.map.spec.resolution_m)
-        self.policy = FrontierPolicy(cfg.frontier)
-        self.perception = OraclePerception(cfg.perception_noise, np.random.default_rng(seed))
-        self.gt_obstacle = self._gt_map() if cfg.mapper == "gt" else None
+        ctx = BuildContext(self.camera, cfg.map.resolution_m, np.random.default_rng(seed), privileged)
+        self.mapper = build("mapper", cfg, ctx)
+        self.pose_source = build("pose", cfg, ctx)
+        self.perception = build("perception", cfg, ctx)
+        self.policy = build("policy", cfg, ctx)
+        self.map = GlobalMap.centred(cfg.map)
+        self.planner = FMMPlanner(cfg.planner, self.map.spec.shape, self.map.spec.resolution_m, cfg.turn_angle_deg)
+        self.full_turn_steps = int(round(360.0 / cfg.turn_angle_deg))
         self.step_i = 0
-        self.mode = "explore"
+        self.mode = Mode.EXPLORE
         self.switch_step: int | None = None
         self.fused: np.ndarray | None = None
         self.fused_w = 0.0
@@ -162,84 +106,72 @@ class ANSAgent:
         self.last_action: int | None = None
         self.last_plan = None
         self.last_rpev: RPEV | None = None
+        self.last_ego = None
         self.trajectory: list[tuple[float, float]] = []
-
-    def _gt_map(self) -> np.ndarray:
-        """The scene's obstacle map (everything not free floor) resampled into the episode-frame map."""
-        spec = self.map.spec
-        grid = self.env.grid
-        rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
-        x, z = spec.cell_to_world(rows.ravel(), cols.ravel())
-        s = self.start  # episode frame -> world, as motion.from_episode_frame
-        c, si = math.cos(s.yaw), math.sin(s.yaw)
-        wx = s.x + c * x + si * z
-        wz = s.z - si * x + c * z
-        r, cc = grid.spec.world_to_cell(wx, wz)
-        ok = grid.spec.in_bounds(r, cc)
-        free = np.zeros(len(wx), bool)
-        free[ok] = grid.free[r[ok], cc[ok]]
-        return (~free).reshape(spec.shape).astype(np.float32)
+        self._goal_started = False
 
     # -------------------------------------------------------------------------------------- step
-    def current_pose(self, obs: dict, info: dict) -> Pose2D:
-        if self.config.pose == "gt":
-            p = info["agent_pose"]
-            return to_episode_frame(self.start, Pose2D(float(p[0]), float(p[1]), float(p[2])))
-        p = obs["pose"]
-        return Pose2D(float(p[0]), float(p[1]), float(p[2]))
-
     def _cell(self, pose: Pose2D) -> tuple[float, float]:
         s = self.map.spec
         return ((pose.z - s.origin_z) / s.resolution_m, (pose.x - s.origin_x) / s.resolution_m)
 
-    def act(self, obs: dict, info: dict) -> int:
+    def _grow(self, pose: Pose2D) -> None:
+        """Keep the agent away from the map's edges; every cell index the agent holds follows the growth."""
+        top, left = self.map.grow_to_hold(pose, self.config.map)
+        if self.map.spec.shape == self.planner.shape:
+            return
+        self.planner.grow(top, left, self.map.spec.shape)
+        self.policy.shift(top, left)
+        if self.ltg is not None:
+            self.ltg = (self.ltg[0] + top, self.ltg[1] + left)
+        self.revisit_done = [(r + top, c + left) for r, c in self.revisit_done]
+
+    def act(self, obs: dict) -> int:
         cfg = self.config
-        pose = self.current_pose(obs, info)
+        if not self._goal_started:
+            self.perception.reset(obs["imagegoal"])
+            self._goal_started = True
+        pose = self.pose_source(obs)
+        self._grow(pose)
         cell = self._cell(pose)
         if self.last_pose is not None and self.last_action is not None:
             moved = math.hypot(pose.x - self.last_pose.x, pose.z - self.last_pose.z)
             self.planner.note_motion(self._cell(self.last_pose), self.last_pose.yaw, self.last_action, moved)
         # map
-        ego = project_depth(
-            info["depth"],
-            cfg.camera_hfov_deg,
-            cfg.camera_height_m,
-            cfg.projection,
-            math.radians(float(info.get("pitch_deg", 0.0))),
-        )
-        self.map.register(ego, pose, cfg.projection.resolution_m)
+        self.last_ego = self.mapper.update(self.map, obs, pose)
         self.map.mark_agent(pose)
-        if self.gt_obstacle is not None:
-            self.map.data[0] = self.gt_obstacle
         self.trajectory.append((pose.x, pose.z))
         # perception and the switch
-        rpev = self.perception(obs, info)
+        rpev = self.perception(obs)
         self.last_rpev = rpev
-        T = cfg.switch.threshold
-        accept = rpev.v > (T if self.mode == "explore" else cfg.switch.release_ratio * T)
-        if accept:
-            est = np.array(goal_point_from_t(pose, rpev.t))
-            w = max(rpev.v, 1e-3)
-            if self.fused is not None and np.linalg.norm(est - self.fused) > cfg.switch.gate_m:
-                w *= 0.1
-            self.fused = est if self.fused is None else (self.fused * self.fused_w + est * w) / (self.fused_w + w)
-            self.fused_w += w
-            self.since_support = 0
-            if self.mode == "explore":
-                self.mode = "seek"
-                if self.switch_step is None:
-                    self.switch_step = self.step_i
-        else:
-            self.since_support += 1
-        action = self._seek(pose, cell) if self.mode == "seek" else None
-        spin = int(round(360.0 / self.env.motion.turn_angle_deg))
-        if action is None and cfg.initial_spin and self.step_i < spin:
-            action = 2
+        self._switch(pose, rpev)
+        action = self._seek(pose, cell) if self.mode == Mode.SEEK else None
+        if action is None and cfg.initial_spin and self.step_i < self.full_turn_steps:
+            action = LEFT
         if action is None:
             action = self._explore(pose, cell)
         self.last_pose, self.last_action = pose, action
         self.step_i += 1
         return int(action)
+
+    def _switch(self, pose: Pose2D, rpev: RPEV) -> None:
+        """Fuse an estimate with v above the (hysteresis) threshold; latch into seek mode."""
+        cfg = self.config.switch
+        T = cfg.threshold
+        if not rpev.v > (T if self.mode == Mode.EXPLORE else cfg.release_ratio * T):
+            self.since_support += 1
+            return
+        est = np.array(goal_point_from_t(pose, rpev.t))
+        w = max(rpev.v, 1e-3)
+        if self.fused is not None and np.linalg.norm(est - self.fused) > cfg.gate_m:
+            w *= 0.1
+        self.fused = est if self.fused is None else (self.fused * self.fused_w + est * w) / (self.fused_w + w)
+        self.fused_w += w
+        self.since_support = 0
+        if self.mode == Mode.EXPLORE:
+            self.mode = Mode.SEEK
+            if self.switch_step is None:
+                self.switch_step = self.step_i
 
     def _goal_cells(self, xz) -> np.ndarray:
         """Cells (N, 2) of a disk of ``goal_radius_cells`` around an episode-frame point."""
@@ -255,12 +187,12 @@ class ANSAgent:
         straight = math.hypot(pose.x - self.fused[0], pose.z - self.fused[1])
         # reached: by the planner's distance, or (goal inside mapped obstacles) by the straight-line one
         if dist_m < cfg.stop_distance_m or straight < (0.5 if out.reachable else 1.0) * cfg.stop_distance_m:
-            self.mode = "stop"
+            self.mode = Mode.STOP
             return STOP
         self.unreachable = 0 if out.reachable else self.unreachable + 1
         stale = self.since_support >= cfg.stale_steps and straight < cfg.stale_radius_m
         if self.unreachable >= cfg.unreachable_steps or stale:
-            self.mode, self.fused, self.fused_w, self.unreachable = "explore", None, 0.0, 0
+            self.mode, self.fused, self.fused_w, self.unreachable = Mode.EXPLORE, None, 0.0, 0
             return None
         return out.action
 
@@ -285,7 +217,7 @@ class ANSAgent:
         res = self.map.spec.resolution_m
         if self.ltg is not None and math.hypot(self.ltg[0] - cell[0], self.ltg[1] - cell[1]) * res < 0.5:
             if self.revisiting:  # arrived at a revisit point: look around
-                self.spin_left = int(round(360.0 / self.env.motion.turn_angle_deg))
+                self.spin_left = self.full_turn_steps
                 self.revisit_done.append(self.ltg)
             else:
                 self.policy.forget_goal(failed=True)
@@ -298,13 +230,13 @@ class ANSAgent:
                 self.ltg, self.revisiting = fresh, False
         if self.spin_left > 0:
             self.spin_left -= 1
-            return 2
+            return LEFT
         if self.ltg is None:  # no frontier left: revisit the explored place farthest from the trajectory
             self.ltg = self._revisit_goal(rc)
             self.revisiting = self.ltg is not None
         if self.ltg is None:
             self.last_plan = None
-            return 2
+            return LEFT
         out = self.planner.plan(self.map.obstacle, cell, pose.yaw, np.array([self.ltg]), self.map.data[3])
         self.last_plan = out
         if not out.reachable:
@@ -314,5 +246,5 @@ class ANSAgent:
             else:
                 self.policy.forget_goal(failed=True)
                 self.ltg = self.policy(self.map.obstacle, self.map.explored, rc)
-            return 2
+            return LEFT
         return out.action if out.action != STOP else FORWARD

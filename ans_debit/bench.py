@@ -80,21 +80,36 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
     }
 
 
+def _start(env, agent, seed: int) -> dict:
+    """Reset ``env`` (episode ``seed`` mod its size) and ``agent``; the first observation."""
+    from .components import is_oracle_config
+    from .privileged import EnvPrivileged
+
+    obs, _ = env.reset(seed=seed, options={"episode_index": seed % len(env.episodes)})
+    agent.reset(seed, EnvPrivileged(env) if is_oracle_config(agent.config) else None)
+    return obs
+
+
+def _rollout(env, agent, obs: dict, max_steps: int) -> int:
+    """Step ``agent`` in ``env`` from ``obs`` for up to ``max_steps``; the steps taken."""
+    for k in range(max_steps):
+        obs, _, term, _, _ = env.step(agent.act({s: obs[s] for s in agent.sensors}))
+        if term:
+            return k + 1
+    return max_steps
+
+
 def _episode_state(n_steps: int = 150, mapper: str = "depth", pose: str = "gt"):
     """An ANS agent after ``n_steps`` steps of a val episode (a realistic map to plan on)."""
-    from .agent import AgentConfig, ANSAgent
+    from .agent import ANSAgent
+    from .components import AgentConfig
     from .envs import ImageNavEnv, shipped_episodes
-    from .runner import interleave_by_scene
+    from .episode_sets import stratified_order
 
-    ep = interleave_by_scene(shipped_episodes("val"))[3]
-    env = ImageNavEnv(episodes=[ep], info_depth=True, info_labels=True)
-    obs, info = env.reset(seed=0, options={"episode_index": 0})
+    ep = stratified_order(shipped_episodes("val"))[3]
+    env = ImageNavEnv(episodes=[ep], depth_sensor=True)
     agent = ANSAgent(AgentConfig(mapper=mapper, pose=pose))
-    agent.reset(env, 0)
-    for _ in range(n_steps):
-        obs, _, term, _, info = env.step(agent.act(obs, info))
-        if term:
-            break
+    _rollout(env, agent, _start(env, agent, 0), n_steps)
     return env, agent
 
 
@@ -117,7 +132,12 @@ def bench_planner(repeats: int = 30) -> dict:
         goal = free[k][None]
         row = {}
         for name, use_window in (("full_map", False), ("window", True)):
-            pl = FMMPlanner(replace(agent.config.planner, use_window=use_window), m.spec.shape, m.spec.resolution_m)
+            pl = FMMPlanner(
+                replace(agent.config.planner, use_window=use_window),
+                m.spec.shape,
+                m.spec.resolution_m,
+                agent.config.turn_angle_deg,
+            )
             pl.plan(m.obstacle, cell, agent.last_pose.yaw, goal, m.data[3])
             t = time.perf_counter()
             for _ in range(repeats):
@@ -134,25 +154,21 @@ def bench_planner(repeats: int = 30) -> dict:
 
 def bench_agent(episodes: int = 3, max_steps: int = 200) -> dict:
     """Agent steps/s (simulator step + mapping + perception + planning) on val episodes, two settings."""
-    from .agent import AgentConfig, ANSAgent
+    from .agent import ANSAgent
+    from .components import AgentConfig
     from .envs import ImageNavEnv, shipped_episodes
-    from .runner import interleave_by_scene
+    from .episode_sets import stratified_order
 
-    eps = interleave_by_scene(shipped_episodes("val"))[:episodes]
+    eps = stratified_order(shipped_episodes("val"))[:episodes]
     res = {}
     for mapper, pose in (("gt", "gt"), ("depth", "odometry")):
-        env = ImageNavEnv(episodes=eps, info_depth=True, info_labels=True)
+        env = ImageNavEnv(episodes=eps, depth_sensor=True)
         agent = ANSAgent(AgentConfig(mapper=mapper, pose=pose))
         steps, t_total = 0, 0.0
         for i in range(len(eps)):
-            obs, info = env.reset(seed=i, options={"episode_index": i})
-            agent.reset(env, i)
+            obs = _start(env, agent, i)
             t = time.perf_counter()
-            for _ in range(max_steps):
-                obs, _, term, _, info = env.step(agent.act(obs, info))
-                steps += 1
-                if term:
-                    break
+            steps += _rollout(env, agent, obs, max_steps)
             t_total += time.perf_counter() - t
         res[f"{mapper}_map_{pose}_pose"] = {"steps_per_s": round(steps / t_total, 1), "steps": steps}
     return {"agent_steps_per_s": res, "perception": "oracle", "machine": machine_info()}

@@ -1,124 +1,362 @@
-"""The ``ans-debit`` command line. User mistakes print one line (``ans-debit: error: ...``) and exit 2."""
+"""The ``ans-debit`` command line.
+
+User mistakes print one line (``ans-debit: error: ...``) on stderr and exit 2, parser errors included.
+Ctrl-C exits 130 and SIGTERM 143, after writing the summary of what is finished. Every numeric option is
+range-checked where it is parsed; run options come from the config dataclasses (``ans_debit.config``):
+the shortcut flags below and ``--set dotted.key=value`` are overrides of ``RunConfig()`` (or of a
+``--config FILE``), with the defaults, types and ranges declared there.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import signal
 import sys
 import time
 from pathlib import Path
 
-from .runner import UserError
+from .errors import Terminated, UserError
 
 
+class UsageError(UserError):
+    """A command-line parsing error."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (``ans-debit: error: ...``) raised instead of printed with the usage."""
+
+    def error(self, message: str):
+        raise UsageError(f"{message} (see '{self.prog} --help')")
+
+
+# ------------------------------------------------------------------------------- option types
+def _number(kind, lo=None, hi=None, lo_open=False, hi_open=False):
+    """An argparse type: ``kind`` (int or float) within [lo, hi] (open ends where asked), finite."""
+
+    def parse(text: str):
+        try:
+            v = int(text, 10) if kind is int else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{text}' is not {'an integer' if kind is int else 'a number'}") from None
+        if kind is float and not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"'{text}' is not a finite number")
+        if lo is not None and (v <= lo if lo_open else v < lo):
+            raise argparse.ArgumentTypeError(f"{text} is {'not above' if lo_open else 'below'} {lo}")
+        if hi is not None and (v >= hi if hi_open else v > hi):
+            raise argparse.ArgumentTypeError(f"{text} is {'not below' if hi_open else 'above'} {hi}")
+        return v
+
+    parse.__name__ = kind.__name__
+    return parse
+
+
+def _config_number(key: str):
+    """An argparse type with the type and range that ``ans_debit.config`` declares for ``key``."""
+    from .config import RANGES, RunConfig
+    from .configtools import _split_optional, leaves
+
+    lo, hi, lo_in, hi_in = RANGES[key]
+    kind = _split_optional(leaves(RunConfig)[key])[0]
+    return _number(kind, lo, None if hi == math.inf else hi, not lo_in, not hi_in)
+
+
+def _choice(what: str, choices, hint: str = ""):
+    def parse(text: str):
+        if text not in choices:
+            raise argparse.ArgumentTypeError(f"unknown {what} '{text}'; choose one of {', '.join(choices)}{hint}")
+        return text
+
+    parse.__name__ = what
+    return parse
+
+
+def _three_numbers(text: str):
+    try:
+        v = tuple(float(x) for x in text.split(","))
+        if len(v) != 3 or not all(math.isfinite(x) for x in v):
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not three finite numbers x,y,z (world metres)") from None
+    return v
+
+
+SEED = _number(int, 0, 2**63 - 1)
+
+
+# ----------------------------------------------------------------------------------- helpers
 def _scene_arg(args):
     from .sim.meshio import SceneLoadError
     from .sim.scenes import load_scene
 
-    start = None
-    if args.start:
-        try:
-            start = tuple(float(v) for v in args.start.split(","))
-            assert len(start) == 3
-        except (ValueError, AssertionError):
-            raise UserError(
-                f"--start must be three comma-separated numbers x,y,z (world metres), not '{args.start}'"
-            ) from None
     try:
-        return load_scene(args.scene, up=args.up, scale=args.scale, start=start)
+        return load_scene(args.scene, up=args.up, scale=args.scale, start=args.start)
     except SceneLoadError as e:
         raise UserError(str(e)) from None
 
 
 def _check_out(path: str) -> Path:
+    """An output file path whose folder exists and is writable (checked by creating a probe file)."""
     p = Path(path)
     parent = p.parent if str(p.parent) else Path(".")
-    if not parent.exists():
+    if not parent.is_dir():
         raise UserError(f"output folder '{parent}' does not exist; create it or choose another path")
     if p.is_dir():
         raise UserError(f"output '{p}' is a directory; give a file name")
+    probe = p.with_name(p.name + ".tmp")
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise UserError(f"cannot write '{p}': {e.strerror}") from None
     return p
 
 
-# ---------------------------------------------------------------------------------------------- run
-def _run_config(args):
-    from .runner import RunConfig
+# ------------------------------------------------------------------------------------ run config
+# shortcut flag -> (dotted config key, argparse type factory, help)
+SHORTCUTS = {
+    "--episodes": (
+        "episodes.num_episodes",
+        lambda: _config_number("episodes.num_episodes"),
+        "number of episodes, taken across difficulty bins and scenes (default: the whole set)",
+    ),
+    "--split": (
+        "episodes.split",
+        lambda: _choice("split", ("val", "test", "train"), ", or give --episodes-file"),
+        "val or test (shipped episodes) or train (drawn on the fly)",
+    ),
+    "--episodes-file": ("episodes.file", lambda: str, "a habitat episode file instead of a split"),
+    "--task": ("episodes.task", lambda: _choice("task", ("imagenav", "instance_imagenav")), "the task"),
+    "--agent": (
+        "agent.kind",
+        lambda: _choice("agent", ("ans", "shortest-path")),
+        "ans (the navigator) or shortest-path (the privileged oracle agent)",
+    ),
+    "--threshold": (
+        "agent.switch.threshold",
+        lambda: _config_number("agent.switch.threshold"),
+        "visibility threshold T in [0, 1]",
+    ),
+    "--mapper": ("agent.mapper", None, None),
+    "--pose": ("agent.pose", None, None),
+    "--perception": ("agent.perception", None, None),
+    "--policy": ("agent.policy", None, None),
+    "--perception-noise": (
+        "agent.oracle.noise",
+        lambda: _config_number("agent.oracle.noise"),
+        "noise level of the oracle perception",
+    ),
+    "--odometry-noise": (
+        "env.odometry.noise_level",
+        lambda: _config_number("env.odometry.noise_level"),
+        "odometry noise level (0 = none, 1 = LoCoBot-like)",
+    ),
+    "--max-steps": ("env.max_steps", lambda: _config_number("env.max_steps"), "episode step cap"),
+    "--seed": ("seed", lambda: SEED, "run seed: every episode's randomness comes from (seed, index)"),
+    "--scenes-dir": ("episodes.scenes_dir", lambda: str, "where mesh files named by an episode file live"),
+    "--up": ("episodes.up", lambda: _choice("up axis", ("y", "z")), "up axis of mesh scenes named by episodes"),
+}
 
-    if args.episodes_file and not Path(args.episodes_file).is_file():
-        raise UserError(f"episode file '{args.episodes_file}' does not exist")
-    return RunConfig(
-        agent=args.agent,
-        task=args.task,
-        split=None if args.episodes_file else args.split,
-        episodes_file=args.episodes_file,
-        num_episodes=args.episodes,
-        seed=args.seed,
-        max_steps=args.max_steps,
-        odometry_noise=args.odometry_noise,
-        scenes_dir=args.scenes_dir,
-        up=args.up,
-        threshold=getattr(args, "threshold", 0.5),
-        mapper=args.mapper,
-        pose=args.pose,
-        perception=args.perception,
-        perception_noise=args.perception_noise,
+
+def _add_run_args(r, threshold: bool = True) -> None:
+    from .components import REGISTRY, choices_help
+    from .config import RunConfig
+    from .configtools import get_value
+
+    default = RunConfig()
+    for flag, (key, typ, help_) in SHORTCUTS.items():
+        if flag == "--threshold" and not threshold:
+            continue
+        if typ is None:  # a component kind: choices and help from the registry
+            kind = key.split(".")[1]
+
+            def typ(k=kind):
+                return _choice(k, tuple(REGISTRY[k]))
+
+            help_ = choices_help(kind)
+        r.add_argument(
+            flag,
+            type=typ(),
+            default=None,
+            metavar=flag.strip("-").upper().replace("-", "_"),
+            help=f"{help_} (default: {get_value(default, key)}; config key {key})",
+        )
+    r.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override any config field, e.g. --set agent.switch.gate_m=1.0 (repeatable; "
+        "'ans-debit config --list' shows every key)",
     )
+    r.add_argument(
+        "--config",
+        default=None,
+        metavar="FILE",
+        help="start from this config (e.g. a run's config.json) instead of the defaults",
+    )
+    r.add_argument("--out", default=None, help="run directory (default runs/<kind>-<time>)")
+    r.add_argument(
+        "--workers", type=_number(int, 1, 256), default=1, help="worker processes (results do not depend on it)"
+    )
+    r.add_argument("--resume", action="store_true", help="continue an existing run directory")
+    r.add_argument("--json", action="store_true", help="print the summary as strict JSON on stdout")
+
+
+def _base_config(path: str | None):
+    from .config import RunConfig
+    from .configtools import ConfigError, from_dict
+
+    if path is None:
+        return RunConfig()
+    try:
+        data = json.loads(Path(path).read_text())
+    except OSError as e:
+        raise UserError(f"cannot read --config '{path}': {e.strerror}") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UserError(f"--config '{path}' is not JSON: {e}") from None
+    if isinstance(data, dict) and isinstance(data.get("config"), dict) and "agent" not in data:
+        data = data["config"]  # a summary.json or sweep.json holds the config under "config"
+    try:
+        return from_dict(RunConfig, data)
+    except ConfigError as e:
+        raise UserError(f"--config '{path}': {e}") from None
+
+
+def _run_config(args):
+    """The run config of a ``run``/``sweep``/``config`` command line: the base, shortcuts, then --set."""
+    from .config import RESOLVED_KEYS
+    from .configtools import ConfigError, apply_override, with_value
+
+    cfg = _base_config(getattr(args, "config", None))
+    for flag, (key, _t, _h) in SHORTCUTS.items():
+        v = getattr(args, flag.strip("-").replace("-", "_"), None)
+        if v is not None:
+            cfg = with_value(cfg, key, v)
+            if key == "episodes.file":
+                cfg = with_value(cfg, "episodes.split", None)
+    for a in args.set:
+        if a.partition("=")[0].strip() in RESOLVED_KEYS:
+            raise UserError(f"--set {a}: '{a.partition('=')[0].strip()}' is recorded by the runner, not set")
+        try:
+            cfg = apply_override(cfg, a)
+        except ConfigError as e:
+            raise UserError(f"--set {a}: {e}") from None
+    return cfg
+
+
+def _segment_path(rrd: Path) -> Path:
+    """The first free ``NAME.segK.rrd`` beside an existing recording (K = 2, 3, ...)."""
+    k = 2
+    while (p := rrd.with_name(f"{rrd.stem}.seg{k}{rrd.suffix}")).exists():
+        k += 1
+    return p
+
+
+def _recording_target(args) -> Path | None:
+    """Where this run's recording goes, checked before anything is written: a resumed run keeps its
+    earlier recording and writes this segment to ``NAME.segK.rrd``."""
+    if not args.rrd:
+        return None
+    p = Path(args.rrd)
+    if p.is_dir():
+        raise UserError(f"--rrd '{p}' is a directory; give a file name such as {p / 'run.rrd'}")
+    if p.exists():
+        if not args.resume:
+            raise UserError(
+                f"recording '{p}' already exists; choose another --rrd, remove it, or pass --resume to add a segment"
+            )
+        p = _segment_path(p)
+        print(f"ans-debit: the earlier recording stays in {args.rrd}; this segment goes to {p}", file=sys.stderr)
+    try:
+        p.resolve().parent.mkdir(parents=True, exist_ok=True)
+        with open(p, "ab"):
+            pass
+        p.unlink()
+    except OSError as e:
+        raise UserError(f"cannot write the recording '{p}': {e.strerror}") from None
+    return p
 
 
 def cmd_run(args) -> int:
-    from .runner import run_episodes, validate
+    from .rundir import dumps
+    from .runner import run_episodes
 
     cfg = _run_config(args)
-    validate(cfg)
+    if (args.rrd or args.spawn) and args.workers > 1:
+        raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
     out = Path(args.out) if args.out else Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
-    recorder = None
-    if args.rrd or args.spawn:
-        from viz.recorder import RerunRecorder
+    rrd = _recording_target(args)
+    factory = None
+    if rrd is not None or args.spawn:
 
-        if args.workers > 1:
-            raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
-        if args.rrd:
-            try:
-                Path(args.rrd).resolve().parent.mkdir(parents=True, exist_ok=True)
-            except OSError as e:
-                raise UserError(f"cannot create the folder of --rrd '{args.rrd}': {e.strerror}") from None
-        recorder = RerunRecorder(args.rrd, spawn=args.spawn)
+        def factory():
+            from viz.recorder import RerunRecorder
+
+            return RerunRecorder(str(rrd) if rrd else None, spawn=args.spawn)
+
     try:
         summary = run_episodes(
-            cfg, out, workers=args.workers, resume=args.resume, recorder=recorder, show_progress=not args.json
+            cfg, out, workers=args.workers, resume=args.resume, recorder_factory=factory, show_progress=not args.json
         )
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Terminated) as e:
+        code = 143 if isinstance(e, Terminated) else 130
         print(f"ans-debit: interrupted; the summary of the finished episodes is in {out}", file=sys.stderr)
-        return 130
-    finally:
-        if recorder is not None:
-            recorder.close()
+        return code
     if args.json:
-        print(json.dumps({k: v for k, v in summary.items() if k != "config"}))
+        print(dumps({k: v for k, v in summary.items() if k != "config"}))
     else:
+
+        def f(k, fmt):
+            v = summary.get(k)
+            return "-" if v is None else format(v, fmt)
+
         print(
-            f"{summary['episodes']} episodes: SR {summary['success_rate']:.3f}  SPL {summary['spl']:.3f}  "
-            f"soft-SPL {summary['soft_spl']:.3f}  DTG {summary['distance_to_goal']:.2f} m  -> {out}"
+            f"{summary['episodes']} episodes: SR {f('success_rate', '.3f')}  SPL {f('spl', '.3f')}  "
+            f"soft-SPL {f('soft_spl', '.3f')}  DTG {f('distance_to_goal', '.2f')} m  -> {out}"
         )
     return 0
 
 
 def cmd_sweep(args) -> int:
-    from .runner import parse_thresholds, run_sweep, validate
+    from .rundir import dumps
+    from .runner import parse_thresholds, run_sweep
 
     ts = parse_thresholds(args.thresholds)
     cfg = _run_config(args)
-    validate(cfg)
     out = Path(args.out) if args.out else Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
     try:
         rows = run_sweep(cfg, ts, out, workers=args.workers, resume=args.resume, show_progress=not args.json)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Terminated) as e:
+        code = 143 if isinstance(e, Terminated) else 130
         print(f"ans-debit: interrupted; finished thresholds are in {out} (continue with --resume)", file=sys.stderr)
-        return 130
+        return code
     if args.json:
-        print(json.dumps(rows))
+        print(dumps(rows))
     else:
         print((out / "sweep.md").read_text())
+    return 0
+
+
+def cmd_config(args) -> int:
+    from .config import RANGES, RESOLVED_KEYS, RunConfig, check
+    from .configtools import ConfigError, get_value, leaves, to_dict
+
+    cfg = _run_config(args)
+    if args.list:
+        for key, tp in leaves(RunConfig).items():
+            rng = RANGES.get(key)
+            extra = f"  range {list(rng[:2])}" if rng else ""
+            note = "  (recorded by the runner)" if key in RESOLVED_KEYS else ""
+            name = getattr(tp, "__name__", str(tp).replace("typing.", ""))
+            print(f"{key} = {json.dumps(get_value(cfg, key))}  [{name}]{extra}{note}")
+        return 0
+    try:
+        check(cfg)
+    except ConfigError as e:
+        raise UserError(str(e)) from None
+    print(json.dumps(to_dict(cfg), indent=2))
     return 0
 
 
@@ -206,23 +444,51 @@ def cmd_bench_sim(args) -> int:
 
 
 # ----------------------------------------------------------------------------------------- episodes
+def _bins(text: str) -> tuple[str, ...]:
+    from .sim.episodes import DIFFICULTY_BINS
+
+    bins = tuple(b.strip() for b in text.split(",") if b.strip())
+    if not bins:
+        raise argparse.ArgumentTypeError(f"'{text}' names no difficulty bin; choose from {', '.join(DIFFICULTY_BINS)}")
+    bad = [b for b in bins if b not in DIFFICULTY_BINS]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown difficulty bin '{bad[0]}'; choose from {', '.join(DIFFICULTY_BINS)}")
+    if len(set(bins)) != len(bins):
+        raise argparse.ArgumentTypeError(f"'{text}' names a bin twice")
+    return bins
+
+
 def cmd_episodes_generate(args) -> int:
+    from tqdm import tqdm
+
     from .sim.episodes import EpisodeGenConfig, generate_episodes, generate_instance_episodes, write_episodes
     from .sim.render import Renderer
 
     out = _check_out(args.out)
-    if args.n < 1:
-        raise UserError(f"--n must be at least 1, not {args.n}")
     scene = _scene_arg(args)
-    bins = tuple(b.strip() for b in args.bins.split(",") if b.strip())
     gen = generate_instance_episodes if args.task == "instance_imagenav" else generate_episodes
-    try:
-        eps = gen(scene, args.n, args.seed, EpisodeGenConfig(bins=bins), renderer=Renderer(scene))
-    except ValueError as e:
-        raise UserError(str(e)) from None
-    write_episodes(eps, out)
+    with tqdm(total=args.n, desc="episodes", unit="ep") as bar:
+        try:
+            eps = gen(
+                scene,
+                args.n,
+                args.seed,
+                EpisodeGenConfig(bins=args.bins),
+                renderer=Renderer(scene),
+                progress=bar.update,
+            )
+        except ValueError as e:
+            raise UserError(str(e)) from None
+    _write_episodes(eps, out, write_episodes)
     print(f"wrote {len(eps)} episodes to {out}")
     return 0
+
+
+def _write_episodes(eps, out: Path, write_episodes) -> None:
+    try:
+        write_episodes(eps, out)
+    except OSError as e:
+        raise UserError(f"cannot write '{out}': {e.strerror}") from None
 
 
 def cmd_episodes_make_split(args) -> int:
@@ -234,21 +500,23 @@ def cmd_episodes_make_split(args) -> int:
     from .sim.scenes import load_scene, split_scene_ids
 
     out = _check_out(args.out)
-    ids = split_scene_ids(args.split)[: args.scenes]
-    bins = tuple(b.strip() for b in args.bins.split(",") if b.strip())
+    ids = split_scene_ids(args.split)
+    if args.scenes > len(ids):
+        raise UserError(f"--scenes {args.scenes}: the {args.split} split has {len(ids)} scenes")
+    ids = ids[: args.scenes]
     gen = generate_instance_episodes if args.task == "instance_imagenav" else generate_episodes
     eps = []
     for k, sid in enumerate(tqdm(ids, desc=f"{args.split} scenes")):
         scene = load_scene(sid)
         eps += gen(
             scene,
-            args.per_bin * len(bins),
+            args.per_bin * len(args.bins),
             args.seed + k,
-            EpisodeGenConfig(bins=bins),
+            EpisodeGenConfig(bins=args.bins),
             renderer=Renderer(scene),
             id_prefix=f"{args.split}-{scene.meta['seed']}-",
         )
-    write_episodes(eps, out)
+    _write_episodes(eps, out, write_episodes)
     print(f"wrote {len(eps)} episodes from {len(ids)} scenes to {out}")
     return 0
 
@@ -271,126 +539,166 @@ def cmd_episodes_info(args) -> int:
     return 0
 
 
+def cmd_episodes_validate(args) -> int:
+    """Every problem of an episode file: exit 0 when there is none, 1 otherwise."""
+    from tqdm import tqdm
+
+    from .sim.episode_checks import file_problems, scene_problems
+    from .sim.scenes import load_scene
+
+    eps, probs = file_problems(args.file, args.task)
+    if eps and not args.no_scenes:
+        with tqdm(total=len(eps), desc="checking on scenes", unit="ep", disable=args.json) as bar:
+            probs += scene_problems(
+                eps,
+                args.file,
+                lambda sid: load_scene(sid, up=args.up, scenes_dir=args.scenes_dir),
+                args.geodesic_tolerance_m,
+                args.geodesic_tolerance_rel,
+                progress=bar.update,
+            )
+    if args.json:
+        print(json.dumps({"file": args.file, "episodes": len(eps), "problems": [p._asdict() for p in probs]}))
+    else:
+        for p in probs:
+            print(p)
+        print(f"{args.file}: {len(eps)} episodes read, {len(probs)} problem{'s' if len(probs) != 1 else ''}")
+    return 1 if probs else 0
+
+
 # ------------------------------------------------------------------------------------------- parser
 def _add_scene_args(p):
     p.add_argument(
         "--scene", required=True, help="procedural:v1/<seed>, or a .glb/.gltf/.obj/.ply mesh, or a ROS map.yaml"
     )
     p.add_argument(
-        "--up", choices=("y", "z"), default="y", help="up axis of a mesh file (default y, the glTF convention)"
+        "--up",
+        type=_choice("up axis", ("y", "z")),
+        default="y",
+        help="up axis of a mesh file (default y, the glTF convention)",
     )
-    p.add_argument("--scale", type=float, default=1.0, help="scale factor for a mesh file (default 1)")
+    p.add_argument(
+        "--scale",
+        type=_number(float, 0, 1e6, lo_open=True),
+        default=1.0,
+        help="scale factor for a mesh file, > 0 (default 1)",
+    )
     p.add_argument(
         "--start",
+        type=_three_numbers,
         default=None,
         help="x,y,z world point: use the floor under it and its navigable component (default: the largest)",
     )
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
-        prog="ans-debit", description="Modular image-goal navigation (ANS + DEBiT) on an embedded simulator."
-    )
-    sub = p.add_subparsers(dest="command", required=True)
-
-    def add_run_args(r, threshold: bool = True):
-        r.add_argument("--episodes", type=int, default=None, help="number of episodes (default: the whole set)")
-        r.add_argument("--split", default="val", help="val or test (shipped episodes) or train (generated)")
-        r.add_argument("--episodes-file", default=None, help="a habitat episode file instead of a split")
-        r.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
-        r.add_argument(
-            "--agent", default="ans", help="ans (the navigator, default) or shortest-path (privileged oracle)"
-        )
-        if threshold:
-            r.add_argument(
-                "--threshold", type=float, default=0.5, help="visibility threshold T in [0, 1] (default 0.5)"
-            )
-        r.add_argument("--mapper", default="depth", help="depth (project the depth sensor) or gt (true map)")
-        r.add_argument("--pose", default="odometry", help="odometry (noisy sensor) or gt")
-        r.add_argument("--perception", default="oracle", help="oracle (simulator labels)")
-        r.add_argument("--perception-noise", type=float, default=0.0, help="noise level of the oracle perception")
-        r.add_argument("--out", default=None, help="run directory (default runs/<kind>-<time>)")
-        r.add_argument("--workers", type=int, default=1, help="worker processes (results do not depend on it)")
-        r.add_argument("--resume", action="store_true", help="continue an existing run directory")
-        r.add_argument("--seed", type=int, default=0)
-        r.add_argument("--max-steps", type=int, default=1000)
-        r.add_argument(
-            "--odometry-noise", type=float, default=1.0, help="odometry noise level (0 = none, 1 = LoCoBot-like)"
-        )
-        r.add_argument("--scenes-dir", default=None, help="where mesh files named by an episode file live")
-        r.add_argument("--up", choices=("y", "z"), default="y", help="up axis of mesh scenes named by episodes")
-        r.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
-
+def _add_run_commands(sub) -> None:
     r = sub.add_parser("run", help="run the navigator over an episode set and write a run directory")
-    add_run_args(r)
+    _add_run_args(r)
     r.add_argument("--rrd", default=None, help="save a rerun recording of the run to this .rrd file")
     r.add_argument("--spawn", action="store_true", help="open a rerun viewer and stream the run to it")
     r.set_defaults(func=cmd_run)
 
     sw = sub.add_parser("sweep", help="threshold sensitivity: one run per T, sweep.csv/md/png")
     sw.add_argument("--thresholds", required=True, help="lo:hi:step (e.g. 0.1:0.9:0.1) or a list (0.2,0.5,0.8)")
-    add_run_args(sw, threshold=False)
+    _add_run_args(sw, threshold=False)
     sw.set_defaults(func=cmd_sweep)
 
+    c = sub.add_parser("config", help="print the complete run config (defaults plus overrides) as JSON")
+    _add_run_args(c)
+    c.add_argument("--list", action="store_true", help="one line per key: value, type and range")
+    c.set_defaults(func=cmd_config)
+
+
+def _add_sim_and_bench(sub) -> None:
     s = sub.add_parser("sim", help="the embedded simulator").add_subparsers(dest="sim_command", required=True)
     v = s.add_parser("view", help="a PNG of a scene: agent views and the top-down navigable grid")
     _add_scene_args(v)
     v.add_argument("--out", required=True, help="PNG file to write")
-    v.add_argument("--views", type=int, default=8)
-    v.add_argument("--size", type=int, default=224, help="view size in pixels")
+    v.add_argument("--views", type=_number(int, 1, 64), default=8, help="number of views, 1-64")
+    v.add_argument("--size", type=_number(int, 16, 2048), default=224, help="view size in pixels, 16-2048")
     v.add_argument("--depth", action="store_true", help="also show the depth of each view")
-    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--seed", type=SEED, default=0)
     v.set_defaults(func=cmd_sim_view)
 
     b = sub.add_parser("bench", help="performance figures as JSON").add_subparsers(dest="bench_command", required=True)
     bs = b.add_parser("sim", help="rendering frames/s (RGB + depth)")
     bs.add_argument("--scene", default="procedural:v1/10000")
-    bs.add_argument("--seconds", type=float, default=3.0)
-    bs.add_argument("--size", type=int, default=112)
-    bs.add_argument("--batch", type=int, default=8)
+    bs.add_argument("--seconds", type=_number(float, 0, 3600, lo_open=True), default=3.0)
+    bs.add_argument("--size", type=_number(int, 16, 2048), default=112)
+    bs.add_argument("--batch", type=_number(int, 1, 1024), default=8)
     bs.add_argument("--json", action="store_true", help="one line of JSON")
     bs.set_defaults(func=cmd_bench_sim)
     bp = b.add_parser("planner", help="ms per FMM plan, whole map vs window")
-    bp.add_argument("--repeats", type=int, default=30)
+    bp.add_argument("--repeats", type=_number(int, 1, 100_000), default=30)
     bp.add_argument("--json", action="store_true", help="one line of JSON")
     bp.set_defaults(func=cmd_bench_planner)
     ba = b.add_parser("agent", help="navigator steps/s")
-    ba.add_argument("--episodes", type=int, default=3)
-    ba.add_argument("--max-steps", type=int, default=200)
+    ba.add_argument("--episodes", type=_number(int, 1, 420), default=3)
+    ba.add_argument("--max-steps", type=_number(int, 1, 100_000), default=200)
     ba.add_argument("--json", action="store_true", help="one line of JSON")
     ba.set_defaults(func=cmd_bench_agent)
 
+
+def _add_episodes(sub) -> None:
+    from .sim.scenes import VAL_SEEDS
+
     e = sub.add_parser("episodes", help="episode sets").add_subparsers(dest="episodes_command", required=True)
+    task = _choice("task", ("imagenav", "instance_imagenav"))
     g = e.add_parser("generate", help="generate episodes in one scene")
     _add_scene_args(g)
-    g.add_argument("--n", type=int, required=True, help="number of episodes")
-    g.add_argument("--seed", type=int, required=True)
+    g.add_argument("--n", type=_number(int, 1, 1_000_000), required=True, help="number of episodes")
+    g.add_argument("--seed", type=SEED, required=True)
     g.add_argument("--out", required=True, help="episode file (.json.gz)")
     g.add_argument(
-        "--bins", default="easy,medium,hard", help="difficulty bins, comma-separated (easy, medium, hard, extra)"
+        "--bins",
+        type=_bins,
+        default=("easy", "medium", "hard"),
+        help="difficulty bins, comma-separated (easy, medium, hard, extra)",
     )
-    g.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
+    g.add_argument("--task", type=task, default="imagenav")
     g.set_defaults(func=cmd_episodes_generate)
     ms = e.add_parser("make-split", help="the shipped episode set of a split (scenes of the split, per-bin counts)")
-    ms.add_argument("--split", choices=("val", "test"), required=True)
-    ms.add_argument("--task", choices=("imagenav", "instance_imagenav"), default="imagenav")
-    ms.add_argument("--scenes", type=int, default=14)
-    ms.add_argument("--per-bin", type=int, default=10)
-    ms.add_argument("--bins", default="easy,medium,hard")
-    ms.add_argument("--seed", type=int, default=0)
+    ms.add_argument("--split", type=_choice("split", ("val", "test")), required=True)
+    ms.add_argument("--task", type=task, default="imagenav")
+    ms.add_argument("--scenes", type=_number(int, 1, 100), default=len(VAL_SEEDS))
+    ms.add_argument("--per-bin", type=_number(int, 1, 100_000), default=10)
+    ms.add_argument("--bins", type=_bins, default=("easy", "medium", "hard"))
+    ms.add_argument("--seed", type=SEED, default=0)
     ms.add_argument("--out", required=True)
     ms.set_defaults(func=cmd_episodes_make_split)
     i = e.add_parser("info", help="count, scenes, difficulty histogram, geodesic statistics")
     i.add_argument("file")
     i.add_argument("--json", action="store_true")
     i.set_defaults(func=cmd_episodes_info)
+    va = e.add_parser("validate", help="check an episode file (and each episode on its scene); list every problem")
+    va.add_argument("file")
+    va.add_argument("--task", type=task, default=None, help="the task the file must hold (default: inferred)")
+    va.add_argument("--scenes-dir", default=None, help="where the mesh files named by the episodes live")
+    va.add_argument("--up", type=_choice("up axis", ("y", "z")), default="y", help="up axis of those meshes")
+    va.add_argument("--no-scenes", action="store_true", help="check the file only, without loading scenes")
+    va.add_argument("--geodesic-tolerance-m", type=_number(float, 0), default=0.3)
+    va.add_argument("--geodesic-tolerance-rel", type=_number(float, 0), default=0.1)
+    va.add_argument("--json", action="store_true")
+    va.set_defaults(func=cmd_episodes_validate)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog="ans-debit", description="Modular image-goal navigation (ANS + DEBiT) on an embedded simulator.")
+    sub = p.add_subparsers(dest="command", required=True)
+    _add_run_commands(sub)
+    _add_sim_and_bench(sub)
+    _add_episodes(sub)
     return p
 
 
+def _on_sigterm(signum, frame):
+    raise Terminated(signum)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
+        args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
     except UserError as e:
         print(f"ans-debit: error: {e}", file=sys.stderr)
@@ -398,6 +706,15 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ans-debit: interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("ans-debit: terminated", file=sys.stderr)
+        return 143
+    except OSError as e:  # a disk or permission problem the command did not anticipate
+        where = f" '{e.filename}'" if e.filename else ""
+        print(f"ans-debit: error: {e.strerror or e}{where}", file=sys.stderr)
+        return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

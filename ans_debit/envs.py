@@ -56,6 +56,7 @@ class ImageNavEnv(gym.Env):
     112, 3) uint8, the goal image (fixed per episode); ``pose`` (3,) float32, the odometry estimate
     (x, z, yaw) in the episode frame: the start pose is (0, 0, 0), axes as ``mapping.frames`` with the
     start heading as yaw 0. It is noisy by default (``odometry=OdometryConfig(noise_level=0)`` for none).
+    With ``depth_sensor=True`` also ``depth`` (112, 112) float32, metres along the optical axis (0: no hit).
 
     ## Rewards
     ``10 * success - (d_t - d_{t-1}) - 0.01`` per step, d = geodesic distance to the goal (metres).
@@ -67,13 +68,16 @@ class ImageNavEnv(gym.Env):
 
     ## Episode End
     Terminates on STOP (success if the geodesic distance is below ``success_distance_m``, 1.0 m).
-    Truncated by the registration's time limit (1000 steps).
+    Truncated by the registration's time limit (1000 steps). ``step`` after termination raises until
+    ``reset``. Actions must be integers of the action space (Python or NumPy ints; floats, bools and
+    strings are refused rather than truncated).
 
     ## Arguments
     ``split`` (val | test | train) or ``episodes`` (a list) or ``episodes_file``; ``scenes_dir`` for
     episode files that name mesh files; ``up`` their up axis; ``camera``, ``motion``, ``odometry``;
-    ``info_depth`` adds the depth image to ``info``; ``info_labels`` adds the privileged labels
-    (goal relative pose and visibility v*); ``render_mode="rgb_array"``.
+    ``depth_sensor`` adds depth to the observation; ``info_labels`` adds the privileged labels (goal
+    relative pose and visibility v*) to ``info``; ``render_mode="rgb_array"``. ``reset(options=...)``
+    takes ``episode`` (an ``Episode``) or ``episode_index`` (an int into the episode set).
 
     ``info`` always carries ground truth for oracle modes: ``agent_pose`` (world x, z, yaw),
     ``geodesic_distance``, ``collided``, ``path_length``, ``episode_id``, ``scene_id``, and after STOP
@@ -97,7 +101,7 @@ class ImageNavEnv(gym.Env):
         motion: MotionConfig = MotionConfig(),
         odometry: OdometryConfig = OdometryConfig(),
         success_distance_m: float = 1.0,
-        info_depth: bool = False,
+        depth_sensor: bool = False,
         info_labels: bool = False,
         render_mode: str | None = None,
         num_train_scenes: int = 1000,
@@ -117,24 +121,26 @@ class ImageNavEnv(gym.Env):
         self.scenes_dir, self.up = scenes_dir, up
         self.camera, self.motion, self.odometry_config = camera, motion, odometry
         self.success_distance_m = success_distance_m
-        self.info_depth, self.info_labels = info_depth, info_labels
+        self.depth_sensor, self.info_labels = depth_sensor, info_labels
         self.render_mode = render_mode
         self.num_train_scenes = num_train_scenes
         H, W = camera.height_px, camera.width_px
         self.action_space = spaces.Discrete(self._n_actions())
-        self.observation_space = spaces.Dict(
-            {
-                "rgb": spaces.Box(0, 255, (H, W, 3), np.uint8),
-                "imagegoal": spaces.Box(0, 255, (H, W, 3), np.uint8),
-                "pose": spaces.Box(
-                    np.array([-1e4, -1e4, -np.pi], np.float32),
-                    np.array([1e4, 1e4, np.pi], np.float32),
-                    dtype=np.float32,
-                ),
-            }
-        )
+        obs_spaces = {
+            "rgb": spaces.Box(0, 255, (H, W, 3), np.uint8),
+            "imagegoal": spaces.Box(0, 255, (H, W, 3), np.uint8),
+            "pose": spaces.Box(
+                np.array([-1e4, -1e4, -np.pi], np.float32),
+                np.array([1e4, 1e4, np.pi], np.float32),
+                dtype=np.float32,
+            ),
+        }
+        if depth_sensor:
+            obs_spaces["depth"] = spaces.Box(0.0, np.inf, (H, W), np.float32)
+        self.observation_space = spaces.Dict(obs_spaces)
         self._renderers: dict = {}
         self.episode: Episode | None = None
+        self._terminated = False
 
     def _n_actions(self) -> int:
         return 4
@@ -157,6 +163,30 @@ class ImageNavEnv(gym.Env):
     def _goal_distance(self, x: float, z: float) -> float:
         return self.grid.sample_field(self._goal_field, x, z)
 
+    # privileged accessors (ans_debit.privileged.EnvPrivileged reads these for oracle components)
+    def goal_distance(self) -> float:
+        """Geodesic distance (metres) from the agent to the goal."""
+        return float(self._dist)
+
+    def goal_field(self) -> np.ndarray:
+        """The goal's geodesic distance field over the navigable grid (metres)."""
+        return self._goal_field
+
+    def goal_labels(self) -> dict:
+        """The goal's relative pose (``t``, ``R``: goal camera in the current camera, OpenCV axes) and
+        visibility v* at the current step."""
+        T_cur = self._cam_T()
+        rp = relative_pose(T_cur, self._goal_T)
+        vis = visibility(
+            self._goal_frame.depth,
+            self._goal_cam.hfov_deg,
+            self._goal_T,
+            self._frame.depth,
+            self.camera.hfov_deg,
+            T_cur,
+        )
+        return {"t": rp.t, "R": rp.R, "visibility": vis.v}
+
     def _setup_goal(self):
         ep = self.episode
         g = ep.goal_pose
@@ -167,11 +197,14 @@ class ImageNavEnv(gym.Env):
 
     def _obs(self) -> dict:
         # copies: every call returns new arrays (users keep what they are given)
-        return {
+        obs = {
             "rgb": self._frame.rgb.copy(),
             "imagegoal": self._goal_frame.rgb.copy(),
             "pose": np.array(self.odom.pose, np.float32),
         }
+        if self.depth_sensor:
+            obs["depth"] = self._frame.depth.astype(np.float32, copy=True)
+        return obs
 
     def _cam_T(self):
         return self.renderer.camera_pose(self.pose, self.camera, pitch_deg=self.pitch_deg)
@@ -187,31 +220,20 @@ class ImageNavEnv(gym.Env):
             "pitch_deg": float(self.pitch_deg),
             "steps": int(self._steps),
         }
-        if self.info_depth:
-            info["depth"] = self._frame.depth.copy()
         if self.info_labels:
-            T_cur = self._cam_T()
-            rp = relative_pose(T_cur, self._goal_T)
-            vis = visibility(
-                self._goal_frame.depth,
-                self._goal_cam.hfov_deg,
-                self._goal_T,
-                self._frame.depth,
-                self.camera.hfov_deg,
-                T_cur,
-            )
-            info["goal_relative_pose"] = {"t": rp.t, "R": rp.R}
-            info["visibility"] = vis.v
+            lab = self.goal_labels()
+            info["goal_relative_pose"] = {"t": lab["t"], "R": lab["R"]}
+            info["visibility"] = lab["visibility"]
         return info
 
     # ------------------------------------------------------------------------------------- API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        options = options or {}
+        options = self._check_options(options)
         if "episode" in options:
             self.episode = options["episode"]
         elif "episode_index" in options:
-            self.episode = self.episodes[int(options["episode_index"])]
+            self.episode = self.episodes[options["episode_index"]]
         elif self.split == "train" and not self.episodes:
             self.episode = self._train_episode()
         elif not self.episodes:
@@ -236,20 +258,56 @@ class ImageNavEnv(gym.Env):
         self._collided = False
         self._path_length = 0.0
         self._steps = 0
+        self._terminated = False
         info = self._info()
         info["goal_pose"] = np.array(self.episode.goal_pose, np.float64)
         info["start_pose"] = np.array(self.pose, np.float64)
         return self._obs(), info
 
+    def _check_options(self, options) -> dict:
+        if options is None:
+            return {}
+        if not isinstance(options, dict):
+            raise TypeError(f"reset options must be a dict, not {type(options).__name__}")
+        unknown = sorted(set(options) - {"episode", "episode_index"})
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; this env takes 'episode' or 'episode_index'")
+        if "episode" in options and "episode_index" in options:
+            raise ValueError("give reset option 'episode' or 'episode_index', not both")
+        if "episode" in options and not isinstance(options["episode"], Episode):
+            raise TypeError(f"reset option 'episode' must be an Episode, not {type(options['episode']).__name__}")
+        if "episode_index" in options:
+            i = options["episode_index"]
+            if isinstance(i, (bool, np.bool_)) or not isinstance(i, (int, np.integer)):
+                raise TypeError(f"reset option 'episode_index' must be an int, not {i!r}")
+            if not 0 <= int(i) < len(self.episodes):
+                raise ValueError(f"episode_index {int(i)} is outside this env's {len(self.episodes)} episodes")
+            options = {**options, "episode_index": int(i)}
+        return options
+
+    def _check_action(self, action) -> int:
+        if isinstance(action, (bool, np.bool_)) or not isinstance(action, (int, np.integer)):
+            if isinstance(action, np.ndarray) and action.shape == () and np.issubdtype(action.dtype, np.integer):
+                action = int(action)
+            else:
+                raise TypeError(
+                    f"action {action!r} ({type(action).__name__}) is not an integer action of {self.action_space}"
+                )
+        a = int(action)
+        if not self.action_space.contains(a):
+            raise ValueError(f"action {a} is not in {self.action_space}")
+        return a
+
     def step(self, action):
         if self.episode is None:
             raise RuntimeError("call reset() before step()")
-        a = int(action)
-        if not self.action_space.contains(a):
-            raise ValueError(f"action {action!r} is not in {self.action_space}")
+        if self._terminated:
+            raise RuntimeError("the episode has terminated (STOP was called); call reset() before step()")
+        a = self._check_action(action)
         self._steps += 1
         if a == Action.STOP:
             succ = self._dist < self.success_distance_m
+            self._terminated = True
             info = self._info()
             info["success"] = bool(succ)
             return self._obs(), 10.0 * float(succ) - 0.01, True, False, info

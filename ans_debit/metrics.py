@@ -105,7 +105,7 @@ def summarize(records: list[dict], group_key: str | None = "difficulty") -> dict
         s = np.array([r["success"] for r in rs], float)
         out = {"episodes": n, "success_rate": float(s.mean()), "success_rate_ci95": list(wilson_interval(s.sum(), n))}
         for k in ("spl", "soft_spl", "distance_to_goal"):
-            v = np.array([r[k] for r in rs], float)
+            v = np.array([np.nan if r[k] is None else r[k] for r in rs], float)  # None: does not exist
             fin = v[np.isfinite(v)]
             out[k] = float(fin.mean()) if len(fin) else float("nan")
             out[f"{k}_ci95"] = list(bootstrap_interval(v))

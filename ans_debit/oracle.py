@@ -1,4 +1,5 @@
-"""A scripted shortest-path agent (privileged: it reads the true pose and the geodesic field).
+"""A scripted shortest-path agent (privileged, an oracle by name: it reads the true pose and the geodesic
+field through the privileged handle, ``ans_debit.privileged``).
 
 It follows the steepest descent of the goal's geodesic field: it aims at the farthest point of the
 descent path, up to ``lookahead_m`` ahead, that it can reach in a straight line, turns towards it when
@@ -27,23 +28,30 @@ class ShortestPathConfig:
 
 
 class ShortestPathAgent:
+    sensors = ("rgb", "imagegoal", "pose")
+
     def __init__(self, config: ShortestPathConfig = ShortestPathConfig()):
         self.config = config
         self._turn_dir = 0  # set while working around an obstacle: keep turning this way
         self._turns = 0  # turns made in that mode
 
-    def reset(self) -> None:
+    def reset(self, seed: int = 0, privileged=None) -> None:
+        """Start an episode; ``privileged`` is the handle (``ans_debit.privileged.EnvPrivileged``)."""
+        if privileged is None:
+            raise ValueError("the shortest-path agent is an oracle: it needs the privileged handle")
+        self.privileged = privileged
         self._turn_dir = 0
         self._turns = 0
 
-    def act(self, env) -> int:
-        """The next action for an ``ImageNavEnv`` (or subclass) after reset/step."""
-        grid, pose = env.grid, env.pose
-        if env._dist < self.config.stop_distance_m:
+    def act(self, obs: dict | None = None) -> int:
+        """The next action (the observation is not used: the oracle reads the world)."""
+        h = self.privileged
+        grid, pose, motion = h.navgrid(), h.world_pose(), h.motion()
+        field = h.goal_field()
+        dist = h.goal_distance()
+        if dist < self.config.stop_distance_m:
             return int(Action.STOP)
-        path = grid.descend(
-            env._goal_field, pose.x, pose.z, max_steps=int(self.config.lookahead_m / grid.spec.resolution_m) + 2
-        )
+        path = grid.descend(field, pose.x, pose.z, max_steps=int(self.config.lookahead_m / grid.spec.resolution_m) + 2)
         if len(path) < 2:
             return int(Action.STOP)
         target = path[1]
@@ -54,16 +62,16 @@ class ShortestPathAgent:
                 target = p
         want = math.atan2(-(target[0] - pose.x), -(target[1] - pose.z))
         err = float(wrap_angle(want - pose.yaw))
-        half = math.radians(env.motion.turn_angle_deg) / 2
-        nxt = step(grid, pose, Action.MOVE_FORWARD, env.motion)
-        gain = env._dist - grid.sample_field(env._goal_field, nxt.pose.x, nxt.pose.z)
+        half = math.radians(motion.turn_angle_deg) / 2
+        nxt = step(grid, pose, Action.MOVE_FORWARD, motion)
+        gain = dist - grid.sample_field(field, nxt.pose.x, nxt.pose.z)
         forward_ok = gain > 0.02
         if self._turn_dir:
             if forward_ok:
                 self._turn_dir = 0
                 return int(Action.MOVE_FORWARD)
             self._turns += 1
-            if self._turns * env.motion.turn_angle_deg > 360:  # a full circle and no way closer: stop here
+            if self._turns * motion.turn_angle_deg > 360:  # a full circle and no way closer: stop here
                 return int(Action.STOP)
             return int(Action.TURN_LEFT if self._turn_dir > 0 else Action.TURN_RIGHT)
         if err > half:

@@ -1,12 +1,21 @@
 """Running agents over episode sets: run directories, resume, worker processes, sweeps.
 
-A run directory holds ``config.json`` (a ``RunConfig``: everything that decides the results),
-``episodes.jsonl`` (one line per finished episode, appended and flushed; episodes run scene by scene),
-``summary.json`` and ``summary.md`` (written atomically, also on Ctrl-C with what is done so far).
-``--resume`` reads ``episodes.jsonl`` (a torn last line is dropped), checks that ``config.json`` matches,
-and runs only the missing episodes; the summary is computed over all episodes in episode order, so a
-resumed run ends with the same summary as an uninterrupted one. Every episode's randomness comes from
-(seed, episode index) alone, so ``--workers N`` gives the same lines as one process.
+A run directory holds
+
+- ``config.json``: the complete resolved ``RunConfig`` (``ans_debit.config``), including the episode
+  set's content hashes and the number of episodes actually run;
+- ``episodes.jsonl``: one line per finished episode, appended and flushed (episodes run scene by scene);
+- ``summary.json`` / ``summary.md``: written atomically, also on Ctrl-C and SIGTERM with what is done;
+- ``.lock``: held (flock) by the one process writing the directory.
+
+``--resume`` resolves the config again and refuses a run whose complete config or episode set differs
+(naming the first differing key), reads ``episodes.jsonl`` strictly (``rundir.read_records``) and runs
+only the missing episodes; the summary is computed over all episodes in episode order, so a resumed run
+ends with the same summary as an uninterrupted one. Every episode's randomness comes from (seed, episode
+index) alone, so ``--workers N`` gives the same lines as one process.
+
+Episode files given by the user are checked before anything is written (``sim.episode_checks``): the
+file itself, then every selected episode on its scene. The shipped sets are checked by the test suite.
 """
 
 from __future__ import annotations
@@ -14,151 +23,136 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
-import os
-from dataclasses import asdict, dataclass, fields
+import signal
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from .config import CONFIG_VERSION, RunConfig, check
+from .configtools import ConfigError, first_difference, from_dict, to_dict
+from .episode_sets import content_sha256, stratified_order, train_episodes
+from .errors import Terminated, UserError
 from .metrics import episode_metrics, summarize
-from .sim.episodes import Episode, EpisodeFileError, read_episodes
+from .rundir import RunLock, atomic_write_text, dumps, finite_or_none, read_records
+from .sim.episodes import Episode
 
 FALSE_SWITCH_VISIBILITY = 0.02
 """A switch is false when the true visibility v* at the switch step is below this (less than one of
 DEBiT's 49 patches visible): the goal was not actually in view."""
 
-
-class UserError(Exception):
-    """A mistake in the command line or its inputs: printed as one line, exit status 2."""
+__all__ = ["RunConfig", "UserError", "resolve", "run_episodes", "run_sweep", "parse_thresholds"]
 
 
-@dataclass
-class RunConfig:
-    """Everything that decides a run's results (``config.json``)."""
-
-    agent: str = "ans"
-    """ans (the navigator) or shortest-path (the privileged oracle)."""
-    task: str = "imagenav"
-    split: str | None = "val"
-    episodes_file: str | None = None
-    num_episodes: int | None = None
-    seed: int = 0
-    max_steps: int = 1000
-    odometry_noise: float = 1.0
-    scenes_dir: str | None = None
-    up: str = "y"
-    threshold: float = 0.5
-    mapper: str = "depth"
-    pose: str = "odometry"
-    perception: str = "oracle"
-    perception_noise: float = 0.0
-
-    @classmethod
-    def from_dict(cls, d: dict) -> RunConfig:
-        known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in known})
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def interleave_by_scene(episodes: list[Episode]) -> list[Episode]:
-    """Round-robin over scenes (file order within a scene), so a prefix covers many scenes."""
-    by: dict[str, list[Episode]] = {}
-    for e in episodes:
-        by.setdefault(e.scene_id, []).append(e)
-    out, k = [], 0
-    while len(out) < len(episodes):
-        for lst in by.values():
-            if k < len(lst):
-                out.append(lst[k])
-        k += 1
-    return out
-
-
-def train_episodes(n: int, seed: int, task: str = "imagenav", per_scene: int = 10) -> list[Episode]:
-    """``n`` episodes drawn on the fly in training apartments (seeded: scene seeds and episodes)."""
-    from .sim.episodes import generate_episodes, generate_instance_episodes
-    from .sim.render import Renderer
-    from .sim.scenes import TRAIN_SEED_RANGE, load_scene
-
-    rng = np.random.default_rng(np.random.SeedSequence([0x7A1, int(seed)]))
-    gen = generate_instance_episodes if task == "instance_imagenav" else generate_episodes
-    out: list[Episode] = []
-    while len(out) < n:
-        s = int(rng.integers(*TRAIN_SEED_RANGE))
-        scene = load_scene(f"procedural:v1/{s}")
-        k = min(per_scene, n - len(out))
-        out += gen(scene, k, int(rng.integers(2**31)), renderer=Renderer(scene), id_prefix=f"train-{s}-")
-    return out
-
-
-def select_episodes(cfg: RunConfig) -> list[Episode]:
+# ---------------------------------------------------------------------------------- episodes
+def _load_set(cfg: RunConfig) -> list[Episode]:
     from .envs import shipped_episodes
+    from .sim.episode_checks import file_problems, summarize_problems
 
-    if cfg.num_episodes is not None and cfg.num_episodes < 1:
-        raise UserError(f"--episodes must be at least 1, not {cfg.num_episodes}")
-    if cfg.episodes_file:
+    e = cfg.episodes
+    if e.file is not None:
+        eps, probs = file_problems(e.file, e.task)
+        if probs:
+            raise UserError(summarize_problems(probs, e.file))
+        return eps
+    if e.split == "train":
+        return train_episodes(e.num_episodes or 100, cfg.seed, e.task)
+    try:
+        return shipped_episodes(e.split, e.task)
+    except ValueError as err:
+        raise UserError(str(err)) from None
+
+
+def _check_on_scenes(cfg: RunConfig, episodes: list[Episode], show_progress: bool) -> None:
+    from .sim.episode_checks import scene_problems, summarize_problems
+    from .sim.scenes import load_scene
+
+    e = cfg.episodes
+    with tqdm(total=len(episodes), desc="checking episodes", unit="ep", disable=not show_progress) as bar:
+        probs = scene_problems(
+            episodes,
+            e.file,
+            lambda sid: load_scene(sid, up=e.up, scenes_dir=e.scenes_dir),
+            e.geodesic_tolerance_m,
+            e.geodesic_tolerance_rel,
+            progress=bar.update,
+        )
+    if probs:
+        raise UserError(summarize_problems(probs, e.file))
+
+
+def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, list[Episode]]:
+    """Check ``cfg``, select its episodes (stratified order, ``episode_sets``) and record the resolved
+    fields (set size, count, hashes). Nothing is written."""
+    from .sim.meshio import SceneLoadError
+    from .sim.scenes import resolve_scene_path
+
+    try:
+        check(cfg)
+    except ConfigError as err:
+        raise UserError(str(err)) from None
+    e = cfg.episodes
+    if e.file is not None and e.split is not None:
+        cfg = replace(cfg, episodes=replace(e, split=None))
+        e = cfg.episodes
+    full = _load_set(cfg)
+    n = len(full) if e.num_episodes is None else e.num_episodes
+    if n > len(full):
+        where = f"'{e.file}'" if e.file else f"the {e.task} {e.split} set"
+        raise UserError(
+            f"--episodes {n} asks for more episodes than {where} holds ({len(full)}); ask for at most "
+            f"{len(full)}, or leave --episodes out to run them all"
+        )
+    selected = stratified_order(full)[:n]
+    for spec in sorted({ep.scene_id for ep in selected}):  # cheap: names only
         try:
-            eps = read_episodes(cfg.episodes_file)
-        except EpisodeFileError as e:
-            raise UserError(str(e)) from None
-    elif cfg.split == "train":
-        return train_episodes(cfg.num_episodes or 100, cfg.seed, cfg.task)
-    else:
-        try:
-            eps = shipped_episodes(cfg.split, cfg.task)
-        except ValueError as e:
-            raise UserError(str(e)) from None
-    eps = interleave_by_scene(eps)
-    return eps[: cfg.num_episodes] if cfg.num_episodes is not None else eps
-
-
-def validate(cfg: RunConfig) -> None:
-    from .agent import MAPPERS, PERCEPTIONS, POSES
-
-    if cfg.agent not in ("ans", "shortest-path"):
-        raise UserError(f"unknown agent '{cfg.agent}'; choose ans or shortest-path")
-    if not (0.0 <= cfg.threshold <= 1.0) or math.isnan(cfg.threshold):
-        raise UserError(f"--threshold {cfg.threshold} is outside [0, 1]; the visibility threshold T is a fraction")
-    for name, val, ok in (
-        ("mapper", cfg.mapper, MAPPERS),
-        ("pose", cfg.pose, POSES),
-        ("perception", cfg.perception, PERCEPTIONS),
-    ):
-        if val not in ok:
-            raise UserError(f"unknown --{name} '{val}'; choose one of {', '.join(ok)}")
-    if cfg.split not in (None, "val", "test", "train"):
-        raise UserError(f"unknown split '{cfg.split}'; choose val, test or train, or give --episodes-file")
-    if cfg.max_steps < 1:
-        raise UserError(f"--max-steps must be at least 1, not {cfg.max_steps}")
+            resolve_scene_path(spec, e.scenes_dir)
+        except SceneLoadError as err:
+            raise UserError(str(err)) from None
+    if e.file is not None:
+        _check_on_scenes(cfg, selected, show_progress)
+    resolved = replace(
+        e,
+        set_size=len(full),
+        count=n,
+        set_sha256=content_sha256(full),
+        selected_sha256=content_sha256(selected),
+    )
+    return replace(cfg, episodes=resolved), selected
 
 
 # ------------------------------------------------------------------------------ one episode
 _ENV_CACHE: dict = {}
 
 
-def _env_for(cfg: RunConfig):
-    from .envs import ImageNavEnv, InstanceImageNavEnv
-    from .sim.motion import OdometryConfig
+def make_agent(cfg: RunConfig):
+    from .agent import ANSAgent
+    from .oracle import ShortestPathAgent
 
-    key = (cfg.task, cfg.scenes_dir, cfg.up, cfg.odometry_noise, cfg.agent)
+    if cfg.agent.kind == "shortest-path":
+        return ShortestPathAgent(cfg.agent.shortest_path)
+    return ANSAgent(cfg.agent, cfg.env.camera)
+
+
+def _env_for(cfg: RunConfig, depth_sensor: bool):
+    from .envs import ImageNavEnv, InstanceImageNavEnv
+
+    e = cfg.episodes
+    key = (e.task, e.scenes_dir, e.up, cfg.env, depth_sensor)
     if key not in _ENV_CACHE:
         _ENV_CACHE.clear()
-        cls = InstanceImageNavEnv if cfg.task == "instance_imagenav" else ImageNavEnv
-        ans = cfg.agent == "ans"
+        cls = InstanceImageNavEnv if e.task == "instance_imagenav" else ImageNavEnv
         _ENV_CACHE[key] = cls(
             episodes=[],
             split=None,
-            scenes_dir=cfg.scenes_dir,
-            up=cfg.up,
-            odometry=OdometryConfig(noise_level=cfg.odometry_noise),
-            info_depth=ans,
-            info_labels=ans,
+            scenes_dir=e.scenes_dir,
+            up=e.up,
+            camera=cfg.env.camera,
+            motion=cfg.env.motion,
+            odometry=cfg.env.odometry,
+            success_distance_m=cfg.env.success_distance_m,
+            depth_sensor=depth_sensor,
         )
     return _ENV_CACHE[key]
 
@@ -168,38 +162,25 @@ def episode_seed(seed: int, index: int) -> int:
 
 
 def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
-    """Run episode ``index`` and return its record (the line written to episodes.jsonl)."""
-    from .agent import AgentConfig, ANSAgent, SwitchConfig
-    from .oracle import ShortestPathAgent
+    """Run episode ``index`` and return its record (the line written to episodes.jsonl). The agent sees
+    only its sensors; the privileged handle goes to it only when an oracle component is configured."""
+    from .components import is_oracle_config
+    from .privileged import EnvPrivileged
 
-    env = _env_for(cfg)
+    agent = make_agent(cfg)
+    env = _env_for(cfg, "depth" in agent.sensors)
     s = episode_seed(cfg.seed, index)
     obs, info = env.reset(seed=s, options={"episode": ep})
-    if cfg.agent == "ans":
-        agent = ANSAgent(
-            AgentConfig(
-                mapper=cfg.mapper,
-                pose=cfg.pose,
-                perception=cfg.perception,
-                perception_noise=cfg.perception_noise,
-                switch=SwitchConfig(threshold=cfg.threshold),
-            )
-        )
-        agent.reset(env, s)
-        act = lambda o, i: agent.act(o, i)  # noqa: E731
-    else:
-        agent = ShortestPathAgent()
-        agent.reset()
-        act = lambda o, i: agent.act(env)  # noqa: E731
+    agent.reset(s, EnvPrivileged(env) if is_oracle_config(cfg.agent) else None)
     if recorder is not None:
         recorder.begin_episode(index, env, agent, cfg)
     d0 = info["geodesic_distance"]
     stopped, steps = False, 0
     switch_vis = None
-    while steps < cfg.max_steps:
-        a = act(obs, info)
-        if cfg.agent == "ans" and agent.switch_step is not None and switch_vis is None:
-            switch_vis = float(info["visibility"])
+    while steps < cfg.env.max_steps:
+        a = agent.act({k: obs[k] for k in agent.sensors})
+        if getattr(agent, "switch_step", None) is not None and switch_vis is None:
+            switch_vis = float(env.goal_labels()["visibility"])  # the evaluator's view, not the agent's
         if recorder is not None:
             recorder.log_step(steps, obs, info, agent, a)
         obs, reward, terminated, truncated, info = env.step(a)
@@ -207,20 +188,23 @@ def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
         if terminated:
             stopped = True
             break
-    m = episode_metrics(stopped, d0, info["geodesic_distance"], info["path_length"], steps)
+    m = episode_metrics(stopped, d0, info["geodesic_distance"], info["path_length"], steps, cfg.env.success_distance_m)
+    mode = getattr(agent, "mode", None)
     rec = {
         "index": index,
         "episode_id": ep.episode_id,
         "scene_id": ep.scene_id,
         "difficulty": ep.difficulty,
         "geodesic_distance": ep.geodesic_distance,
+        "start_geodesic_distance": d0,
         "called_stop": stopped,
         **m._asdict(),
         "switch_step": getattr(agent, "switch_step", None),
         "switch_true_visibility": switch_vis,
         "false_switch": None if switch_vis is None else bool(switch_vis < FALSE_SWITCH_VISIBILITY),
-        "final_mode": getattr(agent, "mode", None),
+        "final_mode": None if mode is None else str(mode.value if hasattr(mode, "value") else mode),
     }
+    rec = finite_or_none(rec)
     if recorder is not None:
         recorder.end_episode(rec)
     return rec
@@ -231,7 +215,9 @@ _WORKER_CFG: RunConfig | None = None
 
 def _worker_init(cfg_dict: dict) -> None:
     global _WORKER_CFG
-    _WORKER_CFG = RunConfig.from_dict(cfg_dict)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates the pool
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _WORKER_CFG = from_dict(RunConfig, cfg_dict)
 
 
 def _worker_run(job):
@@ -240,132 +226,168 @@ def _worker_run(job):
 
 
 # ---------------------------------------------------------------------------------- a run
-def read_records(path: Path) -> list[dict]:
-    """Finished episodes of a run (a torn last line, from a killed run, is dropped)."""
-    out = []
-    if not path.exists():
-        return out
-    for line in path.read_text().splitlines():
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-    return out
-
-
 def summarize_run(records: list[dict], cfg: RunConfig) -> dict:
+    """The summary over ``records`` (episode order), JSON-ready: null where a value does not exist."""
     records = sorted(records, key=lambda r: r["index"])
     s = summarize(records)
     switched = [r for r in records if r.get("switch_step") is not None]
-    s["switched_fraction"] = len(switched) / len(records) if records else float("nan")
-    s["mean_switch_step"] = float(np.mean([r["switch_step"] for r in switched])) if switched else float("nan")
+    s["switched_fraction"] = len(switched) / len(records) if records else None
+    s["mean_switch_step"] = float(np.mean([r["switch_step"] for r in switched])) if switched else None
     fs = [r["false_switch"] for r in switched if r.get("false_switch") is not None]
-    s["false_switch_rate"] = float(np.mean(fs)) if fs else float("nan")
-    s["config"] = asdict(cfg)
-    return s
+    s["false_switch_rate"] = float(np.mean(fs)) if fs else None
+    s["config"] = to_dict(cfg)
+    return finite_or_none(s)
 
 
 def write_summary(out_dir: Path, records: list[dict], cfg: RunConfig) -> dict:
     summary = summarize_run(records, cfg)
-    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_text(out_dir / "summary.json", dumps(summary, indent=2) + "\n")
     atomic_write_text(out_dir / "summary.md", summary_markdown(summary))
     return summary
 
 
-def run_episodes(
-    cfg: RunConfig, out_dir: Path, workers: int = 1, resume: bool = False, recorder=None, show_progress: bool = True
-) -> dict:
-    """Run ``cfg`` into ``out_dir`` and return the summary (see the module docstring)."""
-    from .sim.meshio import SceneLoadError
-    from .sim.scenes import resolve_scene_path
+def _is_empty(d: Path) -> bool:
+    return not d.exists() or not any(p.name != ".lock" for p in d.iterdir())
 
-    validate(cfg)
-    if workers < 1:
-        raise UserError(f"--workers must be at least 1, not {workers}")
-    if recorder is not None and workers > 1:
-        raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
-    out_dir = Path(out_dir)
-    cfg_path = out_dir / "config.json"
-    if out_dir.exists() and any(out_dir.iterdir()) and not resume:
+
+def _check_config_file(cfg_path: Path, cfg: RunConfig) -> None:
+    """Refuse to continue a run directory made with another complete config (first differing key)."""
+    try:
+        old = json.loads(cfg_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UserError(f"'{cfg_path}' is not a readable config ({e}); choose another --out") from None
+    if not isinstance(old, dict) or old.get("version") != CONFIG_VERSION:
+        ver = old.get("version", 1) if isinstance(old, dict) else "?"
+        raise UserError(
+            f"'{cfg_path}' has config version {ver}, this ans-debit writes version {CONFIG_VERSION}; "
+            f"continue it with the ans-debit that made it, or start a new --out"
+        )
+    d = first_difference(old, to_dict(cfg))
+    if d is not None:
+        key, a, b = d
+        raise UserError(
+            f"--resume: '{cfg_path}' was made with other settings: {key} is {json.dumps(a)} there, "
+            f"{json.dumps(b)} now; rerun with the same options or choose another --out"
+        )
+
+
+def _prepare(out_dir: Path, cfg: RunConfig, episodes: list[Episode], resume: bool) -> list[dict]:
+    """(Under the lock.) Check or write config.json; return the finished records (repairing a torn line)."""
+    cfg_path, jsonl = out_dir / "config.json", out_dir / "episodes.jsonl"
+    if not resume and not _is_empty(out_dir):
         raise UserError(
             f"run directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
         )
-    if resume and cfg_path.exists():
-        old = json.loads(cfg_path.read_text())
-        if old != asdict(cfg):
-            diff = sorted(k for k in set(old) | set(asdict(cfg)) if old.get(k) != asdict(cfg).get(k))
-            raise UserError(
-                f"--resume: '{cfg_path}' was made with other settings ({', '.join(diff)}); rerun with the "
-                f"same options or choose another --out"
-            )
-    episodes = select_episodes(cfg)
-    for spec in sorted({e.scene_id for e in episodes}):  # fail before anything is written
-        try:
-            resolve_scene_path(spec, cfg.scenes_dir)
-        except SceneLoadError as e:
-            raise UserError(str(e)) from None
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        if not cfg_path.exists():
-            atomic_write_text(cfg_path, json.dumps(asdict(cfg), indent=2) + "\n")
-        probe = out_dir / ".write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as e:
-        raise UserError(f"cannot write to run directory '{out_dir}': {e.strerror}") from None
-    jsonl = out_dir / "episodes.jsonl"
-    records = read_records(jsonl)
-    text = jsonl.read_text() if jsonl.exists() else ""
-    if text and (not text.endswith("\n") or text.count("\n") != len(records)):  # drop a torn line first
-        atomic_write_text(jsonl, "".join(json.dumps(r) + "\n" for r in records))
-    done = {r["index"] for r in records}
-    # execute scene by scene (scenes are generated once per process), in a fixed order
-    first = {}
+    if cfg_path.exists():
+        _check_config_file(cfg_path, cfg)
+    elif jsonl.exists():
+        raise UserError(f"'{out_dir}' has episodes.jsonl but no config.json: it cannot be resumed; use another --out")
+    else:
+        atomic_write_text(cfg_path, dumps(to_dict(cfg), indent=2) + "\n")
+    records, rewrite = read_records(jsonl, episodes)
+    if rewrite:
+        atomic_write_text(jsonl, "".join(dumps(r) + "\n" for r in records))
+    return records
+
+
+def _execution_order(episodes: list[Episode], done: set[int]) -> list[tuple[int, Episode]]:
+    """The missing episodes, scene by scene (scenes are generated once per process), in a fixed order."""
+    first: dict[str, int] = {}
     for i, e in enumerate(episodes):
         first.setdefault(e.scene_id, i)
-    todo = sorted(
-        ((i, e) for i, e in enumerate(episodes) if i not in done), key=lambda ie: (first[ie[1].scene_id], ie[0])
-    )
-    bar = tqdm(total=len(episodes), initial=len(done), desc="episodes", unit="ep", disable=not show_progress)
+    todo = [(i, e) for i, e in enumerate(episodes) if i not in done]
+    return sorted(todo, key=lambda ie: (first[ie[1].scene_id], ie[0]))
 
-    def sr():
-        return sum(r["success"] for r in records) / max(len(records), 1)
 
-    interrupted = False
+def run_episodes(
+    cfg: RunConfig,
+    out_dir: Path,
+    workers: int = 1,
+    resume: bool = False,
+    recorder_factory=None,
+    show_progress: bool = True,
+) -> dict:
+    """Run ``cfg`` into ``out_dir`` and return the summary (see the module docstring). ``recorder_factory``
+    (called once the directory is checked and locked) makes the rerun recorder, if any. Ctrl-C and SIGTERM
+    (``Terminated``) write the summary of the finished episodes and are re-raised."""
+    if workers < 1:
+        raise UserError(f"--workers must be at least 1, not {workers}")
+    if recorder_factory is not None and workers > 1:
+        raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
+    cfg, episodes = resolve(cfg, show_progress)
+    out_dir = Path(out_dir)
+    if not resume and not _is_empty(out_dir):
+        raise UserError(
+            f"run directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
+        )
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot write to run directory '{out_dir}': {e.strerror}") from None
+    with RunLock(out_dir):
+        records = _prepare(out_dir, cfg, episodes, resume)
+        recorder = recorder_factory() if recorder_factory is not None else None
+        try:
+            interrupted = _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress)
+        finally:
+            if recorder is not None:
+                recorder.close()
+        summary = write_summary(out_dir, records, cfg) if records else {"episodes": 0}
+    if interrupted is not None:
+        raise interrupted
+    return summary
+
+
+def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress):
+    """Run the episodes not in ``records`` (appending to them and to episodes.jsonl); returns the
+    interruption (KeyboardInterrupt / Terminated) if one stopped the run, else None."""
+    from .sim.meshio import SceneLoadError
+
+    jsonl = out_dir / "episodes.jsonl"
+    todo = _execution_order(episodes, {r["index"] for r in records})
+    bar = tqdm(total=len(episodes), initial=len(records), desc="episodes", unit="ep", disable=not show_progress)
+    pool = None
     try:
         with bar, open(jsonl, "a") as f:
-            if workers == 1:
+            if workers == 1 or len(todo) <= 1:
                 results = (run_one(cfg, i, e, recorder) for i, e in todo)
-                pool = None
             else:
-                pool = mp.get_context("fork").Pool(workers, initializer=_worker_init, initargs=(asdict(cfg),))
+                pool = mp.get_context("fork").Pool(workers, initializer=_worker_init, initargs=(to_dict(cfg),))
                 results = pool.imap(_worker_run, [(i, e.to_habitat()) for i, e in todo], chunksize=1)
-            try:
-                for rec in results:
-                    f.write(json.dumps(rec) + "\n")
+            for rec in results:
+                try:
+                    f.write(dumps(rec) + "\n")
                     f.flush()
-                    records.append(rec)
-                    bar.update(1)
-                    bar.set_postfix(SR=f"{sr():.2f}")
-            finally:
-                if pool is not None:
-                    pool.terminate()
-                    pool.join()
-    except KeyboardInterrupt:
-        interrupted = True
+                except OSError as e:
+                    raise UserError(
+                        f"cannot write '{jsonl}': {e.strerror}; the finished episodes are kept, continue with --resume"
+                    ) from None
+                records.append(rec)
+                bar.update(1)
+                bar.set_postfix(SR=f"{sum(r['success'] for r in records) / len(records):.2f}")
+    except (KeyboardInterrupt, Terminated) as e:
+        return e
     except SceneLoadError as e:
         raise UserError(str(e)) from None
-    summary = write_summary(out_dir, records, cfg) if records else {"episodes": 0}
-    if interrupted:
-        raise KeyboardInterrupt
-    return summary
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+    return None
 
 
 def _fmt(s: dict, k: str) -> str:
     v, ci = s.get(k), s.get(f"{k}_ci95")
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "-"
-    return f"{v:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
+    lo, hi = ci if ci else (None, None)
+    if lo is None or hi is None:
+        return f"{v:.3f}"
+    return f"{v:.3f} [{lo:.3f}, {hi:.3f}]"
+
+
+def _num(v, fmt: str) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
 
 
 def summary_markdown(summary: dict) -> str:
@@ -377,39 +399,75 @@ def summary_markdown(summary: dict) -> str:
             f"{_fmt(s, 'soft_spl')} | {_fmt(s, 'distance_to_goal')} |"
         )
     cfg = summary.get("config", {})
+    a, e = cfg.get("agent", {}), cfg.get("episodes", {})
+    where = e.get("file") or f"split {e.get('split')}"
     head = (
-        f"# Run summary\n\nagent {cfg.get('agent')}, mapper {cfg.get('mapper')}, pose {cfg.get('pose')}, "
-        f"perception {cfg.get('perception')}, T = {cfg.get('threshold')}, split {cfg.get('split')}\n\n"
+        f"# Run summary\n\nagent {a.get('kind')}, mapper {a.get('mapper')}, pose {a.get('pose')}, perception "
+        f"{a.get('perception')}, T = {a.get('switch', {}).get('threshold')}, {e.get('task')} {where}, "
+        f"{e.get('count')} of {e.get('set_size')} episodes, seed {cfg.get('seed')}\n\n"
         "Means with 95% intervals (Wilson for SR, bootstrap for the others).\n\n"
     )
     tail = (
-        f"\nswitched in {summary.get('switched_fraction', float('nan')):.3f} of the episodes, mean switch step "
-        f"{summary.get('mean_switch_step', float('nan')):.1f}, false-switch rate "
-        f"{summary.get('false_switch_rate', float('nan')):.3f}\n"
+        f"\nswitched in {_num(summary.get('switched_fraction'), '.3f')} of the episodes, mean switch step "
+        f"{_num(summary.get('mean_switch_step'), '.1f')}, false-switch rate "
+        f"{_num(summary.get('false_switch_rate'), '.3f')}\n"
     )
     return head + "\n".join(lines) + "\n" + tail
 
 
 # -------------------------------------------------------------------------------------- sweeps
+MAX_THRESHOLDS = 1000
+
+
 def parse_thresholds(spec: str) -> list[float]:
-    """``lo:hi:step`` (inclusive) or a comma list; every T in [0, 1]."""
+    """``lo:hi:step`` (inclusive) or a comma list; every T in [0, 1], no duplicates."""
     try:
         if ":" in spec:
-            lo, hi, st = (float(x) for x in spec.split(":"))
-            if st <= 0:
+            parts = spec.split(":")
+            if len(parts) != 3:
                 raise ValueError
+            lo, hi, st = (float(x) for x in parts)
+            if not all(math.isfinite(v) for v in (lo, hi, st)):
+                raise ValueError
+            if st <= 0:
+                raise UserError(f"--thresholds '{spec}': the step must be positive, not {st:g}")
+            if hi < lo:
+                raise UserError(f"--thresholds '{spec}': the range is empty (lo {lo:g} > hi {hi:g}); write lo:hi:step")
             n = int(math.floor((hi - lo) / st + 1e-9)) + 1
-            ts = [round(lo + k * st, 6) for k in range(max(n, 0))]
+            if n > MAX_THRESHOLDS:
+                raise UserError(f"--thresholds '{spec}' gives {n} thresholds; at most {MAX_THRESHOLDS}")
+            ts = [round(lo + k * st, 6) for k in range(n)]
         else:
             ts = [float(x) for x in spec.split(",") if x.strip()]
+            if any(not math.isfinite(t) for t in ts):
+                raise ValueError
     except ValueError:
         raise UserError(f"--thresholds '{spec}' is not lo:hi:step (e.g. 0.1:0.9:0.1) or a list (0.2,0.5,0.8)") from None
     if not ts:
         raise UserError(f"--thresholds '{spec}' gives no threshold")
     bad = [t for t in ts if not 0.0 <= t <= 1.0]
     if bad:
-        raise UserError(f"thresholds {bad} are outside [0, 1]")
+        raise UserError(f"thresholds {', '.join(f'{t:g}' for t in bad)} are outside [0, 1]")
+    seen: dict[str, float] = {}
+    for t in ts:
+        name = threshold_name(t)
+        if name in seen:
+            if seen[name] == t:
+                raise UserError(f"--thresholds '{spec}' lists T = {t:g} twice")
+            raise UserError(
+                f"--thresholds '{spec}': {seen[name]!r} and {t!r} are closer than 1e-6 and cannot be told apart"
+            )
+        seen[name] = t
     return ts
+
+
+def threshold_name(t: float) -> str:
+    """The sub-run directory of threshold t: ``T_0.50`` (two decimals where they are exact, up to six
+    otherwise: ``T_0.501``), so distinct thresholds never share a directory."""
+    s = f"{t:.2f}"
+    if float(s) != t:
+        s = f"{t:.6f}".rstrip("0")
+    return f"T_{s}"
 
 
 SWEEP_COLUMNS = [
@@ -433,6 +491,38 @@ SWEEP_COLUMNS = [
 ]
 
 
+def _sweep_row(t: float, s: dict) -> dict:
+    def ci(k, j):
+        c = s.get(f"{k}_ci95")
+        return c[j] if c else None
+
+    return {
+        "threshold": t,
+        "episodes": s["episodes"],
+        "success_rate": s.get("success_rate"),
+        "sr_lo": ci("success_rate", 0),
+        "sr_hi": ci("success_rate", 1),
+        "spl": s.get("spl"),
+        "spl_lo": ci("spl", 0),
+        "spl_hi": ci("spl", 1),
+        "soft_spl": s.get("soft_spl"),
+        "soft_spl_lo": ci("soft_spl", 0),
+        "soft_spl_hi": ci("soft_spl", 1),
+        "dtg": s.get("distance_to_goal"),
+        "dtg_lo": ci("distance_to_goal", 0),
+        "dtg_hi": ci("distance_to_goal", 1),
+        "mean_switch_step": s.get("mean_switch_step"),
+        "false_switch_rate": s.get("false_switch_rate"),
+        "switched_fraction": s.get("switched_fraction"),
+    }
+
+
+def _csv_cell(v) -> str:
+    if v is None:
+        return ""
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
 def run_sweep(
     cfg: RunConfig,
     thresholds: list[float],
@@ -441,70 +531,73 @@ def run_sweep(
     resume: bool = False,
     show_progress: bool = True,
 ) -> list[dict]:
-    """One run per threshold under ``out_dir/T_<t>``; then sweep.csv, sweep.md and sweep.png."""
-    from dataclasses import replace
-
+    """One run per threshold under ``out_dir/T_<t>`` (``threshold_name``); then sweep.csv, sweep.md and
+    sweep.png. ``sweep.json`` records the base config and the thresholds; ``--resume`` refuses others."""
     from viz.figures import sweep_plot
 
     out_dir = Path(out_dir)
-    if out_dir.exists() and any(out_dir.iterdir()) and not resume:
+    if not resume and not _is_empty(out_dir):
         raise UserError(
             f"sweep directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
         )
-    rows = []
-    for t in thresholds:
-        sub = out_dir / f"T_{t:.2f}"
-        if show_progress:
-            print(f"threshold {t:.2f} -> {sub}")
-        s = run_episodes(
-            replace(cfg, threshold=t), sub, workers=workers, resume=resume or sub.exists(), show_progress=show_progress
+    base, _ = resolve(cfg)
+    meta = {"thresholds": thresholds, "config": to_dict(base)}
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot write to sweep directory '{out_dir}': {e.strerror}") from None
+    with RunLock(out_dir):
+        meta_path = out_dir / "sweep.json"
+        if meta_path.exists():
+            try:
+                old = json.loads(meta_path.read_text())
+            except (OSError, ValueError) as e:
+                raise UserError(f"'{meta_path}' is not readable ({e}); choose another --out") from None
+            d = first_difference({k: old.get(k) for k in ("config", "thresholds")}, meta)
+            if d is not None:
+                raise UserError(
+                    f"--resume: '{meta_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} there, "
+                    f"{json.dumps(d[2])} now; rerun with the same options or choose another --out"
+                )
+        else:
+            atomic_write_text(meta_path, dumps(meta, indent=2) + "\n")
+        rows = []
+        for t in thresholds:
+            sub = out_dir / threshold_name(t)
+            if show_progress:
+                print(f"threshold {t:g} -> {sub}")
+            tcfg = replace(cfg, agent=replace(cfg.agent, switch=replace(cfg.agent.switch, threshold=t)))
+            s = run_episodes(tcfg, sub, workers=workers, resume=resume or sub.exists(), show_progress=show_progress)
+            rows.append(_sweep_row(t, s))
+        csv = (
+            ",".join(SWEEP_COLUMNS)
+            + "\n"
+            + "".join(",".join(_csv_cell(r[c]) for c in SWEEP_COLUMNS) + "\n" for r in rows)
         )
-        rows.append(
-            {
-                "threshold": t,
-                "episodes": s["episodes"],
-                "success_rate": s["success_rate"],
-                "sr_lo": s["success_rate_ci95"][0],
-                "sr_hi": s["success_rate_ci95"][1],
-                "spl": s["spl"],
-                "spl_lo": s["spl_ci95"][0],
-                "spl_hi": s["spl_ci95"][1],
-                "soft_spl": s["soft_spl"],
-                "soft_spl_lo": s["soft_spl_ci95"][0],
-                "soft_spl_hi": s["soft_spl_ci95"][1],
-                "dtg": s["distance_to_goal"],
-                "dtg_lo": s["distance_to_goal_ci95"][0],
-                "dtg_hi": s["distance_to_goal_ci95"][1],
-                "mean_switch_step": s["mean_switch_step"],
-                "false_switch_rate": s["false_switch_rate"],
-                "switched_fraction": s["switched_fraction"],
-            }
-        )
-    csv = (
-        ",".join(SWEEP_COLUMNS)
-        + "\n"
-        + "".join(
-            ",".join(f"{r[c]:.6g}" if isinstance(r[c], float) else str(r[c]) for c in SWEEP_COLUMNS) + "\n"
-            for r in rows
-        )
-    )
-    atomic_write_text(out_dir / "sweep.csv", csv)
+        atomic_write_text(out_dir / "sweep.csv", csv)
+        atomic_write_text(out_dir / "sweep.md", sweep_markdown(base, rows))
+        sweep_plot(out_dir / "sweep.png", rows)
+    return rows
+
+
+def sweep_markdown(cfg: RunConfig, rows: list[dict]) -> str:
+    a, e = cfg.agent, cfg.episodes
     md = [
         "# Threshold sweep",
         "",
-        f"agent {cfg.agent}, mapper {cfg.mapper}, pose {cfg.pose}, perception "
-        f"{cfg.perception} (noise {cfg.perception_noise}), split {cfg.split}, {rows[0]['episodes']} episodes per T",
+        f"agent {a.kind}, mapper {a.mapper}, pose {a.pose}, perception {a.perception} (oracle noise "
+        f"{a.oracle.noise}), {e.task} {e.file or 'split ' + str(e.split)}, {rows[0]['episodes']} episodes per T",
         "",
         "| T | SR | SPL | soft-SPL | DTG (m) | mean switch step | false-switch rate |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         md.append(
-            f"| {r['threshold']:.2f} | {r['success_rate']:.3f} [{r['sr_lo']:.3f}, {r['sr_hi']:.3f}] | "
-            f"{r['spl']:.3f} [{r['spl_lo']:.3f}, {r['spl_hi']:.3f}] | {r['soft_spl']:.3f} [{r['soft_spl_lo']:.3f}, "
-            f"{r['soft_spl_hi']:.3f}] | {r['dtg']:.2f} [{r['dtg_lo']:.2f}, {r['dtg_hi']:.2f}] | "
-            f"{r['mean_switch_step']:.1f} | {r['false_switch_rate']:.3f} |"
+            f"| {threshold_name(r['threshold'])[2:]} | {_num(r['success_rate'], '.3f')} [{_num(r['sr_lo'], '.3f')}, "
+            f"{_num(r['sr_hi'], '.3f')}] | {_num(r['spl'], '.3f')} [{_num(r['spl_lo'], '.3f')}, "
+            f"{_num(r['spl_hi'], '.3f')}] | {_num(r['soft_spl'], '.3f')} [{_num(r['soft_spl_lo'], '.3f')}, "
+            f"{_num(r['soft_spl_hi'], '.3f')}] | {_num(r['dtg'], '.2f')} [{_num(r['dtg_lo'], '.2f')}, "
+            f"{_num(r['dtg_hi'], '.2f')}] | {_num(r['mean_switch_step'], '.1f')} | "
+            f"{_num(r['false_switch_rate'], '.3f')} |"
         )
-    atomic_write_text(out_dir / "sweep.md", "\n".join(md) + "\n")
-    sweep_plot(out_dir / "sweep.png", rows)
-    return rows
+    return "\n".join(md) + "\n"

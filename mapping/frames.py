@@ -20,6 +20,11 @@ Grid (2-D maps, top-down)
     ``z in [origin_z + row * res, origin_z + (row + 1) * res)``. Rows grow with +Z and columns with +X,
     so an image of the grid (row 0 at the top) is the floor seen from above (+Y towards the viewer).
 
+Episode frame (2-D)
+    The world's floor plane moved so that an episode's start pose is ``(0, 0, 0)``: the odometry sensor,
+    the agent's map and its pose estimates live here. ``to_episode_frame`` / ``from_episode_frame``
+    convert world poses.
+
 Angles are radians inside the code; degrees appear only in configs named ``*_deg``, the CLI and logs.
 """
 
@@ -162,3 +167,30 @@ class GridSpec:
     def in_bounds(self, row, col):
         row, col = np.asarray(row), np.asarray(col)
         return (row >= 0) & (row < self.rows) & (col >= 0) & (col < self.cols)
+
+
+def to_episode_frame(start: Pose2D, pose: Pose2D) -> Pose2D:
+    """A world pose expressed in the episode frame (start pose at the origin with yaw 0)."""
+    dx, dz = pose.x - start.x, pose.z - start.z
+    c, s = math.cos(start.yaw), math.sin(start.yaw)
+    # rotate by -start.yaw about +Y: x' = c*dx - s*dz, z' = s*dx + c*dz
+    return Pose2D(c * dx - s * dz, s * dx + c * dz, float(wrap_angle(pose.yaw - start.yaw)))
+
+
+def from_episode_frame(start: Pose2D, pose: Pose2D) -> Pose2D:
+    """Inverse of ``to_episode_frame``."""
+    c, s = math.cos(start.yaw), math.sin(start.yaw)
+    dx = c * pose.x + s * pose.z
+    dz = -s * pose.x + c * pose.z
+    return Pose2D(start.x + dx, start.z + dz, float(wrap_angle(pose.yaw + start.yaw)))
+
+
+def agent_to_frame(pose: Pose2D, forward_m, right_m):
+    """(x, z) in the pose's frame of points ``forward_m`` ahead of and ``right_m`` to the right of an agent
+    at ``pose`` (scalars or arrays): forward is (-sin yaw, -cos yaw), right is (cos yaw, -sin yaw)."""
+    s, c = math.sin(pose.yaw), math.cos(pose.yaw)
+    f, r = np.asarray(forward_m, float), np.asarray(right_m, float)
+    x, z = pose.x - s * f + c * r, pose.z - c * f - s * r
+    if x.ndim == 0:
+        return float(x), float(z)
+    return x, z

@@ -27,18 +27,18 @@ OBSTACLE, EXPLORED, CURRENT, VISITED = 0, 1, 2, 3
 
 @dataclass(frozen=True)
 class MapConfig:
-    """Global map size."""
+    """Global map size and growth."""
 
     resolution_m: float = 0.05
     """Cell side (metres)."""
     size_m: float = 24.0
-    """Side of the square map (metres), centred on the start; larger scenes get a larger map."""
-
-
-def map_size_for(extent_from_start_m: float, base_m: float = 24.0, step_m: float = 4.0) -> float:
-    """The map side (metres) that holds every point within ``extent_from_start_m`` of the start."""
-    need = 2.0 * extent_from_start_m + 2.0
-    return base_m if need <= base_m else math.ceil(need / step_m) * step_m
+    """Side of the square map at the start of an episode (metres), centred on the start pose (ANS: 24 m)."""
+    grow_margin_m: float = 4.0
+    """The map grows when the agent comes closer than this to one of its edges (metres)..."""
+    grow_step_m: float = 8.0
+    """...by this much on that side (metres)."""
+    max_size_m: float = 200.0
+    """It stops growing at this side length (metres)."""
 
 
 def ego_cell_to_agent(row, col, V: int, res: float):
@@ -48,12 +48,13 @@ def ego_cell_to_agent(row, col, V: int, res: float):
     return fwd, right
 
 
-def agent_to_frame(pose: Pose2D, fwd, right):
-    """Episode-frame (x, z) of points ``fwd`` metres ahead of and ``right`` metres right of ``pose``."""
-    s, c = math.sin(pose.yaw), math.cos(pose.yaw)
-    x = pose.x - s * np.asarray(fwd) + c * np.asarray(right)
-    z = pose.z - c * np.asarray(fwd) - s * np.asarray(right)
-    return x, z
+def _fit(a: int, b: int, n: int, cap: int) -> tuple[int, int]:
+    """Shrink the paddings a, b of a side of n cells so that n + a + b <= cap (keeping their ratio)."""
+    room = max(cap - n, 0)
+    if a + b <= room:
+        return a, b
+    a2 = room * a // (a + b)
+    return a2, room - a2
 
 
 class GlobalMap:
@@ -64,10 +65,37 @@ class GlobalMap:
         self.data = np.zeros((4, spec.rows, spec.cols), np.float32)
 
     @classmethod
-    def centred(cls, config: MapConfig, size_m: float | None = None) -> GlobalMap:
-        size = size_m or config.size_m
-        n = int(round(size / config.resolution_m))
-        return cls(GridSpec(-size / 2, -size / 2, config.resolution_m, n, n))
+    def centred(cls, config: MapConfig) -> GlobalMap:
+        """A ``config.size_m`` square map centred on the episode-frame origin (the start pose)."""
+        n = int(round(config.size_m / config.resolution_m))
+        half = n * config.resolution_m / 2
+        return cls(GridSpec(-half, -half, config.resolution_m, n, n))
+
+    def grow_to_hold(self, pose: Pose2D, config: MapConfig) -> tuple[int, int]:
+        """Pad the map so that ``pose`` is at least ``config.grow_margin_m`` inside every edge (in steps of
+        ``grow_step_m``, up to ``max_size_m`` a side). Returns the (rows, cols) added at the top and on the
+        left: every cell index held elsewhere must shift by them."""
+        s = self.spec
+        res = s.resolution_m
+        margin = int(math.ceil(config.grow_margin_m / res))
+        step = max(int(math.ceil(config.grow_step_m / res)), 1)
+        cap = int(round(config.max_size_m / res))
+        r, c = s.world_to_cell(pose.x, pose.z)
+
+        def need(near: int) -> int:  # cells to add on a side whose edge is `near` cells from the agent
+            return 0 if near >= margin else step * int(math.ceil((margin - near) / step))
+
+        top, bottom = need(r), need(s.rows - 1 - r)
+        left, right = need(c), need(s.cols - 1 - c)
+        top, bottom = _fit(top, bottom, s.rows, cap)
+        left, right = _fit(left, right, s.cols, cap)
+        if not (top or bottom or left or right):
+            return (0, 0)
+        self.data = np.pad(self.data, ((0, 0), (top, bottom), (left, right)))
+        self.spec = GridSpec(
+            s.origin_x - left * res, s.origin_z - top * res, res, s.rows + top + bottom, s.cols + left + right
+        )
+        return (top, left)
 
     @property
     def obstacle(self) -> np.ndarray:

@@ -51,8 +51,6 @@ class PlannerConfig:
     """The dilation never shrinks below this (cells): the agent's body radius."""
     goal_radius_cells: int = 2
     """Point goals become disks of this radius (cells)."""
-    turn_angle_deg: float = 10.0
-    """The agent's turn step (degrees): it turns while the error exceeds half of it."""
     collision_threshold_m: float = 0.20
     """A forward step that moved less than this is a collision (metres)."""
     collision_length_cells: int = 3
@@ -117,10 +115,12 @@ def wrap(a: float) -> float:
 class FMMPlanner:
     """Stateful local planner for one episode (its collision map and current dilation)."""
 
-    def __init__(self, config: PlannerConfig, shape: tuple[int, int], resolution_m: float):
+    def __init__(self, config: PlannerConfig, shape: tuple[int, int], resolution_m: float, turn_angle_deg: float):
+        """``turn_angle_deg``: the agent's turn step; it turns while the heading error exceeds about half of it."""
         self.config = config
-        self.shape = shape
+        self.shape = tuple(shape)
         self.res = resolution_m
+        self.turn_angle_deg = float(turn_angle_deg)
         self.reset()
 
     def reset(self) -> None:
@@ -132,6 +132,15 @@ class FMMPlanner:
         self._stuck_width = 1
         self._tried_forward = False
         self.replans = 0
+
+    def grow(self, top: int, left: int, shape: tuple[int, int]) -> None:
+        """Follow a map that grew by ``top`` rows and ``left`` columns at its start, to ``shape``."""
+        bottom, right = shape[0] - self.shape[0] - top, shape[1] - self.shape[1] - left
+        self.collision = np.pad(self.collision, ((top, bottom), (left, right)))
+        self.shape = tuple(shape)
+        if self._goal_key is not None and self._goal_key[1] is not None:
+            n, (r, c) = self._goal_key
+            self._goal_key = (n, (r + top, c + left))
 
     def note_motion(self, cell: tuple[float, float], yaw: float, action: int, moved_m: float) -> None:
         """After an action: a short forward step marks the cells ahead as blocked."""
@@ -248,7 +257,7 @@ class FMMPlanner:
             want = math.atan2(-dc, -dr)  # yaw whose forward (-sin, -cos) in (x, z) = (col, row) points at it
             err = wrap(want - yaw)
             # a little over half a turn, so that an error of exactly half a turn cannot flip-flop
-            half = 0.55 * math.radians(cfg.turn_angle_deg)
+            half = 0.55 * math.radians(self.turn_angle_deg)
             action = LEFT if err > half else RIGHT if err < -half else FORWARD
         return PlannerOutput(action, (stg[0] + r0, stg[1] + c0), d_agent, True, field, (r0, r1, c0, c1))
 

@@ -31,6 +31,10 @@ from .fmm import disk, fmm_distance
 class GlobalPolicy(Protocol):
     def reset(self) -> None: ...
 
+    def shift(self, top: int, left: int) -> None: ...
+
+    def forget_goal(self, failed: bool = True) -> None: ...
+
     def __call__(
         self, obstacle: np.ndarray, explored: np.ndarray, agent_cell: tuple[int, int]
     ) -> tuple[int, int] | None: ...
@@ -52,19 +56,26 @@ class FrontierConfig:
     """Frontier cells this close to a reached / failed goal are ignored (cells)."""
     obstacle_dilation_cells: int = 3
     """Free space for the distance pass and frontier cells keeps this far from obstacles (cells)."""
-    resolution_m: float = 0.05
-    """Map cell side (metres)."""
 
 
 class FrontierPolicy:
-    def __init__(self, config: FrontierConfig = FrontierConfig()):
+    def __init__(self, config: FrontierConfig = FrontierConfig(), resolution_m: float = 0.05):
+        """``resolution_m``: the map's cell side (metres)."""
         self.config = config
+        self.resolution_m = resolution_m
         self.reset()
 
     def reset(self) -> None:
         self.goal: tuple[int, int] | None = None
         self.blacklist: list[tuple[int, int]] = []
         self.last_frontiers: np.ndarray | None = None
+
+    def shift(self, top: int, left: int) -> None:
+        """Follow a map that grew by ``top`` rows and ``left`` columns at its start."""
+        if self.goal is not None:
+            self.goal = (self.goal[0] + top, self.goal[1] + left)
+        self.blacklist = [(r + top, c + left) for r, c in self.blacklist]
+        self.last_frontiers = None
 
     def forget_goal(self, failed: bool = True) -> None:
         """Drop the current goal (reached or unreachable); it is blacklisted."""
@@ -147,7 +158,7 @@ class FrontierPolicy:
             if not fin.any():
                 continue
             dmin = float(d[fin].min())
-            u = size / (1.0 + dmin * cfg.resolution_m / cfg.distance_scale_m)
+            u = size / (1.0 + dmin * self.resolution_m / cfg.distance_scale_m)
             cy, cx = cents[k][1], cents[k][0]
             ry, rx = cy_[fin], cx_[fin]
             j = int(np.argmin((ry - cy) ** 2 + (rx - cx) ** 2))

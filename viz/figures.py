@@ -17,9 +17,14 @@ def save_png(fig, out: str | Path) -> None:
     fig.tight_layout()
     out = Path(out)
     tmp = out.with_name(out.name + ".tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(out)
+    try:
+        fig.savefig(tmp)
+        tmp.replace(out)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
 
 
 def scene_overview(
@@ -75,14 +80,17 @@ def scene_overview(
 def sweep_plot(out: str | Path, rows: list[dict]) -> None:
     """SR and SPL against the visibility threshold T, with 95% intervals (a PNG)."""
     t = np.array([r["threshold"] for r in rows])
+
+    def col(key):  # None (a value that does not exist) plots as a gap
+        return np.array([np.nan if r[key] is None else r[key] for r in rows], float)
+
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
     for key, lo, hi, label, color in (
         ("success_rate", "sr_lo", "sr_hi", "SR", "tab:blue"),
         ("spl", "spl_lo", "spl_hi", "SPL", "tab:orange"),
     ):
-        y = np.array([r[key] for r in rows])
-        ax.plot(t, y, "o-", color=color, label=label)
-        ax.fill_between(t, [r[lo] for r in rows], [r[hi] for r in rows], color=color, alpha=0.2)
+        ax.plot(t, col(key), "o-", color=color, label=label)
+        ax.fill_between(t, col(lo), col(hi), color=color, alpha=0.2)
     ax.set_xlabel("visibility threshold T")
     ax.set_ylabel("metric (95% interval shaded)")
     ax.set_ylim(0, 1)

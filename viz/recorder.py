@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from mapping.frames import Pose2D, from_episode_frame
+
 ACTION_NAMES = ["STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "LOOK_UP", "LOOK_DOWN"]
 
 
@@ -160,7 +162,7 @@ class RerunRecorder:
         self.traj_world.append([p[0], env.grid.floor_y + 0.05, p[1]])
         self.rec.log("world/trajectory", rr.LineStrips3D([self.traj_world], colors=[[255, 80, 80]]))
         name = ACTION_NAMES[int(action)] if 0 <= int(action) < len(ACTION_NAMES) else str(action)
-        mode = getattr(agent, "mode", "oracle")
+        mode = str(getattr(getattr(agent, "mode", None), "value", "oracle"))
         self.rec.log("log/action", rr.TextLog(f"step {step}: {mode} -> {name}"))
         if hasattr(agent, "map"):
             self._log_agent(agent, step)
@@ -204,9 +206,7 @@ class RerunRecorder:
             self.rec.log(
                 "map/goal_estimate", rr.Points2D([px(gx, gz)], colors=[[0, 220, 0]], radii=4, labels=["goal?"])
             )
-            st = agent.start  # episode frame -> world (as ans_debit.sim.motion.from_episode_frame)
-            c, s = math.cos(st.yaw), math.sin(st.yaw)
-            wx, wz = st.x + c * gx + s * gz, st.z - s * gx + c * gz
+            wx, wz, _ = from_episode_frame(self.env.start_pose, Pose2D(gx, gz, 0.0))
             self.rec.log(
                 "world/goal_estimate",
                 rr.Points3D([[wx, self.env.grid.floor_y + 0.1, wz]], colors=[[0, 220, 0]], radii=0.12),
@@ -214,7 +214,8 @@ class RerunRecorder:
         v = agent.last_rpev.v if agent.last_rpev is not None else float("nan")
         self.rec.log("plots/visibility", rr.Scalars(float(v)))
         self.rec.log("plots/threshold", rr.Scalars(float(agent.config.switch.threshold)))
-        self.rec.log("log/mode", rr.TextLog(f"{agent.mode}", level="WARN" if agent.mode != "explore" else "INFO"))
+        mode = agent.mode.value
+        self.rec.log("log/mode", rr.TextLog(mode, level="WARN" if mode != "explore" else "INFO"))
 
     def end_episode(self, record) -> None:
         rr = self.rr

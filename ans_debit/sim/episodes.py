@@ -101,6 +101,8 @@ class Episode:
 
     @classmethod
     def from_habitat(cls, d: dict, where: str = "episode") -> Episode:
+        if not isinstance(d, dict):
+            raise EpisodeFileError(f"{where}: an episode must be a JSON object, not {type(d).__name__}")
         try:
             eid = str(d["episode_id"])
             goals = d["goals"]
@@ -159,8 +161,9 @@ def difficulty_of(geodesic_m: float) -> str:
 
 
 # ------------------------------------------------------------------------------------------- I/O
-def read_episodes(path: str | Path) -> list[Episode]:
-    """Read a habitat episode file (gzip or plain JSON; ``{"episodes": [...]}`` or a bare list)."""
+def read_episode_items(path: str | Path) -> list:
+    """The raw episode entries of a habitat episode file (gzip or plain JSON; ``{"episodes": [...]}`` or
+    a bare list), unparsed."""
     path = Path(path)
     if not path.is_file():
         raise EpisodeFileError(f"episode file '{path}' does not exist")
@@ -169,7 +172,7 @@ def read_episodes(path: str | Path) -> list[Episode]:
         if raw[:2] == b"\x1f\x8b":
             raw = gzip.decompress(raw)
         data = json.loads(raw.decode("utf-8"))
-    except (OSError, EOFError, UnicodeDecodeError, json.JSONDecodeError, gzip.BadGzipFile) as e:
+    except (OSError, EOFError, UnicodeDecodeError, json.JSONDecodeError, gzip.BadGzipFile, zlib.error) as e:
         raise EpisodeFileError(f"episode file '{path}' is not (gzipped) JSON: {e}") from None
     if isinstance(data, dict):
         if "episodes" not in data:
@@ -181,6 +184,14 @@ def read_episodes(path: str | Path) -> list[Episode]:
         raise EpisodeFileError(f"episode file '{path}' holds neither a list nor {{'episodes': [...]}}")
     if not isinstance(items, list):
         raise EpisodeFileError(f"episode file '{path}': 'episodes' is not a list")
+    if not items:
+        raise EpisodeFileError(f"episode file '{path}' holds no episodes")
+    return items
+
+
+def read_episodes(path: str | Path) -> list[Episode]:
+    """Read a habitat episode file (see ``read_episode_items``); the first malformed entry is an error."""
+    items = read_episode_items(path)
     return [Episode.from_habitat(d, where=f"{path} [{i}]") for i, d in enumerate(items)]
 
 
@@ -191,8 +202,12 @@ def write_episodes(episodes: list[Episode], path: str | Path) -> None:
     if path.suffix == ".gz":
         data = gzip.compress(data, mtime=0)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def episodes_info(episodes: list[Episode]) -> dict:
@@ -251,9 +266,16 @@ def _goal_view_ok(renderer, pose: Pose2D, min_depth: float) -> bool:
 
 
 def generate_episodes(
-    scene, n: int, seed: int, config: EpisodeGenConfig = EpisodeGenConfig(), renderer=None, id_prefix: str = ""
+    scene,
+    n: int,
+    seed: int,
+    config: EpisodeGenConfig = EpisodeGenConfig(),
+    renderer=None,
+    id_prefix: str = "",
+    progress=None,
 ) -> list[Episode]:
-    """``n`` ImageNav episodes in ``scene``, spread over ``config.bins`` in turn, all from ``seed``."""
+    """``n`` ImageNav episodes in ``scene``, spread over ``config.bins`` in turn, all from ``seed``
+    (``progress(1)`` is called after each episode)."""
     _check_bins(config.bins)
     grid = scene.navgrid
     rng = np.random.default_rng(np.random.SeedSequence([0xE915, int(seed)]))
@@ -297,6 +319,8 @@ def generate_episodes(
                     info={"seed": int(seed)},
                 )
             )
+            if progress:
+                progress(1)
             break
         else:
             raise ValueError(
@@ -343,7 +367,13 @@ def goal_camera_pose(ep: Episode, floor_y: float) -> np.ndarray:
 
 
 def generate_instance_episodes(
-    scene, n: int, seed: int, config: EpisodeGenConfig = EpisodeGenConfig(), renderer=None, id_prefix: str = ""
+    scene,
+    n: int,
+    seed: int,
+    config: EpisodeGenConfig = EpisodeGenConfig(),
+    renderer=None,
+    id_prefix: str = "",
+    progress=None,
 ) -> list[Episode]:
     """``n`` Instance-ImageNav episodes: a goal object, a goal camera looking at it, a start in a bin."""
     from .render import CameraConfig
@@ -408,6 +438,8 @@ def generate_instance_episodes(
                     info={"seed": int(seed)},
                 )
             )
+            if progress:
+                progress(1)
             break
         else:
             raise ValueError(

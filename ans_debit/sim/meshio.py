@@ -128,6 +128,12 @@ def load_mesh(
         all_mat.append(np.full(len(f), m, np.int32))
         all_cc.append(cc)
     corners = np.concatenate(all_corners)
+    bad = ~np.isfinite(corners).all(axis=(1, 2))
+    if bad.any():
+        raise SceneLoadError(
+            f"'{path}' has {int(bad.sum())} of {len(corners)} triangles with non-finite vertex coordinates "
+            f"(NaN or inf); repair the mesh (e.g. drop those faces) and try again"
+        )
     T = len(corners)
     scene = Scene(
         scene_id=str(path),
@@ -196,6 +202,46 @@ def _parse_map_yaml(path: Path) -> dict:
     return meta
 
 
+def _map_numbers(meta: dict, path: Path) -> tuple[float, float, float, int, float, float]:
+    """(resolution, origin x, origin y, negate, occupied_thresh, free_thresh), each checked. A negative
+    resolution would mirror the map, so it is refused like zero."""
+
+    def num(key, value):
+        if isinstance(value, bool):
+            raise SceneLoadError(f"ROS map file '{path}': '{key}' must be a number, not {value!r}")
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise SceneLoadError(f"ROS map file '{path}': '{key}' must be a number, not {value!r}") from None
+        if not math.isfinite(v):
+            raise SceneLoadError(f"ROS map file '{path}': '{key}' must be finite, not {value!r}")
+        return v
+
+    res = num("resolution", meta["resolution"])
+    if res <= 0:
+        raise SceneLoadError(
+            f"ROS map file '{path}': resolution {meta['resolution']!r} must be positive (metres per pixel)"
+        )
+    origin = meta["origin"]
+    if not isinstance(origin, (list, tuple)) or len(origin) not in (2, 3):
+        raise SceneLoadError(f"ROS map file '{path}': origin must be [x, y, yaw], not {origin!r}")
+    ox, oy = num("origin[0]", origin[0]), num("origin[1]", origin[1])
+    if len(origin) == 3 and abs(num("origin[2]", origin[2])) > 1e-9:
+        raise SceneLoadError(
+            f"ROS map file '{path}': a rotated origin (yaw {origin[2]}) is not supported; use a map with yaw 0"
+        )
+    negate = meta.get("negate", 0)
+    if negate not in (0, 1, True, False):
+        raise SceneLoadError(f"ROS map file '{path}': negate must be 0 or 1, not {negate!r}")
+    occ_t = num("occupied_thresh", meta.get("occupied_thresh", 0.65))
+    free_t = num("free_thresh", meta.get("free_thresh", 0.196))
+    if not 0.0 <= free_t < occ_t <= 1.0:
+        raise SceneLoadError(
+            f"ROS map file '{path}': thresholds need 0 <= free_thresh < occupied_thresh <= 1, not {free_t} and {occ_t}"
+        )
+    return res, ox, oy, int(negate), occ_t, free_t
+
+
 def load_ros_map(path: str | Path, wall_height_m: float = 2.5, seed: int = 0) -> Scene:
     """A ROS map_server occupancy map as a scene: walls extruded from occupied cells (module docstring)."""
     import cv2
@@ -204,14 +250,15 @@ def load_ros_map(path: str | Path, wall_height_m: float = 2.5, seed: int = 0) ->
     if not path.is_file():
         raise SceneLoadError(f"map file '{path}' does not exist; give the path to a ROS map_server map.yaml")
     meta = _parse_map_yaml(path)
-    img_path = (path.parent / str(meta["image"])).resolve()
+    res, ox, oy, negate, occ_t, free_t = _map_numbers(meta, path)
+    if not isinstance(meta["image"], str) or not meta["image"].strip():
+        raise SceneLoadError(f"ROS map file '{path}': 'image' must name the map's image file, not {meta['image']!r}")
+    img_path = (path.parent / meta["image"]).resolve()
+    if not img_path.is_file():
+        raise SceneLoadError(f"the map image '{img_path}' named by '{path}' does not exist")
     img = cv2.imread(str(img_path), cv2.IMREAD_GRAYSCALE)
     if img is None:
-        raise SceneLoadError(f"could not read the map image '{img_path}' named by '{path}'")
-    res = float(meta["resolution"])
-    ox, oy = float(meta["origin"][0]), float(meta["origin"][1])
-    negate = int(meta.get("negate", 0))
-    occ_t, free_t = float(meta.get("occupied_thresh", 0.65)), float(meta.get("free_thresh", 0.196))
+        raise SceneLoadError(f"could not read the map image '{img_path}' named by '{path}' (not a PGM/PNG image?)")
     p = img.astype(np.float32) / 255.0
     occ_prob = p if negate else 1.0 - p
     occupied = occ_prob > occ_t

@@ -36,7 +36,7 @@ from enum import IntEnum
 
 import numpy as np
 
-from mapping.frames import Pose2D, wrap_angle
+from mapping.frames import Pose2D, from_episode_frame, to_episode_frame, wrap_angle  # noqa: F401 (re-exported)
 
 from .navgrid import NavGrid
 
@@ -176,19 +176,3 @@ class Odometry:
         z = p.z - math.cos(p.yaw) * fwd + math.sin(p.yaw) * left
         self.pose = Pose2D(x, z, float(wrap_angle(p.yaw + dyaw)))
         return self.pose
-
-
-def to_episode_frame(start: Pose2D, pose: Pose2D) -> Pose2D:
-    """A world pose expressed in the episode frame (start pose at the origin with yaw 0)."""
-    dx, dz = pose.x - start.x, pose.z - start.z
-    c, s = math.cos(start.yaw), math.sin(start.yaw)
-    # rotate by -start.yaw about +Y: x' = c*dx - s*dz, z' = s*dx + c*dz
-    return Pose2D(c * dx - s * dz, s * dx + c * dz, float(wrap_angle(pose.yaw - start.yaw)))
-
-
-def from_episode_frame(start: Pose2D, pose: Pose2D) -> Pose2D:
-    """Inverse of ``to_episode_frame``."""
-    c, s = math.cos(start.yaw), math.sin(start.yaw)
-    dx = c * pose.x + s * pose.z
-    dz = -s * pose.x + c * pose.z
-    return Pose2D(start.x + dx, start.z + dz, float(wrap_angle(pose.yaw + start.yaw)))

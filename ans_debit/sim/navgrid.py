@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -33,7 +34,8 @@ import skfmm
 
 from mapping.frames import GridSpec
 
-from .scene import Scene
+if TYPE_CHECKING:  # the scene module builds grids lazily; importing it here would make a cycle
+    from .scene import Scene
 
 
 @dataclass(frozen=True)

@@ -100,6 +100,17 @@ def load_scene(
             scene.attach_navgrid(navgrid_from_scene(scene, NavGridConfig(), start=(start[0], start[2])))
         except ValueError as e:
             raise SceneLoadError(str(e)) from None
+    if found is not None:  # a file: make sure the agent can stand somewhere
+        try:
+            grid = scene.navgrid
+        except ValueError as e:
+            raise SceneLoadError(str(e)) from None
+        if not grid.navigable.any():
+            floor = float(grid.floor.sum()) * grid.spec.resolution_m**2
+            raise SceneLoadError(
+                f"scene '{spec}' has no navigable area ({floor:.1f} m^2 of floor at height {grid.floor_y:.2f}, none "
+                f"with {grid.config.agent_radius_m} m of clearance); check --up and --scale"
+            )
     _CACHE[key] = scene
     while len(_CACHE) > _CACHE_SIZE:
         _CACHE.popitem(last=False)

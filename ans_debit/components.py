@@ -1,0 +1,293 @@
+"""The navigator's plug-in components and its configuration: one registry from name to factory.
+
+Four kinds of component make the ANS + DEBiT navigator (``ans_debit.agent``):
+
+==========  ====================================================  ==========================================
+kind        contract                                              registered
+==========  ====================================================  ==========================================
+mapper      ``update(map, obs, pose) -> EgoMap``: registers one   ``depth`` (project the depth sensor),
+            observation into the global map                       ``gt`` (oracle: the scene's true obstacles)
+pose        ``__call__(obs) -> Pose2D`` in the episode frame      ``odometry`` (the pose sensor), ``gt``
+perception  ``reset(goal_rgb)``, ``__call__(obs) -> RPEV``        ``oracle`` (simulator labels), ``none``
+policy      ``__call__(obstacle, explored, cell) -> cell|None``   ``frontier``
+==========  ====================================================  ==========================================
+
+``REGISTRY[kind][name]`` is a ``Component``: its factory, the ``AgentConfig`` field that holds its settings
+(its config type), the observation keys it reads beyond ``rgb``, ``imagegoal`` and ``pose`` (``depth``:
+the agent then declares a depth sensor), and whether it is an oracle. Oracles, and only they, are named
+``gt`` or ``oracle``; only they receive the privileged handle (``ans_debit.privileged``). The command
+line's ``--mapper/--pose/--perception/--policy`` choices, their help and the errors for unknown names
+come from here, so a new component is one registration (an entry here and, if it has settings, its config
+field in ``AgentConfig`` below).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from mapping.frames import Pose2D
+from mapping.global_map import GlobalMap, MapConfig
+from mapping.projection import EgoMap, MapperConfig, project_depth
+from perception.types import RPEV
+from planning.fmm import PlannerConfig
+from planning.frontier import FrontierConfig, FrontierPolicy
+
+from .oracle import ShortestPathConfig
+from .sim.render import CameraConfig
+
+BASE_SENSORS = ("rgb", "imagegoal", "pose")
+"""What every agent observes: its camera, the goal image and the odometry reading."""
+
+KINDS = ("mapper", "pose", "perception", "policy")
+AGENT_KINDS = ("ans", "shortest-path")
+"""``ans`` is the navigator; ``shortest-path`` the privileged oracle agent (``ans_debit.oracle``)."""
+
+
+# ------------------------------------------------------------------------------------------ configs
+@dataclass(frozen=True)
+class SwitchConfig:
+    """The explore -> seek switch (``ans_debit.agent``)."""
+
+    threshold: float = 0.5
+    """T: the first estimate with v > T switches to seek."""
+    release_ratio: float = 0.8
+    """Hysteresis: in seek mode estimates with v > release_ratio * T keep being fused."""
+    gate_m: float = 1.5
+    """Estimates farther than this from the fused goal count with 0.1 of their weight (metres)."""
+    stop_distance_m: float = 0.35
+    """STOP when the planner's distance to the fused goal is below this (metres)."""
+    unreachable_steps: int = 20
+    """Fall back to exploring after this many consecutive plans with the goal unreachable."""
+    stale_steps: int = 60
+    """...or after this many steps without a supporting estimate..."""
+    stale_radius_m: float = 1.0
+    """...while standing within this of the fused goal (metres)."""
+
+
+@dataclass(frozen=True)
+class OraclePerceptionConfig:
+    """The oracle goal detector (``--perception oracle``): the simulator's labels, optionally noisy."""
+
+    noise: float = 0.0
+    """Noise level: t gets N(0, (0.1 m * level * (1 + |t|/2))^2) per axis, v gets N(0, (0.1 * level)^2)."""
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """The agent (``agent.*`` in a run config). Component settings are nested; each component receives only
+    its own section."""
+
+    kind: str = "ans"
+    """ans (the navigator) or shortest-path (the privileged oracle agent)."""
+    mapper: str = "depth"
+    """Mapper component (``REGISTRY['mapper']``)."""
+    pose: str = "odometry"
+    """Pose source (``REGISTRY['pose']``)."""
+    perception: str = "oracle"
+    """Goal detector (``REGISTRY['perception']``)."""
+    policy: str = "frontier"
+    """Global policy (``REGISTRY['policy']``)."""
+    global_every_steps: int = 25
+    """Long-term goal period (steps)."""
+    initial_spin: bool = True
+    """Turn a full circle at the start (turns cost no path length) to map the surroundings and look for the
+    goal before choosing where to go."""
+    turn_angle_deg: float = 10.0
+    """The agent's own belief of its turn step (degrees): full circles take 360 / this turns, and the planner
+    turns while its heading error exceeds about half of it. The environment's real turn is
+    ``env.motion.turn_angle_deg``."""
+    switch: SwitchConfig = field(default_factory=SwitchConfig)
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    frontier: FrontierConfig = field(default_factory=FrontierConfig)
+    projection: MapperConfig = field(default_factory=MapperConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    oracle: OraclePerceptionConfig = field(default_factory=OraclePerceptionConfig)
+    shortest_path: ShortestPathConfig = field(default_factory=ShortestPathConfig)
+
+
+# --------------------------------------------------------------------------------------- components
+class BuildContext(NamedTuple):
+    """What a factory may use: the agent's camera (its sensor spec), the global map's cell size, a seeded
+    generator, and the privileged handle (None unless the component is an oracle)."""
+
+    camera: CameraConfig
+    map_resolution_m: float
+    rng: np.random.Generator
+    privileged: object | None
+
+
+class DepthMapper:
+    """Projects the depth sensor (``mapping.projection``) and registers the patch (max aggregation)."""
+
+    def __init__(self, config: MapperConfig, camera: CameraConfig):
+        self.config, self.camera = config, camera
+
+    def project(self, obs: dict) -> EgoMap:
+        return project_depth(
+            obs["depth"], self.camera.hfov_deg, self.camera.height_m, self.config, math.radians(self.camera.pitch_deg)
+        )
+
+    def update(self, gmap: GlobalMap, obs: dict, pose: Pose2D) -> EgoMap:
+        ego = self.project(obs)
+        gmap.register(ego, pose, self.config.resolution_m)
+        return ego
+
+
+class GTMapper(DepthMapper):
+    """Oracle: explored space from the depth projection, the obstacle channel from the scene's true map."""
+
+    def __init__(self, config: MapperConfig, camera: CameraConfig, privileged):
+        super().__init__(config, camera)
+        self.privileged = privileged
+        self._spec = None
+        self._truth = None
+
+    def update(self, gmap: GlobalMap, obs: dict, pose: Pose2D) -> EgoMap:
+        ego = super().update(gmap, obs, pose)
+        if gmap.spec != self._spec:  # the map grew: resample the truth once
+            self._spec, self._truth = gmap.spec, self.privileged.obstacle_map(gmap.spec)
+        gmap.data[0] = self._truth
+        return ego
+
+
+class OdometryPose:
+    """The pose sensor's reading (episode frame; noisy unless ``env.odometry.noise_level`` is 0)."""
+
+    def __call__(self, obs: dict) -> Pose2D:
+        p = obs["pose"]
+        return Pose2D(float(p[0]), float(p[1]), float(p[2]))
+
+
+class GTPose:
+    """Oracle: the true pose in the episode frame."""
+
+    def __init__(self, privileged):
+        self.privileged = privileged
+
+    def __call__(self, obs: dict) -> Pose2D:
+        return self.privileged.true_pose()
+
+
+class OraclePerception:
+    """Oracle: (t, R, v) from the simulator's labels, with optional noise (``OraclePerceptionConfig``)."""
+
+    def __init__(self, config: OraclePerceptionConfig, privileged, rng: np.random.Generator):
+        self.noise, self.privileged, self.rng = config.noise, privileged, rng
+
+    def reset(self, goal_rgb: np.ndarray) -> None:
+        pass
+
+    def __call__(self, obs: dict) -> RPEV:
+        lab = self.privileged.goal_labels()
+        t, v = np.array(lab.t, float), float(lab.v)
+        if self.noise > 0:
+            t += self.rng.normal(0.0, 0.1 * self.noise * (1 + np.linalg.norm(t) / 2), 3)
+            v = float(v + self.rng.normal(0.0, 0.1 * self.noise))
+        return RPEV(t, np.asarray(lab.R, float), v)
+
+
+class NoPerception:
+    """A goal detector that never sees the goal (v = 0): the agent only explores (a lower bound, and
+    exploration runs)."""
+
+    def reset(self, goal_rgb: np.ndarray) -> None:
+        pass
+
+    def __call__(self, obs: dict) -> RPEV:
+        return RPEV(np.zeros(3), np.eye(3), 0.0)
+
+
+@dataclass(frozen=True)
+class Component:
+    """A registered component: ``factory(section, ctx)`` builds it for one episode; ``section`` is the
+    ``AgentConfig`` field named ``config_field`` (None when the component has no settings)."""
+
+    factory: Callable[[object, BuildContext], object]
+    help: str
+    config_field: str | None = None
+    sensors: tuple[str, ...] = ()
+    oracle: bool = False
+
+
+REGISTRY: dict[str, dict[str, Component]] = {
+    "mapper": {
+        "depth": Component(
+            lambda c, ctx: DepthMapper(c, ctx.camera),
+            "project the depth sensor into the map",
+            "projection",
+            sensors=("depth",),
+        ),
+        "gt": Component(
+            lambda c, ctx: GTMapper(c, ctx.camera, ctx.privileged),
+            "oracle: the scene's true obstacles (explored from the depth projection)",
+            "projection",
+            sensors=("depth",),
+            oracle=True,
+        ),
+    },
+    "pose": {
+        "odometry": Component(lambda c, ctx: OdometryPose(), "the odometry sensor (noisy)"),
+        "gt": Component(lambda c, ctx: GTPose(ctx.privileged), "oracle: the true pose", oracle=True),
+    },
+    "perception": {
+        "oracle": Component(
+            lambda c, ctx: OraclePerception(c, ctx.privileged, ctx.rng),
+            "oracle: the simulator's relative pose and visibility labels",
+            "oracle",
+            oracle=True,
+        ),
+        "none": Component(lambda c, ctx: NoPerception(), "never sees the goal (v = 0): exploration only"),
+    },
+    "policy": {
+        "frontier": Component(
+            lambda c, ctx: FrontierPolicy(c, ctx.map_resolution_m),
+            "nearest large frontier (utility = size / (1 + distance / scale))",
+            "frontier",
+        ),
+    },
+}
+
+
+def choices_help(kind: str) -> str:
+    """'depth (project ...), gt (oracle: ...)' for ``--help``."""
+    return "; ".join(f"{n}: {c.help}" for n, c in REGISTRY[kind].items())
+
+
+def check_name(kind: str, name: str, flag: str | None = None) -> Component:
+    """The registered component ``name`` of ``kind``; a ``ValueError`` naming the choices otherwise."""
+    if name not in REGISTRY[kind]:
+        where = f"--{flag or kind} / agent.{kind}"
+        raise ValueError(f"unknown {kind} '{name}' ({where}); choose one of {', '.join(REGISTRY[kind])}")
+    return REGISTRY[kind][name]
+
+
+def sensors_of(config: AgentConfig) -> tuple[str, ...]:
+    """Observation keys the agent configured by ``config`` reads."""
+    extra: list[str] = []
+    for kind in KINDS:
+        for s in check_name(kind, getattr(config, kind)).sensors:
+            if s not in extra:
+                extra.append(s)
+    return BASE_SENSORS + tuple(extra)
+
+
+def build(kind: str, config: AgentConfig, ctx: BuildContext):
+    """Build the configured component of ``kind``; only an oracle gets ``ctx.privileged``."""
+    name = getattr(config, kind)
+    comp = check_name(kind, name)
+    if comp.oracle and ctx.privileged is None:
+        raise ValueError(
+            f"{kind} '{name}' is an oracle: it needs the privileged handle, which this agent was not given"
+        )
+    section = getattr(config, comp.config_field) if comp.config_field else None
+    return comp.factory(section, ctx if comp.oracle else ctx._replace(privileged=None))
+
+
+def is_oracle_config(config: AgentConfig) -> bool:
+    """Whether any configured component (or the agent itself) reads privileged state."""
+    return config.kind != "ans" or any(check_name(k, getattr(config, k)).oracle for k in KINDS)

@@ -1,0 +1,85 @@
+"""The privileged handle: the one way ground truth reaches an agent's components.
+
+Only components that are oracles by name (``gt``, ``oracle``; ``ans_debit.components`` marks them) are
+given a handle; every other component sees the agent's sensors and nothing else. The runner makes one
+handle per environment (``EnvPrivileged``); it reads the environment's current state on each call.
+
+What a handle answers, all in the episode frame (``mapping.frames``: the start pose is (0, 0, 0)):
+
+- ``true_pose()``: the agent's true pose;
+- ``goal_labels()``: the goal's relative pose and visibility v* (``perception.types.RPEV``), computed
+  from the simulator's depth at the current step;
+- ``obstacle_map(spec)``: the scene's true obstacle map (everything that is not free floor) resampled on
+  a grid ``spec`` of the episode frame;
+- ``scene_bounds()``: the scene's axis-aligned bounds in world coordinates.
+
+The shortest-path oracle agent reads the world directly through ``world_pose()``, ``navgrid()``,
+``goal_distance()``, ``goal_field()`` and ``motion()``.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from mapping.frames import GridSpec, Pose2D
+from perception.types import RPEV
+
+
+class Privileged(Protocol):
+    def true_pose(self) -> Pose2D: ...
+
+    def goal_labels(self) -> RPEV: ...
+
+    def obstacle_map(self, spec: GridSpec) -> np.ndarray: ...
+
+    def scene_bounds(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+class EnvPrivileged:
+    """The privileged handle of an ``ImageNavEnv`` (or subclass)."""
+
+    def __init__(self, env):
+        self._env = env
+
+    def true_pose(self) -> Pose2D:
+        return self._env.episode_frame_pose()
+
+    def goal_labels(self) -> RPEV:
+        lab = self._env.goal_labels()
+        return RPEV(np.asarray(lab["t"], float), np.asarray(lab["R"], float), float(lab["visibility"]))
+
+    def obstacle_map(self, spec: GridSpec) -> np.ndarray:
+        """(rows, cols) float32 in {0, 1}: 1 where the scene has no free floor (outside the scene too)."""
+        from .sim.motion import from_episode_frame
+
+        env = self._env
+        grid = env.grid
+        rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
+        x, z = spec.cell_to_world(rows.ravel(), cols.ravel())
+        wx, wz, _ = from_episode_frame(env.start_pose, Pose2D(x, z, 0.0))
+        r, c = grid.spec.world_to_cell(wx, wz)
+        ok = grid.spec.in_bounds(r, c)
+        free = np.zeros(len(x), bool)
+        free[ok] = grid.free[r[ok], c[ok]]
+        return (~free).reshape(spec.shape).astype(np.float32)
+
+    def scene_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._env.scene.bounds
+
+    # the shortest-path oracle's view of the world
+    def world_pose(self) -> Pose2D:
+        return self._env.pose
+
+    def navgrid(self):
+        return self._env.grid
+
+    def goal_distance(self) -> float:
+        return float(self._env.goal_distance())
+
+    def goal_field(self) -> np.ndarray:
+        return self._env.goal_field()
+
+    def motion(self):
+        return self._env.motion
