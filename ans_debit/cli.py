@@ -42,10 +42,18 @@ def _number(kind, lo=None, hi=None, lo_open=False, hi_open=False):
             raise argparse.ArgumentTypeError(f"'{text}' is not {'an integer' if kind is int else 'a number'}") from None
         if kind is float and not math.isfinite(v):
             raise argparse.ArgumentTypeError(f"'{text}' is not a finite number")
-        if lo is not None and (v <= lo if lo_open else v < lo):
-            raise argparse.ArgumentTypeError(f"{text} is {'not above' if lo_open else 'below'} {lo}")
-        if hi is not None and (v >= hi if hi_open else v > hi):
-            raise argparse.ArgumentTypeError(f"{text} is {'not below' if hi_open else 'above'} {hi}")
+        low = lo is not None and (v <= lo if lo_open else v < lo)
+        high = hi is not None and (v >= hi if hi_open else v > hi)
+        if low or high:
+            if hi is None:
+                rng = f"{'above' if lo_open else 'at least'} {lo}"
+                raise argparse.ArgumentTypeError(f"{text} is too small: it must be {rng}")
+            if lo is None:
+                raise argparse.ArgumentTypeError(
+                    f"{text} is too large: it must be {'below' if hi_open else 'at most'} {hi}"
+                )
+            rng = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+            raise argparse.ArgumentTypeError(f"{text} is outside {rng}")
         return v
 
     parse.__name__ = kind.__name__

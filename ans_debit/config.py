@@ -169,8 +169,8 @@ def _range_text(lo, hi, lo_in, hi_in) -> str:
         return f"{v:g}" if isinstance(v, float) else str(v)
 
     if hi == INF:
-        return f"{'at least' if lo_in else 'greater than'} {num(lo)}"
-    return f"{'[' if lo_in else '('}{num(lo)}, {num(hi)}{']' if hi_in else ')'}"
+        return f"must be {'at least' if lo_in else 'greater than'} {num(lo)}"
+    return f"is outside {'[' if lo_in else '('}{num(lo)}, {num(hi)}{']' if hi_in else ')'}"
 
 
 def check(cfg: RunConfig) -> RunConfig:
@@ -183,7 +183,7 @@ def check(cfg: RunConfig) -> RunConfig:
             lo, hi, lo_in, hi_in = RANGES[key]
             ok = (v >= lo if lo_in else v > lo) and (v <= hi if hi_in else v < hi)
             if not ok or (isinstance(v, float) and not math.isfinite(v)):
-                raise ConfigError(f"'{key}' = {v} is outside {_range_text(lo, hi, lo_in, hi_in)}")
+                raise ConfigError(f"'{key}' = {v} {_range_text(lo, hi, lo_in, hi_in)}")
         if key in CHOICES and v not in CHOICES[key]:
             raise ConfigError(f"'{key}' = '{v}' is not one of {', '.join(CHOICES[key])}")
     for kind in KINDS:

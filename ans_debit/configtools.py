@@ -64,9 +64,12 @@ def to_dict(cfg) -> dict:
     return dataclasses.asdict(cfg)
 
 
+_NAMES = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
 def _type_name(tp) -> str:
     inner, opt = _split_optional(tp)
-    name = getattr(inner, "__name__", str(inner))
+    name = _NAMES.get(inner, getattr(inner, "__name__", str(inner)))
     return f"{name} or none" if opt else name
 
 
@@ -75,7 +78,7 @@ def _check_json_leaf(value, tp, key: str):
     if value is None:
         if opt:
             return None
-        raise ConfigError(f"'{key}' must be a {_type_name(tp)}, not null")
+        raise ConfigError(f"'{key}' must be {_type_name(tp)}, not null")
     if inner is bool:
         if isinstance(value, bool):
             return value
@@ -90,7 +93,7 @@ def _check_json_leaf(value, tp, key: str):
             return value
     else:  # pragma: no cover - a config class with an unsupported leaf type is a programming error
         raise TypeError(f"unsupported config leaf type {tp!r} at '{key}'")
-    raise ConfigError(f"'{key}' must be a {_type_name(tp)}, not {value!r}")
+    raise ConfigError(f"'{key}' must be {_type_name(tp)}, not {value!r}")
 
 
 def from_dict(cls, data, prefix: str = ""):
@@ -145,8 +148,7 @@ def parse_value(text: str, tp, key: str):
                 raise ValueError
             return s
     except ValueError:
-        extra = " (true or false)" if inner is bool else ""
-        raise ConfigError(f"'{key}' takes a {_type_name(tp)}{extra}, not '{text}'") from None
+        raise ConfigError(f"'{key}' takes {_type_name(tp)}, not '{text}'") from None
     raise TypeError(f"unsupported config leaf type {tp!r} at '{key}'")  # pragma: no cover
 
 

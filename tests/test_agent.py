@@ -3,9 +3,11 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.agent import AgentConfig, ANSAgent, SwitchConfig, goal_point_from_t
+from ans_debit.agent import ANSAgent, Mode, goal_point_from_t
+from ans_debit.components import AgentConfig, SwitchConfig
 from ans_debit.envs import ImageNavEnv, shipped_episodes
-from ans_debit.runner import interleave_by_scene
+from ans_debit.episode_sets import stratified_order
+from ans_debit.privileged import EnvPrivileged
 from mapping.frames import Pose2D
 
 
@@ -18,7 +20,7 @@ def test_goal_point_from_camera_translation():
 
 
 def test_bad_config_is_refused():
-    with pytest.raises(ValueError, match="unknown mapper"):
+    with pytest.raises(ValueError, match="unknown mapper 'lidar'.*choose one of depth, gt"):
         ANSAgent(AgentConfig(mapper="lidar"))
     with pytest.raises(ValueError, match="outside"):
         ANSAgent(AgentConfig(switch=SwitchConfig(threshold=1.5)))
@@ -26,18 +28,18 @@ def test_bad_config_is_refused():
 
 @pytest.fixture(scope="module")
 def eps():
-    return interleave_by_scene(shipped_episodes("val"))[:3]
+    return stratified_order(shipped_episodes("val"))[:3]
 
 
 def rollout(eps, i, cfg, noise_perception=0.0):
-    env = ImageNavEnv(episodes=eps, info_depth=True, info_labels=True)
+    env = ImageNavEnv(episodes=eps, depth_sensor=True)
     agent = ANSAgent(cfg)
     obs, info = env.reset(seed=i, options={"episode_index": i})
-    agent.reset(env, i)
+    agent.reset(i, EnvPrivileged(env))
     traj, modes = [], []
     term = False
-    for _ in range(400):
-        a = agent.act(obs, info)
+    for _ in range(700):
+        a = agent.act({k: obs[k] for k in agent.sensors})
         traj.append(tuple(info["agent_pose"]))
         modes.append(agent.mode)
         assert env.grid.is_navigable(info["agent_pose"][0], info["agent_pose"][1])
@@ -53,10 +55,10 @@ def test_oracle_navigator_succeeds_and_is_deterministic(eps):
     for i in range(len(eps)):
         term, info, traj, modes, agent = rollout(eps, i, cfg)
         assert term and info["success"], (i, info["geodesic_distance"])
-        assert agent.switch_step is not None and modes[-1] == "stop"
+        assert agent.switch_step is not None and modes[-1] == Mode.STOP
         # latch: once seeking, the agent does not go back to exploring in these episodes
-        k = modes.index("seek")
-        assert all(m in ("seek", "stop") for m in modes[k:])
+        k = modes.index(Mode.SEEK)
+        assert all(m in (Mode.SEEK, Mode.STOP) for m in modes[k:])
     a = rollout(eps, 1, AgentConfig(mapper="depth", pose="odometry"))[2]
     b = rollout(eps, 1, AgentConfig(mapper="depth", pose="odometry"))[2]
     assert a == b
@@ -66,26 +68,29 @@ def test_threshold_one_never_switches(eps):
     term, info, traj, modes, agent = rollout(
         eps, 0, AgentConfig(mapper="gt", pose="gt", switch=SwitchConfig(threshold=1.0))
     )
-    assert agent.switch_step is None and "seek" not in modes
+    assert agent.switch_step is None and Mode.SEEK not in modes
 
 
 def test_fusion_gates_outliers(eps):
-    env = ImageNavEnv(episodes=eps, info_depth=True, info_labels=True)
+    env = ImageNavEnv(episodes=eps, depth_sensor=True)
     agent = ANSAgent(AgentConfig(mapper="gt", pose="gt"))
     obs, info = env.reset(seed=0, options={"episode_index": 0})
-    agent.reset(env, 0)
+    agent.reset(0, EnvPrivileged(env))
     seq = iter([np.array([0.0, 0.0, 2.0])] * 5 + [np.array([0.0, 0.0, 8.0])])
 
     class Fake:
-        def __call__(self, o, i):
+        def reset(self, goal_rgb):
+            pass
+
+        def __call__(self, o):
             from perception.types import RPEV
 
             return RPEV(next(seq), np.eye(3), 0.9)
 
     agent.perception = Fake()
     for _ in range(6):
-        agent.act(obs, info)
-    pose = agent.current_pose(obs, info)
+        agent.act(obs)
+    pose = agent.pose_source(obs)
     expect = np.array(goal_point_from_t(pose, np.array([0.0, 0.0, 2.0])))
     # five estimates at 2 m and one outlier at 8 m: the fused point moves by less than 0.15 m
     assert np.linalg.norm(agent.fused - expect) < 0.15

@@ -93,7 +93,8 @@ def test_run_writes_run_directory(tmp_path):
     assert summary["episodes"] == 3 and {"success_rate", "spl", "soft_spl"} <= set(summary)
     lines = (out / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 3 and all("spl" in json.loads(x) for x in lines)
-    assert json.loads((out / "config.json").read_text())["num_episodes"] == 3
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["episodes"]["num_episodes"] == 3 and cfg["episodes"]["count"] == 3 and cfg["episodes"]["set_size"] == 420
     assert (out / "summary.md").read_text().startswith("# Run summary")
     # the same run again into a fresh directory gives identical per-episode lines
     p2 = run_cli("run", "--episodes", "3", "--out", str(tmp_path / "run2"), "--json")

@@ -8,6 +8,7 @@ from gymnasium.utils.env_checker import check_env
 import ans_debit  # noqa: F401  (registers the environments)
 from ans_debit.envs import ImageNavEnv, InstanceImageNavEnv, shipped_episodes
 from ans_debit.oracle import ShortestPathAgent
+from ans_debit.privileged import EnvPrivileged
 from ans_debit.sim.motion import OdometryConfig
 
 
@@ -55,9 +56,10 @@ def test_reward_is_progress_and_stop_success(few_episodes):
     assert np.allclose(obs["pose"], 0.0)
     d_prev = info["geodesic_distance"]
     agent = ShortestPathAgent()
+    agent.reset(0, EnvPrivileged(env))
     total = 0.0
     for _ in range(500):
-        a = agent.act(env)
+        a = agent.act(obs)
         obs, r, term, trunc, info = env.step(a)
         total += r
         if term:
@@ -79,9 +81,10 @@ def test_stop_far_away_fails(few_episodes):
 
 
 def test_labels_and_depth_in_info(few_episodes):
-    env = ImageNavEnv(episodes=few_episodes, info_depth=True, info_labels=True)
+    env = ImageNavEnv(episodes=few_episodes, depth_sensor=True, info_labels=True)
     obs, info = env.reset(seed=0, options={"episode_index": 0})
-    assert info["depth"].shape == (112, 112)
+    assert obs["depth"].shape == (112, 112) and obs["depth"].dtype == np.float32 and "depth" not in info
+    assert env.observation_space.contains(obs)
     assert 0.0 <= info["visibility"] <= 1.0
     R = info["goal_relative_pose"]["R"]
     assert np.allclose(R @ R.T, np.eye(3), atol=1e-9)

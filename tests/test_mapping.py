@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from ans_debit.sim.render import Renderer
-from mapping.frames import Pose2D
-from mapping.global_map import GlobalMap, MapConfig, agent_to_frame, ego_cell_to_agent, map_size_for
+from mapping.frames import GridSpec, Pose2D, agent_to_frame
+from mapping.global_map import GlobalMap, MapConfig, ego_cell_to_agent
 from mapping.projection import EgoMap, MapperConfig, project_depth
 
 
@@ -110,6 +110,22 @@ def test_projection_with_pitch_sees_the_same_floor(empty_room):
     assert both.sum() > 300 and level.obstacle[both].sum() == down.obstacle[both].sum() == 0
 
 
-def test_map_size_grows_for_large_scenes():
-    assert map_size_for(8.0) == 24.0 and map_size_for(15.0) == 32.0
+def test_map_starts_at_its_size_and_grows_near_an_edge_keeping_its_content():
+    cfg = MapConfig(size_m=6.0, grow_margin_m=1.0, grow_step_m=2.0, max_size_m=12.0)
+    gm = GlobalMap.centred(cfg)
+    assert gm.spec == GridSpec(-3.0, -3.0, 0.05, 120, 120)
+    gm.data[0, 10, 100] = 1.0  # world (x, z) = (2.025, -2.475)
+    assert gm.grow_to_hold(Pose2D(0.0, 0.0, 0.0), cfg) == (0, 0) and gm.spec.shape == (120, 120)
+    # 0.5 m from the left edge (x = -3): 2 m (40 columns) more on the left only
+    top, left = gm.grow_to_hold(Pose2D(-2.5, 0.0, 0.0), cfg)
+    assert (top, left) == (0, 40) and gm.spec.shape == (120, 160) and gm.spec.origin_x == -5.0
+    r, c = gm.spec.world_to_cell(2.025, -2.475)
+    assert (r, c) == (10, 140) and gm.data[0, r, c] == 1.0 and gm.data.sum() == 1.0
+    # near the bottom-right corner: both sides grow
+    top, left = gm.grow_to_hold(Pose2D(2.6, 2.9, 0.0), cfg)
+    assert (top, left) == (0, 0) and gm.spec.shape == (160, 200)
+    # the cap: never beyond max_size_m a side
+    for x in (-20.0, 20.0):
+        gm.grow_to_hold(Pose2D(x, 0.0, 0.0), cfg)
+    assert gm.spec.cols == 240 and gm.data.shape == (4, 160, 240)
     assert MapperConfig().vision_range_cells * MapperConfig().resolution_m == 3.2

@@ -1,22 +1,23 @@
 import numpy as np
 
 from ans_debit.envs import ImageNavEnv, shipped_episodes
+from ans_debit.episode_sets import stratified_order
 from ans_debit.metrics import episode_metrics
 from ans_debit.oracle import ShortestPathAgent
-from ans_debit.runner import interleave_by_scene
+from ans_debit.privileged import EnvPrivileged
 
 
 def test_shortest_path_agent_succeeds_on_val_episodes():
-    eps = interleave_by_scene(shipped_episodes("val"))[:14]
+    eps = stratified_order(shipped_episodes("val"))[:14]
     env = ImageNavEnv(episodes=eps)
     agent = ShortestPathAgent()
     ms = []
     for i in range(len(eps)):
         _, info = env.reset(seed=i, options={"episode_index": i})
-        agent.reset()
+        agent.reset(i, EnvPrivileged(env))
         d0, steps, term = info["geodesic_distance"], 0, False
         while not term and steps < 1000:
-            _, _, term, _, info = env.step(agent.act(env))
+            _, _, term, _, info = env.step(agent.act())
             steps += 1
         ms.append(episode_metrics(term, d0, info["geodesic_distance"], info["path_length"], steps))
     sr = np.mean([m.success for m in ms])

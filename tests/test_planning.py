@@ -34,7 +34,7 @@ def test_fmm_distance_against_dijkstra_and_unreachable():
 def test_action_towards_the_goal(goal_col, expect):
     # agent at row 60 facing -Z (yaw 0): "forward" is towards smaller rows, left is towards smaller columns
     ob = room_map(wall=False)
-    pl = FMMPlanner(PlannerConfig(), ob.shape, 0.05)
+    pl = FMMPlanner(PlannerConfig(), ob.shape, 0.05, 10.0)
     row = 10 if expect == FORWARD else 60
     out = pl.plan(ob, (60.5, 40.5), 0.0, np.array([[row, goal_col]]))
     assert out.reachable and out.action == expect
@@ -42,7 +42,7 @@ def test_action_towards_the_goal(goal_col, expect):
 
 def simulate(ob, start, goal, yaw=0.0, steps=400, window=True):
     """A kinematic agent on the grid (0.25 m = 5 cells per forward step, 10 deg turns)."""
-    pl = FMMPlanner(PlannerConfig(use_window=window), ob.shape, 0.05)
+    pl = FMMPlanner(PlannerConfig(use_window=window), ob.shape, 0.05, 10.0)
     r, c = start
     for _ in range(steps):
         out = pl.plan(ob, (r, c), yaw, np.array([goal]))
@@ -76,7 +76,7 @@ def test_planner_goes_around_a_wall(window):
 
 
 def test_collision_marks_cells_ahead():
-    pl = FMMPlanner(PlannerConfig(), (50, 50), 0.05)
+    pl = FMMPlanner(PlannerConfig(), (50, 50), 0.05, 10.0)
     pl.note_motion((25.0, 25.0), 0.0, FORWARD, 0.0)  # facing -Z: cells above the agent
     rows, cols = np.nonzero(pl.collision)
     assert len(rows) > 0 and rows.max() < 25 and abs(cols.mean() - 25) < 1.5

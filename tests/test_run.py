@@ -6,7 +6,26 @@ import sys
 
 import pytest
 
-from ans_debit.runner import RunConfig, parse_thresholds, run_episodes, run_sweep
+from ans_debit.config import RunConfig
+from ans_debit.configtools import with_value
+from ans_debit.runner import parse_thresholds, run_episodes, run_sweep
+
+KEYS = {
+    "num_episodes": "episodes.num_episodes",
+    "max_steps": "env.max_steps",
+    "mapper": "agent.mapper",
+    "pose": "agent.pose",
+    "perception_noise": "agent.oracle.noise",
+    "threshold": "agent.switch.threshold",
+}
+
+
+def make_cfg(**kw) -> RunConfig:
+    cfg = RunConfig()
+    for k, v in kw.items():
+        cfg = with_value(cfg, KEYS.get(k, k), v)
+    return cfg
+
 
 FAST = dict(num_episodes=3, max_steps=60, mapper="gt", pose="gt")
 
@@ -16,7 +35,7 @@ def cli(*args):
 
 
 def test_resume_gives_the_same_summary(tmp_path):
-    cfg = RunConfig(**FAST)
+    cfg = make_cfg(**FAST)
     full = run_episodes(cfg, tmp_path / "full", show_progress=False)
     lines = (tmp_path / "full" / "episodes.jsonl").read_text().splitlines()
     # a killed run: one finished episode and a torn line
@@ -30,7 +49,7 @@ def test_resume_gives_the_same_summary(tmp_path):
 
 
 def test_workers_give_identical_lines(tmp_path):
-    cfg = RunConfig(**FAST)
+    cfg = make_cfg(**FAST)
     run_episodes(cfg, tmp_path / "one", show_progress=False)
     run_episodes(cfg, tmp_path / "two", workers=2, show_progress=False)
     assert (tmp_path / "one" / "episodes.jsonl").read_text() == (tmp_path / "two" / "episodes.jsonl").read_text()
@@ -63,7 +82,8 @@ def test_run_json_and_resume_mismatch(tmp_path):
         str(out),
         "--resume",
     )
-    assert p.returncode == 2 and "other settings (mapper)" in p.stderr and "Traceback" not in p.stderr
+    assert p.returncode == 2 and 'agent.mapper is "gt" there, "depth" now' in p.stderr, p.stderr
+    assert "Traceback" not in p.stderr
     assert (out / "episodes.jsonl").read_text() == before
 
 
@@ -73,7 +93,7 @@ def test_run_json_and_resume_mismatch(tmp_path):
         (["run", "--threshold", "1.5", "--episodes", "1"], "outside [0, 1]"),
         (["run", "--split", "nope", "--episodes", "1"], "unknown split"),
         (["run", "--episodes-file", "missing.json.gz"], "does not exist"),
-        (["run", "--mapper", "lidar", "--episodes", "1"], "unknown --mapper"),
+        (["run", "--mapper", "lidar", "--episodes", "1"], "unknown mapper 'lidar'"),
         (["run", "--episodes", "1", "--out", "/proc/ans-debit-no"], "cannot write"),
         (["sweep", "--thresholds", "0.5:x", "--episodes", "1"], "is not lo:hi:step"),
         (["sweep", "--thresholds", "0.2,1.4", "--episodes", "1"], "outside [0, 1]"),
@@ -102,7 +122,7 @@ def test_parse_thresholds():
 
 
 def test_sweep_writes_csv_md_png_and_resumes(tmp_path):
-    cfg = RunConfig(num_episodes=2, max_steps=50, mapper="gt", pose="gt", perception_noise=0.5)
+    cfg = make_cfg(num_episodes=2, max_steps=50, mapper="gt", pose="gt", perception_noise=0.5)
     rows = run_sweep(cfg, [0.3, 0.9], tmp_path / "sw", show_progress=False)
     assert [r["threshold"] for r in rows] == [0.3, 0.9]
     csv = (tmp_path / "sw" / "sweep.csv").read_text().splitlines()

@@ -131,7 +131,7 @@ def test_ros_map_errors(tmp_path):
     with pytest.raises(SceneLoadError, match="lacks image"):
         load_ros_map(tmp_path / "m.yaml")
     (tmp_path / "m.yaml").write_text("image: none.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n")
-    with pytest.raises(SceneLoadError, match="could not read the map image"):
+    with pytest.raises(SceneLoadError, match="named by .* does not exist"):
         load_ros_map(tmp_path / "m.yaml")
 
 

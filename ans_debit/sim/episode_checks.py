@@ -4,8 +4,9 @@ Every problem names the file, the episode id and the field. Two stages:
 
 File checks (no scene needed), per entry: the entry parses (``Episode.from_habitat``); positions are
 three finite numbers; rotations are four finite numbers with a non-zero norm; a stored
-``geodesic_distance`` is a finite positive number; episode ids are unique; the file's task matches the
-one asked for (Instance-ImageNav episodes carry ``goals[0].object_id``, ImageNav episodes do not).
+``geodesic_distance`` is a finite positive number; episode ids are unique within a scene (habitat's
+ids repeat across scenes); the file's task matches the one asked for (Instance-ImageNav episodes carry
+``goals[0].object_id``, ImageNav episodes do not).
 
 Scene checks, per episode, on the scene it names:
 
@@ -101,10 +102,12 @@ def file_problems(path, task: str | None) -> tuple[list[Episode], list[Problem]]
             probs += p
         else:
             eps.append(Episode.from_habitat(d, where=f"{file} [{i}]"))
-    counts = Counter(e.episode_id for e in eps)
-    for eid, n in counts.items():
+    counts = Counter((e.scene_id, e.episode_id) for e in eps)  # habitat's ids are unique within a scene
+    for (sid, eid), n in counts.items():
         if n > 1:
-            probs.append(Problem(file, eid, "episode_id", f"appears {n} times; episode ids must be unique"))
+            probs.append(
+                Problem(file, eid, "episode_id", f"appears {n} times in scene '{sid}'; ids must be unique per scene")
+            )
     inst = [e.is_instance for e in eps]
     if task is None and eps and any(inst) and not all(inst):
         probs.append(
