@@ -475,7 +475,7 @@ def cmd_episodes_generate(args) -> int:
     out = _check_out(args.out)
     scene = _scene_arg(args)
     gen = generate_instance_episodes if args.task == "instance_imagenav" else generate_episodes
-    with tqdm(total=args.n, desc="episodes", unit="ep") as bar:
+    with tqdm(total=args.n, desc="episodes", unit="ep", disable=None) as bar:
         try:
             eps = gen(
                 scene,
@@ -514,7 +514,7 @@ def cmd_episodes_make_split(args) -> int:
     ids = ids[: args.scenes]
     gen = generate_instance_episodes if args.task == "instance_imagenav" else generate_episodes
     eps = []
-    for k, sid in enumerate(tqdm(ids, desc=f"{args.split} scenes")):
+    for k, sid in enumerate(tqdm(ids, desc=f"{args.split} scenes", disable=None)):
         scene = load_scene(sid)
         eps += gen(
             scene,
@@ -556,7 +556,7 @@ def cmd_episodes_validate(args) -> int:
 
     eps, probs = file_problems(args.file, args.task)
     if eps and not args.no_scenes:
-        with tqdm(total=len(eps), desc="checking on scenes", unit="ep", disable=args.json) as bar:
+        with tqdm(total=len(eps), desc="checking on scenes", unit="ep", disable=True if args.json else None) as bar:
             probs += scene_problems(
                 eps,
                 args.file,

@@ -140,15 +140,16 @@ def parse_value(text: str, tp, key: str):
             return int(s, 10)
         if inner is float:
             v = float(s)
-            if not math.isfinite(v):
-                raise ConfigError(f"'{key}' must be a finite number, not '{text}'")
-            return v
+            if math.isfinite(v):
+                return v
         if inner is str:
             if not s:
                 raise ValueError
             return s
     except ValueError:
         raise ConfigError(f"'{key}' takes {_type_name(tp)}, not '{text}'") from None
+    if inner is float:
+        raise ConfigError(f"'{key}' must be a finite number, not '{text}'")
     raise TypeError(f"unsupported config leaf type {tp!r} at '{key}'")  # pragma: no cover
 
 

@@ -14,6 +14,8 @@ only the missing episodes; the summary is computed over all episodes in episode 
 ends with the same summary as an uninterrupted one. Every episode's randomness comes from (seed, episode
 index) alone, so ``--workers N`` gives the same lines as one process.
 
+Progress bars show on a terminal only (tqdm's ``disable=None``), so logs and pipes get the results alone.
+
 Episode files given by the user are checked before anything is written (``sim.episode_checks``): the
 file itself, then every selected episode on its scene. The shipped sets are checked by the test suite.
 """
@@ -69,7 +71,7 @@ def _check_on_scenes(cfg: RunConfig, episodes: list[Episode], show_progress: boo
     from .sim.scenes import load_scene
 
     e = cfg.episodes
-    with tqdm(total=len(episodes), desc="checking episodes", unit="ep", disable=not show_progress) as bar:
+    with tqdm(total=len(episodes), desc="checking episodes", unit="ep", disable=None if show_progress else True) as bar:
         probs = scene_problems(
             episodes,
             e.file,
@@ -345,7 +347,7 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
 
     jsonl = out_dir / "episodes.jsonl"
     todo = _execution_order(episodes, {r["index"] for r in records})
-    bar = tqdm(total=len(episodes), initial=len(records), desc="episodes", unit="ep", disable=not show_progress)
+    bar = tqdm(total=len(episodes), initial=len(records), desc="episodes", unit="ep", disable=None if show_progress else True)
     pool = None
     try:
         with bar, open(jsonl, "a") as f:

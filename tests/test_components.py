@@ -1,0 +1,203 @@
+"""The plug-in components and the agent contract: an agent sees only its sensors; privileged state reaches
+only the oracles, through the handle."""
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ans_debit.agent import ANSAgent
+from ans_debit.cli import main
+from ans_debit.components import KINDS, REGISTRY, AgentConfig, is_oracle_config, sensors_of
+from ans_debit.envs import ImageNavEnv, shipped_episodes
+from ans_debit.episode_sets import stratified_order
+from ans_debit.privileged import EnvPrivileged
+from tests.conftest import box_room
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("kind,name", [(k, n) for k in KINDS for n in REGISTRY[k]])
+def test_oracles_are_exactly_the_components_named_gt_or_oracle(kind, name):
+    assert REGISTRY[kind][name].oracle == (name in ("gt", "oracle"))
+
+
+def test_sensors_come_from_the_configured_components():
+    assert sensors_of(AgentConfig()) == ("rgb", "imagegoal", "pose", "depth")
+    assert not is_oracle_config(AgentConfig(perception="none"))
+    assert is_oracle_config(AgentConfig(perception="none", pose="gt"))
+    assert is_oracle_config(AgentConfig(kind="shortest-path", perception="none"))
+
+
+class Forbidden:
+    """A privileged handle / attribute that raises on any use."""
+
+    def __getattr__(self, name):
+        raise AssertionError(f"privileged access: {name}")
+
+
+class SensorsOnlyEnv:
+    """The env as a non-oracle agent may see it: observations restricted to its declared sensors, no
+    attribute of the simulator reachable."""
+
+    def __init__(self, env, sensors):
+        self._env, self._sensors = env, sensors
+
+    def _only(self, obs):
+        return {k: obs[k] for k in self._sensors}
+
+    def reset(self, **kw):
+        obs, _ = self._env.reset(**kw)
+        return self._only(obs)
+
+    def step(self, a):
+        obs, _, term, _, _ = self._env.step(a)
+        return self._only(obs), term
+
+
+def _sensor_rollout(cfg: AgentConfig, steps: int = 60) -> ANSAgent:
+    eps = stratified_order(shipped_episodes("val"))[:1]
+    agent = ANSAgent(cfg)
+    env = SensorsOnlyEnv(ImageNavEnv(episodes=eps, depth_sensor=True), agent.sensors)
+    obs = env.reset(seed=0, options={"episode_index": 0})
+    agent.reset(0, Forbidden())  # a handle that raises: only an oracle would touch it
+    for _ in range(steps):
+        obs, term = env.step(agent.act(obs))
+        if term:
+            break
+    return agent
+
+
+def test_the_non_oracle_agent_runs_on_its_sensors_alone():
+    agent = _sensor_rollout(AgentConfig(mapper="depth", pose="odometry", perception="none"))
+    assert agent.map.explored.sum() > 500 and agent.step_i == 60
+    assert not hasattr(agent, "env")
+
+
+@pytest.mark.parametrize("cfg", [AgentConfig(mapper="gt", perception="none"), AgentConfig(pose="gt", perception="none"),
+                                 AgentConfig(perception="oracle")])
+def test_an_oracle_component_uses_the_handle(cfg):
+    # the same harness catches privileged access, so the test above can fail
+    with pytest.raises(AssertionError, match="privileged access"):
+        _sensor_rollout(cfg, steps=3)
+
+
+def test_an_oracle_without_a_handle_is_refused():
+    agent = ANSAgent(AgentConfig(mapper="gt"))
+    with pytest.raises(ValueError, match="mapper 'gt' is an oracle"):
+        agent.reset(0, None)
+
+
+def test_map_grows_around_an_agent_that_walks_far(tmp_path):
+    """A 30 m corridor: the map starts at 24 m around the start and must grow; what it holds stays
+    registered where the walls really are (true pose, depth mapper)."""
+    scene = box_room(width=30.0, depth=3.0, scene_id="test:corridor")
+    from ans_debit.sim.episodes import Episode
+
+    ep = Episode("c0", "test:corridor", [1.0, 0.0, 1.5], [0.0, -0.7071068, 0.0, 0.7071068],
+                 [28.5, 0.0, 1.5], [0.0, 0.0, 0.0, 1.0], 27.5)
+    from ans_debit.sim import scenes
+
+    scenes._CACHE[("test:corridor", "y", 1.0, None, None)] = scene
+    try:
+        env = ImageNavEnv(episodes=[ep], depth_sensor=True)
+        agent = ANSAgent(AgentConfig(pose="gt", perception="none"))
+        obs, _ = env.reset(seed=0, options={"episode_index": 0})
+        agent.reset(0, EnvPrivileged(env))
+        start_shape = agent.map.spec.shape
+        for _ in range(400):
+            obs, _, term, _, info = env.step(agent.act({k: obs[k] for k in agent.sensors}))
+        assert start_shape == (480, 480)
+        assert agent.map.spec.rows > 480  # it grew along the corridor: -Z in the episode frame (the start heading)
+        assert info["agent_pose"][0] > 14.0  # the agent went farther than the initial map's half width
+        # every mapped obstacle cell lies near a real wall or obstacle of the corridor
+        m = agent.map
+        rr, cc = np.nonzero(m.obstacle > 0.5)
+        from mapping.frames import Pose2D, from_episode_frame
+
+        x, z = m.spec.cell_to_world(rr, cc)
+        wx, wz, _ = from_episode_frame(env.start_pose, Pose2D(x, z, 0.0))
+        near_wall = (wx < 0.15) | (wx > 29.85) | (wz < 0.15) | (wz > 2.85)
+        assert len(rr) > 200 and near_wall.mean() > 0.98
+    finally:
+        scenes._CACHE.pop(("test:corridor", "y", 1.0, None, None), None)
+
+
+def test_help_lists_the_registered_components(capsys):
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    out = capsys.readouterr().out
+    for kind in KINDS:
+        for name, comp in REGISTRY[kind].items():
+            assert f"{name}: {comp.help.split()[0]}" in " ".join(out.split())
+
+
+def test_mapping_imports_without_torch():
+    code = (
+        "import sys; sys.modules['torch'] = None\n"
+        "import mapping.frames, mapping.projection, mapping.global_map, planning.fmm, planning.frontier\n"
+        "import ans_debit.sim.navgrid, ans_debit.sim.scene\n"
+        "print('torch' in sys.modules and sys.modules['torch'] is not None)"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert p.returncode == 0 and p.stdout.strip() == "False", p.stderr
+
+
+def _imports(path: Path, module: str) -> set[str]:
+    """Project modules imported by a file (module level and inside functions; not under TYPE_CHECKING)."""
+    tree = ast.parse(path.read_text())
+    out = set()
+    pkg = module.rsplit(".", 1)[0] if not path.name == "__init__.py" else module
+
+    def visit(node, in_type_checking=False):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            return
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = pkg.split(".")
+                parts = parts[: len(parts) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
+            out.add(base)
+            out.update(f"{base}.{a.name}" for a in node.names)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    return out
+
+
+def test_no_import_cycles():
+    mods = {}
+    for pkg in ("ans_debit", "mapping", "planning", "perception", "viz"):
+        for f in (ROOT / pkg).rglob("*.py"):
+            rel = f.relative_to(ROOT).with_suffix("")
+            name = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
+            mods[name] = f
+    graph = {m: {i for i in _imports(f, m) if i in mods and i != m} for m, f in mods.items()}
+    # packages' __init__ importing their own modules is not a cycle worth reporting
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def dfs(m):
+        state[m] = 1
+        stack.append(m)
+        for n in sorted(graph[m]):
+            if m.startswith(n + ".") or n.startswith(m + "."):
+                continue
+            if state.get(n) == 1:
+                raise AssertionError("import cycle: " + " -> ".join(stack[stack.index(n):] + [n]))
+            if n not in state:
+                dfs(n)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            dfs(m)
+    assert "ans_debit.sim.scene" not in graph["ans_debit.sim.navgrid"]
