@@ -1,8 +1,9 @@
 """Run directories that never lie: one writer at a time, atomic summaries, strict JSON, strict resume.
 
-- ``RunLock``: an exclusive ``flock`` on ``DIR/.lock``, held for the whole run. The kernel drops it when
-  the process ends however it ends, so a killed run leaves no stale lock; a second writer gets a
-  ``UserError`` naming the holder's pid.
+- ``RunLock``: an exclusive ``flock`` on ``DIR/.lock``, held for the whole run and removed after it. The
+  kernel drops the lock when the process ends however it ends, so a killed run leaves no stale lock
+  (only the file, which the next writer takes over); a second writer gets a ``UserError`` naming the
+  holder's pid.
 - ``atomic_write_text``: a temporary file beside the target, flushed and renamed over it; on any
   ``OSError`` (disk full, permissions) the temporary file is removed and a one-line ``UserError`` raised,
   so a summary is either the old one or the new one, and no ``.tmp`` is left behind.
@@ -61,7 +62,9 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 class RunLock:
-    """An exclusive lock on a run directory (``DIR/.lock``), released when the process ends."""
+    """An exclusive lock on a run directory: ``DIR/.lock`` exists while a process holds it (its pid
+    inside) and is removed on release; the kernel drops the lock of a killed process, so it never goes
+    stale (the next writer takes over the file)."""
 
     def __init__(self, directory: Path):
         self.path = Path(directory) / ".lock"
@@ -70,19 +73,27 @@ class RunLock:
     def __enter__(self) -> RunLock:
         import fcntl
 
-        try:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as e:
-            raise UserError(f"cannot write to run directory '{self.path.parent}': {_strerror(e)}") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+        while True:
+            try:
+                fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            except OSError as e:
+                raise UserError(f"cannot write to run directory '{self.path.parent}': {_strerror(e)}") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+                os.close(fd)
+                raise UserError(
+                    f"run directory '{self.path.parent}' is in use by another ans-debit process (pid {holder}); "
+                    f"wait for it to finish or choose another --out"
+                ) from None
+            try:  # the holder we waited for may have removed the file: lock the one that is there
+                same = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
             os.close(fd)
-            raise UserError(
-                f"run directory '{self.path.parent}' is in use by another ans-debit process (pid {holder}); "
-                f"wait for it to finish or choose another --out"
-            ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         self.fd = fd
@@ -90,6 +101,10 @@ class RunLock:
 
     def __exit__(self, *exc) -> None:
         if self.fd is not None:
+            try:
+                self.path.unlink()
+            except OSError:
+                pass
             os.close(self.fd)  # closing drops the flock
             self.fd = None
 

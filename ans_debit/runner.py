@@ -6,7 +6,7 @@ A run directory holds
   set's content hashes and the number of episodes actually run;
 - ``episodes.jsonl``: one line per finished episode, appended and flushed (episodes run scene by scene);
 - ``summary.json`` / ``summary.md``: written atomically, also on Ctrl-C and SIGTERM with what is done;
-- ``.lock``: held (flock) by the one process writing the directory.
+- ``.lock``: present while one process writes the directory (``rundir.RunLock``).
 
 ``--resume`` resolves the config again and refuses a run whose complete config or episode set differs
 (naming the first differing key), reads ``episodes.jsonl`` strictly (``rundir.read_records``) and runs
@@ -347,7 +347,9 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
 
     jsonl = out_dir / "episodes.jsonl"
     todo = _execution_order(episodes, {r["index"] for r in records})
-    bar = tqdm(total=len(episodes), initial=len(records), desc="episodes", unit="ep", disable=None if show_progress else True)
+    bar = tqdm(
+        total=len(episodes), initial=len(records), desc="episodes", unit="ep", disable=None if show_progress else True
+    )
     pool = None
     try:
         with bar, open(jsonl, "a") as f:

@@ -39,3 +39,14 @@ def apartment():
 @pytest.fixture(scope="session")
 def empty_room():
     return box_room()
+
+
+@pytest.fixture(scope="session")
+def small_episode_file(tmp_path_factory, apartment):
+    """4 ImageNav episodes (easy, medium, hard, easy) in procedural:v1/10000, as a habitat file."""
+    from ans_debit.sim.episodes import generate_episodes, write_episodes
+    from ans_debit.sim.render import Renderer
+
+    path = tmp_path_factory.mktemp("eps") / "small.json.gz"
+    write_episodes(generate_episodes(apartment, 4, seed=5, renderer=Renderer(apartment), id_prefix="s-"), path)
+    return path

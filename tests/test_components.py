@@ -77,8 +77,14 @@ def test_the_non_oracle_agent_runs_on_its_sensors_alone():
     assert not hasattr(agent, "env")
 
 
-@pytest.mark.parametrize("cfg", [AgentConfig(mapper="gt", perception="none"), AgentConfig(pose="gt", perception="none"),
-                                 AgentConfig(perception="oracle")])
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        AgentConfig(mapper="gt", perception="none"),
+        AgentConfig(pose="gt", perception="none"),
+        AgentConfig(perception="oracle"),
+    ],
+)
 def test_an_oracle_component_uses_the_handle(cfg):
     # the same harness catches privileged access, so the test above can fail
     with pytest.raises(AssertionError, match="privileged access"):
@@ -97,8 +103,15 @@ def test_map_grows_around_an_agent_that_walks_far(tmp_path):
     scene = box_room(width=30.0, depth=3.0, scene_id="test:corridor")
     from ans_debit.sim.episodes import Episode
 
-    ep = Episode("c0", "test:corridor", [1.0, 0.0, 1.5], [0.0, -0.7071068, 0.0, 0.7071068],
-                 [28.5, 0.0, 1.5], [0.0, 0.0, 0.0, 1.0], 27.5)
+    ep = Episode(
+        "c0",
+        "test:corridor",
+        [1.0, 0.0, 1.5],
+        [0.0, -0.7071068, 0.0, 0.7071068],
+        [28.5, 0.0, 1.5],
+        [0.0, 0.0, 0.0, 1.0],
+        27.5,
+    )
     from ans_debit.sim import scenes
 
     scenes._CACHE[("test:corridor", "y", 1.0, None, None)] = scene
@@ -191,7 +204,7 @@ def test_no_import_cycles():
             if m.startswith(n + ".") or n.startswith(m + "."):
                 continue
             if state.get(n) == 1:
-                raise AssertionError("import cycle: " + " -> ".join(stack[stack.index(n):] + [n]))
+                raise AssertionError("import cycle: " + " -> ".join(stack[stack.index(n) :] + [n]))
             if n not in state:
                 dfs(n)
         stack.pop()

@@ -27,7 +27,7 @@ def test_round_trip_through_json():
 def test_every_numeric_leaf_has_a_range_and_ranges_name_real_keys():
     keys = leaves(RunConfig)
     numeric = {k for k, tp in keys.items() if any(t in str(tp) for t in ("int", "float"))}
-    assert numeric == set(RANGES), (numeric ^ set(RANGES))
+    assert numeric == set(RANGES), numeric ^ set(RANGES)
     assert set(CHOICES) <= set(keys) and set(RESOLVED_KEYS) <= set(keys)
 
 

@@ -1,0 +1,357 @@
+"""A run directory that never lies: one writer, strict resume, signals, strict JSON, episode selection,
+disk errors. CLI cases check the exit status, exactly one ``ans-debit: error:`` line on stderr, no
+traceback, and that the files already in the run directory are byte-identical afterwards."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+from ans_debit.cli import main
+from ans_debit.rundir import RunLock
+
+ROOT = Path(__file__).resolve().parents[1]
+RERUN = str(Path(sys.executable).with_name("rerun"))
+BASE = ["--mapper", "gt", "--pose", "gt", "--max-steps", "30"]
+
+
+def call(capsys, *args):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def assert_one_line_error(code, err, msg, status=2):
+    lines = err.strip().splitlines()
+    assert code == status, err
+    assert len(lines) == 1 and lines[0].startswith("ans-debit: error:"), err
+    assert msg in lines[0], lines[0]
+    assert "Traceback" not in err
+
+
+def snapshot(d: Path) -> dict:
+    return {str(p.relative_to(d)): p.read_bytes() for p in sorted(d.rglob("*")) if p.is_file()}
+
+
+def strict_loads(text: str):
+    def bad(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=bad)
+
+
+@pytest.fixture(scope="module")
+def full_run(tmp_path_factory):
+    """An uninterrupted 3-episode run: the reference for every resumed one."""
+    out = tmp_path_factory.mktemp("full") / "run"
+    assert main(["run", "--episodes", "3", *BASE, "--out", str(out), "--json"]) == 0
+    return out
+
+
+def summary_of(d: Path) -> dict:
+    return strict_loads((d / "summary.json").read_text())
+
+
+def _partial(full_run: Path, tmp_path: Path, text_of) -> Path:
+    part = tmp_path / "part"
+    part.mkdir()
+    shutil.copy(full_run / "config.json", part / "config.json")
+    lines = (full_run / "episodes.jsonl").read_text().splitlines()
+    (part / "episodes.jsonl").write_text(text_of(lines))
+    return part
+
+
+@pytest.mark.parametrize(
+    "damage",
+    [
+        pytest.param(lambda ls: ls[0] + "\n" + ls[1][:25], id="torn-last-line"),
+        pytest.param(lambda ls: ls[0] + "\n" + ls[1], id="last-line-without-newline"),
+        pytest.param(lambda ls: "", id="empty"),
+        pytest.param(lambda ls: ls[2] + "\n", id="out-of-order"),
+    ],
+)
+def test_resume_ends_with_the_uninterrupted_summary(full_run, tmp_path, capsys, damage):
+    part = _partial(full_run, tmp_path, damage)
+    code, out, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", part, "--resume", "--json")
+    assert code == 0, err
+    assert strict_loads(out) == {k: v for k, v in summary_of(full_run).items() if k != "config"}
+    assert summary_of(part) == summary_of(full_run)
+    got = sorted((part / "episodes.jsonl").read_text().splitlines())
+    assert got == sorted((full_run / "episodes.jsonl").read_text().splitlines())  # nothing counted twice
+    assert not (part / ".lock").exists()
+
+
+def _foreign(ls):
+    rec = json.loads(ls[1])
+    rec["episode_id"] = "test-20000-1"
+    return ls[0] + "\n" + json.dumps(rec) + "\n"
+
+
+def _index(ls, i):
+    rec = json.loads(ls[0])
+    rec["index"] = i
+    return json.dumps(rec) + "\n"
+
+
+@pytest.mark.parametrize(
+    "damage,msg",
+    [
+        (lambda ls: ls[0] + "\n{not json\n" + ls[1] + "\n", "line 2 is not a valid episode record"),
+        (lambda ls: ls[0] + "\n[1, 2]\n" + ls[1] + "\n", "line 2 is not a valid episode record"),
+        (lambda ls: ls[0] + "\n\n" + ls[1] + "\n", "line 2 is not a valid episode record"),
+        (lambda ls: ls[0] + "\n" + ls[0] + "\n", "line 2 repeats episode index 0 (first on line 1)"),
+        (lambda ls: _index(ls, 99), "line 1: episode index 99 is not one of this run's 3 episodes"),
+        (lambda ls: _index(ls, "0"), "episode index '0' is not one of"),
+        (_foreign, "line 2: episode 1 is 'test-20000-1'"),
+    ],
+    ids=["corrupt", "not-a-record", "blank", "duplicate", "unknown-index", "string-index", "foreign"],
+)
+def test_resume_refuses_a_damaged_episodes_file(full_run, tmp_path, capsys, damage, msg):
+    part = _partial(full_run, tmp_path, damage)
+    before = snapshot(part)
+    code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", part, "--resume")
+    assert_one_line_error(code, err, msg)
+    assert snapshot(part) == before
+
+
+@pytest.mark.parametrize(
+    "extra,msg",
+    [
+        (["--mapper", "depth"], 'agent.mapper is "gt" there, "depth" now'),
+        (["--set", "agent.switch.gate_m=1.0"], "agent.switch.gate_m is 1.5 there, 1.0 now"),
+        (["--seed", "1"], "seed is 0 there, 1 now"),
+        (["--set", "env.odometry.noise_level=0.5"], "env.odometry.noise_level is 1.0 there, 0.5 now"),
+        (["--episodes", "2"], "episodes.num_episodes is 3 there, 2 now"),
+    ],
+)
+def test_resume_refuses_another_config_naming_the_first_key(full_run, tmp_path, capsys, extra, msg):
+    run = tmp_path / "run"
+    shutil.copytree(full_run, run)
+    before = snapshot(run)
+    args = ["run", "--episodes", "3", *BASE, *extra, "--out", run, "--resume"]
+    code, _, err = call(capsys, *args)
+    assert_one_line_error(code, err, msg)
+    assert snapshot(run) == before
+
+
+def test_resume_refuses_a_changed_episode_file_at_the_same_path(tmp_path, capsys, small_episode_file):
+    eps = tmp_path / "eps.json.gz"
+    shutil.copy(small_episode_file, eps)
+    run = tmp_path / "run"
+    assert call(capsys, "run", "--episodes-file", eps, "--episodes", "1", *BASE, "--out", run)[0] == 0
+    from ans_debit.sim.episodes import read_episodes, write_episodes
+
+    e = read_episodes(eps)
+    e[-1].goal_rotation = [0.0, 1.0, 0.0, 0.0]  # not among the selected episode: only the set hash changes
+    write_episodes(e, eps)
+    before = snapshot(run)
+    code, _, err = call(capsys, "run", "--episodes-file", eps, "--episodes", "1", *BASE, "--out", run, "--resume")
+    assert_one_line_error(code, err, "episodes.set_sha256")
+    assert snapshot(run) == before
+
+
+def test_resume_refuses_an_old_config_and_a_missing_one(full_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(full_run, run)
+    (run / "config.json").write_text(json.dumps({"agent": "ans", "mapper": "gt"}))
+    before = snapshot(run)
+    code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", run, "--resume")
+    assert_one_line_error(code, err, "config version 1")
+    (run / "config.json").unlink()
+    code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", run, "--resume")
+    assert_one_line_error(code, err, "has episodes.jsonl but no config.json")
+    assert snapshot(run) == {k: v for k, v in before.items() if k != "config.json"}
+
+
+def test_a_second_writer_is_refused_and_a_killed_one_leaves_no_stale_lock(full_run, tmp_path, capsys):
+    run = tmp_path / "run"
+    shutil.copytree(full_run, run)
+    with RunLock(run):
+        before = snapshot(run)
+        code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", run, "--resume")
+        assert_one_line_error(code, err, f"is in use by another ans-debit process (pid {os.getpid()})")
+        assert snapshot(run) == before
+    assert not (run / ".lock").exists()
+    # a holder killed with SIGKILL: the kernel drops its lock, the next writer takes over
+    holder = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            f"from ans_debit.rundir import RunLock; import time\nwith RunLock({str(run)!r}):\n"
+            "    print('locked', flush=True); time.sleep(60)",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+    )
+    assert holder.stdout.readline().strip() == "locked"
+    holder.send_signal(signal.SIGKILL)
+    holder.wait(30)
+    assert (run / ".lock").exists()  # the file stays, the lock does not
+    code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", run, "--resume")
+    assert code == 0, err
+
+
+def _start(args, cwd=ROOT):
+    return subprocess.Popen(
+        [sys.executable, "-m", "ans_debit.cli", *map(str, args)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=cwd,
+    )
+
+
+def _wait_lines(path: Path, n: int, proc, timeout=300):
+    t = time.time()
+    while time.time() - t < timeout and proc.poll() is None:
+        if path.exists() and path.read_text().count("\n") >= n:
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"{path} did not reach {n} lines")
+
+
+@pytest.mark.parametrize("sig,status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_writes_the_summary_closes_the_recording_and_resume_finishes(full_run, tmp_path, sig, status):
+    run, rrd = tmp_path / "run", tmp_path / "rec.rrd"
+    p = _start(["run", "--episodes", "3", *BASE, "--out", run, "--rrd", rrd])
+    _wait_lines(run / "episodes.jsonl", 1, p)
+    p.send_signal(sig)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == status and "interrupted" in err and "Traceback" not in err, err
+    s = summary_of(run)
+    n = len((run / "episodes.jsonl").read_text().splitlines())
+    assert 1 <= s["episodes"] == n < 3
+    v = subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert v.returncode == 0, v.stdout + v.stderr
+    first = rrd.read_bytes()
+    p = _start(["run", "--episodes", "3", *BASE, "--out", run, "--rrd", rrd, "--resume", "--json"])
+    out, err = p.communicate(timeout=600)
+    assert p.returncode == 0, err
+    assert summary_of(run) == summary_of(full_run)
+    seg = tmp_path / "rec.seg2.rrd"
+    assert rrd.read_bytes() == first and seg.exists() and str(seg) in err  # the earlier segment is kept
+    v = subprocess.run([RERUN, "rrd", "verify", str(seg)], capture_output=True, text=True, timeout=120)
+    assert v.returncode == 0, v.stdout + v.stderr
+
+
+def test_json_output_is_strict_with_null_for_missing_values(tmp_path, capsys):
+    code, out, err = call(
+        capsys, "run", "--episodes", "2", *BASE, "--threshold", "1.0", "--out", tmp_path / "r", "--json"
+    )
+    assert code == 0, err
+    s = strict_loads(out)
+    assert s["mean_switch_step"] is None and s["false_switch_rate"] is None and s["switched_fraction"] == 0.0
+    strict_loads((tmp_path / "r" / "summary.json").read_text())
+    for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines():
+        assert strict_loads(line)["switch_step"] is None
+
+
+def test_a_few_episodes_span_the_difficulty_bins_and_scenes(tmp_path, capsys):
+    code, out, err = call(
+        capsys,
+        "run",
+        "--episodes",
+        "6",
+        "--mapper",
+        "gt",
+        "--pose",
+        "gt",
+        "--max-steps",
+        "2",
+        "--out",
+        tmp_path / "r",
+        "--json",
+    )
+    assert code == 0, err
+    recs = [json.loads(x) for x in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()]
+    assert Counter(r["difficulty"] for r in recs) == {"easy": 2, "medium": 2, "hard": 2}
+    assert len({r["scene_id"] for r in recs}) == 6
+    cfg = json.loads((tmp_path / "r" / "config.json").read_text())["episodes"]
+    assert cfg["count"] == 6 and cfg["set_size"] == 420 and len(cfg["set_sha256"]) == 64
+
+
+def test_more_episodes_than_the_set_is_an_error_naming_the_size(tmp_path, capsys, small_episode_file):
+    code, _, err = call(capsys, "run", "--episodes", "421", "--out", tmp_path / "r")
+    assert_one_line_error(code, err, "holds (420); ask for at most 420")
+    code, _, err = call(
+        capsys, "run", "--episodes-file", small_episode_file, "--episodes", "9", "--out", tmp_path / "r"
+    )
+    assert_one_line_error(code, err, "holds (4)")
+    assert not (tmp_path / "r").exists()
+
+
+FAULT = """
+import builtins, errno, os, sys
+real_open = builtins.open
+def fake_open(path, mode="r", *a, **k):
+    f = real_open(path, mode, *a, **k)
+    if "w" in mode or "a" in mode:
+        name = os.path.basename(str(path))
+        if name.endswith({target!r}):
+            class Full:
+                def __init__(s, f): s.f = f
+                def write(s, data):
+                    raise OSError(errno.ENOSPC, "No space left on device")
+                def __getattr__(s, n): return getattr(s.f, n)
+                def __enter__(s): return s
+                def __exit__(s, *e): s.f.close()
+            return Full(f)
+    return f
+builtins.open = fake_open
+from ans_debit.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize(
+    "target,msg",
+    [
+        ("summary.json.tmp", "cannot write"),
+        ("config.json.tmp", "cannot write"),
+        ("episodes.jsonl", "continue with --resume"),
+    ],
+)
+def test_disk_full_is_a_one_line_error_and_leaves_no_tmp(tmp_path, target, msg):
+    run = tmp_path / "run"
+    p = subprocess.run(
+        [sys.executable, "-c", FAULT.format(target=target), "run", "--episodes", "2", *BASE, "--out", str(run)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=ROOT,
+    )
+    assert_one_line_error(p.returncode, p.stderr, msg)
+    assert "No space left on device" in p.stderr
+    assert not list(run.rglob("*.tmp")) and not (run / ".lock").exists()
+
+
+@pytest.mark.parametrize(
+    "args,msg",
+    [
+        (["--out", "/proc/ans-debit-no"], "cannot write to run directory"),
+        (["--rrd", "/proc/ans-debit-no.rrd"], "cannot write the recording"),
+        (["--rrd", "/"], "is a directory"),
+    ],
+)
+def test_unwritable_outputs_are_one_line_errors(tmp_path, capsys, args, msg):
+    a = ["run", "--episodes", "1", *BASE, *args]
+    if "--out" not in args:
+        a += ["--out", tmp_path / "r"]
+    code, _, err = call(capsys, *a)
+    assert_one_line_error(code, err, msg)
+
+
+def test_an_existing_recording_is_not_overwritten(tmp_path, capsys):
+    rrd = tmp_path / "keep.rrd"
+    rrd.write_bytes(b"precious")
+    code, _, err = call(capsys, "run", "--episodes", "1", *BASE, "--out", tmp_path / "r", "--rrd", rrd)
+    assert_one_line_error(code, err, "already exists")
+    assert rrd.read_bytes() == b"precious" and not (tmp_path / "r").exists()
