@@ -452,16 +452,16 @@ def parse_thresholds(spec: str) -> list[float]:
     bad = [t for t in ts if not 0.0 <= t <= 1.0]
     if bad:
         raise UserError(f"thresholds {', '.join(f'{t:g}' for t in bad)} are outside [0, 1]")
-    seen: dict[str, float] = {}
+    seen: dict[float, float] = {}
     for t in ts:
-        name = threshold_name(t)
-        if name in seen:
-            if seen[name] == t:
+        key = round(t, 6)  # what a directory name can tell apart
+        if key in seen:
+            if seen[key] == t:
                 raise UserError(f"--thresholds '{spec}' lists T = {t:g} twice")
             raise UserError(
-                f"--thresholds '{spec}': {seen[name]!r} and {t!r} are closer than 1e-6 and cannot be told apart"
+                f"--thresholds '{spec}': {seen[key]!r} and {t!r} are closer than 1e-6 and cannot be told apart"
             )
-        seen[name] = t
+        seen[key] = t
     return ts
 
 
@@ -469,7 +469,7 @@ def threshold_name(t: float) -> str:
     """The sub-run directory of threshold t: ``T_0.50`` (two decimals where they are exact, up to six
     otherwise: ``T_0.501``), so distinct thresholds never share a directory."""
     s = f"{t:.2f}"
-    if float(s) != t:
+    if float(s) != round(t, 6):
         s = f"{t:.6f}".rstrip("0")
     return f"T_{s}"
 
