@@ -249,6 +249,8 @@ def write_summary(out_dir: Path, records: list[dict], cfg: RunConfig) -> dict:
 
 
 def _is_empty(d: Path) -> bool:
+    if d.exists() and not d.is_dir():
+        raise UserError(f"'{d}' is a file, not a run directory; choose another --out")
     return not d.exists() or not any(p.name != ".lock" for p in d.iterdir())
 
 

@@ -38,8 +38,9 @@ class Problem(NamedTuple):
     message: str
 
     def __str__(self) -> str:
-        who = f"episode {self.episode_id}" if self.episode_id is not None else "file"
-        return f"{self.file}: {who}: {self.field}: {self.message}"
+        if self.episode_id is None:
+            return self.message if self.field == "file" else f"{self.file}: {self.field}: {self.message}"
+        return f"{self.file}: episode {self.episode_id}: {self.field}: {self.message}"
 
 
 def _finite_list(v, n: int) -> bool:
@@ -94,7 +95,7 @@ def file_problems(path, task: str | None) -> tuple[list[Episode], list[Problem]]
     try:
         items = read_episode_items(path)
     except EpisodeFileError as e:
-        return [], [Problem(file, None, "file", str(e))]
+        return [], [Problem(file, None, "file", str(e))]  # the message names the file
     eps, probs = [], []
     for i, d in enumerate(items):
         p = entry_problems(d, f"[{i}]", file)

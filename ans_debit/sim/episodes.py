@@ -165,6 +165,8 @@ def read_episode_items(path: str | Path) -> list:
     """The raw episode entries of a habitat episode file (gzip or plain JSON; ``{"episodes": [...]}`` or
     a bare list), unparsed."""
     path = Path(path)
+    if path.is_dir():
+        raise EpisodeFileError(f"episode file '{path}' is a directory; give a habitat episode file (.json or .json.gz)")
     if not path.is_file():
         raise EpisodeFileError(f"episode file '{path}' does not exist")
     try:
