@@ -132,6 +132,7 @@ class FMMPlanner:
         self._stuck_width = 1
         self._tried_forward = False
         self.replans = 0
+        self.window_fallbacks = 0
 
     def grow(self, top: int, left: int, shape: tuple[int, int]) -> None:
         """Follow a map that grew by ``top`` rows and ``left`` columns at its start, to ``shape``."""
@@ -180,6 +181,51 @@ class FMMPlanner:
         trav[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2] = True
         return trav
 
+    def _window(self, agent: tuple[int, int], goal_cells: np.ndarray, margin: int) -> tuple[int, int, int, int]:
+        ar, ac = agent
+        return (
+            max(min(ar, int(goal_cells[:, 0].min())) - margin, 0),
+            min(max(ar, int(goal_cells[:, 0].max())) + margin + 1, self.shape[0]),
+            max(min(ac, int(goal_cells[:, 1].min())) - margin, 0),
+            min(max(ac, int(goal_cells[:, 1].max())) + margin + 1, self.shape[1]),
+        )
+
+    def _solve(self, obstacle, visited, agent, goal_cells, win):
+        """(field, traversible) over the window ``win`` = (r0, r1, c0, c1). The traversible cells are those of
+        the whole map (obstacles just outside the window still dilate into it)."""
+        r0, r1, c0, c1 = win
+        p = self.dilation + 1
+        R0, R1, C0, C1 = max(r0 - p, 0), min(r1 + p, self.shape[0]), max(c0 - p, 0), min(c1 + p, self.shape[1])
+        sl = (slice(R0, R1), slice(C0, C1))
+        big = self.traversible(
+            obstacle[sl], None if visited is None else visited[sl], (agent[0] - R0, agent[1] - C0), self.collision[sl]
+        )
+        trav = big[r0 - R0 : r1 - R0, c0 - C0 : c1 - C0]
+        goal = np.zeros(trav.shape, bool)
+        goal[goal_cells[:, 0] - r0, goal_cells[:, 1] - c0] = True
+        return fmm_distance(trav, goal), trav
+
+    def _solve_windowed(self, obstacle, visited, agent, goal_cells):
+        """Solve in a window around agent and goal, never worse than on the whole map. Any path that leaves a
+        window of margin m is at least 2 m cells long (it must reach the border and come back), so a windowed
+        distance up to 2 m - 2 is the whole-map one; a longer one is solved again with margin d / 2 + 2, and
+        an unreachable goal on the whole map."""
+        whole = (0, self.shape[0], 0, self.shape[1])
+        if not (self.config.use_window and len(goal_cells)):
+            return (whole, *self._solve(obstacle, visited, agent, goal_cells, whole))
+        m = self.config.window_margin_cells
+        for _ in range(2):
+            win = self._window(agent, goal_cells, m)
+            field, trav = self._solve(obstacle, visited, agent, goal_cells, win)
+            d = float(field[agent[0] - win[0], agent[1] - win[2]])
+            if win == whole or (math.isfinite(d) and d <= 2 * m - 2):
+                return win, field, trav
+            if not math.isfinite(d):
+                break
+            m = int(math.ceil(d / 2)) + 2
+        self.window_fallbacks += 1
+        return (whole, *self._solve(obstacle, visited, agent, goal_cells, whole))
+
     def plan(
         self,
         obstacle: np.ndarray,
@@ -202,29 +248,15 @@ class FMMPlanner:
         key = (len(goal_cells), tuple(goal_cells[0]) if len(goal_cells) else None)
         if key != self._goal_key:
             self._goal_key, self._best, self._since_best = key, math.inf, 0
-        if cfg.use_window and len(goal_cells):
-            m = cfg.window_margin_cells
-            r0 = max(min(ar, goal_cells[:, 0].min()) - m, 0)
-            r1 = min(max(ar, goal_cells[:, 0].max()) + m + 1, self.shape[0])
-            c0 = max(min(ac, goal_cells[:, 1].min()) - m, 0)
-            c1 = min(max(ac, goal_cells[:, 1].max()) + m + 1, self.shape[1])
-        else:
-            r0, r1, c0, c1 = 0, self.shape[0], 0, self.shape[1]
-        sl = (slice(r0, r1), slice(c0, c1))
-        trav = self.traversible(
-            obstacle[sl], None if visited is None else visited[sl], (ar - r0, ac - c0), self.collision[sl]
-        )
-        goal = np.zeros(trav.shape, bool)
-        goal[goal_cells[:, 0] - r0, goal_cells[:, 1] - c0] = True
-        field = fmm_distance(trav, goal)
+        win, field, trav = self._solve_windowed(obstacle, visited, (ar, ac), goal_cells)
+        r0, r1, c0, c1 = win
         la, lc = ar - r0, ac - c0
         d_agent = float(field[la, lc])
-        if not math.isfinite(d_agent) and self.collision[sl].any():  # collisions closed every way: forget them
+        if not math.isfinite(d_agent) and self.collision.any():  # collisions closed every way: forget them
             self.collision[:] = False
-            trav = self.traversible(
-                obstacle[sl], None if visited is None else visited[sl], (la, lc), self.collision[sl]
-            )
-            field = fmm_distance(trav, goal)
+            win, field, trav = self._solve_windowed(obstacle, visited, (ar, ac), goal_cells)
+            r0, r1, c0, c1 = win
+            la, lc = ar - r0, ac - c0
             d_agent = float(field[la, lc])
         # progress bookkeeping and replanning
         if d_agent < self._best - 0.5:

@@ -106,3 +106,111 @@ def test_no_frontier_when_closed():
     ex[10:50, 10:50] = 1
     ob[10:50, 10] = ob[10:50, 49] = ob[10, 10:50] = ob[49, 10:50] = 1
     assert FrontierPolicy()(ob, ex, (30, 30)) is None
+
+
+# ---------------------------------------------------------------- windowed plans are never worse
+def _walls_with_openings(rng, n=220):
+    ob = np.zeros((n, n), np.float32)
+    ob[0, :] = ob[-1, :] = ob[:, 0] = ob[:, -1] = 1
+    for _ in range(rng.integers(2, 6)):
+        if rng.random() < 0.5:
+            r = rng.integers(20, n - 20)
+            ob[r, 1:-1] = 1
+            for _ in range(rng.integers(1, 3)):
+                c = rng.integers(5, n - 15)
+                ob[r, c : c + rng.integers(8, 14)] = 0
+        else:
+            c = rng.integers(20, n - 20)
+            ob[1:-1, c] = 1
+            for _ in range(rng.integers(1, 3)):
+                r = rng.integers(5, n - 15)
+                ob[r : r + rng.integers(8, 14), c] = 0
+    return ob
+
+
+def _maze(rng, cells=9, size=22):
+    """A perfect maze (recursive backtracker) on cells x cells rooms of ``size`` map cells, walls 2 cells."""
+    n = cells * size + 2
+    ob = np.ones((n, n), np.float32)
+    seen = np.zeros((cells, cells), bool)
+    stack = [(0, 0)]
+    seen[0, 0] = True
+    while stack:
+        r, c = stack[-1]
+        nb = [
+            (r + dr, c + dc)
+            for dr, dc in ((1, 0), (-1, 0), (0, 1), (0, -1))
+            if 0 <= r + dr < cells and 0 <= c + dc < cells and not seen[r + dr, c + dc]
+        ]
+        if not nb:
+            stack.pop()
+            continue
+        nr, nc = nb[rng.integers(len(nb))]
+        seen[nr, nc] = True
+        r0, c0 = 1 + min(r, nr) * size + 2, 1 + min(c, nc) * size + 2
+        r1, c1 = 1 + max(r, nr) * size + size, 1 + max(c, nc) * size + size
+        ob[r0:r1, c0:c1] = 0
+        stack.append((nr, nc))
+    for r in range(cells):
+        for c in range(cells):
+            ob[1 + r * size + 2 : 1 + (r + 1) * size, 1 + c * size + 2 : 1 + (c + 1) * size] = 0
+    return ob
+
+
+def _free_cell(rng, trav):
+    cells = np.argwhere(trav)
+    return tuple(cells[rng.integers(len(cells))])
+
+
+@pytest.mark.parametrize("kind", ["walls", "maze"])
+def test_windowed_plans_equal_whole_map_plans(kind):
+    rng = np.random.default_rng(7 if kind == "walls" else 8)
+    fallbacks, cases = 0, 0
+    for _ in range(12):
+        ob = _walls_with_openings(rng) if kind == "walls" else _maze(rng)
+        whole = FMMPlanner(PlannerConfig(use_window=False), ob.shape, 0.05, 10.0)
+        free = whole.traversible(ob, None, (0, 0)) & (ob < 0.5)
+        for _ in range(4):
+            a, g = _free_cell(rng, free), _free_cell(rng, free)
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            win = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=20), ob.shape, 0.05, 10.0)
+            ref = FMMPlanner(PlannerConfig(use_window=False), ob.shape, 0.05, 10.0)
+            agent = (a[0] + 0.5, a[1] + 0.5)
+            o1, o2 = win.plan(ob, agent, yaw, np.array([g])), ref.plan(ob, agent, yaw, np.array([g]))
+            cases += 1
+            fallbacks += win.window_fallbacks
+            assert o1.reachable == o2.reachable
+            if not o2.reachable:
+                continue
+            assert math.isclose(o1.distance_cells, o2.distance_cells, rel_tol=1e-9, abs_tol=1e-9)
+            if o1.action != o2.action:  # equal-cost alternatives: both short-term goals as close to the goal
+                f = o2.field
+                assert math.isclose(f[o1.short_term_goal], f[o2.short_term_goal], rel_tol=1e-6)
+    assert cases == 48 and fallbacks > 0  # the windows really were too small for some detours
+
+
+@pytest.mark.parametrize(
+    "openings,extra_wall,agent,goal,margin",
+    [
+        ([(280, 290)], None, (140.5, 40.5), (160, 40), 60),  # the only way round leaves the window
+        # a way inside the window (behind a wall: 92 cells), a shorter one outside (77 cells)
+        ([(32, 43), (92, 107)], (120, 150, 45), (140.5, 60.5), (160, 60), 30),
+    ],
+)
+def test_a_detour_out_of_the_window_is_found(openings, extra_wall, agent, goal, margin):
+    """300 x 300 map, a long wall with openings; the goal is just across the wall."""
+    ob = np.zeros((300, 300), np.float32)
+    ob[0, :] = ob[-1, :] = ob[:, 0] = ob[:, -1] = 1
+    ob[150, 1:-1] = 1
+    for c0, c1 in openings:
+        ob[150, c0:c1] = 0
+    if extra_wall is not None:
+        r0, r1, c = extra_wall
+        ob[r0:r1, c] = 1
+    out = {}
+    for w in (True, False):
+        pl = FMMPlanner(PlannerConfig(use_window=w, window_margin_cells=margin), ob.shape, 0.05, 10.0)
+        out[w] = pl.plan(ob, agent, 0.0, np.array([goal]))
+    assert out[True].reachable and out[False].reachable
+    assert out[True].distance_cells == out[False].distance_cells
+    assert out[True].action == out[False].action
