@@ -1,14 +1,15 @@
 """The global map and the registration of egocentric patches into it.
 
 The map lives in the *episode frame* (``mapping.frames``: the start pose is (0, 0, 0)), on a
-``GridSpec`` centred on the start. Channels (``GlobalMap.data``, ``(4, rows, cols) float32`` in [0, 1]):
-0 obstacle, 1 explored, 2 current location, 3 visited.
+``GridSpec`` centred on the start that grows when the agent nears an edge (``grow_to_hold``). Channels
+(``GlobalMap.data``, ``(4, rows, cols) float32`` in [0, 1]): 0 obstacle, 1 explored, 2 current location,
+3 visited.
 
-Registration (as ANS, with an affine warp instead of ``affine_grid``/``grid_sample``): the egocentric
-patch (``projection.EgoMap``: agent at the middle of the bottom edge, looking up the patch) is rotated by
-the agent's yaw and translated to its position, then merged into the map by a per-channel maximum.
-The warp is computed in a window around the agent only, with nearest-neighbour sampling, so a patch cell
-lands in the map cell that contains its centre.
+Registration (as ANS's rotate-then-translate of the egocentric patch, sampled exactly): the egocentric
+patch (``projection.EgoMap``: agent at the middle of the bottom edge, looking up the patch) is placed at
+the agent's pose and merged into the map by a per-channel maximum. Each map cell near the agent takes the
+patch cell that contains the map cell's centre (nearest-neighbour sampling, computed in floating point
+for the cells of a window around the agent), so the result is exactly that of a per-cell loop.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from .frames import GridSpec, Pose2D
@@ -105,43 +105,33 @@ class GlobalMap:
     def explored(self) -> np.ndarray:
         return self.data[EXPLORED]
 
-    def ego_to_map_affine(self, pose: Pose2D, V: int, res_ego: float) -> np.ndarray:
-        """2x3 affine taking egocentric (col, row) pixel coordinates (cell centres at +0.5) to map (col, row)."""
-        s, c = math.sin(pose.yaw), math.cos(pose.yaw)
-        sc = res_ego / self.spec.resolution_m
-        # agent-frame metres of ego pixel (u, v): fwd = (V - v) * res, right = (u - V//2) * res
-        # frame x = px - s*fwd + c*right ; z = pz - c*fwd - s*right ; map col = (x - ox)/r, row = (z - oz)/r
-        ox, oz, r = self.spec.origin_x, self.spec.origin_z, self.spec.resolution_m
-        A = np.array([[c * sc, s * sc, 0.0], [-s * sc, c * sc, 0.0]])
-        # constant terms: u = V//2, v = V at the agent's position
-        A[0, 2] = (pose.x - ox) / r - (c * sc * (V // 2) + s * sc * V)
-        A[1, 2] = (pose.z - oz) / r - (-s * sc * (V // 2) + c * sc * V)
-        return A
-
     def register(self, ego: EgoMap, pose: Pose2D, res_ego: float | None = None) -> None:
-        """Merge an egocentric patch observed at ``pose`` (episode frame) by per-channel maximum."""
+        """Merge an egocentric patch observed at ``pose`` (episode frame) by per-channel maximum: every map
+        cell whose centre falls inside the patch takes the value of the patch cell containing that centre."""
         V = ego.obstacle.shape[0]
         res_ego = res_ego or self.spec.resolution_m
-        A = self.ego_to_map_affine(pose, V, res_ego)
-        # window of the map that the rotated patch can touch
-        reach = int(math.ceil(V * res_ego / self.spec.resolution_m * 1.5)) + 2
+        res = self.spec.resolution_m
+        # window of the map that the patch can touch (its far corners are sqrt(1.25) V cells away)
+        reach = int(math.ceil(V * res_ego / res * 1.12)) + 2
         pr, pc = self.spec.world_to_cell(pose.x, pose.z)
         r0, r1 = max(pr - reach, 0), min(pr + reach + 1, self.spec.rows)
         c0, c1 = max(pc - reach, 0), min(pc + reach + 1, self.spec.cols)
         if r0 >= r1 or c0 >= c1:
             return
-        Aw = A.copy()
-        Aw[:, 2] += A[:, :2] @ [0.5, 0.5] - 0.5  # OpenCV puts pixel centres at integer coordinates
-        Aw[0, 2] -= c0
-        Aw[1, 2] -= r0
-        stack = np.stack([ego.obstacle, ego.explored], -1).astype(np.float32)
-        warped = cv2.warpAffine(
-            stack, Aw, (c1 - c0, r1 - r0), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0
-        )
-        if warped.ndim == 2:
-            warped = warped[..., None]
-        win = self.data[:2, r0:r1, c0:c1]
-        np.maximum(win, np.moveaxis(warped, -1, 0), out=win)
+        # map cell centres -> the agent's (forward, right) metres -> egocentric cell (the projection's layout)
+        dz = (self.spec.origin_z + (np.arange(r0, r1) + 0.5) * res - pose.z)[:, None]
+        dx = (self.spec.origin_x + (np.arange(c0, c1) + 0.5) * res - pose.x)[None, :]
+        s, c = math.sin(pose.yaw), math.cos(pose.yaw)
+        fwd = -s * dx - c * dz
+        right = c * dx - s * dz
+        er = V - 1 - np.floor(fwd / res_ego).astype(np.int64)
+        ec = V // 2 + np.floor(right / res_ego).astype(np.int64)
+        inside = (er >= 0) & (er < V) & (ec >= 0) & (ec < V)
+        rr, cc = np.nonzero(inside)
+        er, ec = er[rr, cc], ec[rr, cc]
+        for ch, patch in ((OBSTACLE, ego.obstacle), (EXPLORED, ego.explored)):
+            win = self.data[ch, r0:r1, c0:c1]
+            win[rr, cc] = np.maximum(win[rr, cc], patch[er, ec])
 
     def mark_agent(self, pose: Pose2D) -> None:
         """Current location (a 3x3 block, cleared each step) and visited (accumulated)."""

@@ -99,4 +99,4 @@ def visibility(
     vis = inside & (dc > 0) & (np.abs(zc - dc) <= config.abs_tol_m + config.rel_tol * zc)
     per = vis.reshape(gh, s, gw, s).mean(axis=(1, 3))
     patches = (per >= config.patch_threshold).astype(np.float32)
-    return Visibility(float(patches.mean()), patches, float(vis.mean()))
+    return Visibility(float(np.count_nonzero(patches)) / patches.size, patches, float(vis.mean()))

@@ -1,0 +1,307 @@
+"""The geometry the learned parts are trained on, against independent references: plain-Python per-sample
+and per-cell loops, and rotation matrices written out by hand. Exact agreement is required where the
+real mismatch is zero."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ans_debit.sim.labels import VisibilityConfig, relative_pose, visibility
+from ans_debit.sim.render import CameraConfig, Renderer
+from mapping.frames import Pose2D, camera_to_world
+from mapping.global_map import GlobalMap, MapConfig
+from mapping.projection import EgoMap, MapperConfig, project_depth
+from tests.conftest import box_room
+
+
+# --------------------------------------------------------------------------------- visibility v*
+def visibility_reference(goal_depth, goal_hfov, T_goal, cur_depth, cur_hfov, T_cur, cfg=VisibilityConfig()):
+    """v* one sample at a time: unproject with the goal depth, go to the world and into the current camera,
+    project, test occlusion against the current depth."""
+    Hg, Wg = goal_depth.shape
+    H, W = cur_depth.shape
+    fg = (Wg / 2) / math.tan(math.radians(goal_hfov) / 2)
+    f = (W / 2) / math.tan(math.radians(cur_hfov) / 2)
+    Rg, tg = T_goal[:3, :3].tolist(), T_goal[:3, 3].tolist()
+    Rc, tc = T_cur[:3, :3].tolist(), T_cur[:3, 3].tolist()
+    p, s = cfg.patch_px, cfg.samples_per_side
+    patches = []
+    for pr in range(Hg // p):
+        row = []
+        for pc in range(Wg // p):
+            seen = 0
+            for i in range(s):
+                for j in range(s):
+                    u = pc * p + (j + 0.5) * (p / s)
+                    v = pr * p + (i + 0.5) * (p / s)
+                    z = float(goal_depth[int(v), int(u)])
+                    if z <= 0:
+                        continue
+                    X = ((u - Wg / 2) / fg * z, (v - Hg / 2) / fg * z, z)
+                    w = [sum(Rg[a][b] * X[b] for b in range(3)) + tg[a] for a in range(3)]
+                    c = [sum(Rc[b][a] * (w[b] - tc[b]) for b in range(3)) for a in range(3)]
+                    if c[2] <= 1e-3:
+                        continue
+                    uu, vv = c[0] / c[2] * f + W / 2, c[1] / c[2] * f + H / 2
+                    if not (0 <= uu < W and 0 <= vv < H):
+                        continue
+                    d = float(cur_depth[int(vv), int(uu)])
+                    if d > 0 and abs(c[2] - d) <= cfg.abs_tol_m + cfg.rel_tol * c[2]:
+                        seen += 1
+            row.append(1.0 if seen / (s * s) >= cfg.patch_threshold else 0.0)
+        patches.append(row)
+    patches = np.array(patches)
+    return float(patches.mean()), patches
+
+
+@pytest.fixture(scope="module")
+def furnished():
+    scene = box_room(
+        width=7.0,
+        depth=5.0,
+        obstacles=[
+            ((2.0, 0.0, 1.8), (3.2, 1.1, 2.4)),
+            ((4.5, 0.0, 3.0), (4.8, 2.7, 4.2)),
+            ((1.0, 0.0, 4.0), (1.6, 0.4, 4.6)),
+        ],
+    )
+    return Renderer(scene)
+
+
+def _shot(r, x, z, yaw_deg, h=1.25, pitch_deg=0.0, hfov=90.0, w=112, hpx=112):
+    cam = CameraConfig(width_px=w, height_px=hpx, hfov_deg=hfov, height_m=h)
+    T = camera_to_world(x, z, math.radians(yaw_deg), h, math.radians(pitch_deg))
+    return T, r.render_T(T, cam).depth, hfov
+
+
+VIS_CASES = {
+    "same-view": ((3.5, 4.5, 0), (3.5, 4.5, 0)),
+    "step-back": ((3.5, 3.5, 0), (3.5, 4.6, 0)),
+    "turned-40": ((3.5, 4.5, 0), (3.5, 4.5, 40)),  # the goal view leaves the image on one side
+    "occluder-between": ((2.6, 1.2, 180), (2.6, 4.5, 180)),
+    "facing-away": ((3.5, 4.5, 0), (3.5, 4.5, 180)),
+    "side-by-side": ((2.0, 4.5, 10), (5.0, 4.0, 60)),
+}
+
+
+@pytest.mark.parametrize("name", list(VIS_CASES))
+@pytest.mark.parametrize(
+    "goal_cam,cur_cam",
+    [
+        (dict(), dict()),
+        (dict(hfov=60.0, h=1.6, pitch_deg=-20.0), dict(hfov=90.0)),  # Instance-ImageNav: pitched, narrower goal
+        (dict(hfov=110.0, h=0.8, pitch_deg=15.0, w=128, hpx=96), dict(hfov=75.0, w=64, hpx=48)),
+    ],
+    ids=["agent-cams", "pitched-goal", "sizes-and-fovs"],
+)
+def test_visibility_equals_the_per_sample_reference(furnished, name, goal_cam, cur_cam):
+    (gx, gz, gyaw), (cx, cz, cyaw) = VIS_CASES[name]
+    Tg, gd, gh = _shot(furnished, gx, gz, gyaw, **goal_cam)
+    Tc, cd, ch = _shot(furnished, cx, cz, cyaw, **cur_cam)
+    got = visibility(gd, gh, Tg, cd, ch, Tc)
+    v, patches = visibility_reference(gd, gh, Tg, cd, ch, Tc)
+    assert got.patches.shape == patches.shape == (gd.shape[0] // 16, gd.shape[1] // 16)
+    assert np.array_equal(got.patches, patches) and got.v == v
+
+
+def test_visibility_cases_are_not_trivial(furnished):
+    """The reference cases above span the range (so the exact comparison says something)."""
+    vs = {}
+    for name, ((gx, gz, gyaw), (cx, cz, cyaw)) in VIS_CASES.items():
+        Tg, gd, gh = _shot(furnished, gx, gz, gyaw)
+        Tc, cd, ch = _shot(furnished, cx, cz, cyaw)
+        vs[name] = visibility_reference(gd, gh, Tg, cd, ch, Tc)
+    assert vs["same-view"][0] == 1.0 and vs["facing-away"][0] == 0.0
+    assert 0.2 < vs["turned-40"][0] < 0.8
+    cols = vs["turned-40"][1].mean(0)  # turned left: the goal view's left part stays in view, its right leaves
+    assert cols[0] > 0.5 > cols[-1]
+    assert vs["occluder-between"][0] < vs["step-back"][0]
+
+
+def test_visibility_on_synthetic_depth_with_borders_and_holes():
+    """A plane 3 m ahead with holes (no depth), the current camera shifted so part of the view leaves the
+    image: random poses, compared exactly."""
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        gd = np.full((96, 112), 3.0, np.float32) + rng.uniform(0, 0.3, (96, 112)).astype(np.float32)
+        gd[rng.random((96, 112)) < 0.1] = 0.0
+        cd = np.full((80, 80), 3.0, np.float32) + rng.uniform(0, 0.5, (80, 80)).astype(np.float32)
+        Tg = camera_to_world(0.0, 0.0, 0.0, 1.25)
+        Tc = camera_to_world(
+            *rng.uniform(-0.8, 0.8, 2), rng.uniform(-0.5, 0.5), 1.25 + rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)
+        )
+        got = visibility(gd, 90.0, Tg, cd, 70.0, Tc)
+        v, patches = visibility_reference(gd, 90.0, Tg, cd, 70.0, Tc)
+        assert np.array_equal(got.patches, patches) and got.v == v
+
+
+def test_visibility_of_points_just_in_front_of_the_camera():
+    """A goal plane 0.5 m away seen by a camera 0.45 m closer: the points are 5 cm in front of it."""
+    gd = np.full((64, 64), 0.5, np.float32)
+    cd = np.full((64, 64), 0.05, np.float32)
+    Tg = camera_to_world(0.0, 0.0, 0.0, 1.25)
+    Tc = camera_to_world(0.0, -0.45, 0.0, 1.25)
+    got = visibility(gd, 90.0, Tg, cd, 170.0, Tc)  # a very wide current camera sees the whole plane
+    v, patches = visibility_reference(gd, 90.0, Tg, cd, 170.0, Tc)
+    assert np.array_equal(got.patches, patches) and got.v == v
+    assert v > 0.5
+
+
+# ------------------------------------------------------------------------------------ relative pose
+H1 = 1.25
+
+
+def test_relative_pose_against_hand_written_matrices():
+    cur = camera_to_world(0.0, 0.0, 0.0, H1)  # at the origin, looking along -Z
+    # goal at world (2, 0.75 high, -3), turned 90 deg left: its axes in the world are x -> -Z, y -> -Y,
+    # z (optical) -> -X
+    goal = camera_to_world(2.0, -3.0, math.pi / 2, 0.75)
+    R_w_goal = np.array([[0, 0, -1], [0, -1, 0], [-1, 0, 0]], float)
+    assert np.allclose(goal[:3, :3], R_w_goal, atol=1e-12)
+    t, R = relative_pose(cur, goal)
+    # in the current camera (x right, y down, z forward): 2 m right, 0.5 m below, 3 m ahead
+    assert np.allclose(t, [2.0, 0.5, 3.0])
+    assert np.allclose(R, np.array([[0, 0, -1], [0, 1, 0], [1, 0, 0]], float), atol=1e-12)
+    # a goal camera pitched 30 deg up at yaw 0: its optical axis is (0, sin 30, -cos 30) in the world,
+    # which the current camera sees as (0, -0.5, 0.866)
+    _, R = relative_pose(cur, camera_to_world(0.0, -1.0, 0.0, H1, math.radians(30)))
+    assert np.allclose(R @ [0, 0, 1], [0.0, -0.5, math.sqrt(3) / 2])
+    # by hand: R_cur^T R_goal = diag(1,-1,-1) rot_x(30) diag(1,-1,-1)
+    assert np.allclose(R, [[1, 0, 0], [0, math.sqrt(3) / 2, -0.5], [0, 0.5, math.sqrt(3) / 2]])
+    # the current camera turned 90 deg right (yaw -90, looking along +X): a goal at world (+4, h, 0) is
+    # 4 m straight ahead, and a goal at world (0, h, +1) is 1 m to its right
+    right = camera_to_world(0.0, 0.0, -math.pi / 2, H1)
+    assert np.allclose(relative_pose(right, camera_to_world(4.0, 0.0, 0.0, H1)).t, [0, 0, 4])
+    assert np.allclose(relative_pose(right, camera_to_world(0.0, 1.0, 0.0, H1)).t, [1, 0, 0])
+
+
+def test_relative_pose_round_trips():
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        a = camera_to_world(*rng.uniform(-5, 5, 2), rng.uniform(-3, 3), rng.uniform(0.5, 1.8), rng.uniform(-1, 1))
+        b = camera_to_world(*rng.uniform(-5, 5, 2), rng.uniform(-3, 3), rng.uniform(0.5, 1.8), rng.uniform(-1, 1))
+        t_ab, R_ab = relative_pose(a, b)
+        t_ba, R_ba = relative_pose(b, a)
+        assert np.allclose(R_ab @ R_ba, np.eye(3)) and np.allclose(R_ab @ t_ba + t_ab, 0)
+        T_ab = np.eye(4)
+        T_ab[:3, :3], T_ab[:3, 3] = R_ab, t_ab
+        assert np.allclose(a @ T_ab, b)  # composing gives the goal camera back
+        assert np.isclose(np.linalg.det(R_ab), 1.0)
+
+
+# ------------------------------------------------------------------------------- map registration
+def register_reference(spec, data, ego: EgoMap, pose: Pose2D, res_ego: float) -> np.ndarray:
+    """Per map cell: its centre in the agent frame (explicit cos/sin), the patch cell containing it, max."""
+    out = data.copy()
+    V = ego.obstacle.shape[0]
+    c, s = math.cos(pose.yaw), math.sin(pose.yaw)
+    for r in range(spec.rows):
+        z = spec.origin_z + (r + 0.5) * spec.resolution_m
+        for col in range(spec.cols):
+            x = spec.origin_x + (col + 0.5) * spec.resolution_m
+            dx, dz = x - pose.x, z - pose.z
+            fwd = -s * dx - c * dz  # forward is (-sin, -cos)
+            right = c * dx - s * dz  # right is (cos, -sin)
+            er = V - 1 - math.floor(fwd / res_ego)
+            ec = V // 2 + math.floor(right / res_ego)
+            if 0 <= er < V and 0 <= ec < V:
+                out[0, r, col] = max(out[0, r, col], ego.obstacle[er, ec])
+                out[1, r, col] = max(out[1, r, col], ego.explored[er, ec])
+    return out
+
+
+def graded_ego(rng, V):
+    """Values other than 0 and 1, with blocks, so that shifts and mirrors change the result."""
+    ob = np.zeros((V, V), np.float32)
+    for _ in range(12):
+        r, c = rng.integers(0, V, 2)
+        ob[r : r + rng.integers(1, 6), c : c + rng.integers(1, 6)] = rng.uniform(0.1, 1.0)
+    ob[V // 3 :, : V // 4] = np.maximum(ob[V // 3 :, : V // 4], 0.35)  # one side only
+    ex = np.clip(ob + rng.uniform(0, 0.6, (V, V)).astype(np.float32) * (np.arange(V)[:, None] > V // 5), 0, 1)
+    return EgoMap(ob, ex.astype(np.float32))
+
+
+@pytest.mark.parametrize(
+    "map_res,ego_res,V",
+    [(0.05, 0.05, 64), (0.1, 0.05, 64), (0.05, 0.025, 48), (0.025, 0.05, 33)],
+)
+def test_registration_equals_the_per_cell_reference(map_res, ego_res, V):
+    rng = np.random.default_rng(int(map_res * 1000 + V))
+    gm = GlobalMap.centred(MapConfig(resolution_m=map_res, size_m=9.0))
+    ref = gm.data.copy()
+    for _ in range(3):  # several patches: max aggregation
+        pose = Pose2D(rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(-math.pi, math.pi))
+        ego = graded_ego(rng, V)
+        ref = register_reference(gm.spec, ref, ego, pose, ego_res)
+        gm.register(ego, pose, ego_res)
+    assert np.array_equal(gm.data, ref)
+    assert len(np.unique(gm.data[0])) > 5  # the graded values survived
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2, math.pi, -math.pi / 2])
+def test_registration_of_an_asymmetric_patch_at_axis_aligned_poses(yaw):
+    """Hand check: a single marked cell 1 m ahead and 0.5 m to the right lands where it must."""
+    V = 64
+    ob = np.zeros((V, V), np.float32)
+    ob[V - 1 - 20, V // 2 + 10] = 0.7  # 20 cells (1.0-1.05 m) ahead, 10 cells (0.5-0.55 m) right
+    gm = GlobalMap.centred(MapConfig(size_m=8.0))
+    pose = Pose2D(0.0, 0.0, yaw)
+    gm.register(EgoMap(ob, ob), pose, 0.05)
+    fwd = (-math.sin(yaw), -math.cos(yaw))
+    right = (math.cos(yaw), -math.sin(yaw))
+    x = 1.025 * fwd[0] + 0.525 * right[0]
+    z = 1.025 * fwd[1] + 0.525 * right[1]
+    r, c = gm.spec.world_to_cell(x, z)
+    assert gm.data[0, r, c] == np.float32(0.7) and np.count_nonzero(gm.data[0]) == 1
+
+
+# ------------------------------------------------------------------------------------ projection
+def projection_reference(depth, hfov, height, cfg: MapperConfig, pitch):
+    V, res = cfg.vision_range_cells, cfg.resolution_m
+    H, W = depth.shape
+    f = (W / 2) / math.tan(math.radians(hfov) / 2)
+    ob = np.zeros((V, V), np.float32)
+    ex = np.zeros((V, V), np.float32)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    for v in range(H):
+        for u in range(W):
+            z = float(depth[v, u])
+            if not (0 < z <= cfg.max_depth_m):
+                continue
+            right, down = (u + 0.5 - W / 2) / f * z, (v + 0.5 - H / 2) / f * z
+            # camera pitched up by `pitch` about its x axis: forward and up in the agent's frame
+            forward = z * cp + down * sp
+            up = z * sp - down * cp
+            h = height + up
+            row, col = V - 1 - math.floor(forward / res), V // 2 + math.floor(right / res)
+            if forward < 0 or not (0 <= row < V and 0 <= col < V) or h >= cfg.obstacle_max_height_m:
+                continue
+            ex[row, col] = 1.0
+            if h > cfg.obstacle_min_height_m:
+                ob[row, col] = 1.0
+    return ob, ex
+
+
+@pytest.mark.parametrize(
+    "hfov,size,height,pitch_deg,res,V",
+    [(90, (112, 112), 1.25, 0, 0.05, 64), (60, (96, 128), 0.9, -30, 0.05, 64), (110, (64, 64), 1.5, 20, 0.1, 40)],
+)
+def test_projection_equals_the_per_pixel_reference(furnished, hfov, size, height, pitch_deg, res, V):
+    cfg = MapperConfig(resolution_m=res, vision_range_cells=V)
+    cam = CameraConfig(width_px=size[1], height_px=size[0], hfov_deg=hfov, height_m=height, pitch_deg=pitch_deg)
+    for x, z, yaw in ((3.5, 4.5, 0.0), (1.0, 1.0, -2.4), (5.5, 2.5, 1.9)):
+        depth = furnished.render(Pose2D(x, z, yaw), cam, pitch_deg=pitch_deg).depth
+        got = project_depth(depth, hfov, height, cfg, math.radians(pitch_deg))
+        ob, ex = projection_reference(depth, hfov, height, cfg, math.radians(pitch_deg))
+        assert np.array_equal(got.obstacle, ob) and np.array_equal(got.explored, ex)
+        assert ex.sum() > 50
+
+
+def test_projection_is_not_mirrored():
+    """A synthetic wall only on the right half of the image lands right of the agent."""
+    depth = np.zeros((112, 112), np.float32)
+    depth[30:70, 80:] = 2.0  # right part of the image, at camera height: an obstacle 2 m ahead
+    got = project_depth(depth, 90.0, 1.25)
+    rows, cols = np.nonzero(got.obstacle)
+    assert len(cols) and cols.min() > 64 // 2 and set(rows) == {64 - 1 - 40}
