@@ -16,9 +16,10 @@ from tests.conftest import box_room
 
 
 # --------------------------------------------------------------------------------- visibility v*
-def visibility_reference(goal_depth, goal_hfov, T_goal, cur_depth, cur_hfov, T_cur, cfg=VisibilityConfig()):
+def visibility_reference(goal_depth, goal_hfov, T_goal, cur_depth, cur_hfov, T_cur, cfg=None):
     """v* one sample at a time: unproject with the goal depth, go to the world and into the current camera,
     project, test occlusion against the current depth."""
+    cfg = cfg or VisibilityConfig()
     Hg, Wg = goal_depth.shape
     H, W = cur_depth.shape
     fg = (Wg / 2) / math.tan(math.radians(goal_hfov) / 2)
