@@ -91,6 +91,6 @@ def test_fusion_gates_outliers(eps):
     for _ in range(6):
         agent.act(obs)
     pose = agent.pose_source(obs)
-    expect = np.array(goal_point_from_t(pose, np.array([0.0, 0.0, 2.0])))
+    expect = np.array([pose.x - 2.0 * math.sin(pose.yaw), pose.z - 2.0 * math.cos(pose.yaw)])  # 2 m ahead
     # five estimates at 2 m and one outlier at 8 m: the fused point moves by less than 0.15 m
     assert np.linalg.norm(agent.fused - expect) < 0.15

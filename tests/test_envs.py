@@ -52,7 +52,8 @@ def test_same_seed_same_rollout(few_episodes):
 def test_reward_is_progress_and_stop_success(few_episodes):
     env = ImageNavEnv(episodes=few_episodes, odometry=OdometryConfig(noise_level=0.0))
     obs, info = env.reset(seed=0, options={"episode_index": 0})
-    assert info["start_pose"][0] == info["agent_pose"][0]
+    ep = few_episodes[0]
+    assert np.allclose(info["agent_pose"][:2], [ep.start_position[0], ep.start_position[2]], atol=0.05)
     assert np.allclose(obs["pose"], 0.0)
     d_prev = info["geodesic_distance"]
     agent = ShortestPathAgent()

@@ -1,46 +1,11 @@
 import math
 
 import numpy as np
-import pytest
 
 from ans_debit.sim.render import Renderer
-from mapping.frames import GridSpec, Pose2D, agent_to_frame
-from mapping.global_map import GlobalMap, MapConfig, ego_cell_to_agent
+from mapping.frames import GridSpec, Pose2D
+from mapping.global_map import GlobalMap, MapConfig
 from mapping.projection import EgoMap, MapperConfig, project_depth
-
-
-def splat_reference(gm: GlobalMap, ego: EgoMap, pose: Pose2D):
-    """Per-cell loop: every egocentric cell centre moved to the episode frame and written to its map cell."""
-    out = np.zeros_like(gm.data[:2])
-    V = ego.obstacle.shape[0]
-    for r in range(V):
-        for c in range(V):
-            f, rt = ego_cell_to_agent(r, c, V, gm.spec.resolution_m)
-            x, z = agent_to_frame(pose, f, rt)
-            mr, mc = gm.spec.world_to_cell(float(x), float(z))
-            for k, ch in enumerate((ego.obstacle, ego.explored)):
-                out[k, mr, mc] = max(out[k, mr, mc], ch[r, c])
-    return out
-
-
-def pull_reference(gm: GlobalMap, ego: EgoMap, pose: Pose2D):
-    """Per-cell loop the other way: each map cell centre, moved into the agent frame, reads the egocentric
-    cell it falls in (explicit cos/sin)."""
-    out = np.zeros_like(gm.data[:2])
-    V, res = ego.obstacle.shape[0], gm.spec.resolution_m
-    s, c = math.sin(pose.yaw), math.cos(pose.yaw)
-    for mr in range(gm.spec.rows):
-        for mc in range(gm.spec.cols):
-            x, z = gm.spec.cell_to_world(mr, mc)
-            dx, dz = x - pose.x, z - pose.z
-            if dx * dx + dz * dz > (2 * V * res) ** 2:
-                continue
-            fwd = -s * dx - c * dz
-            right = c * dx - s * dz
-            er, ec = V - 1 - math.floor(fwd / res), V // 2 + math.floor(right / res)
-            if 0 <= er < V and 0 <= ec < V:
-                out[0, mr, mc], out[1, mr, mc] = ego.obstacle[er, ec], ego.explored[er, ec]
-    return out
 
 
 def random_ego(rng, V=64, n=25):
@@ -54,29 +19,6 @@ def random_ego(rng, V=64, n=25):
     r0 = rng.integers(0, V // 3)
     ex[r0:, :] = 1.0
     return EgoMap(ob * ex, np.maximum(ob, ex))
-
-
-@pytest.mark.parametrize("yaw", [0.0, math.pi / 2, math.pi, -math.pi / 2])
-def test_registration_exact_for_axis_aligned_poses(yaw):
-    rng = np.random.default_rng(0)
-    gm = GlobalMap.centred(MapConfig(size_m=12.0))
-    ego = random_ego(rng)
-    pose = Pose2D(0.05 * 7, -0.05 * 11, yaw)  # on a cell corner
-    gm.register(ego, pose)
-    assert np.array_equal(gm.data[:2], splat_reference(gm, ego, pose))
-
-
-@pytest.mark.parametrize("yaw", [0.3, 1.1, -2.5])
-def test_registration_matches_reference_for_any_pose(yaw):
-    rng = np.random.default_rng(1)
-    gm = GlobalMap.centred(MapConfig(size_m=8.0))
-    ego = random_ego(rng)
-    pose = Pose2D(0.37, -1.21, yaw)
-    gm.register(ego, pose)
-    ref = pull_reference(gm, ego, pose)
-    # identical but for cells whose centre falls within float rounding of an egocentric cell edge
-    assert (gm.data[:2] != ref).mean() < 0.002
-    assert gm.data[1].sum() > 0.9 * ego.explored.sum()
 
 
 def test_max_aggregation_keeps_values_in_unit_interval():

@@ -355,3 +355,30 @@ def test_an_existing_recording_is_not_overwritten(tmp_path, capsys):
     code, _, err = call(capsys, "run", "--episodes", "1", *BASE, "--out", tmp_path / "r", "--rrd", rrd)
     assert_one_line_error(code, err, "already exists")
     assert rrd.read_bytes() == b"precious" and not (tmp_path / "r").exists()
+
+
+DEFAULT = ["--episodes", "3", "--max-steps", "50", "--perception-noise", "0.5"]  # depth mapper, noisy odometry
+
+
+def test_the_default_config_is_deterministic_across_workers_and_a_real_ctrl_c(tmp_path, capsys):
+    """Same seed and config: identical episode lines with one worker, two workers, and Ctrl-C + --resume;
+    every random stream (odometry noise, oracle noise) comes from (seed, episode index)."""
+    assert call(capsys, "run", *DEFAULT, "--out", tmp_path / "one")[0] == 0
+    cfg = json.loads((tmp_path / "one" / "config.json").read_text())
+    assert cfg["agent"]["mapper"] == "depth" and cfg["agent"]["pose"] == "odometry"
+    assert cfg["env"]["odometry"]["noise_level"] > 0
+    lines = (tmp_path / "one" / "episodes.jsonl").read_text()
+    assert call(capsys, "run", *DEFAULT, "--workers", "2", "--out", tmp_path / "two")[0] == 0
+    assert (tmp_path / "two" / "episodes.jsonl").read_text() == lines
+    run = tmp_path / "stopped"
+    p = _start(["run", *DEFAULT, "--out", run])
+    _wait_lines(run / "episodes.jsonl", 1, p)
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=120)
+    assert p.returncode == 130 and len((run / "episodes.jsonl").read_text().splitlines()) < 3
+    assert call(capsys, "run", *DEFAULT, "--out", run, "--resume")[0] == 0
+    assert (run / "episodes.jsonl").read_text() == lines
+    assert summary_of(run) == summary_of(tmp_path / "one")
+    # and the seed matters
+    assert call(capsys, "run", *DEFAULT, "--seed", "1", "--out", tmp_path / "seed1")[0] == 0
+    assert (tmp_path / "seed1" / "episodes.jsonl").read_text() != lines
