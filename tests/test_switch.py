@@ -1,0 +1,142 @@
+"""The explore -> seek switch, the v-weighted fusion with its gate, the latch with hysteresis, the STOP rule
+and the fall-backs, on scripted estimates (no simulator: an empty map and a pose that the test sets)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ans_debit.agent import ANSAgent, Mode, goal_point_from_t
+from ans_debit.components import AgentConfig, SwitchConfig
+from mapping.frames import Pose2D
+from perception.types import RPEV
+from planning.fmm import STOP
+
+T = 0.5
+
+
+def make(**switch):
+    agent = ANSAgent(AgentConfig(perception="none", switch=SwitchConfig(threshold=T, **switch)))
+    agent.reset(0)
+    return agent
+
+
+def est(fwd, right=0.0, v=0.9):
+    return RPEV(np.array([right, 0.0, fwd]), np.eye(3), v)
+
+
+P0 = Pose2D(0.0, 0.0, 0.0)
+
+
+def test_goal_point_is_forward_and_right_of_the_pose():
+    # yaw 0 faces -Z, right is +X
+    assert goal_point_from_t(Pose2D(1.0, 1.0, 0.0), np.array([1.0, 0.3, 2.0])) == pytest.approx((2.0, -1.0))
+    # facing -X (yaw +90): forward is -X, right is -Z
+    assert goal_point_from_t(Pose2D(0.0, 0.0, math.pi / 2), np.array([0.5, 0.0, 1.0])) == pytest.approx((-1.0, -0.5))
+    # facing +Z (yaw 180): forward +Z, right -X
+    assert goal_point_from_t(Pose2D(0.0, 0.0, math.pi), np.array([2.0, 0.0, 3.0])) == pytest.approx((-2.0, 3.0))
+
+
+def test_first_estimate_above_t_switches_and_is_recorded():
+    a = make()
+    a._switch(P0, est(2.0, v=T))  # v == T is not above T
+    assert a.mode == Mode.EXPLORE and a.fused is None and a.since_support == 1
+    a.step_i = 7
+    a._switch(P0, est(2.0, v=T + 0.01))
+    assert a.mode == Mode.SEEK and a.switch_step == 7 and a.since_support == 0
+    assert np.allclose(a.fused, [0.0, -2.0]) and a.fused_w == pytest.approx(T + 0.01)
+
+
+def test_fusion_is_v_weighted_and_gates_outliers():
+    a = make(gate_m=1.5)
+    a._switch(P0, est(2.0, v=0.6))
+    a._switch(P0, est(3.0, v=0.9))  # 1 m away: within the gate, full weight
+    expect = (0.6 * -2.0 + 0.9 * -3.0) / 1.5
+    assert np.allclose(a.fused, [0.0, expect]) and a.fused_w == pytest.approx(1.5)
+    a._switch(P0, est(9.0, v=1.0))  # far outlier: a tenth of its weight
+    expect2 = (expect * 1.5 + -9.0 * 0.1) / 1.6
+    assert np.allclose(a.fused, [0.0, expect2]) and a.fused_w == pytest.approx(1.6)
+
+
+def test_the_latch_keeps_fusing_above_release_ratio_times_t():
+    a = make(release_ratio=0.8)
+    a._switch(P0, est(2.0, v=0.9))
+    a._switch(P0, est(2.0, right=1.0, v=0.45))  # 0.45 > 0.8 * 0.5 = 0.4: still fused
+    assert a.fused_w == pytest.approx(1.35) and a.since_support == 0 and a.mode == Mode.SEEK
+    a._switch(P0, est(2.0, right=1.0, v=0.39))  # below the release level: not fused
+    assert a.fused_w == pytest.approx(1.35) and a.since_support == 1 and a.mode == Mode.SEEK
+    a.mode = Mode.EXPLORE  # once exploring again, only v > T switches
+    a._switch(P0, est(2.0, v=0.45))
+    assert a.mode == Mode.EXPLORE and a.since_support == 2
+
+
+def test_a_zero_visibility_estimate_above_a_zero_threshold_has_a_floor_weight():
+    a = ANSAgent(AgentConfig(perception="none", switch=SwitchConfig(threshold=0.0)))
+    a.reset(0)
+    a._switch(P0, est(2.0, v=1e-6))
+    assert a.mode == Mode.SEEK and a.fused_w == pytest.approx(1e-3)
+
+
+def _seek_at(a, pose):
+    a.map.mark_agent(pose)
+    return a._seek(pose, a._cell(pose))
+
+
+def test_stop_when_the_fused_goal_is_reached():
+    a = make(stop_distance_m=0.35)
+    a._switch(P0, est(0.3))  # 0.3 m ahead: the planner distance is below 0.35 m
+    assert _seek_at(a, P0) == STOP and a.mode == Mode.STOP
+    b = make(stop_distance_m=0.35)
+    b._switch(P0, est(2.0))
+    action = _seek_at(b, P0)
+    assert action != STOP and b.mode == Mode.SEEK and b.last_plan.reachable
+    assert b.last_plan.distance_cells * 0.05 == pytest.approx(2.0, abs=0.2)
+
+
+def test_an_unreachable_goal_falls_back_to_exploring_after_n_plans():
+    a = make(unreachable_steps=3)
+    a._switch(P0, est(2.0))
+    gr, gc = a.map.spec.world_to_cell(0.0, -2.0)
+    a.map.data[0, gr - 8 : gr + 9, gc - 8 : gc + 9] = 1.0  # a box of obstacles around the goal
+    a.map.data[0, gr - 3 : gr + 4, gc - 3 : gc + 4] = 0.0
+    for k in range(2):
+        assert _seek_at(a, P0) is not None and a.mode == Mode.SEEK and a.unreachable == k + 1
+    assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE and a.fused is None and a.unreachable == 0
+
+
+def test_a_stale_estimate_near_the_agent_falls_back():
+    a = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
+    a._switch(P0, est(0.8))
+    a.since_support = 5
+    assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE  # 0.8 m away and unsupported for 5 steps
+    b = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
+    b._switch(P0, est(1.6))
+    b.since_support = 5
+    assert _seek_at(b, P0) is not None and b.mode == Mode.SEEK  # farther than the stale radius: keep going
+    c = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
+    c._switch(P0, est(0.8))
+    c.since_support = 4
+    assert _seek_at(c, P0) is not None and c.mode == Mode.SEEK  # not stale yet
+
+
+def test_act_spins_first_then_seeks_with_scripted_estimates():
+    a = make()
+    seq = iter([est(2.0, v=0.1)] * 3 + [est(2.0, v=0.9)] * 50)
+
+    class Scripted:
+        def reset(self, goal):
+            pass
+
+        def __call__(self, obs):
+            return next(seq)
+
+    a.perception = Scripted()
+    obs = {
+        "rgb": np.zeros((112, 112, 3), np.uint8),
+        "imagegoal": np.zeros((112, 112, 3), np.uint8),
+        "pose": np.zeros(3, np.float32),
+        "depth": np.zeros((112, 112), np.float32),
+    }
+    actions = [a.act(obs) for _ in range(5)]
+    assert actions[:3] == [2, 2, 2] and a.switch_step == 3 and a.mode == Mode.SEEK
+    assert a.step_i == 5 and len(a.trajectory) == 5
