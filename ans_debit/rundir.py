@@ -126,21 +126,18 @@ def read_records(path: Path, episodes: list) -> tuple[list[dict], bool]:
     except (OSError, UnicodeDecodeError) as e:
         raise UserError(f"cannot read '{path}': {e}") from None
     lines = text.split("\n")
-    torn_tail = lines[-1] != ""
+    torn_tail = lines[-1] != ""  # the last line has no newline: written by a run that was killed
     body = lines if torn_tail else lines[:-1]
     records: list[dict] = []
     seen: dict[int, int] = {}
-    rewrite = False
     fix = "move the bad line out of the file, or start a new run with another --out"
     for n, line in enumerate(body, 1):
-        last = n == len(body)
         try:
             rec = json.loads(line)
             if not isinstance(rec, dict) or any(k not in rec for k in RECORD_KEYS):
                 raise ValueError("not an episode record")
         except ValueError as e:
-            if last and torn_tail:  # a killed run's half-written last line
-                rewrite = True
+            if torn_tail and n == len(body):  # a killed run's half-written last line: dropped
                 break
             raise UserError(f"'{path}' line {n} is not a valid episode record ({e}); {fix}") from None
         i = rec["index"]
@@ -158,6 +155,5 @@ def read_records(path: Path, episodes: list) -> tuple[list[dict], bool]:
             )
         seen[i] = n
         records.append(rec)
-    if torn_tail and not rewrite:  # a complete last record without its newline
-        rewrite = True
-    return records, rewrite
+    # a torn tail is rewritten: dropped if it was half a record, given its newline if it was a whole one
+    return records, torn_tail

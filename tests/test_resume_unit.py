@@ -72,7 +72,11 @@ def test_read_records_accepts_good_files_and_repairs_only_a_torn_tail(tmp_path):
         (line(0).replace('"index": 0', '"index": true') + "\n", "episode index True is not one of"),
         (line(0).replace('"index": 0', '"index": 0.0') + "\n", "episode index 0.0 is not one of"),
         (line(0).replace('"e0"', '"zz"') + "\n", "episode 0 is 'zz' in 'a', but this run's episode 0 is 'e0' in 'a'"),
+        (line(0).replace('"e0"', '"aa"') + "\n", "episode 0 is 'aa' in 'a'"),
         (line(0).replace('"scene_id": "a"', '"scene_id": "q"') + "\n", "is 'e0' in 'q'"),
+        (line(0).replace('"scene_id": "a"', '"scene_id": "A"') + "\n", "is 'e0' in 'A'"),
+        (line(0).replace('"index": 0', '"index": 99') + "\n", "episode index 99 is not one of"),
+        (line(0) + "\n{bad\n" + line(1), "line 2 is not a valid episode record"),  # and a torn-looking tail
         (line(0) + "\n\n", "line 2 is not a valid episode record"),
     ],
 )
@@ -82,6 +86,30 @@ def test_read_records_refuses_damage(tmp_path, text, msg):
     with pytest.raises(UserError, match=msg.replace("(", r"\(").replace(")", r"\)")):
         read_records(p, EPS)
     assert p.read_text() == text
+
+
+def test_a_torn_tail_after_many_lines_is_still_dropped(tmp_path):
+    many = [ep(i, f"s{i % 7}") for i in range(400)]
+    lines = []
+    for i in range(300):
+        r = {k: 0.0 for k in RECORD_KEYS}
+        r.update(index=i, episode_id=many[i].episode_id, scene_id=many[i].scene_id)
+        lines.append(json.dumps(r))
+    p = tmp_path / "episodes.jsonl"
+    p.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:10])
+    recs, rewrite = read_records(p, many)
+    assert len(recs) == 299 and rewrite
+
+
+def test_unreadable_episode_files_are_user_errors(tmp_path):
+    p = tmp_path / "episodes.jsonl"
+    p.write_bytes(b"\xff\xfe not utf-8\n")
+    with pytest.raises(UserError, match="cannot read"):
+        read_records(p, EPS)
+    p.unlink()
+    p.mkdir()
+    with pytest.raises(UserError, match="cannot read"):
+        read_records(p, EPS)
 
 
 def test_check_config_file(tmp_path):

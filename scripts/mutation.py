@@ -1,0 +1,227 @@
+#!/usr/bin/env python
+"""Mutation testing of the core modules with cosmic-ray (run on purpose: it takes an hour or more).
+
+    .venv/bin/pip install -e '.[mutation]'
+    .venv/bin/python scripts/mutation.py [--modules metrics,planner] [--tests-from REV] [--out FILE]
+
+For each target below, cosmic-ray plants one mutation at a time into a scratch copy of the working tree
+(``--workdir``, so the checkout is never touched) and runs that target's tests (``pytest -x``, fastest
+files first); a mutant is killed when they fail or time out. Targets with a function list only count
+mutants inside those functions (the agent's switch and fusion, the runner's seeding and resume); the
+others are whole modules. ``--tests-from REV`` runs the tests of another commit against today's code
+(the "before" column of a report).
+
+The report (Markdown, ``--out``) gives the kill rate per target and every surviving mutant with its
+diff, marked with the explanation from ``scripts/mutation_equivalent.toml`` when it is a known
+equivalent mutant (one no test can tell apart from the original), or UNEXPLAINED.
+
+cosmic-ray was chosen over mutmut after trying both on ``ans_debit/metrics.py`` (2026-12): cosmic-ray
+ran its 471 mutants in 4 min 46 s with a per-module test command; mutmut 3.8 first runs the whole suite
+to map tests to functions (7 min 22 s here, failing on the lint test that reads its ``mutants/`` copy),
+then stalled generating mutants for the package.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+COSMIC_RAY = str(Path(sys.executable).with_name("cosmic-ray"))
+
+
+@dataclass(frozen=True)
+class Target:
+    module: str
+    tests: tuple[str, ...]
+    functions: tuple[str, ...] | None = None
+    k: str | None = None
+
+
+TARGETS = {
+    "metrics": Target("ans_debit/metrics.py", ("tests/test_metrics.py",)),
+    "labels": Target("ans_debit/sim/labels.py", ("tests/test_references.py", "tests/test_labels.py")),
+    "frames": Target(
+        "mapping/frames.py",
+        ("tests/test_frames.py", "tests/test_references.py", "tests/test_motion.py", "tests/test_mapping.py"),
+    ),
+    "projection": Target("mapping/projection.py", ("tests/test_references.py", "tests/test_mapping.py")),
+    "global_map": Target(
+        "mapping/global_map.py", ("tests/test_references.py", "tests/test_mapping.py", "tests/test_switch.py")
+    ),
+    "planner": Target("planning/fmm.py", ("tests/test_planning.py", "tests/test_switch.py")),
+    "switch": Target(
+        "ans_debit/agent.py",
+        ("tests/test_switch.py", "tests/test_agent.py"),
+        functions=("goal_point_from_t", "_switch", "_seek", "_goal_cells"),
+    ),
+    "seeding_resume": Target(
+        "ans_debit/runner.py",
+        ("tests/test_resume_unit.py", "tests/test_rundir.py"),
+        functions=("episode_seed", "_execution_order", "_check_config_file", "_prepare", "_is_empty"),
+        k="resume or seed or deterministic or order or prepare or config",
+    ),
+    "records": Target("ans_debit/rundir.py", ("tests/test_resume_unit.py",), functions=("read_records",)),
+}
+
+
+def sh(cmd: list[str], cwd: Path, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(cmd, cwd=cwd, text=True, capture_output=True, **kw)
+
+
+def scratch_copy(workdir: Path, tests_from: str | None) -> None:
+    """The working tree's tracked and untracked (not ignored) files, copied into ``workdir``."""
+    if workdir.exists():
+        subprocess.run(["rm", "-rf", str(workdir)], check=True)
+    workdir.mkdir(parents=True)
+    files = sh(["git", "ls-files", "-co", "--exclude-standard"], ROOT).stdout.split()
+    tar = subprocess.Popen(["tar", "-cf", "-", *files], cwd=ROOT, stdout=subprocess.PIPE)
+    subprocess.run(["tar", "-xf", "-"], cwd=workdir, stdin=tar.stdout, check=True)
+    tar.wait()
+    if tests_from:
+        subprocess.run(["rm", "-rf", str(workdir / "tests")], check=True)
+        arch = subprocess.Popen(["git", "archive", tests_from, "tests"], cwd=ROOT, stdout=subprocess.PIPE)
+        subprocess.run(["tar", "-xf", "-"], cwd=workdir, stdin=arch.stdout, check=True)
+        arch.wait()
+
+
+def test_command(t: Target, workdir: Path) -> list[str]:
+    files = [f for f in t.tests if (workdir / f).exists()]
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *files]
+    return cmd + (["-k", t.k] if t.k else [])
+
+
+def run_target(name: str, t: Target, workdir: Path, progress) -> dict:
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome, WorkResult
+
+    cmd = test_command(t, workdir)
+    start = time.time()
+    base = sh(cmd, workdir)
+    base_s = time.time() - start
+    if base.returncode != 0:
+        raise SystemExit(f"{name}: the tests fail before any mutation:\n{base.stdout[-2000:]}")
+    cfg = workdir / f"cr-{name}.toml"
+    session = workdir / f"cr-{name}.sqlite"
+    test_cmd = " ".join(f"'{c}'" if " " in c else c for c in cmd)
+    cfg.write_text(
+        "[cosmic-ray]\n"
+        f'module-path = "{t.module}"\n'
+        f"timeout = {max(30.0, 4 * base_s + 10):.0f}\n"
+        "excluded-modules = []\n"
+        f'test-command = "{test_cmd}"\n\n'
+        '[cosmic-ray.distributor]\nname = "local"\n'
+    )
+    sh([COSMIC_RAY, "init", str(cfg), str(session)], workdir, check=True)
+    skipped = 0
+    with use_db(str(session), WorkDB.Mode.open) as db:
+        for item in list(db.work_items):
+            m = item.mutations[0]
+            if t.functions is not None and m.definition_name not in t.functions:
+                db.set_result(item.job_id, WorkResult(worker_outcome=WorkerOutcome.SKIPPED))
+                skipped += 1
+        total = db.num_work_items - skipped
+    progress(f"{name}: {total} mutants ({skipped} outside the target functions), tests take {base_s:.1f} s")
+    t0 = time.time()
+    sh([COSMIC_RAY, "exec", str(cfg), str(session)], workdir)
+    out = {"name": name, "module": t.module, "tests": cmd[7:], "mutants": 0, "killed": 0, "survivors": []}
+    with use_db(str(session), WorkDB.Mode.open) as db:
+        for item, res in db.completed_work_items:
+            if res.worker_outcome == WorkerOutcome.SKIPPED:
+                continue
+            out["mutants"] += 1
+            if res.is_killed:
+                out["killed"] += 1
+            else:
+                m = item.mutations[0]
+                out["survivors"].append(
+                    {
+                        "operator": m.operator_name,
+                        "line": m.start_pos[0],
+                        "function": m.definition_name,
+                        "diff": res.diff or "",
+                    }
+                )
+    out["seconds"] = round(time.time() - t0)
+    progress(f"{name}: {out['killed']}/{out['mutants']} killed in {out['seconds']} s")
+    return out
+
+
+def explain(survivor: dict, module: str, notes: list[dict]) -> str | None:
+    added = [ln[1:].strip() for ln in survivor["diff"].splitlines() if ln.startswith("+") and not ln.startswith("+++")]
+    for n in notes:
+        if n["module"] == module and any(n["match"] in a for a in added):
+            if "operator" not in n or n["operator"] in survivor["operator"]:
+                return n["reason"]
+    return None
+
+
+def report(results: list[dict], label: str) -> str:
+    notes_path = ROOT / "scripts" / "mutation_equivalent.toml"
+    notes = tomllib.loads(notes_path.read_text()).get("equivalent", []) if notes_path.exists() else []
+    lines = [
+        f"# Mutation testing ({label})",
+        "",
+        "| target | module | mutants | killed | kill rate | survivors explained as equivalent | unexplained |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    details = []
+    for r in results:
+        expl = [(s, explain(s, r["module"], notes)) for s in r["survivors"]]
+        n_eq = sum(e is not None for _, e in expl)
+        rate = r["killed"] / r["mutants"] if r["mutants"] else float("nan")
+        lines.append(
+            f"| {r['name']} | `{r['module']}` | {r['mutants']} | {r['killed']} | {rate:.1%} | {n_eq} | "
+            f"{len(expl) - n_eq} |"
+        )
+        for s, e in expl:
+            body = "\n".join(
+                ln
+                for ln in s["diff"].splitlines()
+                if ln.startswith(("+", "-", "@@")) and not ln.startswith(("+++", "---"))
+            )
+            details.append(
+                f"### {r['name']}: line {s['line']} in `{s['function']}`, {s['operator']}\n\n"
+                f"{'Equivalent: ' + e if e else '**UNEXPLAINED**'}\n\n```diff\n{body}\n```\n"
+            )
+    tot_m = sum(r["mutants"] for r in results)
+    tot_k = sum(r["killed"] for r in results)
+    lines += [
+        "",
+        f"All targets: {tot_k}/{tot_m} killed ({tot_k / max(tot_m, 1):.1%}).",
+        "",
+        "Tests per target: " + "; ".join(f"{r['name']}: {' '.join(r['tests'])}" for r in results),
+        "",
+        "## Surviving mutants",
+        "",
+    ]
+    return "\n".join(lines + details) + "\n"
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--modules", default=",".join(TARGETS), help=f"comma list of {', '.join(TARGETS)}")
+    p.add_argument("--tests-from", default=None, help="run the tests of this git revision against today's code")
+    p.add_argument("--workdir", default="/tmp/ans-debit-mutation")
+    p.add_argument("--out", default=str(ROOT / "docs" / "mutation-report.md"))
+    args = p.parse_args()
+    names = [n.strip() for n in args.modules.split(",") if n.strip()]
+    bad = [n for n in names if n not in TARGETS]
+    if bad:
+        p.error(f"unknown target {bad[0]}; choose from {', '.join(TARGETS)}")
+    workdir = Path(args.workdir)
+    scratch_copy(workdir, args.tests_from)
+    results = [run_target(n, TARGETS[n], workdir, lambda s: print(s, flush=True)) for n in names]
+    label = f"tests from {args.tests_from}" if args.tests_from else "tests of the working tree"
+    Path(args.out).write_text(report(results, label))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
