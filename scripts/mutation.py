@@ -27,9 +27,10 @@ import argparse
 import subprocess
 import sys
 import time
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+
+import tomllib
 
 ROOT = Path(__file__).resolve().parents[1]
 COSMIC_RAY = str(Path(sys.executable).with_name("cosmic-ray"))
