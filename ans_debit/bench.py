@@ -138,7 +138,9 @@ def bench_planner(repeats: int = 30) -> dict:
                 m.spec.resolution_m,
                 agent.config.turn_angle_deg,
             )
-            pl.plan(m.obstacle, cell, agent.last_pose.yaw, goal, m.data[3])
+            first = pl.plan(m.obstacle, cell, agent.last_pose.yaw, goal, m.data[3])
+            d = float(first.distance_cells)
+            row["reachable"], row["distance_cells"] = first.reachable, (round(d, 1) if first.reachable else None)
             t = time.perf_counter()
             for _ in range(repeats):
                 pl.plan(m.obstacle, cell, agent.last_pose.yaw, goal, m.data[3])

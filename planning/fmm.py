@@ -209,16 +209,22 @@ class FMMPlanner:
         """Solve in a window around agent and goal, never worse than on the whole map. Any path that leaves a
         window of margin m is at least 2 m cells long (it must reach the border and come back), so a windowed
         distance up to 2 m - 2 is the whole-map one; a longer one is solved again with margin d / 2 + 2, and
-        an unreachable goal on the whole map."""
+        an unreachable goal on the whole map. The first margin holds at least the straight line to the goal,
+        and a window covering most of the map is the whole map."""
         whole = (0, self.shape[0], 0, self.shape[1])
         if not (self.config.use_window and len(goal_cells)):
             return (whole, *self._solve(obstacle, visited, agent, goal_cells, whole))
-        m = self.config.window_margin_cells
+        # no path is shorter than the straight line, so start with a margin that can hold it
+        ar, ac = agent
+        straight = float(np.sqrt(((goal_cells - [ar, ac]) ** 2).sum(1)).min())
+        m = max(self.config.window_margin_cells, int(math.ceil(straight / 2)) + 2)
         for _ in range(2):
             win = self._window(agent, goal_cells, m)
+            if (win[1] - win[0]) * (win[3] - win[2]) > 0.5 * self.shape[0] * self.shape[1]:
+                break  # most of the map: solve it all at once
             field, trav = self._solve(obstacle, visited, agent, goal_cells, win)
             d = float(field[agent[0] - win[0], agent[1] - win[2]])
-            if win == whole or (math.isfinite(d) and d <= 2 * m - 2):
+            if math.isfinite(d) and d <= 2 * m - 2:
                 return win, field, trav
             if not math.isfinite(d):
                 break
