@@ -47,7 +47,7 @@ from perception.types import RPEV
 from planning.fmm import FORWARD, LEFT, STOP, FMMPlanner, disk
 
 from .components import AgentConfig, BuildContext, build, check_name, sensors_of
-from .sim.render import CameraConfig
+from .sim.camera import CameraConfig
 
 
 class Mode(str, Enum):

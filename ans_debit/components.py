@@ -38,7 +38,7 @@ from planning.fmm import PlannerConfig
 from planning.frontier import FrontierConfig, FrontierPolicy
 
 from .oracle import ShortestPathConfig
-from .sim.render import CameraConfig
+from .sim.camera import CameraConfig
 
 BASE_SENSORS = ("rgb", "imagegoal", "pose")
 """What every agent observes: its camera, the goal image and the odometry reading."""

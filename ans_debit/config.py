@@ -21,8 +21,8 @@ from dataclasses import dataclass, field
 
 from .components import AGENT_KINDS, KINDS, AgentConfig, check_name
 from .configtools import ConfigError, get_value, leaves
+from .sim.camera import CameraConfig
 from .sim.motion import MotionConfig, OdometryConfig
-from .sim.render import CameraConfig
 
 TASKS = ("imagenav", "instance_imagenav")
 SPLITS = ("val", "test", "train")

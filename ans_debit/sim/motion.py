@@ -33,12 +33,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mapping.frames import Pose2D, from_episode_frame, to_episode_frame, wrap_angle  # noqa: F401 (re-exported)
 
-from .navgrid import NavGrid
+if TYPE_CHECKING:
+    from .navgrid import NavGrid
 
 
 class Action(IntEnum):

@@ -14,30 +14,13 @@ dozen gathers (``np.take`` on contiguous per-triangle tables) and element-wise n
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 import open3d as o3d
 
 from mapping.frames import Pose2D, camera_to_world, pixel_rays
 
+from .camera import CameraConfig  # noqa: F401 (re-exported: the renderer's camera)
 from .scene import Scene, triangle_normals
-
-
-@dataclass(frozen=True)
-class CameraConfig:
-    """A pinhole camera mounted on the agent."""
-
-    width_px: int = 112
-    """Image width (pixels)."""
-    height_px: int = 112
-    """Image height (pixels)."""
-    hfov_deg: float = 90.0
-    """Horizontal field of view (degrees); pixels are square."""
-    height_m: float = 1.25
-    """Height of the optical centre above the floor (metres)."""
-    pitch_deg: float = 0.0
-    """Pitch (degrees, > 0 looks up)."""
 
 
 class Frame(tuple):
