@@ -705,6 +705,9 @@ def _on_sigterm(signum, frame):
 
 def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    # Ctrl-C is KeyboardInterrupt even where the shell started us with SIGINT ignored (a background job of
+    # a script): the summary of the finished episodes is written either way
+    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         args = build_parser().parse_args(argv)
         return int(args.func(args) or 0)
@@ -723,6 +726,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     finally:
         signal.signal(signal.SIGTERM, previous)
+        signal.signal(signal.SIGINT, previous_int)
 
 
 if __name__ == "__main__":

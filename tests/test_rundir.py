@@ -382,3 +382,22 @@ def test_the_default_config_is_deterministic_across_workers_and_a_real_ctrl_c(tm
     # and the seed matters
     assert call(capsys, "run", *DEFAULT, "--seed", "1", "--out", tmp_path / "seed1")[0] == 0
     assert (tmp_path / "seed1" / "episodes.jsonl").read_text() != lines
+
+
+def test_ctrl_c_works_even_when_started_with_sigint_ignored(tmp_path):
+    """A background job of a non-interactive shell starts with SIGINT ignored; Ctrl-C must still stop the
+    run with its summary."""
+    run = tmp_path / "run"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "ans_debit.cli", "run", "--episodes", "3", *BASE, "--out", str(run)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+    )
+    _wait_lines(run / "episodes.jsonl", 1, p)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 130 and "interrupted" in err
+    assert summary_of(run)["episodes"] >= 1
