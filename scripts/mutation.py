@@ -106,7 +106,16 @@ def run_target(name: str, t: Target, workdir: Path, progress) -> dict:
     base = sh(cmd, workdir)
     base_s = time.time() - start
     if base.returncode != 0:
-        raise SystemExit(f"{name}: the tests fail before any mutation:\n{base.stdout[-2000:]}")
+        progress(f"{name}: the tests fail before any mutation; skipped\n{base.stdout[-1500:]}")
+        return {
+            "name": name,
+            "module": t.module,
+            "tests": cmd[7:],
+            "mutants": 0,
+            "killed": 0,
+            "survivors": [],
+            "error": "the tests fail on the unmutated code",
+        }
     cfg = workdir / f"cr-{name}.toml"
     session = workdir / f"cr-{name}.sqlite"
     test_cmd = " ".join(f"'{c}'" if " " in c else c for c in cmd)
