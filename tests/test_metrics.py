@@ -41,6 +41,9 @@ def test_success(stop, d, expect):
         (1.0, 0.0, 2.0, 0.0),  # started on the goal and walked away: habitat's 0 / 2
         (1.0, INF, 3.0, 0.0),  # unreachable goal
         (1.0, 2.5, 10.0, 0.25),
+        (1.0, 0.5, 1.0, 0.5),  # short episodes are no edge case
+        (1.0, 0.0, 0.5, 0.0),
+        (1.0, -1.0, 2.0, 0.0),  # a negative l (a corrupt record) counts as zero
     ],
 )
 def test_spl(s, l, p, expect):
@@ -58,6 +61,9 @@ def test_spl(s, l, p, expect):
         (0.0, 0.0, 0.0, 0.0, 1.0),  # started on the goal, stayed
         (0.0, 0.5, 0.0, 1.0, 0.0),  # started on the goal, walked away
         (INF, 1.0, INF, 5.0, 0.0),  # unreachable from the start
+        (INF, 1.0, 3.0, 3.0, 0.0),  # ... whatever l says
+        (0.0, 0.5, 2.0, 2.0, 0.0),  # started on the goal and ended 0.5 m away
+        (0.5, 0.25, 0.5, 0.5, 0.5),  # a short episode: half the way
     ],
 )
 def test_soft_spl(d0, dT, l, p, expect):
@@ -70,6 +76,7 @@ def test_episode_metrics_combines_them():
     m = episode_metrics(False, 4.0, 0.5, 5.0, 30)  # no STOP: no success, soft-SPL still counts progress
     assert m.success == 0.0 and m.spl == 0.0 and m.soft_spl == (1 - 0.5 / 4) * 0.8
     assert episode_metrics(True, 4.0, 0.5, 5.0, 30, success_distance_m=0.25).success == 0.0
+    assert episode_metrics(True, 4.0, 1.5, 5.0, 30).success == 0.0  # the default success distance is 1 m
     assert path_efficiency(3.0, 6.0) == 0.5
 
 
@@ -92,6 +99,12 @@ def test_wilson_interval_against_the_quadratic(k, n):
     assert wilson_interval(0, 0) != wilson_interval(0, 0)  # NaN: no episodes, no interval
 
 
+def test_wilson_interval_stays_inside_the_unit_interval():
+    # (rounding puts the unclipped bounds a hair outside [0, 1] for these n)
+    assert wilson_interval(0, 7)[0] == 0.0 and wilson_interval(0, 28)[0] == 0.0
+    assert wilson_interval(100, 100)[1] == 1.0 and wilson_interval(10, 10)[1] <= 1.0
+
+
 def test_bootstrap_interval_is_the_percentile_bootstrap():
     x = np.random.default_rng(0).exponential(2.0, 57)
     rng = np.random.default_rng(0)  # the documented fixed seed
@@ -112,9 +125,17 @@ def test_bootstrap_interval_has_the_95_percent_level():
 
 
 def test_bootstrap_edge_cases():
-    assert bootstrap_interval([3.0]) == (3.0, 3.0)
-    assert all(math.isnan(v) for v in bootstrap_interval([]))
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no mean of an empty slice
+        assert bootstrap_interval([3.0]) == (3.0, 3.0)
+        assert all(math.isnan(v) for v in bootstrap_interval([]))
+    assert bootstrap_interval([1.0, 3.0]) == (1.0, 3.0)  # resamples of two values: 1, 2 or 3
     assert bootstrap_interval([1.0, INF, np.nan, 3.0]) == bootstrap_interval([1.0, 3.0])
+    x = np.random.default_rng(2).normal(0.0, 1.0, 3000)
+    lo, hi = bootstrap_interval(x, level=0.5)  # the level is honoured below 0.9 too
+    assert abs((hi - lo) / 2 / (NormalDist().inv_cdf(0.75) / math.sqrt(len(x))) - 1) < 0.08
 
 
 def rec(success, spl, soft, dtg, difficulty="easy", **kw):
@@ -129,6 +150,11 @@ def test_summary_by_hand_with_groups_in_bin_order():
     assert list(s["by_difficulty"]) == ["easy", "medium", "hard"]
     assert s["by_difficulty"]["easy"]["success_rate"] == 0.0 and s["by_difficulty"]["hard"]["spl"] == 0.5
     assert s["success_rate_ci95"] == list(wilson_interval(2, 3))
+    # groups other than the bins come after them; keys built at run time (not interned) are matched by value
+    built = "".join(["me", "dium"])
+    s = summarize([rec(1.0, 1.0, 1.0, 0.1, built), rec(0.0, 0.0, 0.0, 2.0, "unknown"), rec(1.0, 1.0, 1.0, 0.1, "easy")])
+    assert list(s["by_difficulty"]) == ["easy", "medium", "unknown"]
+    assert s["by_difficulty"]["medium"]["episodes"] == 1 and s["by_difficulty"]["unknown"]["success_rate"] == 0.0
 
 
 def test_summary_with_infinite_and_missing_values():
