@@ -16,10 +16,14 @@ from tests.conftest import box_room
 
 
 # --------------------------------------------------------------------------------- visibility v*
-def visibility_reference(goal_depth, goal_hfov, T_goal, cur_depth, cur_hfov, T_cur, cfg=None):
+# DEBiT's definition, written here rather than read from the code under test: 16 px patches, 4 x 4 samples,
+# a patch is visible when half its samples are; occlusion tolerance 5 cm + 3% of the depth
+DEFINITION = VisibilityConfig(patch_px=16, samples_per_side=4, patch_threshold=0.5, abs_tol_m=0.05, rel_tol=0.03)
+
+
+def visibility_reference(goal_depth, goal_hfov, T_goal, cur_depth, cur_hfov, T_cur, cfg=DEFINITION):
     """v* one sample at a time: unproject with the goal depth, go to the world and into the current camera,
     project, test occlusion against the current depth."""
-    cfg = cfg or VisibilityConfig()
     Hg, Wg = goal_depth.shape
     H, W = cur_depth.shape
     fg = (Wg / 2) / math.tan(math.radians(goal_hfov) / 2)
@@ -100,7 +104,8 @@ def test_visibility_equals_the_per_sample_reference(furnished, name, goal_cam, c
     (gx, gz, gyaw), (cx, cz, cyaw) = VIS_CASES[name]
     Tg, gd, gh = _shot(furnished, gx, gz, gyaw, **goal_cam)
     Tc, cd, ch = _shot(furnished, cx, cz, cyaw, **cur_cam)
-    got = visibility(gd, gh, Tg, cd, ch, Tc)
+    with np.errstate(all="raise"):  # no division by zero, no invalid value on the way
+        got = visibility(gd, gh, Tg, cd, ch, Tc)
     v, patches = visibility_reference(gd, gh, Tg, cd, ch, Tc)
     assert got.patches.shape == patches.shape == (gd.shape[0] // 16, gd.shape[1] // 16)
     assert np.array_equal(got.patches, patches) and got.v == v
@@ -135,6 +140,46 @@ def test_visibility_on_synthetic_depth_with_borders_and_holes():
         got = visibility(gd, 90.0, Tg, cd, 70.0, Tc)
         v, patches = visibility_reference(gd, 90.0, Tg, cd, 70.0, Tc)
         assert np.array_equal(got.patches, patches) and got.v == v
+
+
+@pytest.mark.parametrize("shift_px,axis", [(1.5, 0), (-1.5, 0), (1.5, 1), (-1.5, 1)])
+def test_samples_on_the_first_and_last_pixel_rows_and_columns(shift_px, axis):
+    """Goal samples sit at 2, 6, ..., 110 px; shifting the current camera by 1.5 px puts a row or a column
+    of them in the image's border pixels. Only those border pixels hold the right depth, so the border
+    patches are visible exactly when the border pixels are read (threshold 1/4: one row of samples)."""
+    cfg = VisibilityConfig(patch_threshold=0.25)
+    f = 56.0  # 112 px at 90 deg
+    gd = np.full((112, 112), 3.0, np.float32)
+    cd = np.full((112, 112), 9.0, np.float32)
+    border = 0 if shift_px > 0 else 111
+    if axis == 0:
+        cd[:, border] = 3.0
+    else:
+        cd[border, :] = 3.0
+    Tg = camera_to_world(0.0, 0.0, 0.0, 1.25)
+    Tc = Tg.copy()
+    Tc[:3, 3] += Tg[:3, :3] @ (np.eye(3)[axis] * shift_px * 3.0 / f)  # along the camera's x (right) or y (down)
+    got = visibility(gd, 90.0, Tg, cd, 90.0, Tc, cfg)
+    v, patches = visibility_reference(gd, 90.0, Tg, cd, 90.0, Tc, cfg)
+    assert np.array_equal(got.patches, patches) and got.v == v
+    line = patches[:, 0 if shift_px > 0 else -1] if axis == 0 else patches[0 if shift_px > 0 else -1]
+    assert line.all() and v == pytest.approx(7 / 49)
+
+
+@pytest.mark.parametrize("cfg", [VisibilityConfig(samples_per_side=3), VisibilityConfig(patch_px=14, rel_tol=0.0)])
+def test_visibility_with_other_patch_layouts(furnished, cfg):
+    Tg, gd, gh = _shot(furnished, 3.5, 3.5, 0)
+    Tc, cd, ch = _shot(furnished, 3.3, 4.4, 15)
+    got = visibility(gd, gh, Tg, cd, ch, Tc, cfg)
+    v, patches = visibility_reference(gd, gh, Tg, cd, ch, Tc, cfg)
+    assert np.array_equal(got.patches, patches) and got.v == v and 0 < v < 1
+
+
+def test_a_goal_image_smaller_than_a_patch_is_refused():
+    T = camera_to_world(0.0, 0.0, 0.0, 1.25)
+    for shape in ((8, 112), (112, 8)):
+        with pytest.raises(ValueError, match="smaller than one 16px patch"):
+            visibility(np.ones(shape, np.float32), 90.0, T, np.ones((112, 112), np.float32), 90.0, T)
 
 
 def test_visibility_of_points_just_in_front_of_the_camera():
