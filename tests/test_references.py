@@ -14,7 +14,6 @@ from mapping.global_map import GlobalMap, MapConfig
 from mapping.projection import EgoMap, MapperConfig, project_depth
 from tests.conftest import box_room
 
-
 # --------------------------------------------------------------------------------- visibility v*
 # DEBiT's definition, written here rather than read from the code under test: 16 px patches, 4 x 4 samples,
 # a patch is visible when half its samples are; occlusion tolerance 5 cm + 3% of the depth
