@@ -6,14 +6,18 @@ import pytest
 from mapping.frames import (
     GridSpec,
     Pose2D,
+    agent_to_frame,
     camera_rotation,
     camera_to_world,
     focal_length_px,
     forward_vector,
+    from_episode_frame,
     pixel_rays,
     quat_to_yaw,
     relative_transform,
+    rot_x,
     rot_y,
+    to_episode_frame,
     wrap_angle,
     yaw_to_quat,
 )
@@ -80,3 +84,79 @@ def test_wrap_angle():
     assert math.isclose(wrap_angle(3 * math.pi / 2), -math.pi / 2)
     assert np.allclose(wrap_angle(np.array([0.0, 2 * math.pi + 0.1])), [0.0, 0.1])
     assert Pose2D(1, 2, 3).yaw == 3
+
+
+def test_focal_length_bounds_and_values():
+    assert math.isclose(focal_length_px(100, 60.0), 50.0 / math.tan(math.radians(30.0)))
+    focal_length_px(64, 1.0)
+    focal_length_px(64, 178.9)
+    for bad in (0.999, 179.0, -5.0):
+        with pytest.raises(ValueError, match="outside"):
+            focal_length_px(64, bad)
+
+
+def test_camera_to_world_places_the_camera_above_the_floor():
+    T = camera_to_world(1.5, -2.0, 0.0, 1.25, 0.0, floor_y=0.3)
+    assert np.allclose(T[:3, 3], [1.5, 1.55, -2.0]) and np.allclose(T[3], [0, 0, 0, 1])
+    assert np.allclose(T[:3, :3], np.diag([1.0, -1.0, -1.0]))
+
+
+def test_rotations_by_hand():
+    assert np.allclose(rot_x(math.pi / 2) @ [0, 1, 0], [0, 0, 1])
+    assert np.allclose(rot_x(math.pi / 2) @ [0, 0, 1], [0, -1, 0])
+    assert np.allclose(rot_y(math.pi / 2) @ [0, 0, -1], [-1, 0, 0])  # a left turn from -Z faces -X
+    assert np.allclose(rot_y(math.pi / 2) @ [1, 0, 0], [0, 0, -1])
+
+
+def test_quaternions_need_not_be_unit_and_zero_is_refused():
+    q = np.array(yaw_to_quat(0.7))
+    assert math.isclose(quat_to_yaw(3.0 * q), 0.7, abs_tol=1e-12)
+    assert yaw_to_quat(0.0) == [0.0, 0.0, 0.0, 1.0]
+    assert np.allclose(yaw_to_quat(math.pi), [0, 1, 0, 0], atol=1e-12)
+    # a tilted quaternion: the yaw is the heading of its -Z axis
+    tilt = np.array([math.sin(0.2), 0.0, 0.0, math.cos(0.2)])  # 0.4 rad about +X: -Z still points along -Z
+    assert abs(quat_to_yaw(tilt)) < 1e-12
+    with pytest.raises(ValueError, match="zero norm"):
+        quat_to_yaw([0, 0, 0, 0])
+
+
+def test_wrap_angle_edges():
+    assert wrap_angle(math.pi) == -math.pi and wrap_angle(-math.pi) == -math.pi
+    assert math.isclose(wrap_angle(-3 * math.pi / 2), math.pi / 2)
+    assert np.allclose(wrap_angle(np.array([math.pi, 7.0])), [-math.pi, 7.0 - 2 * math.pi])
+
+
+def test_grid_cells_outside_and_arrays():
+    g = GridSpec(-1.0, 2.0, 0.05, 100, 80)
+    assert g.world_to_cell(-1.001, 1.999) == (-1, -1)
+    rows, cols = g.world_to_cell(np.array([-1.0, 2.99]), np.array([2.0, 6.99]))
+    assert rows.tolist() == [0, 99] and cols.tolist() == [0, 79]
+    assert g.in_bounds(rows, cols).tolist() == [True, True]
+    assert g.in_bounds(np.array([100, 0, -1, 5]), np.array([0, 80, 0, -1])).tolist() == [False] * 4
+    x, z = g.cell_to_world(np.array([0, 99]), np.array([0, 79]))
+    assert np.allclose(x, [-0.975, 2.975]) and np.allclose(z, [2.025, 6.975])
+    assert g.shape == (100, 80)
+
+
+def test_episode_frame_by_hand_and_round_trip():
+    start = Pose2D(1.0, 2.0, math.pi / 2)  # facing -X
+    ahead = Pose2D(0.0, 2.0, math.pi / 2)  # 1 m ahead of the start, same heading
+    e = to_episode_frame(start, ahead)
+    assert np.allclose(e, [0.0, -1.0, 0.0], atol=1e-12)  # ahead is -Z in the episode frame
+    right = to_episode_frame(start, Pose2D(1.0, 1.0, 0.0))  # 1 m to the right of a start facing -X is -Z
+    assert np.allclose(right, [1.0, 0.0, -math.pi / 2], atol=1e-12)
+    p = Pose2D(-3.2, 0.4, 2.9)
+    assert np.allclose(from_episode_frame(start, to_episode_frame(start, p)), p)
+
+
+def test_agent_to_frame_scalars_and_arrays():
+    pose = Pose2D(1.0, -1.0, math.pi / 2)
+    assert agent_to_frame(pose, 2.0, 0.5) == pytest.approx((-1.0, -1.5))
+    x, z = agent_to_frame(pose, np.array([2.0, 0.0]), np.array([0.5, 1.0]))
+    assert np.allclose(x, [-1.0, 1.0]) and np.allclose(z, [-1.5, -2.0])
+
+
+def test_pixel_rays_are_row_major():
+    r = pixel_rays(4, 2, 90.0)
+    f = 2.0
+    assert np.allclose(r[1], [(1.5 - 2) / f, (0.5 - 1) / f, 1.0]) and np.allclose(r[4], [(0.5 - 2) / f, 0.25, 1.0])
