@@ -267,6 +267,20 @@ def graded_ego(rng, V):
     return EgoMap(ob, ex.astype(np.float32))
 
 
+def test_registration_defaults():
+    gm = GlobalMap.centred(MapConfig())
+    assert gm.spec.origin_x == gm.spec.origin_z == -12.0 and gm.spec.shape == (480, 480)
+    ego = EgoMap(np.ones((64, 64), np.float32), np.ones((64, 64), np.float32))
+    gm.register(ego, Pose2D(0.0, 0.0, 0.0))  # res_ego defaults to the map's 5 cm
+    assert gm.data[0].sum() == 64 * 64 and gm.data[0, 240 - 64 : 240, 240 - 32 : 240 + 32].all()
+    # growth with the default margins: 4 m from an edge grows 8 m on that side, never past 200 m
+    assert gm.grow_to_hold(Pose2D(7.9, 0.0, 0.0), MapConfig()) == (0, 0) and gm.spec.cols == 480  # 81 cells
+    assert gm.grow_to_hold(Pose2D(8.0, 0.0, 0.0), MapConfig()) == (0, 0) and gm.spec.cols == 640  # 79 cells
+    for k in range(40):
+        gm.grow_to_hold(Pose2D(-20.0 - 10 * k, 0.0, 0.0), MapConfig())
+    assert gm.spec.cols == 4000
+
+
 @pytest.mark.parametrize(
     "map_res,ego_res,V",
     [(0.05, 0.05, 64), (0.1, 0.05, 64), (0.05, 0.025, 48), (0.025, 0.05, 33)],
@@ -302,6 +316,13 @@ def test_registration_of_an_asymmetric_patch_at_axis_aligned_poses(yaw):
 
 
 # ------------------------------------------------------------------------------------ projection
+# the projection's definition, written here: 5 cm cells, 64 of them (3.2 m), obstacles 0.10-1.50 m above the
+# floor, depth beyond 10 m ignored
+PROJECTION = MapperConfig(
+    resolution_m=0.05, vision_range_cells=64, obstacle_min_height_m=0.10, obstacle_max_height_m=1.50, max_depth_m=10.0
+)
+
+
 def projection_reference(depth, hfov, height, cfg: MapperConfig, pitch):
     V, res = cfg.vision_range_cells, cfg.resolution_m
     H, W = depth.shape
@@ -329,16 +350,23 @@ def projection_reference(depth, hfov, height, cfg: MapperConfig, pitch):
 
 
 @pytest.mark.parametrize(
-    "hfov,size,height,pitch_deg,res,V",
-    [(90, (112, 112), 1.25, 0, 0.05, 64), (60, (96, 128), 0.9, -30, 0.05, 64), (110, (64, 64), 1.5, 20, 0.1, 40)],
+    "hfov,size,height,pitch_deg,cfg",
+    [
+        (90, (112, 112), 1.25, 0, None),  # the default configuration, against the definition above
+        (60, (96, 128), 0.9, -30, MapperConfig(obstacle_min_height_m=0.3, max_depth_m=4.0)),
+        (110, (64, 64), 1.5, 20, MapperConfig(resolution_m=0.1, vision_range_cells=40, obstacle_max_height_m=1.2)),
+    ],
 )
-def test_projection_equals_the_per_pixel_reference(furnished, hfov, size, height, pitch_deg, res, V):
-    cfg = MapperConfig(resolution_m=res, vision_range_cells=V)
+def test_projection_equals_the_per_pixel_reference(furnished, hfov, size, height, pitch_deg, cfg):
     cam = CameraConfig(width_px=size[1], height_px=size[0], hfov_deg=hfov, height_m=height, pitch_deg=pitch_deg)
     for x, z, yaw in ((3.5, 4.5, 0.0), (1.0, 1.0, -2.4), (5.5, 2.5, 1.9)):
         depth = furnished.render(Pose2D(x, z, yaw), cam, pitch_deg=pitch_deg).depth
-        got = project_depth(depth, hfov, height, cfg, math.radians(pitch_deg))
-        ob, ex = projection_reference(depth, hfov, height, cfg, math.radians(pitch_deg))
+        depth[::7, ::5] *= 1.7  # some readings beyond the patch and beyond max_depth_m
+        if cfg is None:
+            got = project_depth(depth, hfov, height, pitch_rad=math.radians(pitch_deg))
+        else:
+            got = project_depth(depth, hfov, height, cfg, math.radians(pitch_deg))
+        ob, ex = projection_reference(depth, hfov, height, cfg or PROJECTION, math.radians(pitch_deg))
         assert np.array_equal(got.obstacle, ob) and np.array_equal(got.explored, ex)
         assert ex.sum() > 50
 
