@@ -55,7 +55,9 @@ TARGETS = {
     "global_map": Target(
         "mapping/global_map.py", ("tests/test_references.py", "tests/test_mapping.py", "tests/test_switch.py")
     ),
-    "planner": Target("planning/fmm.py", ("tests/test_planning.py", "tests/test_switch.py")),
+    "planner": Target(
+        "planning/fmm.py", ("tests/test_planner_unit.py", "tests/test_planning.py", "tests/test_switch.py")
+    ),
     "switch": Target(
         "ans_debit/agent.py",
         ("tests/test_switch.py", "tests/test_agent.py"),

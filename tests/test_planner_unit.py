@@ -1,0 +1,172 @@
+"""The FMM planner's rules one by one, with hand-worked expectations: defaults, the collision strip, the
+dilation that shrinks when stuck, collisions that close every way, the turn threshold, short-term goals
+with line of sight, the displayed path, and a map that grows."""
+
+import math
+
+import numpy as np
+import pytest
+
+from planning.fmm import FORWARD, LEFT, RIGHT, FMMPlanner, PlannerConfig, disk, fmm_distance, line_free
+
+
+def empty(n=60):
+    ob = np.zeros((n, n), np.float32)
+    ob[0, :] = ob[-1, :] = ob[:, 0] = ob[:, -1] = 1
+    return ob
+
+
+def planner(shape=(60, 60), **kw):
+    return FMMPlanner(PlannerConfig(**kw), shape, 0.05, 10.0)
+
+
+def test_defaults_are_the_documented_ones():
+    c = PlannerConfig()
+    assert (c.step_size_cells, c.dilation_cells, c.min_dilation_cells, c.goal_radius_cells) == (10, 3, 2, 2)
+    assert (c.collision_threshold_m, c.collision_length_cells, c.stuck_steps) == (0.20, 3, 10)
+    assert c.use_window and c.window_margin_cells == 60
+
+
+def test_disk_and_line_free():
+    assert disk(1).tolist() == [[1, 1, 1], [1, 1, 1], [1, 1, 1]]  # x^2 + y^2 <= r^2 + r
+    assert disk(2).sum() == 21 and disk(0).tolist() == [[1]]
+    trav = np.ones((10, 10), bool)
+    trav[5, 3:7] = False
+    assert line_free(trav, (2, 2), (2, 8)) and not line_free(trav, (2, 5), (8, 5))
+    assert line_free(trav, (4, 0), (6, 0))
+
+
+def test_fmm_distance_without_goal_or_with_an_unreachable_one():
+    trav = np.ones((20, 20), bool)
+    assert np.isinf(fmm_distance(trav, np.zeros_like(trav))).all()
+    trav[10, :] = False
+    goal = np.zeros_like(trav)
+    goal[2, 2] = True
+    d = fmm_distance(trav, goal)
+    assert d[2, 2] == 0 and math.isclose(d[2, 7], 5.0, rel_tol=0.02) and np.isinf(d[15, 15]) and np.isinf(d[10, 5])
+
+
+def test_the_collision_strip_ahead_and_its_growing_width():
+    pl = planner()
+    pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.05)  # facing -Z (up the rows): cells 2..4 ahead, width 3
+    rows, cols = np.nonzero(pl.collision)
+    assert set(rows.tolist()) == {26, 27, 28} and set(cols.tolist()) == {29, 30, 31}
+    pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.05)  # still stuck: width 5
+    assert set(np.nonzero(pl.collision)[1].tolist()) == {28, 29, 30, 31, 32}
+    for _ in range(3):
+        pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.05)
+    assert set(np.nonzero(pl.collision)[1].tolist()) == set(range(27, 34))  # width capped at 7
+    pl.reset()
+    pl.note_motion((30.0, 30.0), math.pi / 2, FORWARD, 0.19)  # facing -X: the strip is to the left
+    rows, cols = np.nonzero(pl.collision)
+    assert set(cols.tolist()) == {26, 27, 28} and set(rows.tolist()) == {29, 30, 31}
+    pl.reset()
+    pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.20)  # moved the threshold: no collision
+    pl.note_motion((30.0, 30.0), 0.0, LEFT, 0.0)  # turns never collide
+    assert not pl.collision.any()
+    pl.note_motion((1.0, 1.0), 0.0, FORWARD, 0.0)  # at the map's edge: nothing outside is written
+    assert not pl.collision.any()
+
+
+def test_actions_turn_beyond_0_55_of_a_turn_step():
+    ob = empty()
+    for deg, expect in ((5.4, FORWARD), (5.6, LEFT), (-5.6, RIGHT), (-5.4, FORWARD), (170.0, LEFT)):
+        pl = planner()
+        # goal straight ahead at yaw 0 (up the rows); the agent is turned by -deg, so the goal is deg to its left
+        out = pl.plan(ob, (50.5, 30.5), -math.radians(deg), np.array([[10, 30]]))
+        assert out.reachable and out.action == expect, (deg, out.action)
+    out = planner().plan(ob, (50.5, 30.5), 0.0, np.array([[10, 30]]))
+    assert out.short_term_goal == (40, 30)  # step_size_cells ahead, in line of sight
+    assert math.isclose(out.distance_cells, 40.0, rel_tol=0.03)
+
+
+def test_short_term_goal_stays_in_line_of_sight_around_a_corner():
+    ob = empty()
+    ob[20:41, 35] = 1  # a wall between the agent and the goal
+    out = planner(dilation_cells=1, min_dilation_cells=1).plan(ob, (30.5, 30.5), 0.0, np.array([[30, 45]]))
+    r, c = out.short_term_goal
+    assert out.reachable and line_free(np.ones_like(ob, bool) & (ob < 0.5), (30, 30), (r, c))
+    assert (r - 30) ** 2 + (c - 30) ** 2 <= 100 and ob[r, c] == 0
+
+
+def test_out_of_map_goal_cells_are_dropped():
+    out = planner().plan(empty(), (30.5, 30.5), 0.0, np.array([[-5, 30], [200, 30]]))
+    assert not out.reachable and out.action == LEFT and math.isinf(out.distance_cells)
+    out = planner().plan(empty(), (30.5, 30.5), 0.0, np.array([[-5, 30], [10, 30]]))
+    assert out.reachable
+
+
+def test_stuck_forward_steps_shrink_the_dilation_to_the_body_radius():
+    ob = empty()
+    pl = planner(stuck_steps=3)
+    goal = np.array([[10, 30]])
+    for k in range(3):
+        pl.note_motion((50.0, 30.0), 0.0, FORWARD, 0.25)  # "moved" but the plan does not improve
+        pl.plan(ob, (50.5, 30.5), 0.0, goal)
+    assert pl.dilation == 3 and pl.replans == 0  # the first plan set the best, two without progress
+    pl.note_motion((50.0, 30.0), 0.0, FORWARD, 0.25)
+    pl.plan(ob, (50.5, 30.5), 0.0, goal)
+    assert pl.dilation == 2 and pl.replans == 1  # the third without progress
+    for _ in range(20):
+        pl.note_motion((50.0, 30.0), 0.0, FORWARD, 0.25)
+        pl.plan(ob, (50.5, 30.5), 0.0, goal)
+    assert pl.dilation == 2 and pl.replans == 7  # never below min_dilation_cells
+    pl2 = planner(stuck_steps=3)
+    for _ in range(10):  # turning in place is not being stuck
+        pl2.note_motion((50.0, 30.0), 0.0, LEFT, 0.0)
+        pl2.plan(ob, (50.5, 30.5), 0.0, goal)
+    assert pl2.dilation == 3 and pl2.replans == 0
+
+
+def test_collisions_that_close_every_way_are_forgotten():
+    ob = empty()
+    ob[30, 1:-1] = 1
+    ob[30, 25:35] = 0  # one gap
+    pl = planner(dilation_cells=1, min_dilation_cells=1)
+    pl.collision[28:33, 24:36] = True  # collision marks over the gap
+    out = pl.plan(ob, (50.5, 30.5), 0.0, np.array([[10, 30]]))
+    assert out.reachable and not pl.collision.any()
+    pl.collision[45:55, 10:12] = True  # marks that do not block the goal stay
+    pl.plan(ob, (50.5, 30.5), 0.0, np.array([[10, 30]]))
+    assert pl.collision.any()
+
+
+def test_visited_cells_and_the_agent_block_are_traversible():
+    ob = empty()
+    ob[28:33, 28:33] = 1  # the agent stands in an obstacle blob
+    pl = planner()
+    trav = pl.traversible(ob, None, (30, 30))
+    assert trav[29:32, 29:32].all() and not trav[28, 28]
+    visited = np.zeros_like(ob)
+    visited[27, 30] = 1
+    assert pl.traversible(ob, visited, (30, 30))[27, 30]
+
+
+def test_the_displayed_path_descends_to_the_goal():
+    pl = planner(use_window=False)
+    out = pl.plan(empty(), (50.5, 30.5), 0.0, np.array([[10, 30]]))
+    path = pl.path(out, (50.5, 30.5))
+    assert tuple(path[0]) == (50, 30) and tuple(path[-1]) == (10, 30)
+    assert len(path) == 41 and (np.diff(path[:, 0]) == -1).all()
+    assert out.field[tuple(path[-1])] == 0
+
+
+def test_a_grown_map_keeps_collisions_and_goal_progress():
+    pl = planner()
+    pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.0)
+    before = np.argwhere(pl.collision)
+    pl.plan(empty(), (30.5, 30.5), 0.0, np.array([[10, 30]]))
+    best = pl._best
+    pl.grow(5, 7, (80, 90))
+    assert pl.shape == (80, 90) and pl.collision.shape == (80, 90)
+    assert np.array_equal(np.argwhere(pl.collision), before + [5, 7])
+    ob = np.pad(empty(), ((5, 15), (7, 23)))
+    pl.plan(ob, (35.5, 37.5), 0.0, np.array([[15, 37]]))  # the same goal, shifted: progress is kept
+    assert pl._best <= best + 1e-9
+
+
+@pytest.mark.parametrize("yaw,expect", [(0.0, FORWARD), (math.pi, RIGHT), (math.pi / 2, RIGHT)])
+def test_a_near_goal_ahead_behind_or_to_the_left(yaw, expect):  # behind: wrap puts +-180 at -180
+    ob = empty()
+    out = planner().plan(ob, (30.5, 30.5), yaw, np.array([[28, 30]]))
+    assert out.reachable and out.action == expect
