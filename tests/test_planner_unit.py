@@ -100,7 +100,7 @@ def test_stuck_forward_steps_shrink_the_dilation_to_the_body_radius():
     ob = empty()
     pl = planner(stuck_steps=3)
     goal = np.array([[10, 30]])
-    for k in range(3):
+    for _ in range(3):
         pl.note_motion((50.0, 30.0), 0.0, FORWARD, 0.25)  # "moved" but the plan does not improve
         pl.plan(ob, (50.5, 30.5), 0.0, goal)
     assert pl.dilation == 3 and pl.replans == 0  # the first plan set the best, two without progress
