@@ -24,6 +24,7 @@ then stalled generating mutants for the package.
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 import time
@@ -221,6 +222,9 @@ def main() -> int:
     p.add_argument("--tests-from", default=None, help="run the tests of this git revision against today's code")
     p.add_argument("--workdir", default="/tmp/ans-debit-mutation")
     p.add_argument("--out", default=str(ROOT / "docs" / "mutation-report.md"))
+    p.add_argument("--results", default=None,
+                   help="keep each target's result as JSON in this folder and report every target found there "
+                        "(so targets can be rerun one at a time)")
     args = p.parse_args()
     names = [n.strip() for n in args.modules.split(",") if n.strip()]
     bad = [n for n in names if n not in TARGETS]
@@ -228,7 +232,16 @@ def main() -> int:
         p.error(f"unknown target {bad[0]}; choose from {', '.join(TARGETS)}")
     workdir = Path(args.workdir)
     scratch_copy(workdir, args.tests_from)
-    results = [run_target(n, TARGETS[n], workdir, lambda s: print(s, flush=True)) for n in names]
+    results = []
+    for n in names:
+        r = run_target(n, TARGETS[n], workdir, lambda s: print(s, flush=True))
+        results.append(r)
+        if args.results:
+            Path(args.results).mkdir(parents=True, exist_ok=True)
+            (Path(args.results) / f"{n}.json").write_text(json.dumps(r, indent=1))
+    if args.results:  # every target kept there, in the order of TARGETS
+        kept = {p.stem: json.loads(p.read_text()) for p in Path(args.results).glob("*.json")}
+        results = [kept[n] for n in TARGETS if n in kept]
     label = f"tests from {args.tests_from}" if args.tests_from else "tests of the working tree"
     Path(args.out).write_text(report(results, label))
     print(f"wrote {args.out}")
