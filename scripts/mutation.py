@@ -222,9 +222,12 @@ def main() -> int:
     p.add_argument("--tests-from", default=None, help="run the tests of this git revision against today's code")
     p.add_argument("--workdir", default="/tmp/ans-debit-mutation")
     p.add_argument("--out", default=str(ROOT / "docs" / "mutation-report.md"))
-    p.add_argument("--results", default=None,
-                   help="keep each target's result as JSON in this folder and report every target found there "
-                        "(so targets can be rerun one at a time)")
+    p.add_argument(
+        "--results",
+        default=None,
+        help="keep each target's result as JSON in this folder and report every target found there "
+        "(so targets can be rerun one at a time)",
+    )
     args = p.parse_args()
     names = [n.strip() for n in args.modules.split(",") if n.strip()]
     bad = [n for n in names if n not in TARGETS]
