@@ -98,3 +98,21 @@ def sweep_plot(out: str | Path, rows: list[dict]) -> None:
     ax.legend()
     ax.set_title(f"threshold sensitivity ({rows[0]['episodes']} episodes per T)")
     save_png(fig, out)
+
+
+def pairs_histogram(out: str | Path, v: np.ndarray, geodesic: np.ndarray, part: np.ndarray, part_names) -> None:
+    """A pair set at a glance: the distribution of v*, and of the geodesic distance per part."""
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110)
+    axes[0].hist(v, bins=np.linspace(0, 1, 26), color="tab:blue")
+    axes[0].set_xlabel("visibility v*")
+    axes[0].set_ylabel("pairs")
+    axes[0].set_title(f"v* ({len(v)} pairs, {np.mean(v > 0.1):.0%} above 0.1)")
+    for k, name in enumerate(part_names):
+        sel = part == k
+        if sel.any():
+            axes[1].hist(geodesic[sel], bins=np.linspace(0, max(float(geodesic.max()), 1.0), 30), alpha=0.6,
+                         label=f"{name} ({int(sel.sum())})")
+    axes[1].set_xlabel("geodesic distance to the goal (m)")
+    axes[1].legend(fontsize=8)
+    axes[1].set_title("distance per part")
+    save_png(fig, out)

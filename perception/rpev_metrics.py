@@ -1,0 +1,75 @@
+"""RPEV metrics (DEBiT, Bono et al. 2024, section 4), on arrays of predictions and labels.
+
+- Pose accuracy at (1 m, 10 deg) and (2 m, 20 deg): the percentage of pairs with v* > tau whose translation
+  error ||t - t*|| and rotation error angle(R^T R*) are both within the bounds (tau = 0.1 by default: the
+  goal is at least a tenth visible, so a pose can be read from the images).
+- Visibility accuracy: the percentage of all pairs with |v - v*| <= 0.05; the mean absolute error of v.
+- The switch: for each threshold T, precision and recall of "v > T" against "v* > T" (what the navigator's
+  explore -> seek switch relies on).
+
+Each overall and per geodesic part, with its number of pairs. A value that does not exist (no pair in a
+group) is None.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SWITCH_THRESHOLDS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
+
+
+def rotation_error_deg(R_pred: np.ndarray, R_true: np.ndarray) -> np.ndarray:
+    """(P,) angle of R_pred^T R_true in degrees; (P, 3, 3) inputs."""
+    tr = np.einsum("pij,pij->p", R_pred, R_true)  # trace(R_pred^T R_true)
+    return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _pct(mask: np.ndarray) -> float | None:
+    return None if mask.size == 0 else float(100.0 * mask.mean())
+
+
+def switch_scores(v_pred: np.ndarray, v_true: np.ndarray, thresholds=SWITCH_THRESHOLDS) -> dict:
+    out = {}
+    for T in thresholds:
+        p, t = v_pred > T, v_true > T
+        tp, fp, fn = int((p & t).sum()), int((p & ~t).sum()), int((~p & t).sum())
+        out[f"{T:.1f}"] = {
+            "precision": None if tp + fp == 0 else tp / (tp + fp),
+            "recall": None if tp + fn == 0 else tp / (tp + fn),
+            "tp": tp,
+            "fp": fp,
+            "fn": fn,
+        }
+    return out
+
+
+def rpev_scores(t_pred, R_pred, v_pred, t_true, R_true, v_true, tau: float = 0.1) -> dict:
+    """The metrics of one group of pairs (module docstring)."""
+    t_err = np.linalg.norm(t_pred - t_true, axis=1)
+    r_err = rotation_error_deg(R_pred, R_true)
+    pose = v_true > tau
+    vis_err = np.abs(v_pred - v_true)
+    return {
+        "pairs": int(len(v_true)),
+        "pose_pairs": int(pose.sum()),
+        "pose_acc_1m10deg": _pct(((t_err <= 1.0) & (r_err <= 10.0))[pose]),
+        "pose_acc_2m20deg": _pct(((t_err <= 2.0) & (r_err <= 20.0))[pose]),
+        "median_t_error_m": None if not pose.any() else float(np.median(t_err[pose])),
+        "median_R_error_deg": None if not pose.any() else float(np.median(r_err[pose])),
+        "vis_acc": _pct(vis_err <= 0.05),
+        "vis_mae": None if len(v_true) == 0 else float(vis_err.mean()),
+        "switch": switch_scores(v_pred, v_true),
+    }
+
+
+def evaluate(pred: dict, labels: dict, part: np.ndarray, part_names, tau: float = 0.1) -> dict:
+    """``pred`` and ``labels`` hold ``t`` (P, 3), ``R`` (P, 3, 3), ``v`` (P,); overall and per part."""
+    args = [np.asarray(pred["t"]), np.asarray(pred["R"]), np.asarray(pred["v"], float),
+            np.asarray(labels["t"]), np.asarray(labels["R"]), np.asarray(labels["v"], float)]
+    out = rpev_scores(*args, tau=tau)
+    out["tau"] = tau
+    out["by_part"] = {}
+    for k, name in enumerate(part_names):
+        sel = np.asarray(part) == k
+        out["by_part"][name] = rpev_scores(*(a[sel] for a in args), tau=tau)
+    return out
