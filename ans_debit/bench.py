@@ -154,23 +154,57 @@ def bench_planner(repeats: int = 30) -> dict:
     }
 
 
-def bench_agent(episodes: int = 3, max_steps: int = 200) -> dict:
-    """Agent steps/s (simulator step + mapping + perception + planning) on val episodes, two settings."""
+def bench_agent(
+    episodes: int = 3,
+    max_steps: int = 200,
+    perceptions: tuple[str, ...] = ("oracle",),
+    variants: tuple[str, ...] = ("debit-t", "debit-n"),
+) -> dict:
+    """Agent steps/s (simulator step + mapping + perception + planning) on val episodes: the true map and
+    pose and the depth mapper with odometry under the oracle, and the depth mapper with odometry under each
+    other perception. DEBiT is timed per variant (random weights: the time does not depend on them), with
+    and without the goal-token cache."""
+    import tempfile
+    from dataclasses import replace
+
     from .agent import ANSAgent
-    from .components import AgentConfig
+    from .components import AgentConfig, DebitPerceptionConfig
     from .envs import ImageNavEnv, shipped_episodes
     from .episode_sets import stratified_order
 
     eps = stratified_order(shipped_episodes("val"))[:episodes]
+    settings = [("gt_map_gt_pose_oracle", AgentConfig(mapper="gt", pose="gt"))]
+    settings.append(("depth_map_odometry_pose_oracle", AgentConfig()))
+    tmp = tempfile.TemporaryDirectory()
+    for p in perceptions:
+        if p == "matching":
+            settings.append(("depth_map_odometry_pose_matching", AgentConfig(perception="matching")))
+        elif p == "debit":
+            import torch
+
+            from perception.checkpoints import save
+            from perception.config import variant
+            from perception.model import Binocular
+
+            for v in variants:
+                torch.manual_seed(0)
+                path = f"{tmp.name}/{v}.safetensors"
+                save(Binocular(variant(v)), path)
+                for cache in (True, False):
+                    cfg = AgentConfig(
+                        perception="debit", debit=DebitPerceptionConfig(checkpoint=path, cache_goal=cache)
+                    )
+                    settings.append((f"depth_map_odometry_pose_{v}_{'cached' if cache else 'uncached'}_goal", cfg))
     res = {}
-    for mapper, pose in (("gt", "gt"), ("depth", "odometry")):
+    for name, cfg in settings:
         env = ImageNavEnv(episodes=eps, depth_sensor=True)
-        agent = ANSAgent(AgentConfig(mapper=mapper, pose=pose))
+        agent = ANSAgent(replace(cfg))
         steps, t_total = 0, 0.0
         for i in range(len(eps)):
             obs = _start(env, agent, i)
             t = time.perf_counter()
             steps += _rollout(env, agent, obs, max_steps)
             t_total += time.perf_counter() - t
-        res[f"{mapper}_map_{pose}_pose"] = {"steps_per_s": round(steps / t_total, 1), "steps": steps}
-    return {"agent_steps_per_s": res, "perception": "oracle", "machine": machine_info()}
+        res[name] = {"steps_per_s": round(steps / t_total, 1), "steps": steps}
+    tmp.cleanup()
+    return {"agent_steps_per_s": res, "machine": machine_info()}

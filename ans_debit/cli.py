@@ -150,6 +150,7 @@ SHORTCUTS = {
     "--pose": ("agent.pose", None, None),
     "--perception": ("agent.perception", None, None),
     "--policy": ("agent.policy", None, None),
+    "--checkpoint": ("agent.debit.checkpoint", lambda: str, "the DEBiT checkpoint of --perception debit"),
     "--perception-noise": (
         "agent.oracle.noise",
         lambda: _config_number("agent.oracle.noise"),
@@ -438,7 +439,12 @@ def cmd_bench_planner(args) -> int:
 def cmd_bench_agent(args) -> int:
     from .bench import bench_agent
 
-    res = bench_agent(episodes=args.episodes, max_steps=args.max_steps)
+    res = bench_agent(
+        episodes=args.episodes,
+        max_steps=args.max_steps,
+        perceptions=tuple(p.strip() for p in args.perception.split(",") if p.strip()),
+        variants=tuple(v.strip() for v in args.variants.split(",") if v.strip()),
+    )
     print(json.dumps(res) if args.json else json.dumps(res, indent=2))
     return 0
 
@@ -574,6 +580,168 @@ def cmd_episodes_validate(args) -> int:
     return 1 if probs else 0
 
 
+# ---------------------------------------------------------------------------------------- perception
+def _scene_list(args) -> list[str]:
+    from .sim.scenes import split_scene_ids
+
+    if args.scenes:
+        return [s.strip() for s in args.scenes.split(",") if s.strip()]
+    ids = split_scene_ids(args.split)
+    return ids[: args.max_scenes] if args.split != "train" else ids[: args.max_scenes]
+
+
+def _pair_set(args, show_progress=True):
+    """The pair set of an eval command: a folder, or pairs made on the fly from scenes."""
+    from .pairs import read_pair_set
+
+    if args.pairs_dir:
+        try:
+            return read_pair_set(args.pairs_dir)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+    return _make_pairs(args, show_progress)
+
+
+def _make_pairs(args, show_progress=True):
+    from dataclasses import asdict
+
+    from tqdm import tqdm
+
+    from .pairs import PoolConfig, build_pools, pairs_from_pools
+    from .sim.meshio import SceneLoadError
+
+    scenes = _scene_list(args)
+    cfg = PoolConfig(goals=args.goals, goal_camera=args.goal_camera)
+    try:
+        with tqdm(total=len(scenes), desc="view pools", unit="scene", disable=None if show_progress else True) as bar:
+            pools = build_pools(
+                scenes,
+                cfg,
+                args.seed,
+                workers=args.workers,
+                up=args.up,
+                scenes_dir=args.scenes_dir,
+                progress=bar.update,
+            )
+        ps, names = pairs_from_pools(pools, args.pairs, args.seed)
+    except (SceneLoadError, ValueError) as e:
+        raise UserError(str(e)) from None
+    return ps, {"pool_config": asdict(cfg), "seed": args.seed, "scenes": names, "pairs": len(ps.v)}
+
+
+def cmd_pairs_make(args) -> int:
+    from .pairs import write_pair_set
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()):
+        raise UserError(f"'{out}' already exists and is not empty; choose another --out")
+    ps, meta = _make_pairs(args)
+    try:
+        doc = write_pair_set(out, ps, meta["scenes"], {k: v for k, v in meta.items() if k != "scenes"})
+    except OSError as e:
+        raise UserError(f"cannot write the pair set to '{out}': {e.strerror}") from None
+    print(json.dumps({k: doc[k] for k in ("pairs", "per_part", "v_mean", "v_positive_fraction", "sha256")}))
+    return 0
+
+
+def cmd_eval_rpev(args) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from perception.rpev_metrics import evaluate, rotation_error_deg
+    from viz.figures import rpev_figure
+
+    from . import predictors as P
+    from .pairs import PART_NAMES
+    from .rundir import dumps
+
+    if bool(args.checkpoint) == bool(args.predictor):
+        raise UserError("give --checkpoint FILE or --predictor NAME (constant, oracle, matching)")
+    ps, meta = _pair_set(args, not args.json)
+    name = args.predictor or "debit"
+    quiet = True if args.json else None
+    with tqdm(total=len(ps.v), desc=f"{name} predictions", unit="pair", disable=quiet) as bar:
+        if name == "oracle":
+            pred = P.predict_oracle(ps)
+        elif name == "constant":
+            pred = P.predict_constant(ps, P.train_pairs())
+        elif name == "matching":
+            pred = P.predict_matching(ps, P.calibrated_matching_config(P.train_pairs()), progress=bar.update)
+        else:
+            from perception.checkpoints import CheckpointError
+
+            try:
+                pred = P.predict_checkpoint(ps, args.checkpoint, progress=bar.update)
+            except CheckpointError as e:
+                raise UserError(str(e)) from None
+    labels = {"t": ps.t, "R": ps.R, "v": ps.v}
+    res = evaluate(pred, labels, ps.part, PART_NAMES, tau=args.tau)
+    res.update(
+        predictor=name, sees_depth=P.SEES_DEPTH[name], checkpoint=args.checkpoint, pairs_sha256=meta.get("sha256")
+    )
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        t_err = np.linalg.norm(pred["t"] - ps.t, axis=1)
+        r_err = rotation_error_deg(np.asarray(pred["R"]), ps.R.astype(float))
+        rpev_figure(
+            out / f"rpev-{name}.png", name, np.asarray(pred["v"]), ps.v, t_err, r_err, ps.geodesic, ps.v > args.tau
+        )
+        (out / f"rpev-{name}.json").write_text(dumps(res, indent=2) + "\n")
+    print(
+        dumps(res)
+        if args.json
+        else dumps(
+            {k: res[k] for k in ("predictor", "pairs", "pose_acc_1m10deg", "pose_acc_2m20deg", "vis_acc", "vis_mae")}
+        )
+    )
+    return 0
+
+
+def cmd_perception_describe(args) -> int:
+    import time as _time
+    from dataclasses import asdict
+
+    import torch
+
+    from perception.config import variant
+    from perception.model import Binocular
+
+    try:
+        cfg = variant(args.variant)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    model = Binocular(cfg).eval()
+    groups = model.parameter_groups()
+    res = {
+        "variant": cfg.variant,
+        "config": asdict(cfg),
+        "params_binocular": groups["binocular"],
+        "params_rpev_head": groups["rpev_head"],
+        "params_total": sum(groups.values()),
+    }
+    if args.time:
+        torch.set_num_threads(args.threads)
+        x = torch.rand(1, 3, cfg.img_size, cfg.img_size)
+        with torch.no_grad():
+            goal = model.encode(x)
+            for _ in range(3):
+                model.rpev(x, goal)
+            n, t0 = 0, _time.perf_counter()
+            while _time.perf_counter() - t0 < args.seconds:
+                model.rpev(x, goal)
+                n += 1
+            res["ms_per_step_cached_goal"] = round((_time.perf_counter() - t0) / n * 1000, 2)
+            n, t0 = 0, _time.perf_counter()
+            while _time.perf_counter() - t0 < args.seconds:
+                model.rpev(x, x)
+                n += 1
+            res["ms_per_step_uncached"] = round((_time.perf_counter() - t0) / n * 1000, 2)
+            res["threads"] = args.threads
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+    return 0
+
+
 # ------------------------------------------------------------------------------------------- parser
 def _add_scene_args(p):
     p.add_argument(
@@ -643,6 +811,8 @@ def _add_sim_and_bench(sub) -> None:
     ba = b.add_parser("agent", help="navigator steps/s")
     ba.add_argument("--episodes", type=_number(int, 1, 420), default=3)
     ba.add_argument("--max-steps", type=_number(int, 1, 100_000), default=200)
+    ba.add_argument("--perception", default="oracle", help="comma list of perceptions to time: oracle, matching, debit")
+    ba.add_argument("--variants", default="debit-t,debit-n", help="DEBiT variants to time with --perception debit")
     ba.add_argument("--json", action="store_true", help="one line of JSON")
     ba.set_defaults(func=cmd_bench_agent)
 
@@ -690,12 +860,64 @@ def _add_episodes(sub) -> None:
     va.set_defaults(func=cmd_episodes_validate)
 
 
+def _add_pair_source(p, default_pairs: int) -> None:
+    p.add_argument(
+        "--split",
+        type=_choice("split", ("val", "test", "train")),
+        default="val",
+        help="scenes of a split (default val)",
+    )
+    p.add_argument("--scenes", default=None, help="comma list of scene ids or files instead of a split")
+    p.add_argument("--max-scenes", type=_number(int, 1, 10_000), default=14, help="scenes of the split to use")
+    p.add_argument("--pairs", type=_number(int, 1, 10_000_000), default=default_pairs, help="number of pairs")
+    p.add_argument("--goals", type=_number(int, 1, 10_000), default=8, help="goal views per scene")
+    p.add_argument(
+        "--goal-camera",
+        type=_choice("goal camera", ("agent", "instance")),
+        default="agent",
+        help="agent, or instance (Instance-ImageNav goal cameras: other FOV and height)",
+    )
+    p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument("--workers", type=_number(int, 1, 64), default=1, help="rendering processes")
+    p.add_argument("--up", type=_choice("up axis", ("y", "z")), default="y")
+    p.add_argument("--scenes-dir", default=None)
+
+
+def _add_perception(sub) -> None:
+    pr = sub.add_parser("pairs", help="pair sets for the goal detector").add_subparsers(
+        dest="pairs_command", required=True
+    )
+    mk = pr.add_parser("make", help="render a fixed, reproducible pair set (pairs.npz, pairs.json, pairs.png)")
+    _add_pair_source(mk, 1000)
+    mk.add_argument("--out", required=True, help="folder to write")
+    mk.set_defaults(func=cmd_pairs_make)
+    ev = sub.add_parser("eval", help="metrics of the learned parts").add_subparsers(dest="eval_command", required=True)
+    er = ev.add_parser("rpev", help="pose and visibility metrics of a goal detector on held-out pairs")
+    er.add_argument("--checkpoint", default=None, help="a DEBiT checkpoint (ours, CroCo or DEBiT release)")
+    er.add_argument("--predictor", type=_choice("predictor", ("constant", "oracle", "matching")), default=None)
+    er.add_argument("--pairs-dir", default=None, help="a pair set made by 'ans-debit pairs make'")
+    _add_pair_source(er, 300)
+    er.add_argument("--tau", type=_number(float, 0, 1), default=0.1, help="pose metrics over pairs with v* > tau")
+    er.add_argument("--out", default=None, help="folder for the figure and the JSON")
+    er.add_argument("--json", action="store_true")
+    er.set_defaults(func=cmd_eval_rpev)
+    pe = sub.add_parser("perception", help="the DEBiT encoder").add_subparsers(dest="perception_command", required=True)
+    de = pe.add_parser("describe", help="a variant's configuration and parameter counts")
+    de.add_argument("--variant", default="debit-t")
+    de.add_argument("--time", action="store_true", help="also measure ms per step (batch 1)")
+    de.add_argument("--seconds", type=_number(float, 0, 600, lo_open=True), default=2.0)
+    de.add_argument("--threads", type=_number(int, 1, 256), default=2)
+    de.add_argument("--json", action="store_true")
+    de.set_defaults(func=cmd_perception_describe)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="ans-debit", description="Modular image-goal navigation (ANS + DEBiT) on an embedded simulator.")
     sub = p.add_subparsers(dest="command", required=True)
     _add_run_commands(sub)
     _add_sim_and_bench(sub)
     _add_episodes(sub)
+    _add_perception(sub)
     return p
 
 

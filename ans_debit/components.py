@@ -8,7 +8,8 @@ kind        contract                                              registered
 mapper      ``update(map, obs, pose) -> EgoMap``: registers one   ``depth`` (project the depth sensor),
             observation into the global map                       ``gt`` (oracle: the scene's true obstacles)
 pose        ``__call__(obs) -> Pose2D`` in the episode frame      ``odometry`` (the pose sensor), ``gt``
-perception  ``reset(goal_rgb)``, ``__call__(obs) -> RPEV``        ``oracle`` (simulator labels), ``none``
+perception  ``reset(goal_rgb)``, ``__call__(obs) -> RPEV``        ``oracle`` (simulator labels), ``none``,
+                                                                  ``matching`` (features), ``debit``
 policy      ``__call__(obstacle, explored, cell) -> cell|None``   ``frontier``
 ==========  ====================================================  ==========================================
 
@@ -26,6 +27,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -33,6 +35,7 @@ import numpy as np
 from mapping.frames import Pose2D
 from mapping.global_map import GlobalMap, MapConfig
 from mapping.projection import EgoMap, MapperConfig, project_depth
+from perception.matching import MatchingConfig
 from perception.types import RPEV
 from planning.fmm import PlannerConfig
 from planning.frontier import FrontierConfig, FrontierPolicy
@@ -78,6 +81,20 @@ class OraclePerceptionConfig:
 
 
 @dataclass(frozen=True)
+class DebitPerceptionConfig:
+    """The DEBiT goal detector (``--perception debit``)."""
+
+    checkpoint: str | None = None
+    """Checkpoint file (ours: .safetensors with its .json; or a CroCo / DEBiT release .pth)."""
+    threads: int = 0
+    """torch threads (0: leave torch's default)."""
+    cache_goal: bool = True
+    """Encode the goal image once per episode and reuse its tokens (False: encode it at every step)."""
+    checkpoint_sha256: str | None = None
+    """Recorded by the runner: the content hash of the checkpoint (and of its JSON config for ours)."""
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     """The agent (``agent.*`` in a run config). Component settings are nested; each component receives only
     its own section."""
@@ -107,6 +124,8 @@ class AgentConfig:
     projection: MapperConfig = field(default_factory=MapperConfig)
     map: MapConfig = field(default_factory=MapConfig)
     oracle: OraclePerceptionConfig = field(default_factory=OraclePerceptionConfig)
+    matching: MatchingConfig = field(default_factory=MatchingConfig)
+    debit: DebitPerceptionConfig = field(default_factory=DebitPerceptionConfig)
     shortest_path: ShortestPathConfig = field(default_factory=ShortestPathConfig)
 
 
@@ -202,6 +221,75 @@ class NoPerception:
         return RPEV(np.zeros(3), np.eye(3), 0.0)
 
 
+class MatchingPerception:
+    """Feature matching against the goal image (``perception.matching``); metric t from the depth sensor."""
+
+    def __init__(self, config: MatchingConfig, camera: CameraConfig):
+        from perception.matching import FeatureMatcher
+
+        self.matcher = FeatureMatcher(config, camera.hfov_deg)
+
+    def reset(self, goal_rgb: np.ndarray) -> None:
+        self.matcher.set_goal(goal_rgb)
+
+    def __call__(self, obs: dict) -> RPEV:
+        r = self.matcher(obs["rgb"], obs.get("depth"))
+        return RPEV(r.t, r.R, r.v)
+
+
+_MODELS: dict = {}
+
+
+def debit_model(path: str):
+    """The model of a checkpoint, loaded once per process."""
+    from perception.checkpoints import load
+
+    key = str(Path(path).resolve())
+    if key not in _MODELS:
+        _MODELS.clear()
+        _MODELS[key] = load(path).eval()
+    return _MODELS[key]
+
+
+class DebitPerception:
+    """The DEBiT binocular encoder with its RPEV head; the goal image is encoded once per episode and its
+    tokens reused at every step. ``attention`` holds the last decoder layer's cross-attention (49 x 49,
+    mean over heads) of the last step, for the recording."""
+
+    def __init__(self, config: DebitPerceptionConfig):
+        import torch
+
+        if not config.checkpoint:
+            raise ValueError("--perception debit needs a checkpoint (--checkpoint FILE / agent.debit.checkpoint)")
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        self.model = debit_model(config.checkpoint)
+        self.model.last_cross_attention(True)
+        self.cache_goal = config.cache_goal
+        self.goal = None
+        self.attention = None
+
+    def reset(self, goal_rgb: np.ndarray) -> None:
+        import torch
+
+        from perception.model import Binocular
+
+        img = Binocular.preprocess(torch.from_numpy(goal_rgb[None]))
+        with torch.no_grad():
+            self.goal = self.model.encode(img) if self.cache_goal else img
+
+    def __call__(self, obs: dict) -> RPEV:
+        import torch
+
+        from perception.model import Binocular
+
+        with torch.no_grad():
+            r = self.model.rpev(Binocular.preprocess(torch.from_numpy(obs["rgb"][None])), self.goal)
+        att = self.model.attention_map()
+        self.attention = None if att is None else att[0].numpy()
+        return RPEV(r.t[0].numpy().astype(float), r.R[0].numpy().astype(float), float(r.v[0]))
+
+
 @dataclass(frozen=True)
 class Component:
     """A registered component: ``factory(section, ctx)`` builds it for one episode; ``section`` is the
@@ -242,6 +330,17 @@ REGISTRY: dict[str, dict[str, Component]] = {
             oracle=True,
         ),
         "none": Component(lambda c, ctx: NoPerception(), "never sees the goal (v = 0): exploration only"),
+        "matching": Component(
+            lambda c, ctx: MatchingPerception(c, ctx.camera),
+            "feature matching (SIFT, ratio test, RANSAC) against the goal image; metric t from depth",
+            "matching",
+            sensors=("depth",),
+        ),
+        "debit": Component(
+            lambda c, ctx: DebitPerception(c),
+            "the DEBiT binocular encoder and its RPEV head (--checkpoint FILE)",
+            "debit",
+        ),
     },
     "policy": {
         "frontier": Component(

@@ -87,7 +87,13 @@ class RunConfig:
     """Config format version."""
 
 
-RESOLVED_KEYS = ("episodes.set_size", "episodes.count", "episodes.set_sha256", "episodes.selected_sha256")
+RESOLVED_KEYS = (
+    "episodes.set_size",
+    "episodes.count",
+    "episodes.set_sha256",
+    "episodes.selected_sha256",
+    "agent.debit.checkpoint_sha256",
+)
 """Recorded by the runner, refused by ``--set``."""
 
 INF = math.inf
@@ -129,6 +135,15 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.map.grow_step_m": (0, 1000, False, True),
     "agent.map.max_size_m": (1, 10_000, True, True),
     "agent.oracle.noise": (0, 100, True, True),
+    "agent.matching.upsample": (1, 8, True, True),
+    "agent.matching.ratio": (0, 1, False, True),
+    "agent.matching.ransac_px": (0, 100, False, True),
+    "agent.matching.min_inliers": (4, 10_000, True, True),
+    "agent.matching.v_scale": (-100, 100, True, True),
+    "agent.matching.v_offset": (-100, 100, True, True),
+    "agent.matching.prior_distance_m": (0, 100, False, True),
+    "agent.matching.patch_px": (1, 1024, True, True),
+    "agent.debit.threads": (0, 256, True, True),
     "agent.shortest_path.lookahead_m": (0, 100, False, True),
     "agent.shortest_path.stop_distance_m": (0, 100, False, True),
     "env.camera.width_px": (8, 4096, True, True),
@@ -158,6 +173,8 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 
 CHOICES: dict[str, tuple[str, ...]] = {
     "agent.kind": AGENT_KINDS,
+    "agent.matching.detector": ("sift", "orb"),
+    "agent.matching.geometry": ("essential", "pnp"),
     "episodes.task": TASKS,
     "episodes.split": SPLITS,
     "episodes.up": ("y", "z"),
@@ -201,6 +218,8 @@ def check(cfg: RunConfig) -> RunConfig:
         raise ConfigError("'agent.projection.obstacle_min_height_m' must be below 'obstacle_max_height_m'")
     if a.map.max_size_m < a.map.size_m:
         raise ConfigError(f"'agent.map.max_size_m' ({a.map.max_size_m}) is smaller than 'agent.map.size_m'")
+    if a.perception == "debit" and not a.debit.checkpoint:
+        raise ConfigError("--perception debit needs a checkpoint: --checkpoint FILE (agent.debit.checkpoint)")
     if e.file is None and e.split is None:
         raise ConfigError("no episodes: give a split (--split / episodes.split) or a file (--episodes-file)")
     return cfg

@@ -87,8 +87,9 @@ class ViewPool(NamedTuple):
         from .sim.labels import relative_pose, visibility
 
         rp = relative_pose(self.T[obs], self.T[goal])
-        vis = visibility(self.depth[goal], float(self.hfov[goal]), self.T[goal], self.depth[obs],
-                         float(self.hfov[obs]), self.T[obs])
+        vis = visibility(
+            self.depth[goal], float(self.hfov[goal]), self.T[goal], self.depth[obs], float(self.hfov[obs]), self.T[obs]
+        )
         return rp.t, rp.R, vis.v
 
 
@@ -127,8 +128,12 @@ def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
         # the goal view
         gyaw = _goal_yaw(r, rng, float(gx), float(gz))
         if config.goal_camera == "instance":
-            gcam = CameraConfig(width_px=cam.width_px, height_px=cam.height_px, hfov_deg=float(rng.uniform(40, 90)),
-                                height_m=float(rng.uniform(0.8, 1.6)))
+            gcam = CameraConfig(
+                width_px=cam.width_px,
+                height_px=cam.height_px,
+                hfov_deg=float(rng.uniform(40, 90)),
+                height_m=float(rng.uniform(0.8, 1.6)),
+            )
             gpitch = float(rng.uniform(-20, 10))
         else:
             gcam, gpitch = cam, cam.pitch_deg
@@ -149,16 +154,30 @@ def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
                     yaw = math.atan2(-(gx - px), -(gz - pz)) + float(rng.uniform(-math.pi / 4, math.pi / 4))
                 else:
                     yaw = float(rng.uniform(-math.pi, math.pi))
-                views.append((camera_to_world(px, pz, yaw, cam.height_m, math.radians(cam.pitch_deg), grid.floor_y),
-                              float(d[i]), k))
+                views.append(
+                    (
+                        camera_to_world(px, pz, yaw, cam.height_m, math.radians(cam.pitch_deg), grid.floor_y),
+                        float(d[i]),
+                        k,
+                    )
+                )
         frames = r.render_batch_T(np.stack([v[0] for v in views]), cam) if views else []
         for (T, dist, k), fr in zip(views, frames):
             rgb.append(fr.rgb), depth.append(fr.depth), Ts.append(T), hfov.append(cam.hfov_deg)
             goal_of.append(g_index), geo.append(dist), part.append(k)
     if not Ts:
-        raise ValueError(f"scene '{scene.scene_id}' has no start/goal pair {config.min_path_m}-{config.max_path_m} m apart")
-    return ViewPool(np.stack(rgb), np.stack(depth).astype(np.float32), np.stack(Ts), np.array(hfov, np.float32),
-                    np.array(goal_of), np.array(geo, np.float32), np.array(part, np.int8))
+        raise ValueError(
+            f"scene '{scene.scene_id}' has no start/goal pair {config.min_path_m}-{config.max_path_m} m apart"
+        )
+    return ViewPool(
+        np.stack(rgb),
+        np.stack(depth).astype(np.float32),
+        np.stack(Ts),
+        np.array(hfov, np.float32),
+        np.array(goal_of),
+        np.array(geo, np.float32),
+        np.array(part, np.int8),
+    )
 
 
 def cache_dir() -> Path:
@@ -196,12 +215,15 @@ def _pool_job(args):
     return spec, load_pool(scene, cfg, seed)
 
 
-def build_pools(scenes: list[str], config: PoolConfig, seed: int, workers: int = 1, up: str = "y",
-                scenes_dir=None, progress=None) -> dict[str, ViewPool]:
+def build_pools(
+    scenes: list[str], config: PoolConfig, seed: int, workers: int = 1, up: str = "y", scenes_dir=None, progress=None
+) -> dict[str, ViewPool]:
     """The pools of ``scenes`` (scene ids or files), rendered by ``workers`` processes; scene k uses seed
     (seed, k) so that the result does not depend on the number of workers."""
-    jobs = [(s, asdict(config), int(np.random.SeedSequence([seed, k]).generate_state(1)[0]), up, scenes_dir)
-            for k, s in enumerate(scenes)]
+    jobs = [
+        (s, asdict(config), int(np.random.SeedSequence([seed, k]).generate_state(1)[0]), up, scenes_dir)
+        for k, s in enumerate(scenes)
+    ]
     out: dict[str, ViewPool] = {}
     if workers <= 1:
         for j in jobs:
@@ -266,9 +288,16 @@ def pairs_from_pools(pools: dict[str, ViewPool], n: int, seed: int) -> tuple[Pai
         cols["scene"].append(si), cols["obs_depth"].append(p.depth[i].astype(np.float16))
         cols["goal_hfov"].append(float(p.hfov[g]))
     ps = PairSet(
-        np.stack(cols["obs"]), np.stack(cols["goal"]), np.array(cols["t"], np.float32), np.array(cols["R"], np.float32),
-        np.array(cols["v"], np.float32), np.array(cols["part"], np.int8), np.array(cols["geodesic"], np.float32),
-        np.array(cols["scene"], np.int32), np.stack(cols["obs_depth"]), np.array(cols["goal_hfov"], np.float32),
+        np.stack(cols["obs"]),
+        np.stack(cols["goal"]),
+        np.array(cols["t"], np.float32),
+        np.array(cols["R"], np.float32),
+        np.array(cols["v"], np.float32),
+        np.array(cols["part"], np.int8),
+        np.array(cols["geodesic"], np.float32),
+        np.array(cols["scene"], np.int32),
+        np.stack(cols["obs_depth"]),
+        np.array(cols["goal_hfov"], np.float32),
     )
     return ps, scenes
 
@@ -289,8 +318,15 @@ def write_pair_set(out: Path, ps: PairSet, scenes: list[str], meta: dict) -> dic
     np.savez_compressed(tmp, **ps._asdict())
     os.replace(tmp, out / "pairs.npz")
     counts = {name: int((ps.part == k).sum()) for k, name in enumerate(PART_NAMES)}
-    doc = {**meta, "pairs": len(ps.v), "scenes": scenes, "per_part": counts, "sha256": pairs_sha256(ps),
-           "v_mean": float(ps.v.mean()), "v_positive_fraction": float((ps.v > 0.1).mean())}
+    doc = {
+        **meta,
+        "pairs": len(ps.v),
+        "scenes": scenes,
+        "per_part": counts,
+        "sha256": pairs_sha256(ps),
+        "v_mean": float(ps.v.mean()),
+        "v_positive_fraction": float((ps.v > 0.1).mean()),
+    }
     tmpj = out / "pairs.json.tmp"
     tmpj.write_text(json.dumps(doc, indent=2) + "\n")
     os.replace(tmpj, out / "pairs.json")

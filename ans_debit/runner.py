@@ -121,7 +121,39 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
         set_sha256=content_sha256(full),
         selected_sha256=content_sha256(selected),
     )
-    return replace(cfg, episodes=resolved), selected
+    cfg = replace(cfg, episodes=resolved)
+    if cfg.agent.perception == "debit":
+        cfg = replace(
+            cfg,
+            agent=replace(
+                cfg.agent, debit=replace(cfg.agent.debit, checkpoint_sha256=_checkpoint_sha(cfg.agent.debit.checkpoint))
+            ),
+        )
+    return cfg, selected
+
+
+def _checkpoint_sha(path: str) -> str:
+    """SHA-256 of a checkpoint file (and of the JSON config beside ours); a one-line error if unreadable."""
+    import hashlib
+
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"checkpoint '{p}' does not exist")
+    h = hashlib.sha256()
+    for f in (p, p.with_suffix(".json")) if p.suffix == ".safetensors" else (p,):
+        try:
+            with open(f, "rb") as fh:
+                for chunk in iter(lambda: fh.read(1 << 20), b""):
+                    h.update(chunk)
+        except OSError as e:
+            raise UserError(f"cannot read checkpoint '{f}': {e.strerror}") from None
+    from perception.checkpoints import CheckpointError, read
+
+    try:  # a checkpoint that does not load is refused before anything is written
+        read(p)
+    except CheckpointError as e:
+        raise UserError(str(e)) from None
+    return h.hexdigest()
 
 
 # ------------------------------------------------------------------------------ one episode

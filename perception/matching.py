@@ -104,7 +104,11 @@ class FeatureMatcher:
         opts, odes = self.features(obs_rgb)
         if gdes is None or odes is None or len(gpts) < 2 or len(opts) < 2:
             return MatchResult(*NOT_SEEN, 0.0, 0, 0.0)
-        good = [m[0] for m in self._bf.knnMatch(odes, gdes, k=2) if len(m) == 2 and m[0].distance < cfg.ratio * m[1].distance]
+        good = [
+            m[0]
+            for m in self._bf.knnMatch(odes, gdes, k=2)
+            if len(m) == 2 and m[0].distance < cfg.ratio * m[1].distance
+        ]
         if len(good) < cfg.min_inliers:
             return MatchResult(*NOT_SEEN, 0.0, 0, 0.0)
         po = opts[[m.queryIdx for m in good]]
@@ -139,7 +143,7 @@ class FeatureMatcher:
             return None
         E = E[:3]  # several solutions come stacked: take the best
         _, R, t, mask2 = cv2.recoverPose(E, no, ng, np.eye(3), mask=mask)
-        inl = (mask2.reshape(-1) > 0)
+        inl = mask2.reshape(-1) > 0
         t = t.reshape(3)
         scale = cfg.prior_distance_m
         if depth is not None and inl.sum() >= 2:
@@ -165,8 +169,9 @@ class FeatureMatcher:
             return None
         rays = np.linalg.inv(Ko) @ np.vstack([po[ok].T, np.ones(ok.sum())])
         X = (rays * d[ok]).T
-        found, rvec, tvec, idx = cv2.solvePnPRansac(X, pg[ok], Kg, None, reprojectionError=cfg.ransac_px,
-                                                    iterationsCount=200)
+        found, rvec, tvec, idx = cv2.solvePnPRansac(
+            X, pg[ok], Kg, None, reprojectionError=cfg.ransac_px, iterationsCount=200
+        )
         if not found or idx is None:
             return None
         Rp, _ = cv2.Rodrigues(rvec)

@@ -64,8 +64,14 @@ def rpev_scores(t_pred, R_pred, v_pred, t_true, R_true, v_true, tau: float = 0.1
 
 def evaluate(pred: dict, labels: dict, part: np.ndarray, part_names, tau: float = 0.1) -> dict:
     """``pred`` and ``labels`` hold ``t`` (P, 3), ``R`` (P, 3, 3), ``v`` (P,); overall and per part."""
-    args = [np.asarray(pred["t"]), np.asarray(pred["R"]), np.asarray(pred["v"], float),
-            np.asarray(labels["t"]), np.asarray(labels["R"]), np.asarray(labels["v"], float)]
+    args = [
+        np.asarray(pred["t"]),
+        np.asarray(pred["R"]),
+        np.asarray(pred["v"], float),
+        np.asarray(labels["t"]),
+        np.asarray(labels["R"]),
+        np.asarray(labels["v"], float),
+    ]
     out = rpev_scores(*args, tau=tau)
     out["tau"] = tau
     out["by_part"] = {}

@@ -110,9 +110,34 @@ def pairs_histogram(out: str | Path, v: np.ndarray, geodesic: np.ndarray, part: 
     for k, name in enumerate(part_names):
         sel = part == k
         if sel.any():
-            axes[1].hist(geodesic[sel], bins=np.linspace(0, max(float(geodesic.max()), 1.0), 30), alpha=0.6,
-                         label=f"{name} ({int(sel.sum())})")
+            axes[1].hist(
+                geodesic[sel],
+                bins=np.linspace(0, max(float(geodesic.max()), 1.0), 30),
+                alpha=0.6,
+                label=f"{name} ({int(sel.sum())})",
+            )
     axes[1].set_xlabel("geodesic distance to the goal (m)")
     axes[1].legend(fontsize=8)
     axes[1].set_title("distance per part")
+    save_png(fig, out)
+
+
+def rpev_figure(out: str | Path, name: str, v_pred, v_true, t_err, r_err, geodesic, pose_mask) -> None:
+    """v against v*, and the pose errors (pairs with v* > tau) against the geodesic distance to the goal."""
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.9), dpi=110)
+    axes[0].scatter(v_true, v_pred, s=8, alpha=0.5)
+    axes[0].plot([0, 1], [0, 1], "k--", lw=0.8)
+    axes[0].set_xlabel("v* (label)")
+    axes[0].set_ylabel("v (predicted)")
+    axes[0].set_title(f"{name}: visibility")
+    axes[1].scatter(geodesic[pose_mask], t_err[pose_mask], s=8, alpha=0.5, color="tab:orange")
+    axes[1].axhline(1.0, color="k", lw=0.8, ls="--")
+    axes[1].set_xlabel("geodesic distance to the goal (m)")
+    axes[1].set_ylabel("|t - t*| (m)")
+    axes[1].set_title("translation error")
+    axes[2].scatter(geodesic[pose_mask], r_err[pose_mask], s=8, alpha=0.5, color="tab:green")
+    axes[2].axhline(10.0, color="k", lw=0.8, ls="--")
+    axes[2].set_xlabel("geodesic distance to the goal (m)")
+    axes[2].set_ylabel("rotation error (deg)")
+    axes[2].set_title("rotation error")
     save_png(fig, out)

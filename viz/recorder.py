@@ -11,7 +11,9 @@ Entity paths (static things logged once per episode):
   ``map/trajectory``, ``map/long_term_goal``, ``map/short_term_goal``, ``map/path``, ``map/frontiers``,
   ``map/goal_estimate`` in map pixel coordinates;
 - ``plots/visibility`` and ``plots/threshold`` (Scalars): v against T;
-- ``log/mode`` and ``log/action`` (TextLog): explore / seek / stop, and the action taken.
+- ``log/mode`` and ``log/action`` (TextLog): explore / seek / stop, and the action taken;
+- ``perception/cross_attention`` (with ``--perception debit``): the last decoder layer's cross-attention
+  over the observation (``attention_image``).
 
 Only this package imports rerun. ``NullRecorder`` is the no-op stand-in, so logging off costs nothing.
 """
@@ -39,6 +41,7 @@ def blueprint():
             rrb.Vertical(
                 rrb.Spatial2DView(origin="world/agent/camera/rgb", name="observation"),
                 rrb.Spatial2DView(origin="goal", name="goal image"),
+                rrb.Spatial2DView(origin="perception", name="cross-attention (DEBiT)"),
                 rrb.TextLogView(origin="log", name="mode / action"),
             ),
             rrb.Spatial3DView(origin="world", name="scene"),
@@ -46,6 +49,20 @@ def blueprint():
         ),
         collapse_panels=True,
     )
+
+
+def attention_image(att: np.ndarray, obs_size: int = 112) -> np.ndarray:
+    """The last decoder layer's cross-attention (N_obs x N_goal, mean over heads) as an RGB image over the
+    observation: each observation patch coloured by its strongest attention weight to a goal patch (how
+    sure its correspondence is), magma colour map, upsampled to the observation's size."""
+    from matplotlib import colormaps
+
+    n = int(round(np.sqrt(att.shape[0])))
+    peak = att.max(1).reshape(n, n)
+    peak = (peak - peak.min()) / max(float(np.ptp(peak)), 1e-9)
+    rgb = (colormaps["magma"](peak)[..., :3] * 255).astype(np.uint8)
+    k = max(obs_size // n, 1)
+    return np.repeat(np.repeat(rgb, k, 0), k, 1)
 
 
 class NullRecorder:
@@ -211,6 +228,9 @@ class RerunRecorder:
                 "world/goal_estimate",
                 rr.Points3D([[wx, self.env.grid.floor_y + 0.1, wz]], colors=[[0, 220, 0]], radii=0.12),
             )
+        att = getattr(agent.perception, "attention", None)
+        if att is not None:
+            self.rec.log("perception/cross_attention", rr.Image(attention_image(att, obs_size=112)))
         v = agent.last_rpev.v if agent.last_rpev is not None else float("nan")
         self.rec.log("plots/visibility", rr.Scalars(float(v)))
         self.rec.log("plots/threshold", rr.Scalars(float(agent.config.switch.threshold)))
