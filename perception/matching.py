@@ -38,8 +38,9 @@ class MatchingConfig:
     """Images are enlarged this many times before detection (112-pixel views hold few keypoints otherwise)."""
     ratio: float = 0.8
     """Lowe's ratio test: keep a match whose best distance is below ratio x the second best."""
-    geometry: str = "essential"
-    """essential (R and t's direction from the essential matrix, scale from depth) or pnp."""
+    geometry: str = "pnp"
+    """pnp (the observation's depth gives 3-D points; needs depth) or essential (R and t's direction from the
+    essential matrix, scale from depth; degenerate when the views share their centre)."""
     ransac_px: float = 2.0
     """RANSAC inlier threshold (pixels)."""
     min_inliers: int = 8
@@ -170,7 +171,7 @@ class FeatureMatcher:
         rays = np.linalg.inv(Ko) @ np.vstack([po[ok].T, np.ones(ok.sum())])
         X = (rays * d[ok]).T
         found, rvec, tvec, idx = cv2.solvePnPRansac(
-            X, pg[ok], Kg, None, reprojectionError=cfg.ransac_px, iterationsCount=200
+            X, pg[ok], Kg, None, reprojectionError=cfg.ransac_px, iterationsCount=1000, confidence=0.999
         )
         if not found or idx is None:
             return None

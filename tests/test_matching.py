@@ -1,0 +1,126 @@
+"""The feature-matching goal detector on rendered views with known relative poses, and the perception
+components (matching, DEBiT) in the navigator."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ans_debit.sim.render import CameraConfig, Renderer
+from mapping.frames import camera_to_world
+from perception.matching import FeatureMatcher, MatchingConfig, calibrate, intrinsics
+from perception.rpev_metrics import rotation_error_deg
+
+
+@pytest.fixture(scope="module")
+def apartment_views(apartment):
+    """A goal view in procedural:v1/10000 with an open view ahead (median depth > 1.5 m) and room behind."""
+    r = Renderer(apartment)
+    g = apartment.navgrid
+    rng = np.random.default_rng(0)
+    while True:
+        x, z = (float(v) for v in g.sample_navigable(rng, 1)[0])
+        yaw = float(rng.uniform(-180, 180))
+        a = math.radians(yaw)
+        if np.median(view(r, x, z, yaw)[2]) > 1.5 and g.is_navigable(x + 0.8 * math.sin(a), z + 0.8 * math.cos(a)):
+            return r, x, z, yaw
+
+
+def view(r, x, z, yaw_deg):
+    T = camera_to_world(x, z, math.radians(yaw_deg), 1.25)
+    f = r.render_T(T, CameraConfig())
+    return T, f.rgb, f.depth
+
+
+def _match(r, goal, obs, **cfg):
+    _, grgb, _ = view(r, *goal)
+    _, orgb, odepth = view(r, *obs)
+    m = FeatureMatcher(MatchingConfig(**cfg))
+    m.set_goal(grgb)
+    return m(orgb, odepth)
+
+
+def test_the_same_view_and_a_view_from_behind(apartment_views):
+    r, x, z, yaw = apartment_views
+    a = math.radians(yaw)
+    same = _match(r, (x, z, yaw), (x, z, yaw))
+    assert same.inliers >= 20 and same.v > 0 and np.linalg.norm(same.t) < 0.05
+    assert rotation_error_deg(same.R[None], np.eye(3)[None])[0] < 1.0
+    # 0.8 m behind the goal camera, same heading: the goal camera is 0.8 m straight ahead, metric from depth
+    back = _match(r, (x, z, yaw), (x + 0.8 * math.sin(a), z + 0.8 * math.cos(a), yaw))
+    assert back.inliers >= 8 and np.linalg.norm(back.t - [0.0, 0.0, 0.8]) < 0.25, back.t
+    assert rotation_error_deg(back.R[None], np.eye(3)[None])[0] < 5.0
+    # the essential-matrix geometry gets the direction, the depth gives the scale
+    ess = _match(r, (x, z, yaw), (x + 0.8 * math.sin(a), z + 0.8 * math.cos(a), yaw), geometry="essential")
+    assert ess.inliers >= 8 and ess.t[2] > 0.4
+
+
+def test_matching_recovers_a_turn(apartment_views):
+    r, x, z, yaw = apartment_views
+    res = _match(r, (x, z, yaw), (x, z, yaw + 20.0))  # the observation turned 20 deg left
+    b = math.radians(20.0)  # the goal axis appears 20 deg to the right: R @ z = (sin 20, 0, cos 20)
+    expect = np.array([[math.cos(b), 0, math.sin(b)], [0, 1, 0], [-math.sin(b), 0, math.cos(b)]])
+    assert res.inliers >= 8 and rotation_error_deg(res.R[None], expect[None])[0] < 4.0
+    assert np.linalg.norm(res.t) < 0.3
+
+
+def test_no_goal_in_view_means_v_zero(apartment_views):
+    r, x, z, yaw = apartment_views
+    res = _match(r, (x, z, yaw), (x, z, yaw + 180.0))  # looking the other way
+    assert res.patch_fraction < 0.1
+    m = FeatureMatcher()
+    m.set_goal(np.full((112, 112, 3), 128, np.uint8))  # a featureless goal image
+    _, orgb, odepth = view(r, x, z, yaw)
+    assert m(orgb, odepth).v == 0.0 and m(orgb, odepth).inliers == 0
+
+
+def test_calibration_and_bad_settings():
+    f = np.array([0.0, 0.1, 0.2, 0.4, 0.8])
+    a, b = calibrate(f, 0.5 * f + 0.1)
+    assert a == pytest.approx(0.5) and b == pytest.approx(0.1)
+    assert calibrate(np.zeros(4), np.ones(4)) == (1.0, 0.0)
+    with pytest.raises(ValueError, match="unknown detector"):
+        FeatureMatcher(MatchingConfig(detector="surf"))
+    with pytest.raises(ValueError, match="unknown geometry"):
+        FeatureMatcher(MatchingConfig(geometry="homography"))
+    K = intrinsics(112, 112, 90.0)
+    assert K[0, 0] == pytest.approx(56.0) and K[0, 2] == 56.0
+
+
+def test_the_navigator_runs_with_the_learned_perception_interfaces(tmp_path):
+    """--perception matching (sees depth) and --perception debit (a random checkpoint): the goal is encoded
+    once per episode and the cross-attention is kept for the recording."""
+    import torch
+
+    from ans_debit.agent import ANSAgent
+    from ans_debit.components import AgentConfig, DebitPerceptionConfig, is_oracle_config
+    from ans_debit.envs import ImageNavEnv, shipped_episodes
+    from perception.checkpoints import save
+    from perception.config import variant
+    from perception.model import Binocular
+
+    torch.manual_seed(0)
+    ckpt = tmp_path / "p.safetensors"
+    save(Binocular(variant("debit-p")), ckpt)
+    eps = shipped_episodes("val")[:1]
+    for cfg in (
+        AgentConfig(perception="matching"),
+        AgentConfig(perception="debit", debit=DebitPerceptionConfig(str(ckpt))),
+    ):
+        assert not is_oracle_config(cfg)
+        agent = ANSAgent(cfg)
+        env = ImageNavEnv(episodes=eps, depth_sensor=True)
+        obs, _ = env.reset(seed=0, options={"episode_index": 0})
+        agent.reset(0, None)
+        calls = []
+        if cfg.perception == "debit":
+            model = agent.perception.model
+            orig = model.encode
+            model.encode = lambda img, keep=None: calls.append(1) or orig(img, keep)
+        for _ in range(6):
+            obs, *_ = env.step(agent.act({k: obs[k] for k in agent.sensors}))
+        assert agent.last_rpev is not None and np.isfinite(agent.last_rpev.t).all()
+        if cfg.perception == "debit":
+            assert len(calls) == 1 + 6  # the goal once, then each observation
+            assert agent.perception.attention.shape == (49, 49)
+            assert "depth" in agent.sensors  # (the depth mapper's, not the detector's)
