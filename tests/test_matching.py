@@ -115,10 +115,16 @@ def test_the_navigator_runs_with_the_learned_perception_interfaces(tmp_path):
         calls = []
         if cfg.perception == "debit":
             model = agent.perception.model
-            orig = model.encode
-            model.encode = lambda img, keep=None: calls.append(1) or orig(img, keep)
+
+            def counting(img, keep=None, orig=model.encode, calls=calls):
+                calls.append(1)
+                return orig(img, keep)
+
+            model.encode = counting
         for _ in range(6):
             obs, *_ = env.step(agent.act({k: obs[k] for k in agent.sensors}))
+        if cfg.perception == "debit":
+            del model.encode  # the cached model gets its own method back
         assert agent.last_rpev is not None and np.isfinite(agent.last_rpev.t).all()
         if cfg.perception == "debit":
             assert len(calls) == 1 + 6  # the goal once, then each observation
