@@ -136,9 +136,15 @@ def _torch_load(path: Path):
         with torch.serialization.safe_globals([argparse.Namespace]):
             return torch.load(str(path), map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
-        first = str(e).strip().splitlines()[0][:160]
+        import re
+
+        m = re.search(r"Unsupported global: (GLOBAL \S+)", str(e))
+        if m is None:
+            raise CheckpointError(
+                f"checkpoint '{path}' is not a readable torch file; truncated or not a checkpoint?"
+            ) from None
         raise CheckpointError(
-            f"checkpoint '{path}' needs unpickling objects other than tensors ({first}); only weights are read"
+            f"checkpoint '{path}' needs unpickling objects other than tensors ({m.group(1)}); only weights are read"
         ) from None
     except (RuntimeError, EOFError, OSError, ValueError, AttributeError) as e:
         raise CheckpointError(

@@ -130,3 +130,45 @@ def test_the_navigator_runs_with_the_learned_perception_interfaces(tmp_path):
             assert len(calls) == 1 + 6  # the goal once, then each observation
             assert agent.perception.attention.shape == (49, 49)
             assert "depth" in agent.sensors  # (the depth mapper's, not the detector's)
+
+
+def test_run_with_debit_and_bad_checkpoints_on_the_command_line(tmp_path, capsys):
+    import torch
+
+    from perception.checkpoints import save
+    from perception.config import variant
+    from perception.model import Binocular
+    from tests.test_rundir import assert_one_line_error, call
+
+    torch.manual_seed(0)
+    ckpt = tmp_path / "p.safetensors"
+    save(Binocular(variant("debit-p")), ckpt)
+    code, out, err = call(
+        capsys,
+        "run",
+        "--perception",
+        "debit",
+        "--checkpoint",
+        ckpt,
+        "--episodes",
+        "1",
+        "--max-steps",
+        "5",
+        "--out",
+        tmp_path / "r",
+        "--json",
+    )
+    assert code == 0, err
+    import json
+
+    cfg = json.loads((tmp_path / "r" / "config.json").read_text())
+    assert cfg["agent"]["debit"]["checkpoint"] == str(ckpt) and len(cfg["agent"]["debit"]["checkpoint_sha256"]) == 64
+    (tmp_path / "bad.pth").write_bytes(b"not a checkpoint")
+    for args, msg in (
+        (["--perception", "debit"], "needs a checkpoint"),
+        (["--perception", "debit", "--checkpoint", tmp_path / "none.pth"], "does not exist"),
+        (["--perception", "debit", "--checkpoint", tmp_path / "bad.pth"], "not a readable torch file"),
+    ):
+        code, _, err = call(capsys, "run", *args, "--episodes", "1", "--out", tmp_path / "r2")
+        assert_one_line_error(code, err, msg)
+    assert not (tmp_path / "r2").exists()
