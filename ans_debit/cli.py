@@ -742,6 +742,60 @@ def cmd_perception_describe(args) -> int:
     return 0
 
 
+def _read_image(path: str):
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise UserError(f"cannot read the image '{path}'; give a PNG or JPEG file")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def _model_for(args):
+    from perception.checkpoints import CheckpointError
+    from perception.inference import load_model
+
+    try:
+        return load_model(args.checkpoint)
+    except CheckpointError as e:
+        raise UserError(str(e)) from None
+
+
+def cmd_perception_features(args) -> int:
+    import numpy as np
+
+    from perception.inference import features
+
+    out = _check_out(args.out)
+    model = _model_for(args)
+    f = features(model, _read_image(args.obs), _read_image(args.goal))
+    tmp = out.with_name(out.name + ".tmp.npz")
+    try:
+        np.savez(tmp, **f)
+        tmp.replace(out)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise UserError(f"cannot write '{out}': {e.strerror}") from None
+    print(json.dumps({k: list(v.shape) for k, v in f.items()} | {"out": str(out)}))
+    return 0
+
+
+def cmd_perception_predict(args) -> int:
+    from perception.inference import predict
+
+    r = predict(_model_for(args), _read_image(args.obs), _read_image(args.goal))
+    print(
+        json.dumps(
+            {
+                "t": [round(float(x), 6) for x in r.t],
+                "R": [[round(float(x), 6) for x in row] for row in r.R],
+                "v": round(r.v, 6),
+            }
+        )
+    )
+    return 0
+
+
 # ------------------------------------------------------------------------------------------- parser
 def _add_scene_args(p):
     p.add_argument(
@@ -909,6 +963,17 @@ def _add_perception(sub) -> None:
     de.add_argument("--threads", type=_number(int, 1, 256), default=2)
     de.add_argument("--json", action="store_true")
     de.set_defaults(func=cmd_perception_describe)
+    for name, func, what in (
+        ("features", cmd_perception_features, "encoder and decoder tokens of an image pair"),
+        ("predict", cmd_perception_predict, "(t, R, v) of an image pair"),
+    ):
+        q = pe.add_parser(name, help=what)
+        q.add_argument("--checkpoint", required=True)
+        q.add_argument("--obs", required=True, help="the observation image (PNG or JPEG)")
+        q.add_argument("--goal", required=True, help="the goal image")
+        if name == "features":
+            q.add_argument("--out", required=True, help=".npz file with enc_obs, enc_goal and dec")
+        q.set_defaults(func=func)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -443,3 +443,88 @@ def test_constructor_strings_are_parsed_not_evaluated():
     ):
         with pytest.raises(CheckpointError):
             parse_constructor(bad)
+
+
+def test_features_and_predict_commands_match_the_reference(tmp_path, capsys):
+    import json
+
+    import cv2
+
+    from ans_debit.cli import main
+
+    kw = {**KW, "pos_embed": "RoPE100"}
+    sd = croco_state(kw, seed=7)
+    torch.save({"model": sd, "croco_kwargs": kw}, tmp_path / "c.pth")
+    rng = np.random.default_rng(0)
+    a, b = (rng.integers(0, 256, (112, 112, 3), dtype=np.uint8) for _ in range(2))
+    cv2.imwrite(str(tmp_path / "a.png"), cv2.cvtColor(a, cv2.COLOR_RGB2BGR))
+    cv2.imwrite(str(tmp_path / "b.png"), cv2.cvtColor(b, cv2.COLOR_RGB2BGR))
+    assert (
+        main(
+            [
+                "perception",
+                "features",
+                "--checkpoint",
+                str(tmp_path / "c.pth"),
+                "--obs",
+                str(tmp_path / "a.png"),
+                "--goal",
+                str(tmp_path / "b.png"),
+                "--out",
+                str(tmp_path / "f.npz"),
+            ]
+        )
+        == 0
+    )
+    capsys.readouterr()
+    f = np.load(tmp_path / "f.npz")
+    norm = [
+        torch.from_numpy(
+            (x.astype(np.float32) / 255 - np.array([0.485, 0.456, 0.406], np.float32))
+            / np.array([0.229, 0.224, 0.225], np.float32)
+        ).permute(2, 0, 1)[None]
+        for x in (a, b)
+    ]
+    e1, e2, dec = reference_forward(sd, kw, *norm)
+    assert rel(torch.from_numpy(f["enc_obs"]), e1[0]) < 1e-4 and rel(torch.from_numpy(f["dec"]), dec[0]) < 1e-4
+    assert rel(torch.from_numpy(f["enc_goal"]), e2[0]) < 1e-4
+    m = Binocular(tiny())
+    save(m, tmp_path / "m.safetensors")
+    assert (
+        main(
+            [
+                "perception",
+                "predict",
+                "--checkpoint",
+                str(tmp_path / "m.safetensors"),
+                "--obs",
+                str(tmp_path / "a.png"),
+                "--goal",
+                str(tmp_path / "b.png"),
+            ]
+        )
+        == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    R = np.array(out["R"])
+    assert len(out["t"]) == 3 and np.allclose(R @ R.T, np.eye(3), atol=1e-5) and isinstance(out["v"], float)
+    assert (
+        main(
+            [
+                "perception",
+                "predict",
+                "--checkpoint",
+                str(tmp_path / "m.safetensors"),
+                "--obs",
+                str(tmp_path / "none.png"),
+                "--goal",
+                str(tmp_path / "b.png"),
+            ]
+        )
+        == 2
+    )
+    assert "cannot read the image" in capsys.readouterr().err
+    assert main(["perception", "describe", "--variant", "debit-s", "--json"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert abs(d["params_binocular"] / 24e6 - 1) < 0.05 and d["params_total"] > d["params_binocular"]
+    assert main(["perception", "describe", "--variant", "debit-x"]) == 2
