@@ -160,3 +160,57 @@ def test_pixel_rays_are_row_major():
     r = pixel_rays(4, 2, 90.0)
     f = 2.0
     assert np.allclose(r[1], [(1.5 - 2) / f, (0.5 - 1) / f, 1.0]) and np.allclose(r[4], [(0.5 - 2) / f, 0.25, 1.0])
+
+
+def test_quaternion_scale_and_roll_do_not_change_the_yaw():
+    import math as m
+
+    def mul(a, b):  # Hamilton product of [x, y, z, w] quaternions
+        ax, ay, az, aw = a
+        bx, by, bz, bw = b
+        return [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+
+    roll = [0.0, 0.0, m.sin(0.15), m.cos(0.15)]  # 0.3 rad about the camera's -Z axis: the heading stays
+    q = np.array(mul(yaw_to_quat(0.7), roll))
+    assert abs(q[2]) > 0.1 and math.isclose(quat_to_yaw(q), 0.7, abs_tol=1e-9)
+    assert math.isclose(quat_to_yaw(2.5 * q), 0.7, abs_tol=1e-9) and math.isclose(
+        quat_to_yaw(0.2 * q), 0.7, abs_tol=1e-9
+    )
+
+
+def test_odd_image_sizes():
+    assert math.isclose(focal_length_px(101, 90.0), 50.5)
+    r = pixel_rays(5, 3, 90.0)
+    f = 2.5
+    assert np.allclose(r[0], [(0.5 - 2.5) / f, (0.5 - 1.5) / f, 1.0]) and np.allclose(r[7], [0.0, 0.0, 1.0])
+
+
+def test_grid_scalars_are_python_numbers_and_bounds_are_strict():
+    g = GridSpec(-1.0, 2.0, 0.05, 100, 80)
+    r, c = g.world_to_cell(0.0, 3.0)
+    assert type(r) is int and type(c) is int and (r, c) == (20, 20)
+    x, z = g.cell_to_world(20, 20)
+    assert type(x) is float and type(z) is float
+    assert g.in_bounds(np.array([5, 5, 105]), np.array([85, 79, 5])).tolist() == [False, True, False]
+    assert hash(g) == hash(GridSpec(-1.0, 2.0, 0.05, 100, 80))  # frozen: hashable and immutable
+    with pytest.raises(AttributeError):
+        g.rows = 3
+
+
+def test_camera_to_world_defaults_to_a_floor_at_zero():
+    T = camera_to_world(0.0, 0.0, 0.0, 1.25)
+    assert T[1, 3] == 1.25
+
+
+def test_agent_to_frame_at_a_generic_heading():
+    yaw = 0.5
+    pose = Pose2D(0.3, -0.2, yaw)
+    x, z = agent_to_frame(pose, 2.0, 0.7)
+    # forward (-sin, -cos), right (cos, -sin), written out
+    assert math.isclose(x, 0.3 - 2.0 * math.sin(yaw) + 0.7 * math.cos(yaw))
+    assert math.isclose(z, -0.2 - 2.0 * math.cos(yaw) - 0.7 * math.sin(yaw))
