@@ -1,8 +1,8 @@
 """A training-free goal detector by feature matching (the idea of Mod-IIN, Krantz et al. 2023), built from
 OpenCV parts, with the RPEV interface: (observation, goal image[, observation depth]) -> t, R, v.
 
-1. Keypoints and descriptors in both images, enlarged ``upsample`` times first (``detector``: SIFT by
-   default; ORB is the option), nearest-two-neighbour matching with Lowe's ratio test (``ratio``).
+1. Keypoints and descriptors in both images, enlarged ``upsample`` times first (``detector``: ORB by
+   default, SIFT as the option), nearest-two-neighbour matching with Lowe's ratio test (``ratio``).
 2. Geometric verification with RANSAC (``geometry``):
    - ``essential``: the essential matrix of the matches in normalised coordinates (each image with its own
      intrinsics) and its decomposition (``cv2.recoverPose``) give R and the direction of t; the metric scale
@@ -32,8 +32,10 @@ import numpy as np
 class MatchingConfig:
     """The matching goal detector (``--perception matching``)."""
 
-    detector: str = "sift"
-    """sift or orb."""
+    detector: str = "orb"
+    """orb or sift. ORB was chosen by measurement: on the 1,000 val pairs it is as accurate as SIFT (pose
+    accuracy 18.4 / 27.9% against 18.4 / 26.4%), recalls more goals at T = 0.5 (0.29 against 0.21) and is
+    2.3 times faster (``docs/goal-detectors.md``)."""
     upsample: int = 3
     """Images are enlarged this many times before detection (112-pixel views hold few keypoints otherwise)."""
     ratio: float = 0.8
@@ -45,9 +47,10 @@ class MatchingConfig:
     """RANSAC inlier threshold (pixels)."""
     min_inliers: int = 8
     """Fewer verified matches than this: the goal is not seen (v = 0)."""
-    v_scale: float = 1.0
-    """a in v = clip(a * patch_fraction + b, 0, 1) (fitted by ``calibrate``)."""
-    v_offset: float = 0.0
+    v_scale: float = 3.112
+    """a in v = clip(a * patch_fraction + b, 0, 1): fitted by ``calibrate`` on the 300 train pairs of
+    ``ans_debit.predictors.train_pairs()`` (6 training apartments, seed 0) for the default detector."""
+    v_offset: float = 0.170
     """b, likewise."""
     prior_distance_m: float = 2.0
     """|t| when no depth gives the scale (metres)."""

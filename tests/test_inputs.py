@@ -297,7 +297,7 @@ NUMERIC = [
     (["bench", "agent", "--episodes", "0"], "--episodes: 0 is outside"),
     (["run", "--split", "nope"], "unknown split 'nope'"),
     (["run", "--mapper", "lidar"], "unknown mapper 'lidar'; choose one of depth, gt"),
-    (["run", "--perception", "debit"], "unknown perception 'debit'; choose one of oracle, none"),
+    (["run", "--perception", "dino"], "unknown perception 'dino'; choose one of oracle, none, matching, debit"),
     (["run", "--set", "agent.switch.gate_m=-1"], "'agent.switch.gate_m' = -1.0 must be greater than 0"),
     (["run", "--set", "episodes.count=3"], "is recorded by the runner"),
     (["run", "--bogus-flag"], "unrecognized arguments: --bogus-flag"),

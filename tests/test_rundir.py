@@ -376,7 +376,8 @@ def test_the_default_config_is_deterministic_across_workers_and_a_real_ctrl_c(tm
     p.send_signal(signal.SIGINT)
     p.communicate(timeout=120)
     assert p.returncode == 130 and len((run / "episodes.jsonl").read_text().splitlines()) < 3
-    assert call(capsys, "run", *DEFAULT, "--out", run, "--resume")[0] == 0
+    code, _, err = call(capsys, "run", *DEFAULT, "--out", run, "--resume")
+    assert code == 0, err
     assert (run / "episodes.jsonl").read_text() == lines
     assert summary_of(run) == summary_of(tmp_path / "one")
     # and the seed matters
