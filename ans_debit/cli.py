@@ -796,6 +796,54 @@ def cmd_perception_predict(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from dataclasses import replace
+
+    from perception.train import TrainConfig
+
+    from .pairs import PoolConfig
+    from .rundir import dumps
+    from .training import DataConfig, default_out, train
+
+    cfg = TrainConfig(
+        task=args.train_command,
+        variant=args.variant,
+        init=args.init,
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        min_lr=min(args.min_lr, args.lr),
+        warmup_steps=args.warmup_steps,
+        weight_decay=args.weight_decay,
+        grad_clip=args.grad_clip,
+        mask_ratio=args.mask_ratio,
+        tau=args.tau,
+        freeze_encoder=args.freeze_encoder,
+        seed=args.seed,
+        eval_every=args.eval_every,
+        ckpt_every=args.ckpt_every,
+        device=args.device,
+        threads=args.threads,
+    )
+    data = replace(
+        DataConfig(),
+        scenes_per_chunk=args.scenes_per_chunk,
+        steps_per_chunk=args.steps_per_chunk,
+        workers=args.workers,
+        val_scenes=args.val_scenes,
+        val_pairs=args.val_pairs,
+        pool=PoolConfig(goals=args.goals),
+    )
+    out = Path(args.out) if args.out else default_out(cfg.task)
+    try:
+        res = train(cfg, data, out, resume=args.resume, show_progress=not args.json)
+    except (KeyboardInterrupt, Terminated) as e:
+        print(f"ans-debit: interrupted; the train state is in {out} (continue with --resume)", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
+    print(dumps({"out": str(out), **res}))
+    return 0
+
+
 # ------------------------------------------------------------------------------------------- parser
 def _add_scene_args(p):
     p.add_argument(
@@ -976,6 +1024,42 @@ def _add_perception(sub) -> None:
         q.set_defaults(func=func)
 
 
+def _add_train(sub) -> None:
+    tr = sub.add_parser("train", help="train the learned parts").add_subparsers(dest="train_command", required=True)
+    for task, what, lr in (
+        ("croco", "CroCo cross-view completion pre-training", 1.5e-4),
+        ("rpev", "relative pose and visibility fine-tuning (from --init, or from scratch)", 3e-4),
+    ):
+        p = tr.add_parser(task, help=what)
+        p.add_argument("--variant", default="debit-n", help="model variant when not starting from --init")
+        p.add_argument("--init", default=None, help="start from this checkpoint")
+        p.add_argument("--steps", type=_number(int, 1, 10_000_000), default=2000)
+        p.add_argument("--batch-size", type=_number(int, 1, 65_536), default=16)
+        p.add_argument("--lr", type=_number(float, 0, 1, lo_open=True), default=lr)
+        p.add_argument("--min-lr", type=_number(float, 0, 1), default=1e-6)
+        p.add_argument("--warmup-steps", type=_number(int, 0, 10_000_000), default=100)
+        p.add_argument("--weight-decay", type=_number(float, 0, 10), default=0.05)
+        p.add_argument("--grad-clip", type=_number(float, 0, 1e6, lo_open=True), default=1.0)
+        p.add_argument("--mask-ratio", type=_number(float, 0, 1, lo_open=True, hi_open=True), default=0.9)
+        p.add_argument("--tau", type=_number(float, 0, 1), default=0.1)
+        p.add_argument("--freeze-encoder", action="store_true")
+        p.add_argument("--seed", type=SEED, default=0)
+        p.add_argument("--eval-every", type=_number(int, 1, 10_000_000), default=200)
+        p.add_argument("--ckpt-every", type=_number(int, 1, 10_000_000), default=50)
+        p.add_argument("--scenes-per-chunk", type=_number(int, 1, 1000), default=4)
+        p.add_argument("--steps-per-chunk", type=_number(int, 1, 1_000_000), default=60)
+        p.add_argument("--goals", type=_number(int, 1, 1000), default=6, help="goal views per training scene")
+        p.add_argument("--workers", type=_number(int, 0, 64), default=1, help="rendering processes (0: inline)")
+        p.add_argument("--val-scenes", type=_number(int, 1, 14), default=4)
+        p.add_argument("--val-pairs", type=_number(int, 1, 100_000), default=240)
+        p.add_argument("--device", default="cpu")
+        p.add_argument("--threads", type=_number(int, 0, 256), default=0)
+        p.add_argument("--out", default=None, help="run directory (default runs/train-<task>-<time>)")
+        p.add_argument("--resume", action="store_true")
+        p.add_argument("--json", action="store_true")
+        p.set_defaults(func=cmd_train)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="ans-debit", description="Modular image-goal navigation (ANS + DEBiT) on an embedded simulator.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -983,6 +1067,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sim_and_bench(sub)
     _add_episodes(sub)
     _add_perception(sub)
+    _add_train(sub)
     return p
 
 

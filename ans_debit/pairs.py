@@ -215,6 +215,14 @@ def _pool_job(args):
     return spec, load_pool(scene, cfg, seed)
 
 
+def worker_signals() -> None:
+    """In a worker process: the parent handles Ctrl-C, and SIGTERM (the parent's pool.terminate) just ends it."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def build_pools(
     scenes: list[str], config: PoolConfig, seed: int, workers: int = 1, up: str = "y", scenes_dir=None, progress=None
 ) -> dict[str, ViewPool]:
@@ -234,7 +242,7 @@ def build_pools(
         return out
     import multiprocessing as mp
 
-    with mp.get_context("fork").Pool(workers) as pool:
+    with mp.get_context("fork").Pool(workers, initializer=worker_signals) as pool:
         for spec, p in pool.imap(_pool_job, jobs):
             out[spec] = p
             if progress:

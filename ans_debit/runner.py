@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing as mp
-import signal
 from dataclasses import replace
 from pathlib import Path
 
@@ -248,9 +247,10 @@ _WORKER_CFG: RunConfig | None = None
 
 
 def _worker_init(cfg_dict: dict) -> None:
+    from .pairs import worker_signals
+
     global _WORKER_CFG
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and terminates the pool
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    worker_signals()  # the parent handles Ctrl-C and terminates the pool
     _WORKER_CFG = from_dict(RunConfig, cfg_dict)
 
 

@@ -15,7 +15,8 @@ CroCo's training outputs hold, are allowed; anything else that needs unpickling 
   from the tensor shapes, head counts from the variant with those sizes. It has no RPEV head.
 
 Loading is all or nothing: every tensor of the file must be a parameter of the model with the same shape
-(cosine position tables are skipped: they are rebuilt for the model's grid), and every parameter of the
+(cosine position tables are skipped: they are rebuilt for the model's grid; CroCo's mask token and
+reconstruction head are left out when the model is built without them), and every parameter of the
 model must be in the file, except the parts the format does not have (the RPEV head in foreign files, g
 in CroCo files, adapters). Otherwise ``CheckpointError`` names the file and the first mismatch, before
 anything is copied.
@@ -51,6 +52,8 @@ CROCO_DEFAULTS = dict(
 CROCO_IGNORED = ("mask_ratio",)
 """Constructor arguments that do not change the weights."""
 SKIPPED = ("enc_pos_embed", "dec_pos_embed")
+DROPPABLE = ("mask_token", "prediction_head.")
+"""CroCo's pre-training parts: left out when the model is built without them (e.g. for RPEV training)."""
 
 
 class CheckpointError(ValueError):
@@ -226,7 +229,7 @@ def check_state(model: Binocular, state: dict, fmt: str, path) -> dict:
     own = model.state_dict()
     load = {}
     for k, v in state.items():
-        if k in SKIPPED:
+        if k in SKIPPED or (k.startswith(DROPPABLE) and k not in own):
             continue
         if not isinstance(v, torch.Tensor):
             raise CheckpointError(f"checkpoint '{path}': '{k}' is a {type(v).__name__}, not a tensor")

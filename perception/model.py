@@ -184,7 +184,11 @@ class Binocular(nn.Module):
     def rpev(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens) -> RPEVOut:
         return self.rpev_head(self.binocular(obs_img, goal))
 
-    def forward(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens) -> RPEVOut:
+    def forward(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens, keep: torch.Tensor | None = None):
+        """RPEV of (observation, goal); with ``keep``, CroCo's completion of the masked observation instead
+        (one entry point, so that DistributedDataParallel sees every use)."""
+        if keep is not None:
+            return self.croco(obs_img, goal, keep)
         return self.rpev(obs_img, goal)
 
     def croco(self, img1: torch.Tensor, img2: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:

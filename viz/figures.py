@@ -141,3 +141,37 @@ def rpev_figure(out: str | Path, name: str, v_pred, v_true, t_err, r_err, geodes
     axes[2].set_ylabel("rotation error (deg)")
     axes[2].set_title("rotation error")
     save_png(fig, out)
+
+
+def training_curves(out: str | Path, log_csv: str | Path, eval_csv: str | Path, task: str) -> None:
+    """The training loss (and its parts) against the step, and the held-out figures of ``eval.csv``."""
+    import csv
+
+    def rows(p):
+        p = Path(p)
+        if not p.exists():
+            return []
+        with open(p, newline="") as f:
+            return list(csv.DictReader(f))
+
+    log, ev = rows(log_csv), rows(eval_csv)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), dpi=110)
+    if log:
+        steps = [int(r["step"]) for r in log]
+        for key in ("loss", "v", "t", "R"):
+            if key in log[0] and log[0][key] != "":
+                axes[0].plot(steps, [float(r[key]) for r in log], label=key)
+        axes[0].set_yscale("log")
+        axes[0].legend()
+    axes[0].set_xlabel("step")
+    axes[0].set_title(f"{task}: training loss")
+    if ev:
+        steps = [int(r["step"]) for r in ev]
+        for key in ev[0]:
+            if key != "step":
+                vals = [float(r[key]) if r[key] not in ("", None) else np.nan for r in ev]
+                axes[1].plot(steps, vals, "o-", label=key)
+        axes[1].legend(fontsize=7)
+    axes[1].set_xlabel("step")
+    axes[1].set_title("held-out evaluation")
+    save_png(fig, out)

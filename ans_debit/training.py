@@ -1,0 +1,426 @@
+"""``ans-debit train croco|rpev``: the training data rendered by the simulator, the run directory, resume,
+held-out evaluation and figures around ``perception.train``.
+
+Data. Training runs on chunks: chunk c is the view pools (``ans_debit.pairs``) of ``scenes_per_chunk``
+training apartments drawn from (seed, c), with their pairs labelled; chunk c serves the steps
+c * steps_per_chunk .. (c + 1) * steps_per_chunk - 1. Worker processes (``workers``) render the next
+``prefetch`` chunks while the model trains on the current one. Batch k takes ``batch_size`` pairs of its
+chunk drawn with (seed, k), and, for CroCo, masks drawn with (seed, k) too, so what a step sees does not
+depend on timing, on the number of workers or on where a run was resumed.
+
+- RPEV pairs: each view with its goal view (DEBiT's pairs: five geodesic parts of a path).
+- CroCo pairs: two views of the same path (goal view included) that overlap: v* of each in the other at
+  least ``croco_min_overlap``.
+
+Run directory (``--out``): ``config.json`` (the train and data configs), ``log.csv`` (per logged step:
+loss and its parts, learning rate, pairs/s, the share of time spent waiting for data), ``eval.csv``
+(held-out figures every ``eval_every`` steps: ``eval rpev``'s metrics on fixed val pairs for RPEV, the
+masked reconstruction loss on fixed val pairs for CroCo), ``state.safetensors`` (+ ``.json``: the train
+state, every ``ckpt_every`` steps), ``model.safetensors`` + ``model.json`` (the final model and its card
+data), ``loss.png``. ``--resume`` continues from the train state and refuses another config.
+
+Scale-out: ``--device cuda``; under ``torchrun`` (WORLD_SIZE > 1) each process trains on its share of every
+batch with DistributedDataParallel (gloo on CPU, nccl on GPU); rank 0 writes the files, and every rank
+writes ``weights-rank<r>.sha256`` at the end so that the ranks can be checked to agree.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import Terminated, UserError
+from .pairs import PoolConfig
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Where the training pairs come from."""
+
+    scenes_per_chunk: int = 4
+    steps_per_chunk: int = 60
+    workers: int = 1
+    """Rendering processes."""
+    prefetch: int = 2
+    """Chunks rendered ahead."""
+    pool: PoolConfig = field(default_factory=lambda: PoolConfig(goals=6))
+    croco_min_overlap: float = 0.4
+    val_scenes: int = 4
+    """Held-out val apartments for the periodic evaluation..."""
+    val_pairs: int = 240
+    """...and the number of fixed pairs drawn from them."""
+
+
+# ------------------------------------------------------------------------------------------ data
+def chunk_scenes(seed: int, c: int, n: int) -> list[str]:
+    from .sim.scenes import TRAIN_SEED_RANGE
+
+    rng = np.random.default_rng(np.random.SeedSequence([0x7C0, seed, c]))
+    return [f"procedural:v1/{int(s)}" for s in rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)]
+
+
+def _chunk_job(args) -> dict:
+    """Render and label chunk c (a pure function of its arguments)."""
+    task, seed, c, data_dict = args
+    from .pairs import render_pool
+    from .sim.camera import CameraConfig
+    from .sim.scenes import load_scene
+
+    data = DataConfig(
+        **{
+            **data_dict,
+            "pool": PoolConfig(**{**data_dict["pool"], "camera": CameraConfig(**data_dict["pool"]["camera"])}),
+        }
+    )
+    rgbs, a_idx, b_idx, labels = [], [], [], []
+    offset = 0
+    for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk)):
+        pool = render_pool(load_scene(sid), data.pool, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]))
+        rgbs.append(pool.rgb)
+        if task == "rpev":
+            for i in np.nonzero(pool.part >= 0)[0]:
+                g = int(pool.goal[i])
+                t, R, v = pool.label(int(i), g)
+                a_idx.append(offset + int(i)), b_idx.append(offset + g), labels.append((*t, *R.reshape(-1), v))
+        else:
+            for g in np.nonzero(pool.part < 0)[0]:
+                group = [int(i) for i in np.nonzero(pool.goal == g)[0]]
+                vis = {(i, j): pool.label(i, j)[2] for i in group for j in group if i != j}
+                for (i, j), v in vis.items():
+                    if min(v, vis[(j, i)]) >= data.croco_min_overlap:
+                        a_idx.append(offset + i), b_idx.append(offset + j)
+        offset += len(pool.rgb)
+    return {
+        "rgb": np.concatenate(rgbs),
+        "a": np.array(a_idx, np.int64),
+        "b": np.array(b_idx, np.int64),
+        "labels": np.array(labels, np.float32).reshape(-1, 13),
+    }
+
+
+class ChunkStream:
+    """Chunks in order, rendered ``prefetch`` ahead by ``workers`` processes (module docstring)."""
+
+    def __init__(self, task: str, seed: int, data: DataConfig, first_chunk: int = 0):
+        import multiprocessing as mp
+
+        self.task, self.seed, self.data = task, seed, data
+        self.next_chunk = first_chunk
+        from .pairs import worker_signals
+
+        self.pool = mp.get_context("fork").Pool(data.workers, initializer=worker_signals) if data.workers > 0 else None
+        self.pending: deque = deque()
+        self.waited_s = 0.0
+        for _ in range(data.prefetch):
+            self._submit()
+
+    def _submit(self):
+        args = (self.task, self.seed, self.next_chunk, asdict(self.data))
+        self.pending.append(self.pool.apply_async(_chunk_job, (args,)) if self.pool else _chunk_job(args))
+        self.next_chunk += 1
+
+    def get(self) -> dict:
+        job = self.pending.popleft()
+        t = time.perf_counter()
+        out = job.get() if self.pool else job
+        self.waited_s += time.perf_counter() - t
+        self._submit()
+        return out
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool.join()
+
+
+def to_tensor(rgb: np.ndarray):
+    import torch
+
+    from perception.model import Binocular
+
+    return Binocular.preprocess(torch.from_numpy(np.ascontiguousarray(rgb)))
+
+
+def make_batch(
+    task: str,
+    chunk: dict,
+    step: int,
+    seed: int,
+    batch_size: int,
+    mask_ratio: float,
+    n_patches: int,
+    rank: int = 0,
+    world: int = 1,
+) -> dict:
+    """Batch ``step`` from its chunk (seeded by (seed, step)); with several ranks, this rank's share."""
+    import torch
+
+    rng = np.random.default_rng(np.random.SeedSequence([0xBA7, seed, step]))
+    n = len(chunk["a"])
+    if n == 0:
+        raise ValueError("a chunk without pairs; render more goals per scene")
+    idx = rng.integers(0, n, batch_size)
+    keep = None
+    if task == "croco":
+        n_keep = max(1, int(round(n_patches * (1.0 - mask_ratio))))
+        order = np.argsort(rng.random((batch_size, n_patches)), axis=1)
+        keep = np.zeros((batch_size, n_patches), bool)
+        np.put_along_axis(keep, order[:, :n_keep], True, axis=1)
+    idx = idx[rank::world]
+    a, b = chunk["rgb"][chunk["a"][idx]], chunk["rgb"][chunk["b"][idx]]
+    if task == "croco":
+        return {"img1": to_tensor(a), "img2": to_tensor(b), "keep": torch.from_numpy(keep[rank::world])}
+    lab = torch.from_numpy(chunk["labels"][idx])
+    return {
+        "obs": to_tensor(a),
+        "goal": to_tensor(b),
+        "t": lab[:, :3],
+        "R": lab[:, 3:12].reshape(-1, 3, 3),
+        "v": lab[:, 12],
+    }
+
+
+# ------------------------------------------------------------------------------------- evaluation
+def val_data(task: str, data: DataConfig, seed: int) -> dict:
+    """Fixed held-out pairs from the first ``val_scenes`` val apartments (same every run and step)."""
+    from .pairs import build_pools, pairs_from_pools
+    from .sim.scenes import split_scene_ids
+
+    pools = build_pools(split_scene_ids("val")[: data.val_scenes], data.pool, seed=1000 + seed)
+    ps, _ = pairs_from_pools(pools, min(data.val_pairs, sum(int((p.part >= 0).sum()) for p in pools.values())), seed)
+    if task == "rpev":
+        return {"ps": ps}
+    # CroCo: the goal view and each view on the path's first two parts, with fixed masks
+    rng = np.random.default_rng(np.random.SeedSequence([0xEA1, seed]))
+    near = ps.part <= 1
+    keep = np.zeros((int(near.sum()), 49), bool)
+    for r in range(len(keep)):
+        keep[r, rng.permutation(49)[: max(1, int(round(49 * 0.1)))]] = True
+    return {"img1": ps.goal[near], "img2": ps.obs[near], "keep": keep}
+
+
+def evaluate_model(model, task: str, val: dict, tau: float) -> dict:
+    import torch
+
+    from perception.rpev_metrics import evaluate
+    from perception.train import croco_loss
+
+    from .pairs import PART_NAMES
+
+    model.eval()
+    with torch.no_grad():
+        if task == "croco":
+            losses = []
+            for s in range(0, len(val["keep"]), 32):
+                i1, i2 = to_tensor(val["img1"][s : s + 32]), to_tensor(val["img2"][s : s + 32])
+                k = torch.from_numpy(val["keep"][s : s + 32])
+                losses.append(float(croco_loss(model.croco(i1, i2, k), i1, k)) * len(k))
+            return {"val_croco_loss": sum(losses) / max(len(val["keep"]), 1)}
+        ps = val["ps"]
+        out = {"t": [], "R": [], "v": []}
+        for s in range(0, len(ps.v), 32):
+            r = model.rpev(to_tensor(ps.obs[s : s + 32]), to_tensor(ps.goal[s : s + 32]))
+            out["t"].append(r.t.numpy()), out["R"].append(r.R.numpy()), out["v"].append(r.v.numpy())
+    pred = {k: np.concatenate(v).astype(float) for k, v in out.items()}
+    res = evaluate(pred, {"t": ps.t, "R": ps.R, "v": ps.v}, ps.part, PART_NAMES, tau=tau)
+    sw = res["switch"]["0.5"]
+    return {
+        "pose_acc_1m10deg": res["pose_acc_1m10deg"],
+        "pose_acc_2m20deg": res["pose_acc_2m20deg"],
+        "vis_acc": res["vis_acc"],
+        "vis_mae": res["vis_mae"],
+        "switch_p_0.5": sw["precision"],
+        "switch_r_0.5": sw["recall"],
+    }
+
+
+# ------------------------------------------------------------------------------------------ a run
+def _append_csv(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow({k: ("" if v is None else v) for k, v in row.items()})
+        f.flush()
+
+
+def _truncate_csv(path: Path, step: int) -> None:
+    """Drop the rows after ``step`` (a resumed run writes them again)."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return
+    keep = [r for r in rows if int(r["step"]) <= step]
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(keep)
+
+
+def weights_sha256(model) -> str:
+    h = hashlib.sha256()
+    for k, v in sorted(model.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def build_model(cfg):
+    from perception.checkpoints import CheckpointError, load
+    from perception.config import variant
+    from perception.model import Binocular
+
+    croco = cfg.task == "croco"
+    try:
+        if cfg.init:
+            return load(cfg.init, croco_head=croco)
+        return Binocular(variant(cfg.variant, croco_head=croco))
+    except (CheckpointError, ValueError) as e:
+        raise UserError(str(e)) from None
+
+
+def train(cfg, data: DataConfig, out: Path, resume: bool = False, show_progress: bool = True) -> dict:
+    """Run (or continue) a training run in ``out`` (module docstring); returns the final evaluation."""
+    import torch
+    from tqdm import tqdm
+
+    from perception.checkpoints import save
+    from perception.train import freeze, load_state, make_optimizer, save_state, train_step
+    from viz.figures import training_curves
+
+    from .configtools import first_difference
+    from .rundir import RunLock, atomic_write_text, dumps
+
+    try:
+        cfg = cfg.check()
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if cfg.batch_size % world:
+        raise UserError(f"--batch-size {cfg.batch_size} is not a multiple of the {world} processes")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+    out = Path(out)
+    doc = {"train": asdict(cfg), "data": asdict(data)}
+    cfg_path, state_path = out / "config.json", out / "state.safetensors"
+    if rank == 0:
+        if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not resume:
+            raise UserError(f"training directory '{out}' already exists; pass --resume or choose another --out")
+        out.mkdir(parents=True, exist_ok=True)
+    lock = RunLock(out) if rank == 0 else None
+    if lock:
+        lock.__enter__()
+    try:
+        if cfg_path.exists():
+            d = first_difference(json.loads(cfg_path.read_text()), json.loads(dumps(doc)))
+            if d is not None:
+                raise UserError(
+                    f"--resume: '{cfg_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} "
+                    f"there, {json.dumps(d[2])} now"
+                )
+        elif rank == 0:
+            atomic_write_text(cfg_path, dumps(doc, indent=2) + "\n")
+        torch.manual_seed(cfg.seed)
+        model = build_model(cfg).to(cfg.device)
+        freeze(model, cfg)
+        opt = make_optimizer(model, cfg)
+        step = 0
+        if resume and state_path.exists():
+            step = int(load_state(state_path, model, opt)["step"])
+            if rank == 0:
+                _truncate_csv(out / "log.csv", step)
+                _truncate_csv(out / "eval.csv", step)
+        net = model
+        if world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            net = DistributedDataParallel(model)
+        val = val_data(cfg.task, data, cfg.seed) if rank == 0 else None
+        stream = ChunkStream(cfg.task, cfg.seed, data, first_chunk=step // data.steps_per_chunk)
+        chunk, chunk_id = None, None
+        bar = tqdm(
+            total=cfg.steps,
+            initial=step,
+            desc=f"train {cfg.task}",
+            unit="step",
+            disable=(None if show_progress else True) if rank == 0 else True,
+        )
+        t_last, pairs_since, wait_before = time.perf_counter(), 0, 0.0
+        result: dict = {}
+        try:
+            while step < cfg.steps:
+                if chunk_id != step // data.steps_per_chunk:
+                    chunk, chunk_id = stream.get(), step // data.steps_per_chunk
+                batch = make_batch(
+                    cfg.task,
+                    chunk,
+                    step,
+                    cfg.seed,
+                    cfg.batch_size,
+                    cfg.mask_ratio,
+                    model.config.num_patches,
+                    rank,
+                    world,
+                )
+                batch = {k: v.to(cfg.device) for k, v in batch.items()}
+                logs = train_step(net, opt, batch, step, cfg, model.config.patch_size)
+                step += 1
+                pairs_since += cfg.batch_size
+                bar.update(1)
+                bar.set_postfix(loss=f"{logs['loss']:.4f}")
+                if rank == 0 and (step % 10 == 0 or step == cfg.steps):
+                    now = time.perf_counter()
+                    waited = stream.waited_s - wait_before
+                    _append_csv(
+                        out / "log.csv",
+                        {
+                            "step": step,
+                            **{k: round(v, 6) for k, v in logs.items()},
+                            "pairs_per_s": round(pairs_since / (now - t_last), 2),
+                            "wait_fraction": round(waited / (now - t_last), 4),
+                        },
+                    )
+                    t_last, pairs_since, wait_before = now, 0, stream.waited_s
+                if rank == 0 and (step % cfg.eval_every == 0 or step == cfg.steps):
+                    result = {"step": step, **evaluate_model(model, cfg.task, val, cfg.tau)}
+                    _append_csv(out / "eval.csv", result)
+                if step % cfg.ckpt_every == 0 or step == cfg.steps:
+                    if rank == 0:
+                        save_state(state_path, model, opt, step)
+        except (KeyboardInterrupt, Terminated):
+            if rank == 0:
+                save_state(state_path, model, opt, step)
+            raise
+        finally:
+            stream.close()
+            bar.close()
+        if rank == 0:
+            meta = {"train": asdict(cfg), "steps": step, "final_eval": result}
+            save(model, out / "model.safetensors", meta)
+            training_curves(out / "loss.png", out / "log.csv", out / "eval.csv", cfg.task)
+        if world > 1:
+            (out / f"weights-rank{rank}.sha256").write_text(weights_sha256(model) + "\n")
+        return result
+    finally:
+        if lock:
+            lock.__exit__(None, None, None)
+
+
+def default_out(task: str) -> Path:
+    return Path("runs") / time.strftime(f"train-{task}-%Y%m%d-%H%M%S")

@@ -1,0 +1,201 @@
+"""Training the binocular model: CroCo pre-training and RPEV fine-tuning (DEBiT's order), in reading order:
+config, losses, learning rate, one step, the train state that makes a run resume exactly.
+
+The loops take plain iterators of batches (``perception`` never depends on the simulator; the samplers
+that render pairs live in ``ans_debit.training``). A batch is a dict of tensors:
+
+- CroCo: ``img1``, ``img2`` (B, 3, S, S) ImageNet-normalised, two views of a scene with a large overlap;
+  ``keep`` (B, N) bool, the patches of ``img1`` left visible (``mask_ratio`` of them are masked).
+- RPEV: ``obs``, ``goal`` (B, 3, S, S) and the labels ``t`` (B, 3), ``R`` (B, 3, 3), ``v`` (B,).
+
+Losses.
+- CroCo (cross-view completion): the predicted pixels of the masked patches of ``img1`` against the
+  patches themselves, each target patch normalised by its own mean and standard deviation
+  ("norm_pix_loss"), mean squared error over the masked patches only.
+- RPEV (DEBiT): |v - v*| + 1[v* > tau] (|t - t*|_1 + |R - R*|_1), averaged over the batch, plus
+  ``rot_reg`` times the mean squared distance between the head's raw 3 x 3 output and its projection on
+  SO(3) (keeps the raw output close to a rotation). With ``freeze_encoder`` the encoder gets no gradient.
+
+Optimisation: AdamW (betas 0.9, 0.95) with weight decay on matrices only, linear warm-up for
+``warmup_steps`` then cosine decay to ``min_lr``, gradient clipping at ``grad_clip``.
+
+Exact resume. Every random draw of step k comes from (seed, k) (the sampler's and the masks'), so a run's
+state is the model, the optimiser and the step: ``save_state`` / ``load_state`` write and read them as
+safetensors plus a JSON file. A run stopped at step k and resumed gives the same weights as one that did
+not stop.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run (``ans-debit train croco|rpev``)."""
+
+    task: str = "rpev"
+    """croco (cross-view completion) or rpev (relative pose and visibility)."""
+    variant: str = "debit-n"
+    """Model variant (``perception.config.VARIANTS``) when not starting from a checkpoint."""
+    init: str | None = None
+    """Start from this checkpoint (e.g. the CroCo run's, for RPEV); None: from scratch."""
+    steps: int = 2000
+    batch_size: int = 16
+    lr: float = 3e-4
+    """Peak learning rate."""
+    min_lr: float = 1e-5
+    warmup_steps: int = 100
+    weight_decay: float = 0.05
+    grad_clip: float = 1.0
+    mask_ratio: float = 0.9
+    """CroCo: fraction of the first view's patches that are masked."""
+    tau: float = 0.1
+    """RPEV: the pose terms count for pairs with v* > tau."""
+    rot_reg: float = 0.01
+    """RPEV: weight of the rotation regulariser."""
+    freeze_encoder: bool = False
+    seed: int = 0
+    eval_every: int = 200
+    """Held-out evaluation every this many steps (and at the end)."""
+    ckpt_every: int = 100
+    """Save the train state every this many steps."""
+    device: str = "cpu"
+    threads: int = 0
+    """torch threads (0: torch's default)."""
+
+    def check(self) -> TrainConfig:
+        if self.task not in ("croco", "rpev"):
+            raise ValueError(f"task '{self.task}' is neither croco nor rpev")
+        for name in ("steps", "batch_size", "eval_every", "ckpt_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, not {getattr(self, name)}")
+        if not 0.0 < self.mask_ratio < 1.0:
+            raise ValueError(f"mask_ratio {self.mask_ratio} is outside (0, 1)")
+        if not (self.lr > 0 and 0 <= self.min_lr <= self.lr):
+            raise ValueError("the learning rates need 0 <= min_lr <= lr and lr > 0")
+        return self
+
+
+# ---------------------------------------------------------------------------------------- losses
+def patchify(img: torch.Tensor, p: int) -> torch.Tensor:
+    """(B, 3, S, S) -> (B, N, p * p * 3), row-major patches, each patch's pixels (row, col, channel)."""
+    B, C, H, W = img.shape
+    x = img.reshape(B, C, H // p, p, W // p, p)
+    return torch.einsum("nchpwq->nhwpqc", x).reshape(B, (H // p) * (W // p), p * p * C)
+
+
+def croco_loss(pred: torch.Tensor, img1: torch.Tensor, keep: torch.Tensor, p: int = 16) -> torch.Tensor:
+    """Masked, per-patch normalised MSE (module docstring). pred (B, N, p*p*3), keep (B, N)."""
+    target = patchify(img1, p)
+    mean = target.mean(-1, keepdim=True)
+    var = target.var(-1, keepdim=True)
+    target = (target - mean) / (var + 1e-6) ** 0.5
+    per_patch = ((pred - target) ** 2).mean(-1)
+    masked = (~keep).float()
+    return (per_patch * masked).sum() / masked.sum().clamp(min=1.0)
+
+
+def rpev_loss(out, t: torch.Tensor, R: torch.Tensor, v: torch.Tensor, tau: float, rot_reg: float):
+    """(total, parts) for a batch (module docstring); ``out`` is a ``perception.model.RPEVOut``."""
+    gate = (v > tau).float()
+    l_v = (out.v - v).abs().mean()
+    l_t = (gate * (out.t - t).abs().sum(-1)).mean()
+    l_R = (gate * (out.R - R).abs().sum((-1, -2))).mean()
+    l_reg = ((out.R_raw - out.R.detach()) ** 2).sum((-1, -2)).mean()
+    total = l_v + l_t + l_R + rot_reg * l_reg
+    return total, {"v": float(l_v), "t": float(l_t), "R": float(l_R), "reg": float(l_reg)}
+
+
+# ----------------------------------------------------------------------------------- optimisation
+def get_lr(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up to ``lr`` over ``warmup_steps``, then cosine decay to ``min_lr`` at ``steps``."""
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    frac = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
+    return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1.0 + math.cos(math.pi * frac))
+
+
+def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        if not p.requires_grad:
+            continue
+        (decay if p.ndim >= 2 and "pos_embed" not in name and "mask_token" not in name else no_decay).append(p)
+    groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.95))
+
+
+def freeze(model, cfg: TrainConfig) -> None:
+    """With ``freeze_encoder``: no gradient for the patch embedding and the encoder blocks and norm."""
+    if cfg.freeze_encoder:
+        for name, p in model.named_parameters():
+            if name.startswith(("patch_embed.", "enc_blocks.", "enc_norm.")) and ".adapter." not in name:
+                p.requires_grad_(False)
+
+
+def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size: int = 16) -> dict:
+    """One optimisation step (``model`` may be wrapped in DistributedDataParallel); returns the loss and its
+    parts."""
+    for g in opt.param_groups:
+        g["lr"] = get_lr(step, cfg)
+    model.train()
+    if cfg.task == "croco":
+        pred = model(batch["img1"], batch["img2"], batch["keep"])
+        loss = croco_loss(pred, batch["img1"], batch["keep"], patch_size)
+        parts = {}
+    else:
+        out = model(batch["obs"], batch["goal"])
+        loss, parts = rpev_loss(out, batch["t"], batch["R"], batch["v"], cfg.tau, cfg.rot_reg)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.grad_clip)
+    opt.step()
+    return {"loss": float(loss), "grad_norm": float(grad_norm), "lr": opt.param_groups[0]["lr"], **parts}
+
+
+# ---------------------------------------------------------------------------------- train state
+def save_state(path: Path, model, opt, step: int, extra: dict | None = None) -> None:
+    """Model and optimiser tensors in ``path`` (safetensors), the rest in ``path``.json; atomic."""
+    from safetensors.torch import save_file
+
+    tensors = {f"model.{k}": v.detach().contiguous() for k, v in model.state_dict().items()}
+    sd = opt.state_dict()
+    scalars = {}
+    for idx, st in sd["state"].items():
+        for k, v in st.items():
+            if torch.is_tensor(v):
+                tensors[f"opt.{idx}.{k}"] = v.detach().contiguous().clone()
+            else:
+                scalars[f"{idx}.{k}"] = v
+    meta = {"step": step, "param_groups": sd["param_groups"], "opt_scalars": scalars, **(extra or {})}
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(tensors, str(tmp))
+    tmpj = path.with_name(path.name + ".json.tmp")
+    tmpj.write_text(json.dumps(meta))
+    tmp.replace(path)
+    tmpj.replace(path.with_name(path.name + ".json"))
+
+
+def load_state(path: Path, model, opt) -> dict:
+    """Restore ``model`` and ``opt`` from ``save_state``'s files; returns the JSON metadata."""
+    from safetensors.torch import load_file
+
+    tensors = load_file(str(path))
+    meta = json.loads(path.with_name(path.name + ".json").read_text())
+    model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+    state: dict = {}
+    for k, v in tensors.items():
+        if k.startswith("opt."):
+            _, idx, name = k.split(".", 2)
+            state.setdefault(int(idx), {})[name] = v
+    for k, v in meta["opt_scalars"].items():
+        idx, name = k.split(".", 1)
+        state.setdefault(int(idx), {})[name] = v
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+    return meta
