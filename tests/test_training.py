@@ -1,0 +1,222 @@
+"""Training: the losses by hand, the schedule, exact resume, and two processes under torchrun agreeing."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from perception.config import variant
+from perception.model import Binocular, RPEVOut
+from perception.train import (
+    TrainConfig,
+    croco_loss,
+    get_lr,
+    load_state,
+    make_optimizer,
+    patchify,
+    rpev_loss,
+    save_state,
+    train_step,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_patchify_by_hand():
+    img = torch.arange(2 * 3 * 32 * 32, dtype=torch.float32).reshape(2, 3, 32, 32)
+    p = patchify(img, 16)
+    assert p.shape == (2, 4, 16 * 16 * 3)
+    # patch 1 is row 0, column 1; within it pixel (row 2, col 5), channel 1
+    assert p[1, 1, (2 * 16 + 5) * 3 + 1] == img[1, 1, 2, 16 + 5]
+
+
+def test_croco_loss_counts_masked_patches_only_with_per_patch_normalised_targets():
+    torch.manual_seed(0)
+    img = torch.randn(1, 3, 32, 32)
+    target = patchify(img, 16)
+    norm = (target - target.mean(-1, keepdim=True)) / (target.var(-1, keepdim=True) + 1e-6) ** 0.5
+    keep = torch.tensor([[True, False, True, False]])
+    assert croco_loss(norm.clone(), img, keep) < 1e-10
+    pred = norm.clone()
+    pred[0, 0] += 5.0  # a kept patch: not counted
+    assert croco_loss(pred, img, keep) < 1e-10
+    pred[0, 1] += 1.0  # a masked one: mean over its pixels (1) over two masked patches
+    assert croco_loss(pred, img, keep) == pytest.approx(0.5)
+    flat = norm * 0 + norm.mean()  # the targets are per-patch normalised: scaling or shifting the image is moot
+    assert float(croco_loss(flat, img * 7 + 3, keep)) == pytest.approx(float(croco_loss(flat, img, keep)), rel=1e-4)
+
+
+def test_rpev_loss_by_hand():
+    eye = torch.eye(3).expand(2, 3, 3)
+    out = RPEVOut(t=torch.tensor([[1.0, 0, 0], [0, 0, 0]]), R=eye, v=torch.tensor([0.5, 0.3]), R_raw=eye * 1.1)
+    total, parts = rpev_loss(out, torch.zeros(2, 3), eye, torch.tensor([0.9, 0.05]), tau=0.1, rot_reg=0.01)
+    # v: (0.4 + 0.25) / 2; t only for the first pair (v* > tau): 1 / 2; R: 0; regulariser: 3 * 0.01^... per pair
+    assert parts["v"] == pytest.approx(0.325) and parts["t"] == pytest.approx(0.5) and parts["R"] == 0.0
+    assert parts["reg"] == pytest.approx(3 * 0.1**2, rel=1e-5)
+    assert float(total) == pytest.approx(0.325 + 0.5 + 0.01 * 0.03, rel=1e-5)
+
+
+def test_learning_rate_schedule():
+    cfg = TrainConfig(lr=1e-3, min_lr=1e-5, warmup_steps=10, steps=110)
+    assert get_lr(0, cfg) == pytest.approx(1e-4) and get_lr(9, cfg) == pytest.approx(1e-3)
+    assert get_lr(10, cfg) == pytest.approx(1e-3) and get_lr(110, cfg) == pytest.approx(1e-5)
+    assert get_lr(60, cfg) == pytest.approx(1e-5 + 0.5 * (1e-3 - 1e-5))
+    with pytest.raises(ValueError, match="mask_ratio"):
+        TrainConfig(mask_ratio=1.0).check()
+
+
+def _batches(task, n, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    for _ in range(n):
+        if task == "rpev":
+            yield {
+                "obs": torch.randn(4, 3, 112, 112, generator=g),
+                "goal": torch.randn(4, 3, 112, 112, generator=g),
+                "t": torch.randn(4, 3, generator=g),
+                "R": torch.eye(3).expand(4, 3, 3).clone(),
+                "v": torch.rand(4, generator=g),
+            }
+        else:
+            keep = torch.zeros(4, 49, dtype=torch.bool)
+            keep[:, ::9] = True
+            yield {
+                "img1": torch.randn(4, 3, 112, 112, generator=g),
+                "img2": torch.randn(4, 3, 112, 112, generator=g),
+                "keep": keep,
+            }
+
+
+@pytest.mark.parametrize("task", ["rpev", "croco"])
+def test_a_saved_state_continues_exactly_and_the_loss_goes_down(tmp_path, task):
+    cfg = TrainConfig(task=task, steps=8, warmup_steps=2, lr=1e-3)
+    batches = list(_batches(task, 8))
+
+    def fresh():
+        torch.manual_seed(0)
+        m = Binocular(variant("debit-p", croco_head=task == "croco"))
+        return m, make_optimizer(m, cfg)
+
+    m1, o1 = fresh()
+    losses = [train_step(m1, o1, b, k, cfg)["loss"] for k, b in enumerate(batches)]
+    m2, o2 = fresh()
+    for k in range(4):
+        train_step(m2, o2, batches[k], k, cfg)
+    save_state(tmp_path / "s.safetensors", m2, o2, 4)
+    m3, o3 = fresh()
+    assert load_state(tmp_path / "s.safetensors", m3, o3)["step"] == 4
+    for k in range(4, 8):
+        train_step(m3, o3, batches[k], k, cfg)
+    for (k, a), b in zip(m1.state_dict().items(), m3.state_dict().values()):
+        assert torch.equal(a, b), k
+    if task == "rpev":
+        assert losses[-1] < losses[0]
+
+
+def _train_cmd(out, *extra):
+    return [
+        sys.executable,
+        "-m",
+        "ans_debit.cli",
+        "train",
+        "rpev",
+        "--variant",
+        "debit-p",
+        "--batch-size",
+        "4",
+        "--steps-per-chunk",
+        "2",
+        "--scenes-per-chunk",
+        "1",
+        "--goals",
+        "2",
+        "--val-scenes",
+        "1",
+        "--val-pairs",
+        "12",
+        "--eval-every",
+        "2",
+        "--ckpt-every",
+        "1",
+        "--workers",
+        "1",
+        "--threads",
+        "1",
+        "--out",
+        str(out),
+        "--json",
+        *extra,
+    ]
+
+
+def test_a_stopped_and_resumed_training_run_equals_an_uninterrupted_one(tmp_path):
+    env = {**os.environ, "ANS_DEBIT_CACHE": str(tmp_path / "cache")}
+    full = subprocess.run(
+        _train_cmd(tmp_path / "full", "--steps", "4"), capture_output=True, text=True, env=env, cwd=ROOT, timeout=900
+    )
+    assert full.returncode == 0, full.stderr
+    # stop the same 4-step run once its state holds step 2 or 3 (Ctrl-C), then resume it
+    import signal
+    import time
+
+    p = subprocess.Popen(
+        _train_cmd(tmp_path / "part", "--steps", "4"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
+    state = tmp_path / "part" / "state.safetensors.json"
+    t = time.time()
+    while time.time() - t < 600 and p.poll() is None:
+        if state.exists() and json.loads(state.read_text())["step"] >= 2:
+            break
+        time.sleep(0.05)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=300)
+    if p.returncode == 0:
+        pytest.skip("the run finished before it could be stopped")
+    assert p.returncode == 130 and "continue with --resume" in err, err
+    assert 2 <= json.loads(state.read_text())["step"] < 4
+    resumed = subprocess.run(
+        _train_cmd(tmp_path / "part", "--steps", "4", "--resume"),
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=900,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    a = (tmp_path / "full" / "model.safetensors").read_bytes()
+    b = (tmp_path / "part" / "model.safetensors").read_bytes()
+    assert a == b
+    log = (tmp_path / "part" / "log.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in log[1:]] == [
+        r.split(",")[0] for r in (tmp_path / "full" / "log.csv").read_text().splitlines()[1:]
+    ]
+    other = subprocess.run(
+        _train_cmd(tmp_path / "part", "--steps", "5", "--resume"),
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+        timeout=900,
+    )
+    assert other.returncode == 2 and "train.steps is 4 there, 5 now" in other.stderr
+
+
+def test_two_processes_under_torchrun_hold_the_same_weights(tmp_path):
+    torchrun = str(Path(sys.executable).with_name("torchrun"))
+    env = {**os.environ, "ANS_DEBIT_CACHE": str(tmp_path / "cache"), "OMP_NUM_THREADS": "1"}
+    cmd = [torchrun, "--standalone", "--nproc_per_node", "2", "-m", "ans_debit.cli"] + _train_cmd(
+        tmp_path / "ddp", "--steps", "2"
+    )[3:]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    h = [(tmp_path / "ddp" / f"weights-rank{r}.sha256").read_text() for r in (0, 1)]
+    assert h[0] == h[1] and len(h[0].strip()) == 64
+    assert (tmp_path / "ddp" / "model.safetensors").exists()
