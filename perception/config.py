@@ -13,12 +13,13 @@ debit-s    12 / 6 / 384     2 / 8 / 256      24M
 debit-t    8 / 6 / 384      2 / 8 / 256      17M
 =========  ===============  ===============  ====================
 
-and two made for training on two CPU cores (this project's, not the paper's):
+and two made for training on two CPU cores (this project's, not the paper's; their RPEV heads are
+narrower too: 512 and 256 hidden units instead of 1024):
 
-=========  ===============  ===============
-debit-n    6 / 4 / 192      2 / 4 / 192      (nano)
-debit-p    4 / 3 / 96       1 / 3 / 96       (pico)
-=========  ===============  ===============
+=========  ===============  ===============  ====================
+debit-n    6 / 4 / 192      2 / 4 / 192      4.1M (nano)
+debit-p    4 / 3 / 96       1 / 3 / 96       0.7M (pico)
+=========  ===============  ===============  ====================
 
 ``ans-debit perception describe --variant NAME --json`` prints a variant's sizes and parameter counts.
 """
@@ -122,8 +123,8 @@ VARIANTS: dict[str, DebitConfig] = {
     "debit-b": _v("debit-b", 384, 12, 6, 512, 8, 16),
     "debit-s": _v("debit-s", 384, 12, 6, 256, 2, 8),
     "debit-t": _v("debit-t", 384, 8, 6, 256, 2, 8),
-    "debit-n": _v("debit-n", 192, 6, 4, 192, 2, 4),
-    "debit-p": _v("debit-p", 96, 4, 3, 96, 1, 3),
+    "debit-n": replace(_v("debit-n", 192, 6, 4, 192, 2, 4), rpev_hidden=512),
+    "debit-p": replace(_v("debit-p", 96, 4, 3, 96, 1, 3), rpev_hidden=256),
 }
 PAPER_PARAMS = {"debit-l": 120e6, "debit-b": 55e6, "debit-s": 24e6, "debit-t": 17e6}
 """Binocular parameter counts the paper reports."""
