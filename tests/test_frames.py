@@ -214,3 +214,14 @@ def test_agent_to_frame_at_a_generic_heading():
     # forward (-sin, -cos), right (cos, -sin), written out
     assert math.isclose(x, 0.3 - 2.0 * math.sin(yaw) + 0.7 * math.cos(yaw))
     assert math.isclose(z, -0.2 - 2.0 * math.cos(yaw) - 0.7 * math.sin(yaw))
+
+
+def test_scalar_paths_return_python_floats():
+    assert type(wrap_angle(1.0)) is float and isinstance(wrap_angle(np.array([1.0])), np.ndarray)
+    x, z = agent_to_frame(Pose2D(0.0, 0.0, 0.3), 1.0, 0.0)
+    assert type(x) is float and type(z) is float
+    T = camera_to_world(0.0, 0.0, 0.0, 1.25)  # default pitch 0: the camera's axes are the world's, y and z flipped
+    assert np.allclose(T[:3, :3], np.diag([1.0, -1.0, -1.0]))
+    for bad in (179.5, 200.0):
+        with pytest.raises(ValueError):
+            focal_length_px(64, bad)
