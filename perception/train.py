@@ -109,7 +109,8 @@ def rpev_loss(out, t: torch.Tensor, R: torch.Tensor, v: torch.Tensor, tau: float
     l_R = (gate * (out.R - R).abs().sum((-1, -2))).mean()
     l_reg = ((out.R_raw - out.R.detach()) ** 2).sum((-1, -2)).mean()
     total = l_v + l_t + l_R + rot_reg * l_reg
-    return total, {"v": float(l_v), "t": float(l_t), "R": float(l_R), "reg": float(l_reg)}
+    parts = {"v": l_v, "t": l_t, "R": l_R, "reg": l_reg}
+    return total, {k: float(x.detach()) for k, x in parts.items()}
 
 
 # ----------------------------------------------------------------------------------- optimisation
@@ -156,7 +157,7 @@ def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size:
     loss.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.grad_clip)
     opt.step()
-    return {"loss": float(loss), "grad_norm": float(grad_norm), "lr": opt.param_groups[0]["lr"], **parts}
+    return {"loss": float(loss.detach()), "grad_norm": float(grad_norm), "lr": opt.param_groups[0]["lr"], **parts}
 
 
 # ---------------------------------------------------------------------------------- train state
