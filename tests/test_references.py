@@ -378,3 +378,25 @@ def test_projection_is_not_mirrored():
     got = project_depth(depth, 90.0, 1.25)
     rows, cols = np.nonzero(got.obstacle)
     assert len(cols) and cols.min() > 64 // 2 and set(rows) == {64 - 1 - 40}
+
+
+def test_projection_depth_range_and_defaults_on_synthetic_depth():
+    """Readings beyond max_depth_m are dropped even when they would land in the patch (a camera looking
+    steeply down at a fictitious 9.5 / 10.5 m), with the default config and with a shorter range."""
+    pitch = math.radians(-75.0)
+    near = np.full((32, 32), 9.5, np.float32)
+    assert project_depth(near, 90.0, 1.25, pitch_rad=pitch).explored.sum() > 0  # inside the default 10 m
+    assert project_depth(near * (10.5 / 9.5), 90.0, 1.25, pitch_rad=pitch).explored.sum() == 0
+    flat = np.full((32, 32), 2.0, np.float32)
+    assert project_depth(flat, 90.0, 1.25, MapperConfig(max_depth_m=1.5)).explored.sum() == 0
+    assert project_depth(flat, 90.0, 1.25, MapperConfig(max_depth_m=2.5)).explored.sum() > 0
+    from mapping.projection import depth_to_points
+
+    d = np.random.default_rng(0).uniform(0.5, 3.0, (9, 7)).astype(np.float32)  # odd sizes
+    a = depth_to_points(d, 90.0, 1.25)
+    b = depth_to_points(d, 90.0, 1.25, 0.0)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b))
+    ob, ex = projection_reference(d, 90.0, 1.25, PROJECTION, 0.0)
+    got = project_depth(d, 90.0, 1.25)
+    assert np.array_equal(got.explored, ex) and np.array_equal(got.obstacle, ob) and ex.sum() > 0
+    assert hash(MapperConfig()) == hash(MapperConfig())
