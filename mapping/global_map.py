@@ -41,13 +41,6 @@ class MapConfig:
     """It stops growing at this side length (metres)."""
 
 
-def ego_cell_to_agent(row, col, V: int, res: float):
-    """Agent-frame (forward, right) metres of egocentric cell centres."""
-    fwd = (V - 1 - np.asarray(row, float) + 0.5) * res
-    right = (np.asarray(col, float) - V // 2 + 0.5) * res
-    return fwd, right
-
-
 def _fit(a: int, b: int, n: int, cap: int) -> tuple[int, int]:
     """Shrink the paddings a, b of a side of n cells so that n + a + b <= cap (keeping their ratio)."""
     room = max(cap - n, 0)

@@ -267,6 +267,60 @@ def graded_ego(rng, V):
     return EgoMap(ob, ex.astype(np.float32))
 
 
+@pytest.mark.parametrize("yaw_deg", range(0, 360, 15))
+def test_a_full_patch_reaches_its_far_corners(yaw_deg):
+    """All-ones patches: every map cell whose centre is inside the 3.2 x 3.2 m patch, its far corners (3.6 m
+    from the agent) included, must be set, at every heading."""
+    gm = GlobalMap.centred(MapConfig(size_m=10.0))
+    ones = EgoMap(np.ones((64, 64), np.float32), np.ones((64, 64), np.float32))
+    pose = Pose2D(0.013, -0.021, math.radians(yaw_deg))
+    gm.register(ones, pose, 0.05)
+    ref = register_reference(gm.spec, np.zeros_like(gm.data), ones, pose, 0.05)
+    assert np.array_equal(gm.data, ref) and abs(gm.data[0].sum() - 64 * 64) < 64 * 4
+
+
+def test_the_current_cell_block_and_visited_cells():
+    gm = GlobalMap.centred(MapConfig(size_m=4.0))
+    for x, z in ((0.0, 0.0), (0.17, -0.33), (0.12, 0.12), (-1.97, 1.97)):
+        gm.mark_agent(Pose2D(x, z, 0.0))
+        r, c = gm.spec.world_to_cell(x, z)
+        block = gm.data[2, max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2]
+        assert block.all() and gm.data[2].sum() == block.size and gm.data[3, r, c] == 1.0
+    assert gm.data[3].sum() == 4
+    gm.mark_agent(Pose2D(50.0, 50.0, 0.0))  # outside the map: nothing to mark
+    assert gm.data[2].sum() == 0 and gm.data[3].sum() == 4
+
+
+def test_growth_on_each_side_at_the_exact_margin():
+    cfg = MapConfig()  # 24 m, margin 4 m (80 cells), step 8 m (160 cells)
+    for pose, side in (
+        (Pose2D(0.0, -7.99, 0.0), "top"),
+        (Pose2D(0.0, 7.96, 0.0), "bottom"),
+        (Pose2D(-7.99, 0.0, 0.0), "left"),
+        (Pose2D(7.96, 0.0, 0.0), "right"),
+    ):
+        gm = GlobalMap.centred(cfg)
+        r, c = gm.spec.world_to_cell(pose.x, pose.z)
+        near = {"top": r, "bottom": 479 - r, "left": c, "right": 479 - c}[side]
+        assert near == 80  # exactly the margin: no growth yet
+        assert gm.grow_to_hold(pose, cfg) == (0, 0) and gm.spec.shape == (480, 480)
+        step = Pose2D(
+            pose.x + {"left": -0.05, "right": 0.05}.get(side, 0.0),
+            pose.z + {"top": -0.05, "bottom": 0.05}.get(side, 0.0),
+            0.0,
+        )
+        top, left = gm.grow_to_hold(step, cfg)
+        grown = {
+            "top": (160, 0, 640, 480),
+            "bottom": (0, 0, 640, 480),
+            "left": (0, 160, 480, 640),
+            "right": (0, 0, 480, 640),
+        }[side]
+        assert (top, left, gm.spec.rows, gm.spec.cols) == grown, side
+        assert gm.spec.origin_z == -12.0 - top * 0.05 and gm.spec.origin_x == -12.0 - left * 0.05
+    assert GlobalMap.centred(MapConfig(size_m=9.0)).spec.origin_x == -4.5  # centred on the start
+
+
 def test_registration_defaults():
     gm = GlobalMap.centred(MapConfig())
     assert gm.spec.origin_x == gm.spec.origin_z == -12.0 and gm.spec.shape == (480, 480)
@@ -293,7 +347,8 @@ def test_registration_equals_the_per_cell_reference(map_res, ego_res, V):
         pose = Pose2D(rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(-math.pi, math.pi))
         ego = graded_ego(rng, V)
         ref = register_reference(gm.spec, ref, ego, pose, ego_res)
-        gm.register(ego, pose, ego_res)
+        with np.errstate(all="raise"):
+            gm.register(ego, pose, ego_res)
     assert np.array_equal(gm.data, ref)
     assert len(np.unique(gm.data[0])) > 5  # the graded values survived
 
