@@ -607,7 +607,7 @@ def _make_pairs(args, show_progress=True):
 
     from tqdm import tqdm
 
-    from .pairs import PoolConfig, build_pools, pairs_from_pools
+    from .pairs import PoolConfig, PoolError, build_pools, pairs_from_pools
     from .sim.meshio import SceneLoadError
 
     scenes = _scene_list(args)
@@ -624,7 +624,9 @@ def _make_pairs(args, show_progress=True):
                 progress=bar.update,
             )
         ps, names = pairs_from_pools(pools, args.pairs, args.seed)
-    except (SceneLoadError, ValueError) as e:
+    except SceneLoadError as e:
+        raise UserError(str(e)) from None
+    except PoolError as e:
         raise UserError(str(e)) from None
     return ps, {"pool_config": asdict(cfg), "seed": args.seed, "scenes": names, "pairs": len(ps.v)}
 
@@ -981,7 +983,8 @@ def _add_pair_source(p, default_pairs: int) -> None:
     )
     p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--workers", type=_number(int, 1, 64), default=1, help="rendering processes")
-    p.add_argument("--up", type=_choice("up axis", ("y", "z")), default="y")
+    p.add_argument("--up", type=_choice("up axis", ("y", "z")), default="y", help="up axis of mesh scenes")
+    p.add_argument("--scale", type=_number(float, 0, 1e6, lo_open=True), default=1.0, help="scale of mesh scenes")
     p.add_argument("--scenes-dir", default=None)
 
 

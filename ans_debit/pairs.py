@@ -45,6 +45,10 @@ PART_NAMES = ("<=1m", "1-1.5m", "1.5-2m", "2-4m", ">4m")
 POOL_VERSION = 1
 
 
+class PoolError(ValueError):
+    """A scene or request that gives no pairs (the message says why)."""
+
+
 @dataclass(frozen=True)
 class PoolConfig:
     """How the views of a scene are drawn (module docstring)."""
@@ -166,7 +170,7 @@ def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
             rgb.append(fr.rgb), depth.append(fr.depth), Ts.append(T), hfov.append(cam.hfov_deg)
             goal_of.append(g_index), geo.append(dist), part.append(k)
     if not Ts:
-        raise ValueError(
+        raise PoolError(
             f"scene '{scene.scene_id}' has no start/goal pair {config.min_path_m}-{config.max_path_m} m apart"
         )
     return ViewPool(
@@ -207,11 +211,11 @@ def load_pool(scene, config: PoolConfig, seed: int, use_cache: bool = True) -> V
 
 
 def _pool_job(args):
-    spec, config_dict, seed, up, scenes_dir = args
+    spec, config_dict, seed, up, scenes_dir, scale = args
     from .sim.scenes import load_scene
 
     cfg = PoolConfig(**{**config_dict, "camera": CameraConfig(**config_dict["camera"])})
-    scene = load_scene(spec, up=up, scenes_dir=scenes_dir)
+    scene = load_scene(spec, up=up, scale=scale, scenes_dir=scenes_dir)
     return spec, load_pool(scene, cfg, seed)
 
 
@@ -224,12 +228,19 @@ def worker_signals() -> None:
 
 
 def build_pools(
-    scenes: list[str], config: PoolConfig, seed: int, workers: int = 1, up: str = "y", scenes_dir=None, progress=None
+    scenes: list[str],
+    config: PoolConfig,
+    seed: int,
+    workers: int = 1,
+    up: str = "y",
+    scenes_dir=None,
+    progress=None,
+    scale: float = 1.0,
 ) -> dict[str, ViewPool]:
     """The pools of ``scenes`` (scene ids or files), rendered by ``workers`` processes; scene k uses seed
     (seed, k) so that the result does not depend on the number of workers."""
     jobs = [
-        (s, asdict(config), int(np.random.SeedSequence([seed, k]).generate_state(1)[0]), up, scenes_dir)
+        (s, asdict(config), int(np.random.SeedSequence([seed, k]).generate_state(1)[0]), up, scenes_dir, scale)
         for k, s in enumerate(scenes)
     ]
     out: dict[str, ViewPool] = {}
@@ -275,7 +286,7 @@ def pairs_from_pools(pools: dict[str, ViewPool], n: int, seed: int) -> tuple[Pai
     scenes = list(pools)
     cands = [(si, i) for si, s in enumerate(scenes) for i in np.nonzero(pools[s].part >= 0)[0]]
     if len(cands) < n:
-        raise ValueError(f"the pools hold {len(cands)} views; ask for at most {len(cands)} pairs or render more goals")
+        raise PoolError(f"the pools hold {len(cands)} views; ask for at most {len(cands)} pairs or render more goals")
     # round robin over scenes, random within each
     by = {si: [c for c in cands if c[0] == si] for si in range(len(scenes))}
     for si in by:
