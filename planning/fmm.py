@@ -133,6 +133,9 @@ class FMMPlanner:
         self._tried_forward = False
         self.replans = 0
         self.window_fallbacks = 0
+        """Plans solved on the whole map because no window was enough."""
+        self.solves = 0
+        """Fast-marching solves so far (a plan takes one, or two when its window had to grow, or more)."""
 
     def grow(self, top: int, left: int, shape: tuple[int, int]) -> None:
         """Follow a map that grew by ``top`` rows and ``left`` columns at its start, to ``shape``."""
@@ -193,6 +196,7 @@ class FMMPlanner:
     def _solve(self, obstacle, visited, agent, goal_cells, win):
         """(field, traversible) over the window ``win`` = (r0, r1, c0, c1). The traversible cells are those of
         the whole map (obstacles just outside the window still dilate into it)."""
+        self.solves += 1
         r0, r1, c0, c1 = win
         p = self.dilation + 1
         R0, R1, C0, C1 = max(r0 - p, 0), min(r1 + p, self.shape[0]), max(c0 - p, 0), min(c1 + p, self.shape[1])

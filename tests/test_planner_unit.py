@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from planning.fmm import FORWARD, LEFT, RIGHT, FMMPlanner, PlannerConfig, disk, fmm_distance, line_free
+from planning.fmm import FORWARD, LEFT, RIGHT, STOP, FMMPlanner, PlannerConfig, disk, fmm_distance, line_free
 
 
 def empty(n=60):
@@ -170,3 +170,156 @@ def test_a_near_goal_ahead_behind_or_to_the_left(yaw, expect):  # behind: wrap p
     ob = empty()
     out = planner().plan(ob, (30.5, 30.5), yaw, np.array([[28, 30]]))
     assert out.reachable and out.action == expect
+
+
+# ------------------------------------------------------------- what the mutation report asked for
+def test_action_ids_are_habitats():
+    assert (STOP, FORWARD, LEFT, RIGHT) == (0, 1, 2, 3)
+
+
+def wide(rows=60, cols=200):
+    """A non-square room (rows != cols), so that swapped shape indices show."""
+    ob = np.zeros((rows, cols), np.float32)
+    ob[0, :] = ob[-1, :] = ob[:, 0] = ob[:, -1] = 1
+    return ob
+
+
+def test_non_square_maps_plan_and_keep_goals_in_bounds():
+    ob = wide()
+    pl = FMMPlanner(PlannerConfig(use_window=False), ob.shape, 0.05, 10.0)
+    out = pl.plan(ob, (30.5, 20.5), -math.pi / 2, np.array([[30, 180]]))  # far to the right (+columns)
+    assert out.reachable and math.isclose(out.distance_cells, 160.0, rel_tol=0.03) and out.action == FORWARD
+    assert pl.traversible(ob, None, (30, 20)).shape == ob.shape
+    assert not pl.plan(ob, (30.5, 20.5), 0.0, np.array([[30, 205]])).reachable  # a column beyond the map
+    assert not pl.plan(ob, (30.5, 20.5), 0.0, np.array([[65, 100]])).reachable  # a row beyond the map
+    pl.note_motion((30.0, 190.0), -math.pi / 2, FORWARD, 0.0)  # facing +X at the right wall: marks in bounds only
+    assert pl.collision.shape == ob.shape and np.nonzero(pl.collision)[1].max() < 200
+
+
+def test_windowed_plans_report_map_coordinates_and_grow_their_window_once():
+    ob = np.zeros((300, 400), np.float32)
+    ob[0, :] = ob[-1, :] = ob[:, 0] = ob[:, -1] = 1
+    ob[150, 1:-1] = 1
+    ob[150, 32:43] = 0  # a way inside the first window, behind a wall (92 cells)
+    ob[150, 92:107] = 0  # a shorter one outside it (77 cells)
+    ob[120:150, 45] = 1
+    pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=30), ob.shape, 0.05, 10.0)
+    out = pl.plan(ob, (140.5, 60.5), 0.0, np.array([[160, 60]]))
+    assert out.reachable and pl.solves == 2 and pl.window_fallbacks == 0  # grown once, no whole-map solve
+    r0, r1, c0, c1 = out.window
+    assert r0 > 0 and c0 > 0 and (r1, c1) != (300, 400)
+    sr, sc = out.short_term_goal  # in map coordinates: near the agent, towards the nearer opening (right)
+    assert 0 < (sr - 140) ** 2 + (sc - 60) ** 2 <= 100 and sc > 60
+    path = pl.path(out, (140.5, 60.5))
+    assert tuple(path[0]) == (140, 60) and tuple(path[-1]) == (160, 60)
+    assert abs(len(path) - out.distance_cells) < 15
+    ref = FMMPlanner(PlannerConfig(use_window=False), ob.shape, 0.05, 10.0).plan(
+        ob, (140.5, 60.5), 0.0, np.array([[160, 60]])
+    )
+    assert out.distance_cells == pytest.approx(ref.distance_cells, rel=1e-9)
+
+
+def test_the_window_is_re_solved_exactly_above_two_margins():
+    """Detours of length just below and just above 2 m - 2 cells (m = 30, straight line 20 cells): the
+    first is trusted, the second solved again in a grown window."""
+    seen = set()
+    for o in range(45, 80):
+        ob = np.zeros((200, 200), np.float32)
+        ob[0, :] = ob[-1, :] = ob[:, 0] = ob[:, -1] = 1
+        ob[100, 1:-1] = 1
+        ob[100, o : o + 10] = 0
+        d = (
+            FMMPlanner(PlannerConfig(use_window=False), ob.shape, 0.05, 10.0)
+            .plan(ob, (90.5, 50.5), 0.0, np.array([[110, 50]]))
+            .distance_cells
+        )
+        pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=30), ob.shape, 0.05, 10.0)
+        out = pl.plan(ob, (90.5, 50.5), 0.0, np.array([[110, 50]]))
+        assert out.distance_cells == pytest.approx(d, rel=1e-9)
+        if 50 < d <= 58:
+            assert pl.solves == 1, (o, d)
+            seen.add("trusted")
+        elif 58 < d < 66:
+            assert pl.solves == 2 and pl.window_fallbacks == 0, (o, d)
+            seen.add("grown")
+    assert seen == {"trusted", "grown"}
+
+
+def test_an_unreachable_goal_falls_back_to_the_whole_map_once():
+    ob = wide()
+    ob[:, 100] = 1  # a wall with no opening
+    pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=10), ob.shape, 0.05, 10.0)
+    out = pl.plan(ob, (30.5, 90.5), 0.0, np.array([[30, 110]]))
+    assert not out.reachable and out.window == (0, 60, 0, 200) and pl.window_fallbacks == 1 and pl.solves == 2
+
+
+def test_line_free_samples_every_cell():
+    trav = np.ones((20, 20), bool)
+    trav[2, 3] = False
+    assert not line_free(trav, (2, 0), (2, 10))  # a single blocked cell on a long line
+    trav = np.ones((20, 20), bool)
+    trav[7, 4] = False
+    assert not line_free(trav, (1, 1), (13, 7))
+    assert line_free(trav, (1, 1), (1, 15)) and line_free(trav, (0, 0), (0, 0))
+
+
+def test_stop_and_turns_never_mark_collisions_and_a_good_step_resets_the_width():
+    pl = planner()
+    for a in (STOP, LEFT, RIGHT):
+        pl.note_motion((30.0, 30.0), 0.0, a, 0.0)
+    assert not pl.collision.any()
+    pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.0)
+    pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.0)  # width 5 now
+    pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.25)  # a good step: back to width 3
+    pl.collision[:] = False
+    pl.note_motion((40.0, 30.0), 0.0, FORWARD, 0.0)
+    assert set(np.nonzero(pl.collision)[1].tolist()) == {29, 30, 31}
+
+
+def test_a_new_goal_resets_the_progress_bookkeeping():
+    ob = empty()
+    pl = planner(stuck_steps=50)
+    for _ in range(3):
+        pl.note_motion((50.0, 30.0), 0.0, FORWARD, 0.25)
+        pl.plan(ob, (50.5, 30.5), 0.0, np.array([[10, 30]]))
+    assert pl._since_best == 2
+    pl.note_motion((50.0, 30.0), 0.0, FORWARD, 0.25)
+    pl.plan(ob, (50.5, 30.5), 0.0, np.array([[10, 40]]))  # another goal
+    assert pl._since_best == 0 and pl._goal_key == (1, (10, 40))
+
+
+def test_growth_shifts_the_goal_key_and_survives_a_plan_without_goal_cells():
+    pl = planner()
+    pl.plan(empty(), (30.5, 30.5), 0.0, np.array([[10, 20]]))
+    pl.grow(4, 6, (70, 80))
+    assert pl._goal_key == (1, (14, 26))
+    other = planner()
+    other.plan(empty(), (30.5, 30.5), 0.0, np.array([[-5, -5]]))  # no goal cell inside the map
+    other.grow(2, 3, (65, 70))
+    assert other.shape == (65, 70) and other._goal_key == (0, None)
+
+
+def test_dilation_of_one_cell_and_the_forced_free_agent_block():
+    ob = empty()
+    ob[30, 40] = 1
+    pl = planner(dilation_cells=1, min_dilation_cells=1)
+    trav = pl.traversible(ob, None, (10, 10))
+    assert not trav[30, 39] and not trav[31, 40] and trav[30, 38]
+    ob2 = empty()
+    ob2[25:36, 25:36] = 1
+    trav = pl.traversible(ob2, None, (30, 30))
+    assert trav[29:32, 29:32].all() and not trav[28, 30] and not trav[32, 30] and not trav[30, 28] and not trav[30, 32]
+    edge = planner(shape=(10, 10), dilation_cells=1, min_dilation_cells=1).traversible(
+        np.ones((10, 10), np.float32), None, (0, 0)
+    )
+    assert edge[0:2, 0:2].all() and edge.sum() == 4
+
+
+@pytest.mark.parametrize("off,expect", [(5.4, FORWARD), (5.6, LEFT), (-5.6, RIGHT)])
+def test_turn_threshold_on_a_diagonal(off, expect):
+    # the goal lies up and to the left at 45 deg (yaw +45 deg faces it); a short-term goal at the cell's centre
+    ob = empty(80)
+    pl = planner(shape=(80, 80), step_size_cells=10)
+    out = pl.plan(ob, (60.5, 60.5), math.radians(45.0 - off), np.array([[40, 40]]))
+    sr, sc = out.short_term_goal
+    assert sr - 60 == sc - 60 and out.action == expect
