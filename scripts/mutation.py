@@ -88,6 +88,7 @@ def scratch_copy(workdir: Path, tests_from: str | None) -> None:
     subprocess.run(["tar", "-xf", "-"], cwd=workdir, stdin=tar.stdout, check=True)
     tar.wait()
     if tests_from:
+        (workdir / "BEFORE").write_text(f"tests from {tests_from}\n")
         subprocess.run(["rm", "-rf", str(workdir / "tests")], check=True)
         arch = subprocess.Popen(["git", "archive", tests_from, "tests"], cwd=ROOT, stdout=subprocess.PIPE)
         subprocess.run(["tar", "-xf", "-"], cwd=workdir, stdin=arch.stdout, check=True)
@@ -100,7 +101,30 @@ def test_command(t: Target, workdir: Path) -> list[str]:
     return cmd + (["-k", t.k] if t.k else [])
 
 
-def run_target(name: str, t: Target, workdir: Path, progress) -> dict:
+def reuse_session(name: str, t: Target, old: Path, session: Path) -> int | None:
+    """Copy ``old``'s finished session for this target, keeping its kills and dropping every other result.
+
+    Only when the module in ``old`` is byte-identical to today's (so the mutants are the same ones):
+    the survivors are then re-run against today's tests. Returns how many are to be re-run, or None.
+    """
+    import shutil
+    import sqlite3
+
+    src = old / f"cr-{name}.sqlite"
+    if not src.exists() or (old / t.module).read_bytes() != (ROOT / t.module).read_bytes():
+        return None
+    shutil.copy(src, session)
+    con = sqlite3.connect(session)
+    with con:
+        n = con.execute(
+            "SELECT COUNT(*) FROM work_results WHERE worker_outcome != 'SKIPPED' AND test_outcome != 'KILLED'"
+        ).fetchone()[0]
+        con.execute("DELETE FROM work_results WHERE worker_outcome != 'SKIPPED' AND test_outcome != 'KILLED'")
+    con.close()
+    return n
+
+
+def run_target(name: str, t: Target, workdir: Path, progress, reuse: Path | None = None) -> dict:
     from cosmic_ray.work_db import WorkDB, use_db
     from cosmic_ray.work_item import WorkerOutcome, WorkResult
 
@@ -130,7 +154,11 @@ def run_target(name: str, t: Target, workdir: Path, progress) -> dict:
         f'test-command = "{test_cmd}"\n\n'
         '[cosmic-ray.distributor]\nname = "local"\n'
     )
-    sh([COSMIC_RAY, "init", str(cfg), str(session)], workdir, check=True)
+    retest = reuse_session(name, t, reuse, session) if reuse else None
+    if retest is not None:
+        progress(f"{name}: kills kept from {reuse}; its {retest} other mutants re-run against today's tests")
+    else:
+        sh([COSMIC_RAY, "init", str(cfg), str(session)], workdir, check=True)
     skipped = 0
     with use_db(str(session), WorkDB.Mode.open) as db:
         for item in list(db.work_items):
@@ -143,6 +171,8 @@ def run_target(name: str, t: Target, workdir: Path, progress) -> dict:
     t0 = time.time()
     sh([COSMIC_RAY, "exec", str(cfg), str(session)], workdir)
     out = {"name": name, "module": t.module, "tests": cmd[7:], "mutants": 0, "killed": 0, "survivors": []}
+    if retest is not None:
+        out["retested"] = retest
     with use_db(str(session), WorkDB.Mode.open) as db:
         for item, res in db.completed_work_items:
             if res.worker_outcome == WorkerOutcome.SKIPPED:
@@ -174,23 +204,52 @@ def explain(survivor: dict, module: str, notes: list[dict]) -> str | None:
     return None
 
 
-def report(results: list[dict], label: str) -> str:
+def session_counts(session: Path) -> tuple[int, int, int]:
+    """(killed, tested, in the target) of a cosmic-ray session, skipped mutants left out."""
+    import sqlite3
+
+    con = sqlite3.connect(session)
+    total, skipped = (
+        con.execute("SELECT COUNT(*) FROM work_items").fetchone()[0],
+        con.execute("SELECT COUNT(*) FROM work_results WHERE worker_outcome = 'SKIPPED'").fetchone()[0],
+    )
+    tested, killed = con.execute(
+        "SELECT COUNT(*), SUM(test_outcome = 'KILLED') FROM work_results WHERE worker_outcome != 'SKIPPED'"
+    ).fetchone()
+    con.close()
+    return int(killed or 0), int(tested), int(total - skipped)
+
+
+def before_cell(name: str, before: Path | None) -> str:
+    session = before / f"cr-{name}.sqlite" if before else None
+    if session is None or not session.exists():
+        return "not run"
+    killed, tested, total = session_counts(session)
+    if tested == 0:
+        return "not run"
+    part = "" if tested == total else f" ({tested} of {total} run)"
+    return f"{killed}/{tested} = {killed / tested:.1%}{part}"
+
+
+def report(results: list[dict], label: str, before: Path | None = None, before_label: str = "") -> str:
     notes_path = ROOT / "scripts" / "mutation_equivalent.toml"
     notes = tomllib.loads(notes_path.read_text()).get("equivalent", []) if notes_path.exists() else []
     lines = [
         f"# Mutation testing ({label})",
         "",
-        "| target | module | mutants | killed | kill rate | survivors explained as equivalent | unexplained |",
-        "|---|---|---|---|---|---|---|",
+        "| target | module | mutants | killed | kill rate | survivors explained as equivalent | unexplained |"
+        + (f" before ({before_label}) |" if before else ""),
+        "|---|---|---|---|---|---|---|" + ("---|" if before else ""),
     ]
     details = []
     for r in results:
         expl = [(s, explain(s, r["module"], notes)) for s in r["survivors"]]
         n_eq = sum(e is not None for _, e in expl)
         rate = r["killed"] / r["mutants"] if r["mutants"] else float("nan")
+        note = f" (survivors of an earlier run re-tested: {r['retested']})" if r.get("retested") is not None else ""
         lines.append(
-            f"| {r['name']} | `{r['module']}` | {r['mutants']} | {r['killed']} | {rate:.1%} | {n_eq} | "
-            f"{len(expl) - n_eq} |"
+            f"| {r['name']}{note} | `{r['module']}` | {r['mutants']} | {r['killed']} | {rate:.1%} | {n_eq} | "
+            f"{len(expl) - n_eq} |" + (f" {before_cell(r['name'], before)} |" if before else "")
         )
         for s, e in expl:
             body = "\n".join(
@@ -228,16 +287,34 @@ def main() -> int:
         help="keep each target's result as JSON in this folder and report every target found there "
         "(so targets can be rerun one at a time)",
     )
+    p.add_argument(
+        "--retest-survivors",
+        default=None,
+        metavar="OLD_WORKDIR",
+        help="keep the kills of an earlier run's workdir and re-run only its other mutants (targets whose "
+        "module changed since are run whole)",
+    )
+    p.add_argument(
+        "--before",
+        default=None,
+        metavar="OLD_WORKDIR",
+        help="add a column with the kill rates of an earlier run's workdir (e.g. one run with --tests-from)",
+    )
+    p.add_argument("--report-only", action="store_true", help="write the report from --results without running")
     args = p.parse_args()
     names = [n.strip() for n in args.modules.split(",") if n.strip()]
     bad = [n for n in names if n not in TARGETS]
     if bad:
         p.error(f"unknown target {bad[0]}; choose from {', '.join(TARGETS)}")
     workdir = Path(args.workdir)
-    scratch_copy(workdir, args.tests_from)
+    if args.report_only and not args.results:
+        p.error("--report-only needs --results DIR")
+    if not args.report_only:
+        scratch_copy(workdir, args.tests_from)
     results = []
-    for n in names:
-        r = run_target(n, TARGETS[n], workdir, lambda s: print(s, flush=True))
+    for n in [] if args.report_only else names:
+        reuse = Path(args.retest_survivors) if args.retest_survivors else None
+        r = run_target(n, TARGETS[n], workdir, lambda s: print(s, flush=True), reuse)
         results.append(r)
         if args.results:
             Path(args.results).mkdir(parents=True, exist_ok=True)
@@ -246,7 +323,11 @@ def main() -> int:
         kept = {p.stem: json.loads(p.read_text()) for p in Path(args.results).glob("*.json")}
         results = [kept[n] for n in TARGETS if n in kept]
     label = f"tests from {args.tests_from}" if args.tests_from else "tests of the working tree"
-    Path(args.out).write_text(report(results, label))
+    before = Path(args.before) if args.before else None
+    before_label = ""
+    if before and (before / "BEFORE").exists():
+        before_label = (before / "BEFORE").read_text().strip()
+    Path(args.out).write_text(report(results, label, before, before_label or "earlier run"))
     print(f"wrote {args.out}")
     return 0
 
