@@ -191,6 +191,7 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: Path | None
                     }
                 )
     out["seconds"] = round(time.time() - t0)
+    out["command"] = " ".join(["scripts/mutation.py", *sys.argv[1:]])
     progress(f"{name}: {out['killed']}/{out['mutants']} killed in {out['seconds']} s")
     return out
 
@@ -267,7 +268,19 @@ def report(results: list[dict], label: str, before: Path | None = None, before_l
         "",
         f"All targets: {tot_k}/{tot_m} killed ({tot_k / max(tot_m, 1):.1%}).",
         "",
-        "Tests per target: " + "; ".join(f"{r['name']}: {' '.join(r['tests'])}" for r in results),
+        "A mutant is killed when its target's tests fail or time out on it. Survivors are listed below with "
+        "their diff, and marked with the reason from `scripts/mutation_equivalent.toml` when they are "
+        "equivalent mutants (no test can tell them from the original). A target marked 're-tested' kept "
+        "the kills of an earlier run on the same module source and re-ran only that run's survivors "
+        "against today's tests.",
+        "",
+        "| target | tests | run by | seconds |",
+        "|---|---|---|---|",
+        *(
+            f"| {r['name']} | {' '.join(r['tests'])} | `{r.get('command', 'scripts/mutation.py')}` | "
+            f"{r.get('seconds', '')} |"
+            for r in results
+        ),
         "",
         "## Surviving mutants",
         "",
