@@ -5,7 +5,7 @@ import numpy as np
 from ans_debit.sim.render import Renderer
 from mapping.frames import GridSpec, Pose2D
 from mapping.global_map import GlobalMap, MapConfig
-from mapping.projection import EgoMap, MapperConfig, project_depth
+from mapping.projection import EgoMap, MapperConfig, depth_to_points, project_depth
 
 
 def random_ego(rng, V=64, n=25):
@@ -71,3 +71,38 @@ def test_map_starts_at_its_size_and_grows_near_an_edge_keeping_its_content():
         gm.grow_to_hold(Pose2D(x, 0.0, 0.0), cfg)
     assert gm.spec.cols == 240 and gm.data.shape == (4, 160, 240)
     assert MapperConfig().vision_range_cells * MapperConfig().resolution_m == 3.2
+
+
+def test_projection_edges_of_the_depth_and_height_ranges():
+    """Readings of 0 or below are holes, a reading of exactly max_depth_m counts, and the height limits are
+    strict: on a 5 x 5 image at pitch 0 the centre row's rays are level, so its points lie exactly at the
+    camera height (0.88 m)."""
+    cfg = MapperConfig(max_depth_m=2.0)
+    for hole in (0.0, -1.0, -0.01):
+        m = project_depth(np.full((5, 5), hole, np.float32), 90.0, 0.88, cfg)
+        assert not m.explored.any() and not m.obstacle.any()
+    assert project_depth(np.full((5, 5), 2.0, np.float32), 90.0, 0.88, cfg).explored.any()
+    assert not project_depth(np.full((5, 5), 2.0001, np.float32), 90.0, 0.88, cfg).explored.any()
+    depth = np.full((5, 5), 1.5, np.float32)
+    depth[2] = 1.0  # the centre row's points nearer, in cells of their own
+    below = depth.copy()
+    below[:3] = 0.0  # only the two rows below the centre, whose points lie under the camera
+    at_top = MapperConfig(obstacle_max_height_m=0.88)
+    assert np.array_equal(project_depth(depth, 90.0, 0.88, at_top).explored, project_depth(below, 90.0, 0.88).explored)
+    # a limit just above the camera takes the centre row in
+    over = project_depth(depth, 90.0, 0.88, MapperConfig(obstacle_max_height_m=0.8801)).explored
+    assert over.sum() > project_depth(below, 90.0, 0.88).explored.sum()
+    # the obstacle band starts strictly above its lower limit: the centre row is not an obstacle at 0.88
+    lo = project_depth(depth, 90.0, 0.88, MapperConfig(obstacle_min_height_m=0.88, obstacle_max_height_m=2.0))
+    above = depth.copy()
+    above[2:] = 0.0
+    assert np.array_equal(
+        lo.obstacle, project_depth(above, 90.0, 0.88, MapperConfig(obstacle_max_height_m=2.0)).obstacle
+    )
+    assert lo.obstacle.sum() < lo.explored.sum()
+
+
+def test_depth_to_points_skips_holes_and_negative_readings():
+    depth = np.array([[1.0, 0.0, -1.0], [2.0, -0.5, 3.0]], np.float32)
+    fwd, right, up = depth_to_points(depth, 90.0, 0.88)
+    assert sorted(fwd.round(6).tolist()) == [1.0, 2.0, 3.0] and len(right) == len(up) == 3

@@ -139,7 +139,9 @@ def test_visited_cells_and_the_agent_block_are_traversible():
     assert trav[29:32, 29:32].all() and not trav[28, 28]
     visited = np.zeros_like(ob)
     visited[27, 30] = 1
-    assert pl.traversible(ob, visited, (30, 30))[27, 30]
+    visited[27, 28] = 0.5  # not above one half: not visited
+    trav = pl.traversible(ob, visited, (30, 30))
+    assert trav[27, 30] and not trav[27, 28]
 
 
 def test_the_displayed_path_descends_to_the_goal():
@@ -323,3 +325,172 @@ def test_turn_threshold_on_a_diagonal(off, expect):
     out = pl.plan(ob, (60.5, 60.5), math.radians(45.0 - off), np.array([[40, 40]]))
     sr, sc = out.short_term_goal
     assert sr - 60 == sc - 60 and out.action == expect
+
+
+def open_map(rows, cols):
+    ob = np.zeros((rows, cols), np.float32)
+    ob[0, :] = ob[-1, :] = ob[:, 0] = ob[:, -1] = 1
+    return ob
+
+
+@pytest.mark.parametrize(
+    "agent,goal,window",
+    [
+        # margin 30 around the box of agent (200, 250) and goal (210, 260): rows 170..240, cols 220..290
+        ((200.5, 250.5), (210, 260), (170, 241, 220, 291)),
+        # clamped at the top-left corner of the map (to 0, not 1)
+        ((10.5, 12.5), (20, 5), (0, 51, 0, 43)),
+        # clamped at the bottom-right corner
+        ((395.5, 495.5), (385, 480), (355, 400, 450, 500)),
+        # the straight line (150 cells) needs a margin of ceil(150 / 2) + 2 = 77 > 30
+        ((200.5, 100.5), (200, 250), (123, 278, 23, 328)),
+    ],
+)
+def test_the_first_window_is_the_margin_around_agent_and_goal(agent, goal, window):
+    ob = open_map(400, 500)
+    pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=30), ob.shape, 0.05, 10.0)
+    out = pl.plan(ob, agent, 0.0, np.array([goal]))
+    assert out.window == window and pl.solves == 1 and pl.window_fallbacks == 0
+    ref = FMMPlanner(PlannerConfig(use_window=False), ob.shape, 0.05, 10.0).plan(ob, agent, 0.0, np.array([goal]))
+    # the same plan as on the whole map, reported in map coordinates
+    assert out.action == ref.action and out.short_term_goal == ref.short_term_goal
+    assert out.distance_cells == pytest.approx(ref.distance_cells, rel=1e-9)
+
+
+@pytest.mark.parametrize("goal_col,whole", [(50, False), (52, True)])
+def test_a_window_over_half_the_map_is_the_whole_map(goal_col, whole):
+    # 100 x 100 map, margin 30 around agent (50, 20) and goal (50, goal_col): rows 20..80, cols 0..goal_col+30,
+    # 61 x 81 = 4941 cells (under half of 10000) for column 50, 61 x 83 = 5063 (over half) for column 52
+    ob = open_map(100, 100)
+    pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=30), ob.shape, 0.05, 10.0)
+    out = pl.plan(ob, (50.5, 20.5), 0.0, np.array([[50, goal_col]]))
+    assert out.window == ((0, 100, 0, 100) if whole else (20, 81, 0, goal_col + 31)) and pl.solves == 1
+
+
+def test_obstacles_just_outside_the_window_dilate_into_it():
+    """The window's traversible cells are the whole map's: obstacle cells 3 cells (the dilation) outside
+    each side of the window still block its border cells, and the agent's forced-free block sits where the
+    agent is, inside a window that starts at neither row 0 nor column 0."""
+    ob = open_map(200, 200)
+    win = (50, 120, 60, 130)
+    for r, c in [(47, 80), (122, 100), (70, 57), (90, 132)]:  # 3 cells above, below, left and right of it
+        ob[r, c] = 1
+    ob[85, 97] = 1  # next to the agent at (85, 95): dilated over it, but the agent's block stays free
+    for dilation in (3, 4):  # odd and even
+        pl = FMMPlanner(PlannerConfig(dilation_cells=dilation, min_dilation_cells=1), ob.shape, 0.05, 10.0)
+        whole = pl.traversible(ob, None, (85, 95))
+        field, trav = pl._solve(ob, None, (85, 95), np.array([[100, 100]]), win)
+        assert np.array_equal(trav, whole[50:120, 60:130])
+        assert not trav[0, 20] and not trav[69, 40] and not trav[20, 0] and not trav[40, 69]  # the dilated borders
+        assert trav[84 - 50 : 87 - 50, 94 - 60 : 97 - 60].all() and not trav[85 - 50, 98 - 60]
+        assert field.shape == (70, 70) and field[100 - 50, 100 - 60] == 0
+
+
+def test_disk_areas_by_hand():
+    # x^2 + y^2 <= r^2 + r, counted row by row: r = 3 -> 7 + 2 * (7 + 5 + 3); r = 4 -> 9 + 2 * (9 + 9 + 7 + 5)
+    assert disk(3).sum() == 37 and disk(4).sum() == 69
+    assert disk(3)[0].tolist() == [0, 0, 1, 1, 1, 0, 0] and disk(4)[1].tolist() == [0, 1, 1, 1, 1, 1, 1, 1, 0]
+
+
+def visited_cells(a, b):
+    """The cells line_free samples, by its definition: 2 L + 1 points at even spacing from a to b, L the
+    longer axis extent in cells (start + k * step, the last one exactly b), each rounded half to even."""
+    L = max(abs(b[0] - a[0]), abs(b[1] - a[1]))
+    n = 2 * L + 1
+    out = {tuple(b)}
+    for k in range(n - 1):
+        out.add((round(a[0] + k * ((b[0] - a[0]) / (n - 1))), round(a[1] + k * ((b[1] - a[1]) / (n - 1)))))
+    return out
+
+
+def test_line_free_blocks_exactly_on_the_cells_it_samples():
+    # by hand: (0, 0) -> (1, 3) samples t = k / 6, so (0, 2) at t = 1/2 (row 0.5 rounds to 0, column 1.5 to 2)
+    assert visited_cells((0, 0), (1, 3)) == {(0, 0), (0, 1), (0, 2), (1, 2), (1, 3)}
+    rng = np.random.default_rng(3)
+    for _ in range(40):
+        a = tuple(int(v) for v in rng.integers(0, 12, 2))
+        b = tuple(int(v) for v in rng.integers(0, 12, 2))
+        seen = visited_cells(a, b)
+        for r in range(min(a[0], b[0]), max(a[0], b[0]) + 1):
+            for c in range(min(a[1], b[1]), max(a[1], b[1]) + 1):
+                trav = np.ones((12, 12), bool)
+                trav[r, c] = False
+                assert line_free(trav, a, b) == ((r, c) not in seen), (a, b, r, c)
+
+
+def test_descent_stays_inside_the_field_at_its_borders():
+    f = np.full((5, 6), 10.0)
+    f[0, 2], f[1, 2], f[4, 2] = 5.0, 4.0, 0.0  # row 4 is row -1 seen from row 0: never a neighbour
+    assert FMMPlanner._descend(f, 0, 2, 10) == [(0, 2), (1, 2)]
+    f = np.full((5, 6), 10.0)
+    f[2, 0], f[2, 1], f[2, 5] = 5.0, 4.0, 0.0  # column 5 is column -1 seen from column 0
+    assert FMMPlanner._descend(f, 2, 0, 10) == [(2, 0), (2, 1)]
+    f = np.full((5, 6), 10.0)
+    f[1, 3], f[0, 3] = 3.0, 0.0  # descent into row 0
+    assert FMMPlanner._descend(f, 1, 3, 10) == [(1, 3), (0, 3)]
+    f = np.full((5, 6), 10.0)
+    f[3, 5], f[4, 5] = 3.0, 0.0  # along the last column and into the last row
+    assert FMMPlanner._descend(f, 3, 5, 10) == [(3, 5), (4, 5)]
+    f = np.full((5, 6), 10.0)
+    f[2, 2] = np.inf  # no distance at the start: no path, even next to finite cells
+    assert FMMPlanner._descend(f, 2, 2, 10) == [(2, 2)]
+    f = np.arange(30, dtype=float).reshape(5, 6)
+    assert len(FMMPlanner._descend(f, 4, 5, 3)) == 4  # at most max_len steps
+
+
+def test_steady_progress_is_never_a_replan():
+    """An agent that gains a cell per step towards a goal 40 cells away, forward steps all moving: no
+    replan and the dilation kept, however many steps."""
+    ob = empty(80)
+    pl = planner(shape=(80, 80), stuck_steps=3)
+    for i in range(30):
+        out = pl.plan(ob, (70.5 - i, 40.5), 0.0, np.array([[30, 40]]))
+        pl.note_motion((70.5 - i, 40.5), 0.0, out.action, 0.25)
+    assert pl.replans == 0 and pl.dilation == 3
+
+
+def test_a_non_square_map_grows_on_each_side_by_its_own_amounts():
+    pl = FMMPlanner(PlannerConfig(), (60, 200), 0.05, 10.0)
+    pl.collision[10, 150] = True
+    pl.grow(8, 16, (76, 232))  # 8 rows on top and bottom, 16 columns on the left and right
+    assert pl.shape == (76, 232) and pl.collision.shape == (76, 232)
+    assert np.argwhere(pl.collision).tolist() == [[18, 166]]
+
+
+def test_collisions_forgotten_in_an_inner_window_give_the_plan_without_them():
+    """The re-plan after forgetting collisions reads the agent's cell in its own window, which here starts
+    at neither row 0 nor column 0."""
+    ob = open_map(400, 400)
+    ob[200, 1:-1] = 1
+    ob[200, 195:206] = 0  # one gap
+    cfg = PlannerConfig(use_window=True, window_margin_cells=30, dilation_cells=1, min_dilation_cells=1)
+    pl = FMMPlanner(cfg, ob.shape, 0.05, 10.0)
+    pl.collision[198:203, 190:211] = True  # marks over the gap close every way
+    agent, goal = (225.5, 213.5), np.array([[170, 200]])
+    out = pl.plan(ob, agent, 0.3, goal)
+    ref = FMMPlanner(cfg, ob.shape, 0.05, 10.0).plan(ob, agent, 0.3, goal)
+    assert not pl.collision.any() and out.window[0] > 0 and out.window[2] > 0
+    assert (out.action, out.short_term_goal, out.window) == (ref.action, ref.short_term_goal, ref.window)
+    assert out.distance_cells == pytest.approx(ref.distance_cells, rel=1e-9)
+
+
+def test_the_window_pad_reaches_the_map_border_when_the_window_is_near_it():
+    # the window starts 2 rows and columns from the border wall, closer than the dilation pad (3 + 1)
+    ob = open_map(120, 120)
+    pl = FMMPlanner(PlannerConfig(), ob.shape, 0.05, 10.0)
+    whole = pl.traversible(ob, None, (30, 30))
+    _, trav = pl._solve(ob, None, (30, 30), np.array([[40, 40]]), (2, 60, 2, 60))
+    assert np.array_equal(trav, whole[2:60, 2:60]) and not trav[0:2, :].any() and not trav[:, 0:2].any()
+
+
+@pytest.mark.parametrize("goal", [(30, 40), (30, 110), (45, 30), (110, 70), (95, 45), (150, 150), (60, 150)])
+def test_the_short_term_goal_is_the_farthest_path_cell_within_a_step(goal):
+    # open space: every descent cell is in line of sight, so the short-term goal is the farthest path cell
+    # within step_size_cells (10) of the agent
+    ob = open_map(200, 200)
+    pl = FMMPlanner(PlannerConfig(use_window=False), ob.shape, 0.05, 10.0)
+    out = pl.plan(ob, (80.5, 70.5), 0.0, np.array([goal]))
+    path = pl.path(out, (80.5, 70.5))
+    inside = [tuple(p) for p in path[1:] if (p[0] - 80) ** 2 + (p[1] - 70) ** 2 <= 100]
+    first_out = next(i for i, p in enumerate(path[1:]) if (p[0] - 80) ** 2 + (p[1] - 70) ** 2 > 100)
+    assert out.short_term_goal == inside[first_out - 1] == inside[-1]
