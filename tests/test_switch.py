@@ -117,6 +117,10 @@ def test_a_stale_estimate_near_the_agent_falls_back():
     c._switch(P0, est(0.8))
     c.since_support = 4
     assert _seek_at(c, P0) is not None and c.mode == Mode.SEEK  # not stale yet
+    d = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
+    d._switch(P0, est(0.8))
+    d.since_support = 9  # unsupported for longer than stale_steps (while it was still far, say)
+    assert _seek_at(d, P0) is None and d.mode == Mode.EXPLORE
 
 
 def test_act_spins_first_then_seeks_with_scripted_estimates():
@@ -140,3 +144,59 @@ def test_act_spins_first_then_seeks_with_scripted_estimates():
     actions = [a.act(obs) for _ in range(5)]
     assert actions[:3] == [2, 2, 2] and a.switch_step == 3 and a.mode == Mode.SEEK
     assert a.step_i == 5 and len(a.trajectory) == 5
+
+
+def test_goal_cells_are_a_disk_centred_on_the_fused_point():
+    a = make()
+    k = a.config.planner.goal_radius_cells
+    for xz in [(0.0, -2.0), (1.3, 0.45), (-0.7, 2.2)]:
+        r, c = a.map.spec.world_to_cell(*xz)
+        cells = a._goal_cells(xz)
+        assert cells.mean(0).tolist() == [r, c]  # symmetric about the point's cell
+        assert (np.abs(cells - [r, c]) <= k).all() and [r, c] in cells.tolist()
+        assert len(cells) == int(((np.arange(-k, k + 1)[:, None] ** 2 + np.arange(-k, k + 1) ** 2) <= k * k + k).sum())
+
+
+@pytest.mark.parametrize("ahead,stops", [(0.45, True), (0.55, False), (0.8, False)])
+def test_a_reachable_goal_behind_a_wall_stops_only_within_half_the_stop_distance(ahead, stops):
+    # stop_distance_m 1.0: the straight-line rule for a reachable goal is 0.5 * 1.0 = 0.5 m; a wall 81 cells
+    # wide between the agent and the goal makes the path much longer than 1 m
+    a = make(stop_distance_m=1.0)
+    pose = Pose2D(0.5, 1.5, 0.0)  # off the origin, so that x and z both enter the distance
+    a._switch(pose, est(ahead))
+    ar, ac = a.map.spec.world_to_cell(pose.x, pose.z)
+    a.map.data[0, ar - 5 : ar - 3, ac - 40 : ac + 41] = 1.0
+    action = _seek_at(a, pose)
+    assert a.last_plan.reachable and a.last_plan.distance_cells * 0.05 > 1.5
+    assert (action == STOP) == stops and (a.mode == Mode.STOP) == stops
+
+
+@pytest.mark.parametrize("ahead,stops", [(0.36, True), (0.41, False)])
+def test_an_unreachable_goal_stops_within_the_stop_distance(ahead, stops):
+    a = make(stop_distance_m=0.4, unreachable_steps=100)
+    pose = Pose2D(-1.0, 0.7, 0.0)
+    a._switch(pose, est(ahead))
+    gr, gc = a.map.spec.world_to_cell(*a.fused)
+    a.map.data[0, gr - 2 : gr + 3, gc - 2 : gc + 3] = 1.0  # the goal inside an obstacle: unreachable
+    action = _seek_at(a, pose)
+    assert not a.last_plan.reachable
+    assert (action == STOP) == stops
+
+
+def test_after_a_fall_back_new_estimates_fuse_from_scratch():
+    a = make(unreachable_steps=1)
+    a._switch(P0, est(2.0))
+    gr, gc = a.map.spec.world_to_cell(0.0, -2.0)
+    a.map.data[0, gr - 8 : gr + 9, gc - 8 : gc + 9] = 1.0
+    a.map.data[0, gr - 3 : gr + 4, gc - 3 : gc + 4] = 0.0
+    assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE and a.fused_w == 0.0
+    a._switch(P0, est(1.0, right=1.0, v=0.8))
+    a._switch(P0, est(1.0, right=2.0, v=0.6))
+    assert a.fused_w == pytest.approx(1.4) and np.allclose(a.fused, [(0.8 * 1.0 + 0.6 * 2.0) / 1.4, -1.0])
+
+
+def test_an_estimate_exactly_at_the_gate_keeps_its_weight():
+    a = make(gate_m=1.0)
+    a._switch(P0, est(2.0, v=0.5 + 0.25))
+    a._switch(P0, est(3.0, v=0.5 + 0.25))  # exactly 1.0 m from the fused point: not beyond the gate
+    assert a.fused_w == pytest.approx(1.5)
