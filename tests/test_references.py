@@ -455,3 +455,36 @@ def test_projection_depth_range_and_defaults_on_synthetic_depth():
     got = project_depth(d, 90.0, 1.25)
     assert np.array_equal(got.explored, ex) and np.array_equal(got.obstacle, ob) and ex.sum() > 0
     assert hash(MapperConfig()) == hash(MapperConfig())
+
+
+@pytest.mark.parametrize(
+    "pose",
+    [
+        Pose2D(-4.0, -4.0, math.pi / 4),  # near the top-left corner, facing it (-X and -Z)
+        Pose2D(4.0, 4.0, -3 * math.pi / 4),  # the bottom-right one
+        Pose2D(-4.2, 3.9, 3 * math.pi / 4),  # bottom-left
+        Pose2D(4.3, -4.1, -math.pi / 4),  # top-right
+    ],
+)
+def test_registration_over_the_map_edges_equals_the_per_cell_reference(pose):
+    """A patch that runs over two edges of the map fills their outermost rows and columns, no more."""
+    rng = np.random.default_rng(7)
+    gm = GlobalMap.centred(MapConfig(size_m=9.0))
+    ego = graded_ego(rng, 64)
+    ref = register_reference(gm.spec, gm.data.copy(), ego, pose, 0.05)
+    gm.register(ego, pose, 0.05)
+    assert np.array_equal(gm.data, ref)
+    seen = gm.data[1] > 0
+    r, c = gm.spec.world_to_cell(pose.x, pose.z)
+    assert seen[0 if r < 90 else -1].any() and seen[:, 0 if c < 90 else -1].any()
+
+
+def test_capped_growth_shares_the_room_left_by_the_ratio_of_the_paddings():
+    from mapping.global_map import _fit
+
+    assert _fit(10, 20, 100, 4000) == (10, 20)  # room enough: unchanged
+    assert _fit(160, 160, 3900, 4000) == (50, 50)
+    assert _fit(160, 160, 3800, 4000) == (100, 100)  # room for either padding alone, not for both
+    assert _fit(100, 300, 3900, 4000) == (25, 75)
+    assert _fit(160, 0, 3950, 4000) == (50, 0) and _fit(0, 160, 3950, 4000) == (0, 50)
+    assert _fit(5, 5, 4100, 4000) == (0, 0)  # already past the cap: no room
