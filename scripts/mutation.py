@@ -111,7 +111,9 @@ def reuse_session(name: str, t: Target, old: Path, session: Path) -> int | None:
     import sqlite3
 
     src = old / f"cr-{name}.sqlite"
-    if not src.exists() or (old / t.module).read_bytes() != (ROOT / t.module).read_bytes():
+    if not src.exists() or not (old / t.module).exists():
+        return None
+    if (old / t.module).read_bytes() != (ROOT / t.module).read_bytes():
         return None
     shutil.copy(src, session)
     con = sqlite3.connect(session)
@@ -124,7 +126,7 @@ def reuse_session(name: str, t: Target, old: Path, session: Path) -> int | None:
     return n
 
 
-def run_target(name: str, t: Target, workdir: Path, progress, reuse: Path | None = None) -> dict:
+def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] | None = None) -> dict:
     from cosmic_ray.work_db import WorkDB, use_db
     from cosmic_ray.work_item import WorkerOutcome, WorkResult
 
@@ -154,9 +156,13 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: Path | None
         f'test-command = "{test_cmd}"\n\n'
         '[cosmic-ray.distributor]\nname = "local"\n'
     )
-    retest = reuse_session(name, t, reuse, session) if reuse else None
+    retest, source = None, None
+    for old in reuse or []:
+        retest, source = reuse_session(name, t, old, session), old
+        if retest is not None:
+            break
     if retest is not None:
-        progress(f"{name}: kills kept from {reuse}; its {retest} other mutants re-run against today's tests")
+        progress(f"{name}: kills kept from {source}; its {retest} other mutants re-run against today's tests")
     else:
         sh([COSMIC_RAY, "init", str(cfg), str(session)], workdir, check=True)
     skipped = 0
@@ -303,9 +309,9 @@ def main() -> int:
     p.add_argument(
         "--retest-survivors",
         default=None,
-        metavar="OLD_WORKDIR",
-        help="keep the kills of an earlier run's workdir and re-run only its other mutants (targets whose "
-        "module changed since are run whole)",
+        metavar="OLD_WORKDIR[,...]",
+        help="keep the kills of earlier runs' workdirs (the first holding the target) and re-run only their "
+        "other mutants (targets whose module changed since are run whole)",
     )
     p.add_argument(
         "--before",
@@ -326,7 +332,7 @@ def main() -> int:
         scratch_copy(workdir, args.tests_from)
     results = []
     for n in [] if args.report_only else names:
-        reuse = Path(args.retest_survivors) if args.retest_survivors else None
+        reuse = [Path(d) for d in args.retest_survivors.split(",")] if args.retest_survivors else None
         r = run_target(n, TARGETS[n], workdir, lambda s: print(s, flush=True), reuse)
         results.append(r)
         if args.results:
