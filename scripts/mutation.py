@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import subprocess
 import sys
 import time
@@ -95,10 +96,20 @@ def scratch_copy(workdir: Path, tests_from: str | None) -> None:
         arch.wait()
 
 
+def test_files(t: Target, workdir: Path) -> list[str]:
+    return [f for f in t.tests if (workdir / f).exists()]
+
+
 def test_command(t: Target, workdir: Path) -> list[str]:
-    files = [f for f in t.tests if (workdir / f).exists()]
-    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", *files]
-    return cmd + (["-k", t.k] if t.k else [])
+    """One pytest run per test file, fastest first, each only if the one before passed: most mutants die
+    in the first file, before the later files' heavier imports (the renderer, the agent) are paid for."""
+    stages = [
+        shlex.join(
+            [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", f, *(["-k", t.k] if t.k else [])]
+        )
+        for f in test_files(t, workdir)
+    ]
+    return ["bash", "-c", " && ".join(stages)]
 
 
 def reuse_session(name: str, t: Target, old: Path, session: Path) -> int | None:
@@ -139,7 +150,7 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] 
         return {
             "name": name,
             "module": t.module,
-            "tests": cmd[7:],
+            "tests": test_files(t, workdir),
             "mutants": 0,
             "killed": 0,
             "survivors": [],
@@ -147,13 +158,12 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] 
         }
     cfg = workdir / f"cr-{name}.toml"
     session = workdir / f"cr-{name}.sqlite"
-    test_cmd = " ".join(f"'{c}'" if " " in c else c for c in cmd)
     cfg.write_text(
         "[cosmic-ray]\n"
         f'module-path = "{t.module}"\n'
         f"timeout = {max(30.0, 4 * base_s + 10):.0f}\n"
         "excluded-modules = []\n"
-        f'test-command = "{test_cmd}"\n\n'
+        f"test-command = {json.dumps(shlex.join(cmd))}\n\n"
         '[cosmic-ray.distributor]\nname = "local"\n'
     )
     retest, source = None, None
@@ -176,7 +186,15 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] 
     progress(f"{name}: {total} mutants ({skipped} outside the target functions), tests take {base_s:.1f} s")
     t0 = time.time()
     sh([COSMIC_RAY, "exec", str(cfg), str(session)], workdir)
-    out = {"name": name, "module": t.module, "tests": cmd[7:], "mutants": 0, "killed": 0, "survivors": []}
+    out = {
+        "name": name,
+        "module": t.module,
+        "tests": test_files(t, workdir),
+        "mutants": 0,
+        "killed": 0,
+        "survivors": [],
+    }
+    out["in_target"] = total
     if retest is not None:
         out["retested"] = retest
     with use_db(str(session), WorkDB.Mode.open) as db:
@@ -254,6 +272,8 @@ def report(results: list[dict], label: str, before: Path | None = None, before_l
         n_eq = sum(e is not None for _, e in expl)
         rate = r["killed"] / r["mutants"] if r["mutants"] else float("nan")
         note = f" (survivors of an earlier run re-tested: {r['retested']})" if r.get("retested") is not None else ""
+        if r.get("in_target", r["mutants"]) > r["mutants"]:
+            note += f" (stopped: {r['mutants']} of {r['in_target']} run)"
         lines.append(
             f"| {r['name']}{note} | `{r['module']}` | {r['mutants']} | {r['killed']} | {rate:.1%} | {n_eq} | "
             f"{len(expl) - n_eq} |" + (f" {before_cell(r['name'], before)} |" if before else "")
