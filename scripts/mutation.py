@@ -186,6 +186,20 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] 
     progress(f"{name}: {total} mutants ({skipped} outside the target functions), tests take {base_s:.1f} s")
     t0 = time.time()
     sh([COSMIC_RAY, "exec", str(cfg), str(session)], workdir)
+    out = collect(name, t, workdir, session)
+    if retest is not None:
+        out["retested"] = retest
+    out["seconds"] = round(time.time() - t0)
+    out["command"] = " ".join(["scripts/mutation.py", *sys.argv[1:]])
+    progress(f"{name}: {out['killed']}/{out['mutants']} killed in {out['seconds']} s")
+    return out
+
+
+def collect(name: str, t: Target, workdir: Path, session: Path) -> dict:
+    """The results held in a session so far (also of a run that was stopped)."""
+    from cosmic_ray.work_db import WorkDB, use_db
+    from cosmic_ray.work_item import WorkerOutcome
+
     out = {
         "name": name,
         "module": t.module,
@@ -194,9 +208,6 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] 
         "killed": 0,
         "survivors": [],
     }
-    out["in_target"] = total
-    if retest is not None:
-        out["retested"] = retest
     with use_db(str(session), WorkDB.Mode.open) as db:
         for item, res in db.completed_work_items:
             if res.worker_outcome == WorkerOutcome.SKIPPED:
@@ -214,9 +225,8 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] 
                         "diff": res.diff or "",
                     }
                 )
-    out["seconds"] = round(time.time() - t0)
-    out["command"] = " ".join(["scripts/mutation.py", *sys.argv[1:]])
-    progress(f"{name}: {out['killed']}/{out['mutants']} killed in {out['seconds']} s")
+        skipped = sum(r.worker_outcome == WorkerOutcome.SKIPPED for _, r in db.completed_work_items)
+        out["in_target"] = db.num_work_items - skipped
     return out
 
 
@@ -340,6 +350,11 @@ def main() -> int:
         help="add a column with the kill rates of an earlier run's workdir (e.g. one run with --tests-from)",
     )
     p.add_argument("--report-only", action="store_true", help="write the report from --results without running")
+    p.add_argument(
+        "--collect",
+        action="store_true",
+        help="write --results from the sessions already in --workdir (say, of a run that was stopped), running nothing",
+    )
     args = p.parse_args()
     names = [n.strip() for n in args.modules.split(",") if n.strip()]
     bad = [n for n in names if n not in TARGETS]
@@ -348,6 +363,17 @@ def main() -> int:
     workdir = Path(args.workdir)
     if args.report_only and not args.results:
         p.error("--report-only needs --results DIR")
+    if args.collect:
+        if not args.results:
+            p.error("--collect needs --results DIR")
+        for n in names:
+            session = workdir / f"cr-{n}.sqlite"
+            if session.exists():
+                r = collect(n, TARGETS[n], workdir, session)
+                r["command"] = f"stopped; collected with scripts/mutation.py {' '.join(sys.argv[1:])}"
+                Path(args.results).mkdir(parents=True, exist_ok=True)
+                (Path(args.results) / f"{n}.json").write_text(json.dumps(r, indent=1))
+        args.report_only = True
     if not args.report_only:
         scratch_copy(workdir, args.tests_from)
     results = []
