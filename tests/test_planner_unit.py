@@ -94,6 +94,10 @@ def test_out_of_map_goal_cells_are_dropped():
     assert not out.reachable and out.action == LEFT and math.isinf(out.distance_cells)
     out = planner().plan(empty(), (30.5, 30.5), 0.0, np.array([[-5, 30], [10, 30]]))
     assert out.reachable
+    for bad in ([-1, 30], [30, -1], [60, 30], [30, 60]):  # one cell off each edge
+        for window in (True, False):
+            out = planner(use_window=window).plan(empty(), (30.5, 30.5), 0.0, np.array([bad]))
+            assert not out.reachable, (bad, window)
 
 
 def test_stuck_forward_steps_shrink_the_dilation_to_the_body_radius():
@@ -208,6 +212,15 @@ def test_windowed_plans_report_map_coordinates_and_grow_their_window_once():
     pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=30), ob.shape, 0.05, 10.0)
     out = pl.plan(ob, (140.5, 60.5), 0.0, np.array([[160, 60]]))
     assert out.reachable and pl.solves == 2 and pl.window_fallbacks == 0  # grown once, no whole-map solve
+    # the grown margin is d / 2 + 2 for the distance d found in the first window (rows 110..190, columns
+    # 30..90: margin 30 around agent and goal), here computed from the whole map's traversible cells
+    trav = FMMPlanner(PlannerConfig(), ob.shape, 0.05, 10.0).traversible(ob, None, (140, 60))[110:191, 30:91]
+    goal = np.zeros_like(trav)
+    goal[160 - 110, 60 - 30] = True
+    d1 = fmm_distance(trav, goal)[140 - 110, 60 - 30]
+    assert 90 < d1 < 100
+    m2 = math.ceil(d1 / 2) + 2
+    assert out.window == (140 - m2, 160 + m2 + 1, 60 - m2, 60 + m2 + 1)
     r0, r1, c0, c1 = out.window
     assert r0 > 0 and c0 > 0 and (r1, c1) != (300, 400)
     sr, sc = out.short_term_goal  # in map coordinates: near the agent, towards the nearer opening (right)
@@ -293,8 +306,8 @@ def test_a_new_goal_resets_the_progress_bookkeeping():
 def test_growth_shifts_the_goal_key_and_survives_a_plan_without_goal_cells():
     pl = planner()
     pl.plan(empty(), (30.5, 30.5), 0.0, np.array([[10, 20]]))
-    pl.grow(4, 6, (70, 80))
-    assert pl._goal_key == (1, (14, 26))
+    pl.grow(6, 7, (72, 81))  # shifts whose bits overlap the goal's (10 + 6 = 16, 20 + 7 = 27)
+    assert pl._goal_key == (1, (16, 27))
     other = planner()
     other.plan(empty(), (30.5, 30.5), 0.0, np.array([[-5, -5]]))  # no goal cell inside the map
     other.grow(2, 3, (65, 70))
@@ -336,6 +349,8 @@ def open_map(rows, cols):
 @pytest.mark.parametrize(
     "agent,goal,window",
     [
+        # a straight line of 151 cells: margin ceil(151 / 2) + 2 = 78
+        ((200.5, 100.5), (200, 251), (122, 279, 22, 330)),
         # margin 30 around the box of agent (200, 250) and goal (210, 260): rows 170..240, cols 220..290
         ((200.5, 250.5), (210, 260), (170, 241, 220, 291)),
         # clamped at the top-left corner of the map (to 0, not 1)
@@ -355,6 +370,21 @@ def test_the_first_window_is_the_margin_around_agent_and_goal(agent, goal, windo
     # the same plan as on the whole map, reported in map coordinates
     assert out.action == ref.action and out.short_term_goal == ref.short_term_goal
     assert out.distance_cells == pytest.approx(ref.distance_cells, rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    "shape,agent,goal,window",
+    [
+        # 100 x 160 (half: 8000 cells): rows 20..80, columns 30..130: 61 x 101 = 6161 cells
+        ((100, 160), (50.5, 100.5), (50, 60), (20, 81, 30, 131)),
+        # 160 x 100 (half: 8000): rows 50..110, columns 0..90: 61 x 91 = 5551, under half of 160 x 100 only
+        ((160, 100), (80.5, 60.5), (80, 10), (50, 111, 0, 91)),
+    ],
+)
+def test_windows_under_half_of_a_non_square_map_stay_windows(shape, agent, goal, window):
+    ob = open_map(*shape)
+    pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=30), ob.shape, 0.05, 10.0)
+    assert pl.plan(ob, agent, 0.0, np.array([goal])).window == window
 
 
 @pytest.mark.parametrize("goal_col,whole", [(50, False), (52, True)])
@@ -481,6 +511,11 @@ def test_the_window_pad_reaches_the_map_border_when_the_window_is_near_it():
     whole = pl.traversible(ob, None, (30, 30))
     _, trav = pl._solve(ob, None, (30, 30), np.array([[40, 40]]), (2, 60, 2, 60))
     assert np.array_equal(trav, whole[2:60, 2:60]) and not trav[0:2, :].any() and not trav[:, 0:2].any()
+    # and obstacles 3 cells before a window that starts at column 5 and row 6
+    ob[30, 2] = ob[3, 30] = 1
+    whole = pl.traversible(ob, None, (30, 30))
+    _, trav = pl._solve(ob, None, (30, 30), np.array([[40, 40]]), (6, 60, 5, 60))
+    assert np.array_equal(trav, whole[6:60, 5:60]) and not trav[30 - 6, 0] and not trav[0, 30 - 5]
 
 
 @pytest.mark.parametrize("goal", [(30, 40), (30, 110), (45, 30), (110, 70), (95, 45), (150, 150), (60, 150)])
@@ -494,3 +529,35 @@ def test_the_short_term_goal_is_the_farthest_path_cell_within_a_step(goal):
     inside = [tuple(p) for p in path[1:] if (p[0] - 80) ** 2 + (p[1] - 70) ** 2 <= 100]
     first_out = next(i for i, p in enumerate(path[1:]) if (p[0] - 80) ** 2 + (p[1] - 70) ** 2 > 100)
     assert out.short_term_goal == inside[first_out - 1] == inside[-1]
+
+
+def test_a_goal_three_quarter_turns_to_the_left_is_a_quarter_turn_to_the_right():
+    # facing +Z (yaw -pi, the canonical end of [-pi, pi)); the goal lies towards -X, which is on the right
+    ob = empty(80)
+    out = planner(shape=(80, 80), use_window=False).plan(ob, (40.5, 40.5), -math.pi, np.array([[40, 20]]))
+    assert out.short_term_goal == (40, 30) and out.action == RIGHT
+
+
+def test_collision_strips_stop_at_every_edge():
+    pl = planner()
+    pl.note_motion((57.0, 30.0), math.pi, FORWARD, 0.0)  # facing +Z at the bottom: rows 59, 60, 61 ahead
+    assert pl.collision[59].any() and pl.collision.sum() == 3  # only row 59 is in the map
+    pl.reset()
+    pl.note_motion((30.0, 3.0), math.pi / 2, FORWARD, 0.0)  # facing -X at the left: columns 1, 0, -1
+    assert pl.collision[:, 0].any() and pl.collision[:, 1].any() and not pl.collision[:, -1].any()
+    assert pl.collision.sum() == 6
+
+
+def test_growing_a_small_map_to_more_than_twice_its_size():
+    pl = FMMPlanner(PlannerConfig(), (10, 12), 0.05, 10.0)
+    pl.collision[0, 0] = True
+    pl.grow(10, 11, (30, 36))
+    assert pl.collision.shape == (30, 36) and np.argwhere(pl.collision).tolist() == [[10, 11]]
+
+
+def test_standing_on_the_goal_cell_goes_forward():
+    # the short-term goal is the agent's own cell, at its centre: no turn (atan2(-0, -0) would say -pi)
+    for yaw in (0.0, 1.0, -2.0):
+        out = planner(use_window=False).plan(empty(), (30.5, 30.5), yaw, np.array([[30, 30]]))
+        assert out.reachable and out.distance_cells == 0 and out.short_term_goal == (30, 30)
+        assert out.action == FORWARD
