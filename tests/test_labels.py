@@ -61,3 +61,16 @@ def test_visibility_occlusion(empty_room):
     _, g0 = _frame(r0, 3.0, 0.6, 0.0)
     _, c0 = _frame(r0, 3.0, 3.5, 0.0)
     assert visibility(g0.depth, 90, Tg, c0.depth, 90, Tc).v > 0.95
+
+
+def test_depth_holes_and_points_just_behind_the_camera_are_never_visible():
+    """Readings within the depth tolerance (5 cm + 3%) of zero: a goal point 4 cm away seen at a hole (depth
+    0) is not confirmed, nor is a goal point 1 cm behind the current camera, even though its mirrored
+    projection lands inside the image on a reading 3 cm away."""
+    goal = camera_to_world(0.0, 0.0, 0.0, 1.25)
+    near = np.full((48, 64), 0.04, np.float32)
+    assert visibility(near, 90.0, goal, np.zeros((48, 64), np.float32), 90.0, goal).v == 0.0
+    assert visibility(near, 90.0, goal, near, 90.0, goal).v == 1.0  # the same view: all visible
+    behind = camera_to_world(0.0, 0.0, math.pi, 1.25)  # the goal camera turned round, same centre
+    tiny = np.full((48, 64), 0.01, np.float32)
+    assert visibility(tiny, 90.0, goal, np.full((48, 64), 0.03, np.float32), 90.0, behind).v == 0.0

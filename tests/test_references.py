@@ -488,3 +488,40 @@ def test_capped_growth_shares_the_room_left_by_the_ratio_of_the_paddings():
     assert _fit(100, 300, 3900, 4000) == (25, 75)
     assert _fit(160, 0, 3950, 4000) == (50, 0) and _fit(0, 160, 3950, 4000) == (0, 50)
     assert _fit(5, 5, 4100, 4000) == (0, 0)  # already past the cap: no room
+
+
+def test_growth_in_steps_of_one_cell_adds_exactly_what_the_margin_needs():
+    cfg = MapConfig(size_m=4.0, grow_margin_m=0.5, grow_step_m=0.05)  # 80 cells, margin 10, step 1 cell
+    gm = GlobalMap.centred(cfg)
+    r, c = gm.spec.world_to_cell(0.0, -1.63)  # 7 rows from the top edge: 3 rows short of the margin
+    assert r == 7
+    assert gm.grow_to_hold(Pose2D(0.0, -1.63, 0.0), cfg) == (3, 0) and gm.spec.shape == (83, 80)
+
+
+def test_the_current_cell_block_at_the_top_and_left_edges():
+    gm = GlobalMap.centred(MapConfig(size_m=4.0))
+    gm.mark_agent(Pose2D(-1.98, -1.98, 0.0))  # cell (0, 0)
+    assert gm.data[2, 0:2, 0:2].all() and gm.data[2].sum() == 4 and gm.data[3, 0, 0] == 1.0
+
+
+@pytest.mark.parametrize("map_res,ego_res,V", [(0.05, 0.025, 48), (0.1, 0.05, 64), (0.025, 0.05, 33)])
+def test_registration_reaches_the_far_corners_of_the_patch(map_res, ego_res, V):
+    """A full patch turned so that one far corner points along a map axis, where the window must reach
+    sqrt(1.25) V' cells (V' = V ego_res / map_res) from the agent."""
+    corner = math.atan2(0.5, 1.0)
+    for yaw in (corner, -corner, math.pi / 2 + corner, math.pi - corner, -math.pi / 2 - corner):
+        gm = GlobalMap.centred(MapConfig(resolution_m=map_res, size_m=12.0))
+        ego = EgoMap(np.ones((V, V), np.float32), np.ones((V, V), np.float32))
+        pose = Pose2D(0.013, -0.021, yaw)
+        ref = register_reference(gm.spec, gm.data.copy(), ego, pose, ego_res)
+        gm.register(ego, pose, ego_res)
+        assert np.array_equal(gm.data, ref), yaw
+
+
+def test_the_obstacle_and_explored_channels_are_views_of_the_map_data():
+    gm = GlobalMap.centred(MapConfig(size_m=2.0))
+    gm.data[0, 3, 4] = 1.0
+    gm.data[1, 5, 6] = 0.5
+    assert gm.obstacle.shape == gm.explored.shape == gm.spec.shape
+    assert gm.obstacle[3, 4] == 1.0 and gm.explored[5, 6] == 0.5 and gm.obstacle.sum() == 1.0
+    assert np.shares_memory(gm.obstacle, gm.data) and np.shares_memory(gm.explored, gm.data)
