@@ -121,6 +121,10 @@ def test_a_stale_estimate_near_the_agent_falls_back():
     d._switch(P0, est(0.8))
     d.since_support = 9  # unsupported for longer than stale_steps (while it was still far, say)
     assert _seek_at(d, P0) is None and d.mode == Mode.EXPLORE
+    e = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
+    e._switch(P0, est(1.0))
+    e.since_support = 5
+    assert _seek_at(e, P0) is not None and e.mode == Mode.SEEK  # exactly at the stale radius: not inside it
 
 
 def test_act_spins_first_then_seeks_with_scripted_estimates():
@@ -157,7 +161,7 @@ def test_goal_cells_are_a_disk_centred_on_the_fused_point():
         assert len(cells) == int(((np.arange(-k, k + 1)[:, None] ** 2 + np.arange(-k, k + 1) ** 2) <= k * k + k).sum())
 
 
-@pytest.mark.parametrize("ahead,stops", [(0.45, True), (0.55, False), (0.8, False)])
+@pytest.mark.parametrize("ahead,stops", [(0.45, True), (0.5, False), (0.55, False), (0.8, False)])
 def test_a_reachable_goal_behind_a_wall_stops_only_within_half_the_stop_distance(ahead, stops):
     # stop_distance_m 1.0: the straight-line rule for a reachable goal is 0.5 * 1.0 = 0.5 m; a wall 81 cells
     # wide between the agent and the goal makes the path much longer than 1 m
@@ -200,3 +204,31 @@ def test_an_estimate_exactly_at_the_gate_keeps_its_weight():
     a._switch(P0, est(2.0, v=0.5 + 0.25))
     a._switch(P0, est(3.0, v=0.5 + 0.25))  # exactly 1.0 m from the fused point: not beyond the gate
     assert a.fused_w == pytest.approx(1.5)
+
+
+def test_the_unreachable_count_restarts_after_a_reachable_plan():
+    a = make(unreachable_steps=3)
+    a._switch(P0, est(2.0))
+    assert _seek_at(a, P0) is not None and a.unreachable == 0  # reachable
+    gr, gc = a.map.spec.world_to_cell(0.0, -2.0)
+    a.map.data[0, gr - 8 : gr + 9, gc - 8 : gc + 9] = 1.0  # now boxed in
+    a.map.data[0, gr - 3 : gr + 4, gc - 3 : gc + 4] = 0.0
+    for k in range(2):
+        assert _seek_at(a, P0) is not None and a.unreachable == k + 1
+    assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE  # the third unreachable plan in a row
+
+
+def test_seeking_passes_the_visited_cells_to_the_planner():
+    """A wall whose dilation closes its one-cell gap: the goal beyond is reachable only through cells the
+    agent has visited (forced free)."""
+    a = make()
+    a._switch(P0, est(2.0))
+    r, c = a.map.spec.world_to_cell(0.0, -1.0)
+    a.map.data[0, r, :] = 1.0
+    a.map.data[0, r, c] = 0.0
+    a.map.data[3, r - 6 : r + 7, c] = 1.0  # the agent walked through the gap
+    _seek_at(a, P0)
+    assert a.last_plan.reachable
+    a.map.data[3, r - 6 : r + 7, c] = 0.0
+    _seek_at(a, P0)
+    assert not a.last_plan.reachable
