@@ -74,3 +74,11 @@ def test_depth_holes_and_points_just_behind_the_camera_are_never_visible():
     behind = camera_to_world(0.0, 0.0, math.pi, 1.25)  # the goal camera turned round, same centre
     tiny = np.full((48, 64), 0.01, np.float32)
     assert visibility(tiny, 90.0, goal, np.full((48, 64), 0.03, np.float32), 90.0, behind).v == 0.0
+    # invalid (negative) goal readings are not points behind the goal camera, even for a camera facing there
+    invalid = np.full((48, 64), -0.5, np.float32)
+    assert visibility(invalid, 90.0, goal, np.full((48, 64), 0.5, np.float32), 90.0, behind).v == 0.0
+    # goal holes (depth 0) are not the goal camera's centre, even for a camera 2 m behind that sees it there
+    back = camera_to_world(0.0, 2.0, 0.0, 1.25)
+    assert (
+        visibility(np.zeros((48, 64), np.float32), 90.0, goal, np.full((48, 64), 2.0, np.float32), 90.0, back).v == 0.0
+    )

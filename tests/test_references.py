@@ -22,7 +22,7 @@ DEFINITION = VisibilityConfig(patch_px=16, samples_per_side=4, patch_threshold=0
 
 def visibility_reference(goal_depth, goal_hfov, T_goal, cur_depth, cur_hfov, T_cur, cfg=DEFINITION):
     """v* one sample at a time: unproject with the goal depth, go to the world and into the current camera,
-    project, test occlusion against the current depth."""
+    project, test occlusion against the current depth. Returns (v, patches, fraction of samples visible)."""
     Hg, Wg = goal_depth.shape
     H, W = cur_depth.shape
     fg = (Wg / 2) / math.tan(math.radians(goal_hfov) / 2)
@@ -31,6 +31,7 @@ def visibility_reference(goal_depth, goal_hfov, T_goal, cur_depth, cur_hfov, T_c
     Rc, tc = T_cur[:3, :3].tolist(), T_cur[:3, 3].tolist()
     p, s = cfg.patch_px, cfg.samples_per_side
     patches = []
+    total = 0
     for pr in range(Hg // p):
         row = []
         for pc in range(Wg // p):
@@ -54,9 +55,10 @@ def visibility_reference(goal_depth, goal_hfov, T_goal, cur_depth, cur_hfov, T_c
                     if d > 0 and abs(c[2] - d) <= cfg.abs_tol_m + cfg.rel_tol * c[2]:
                         seen += 1
             row.append(1.0 if seen / (s * s) >= cfg.patch_threshold else 0.0)
+            total += seen
         patches.append(row)
     patches = np.array(patches)
-    return float(patches.mean()), patches
+    return float(patches.mean()), patches, total / (patches.size * s * s)
 
 
 @pytest.fixture(scope="module")
@@ -105,9 +107,9 @@ def test_visibility_equals_the_per_sample_reference(furnished, name, goal_cam, c
     Tc, cd, ch = _shot(furnished, cx, cz, cyaw, **cur_cam)
     with np.errstate(all="raise"):  # no division by zero, no invalid value on the way
         got = visibility(gd, gh, Tg, cd, ch, Tc)
-    v, patches = visibility_reference(gd, gh, Tg, cd, ch, Tc)
+    v, patches, samples = visibility_reference(gd, gh, Tg, cd, ch, Tc)
     assert got.patches.shape == patches.shape == (gd.shape[0] // 16, gd.shape[1] // 16)
-    assert np.array_equal(got.patches, patches) and got.v == v
+    assert np.array_equal(got.patches, patches) and got.v == v and got.samples == samples
 
 
 def test_visibility_cases_are_not_trivial(furnished):
@@ -137,8 +139,8 @@ def test_visibility_on_synthetic_depth_with_borders_and_holes():
             *rng.uniform(-0.8, 0.8, 2), rng.uniform(-0.5, 0.5), 1.25 + rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3)
         )
         got = visibility(gd, 90.0, Tg, cd, 70.0, Tc)
-        v, patches = visibility_reference(gd, 90.0, Tg, cd, 70.0, Tc)
-        assert np.array_equal(got.patches, patches) and got.v == v
+        v, patches, samples = visibility_reference(gd, 90.0, Tg, cd, 70.0, Tc)
+        assert np.array_equal(got.patches, patches) and got.v == v and got.samples == samples
 
 
 @pytest.mark.parametrize("shift_px,axis", [(1.5, 0), (-1.5, 0), (1.5, 1), (-1.5, 1)])
@@ -159,8 +161,8 @@ def test_samples_on_the_first_and_last_pixel_rows_and_columns(shift_px, axis):
     Tc = Tg.copy()
     Tc[:3, 3] += Tg[:3, :3] @ (np.eye(3)[axis] * shift_px * 3.0 / f)  # along the camera's x (right) or y (down)
     got = visibility(gd, 90.0, Tg, cd, 90.0, Tc, cfg)
-    v, patches = visibility_reference(gd, 90.0, Tg, cd, 90.0, Tc, cfg)
-    assert np.array_equal(got.patches, patches) and got.v == v
+    v, patches, samples = visibility_reference(gd, 90.0, Tg, cd, 90.0, Tc, cfg)
+    assert np.array_equal(got.patches, patches) and got.v == v and got.samples == samples
     line = patches[:, 0 if shift_px > 0 else -1] if axis == 0 else patches[0 if shift_px > 0 else -1]
     assert line.all() and v == pytest.approx(7 / 49)
 
@@ -170,8 +172,8 @@ def test_visibility_with_other_patch_layouts(furnished, cfg):
     Tg, gd, gh = _shot(furnished, 3.5, 3.5, 0)
     Tc, cd, ch = _shot(furnished, 3.3, 4.4, 15)
     got = visibility(gd, gh, Tg, cd, ch, Tc, cfg)
-    v, patches = visibility_reference(gd, gh, Tg, cd, ch, Tc, cfg)
-    assert np.array_equal(got.patches, patches) and got.v == v and 0 < v < 1
+    v, patches, samples = visibility_reference(gd, gh, Tg, cd, ch, Tc, cfg)
+    assert np.array_equal(got.patches, patches) and got.v == v and got.samples == samples and 0 < v < 1
 
 
 def test_a_goal_image_smaller_than_a_patch_is_refused():
@@ -188,8 +190,8 @@ def test_visibility_of_points_just_in_front_of_the_camera():
     Tg = camera_to_world(0.0, 0.0, 0.0, 1.25)
     Tc = camera_to_world(0.0, -0.45, 0.0, 1.25)
     got = visibility(gd, 90.0, Tg, cd, 170.0, Tc)  # a very wide current camera sees the whole plane
-    v, patches = visibility_reference(gd, 90.0, Tg, cd, 170.0, Tc)
-    assert np.array_equal(got.patches, patches) and got.v == v
+    v, patches, samples = visibility_reference(gd, 90.0, Tg, cd, 170.0, Tc)
+    assert np.array_equal(got.patches, patches) and got.v == v and got.samples == samples
     assert v > 0.5
 
 
@@ -525,3 +527,32 @@ def test_the_obstacle_and_explored_channels_are_views_of_the_map_data():
     assert gm.obstacle.shape == gm.explored.shape == gm.spec.shape
     assert gm.obstacle[3, 4] == 1.0 and gm.explored[5, 6] == 0.5 and gm.obstacle.sum() == 1.0
     assert np.shares_memory(gm.obstacle, gm.data) and np.shares_memory(gm.explored, gm.data)
+
+
+@pytest.mark.parametrize(
+    "goal_shape,cur_shape,shift",
+    [
+        ((49, 65), (47, 63), (0.0, 0.0)),  # odd sizes: the image centre is at a half pixel
+        ((49, 65), (47, 63), (0.021, -0.013)),
+        ((48, 64), (48, 64), (0.09, 0.0)),  # the left column of samples lands within a pixel left of the image
+        ((48, 64), (48, 64), (0.0, 0.09)),  # the top row within a pixel above it
+    ],
+)
+def test_visibility_per_sample_at_odd_sizes_and_just_outside_the_image(goal_shape, cur_shape, shift):
+    """The sample fraction (not only the thresholded patches) against the reference, on a plane 2 m
+    ahead with holes and negative (invalid) goal readings."""
+    rng = np.random.default_rng(11)
+    cfg = VisibilityConfig(patch_px=7, samples_per_side=4)
+    gd = np.full(goal_shape, 2.0, np.float32) + rng.uniform(0, 0.02, goal_shape).astype(np.float32)
+    gd[rng.random(goal_shape) < 0.1] = 0.0
+    gd[rng.random(goal_shape) < 0.1] = -1.0
+    cd = np.full(cur_shape, 2.0, np.float32) + rng.uniform(0, 0.02, cur_shape).astype(np.float32)
+    cd[:, 1::2] = 9.0  # stripes one pixel wide: a half-pixel error in the projection reads the wrong column
+    cd[1::2, ::4] = 9.0
+    Tg = camera_to_world(0.0, 0.0, 0.0, 1.25)
+    Tc = Tg.copy()
+    Tc[:3, 3] += Tg[:3, :3] @ np.array([shift[0], shift[1], 0.0])  # right and down in the camera
+    got = visibility(gd, 90.0, Tg, cd, 90.0, Tc, cfg)
+    v, patches, samples = visibility_reference(gd, 90.0, Tg, cd, 90.0, Tc, cfg)
+    assert np.array_equal(got.patches, patches) and got.v == v and got.samples == samples
+    assert 0.15 < samples < 0.95
