@@ -112,11 +112,17 @@ def test_command(t: Target, workdir: Path) -> list[str]:
     return ["bash", "-c", " && ".join(stages)]
 
 
-def reuse_session(name: str, t: Target, old: Path, session: Path) -> int | None:
-    """Copy ``old``'s finished session for this target, keeping its kills and dropping every other result.
+def load_notes() -> list[dict]:
+    notes_path = ROOT / "scripts" / "mutation_equivalent.toml"
+    return tomllib.loads(notes_path.read_text()).get("equivalent", []) if notes_path.exists() else []
+
+
+def reuse_session(name: str, t: Target, old: Path, session: Path, keep_explained: bool = False) -> int | None:
+    """Copy ``old``'s finished session for this target, keeping its kills and dropping every other result
+    (with ``keep_explained``, survivors explained as equivalent are kept too).
 
     Only when the module in ``old`` is byte-identical to today's (so the mutants are the same ones):
-    the survivors are then re-run against today's tests. Returns how many are to be re-run, or None.
+    the dropped ones are then re-run against today's tests. Returns how many are to be re-run, or None.
     """
     import shutil
     import sqlite3
@@ -128,16 +134,25 @@ def reuse_session(name: str, t: Target, old: Path, session: Path) -> int | None:
         return None
     shutil.copy(src, session)
     con = sqlite3.connect(session)
+    notes = load_notes() if keep_explained else []
     with con:
-        n = con.execute(
-            "SELECT COUNT(*) FROM work_results WHERE worker_outcome != 'SKIPPED' AND test_outcome != 'KILLED'"
-        ).fetchone()[0]
-        con.execute("DELETE FROM work_results WHERE worker_outcome != 'SKIPPED' AND test_outcome != 'KILLED'")
+        rows = con.execute(
+            "SELECT r.job_id, r.diff, m.operator_name FROM work_results r JOIN mutation_specs m "
+            "ON r.job_id = m.job_id WHERE r.worker_outcome != 'SKIPPED' AND r.test_outcome != 'KILLED'"
+        ).fetchall()
+        drop = [
+            job
+            for job, diff, op in rows
+            if not (keep_explained and explain({"diff": diff or "", "operator": op}, t.module, notes))
+        ]
+        con.executemany("DELETE FROM work_results WHERE job_id = ?", [(j,) for j in drop])
     con.close()
-    return n
+    return len(drop)
 
 
-def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] | None = None) -> dict:
+def run_target(
+    name: str, t: Target, workdir: Path, progress, reuse: list[Path] | None = None, keep_explained: bool = False
+) -> dict:
     from cosmic_ray.work_db import WorkDB, use_db
     from cosmic_ray.work_item import WorkerOutcome, WorkResult
 
@@ -168,7 +183,7 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] 
     )
     retest, source = None, None
     for old in reuse or []:
-        retest, source = reuse_session(name, t, old, session), old
+        retest, source = reuse_session(name, t, old, session, keep_explained), old
         if retest is not None:
             break
     if retest is not None:
@@ -189,6 +204,7 @@ def run_target(name: str, t: Target, workdir: Path, progress, reuse: list[Path] 
     out = collect(name, t, workdir, session)
     if retest is not None:
         out["retested"] = retest
+        out["retested_unexplained_only"] = keep_explained
     out["seconds"] = round(time.time() - t0)
     out["command"] = " ".join(["scripts/mutation.py", *sys.argv[1:]])
     progress(f"{name}: {out['killed']}/{out['mutants']} killed in {out['seconds']} s")
@@ -267,8 +283,7 @@ def before_cell(name: str, before: Path | None) -> str:
 
 
 def report(results: list[dict], label: str, before: Path | None = None, before_label: str = "") -> str:
-    notes_path = ROOT / "scripts" / "mutation_equivalent.toml"
-    notes = tomllib.loads(notes_path.read_text()).get("equivalent", []) if notes_path.exists() else []
+    notes = load_notes()
     lines = [
         f"# Mutation testing ({label})",
         "",
@@ -281,7 +296,8 @@ def report(results: list[dict], label: str, before: Path | None = None, before_l
         expl = [(s, explain(s, r["module"], notes)) for s in r["survivors"]]
         n_eq = sum(e is not None for _, e in expl)
         rate = r["killed"] / r["mutants"] if r["mutants"] else float("nan")
-        note = f" (survivors of an earlier run re-tested: {r['retested']})" if r.get("retested") is not None else ""
+        which = "unexplained survivors" if r.get("retested_unexplained_only") else "survivors"
+        note = f" ({which} of an earlier run re-tested: {r['retested']})" if r.get("retested") is not None else ""
         if r.get("in_target", r["mutants"]) > r["mutants"]:
             note += f" (stopped: {r['mutants']} of {r['in_target']} run)"
         lines.append(
@@ -308,7 +324,7 @@ def report(results: list[dict], label: str, before: Path | None = None, before_l
         "their diff, and marked with the reason from `scripts/mutation_equivalent.toml` when they are "
         "equivalent mutants (no test can tell them from the original). A target marked 're-tested' kept "
         "the kills of an earlier run on the same module source and re-ran only that run's survivors "
-        "against today's tests.",
+        "(or only those not explained as equivalent) against today's tests.",
         "",
         "| target | tests | run by | seconds |",
         "|---|---|---|---|",
@@ -349,6 +365,11 @@ def main() -> int:
         metavar="OLD_WORKDIR",
         help="add a column with the kill rates of an earlier run's workdir (e.g. one run with --tests-from)",
     )
+    p.add_argument(
+        "--keep-explained",
+        action="store_true",
+        help="with --retest-survivors: re-run only the survivors not explained as equivalent",
+    )
     p.add_argument("--report-only", action="store_true", help="write the report from --results without running")
     p.add_argument(
         "--collect",
@@ -379,7 +400,7 @@ def main() -> int:
     results = []
     for n in [] if args.report_only else names:
         reuse = [Path(d) for d in args.retest_survivors.split(",")] if args.retest_survivors else None
-        r = run_target(n, TARGETS[n], workdir, lambda s: print(s, flush=True), reuse)
+        r = run_target(n, TARGETS[n], workdir, lambda s: print(s, flush=True), reuse, args.keep_explained)
         results.append(r)
         if args.results:
             Path(args.results).mkdir(parents=True, exist_ok=True)
