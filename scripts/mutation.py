@@ -137,13 +137,13 @@ def reuse_session(name: str, t: Target, old: Path, session: Path, keep_explained
     notes = load_notes() if keep_explained else []
     with con:
         rows = con.execute(
-            "SELECT r.job_id, r.diff, m.operator_name FROM work_results r JOIN mutation_specs m "
+            "SELECT r.job_id, r.diff, m.operator_name, m.definition_name FROM work_results r JOIN mutation_specs m "
             "ON r.job_id = m.job_id WHERE r.worker_outcome != 'SKIPPED' AND r.test_outcome != 'KILLED'"
         ).fetchall()
         drop = [
             job
-            for job, diff, op in rows
-            if not (keep_explained and explain({"diff": diff or "", "operator": op}, t.module, notes))
+            for job, diff, op, fn in rows
+            if not (keep_explained and explain({"diff": diff or "", "operator": op, "function": fn}, t.module, notes))
         ]
         con.executemany("DELETE FROM work_results WHERE job_id = ?", [(j,) for j in drop])
     con.close()
@@ -250,8 +250,11 @@ def explain(survivor: dict, module: str, notes: list[dict]) -> str | None:
     added = [ln[1:].strip() for ln in survivor["diff"].splitlines() if ln.startswith("+") and not ln.startswith("+++")]
     for n in notes:
         if n["module"] == module and any(n["match"] in a for a in added):
-            if "operator" not in n or n["operator"] in survivor["operator"]:
-                return n["reason"]
+            if "operator" in n and n["operator"] not in survivor["operator"]:
+                continue
+            if "function" in n and n["function"] != survivor.get("function"):
+                continue
+            return n["reason"]
     return None
 
 

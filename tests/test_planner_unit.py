@@ -387,6 +387,20 @@ def test_windows_under_half_of_a_non_square_map_stay_windows(shape, agent, goal,
     assert pl.plan(ob, agent, 0.0, np.array([goal])).window == window
 
 
+def test_a_window_over_half_the_map_away_from_column_0_is_the_whole_map():
+    # margin 25, straight line 53.9 cells: margin 29; rows 11..89, columns 1..99: 79 x 99 = 7821 > 5000
+    ob = open_map(100, 100)
+    pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=25), ob.shape, 0.05, 10.0)
+    assert pl.plan(ob, (40.5, 80.5), 0.0, np.array([[60, 30]])).window == (0, 100, 0, 100) and pl.solves == 1
+
+
+def test_a_window_of_exactly_half_the_map_stays_a_window():
+    # 100 x 41 map, margin 20: rows 20..69, columns 0..40: 50 x 41 = 2050 = half of 4100
+    ob = open_map(100, 41)
+    pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=20), ob.shape, 0.05, 10.0)
+    assert pl.plan(ob, (40.5, 20.5), 0.0, np.array([[49, 20]])).window == (20, 70, 0, 41)
+
+
 @pytest.mark.parametrize("goal_col,whole", [(50, False), (52, True)])
 def test_a_window_over_half_the_map_is_the_whole_map(goal_col, whole):
     # 100 x 100 map, margin 30 around agent (50, 20) and goal (50, goal_col): rows 20..80, cols 0..goal_col+30,
@@ -456,6 +470,9 @@ def test_descent_stays_inside_the_field_at_its_borders():
     f[2, 0], f[2, 1], f[2, 5] = 5.0, 4.0, 0.0  # column 5 is column -1 seen from column 0
     assert FMMPlanner._descend(f, 2, 0, 10) == [(2, 0), (2, 1)]
     f = np.full((5, 6), 10.0)
+    f[2, 1], f[2, 0] = 3.0, 0.0  # descent into column 0
+    assert FMMPlanner._descend(f, 2, 1, 10) == [(2, 1), (2, 0)]
+    f = np.full((5, 6), 10.0)
     f[1, 3], f[0, 3] = 3.0, 0.0  # descent into row 0
     assert FMMPlanner._descend(f, 1, 3, 10) == [(1, 3), (0, 3)]
     f = np.full((5, 6), 10.0)
@@ -513,9 +530,11 @@ def test_the_window_pad_reaches_the_map_border_when_the_window_is_near_it():
     assert np.array_equal(trav, whole[2:60, 2:60]) and not trav[0:2, :].any() and not trav[:, 0:2].any()
     # and obstacles 3 cells before a window that starts at column 5 and row 6
     ob[30, 2] = ob[3, 30] = 1
+    ob[62, 40] = ob[40, 62] = 1  # and 3 cells past its far ends (row and column 60)
     whole = pl.traversible(ob, None, (30, 30))
     _, trav = pl._solve(ob, None, (30, 30), np.array([[40, 40]]), (6, 60, 5, 60))
     assert np.array_equal(trav, whole[6:60, 5:60]) and not trav[30 - 6, 0] and not trav[0, 30 - 5]
+    assert not trav[59 - 6, 40 - 5] and not trav[40 - 6, 59 - 5]
 
 
 @pytest.mark.parametrize("goal", [(30, 40), (30, 110), (45, 30), (110, 70), (95, 45), (150, 150), (60, 150)])
@@ -539,9 +558,13 @@ def test_a_goal_three_quarter_turns_to_the_left_is_a_quarter_turn_to_the_right()
 
 
 def test_collision_strips_stop_at_every_edge():
-    pl = planner()
+    pl = planner(shape=(60, 80))
     pl.note_motion((57.0, 30.0), math.pi, FORWARD, 0.0)  # facing +Z at the bottom: rows 59, 60, 61 ahead
     assert pl.collision[59].any() and pl.collision.sum() == 3  # only row 59 is in the map
+    pl.reset()
+    pl.note_motion((2.0, 30.0), 0.0, FORWARD, 0.0)  # facing -Z at the top: rows 0, -1, -2
+    assert pl.collision[0].any() and pl.collision.sum() == 3 and not pl.collision[-1].any()
+    pl = planner()
     pl.reset()
     pl.note_motion((30.0, 3.0), math.pi / 2, FORWARD, 0.0)  # facing -X at the left: columns 1, 0, -1
     assert pl.collision[:, 0].any() and pl.collision[:, 1].any() and not pl.collision[:, -1].any()
@@ -561,3 +584,41 @@ def test_standing_on_the_goal_cell_goes_forward():
         out = planner(use_window=False).plan(empty(), (30.5, 30.5), yaw, np.array([[30, 30]]))
         assert out.reachable and out.distance_cells == 0 and out.short_term_goal == (30, 30)
         assert out.action == FORWARD
+
+
+@pytest.mark.parametrize("goal,expect", [((30, 29), LEFT), ((30, 31), RIGHT), ((31, 30), RIGHT)])
+def test_a_goal_in_the_next_cell_to_the_side_or_behind_is_turned_to(goal, expect):
+    # facing -Z (up the rows): the next cell on the left, on the right, and behind (+-180 wraps to -180: right)
+    out = planner(use_window=False).plan(np.zeros((60, 60), np.float32), (30.5, 30.5), 0.0, np.array([goal]))
+    assert out.short_term_goal == goal and out.action == expect
+
+
+def test_goals_on_the_first_and_last_rows_and_columns_are_kept():
+    ob = np.zeros((60, 60), np.float32)  # no border walls
+    for goal in ([30, 0], [0, 30], [59, 30], [30, 59], [0, 0]):
+        out = planner(use_window=False).plan(ob, (30.5, 30.5), 0.0, np.array([goal]))
+        assert out.reachable, goal
+
+
+def test_an_unreachable_new_goal_counts_stuck_steps_from_zero():
+    ob = empty()
+    ob[:, 30] = 1  # a wall with no opening
+    pl = planner(stuck_steps=2)
+    for _ in range(2):
+        pl.note_motion((30.0, 10.0), 0.0, FORWARD, 0.25)
+        pl.plan(ob, (30.5, 10.5), 0.0, np.array([[30, 50]]))
+    assert pl.replans == 1
+
+
+def test_a_detour_just_over_two_margins_is_solved_again():
+    # the whole-map distance is 58.05 cells, just over 2 m - 2 = 58 for m = 30
+    ob = open_map(200, 200)
+    ob[100, 1:-1] = 1
+    ob[100, 72:82] = 0
+    d = FMMPlanner(PlannerConfig(use_window=False), ob.shape, 0.05, 10.0).plan(
+        ob, (89.5, 50.5), 0.0, np.array([[110, 50]])
+    )
+    assert 58 < d.distance_cells < 58.1
+    pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=30), ob.shape, 0.05, 10.0)
+    out = pl.plan(ob, (89.5, 50.5), 0.0, np.array([[110, 50]]))
+    assert pl.solves == 2 and out.distance_cells == pytest.approx(d.distance_cells, rel=1e-9)
