@@ -10,7 +10,7 @@ from ans_debit.config import RunConfig
 from ans_debit.configtools import apply_override, to_dict
 from ans_debit.errors import UserError
 from ans_debit.rundir import RECORD_KEYS, dumps, read_records
-from ans_debit.runner import _check_config_file, _execution_order, _prepare, episode_seed
+from ans_debit.runner import _check_config_file, _execution_order, _is_empty, _prepare, episode_seed
 from ans_debit.sim.episodes import Episode
 
 
@@ -143,3 +143,20 @@ def test_prepare_writes_the_config_once_and_refuses_a_full_directory(tmp_path):
     (d / "config.json").unlink()
     with pytest.raises(UserError, match="no config.json"):
         _prepare(d, cfg, EPS, resume=True)
+
+
+def test_a_run_directory_is_empty_only_without_files_other_than_its_lock(tmp_path):
+    assert _is_empty(tmp_path / "new")  # not there yet
+    d = tmp_path / "out"
+    d.mkdir()
+    assert _is_empty(d)
+    (d / ".lock").write_text("")
+    assert _is_empty(d)  # a lock left by an earlier run holds nothing
+    for name in (".gitkeep", "-notes", "episodes.jsonl", "zz"):  # names sorting before and after ".lock"
+        f = d / name
+        f.write_text("x")
+        assert not _is_empty(d), name
+        f.unlink()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(UserError, match="is a file, not a run directory"):
+        _is_empty(tmp_path / "file")
