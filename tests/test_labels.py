@@ -71,6 +71,8 @@ def test_depth_holes_and_points_just_behind_the_camera_are_never_visible():
     near = np.full((48, 64), 0.04, np.float32)
     assert visibility(near, 90.0, goal, np.zeros((48, 64), np.float32), 90.0, goal).v == 0.0
     assert visibility(near, 90.0, goal, near, 90.0, goal).v == 1.0  # the same view: all visible
+    close = np.full((48, 64), 0.02, np.float32)  # 2 cm away, seen where the current reading is invalid (< 0)
+    assert visibility(close, 90.0, goal, np.full((48, 64), -0.01, np.float32), 90.0, goal).v == 0.0
     behind = camera_to_world(0.0, 0.0, math.pi, 1.25)  # the goal camera turned round, same centre
     tiny = np.full((48, 64), 0.01, np.float32)
     assert visibility(tiny, 90.0, goal, np.full((48, 64), 0.03, np.float32), 90.0, behind).v == 0.0
