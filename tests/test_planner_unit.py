@@ -94,9 +94,9 @@ def test_out_of_map_goal_cells_are_dropped():
     assert not out.reachable and out.action == LEFT and math.isinf(out.distance_cells)
     out = planner().plan(empty(), (30.5, 30.5), 0.0, np.array([[-5, 30], [10, 30]]))
     assert out.reachable
-    for bad in ([-1, 30], [30, -1], [60, 30], [30, 60]):  # one cell off each edge
+    for bad in ([-1, 30], [30, -1], [60, 30], [30, 60]):  # one cell off each edge of a map without walls
         for window in (True, False):
-            out = planner(use_window=window).plan(empty(), (30.5, 30.5), 0.0, np.array([bad]))
+            out = planner(use_window=window).plan(np.zeros((60, 60), np.float32), (30.5, 30.5), 0.0, np.array([bad]))
             assert not out.reachable, (bad, window)
 
 
@@ -144,8 +144,9 @@ def test_visited_cells_and_the_agent_block_are_traversible():
     visited = np.zeros_like(ob)
     visited[27, 30] = 1
     visited[27, 28] = 0.5  # not above one half: not visited
+    ob[45, 45] = 0.5  # nor an obstacle
     trav = pl.traversible(ob, visited, (30, 30))
-    assert trav[27, 30] and not trav[27, 28]
+    assert trav[27, 30] and not trav[27, 28] and trav[45, 45]
 
 
 def test_the_displayed_path_descends_to_the_goal():
@@ -366,6 +367,7 @@ def test_the_first_window_is_the_margin_around_agent_and_goal(agent, goal, windo
     pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=30), ob.shape, 0.05, 10.0)
     out = pl.plan(ob, agent, 0.0, np.array([goal]))
     assert out.window == window and pl.solves == 1 and pl.window_fallbacks == 0
+    assert tuple(pl.path(out, agent)[0]) == (int(agent[0]), int(agent[1]))  # the displayed path starts at the agent
     ref = FMMPlanner(PlannerConfig(use_window=False), ob.shape, 0.05, 10.0).plan(ob, agent, 0.0, np.array([goal]))
     # the same plan as on the whole map, reported in map coordinates
     assert out.action == ref.action and out.short_term_goal == ref.short_term_goal
@@ -485,6 +487,16 @@ def test_descent_stays_inside_the_field_at_its_borders():
     assert len(FMMPlanner._descend(f, 4, 5, 3)) == 4  # at most max_len steps
 
 
+def test_progress_of_a_cell_every_other_step_is_never_a_replan():
+    # 0.6 cells a step: the agent's cell changes on 3 steps of 5, never twice in a row without progress
+    ob = empty(80)
+    pl = planner(shape=(80, 80), stuck_steps=2)
+    for i in range(40):
+        out = pl.plan(ob, (70.5 - 0.6 * i, 40.5), 0.0, np.array([[20, 40]]))
+        pl.note_motion((70.5 - 0.6 * i, 40.5), 0.0, out.action, 0.25)
+    assert pl.replans == 0 and pl.dilation == 3
+
+
 def test_steady_progress_is_never_a_replan():
     """An agent that gains a cell per step towards a goal 40 cells away, forward steps all moving: no
     replan and the dilation kept, however many steps."""
@@ -564,8 +576,10 @@ def test_collision_strips_stop_at_every_edge():
     pl.reset()
     pl.note_motion((2.0, 30.0), 0.0, FORWARD, 0.0)  # facing -Z at the top: rows 0, -1, -2
     assert pl.collision[0].any() and pl.collision.sum() == 3 and not pl.collision[-1].any()
-    pl = planner()
     pl.reset()
+    pl.note_motion((30.0, 77.0), -math.pi / 2, FORWARD, 0.0)  # facing +X at the right: columns 79, 80, 81
+    assert pl.collision[:, 79].any() and pl.collision.sum() == 3
+    pl = planner()
     pl.note_motion((30.0, 3.0), math.pi / 2, FORWARD, 0.0)  # facing -X at the left: columns 1, 0, -1
     assert pl.collision[:, 0].any() and pl.collision[:, 1].any() and not pl.collision[:, -1].any()
     assert pl.collision.sum() == 6
@@ -604,10 +618,17 @@ def test_an_unreachable_new_goal_counts_stuck_steps_from_zero():
     ob = empty()
     ob[:, 30] = 1  # a wall with no opening
     pl = planner(stuck_steps=2)
-    for _ in range(2):
-        pl.note_motion((30.0, 10.0), 0.0, FORWARD, 0.25)
-        pl.plan(ob, (30.5, 10.5), 0.0, np.array([[30, 50]]))
-    assert pl.replans == 1
+    pl.note_motion((30.0, 10.0), 0.0, FORWARD, 0.25)
+    pl.plan(ob, (30.5, 10.5), 0.0, np.array([[30, 50]]))
+    assert pl.replans == 0  # one forward step without progress
+    pl.note_motion((30.0, 10.0), 0.0, FORWARD, 0.25)
+    pl.plan(ob, (30.5, 10.5), 0.0, np.array([[30, 50]]))
+    assert pl.replans == 1  # two
+    fresh = planner(stuck_steps=2)  # a first plan with no step before it is no stuck step
+    fresh.plan(ob, (30.5, 10.5), 0.0, np.array([[30, 50]]))
+    fresh.note_motion((30.0, 10.0), 0.0, FORWARD, 0.25)
+    fresh.plan(ob, (30.5, 10.5), 0.0, np.array([[30, 50]]))
+    assert fresh.replans == 0
 
 
 def test_a_detour_just_over_two_margins_is_solved_again():
