@@ -556,3 +556,20 @@ def test_visibility_per_sample_at_odd_sizes_and_just_outside_the_image(goal_shap
     v, patches, samples = visibility_reference(gd, 90.0, Tg, cd, 90.0, Tc, cfg)
     assert np.array_equal(got.patches, patches) and got.v == v and got.samples == samples
     assert 0.15 < samples < 0.95
+
+
+def test_growth_towards_the_bottom_and_right_from_any_cell():
+    # rows - 1 - r for the distance to the bottom edge: row 420 (a bit pattern unlike 479's) is 59 cells
+    # from it, inside the 80-cell margin
+    for pose, grown in ((Pose2D(0.0, 9.03, 0.0), (640, 480)), (Pose2D(9.03, 0.0, 0.0), (480, 640))):
+        gm = GlobalMap.centred(MapConfig())
+        r, c = gm.spec.world_to_cell(pose.x, pose.z)
+        assert 420 in (r, c)
+        assert gm.grow_to_hold(pose, MapConfig()) == (0, 0) and gm.spec.shape == grown
+
+
+def test_map_config_is_frozen():
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        MapConfig().size_m = 1.0
