@@ -643,3 +643,10 @@ def test_a_detour_just_over_two_margins_is_solved_again():
     pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=30), ob.shape, 0.05, 10.0)
     out = pl.plan(ob, (89.5, 50.5), 0.0, np.array([[110, 50]]))
     assert pl.solves == 2 and out.distance_cells == pytest.approx(d.distance_cells, rel=1e-9)
+
+
+def test_planner_config_is_frozen():
+    import dataclasses
+
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        PlannerConfig().dilation_cells = 1
