@@ -199,6 +199,9 @@ def bench_agent(
     for name, cfg in settings:
         env = ImageNavEnv(episodes=eps, depth_sensor=True)
         agent = ANSAgent(replace(cfg))
+        # an untimed warm-up: torch imports much of itself lazily on the first forward pass (about 4 s
+        # here), which is start-up, not the navigator's speed
+        _rollout(env, agent, _start(env, agent, 0), 3)
         steps, t_total = 0, 0.0
         for i in range(len(eps)):
             obs = _start(env, agent, i)
