@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Mutation testing of the core modules with cosmic-ray (run on purpose: it takes an hour or more).
+"""Mutation testing of the core modules with cosmic-ray (run on purpose: 3-4 hours on two cores).
 
     .venv/bin/pip install -e '.[mutation]'
     .venv/bin/python scripts/mutation.py [--modules metrics,planner] [--tests-from REV] [--out FILE]
