@@ -100,6 +100,17 @@ def test_files(t: Target, workdir: Path) -> list[str]:
     return [f for f in t.tests if (workdir / f).exists()]
 
 
+def empty_result(name: str, t: Target, workdir: Path) -> dict:
+    return {
+        "name": name,
+        "module": t.module,
+        "tests": test_files(t, workdir),
+        "mutants": 0,
+        "killed": 0,
+        "survivors": [],
+    }
+
+
 def test_command(t: Target, workdir: Path) -> list[str]:
     """One pytest run per test file, fastest first, each only if the one before passed: most mutants die
     in the first file, before the later files' heavier imports (the renderer, the agent) are paid for."""
@@ -162,15 +173,7 @@ def run_target(
     base_s = time.time() - start
     if base.returncode != 0:
         progress(f"{name}: the tests fail before any mutation; skipped\n{base.stdout[-1500:]}")
-        return {
-            "name": name,
-            "module": t.module,
-            "tests": test_files(t, workdir),
-            "mutants": 0,
-            "killed": 0,
-            "survivors": [],
-            "error": "the tests fail on the unmutated code",
-        }
+        return {**empty_result(name, t, workdir), "error": "the tests fail on the unmutated code"}
     cfg = workdir / f"cr-{name}.toml"
     session = workdir / f"cr-{name}.sqlite"
     cfg.write_text(
@@ -216,14 +219,7 @@ def collect(name: str, t: Target, workdir: Path, session: Path) -> dict:
     from cosmic_ray.work_db import WorkDB, use_db
     from cosmic_ray.work_item import WorkerOutcome
 
-    out = {
-        "name": name,
-        "module": t.module,
-        "tests": test_files(t, workdir),
-        "mutants": 0,
-        "killed": 0,
-        "survivors": [],
-    }
+    out = empty_result(name, t, workdir)
     with use_db(str(session), WorkDB.Mode.open) as db:
         for item, res in db.completed_work_items:
             if res.worker_outcome == WorkerOutcome.SKIPPED:
