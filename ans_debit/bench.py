@@ -157,24 +157,25 @@ def bench_planner(repeats: int = 30) -> dict:
 def bench_agent(
     episodes: int = 3,
     max_steps: int = 200,
-    perceptions: tuple[str, ...] = ("oracle",),
-    variants: tuple[str, ...] = ("debit-t", "debit-n"),
+    perceptions: tuple[str, ...] = ("oracle", "debit"),
+    variants: tuple[str, ...] = ("shipped",),
 ) -> dict:
     """Agent steps/s (simulator step + mapping + perception + planning) on val episodes: the true map and
     pose and the depth mapper with odometry under the oracle, and the depth mapper with odometry under each
-    other perception. DEBiT is timed per variant (random weights: the time does not depend on them), with
-    and without the goal-token cache."""
+    other perception. DEBiT is timed per variant (``shipped``: the shipped encoder; a variant name: random
+    weights of that size, as the time does not depend on them), with and without the goal-token cache, and
+    its encoder's own ms per step is reported beside the navigator's steps/s."""
     import tempfile
     from dataclasses import replace
 
     from .agent import ANSAgent
-    from .components import AgentConfig, DebitPerceptionConfig
+    from .components import AgentConfig, DebitPerception, DebitPerceptionConfig
     from .envs import ImageNavEnv, shipped_episodes
     from .episode_sets import stratified_order
 
     eps = stratified_order(shipped_episodes("val"))[:episodes]
-    settings = [("gt_map_gt_pose_oracle", AgentConfig(mapper="gt", pose="gt"))]
-    settings.append(("depth_map_odometry_pose_oracle", AgentConfig()))
+    settings = [("gt_map_gt_pose_oracle", AgentConfig(mapper="gt", pose="gt", perception="oracle"))]
+    settings.append(("depth_map_odometry_pose_oracle", AgentConfig(perception="oracle")))
     tmp = tempfile.TemporaryDirectory()
     for p in perceptions:
         if p == "matching":
@@ -182,14 +183,17 @@ def bench_agent(
         elif p == "debit":
             import torch
 
-            from perception.checkpoints import save
+            from perception.checkpoints import save, shipped
             from perception.config import variant
             from perception.model import Binocular
 
             for v in variants:
-                torch.manual_seed(0)
-                path = f"{tmp.name}/{v}.safetensors"
-                save(Binocular(variant(v)), path)
+                if v == "shipped":
+                    path = str(shipped())
+                else:
+                    torch.manual_seed(0)
+                    path = f"{tmp.name}/{v}.safetensors"
+                    save(Binocular(variant(v)), path)
                 for cache in (True, False):
                     cfg = AgentConfig(
                         perception="debit", debit=DebitPerceptionConfig(checkpoint=path, cache_goal=cache)
@@ -202,12 +206,20 @@ def bench_agent(
         # an untimed warm-up: torch imports much of itself lazily on the first forward pass (about 4 s
         # here), which is start-up, not the navigator's speed
         _rollout(env, agent, _start(env, agent, 0), 3)
-        steps, t_total = 0, 0.0
+        steps, t_total, enc_s, enc_calls = 0, 0.0, 0.0, 0
         for i in range(len(eps)):
             obs = _start(env, agent, i)
             t = time.perf_counter()
             steps += _rollout(env, agent, obs, max_steps)
             t_total += time.perf_counter() - t
+            if isinstance(agent.perception, DebitPerception):
+                enc_s, enc_calls = enc_s + agent.perception.seconds, enc_calls + agent.perception.calls
         res[name] = {"steps_per_s": round(steps / t_total, 1), "steps": steps}
+        if enc_calls:
+            res[name]["encoder_ms_per_step"] = round(enc_s / enc_calls * 1000, 2)
+    for v in variants if "debit" in perceptions else ():
+        a = res[f"depth_map_odometry_pose_{v}_cached_goal"]["encoder_ms_per_step"]
+        b = res[f"depth_map_odometry_pose_{v}_uncached_goal"]["encoder_ms_per_step"]
+        res[f"{v}_goal_cache_speedup_on_the_encoder"] = round(b / a, 2)
     tmp.cleanup()
     return {"agent_steps_per_s": res, "machine": machine_info()}

@@ -17,7 +17,7 @@ import sys
 import time
 from pathlib import Path
 
-from .errors import Terminated, UserError
+from .errors import Terminated, UserError, begin_stop, defer, reset_stop
 
 
 class UsageError(UserError):
@@ -150,7 +150,11 @@ SHORTCUTS = {
     "--pose": ("agent.pose", None, None),
     "--perception": ("agent.perception", None, None),
     "--policy": ("agent.policy", None, None),
-    "--checkpoint": ("agent.debit.checkpoint", lambda: str, "the DEBiT checkpoint of --perception debit"),
+    "--checkpoint": (
+        "agent.debit.checkpoint",
+        lambda: str,
+        "the DEBiT checkpoint of --perception debit (default: the shipped encoder)",
+    ),
     "--perception-noise": (
         "agent.oracle.noise",
         lambda: _config_number("agent.oracle.noise"),
@@ -657,8 +661,16 @@ def cmd_eval_rpev(args) -> int:
     from .pairs import PART_NAMES
     from .rundir import dumps
 
-    if bool(args.checkpoint) == bool(args.predictor):
-        raise UserError("give --checkpoint FILE or --predictor NAME (constant, oracle, matching)")
+    if args.checkpoint and args.predictor:
+        raise UserError("give --checkpoint FILE or --predictor NAME (constant, oracle, matching), not both")
+    checkpoint = args.checkpoint
+    if not args.predictor:
+        from perception.checkpoints import CheckpointError, resolve
+
+        try:  # no choice: the shipped encoder
+            checkpoint = str(resolve(args.checkpoint))
+        except CheckpointError as e:
+            raise UserError(str(e)) from None
     ps, meta = _pair_set(args, not args.json)
     name = args.predictor or "debit"
     quiet = True if args.json else None
@@ -673,14 +685,12 @@ def cmd_eval_rpev(args) -> int:
             from perception.checkpoints import CheckpointError
 
             try:
-                pred = P.predict_checkpoint(ps, args.checkpoint, progress=bar.update)
+                pred = P.predict_checkpoint(ps, checkpoint, progress=bar.update)
             except CheckpointError as e:
                 raise UserError(str(e)) from None
     labels = {"t": ps.t, "R": ps.R, "v": ps.v}
     res = evaluate(pred, labels, ps.part, PART_NAMES, tau=args.tau)
-    res.update(
-        predictor=name, sees_depth=P.SEES_DEPTH[name], checkpoint=args.checkpoint, pairs_sha256=meta.get("sha256")
-    )
+    res.update(predictor=name, sees_depth=P.SEES_DEPTH[name], checkpoint=checkpoint, pairs_sha256=meta.get("sha256"))
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -798,14 +808,21 @@ def cmd_perception_predict(args) -> int:
     return 0
 
 
-def cmd_train(args) -> int:
+def _command_line(args) -> str:
+    import shlex
+
+    argv = getattr(args, "argv", None)
+    return " ".join(["ans-debit", *(shlex.quote(str(a)) for a in (sys.argv[1:] if argv is None else argv))])
+
+
+def train_configs(args):
+    """(TrainConfig, DataConfig) of parsed ``train croco|rpev`` arguments."""
     from dataclasses import replace
 
     from perception.train import TrainConfig
 
     from .pairs import PoolConfig
-    from .rundir import dumps
-    from .training import DataConfig, default_out, train
+    from .training import DataConfig
 
     cfg = TrainConfig(
         task=args.train_command,
@@ -836,13 +853,53 @@ def cmd_train(args) -> int:
         val_pairs=args.val_pairs,
         pool=PoolConfig(goals=args.goals),
     )
+    return cfg, data
+
+
+def cmd_train(args) -> int:
+    from .rundir import dumps
+    from .training import default_out, train
+
+    cfg, data = train_configs(args)
     out = Path(args.out) if args.out else default_out(cfg.task)
     try:
-        res = train(cfg, data, out, resume=args.resume, show_progress=not args.json)
+        res = train(cfg, data, out, resume=args.resume, show_progress=not args.json, command=_command_line(args))
     except (KeyboardInterrupt, Terminated) as e:
         print(f"ans-debit: interrupted; the train state is in {out} (continue with --resume)", file=sys.stderr)
         return 143 if isinstance(e, Terminated) else 130
     print(dumps({"out": str(out), **res}))
+    return 0
+
+
+def command_from_config(doc: dict, out: str) -> str | None:
+    """The ``ans-debit train`` command that makes a run with exactly the config ``doc`` (config.json), every
+    setting spelled out; None when some setting has no flag (the command would make another run)."""
+    import shlex
+    from dataclasses import asdict
+
+    from .rundir import dumps
+    from .training import FLAGS, get_key
+
+    t = doc["train"]
+    argv = ["train", t["task"]]
+    for flag, key in FLAGS:
+        v = get_key(doc, key)
+        if v is not None:
+            argv += [f"--{flag}", str(v)]
+    if t["freeze_encoder"]:
+        argv.append("--freeze-encoder")
+    argv += ["--out", out]
+    cfg, data = train_configs(build_parser().parse_args(argv))
+    if json.loads(dumps({"train": asdict(cfg), "data": asdict(data)})) != json.loads(dumps(doc)):
+        return None
+    return " ".join(["ans-debit", *(shlex.quote(a) for a in argv)])
+
+
+def cmd_train_export(args) -> int:
+    from .rundir import dumps
+    from .training import export
+
+    print(dumps(export(Path(args.run), Path(args.out), half=args.half, command_of=command_from_config)))
     return 0
 
 
@@ -915,8 +972,14 @@ def _add_sim_and_bench(sub) -> None:
     ba = b.add_parser("agent", help="navigator steps/s")
     ba.add_argument("--episodes", type=_number(int, 1, 420), default=3)
     ba.add_argument("--max-steps", type=_number(int, 1, 100_000), default=200)
-    ba.add_argument("--perception", default="oracle", help="comma list of perceptions to time: oracle, matching, debit")
-    ba.add_argument("--variants", default="debit-t,debit-n", help="DEBiT variants to time with --perception debit")
+    ba.add_argument(
+        "--perception", default="oracle,debit", help="comma list of perceptions to time: oracle, matching, debit"
+    )
+    ba.add_argument(
+        "--variants",
+        default="shipped",
+        help="DEBiT encoders to time with --perception debit: shipped, or variant names (random weights)",
+    )
     ba.add_argument("--json", action="store_true", help="one line of JSON")
     ba.set_defaults(func=cmd_bench_agent)
 
@@ -998,8 +1061,17 @@ def _add_perception(sub) -> None:
     mk.set_defaults(func=cmd_pairs_make)
     ev = sub.add_parser("eval", help="metrics of the learned parts").add_subparsers(dest="eval_command", required=True)
     er = ev.add_parser("rpev", help="pose and visibility metrics of a goal detector on held-out pairs")
-    er.add_argument("--checkpoint", default=None, help="a DEBiT checkpoint (ours, CroCo or DEBiT release)")
-    er.add_argument("--predictor", type=_choice("predictor", ("constant", "oracle", "matching")), default=None)
+    er.add_argument(
+        "--checkpoint",
+        default=None,
+        help="a DEBiT checkpoint (ours, a training run's directory, a CroCo or DEBiT release); default: shipped",
+    )
+    er.add_argument(
+        "--predictor",
+        type=_choice("predictor", ("constant", "oracle", "matching")),
+        default=None,
+        help="a baseline instead of a checkpoint",
+    )
     er.add_argument("--pairs-dir", default=None, help="a pair set made by 'ans-debit pairs make'")
     _add_pair_source(er, 300)
     er.add_argument("--tau", type=_number(float, 0, 1), default=0.1, help="pose metrics over pairs with v* > tau")
@@ -1031,7 +1103,7 @@ def _add_train(sub) -> None:
     tr = sub.add_parser("train", help="train the learned parts").add_subparsers(dest="train_command", required=True)
     for task, what, lr in (
         ("croco", "CroCo cross-view completion pre-training", 1.5e-4),
-        ("rpev", "relative pose and visibility fine-tuning (from --init, or from scratch)", 3e-4),
+        ("rpev", "relative pose and visibility fine-tuning (from --init, or from scratch)", 1e-4),
     ):
         p = tr.add_parser(task, help=what)
         p.add_argument("--variant", default="debit-n", help="model variant when not starting from --init")
@@ -1061,6 +1133,11 @@ def _add_train(sub) -> None:
         p.add_argument("--resume", action="store_true")
         p.add_argument("--json", action="store_true")
         p.set_defaults(func=cmd_train)
+    ex = tr.add_parser("export", help="a finished run's model as a checkpoint to ship, with its card data")
+    ex.add_argument("run", help="the run directory (the runs its --init came from are recorded too)")
+    ex.add_argument("--out", required=True, help="FILE.safetensors (FILE.json is written beside it)")
+    ex.add_argument("--half", action="store_true", help="store float16 weights (half the size)")
+    ex.set_defaults(func=cmd_train_export)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -1075,16 +1152,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _on_sigterm(signum, frame):
-    raise Terminated(signum)
+    if begin_stop() and not defer(Terminated(signum)):  # a second signal while stopping is ignored
+        raise Terminated(signum)
+
+
+def _on_sigint(signum, frame):
+    if begin_stop() and not defer(KeyboardInterrupt()):
+        raise KeyboardInterrupt
 
 
 def main(argv: list[str] | None = None) -> int:
     previous = signal.signal(signal.SIGTERM, _on_sigterm)
     # Ctrl-C is KeyboardInterrupt even where the shell started us with SIGINT ignored (a background job of
     # a script): the summary of the finished episodes is written either way
-    previous_int = signal.signal(signal.SIGINT, signal.default_int_handler)
+    previous_int = signal.signal(signal.SIGINT, _on_sigint)
+    reset_stop()
     try:
         args = build_parser().parse_args(argv)
+        args.argv = list(argv) if argv is not None else None
         return int(args.func(args) or 0)
     except UserError as e:
         print(f"ans-debit: error: {e}", file=sys.stderr)

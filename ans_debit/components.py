@@ -25,9 +25,9 @@ field in ``AgentConfig`` below).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -85,7 +85,8 @@ class DebitPerceptionConfig:
     """The DEBiT goal detector (``--perception debit``)."""
 
     checkpoint: str | None = None
-    """Checkpoint file (ours: .safetensors with its .json; or a CroCo / DEBiT release .pth)."""
+    """Checkpoint file (ours: .safetensors with its .json, or a training run's directory; or a CroCo / DEBiT
+    release .pth). None: the encoder shipped with ans-debit (``perception/weights/MODEL_CARD.md``)."""
     threads: int = 0
     """torch threads (0: leave torch's default)."""
     cache_goal: bool = True
@@ -106,7 +107,7 @@ class AgentConfig:
     pose: str = "odometry"
     """Pose source (``REGISTRY['pose']``)."""
     perception: str = "oracle"
-    """Goal detector (``REGISTRY['perception']``)."""
+    """Goal detector (``REGISTRY['perception']``): the shipped DEBiT encoder by default."""
     policy: str = "frontier"
     """Global policy (``REGISTRY['policy']``)."""
     global_every_steps: int = 25
@@ -240,14 +241,14 @@ class MatchingPerception:
 _MODELS: dict = {}
 
 
-def debit_model(path: str):
-    """The model of a checkpoint, loaded once per process."""
-    from perception.checkpoints import load
+def debit_model(path: str | None):
+    """The model of a checkpoint (None: the shipped encoder), loaded once per process."""
+    from perception.checkpoints import load, resolve
 
-    key = str(Path(path).resolve())
+    key = str(resolve(path).resolve())
     if key not in _MODELS:
         _MODELS.clear()
-        _MODELS[key] = load(path).eval()
+        _MODELS[key] = load(key).eval()
     return _MODELS[key]
 
 
@@ -259,8 +260,6 @@ class DebitPerception:
     def __init__(self, config: DebitPerceptionConfig):
         import torch
 
-        if not config.checkpoint:
-            raise ValueError("--perception debit needs a checkpoint (--checkpoint FILE / agent.debit.checkpoint)")
         if config.threads:
             torch.set_num_threads(config.threads)
         self.model = debit_model(config.checkpoint)
@@ -268,6 +267,8 @@ class DebitPerception:
         self.cache_goal = config.cache_goal
         self.goal = None
         self.attention = None
+        self.seconds, self.calls = 0.0, 0
+        """Time spent in the encoder at steps (``__call__``) and their number, for ``bench agent``."""
 
     def reset(self, goal_rgb: np.ndarray) -> None:
         import torch
@@ -283,8 +284,11 @@ class DebitPerception:
 
         from perception.model import Binocular
 
+        t0 = time.perf_counter()
         with torch.no_grad():
             r = self.model.rpev(Binocular.preprocess(torch.from_numpy(obs["rgb"][None])), self.goal)
+        self.seconds += time.perf_counter() - t0
+        self.calls += 1
         att = self.model.attention_map()
         self.attention = None if att is None else att[0].numpy()
         return RPEV(r.t[0].numpy().astype(float), r.R[0].numpy().astype(float), float(r.v[0]))
@@ -338,7 +342,7 @@ REGISTRY: dict[str, dict[str, Component]] = {
         ),
         "debit": Component(
             lambda c, ctx: DebitPerception(c),
-            "the DEBiT binocular encoder and its RPEV head (--checkpoint FILE)",
+            "the DEBiT binocular encoder and its RPEV head (the shipped one, or --checkpoint FILE)",
             "debit",
         ),
     },

@@ -218,8 +218,6 @@ def check(cfg: RunConfig) -> RunConfig:
         raise ConfigError("'agent.projection.obstacle_min_height_m' must be below 'obstacle_max_height_m'")
     if a.map.max_size_m < a.map.size_m:
         raise ConfigError(f"'agent.map.max_size_m' ({a.map.max_size_m}) is smaller than 'agent.map.size_m'")
-    if a.perception == "debit" and not a.debit.checkpoint:
-        raise ConfigError("--perception debit needs a checkpoint: --checkpoint FILE (agent.debit.checkpoint)")
     if e.file is None and e.split is None:
         raise ConfigError("no episodes: give a split (--split / episodes.split) or a file (--episodes-file)")
     return cfg

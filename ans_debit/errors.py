@@ -13,3 +13,50 @@ class Terminated(BaseException):
     def __init__(self, signum: int = 15):
         super().__init__(f"terminated by signal {signum}")
         self.signum = signum
+
+
+_stopping = False
+
+
+def begin_stop() -> bool:
+    """Mark the process as stopping (a signal, or a worker killed by one); True the first time. The command
+    line's signal handlers raise only the first time, so that the signal a process group receives twice
+    over (once itself, once seen through a dead worker) cannot interrupt the cleanup that saves its work."""
+    global _stopping
+    first, _stopping = not _stopping, True
+    return first
+
+
+def reset_stop() -> None:
+    global _stopping, _deferred, _defer_depth
+    _stopping, _deferred, _defer_depth = False, None, 0
+
+
+_defer_depth = 0
+_deferred: BaseException | None = None
+
+
+def defer(exc: BaseException) -> bool:
+    """Called by a signal handler: inside ``uninterrupted()`` keep ``exc`` for its end (True), else False."""
+    global _deferred
+    if _defer_depth:
+        _deferred = _deferred or exc
+        return True
+    return False
+
+
+class uninterrupted:
+    """A block a signal must not cut in half (writing a summary): the interruption is raised at its end."""
+
+    def __enter__(self):
+        global _defer_depth
+        _defer_depth += 1
+
+    def __exit__(self, *exc):
+        global _defer_depth, _deferred
+        _defer_depth -= 1
+        if not _defer_depth and _deferred is not None:
+            pending, _deferred = _deferred, None
+            if exc[0] is None:
+                raise pending
+        return False

@@ -220,7 +220,7 @@ def _pool_job(args):
 
 
 def worker_signals() -> None:
-    """In a worker process: the parent handles Ctrl-C, and SIGTERM (the parent's pool.terminate) just ends it."""
+    """In a worker process: the parent handles Ctrl-C; SIGTERM ends it (the parent sees that and stops too)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -251,9 +251,9 @@ def build_pools(
             if progress:
                 progress(1)
         return out
-    import multiprocessing as mp
+    from .workers import OrderedPool
 
-    with mp.get_context("fork").Pool(workers, initializer=worker_signals) as pool:
+    with OrderedPool(workers, initializer=worker_signals) as pool:
         for spec, p in pool.imap(_pool_job, jobs):
             out[spec] = p
             if progress:

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 from dataclasses import replace
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from tqdm import tqdm
 from .config import CONFIG_VERSION, RunConfig, check
 from .configtools import ConfigError, first_difference, from_dict, to_dict
 from .episode_sets import content_sha256, stratified_order, train_episodes
-from .errors import Terminated, UserError
+from .errors import Terminated, UserError, uninterrupted
 from .metrics import episode_metrics, summarize
 from .rundir import RunLock, atomic_write_text, dumps, finite_or_none, read_records
 from .sim.episodes import Episode
@@ -131,11 +130,17 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
     return cfg, selected
 
 
-def _checkpoint_sha(path: str) -> str:
-    """SHA-256 of a checkpoint file (and of the JSON config beside ours); a one-line error if unreadable."""
+def _checkpoint_sha(path: str | None) -> str:
+    """SHA-256 of a checkpoint file (None: the shipped one; and of the JSON config beside ours); a one-line
+    error if unreadable."""
     import hashlib
 
-    p = Path(path)
+    from perception.checkpoints import CheckpointError, read, resolve
+
+    try:
+        p = resolve(path)
+    except CheckpointError as e:
+        raise UserError(str(e)) from None
     if not p.is_file():
         raise UserError(f"checkpoint '{p}' does not exist")
     h = hashlib.sha256()
@@ -146,8 +151,6 @@ def _checkpoint_sha(path: str) -> str:
                     h.update(chunk)
         except OSError as e:
             raise UserError(f"cannot read checkpoint '{f}': {e.strerror}") from None
-    from perception.checkpoints import CheckpointError, read
-
     try:  # a checkpoint that does not load is refused before anything is written
         read(p)
     except CheckpointError as e:
@@ -368,7 +371,8 @@ def run_episodes(
         finally:
             if recorder is not None:
                 recorder.close()
-        summary = write_summary(out_dir, records, cfg) if records else {"episodes": 0}
+        with uninterrupted():  # a signal now is raised once the summary is written
+            summary = write_summary(out_dir, records, cfg) if records else {"episodes": 0}
     if interrupted is not None:
         raise interrupted
     return summary
@@ -378,6 +382,7 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
     """Run the episodes not in ``records`` (appending to them and to episodes.jsonl); returns the
     interruption (KeyboardInterrupt / Terminated) if one stopped the run, else None."""
     from .sim.meshio import SceneLoadError
+    from .workers import OrderedPool
 
     jsonl = out_dir / "episodes.jsonl"
     todo = _execution_order(episodes, {r["index"] for r in records})
@@ -390,8 +395,8 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
             if workers == 1 or len(todo) <= 1:
                 results = (run_one(cfg, i, e, recorder) for i, e in todo)
             else:
-                pool = mp.get_context("fork").Pool(workers, initializer=_worker_init, initargs=(to_dict(cfg),))
-                results = pool.imap(_worker_run, [(i, e.to_habitat()) for i, e in todo], chunksize=1)
+                pool = OrderedPool(workers, initializer=_worker_init, initargs=(to_dict(cfg),))
+                results = pool.imap(_worker_run, [(i, e.to_habitat()) for i, e in todo])
             for rec in results:
                 try:
                     f.write(dumps(rec) + "\n")
@@ -409,8 +414,7 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
         raise UserError(str(e)) from None
     finally:
         if pool is not None:
-            pool.terminate()
-            pool.join()
+            pool.close()
     return None
 
 

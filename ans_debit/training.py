@@ -17,7 +17,10 @@ loss and its parts, learning rate, pairs/s, the share of time spent waiting for 
 (held-out figures every ``eval_every`` steps: ``eval rpev``'s metrics on fixed val pairs for RPEV, the
 masked reconstruction loss on fixed val pairs for CroCo), ``state.safetensors`` (+ ``.json``: the train
 state, every ``ckpt_every`` steps), ``model.safetensors`` + ``model.json`` (the final model and its card
-data), ``loss.png``. ``--resume`` continues from the train state and refuses another config.
+data: steps, pairs seen, training seconds summed over every start and resume, the hardware, the final
+evaluation), ``commands.txt`` (every command line that started or resumed the run), ``loss.png``.
+``--resume`` continues from the train state and refuses another config. ``ans-debit train export`` turns a
+finished run (and the runs it started from) into a shipped checkpoint with its card (``export``).
 
 Scale-out: ``--device cuda``; under ``torchrun`` (WORLD_SIZE > 1) each process trains on its share of every
 batch with DistributedDataParallel (gloo on CPU, nccl on GPU); rank 0 writes the files, and every rank
@@ -110,35 +113,35 @@ class ChunkStream:
     """Chunks in order, rendered ``prefetch`` ahead by ``workers`` processes (module docstring)."""
 
     def __init__(self, task: str, seed: int, data: DataConfig, first_chunk: int = 0):
-        import multiprocessing as mp
+        from .pairs import worker_signals
+        from .workers import OrderedPool
 
         self.task, self.seed, self.data = task, seed, data
         self.next_chunk = first_chunk
-        from .pairs import worker_signals
-
-        self.pool = mp.get_context("fork").Pool(data.workers, initializer=worker_signals) if data.workers > 0 else None
-        self.pending: deque = deque()
+        self.pool = OrderedPool(data.workers, initializer=worker_signals) if data.workers > 0 else None
+        self.ready: deque = deque()
         self.waited_s = 0.0
         for _ in range(data.prefetch):
             self._submit()
 
     def _submit(self):
         args = (self.task, self.seed, self.next_chunk, asdict(self.data))
-        self.pending.append(self.pool.apply_async(_chunk_job, (args,)) if self.pool else _chunk_job(args))
+        if self.pool:
+            self.pool.submit(_chunk_job, args)
+        else:
+            self.ready.append(_chunk_job(args))
         self.next_chunk += 1
 
     def get(self) -> dict:
-        job = self.pending.popleft()
         t = time.perf_counter()
-        out = job.get() if self.pool else job
+        out = self.pool.get() if self.pool else self.ready.popleft()
         self.waited_s += time.perf_counter() - t
         self._submit()
         return out
 
     def close(self):
         if self.pool is not None:
-            self.pool.terminate()
-            self.pool.join()
+            self.pool.close()
 
 
 def to_tensor(rgb: np.ndarray):
@@ -268,12 +271,64 @@ def _truncate_csv(path: Path, step: int) -> None:
         w.writerows(keep)
 
 
+def hardware(device: str = "cpu") -> dict:
+    """What a run ran on: CPU model, cores, torch version, and the GPU where there is one."""
+    import platform
+
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    doc = {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "device": device}
+    if device.startswith("cuda") and torch.cuda.is_available():
+        doc["gpu"] = torch.cuda.get_device_name(0)
+    return doc
+
+
+def seconds_from_log(path: Path) -> float:
+    """Training seconds of a run as its log.csv has them (every 10 steps: pairs / pairs_per_s); for runs
+    whose state does not record them."""
+    total = 0.0
+    if not path.exists():
+        return total
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    prev = 0
+    for r in rows:
+        step, rate = int(r["step"]), float(r["pairs_per_s"])
+        if rate > 0 and step > prev:
+            total += (step - prev) * batch_of(path.parent) / rate
+        prev = step
+    return total
+
+
+def batch_of(run: Path) -> int:
+    return int(json.loads((run / "config.json").read_text())["train"]["batch_size"])
+
+
 def weights_sha256(model) -> str:
     h = hashlib.sha256()
     for k, v in sorted(model.state_dict().items()):
         h.update(k.encode())
         h.update(v.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()
+
+
+def _trained_for(init) -> str | None:
+    """The task an ``ans-debit train`` checkpoint was trained for (from its JSON), None for other files."""
+    from perception.checkpoints import CheckpointError, resolve
+
+    try:
+        side = resolve(init).with_suffix(".json")
+        return json.loads(side.read_text()).get("train", {}).get("task")
+    except (CheckpointError, OSError, ValueError, AttributeError):
+        return None
 
 
 def build_model(cfg):
@@ -284,14 +339,19 @@ def build_model(cfg):
     croco = cfg.task == "croco"
     try:
         if cfg.init:
-            return load(cfg.init, croco_head=croco)
+            # RPEV from a CroCo run: the RPEV head starts fresh (that run never trained it)
+            fresh = ("rpev_head.",) if not croco and _trained_for(cfg.init) == "croco" else ()
+            return load(cfg.init, croco_head=croco, fresh=fresh)
         return Binocular(variant(cfg.variant, croco_head=croco))
     except (CheckpointError, ValueError) as e:
         raise UserError(str(e)) from None
 
 
-def train(cfg, data: DataConfig, out: Path, resume: bool = False, show_progress: bool = True) -> dict:
-    """Run (or continue) a training run in ``out`` (module docstring); returns the final evaluation."""
+def train(
+    cfg, data: DataConfig, out: Path, resume: bool = False, show_progress: bool = True, command: str | None = None
+) -> dict:
+    """Run (or continue) a training run in ``out`` (module docstring); returns the final evaluation.
+    ``command`` (the command line) is appended to ``commands.txt``."""
     import torch
     from tqdm import tqdm
 
@@ -336,13 +396,20 @@ def train(cfg, data: DataConfig, out: Path, resume: bool = False, show_progress:
                 )
         elif rank == 0:
             atomic_write_text(cfg_path, dumps(doc, indent=2) + "\n")
+        if rank == 0 and command:
+            with open(out / "commands.txt", "a") as fh:
+                fh.write(command + "\n")
         torch.manual_seed(cfg.seed)
         model = build_model(cfg).to(cfg.device)
         freeze(model, cfg)
         opt = make_optimizer(model, cfg)
-        step = 0
+        step, seconds_before = 0, 0.0
         if resume and state_path.exists():
-            step = int(load_state(state_path, model, opt)["step"])
+            meta = load_state(state_path, model, opt)
+            step = int(meta["step"])
+            seconds_before = float(meta.get("train_seconds", -1.0))
+            if seconds_before < 0:  # a state from before the trainer recorded its seconds
+                seconds_before = seconds_from_log(out / "log.csv") if rank == 0 else 0.0
             if rank == 0:
                 _truncate_csv(out / "log.csv", step)
                 _truncate_csv(out / "eval.csv", step)
@@ -362,6 +429,11 @@ def train(cfg, data: DataConfig, out: Path, resume: bool = False, show_progress:
             disable=(None if show_progress else True) if rank == 0 else True,
         )
         t_last, pairs_since, wait_before = time.perf_counter(), 0, 0.0
+        t_start = t_last
+
+        def extra() -> dict:
+            return {"train_seconds": round(seconds_before + time.perf_counter() - t_start, 2)}
+
         result: dict = {}
         try:
             while step < cfg.steps:
@@ -402,16 +474,24 @@ def train(cfg, data: DataConfig, out: Path, resume: bool = False, show_progress:
                     _append_csv(out / "eval.csv", result)
                 if step % cfg.ckpt_every == 0 or step == cfg.steps:
                     if rank == 0:
-                        save_state(state_path, model, opt, step)
+                        save_state(state_path, model, opt, step, extra())
         except (KeyboardInterrupt, Terminated):
             if rank == 0:
-                save_state(state_path, model, opt, step)
+                save_state(state_path, model, opt, step, extra())
             raise
         finally:
             stream.close()
             bar.close()
         if rank == 0:
-            meta = {"train": asdict(cfg), "steps": step, "final_eval": result}
+            meta = {
+                "train": asdict(cfg),
+                "steps": step,
+                "pairs_seen": step * cfg.batch_size,
+                **extra(),
+                "processes": world,
+                "hardware": hardware(cfg.device),
+                "final_eval": result,
+            }
             save(model, out / "model.safetensors", meta)
             training_curves(out / "loss.png", out / "log.csv", out / "eval.csv", cfg.task)
         if world > 1:
@@ -424,3 +504,161 @@ def train(cfg, data: DataConfig, out: Path, resume: bool = False, show_progress:
 
 def default_out(task: str) -> Path:
     return Path("runs") / time.strftime(f"train-{task}-%Y%m%d-%H%M%S")
+
+
+# ------------------------------------------------------------------------------------------- export
+FLAGS = (
+    ("variant", "train.variant"),
+    ("init", "train.init"),
+    ("steps", "train.steps"),
+    ("batch-size", "train.batch_size"),
+    ("lr", "train.lr"),
+    ("min-lr", "train.min_lr"),
+    ("warmup-steps", "train.warmup_steps"),
+    ("weight-decay", "train.weight_decay"),
+    ("grad-clip", "train.grad_clip"),
+    ("mask-ratio", "train.mask_ratio"),
+    ("tau", "train.tau"),
+    ("seed", "train.seed"),
+    ("eval-every", "train.eval_every"),
+    ("ckpt-every", "train.ckpt_every"),
+    ("scenes-per-chunk", "data.scenes_per_chunk"),
+    ("steps-per-chunk", "data.steps_per_chunk"),
+    ("goals", "data.pool.goals"),
+    ("workers", "data.workers"),
+    ("val-scenes", "data.val_scenes"),
+    ("val-pairs", "data.val_pairs"),
+    ("device", "train.device"),
+    ("threads", "train.threads"),
+)
+"""``train croco|rpev`` flags and the config.json keys they set."""
+
+
+def get_key(doc: dict, key: str):
+    for part in key.split("."):
+        doc = doc[part]
+    return doc
+
+
+def _stage(run: Path, command_of=None) -> dict:
+    """The card data of one finished training run."""
+    from perception.checkpoints import CheckpointError, resolve
+
+    doc = json.loads((run / "config.json").read_text())
+    card = json.loads((run / "model.json").read_text())
+    t = doc["train"]
+    seconds, source = card.get("train_seconds"), "trainer"
+    if seconds is None:
+        seconds, source = round(seconds_from_log(run / "log.csv"), 2), "log.csv (pairs / pairs_per_s)"
+    cmds = (run / "commands.txt").read_text().splitlines() if (run / "commands.txt").exists() else []
+    stage = {
+        "run": str(run),
+        "task": t["task"],
+        "variant": card["config"]["variant"],
+        "command": command_of(doc, str(run)) if command_of else None,
+        "commands_run": cmds,
+        "seed": t["seed"],
+        "init": t["init"],
+        "steps": card["steps"],
+        "batch_size": t["batch_size"],
+        "pairs_seen": card["steps"] * t["batch_size"],
+        "train_seconds": seconds,
+        "train_seconds_from": source,
+        "processes": card.get("processes", 1),
+        "hardware": card.get("hardware"),
+        "final_eval": card.get("final_eval"),
+    }
+    if t["init"]:
+        try:
+            init = resolve(t["init"])
+        except CheckpointError:
+            init = Path(t["init"])
+        stage["init_sha256"] = _file_sha(init) if init.is_file() else None
+    return stage
+
+
+def _file_sha(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def lineage(run: Path, command_of=None) -> list[dict]:
+    """The stages that made a run's model, first first: the run, and the runs its ``--init`` came from."""
+    from perception.checkpoints import CheckpointError, resolve
+
+    stages, seen = [], set()
+    while True:
+        run = run.resolve()
+        if run in seen:
+            raise UserError(f"training run '{run}' starts from itself")
+        seen.add(run)
+        for f in ("config.json", "model.json", "model.safetensors"):
+            if not (run / f).is_file():
+                raise UserError(
+                    f"'{run}' is not a finished training run (no {f}); finish it with 'ans-debit train ... --resume'"
+                )
+        stage = _stage(run, command_of)
+        stages.insert(0, stage)
+        if not stage["init"]:
+            return stages
+        try:
+            init = resolve(stage["init"])
+        except CheckpointError:
+            return stages
+        if not (init.parent / "config.json").is_file() or not (init.parent / "model.json").is_file():
+            return stages  # a foreign or hand-made checkpoint: recorded by its hash only
+        run = init.parent
+
+
+def export(run: Path, out: Path, half: bool = False, command_of=None) -> dict:
+    """Write a finished run's model to ``out`` (.safetensors + .json) with its card data: every stage that
+    made it (``lineage``; ``command_of(config_doc, run_dir)`` gives each stage's command), the dtype, and
+    how far the stored weights are from the trained ones."""
+    import torch
+
+    from perception.checkpoints import load, save
+    from perception.model import Binocular
+
+    from .rundir import atomic_write_text, dumps
+
+    run, out = Path(run), Path(out)
+    if out.suffix != ".safetensors":
+        raise UserError(f"--out '{out}' must end in .safetensors (its .json is written beside it)")
+    if out.exists() or out.with_suffix(".json").exists():
+        raise UserError(f"'{out}' already exists; choose another --out or remove it first")
+    stages = lineage(run, command_of)
+    model = load(run / "model.safetensors").eval()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    dtype = torch.float16 if half else None
+    meta = {
+        "card": {
+            "exported_from": str(run.resolve()),
+            "dtype": "float16" if half else "float32",
+            "stages": stages,
+            "total_train_seconds": round(sum(s["train_seconds"] for s in stages), 2),
+            "total_pairs_seen": sum(s["pairs_seen"] for s in stages),
+        }
+    }
+    save(model, out, meta, dtype=dtype)
+    back = load(out).eval()
+    g = torch.Generator().manual_seed(0)
+    obs, goal = (torch.rand(8, 3, model.config.img_size, model.config.img_size, generator=g) for _ in range(2))
+    with torch.no_grad():
+        obs, goal = Binocular.preprocess(obs), Binocular.preprocess(goal)
+        a, b = model.rpev(obs, goal), back.rpev(obs, goal)
+    diff = {k: float((getattr(a, k) - getattr(b, k)).abs().max()) for k in ("t", "R", "v")}
+    meta["card"]["stored_vs_trained_max_abs_diff"] = diff
+    side = out.with_suffix(".json")
+    doc = json.loads(side.read_text())
+    doc.update(meta)
+    atomic_write_text(side, dumps(doc, indent=2) + "\n")
+    return {
+        "out": str(out),
+        "bytes": out.stat().st_size,
+        "dtype": meta["card"]["dtype"],
+        "max_abs_diff": diff,
+        "stages": [{k: s[k] for k in ("task", "steps", "pairs_seen", "train_seconds")} for s in stages],
+    }

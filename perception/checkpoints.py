@@ -60,13 +60,47 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be loaded (one line: the file and the first problem)."""
 
 
+SHIPPED = Path(__file__).resolve().parent / "weights" / "debit-n.safetensors"
+"""The encoder this project trained and ships (its model card is ``weights/MODEL_CARD.md``): the default of
+``--perception debit`` and of ``eval rpev``."""
+
+
+def shipped() -> Path:
+    """The shipped encoder's file; ``CheckpointError`` when the installation lacks it."""
+    if not SHIPPED.is_file() or not SHIPPED.with_suffix(".json").is_file():
+        raise CheckpointError(
+            f"the shipped encoder '{SHIPPED}' (or its .json) is missing from this installation; reinstall "
+            "ans-debit or give a checkpoint (--checkpoint FILE)"
+        )
+    return SHIPPED
+
+
+def resolve(path: str | Path | None) -> Path:
+    """The file a checkpoint argument names: None -> the shipped encoder; a training run directory -> its
+    ``model.safetensors``; anything else as given."""
+    if path is None or str(path) == "":
+        return shipped()
+    p = Path(path)
+    if p.is_dir():
+        if (p / "model.safetensors").is_file():
+            return p / "model.safetensors"
+        raise CheckpointError(
+            f"checkpoint '{p}' is a directory without model.safetensors (a finished 'ans-debit train' run has one)"
+        )
+    return p
+
+
 # --------------------------------------------------------------------------------------- ours
-def save(model: Binocular, path: str | Path, meta: dict | None = None) -> Path:
-    """Write ``path`` (.safetensors) and its JSON config beside it; returns the JSON path."""
+def save(model: Binocular, path: str | Path, meta: dict | None = None, dtype: torch.dtype | None = None) -> Path:
+    """Write ``path`` (.safetensors) and its JSON config beside it; returns the JSON path. ``dtype`` (e.g.
+    ``torch.float16``, to halve a shipped file) stores the floating-point tensors in that type; loading casts
+    them back to the model's."""
     from safetensors.torch import save_file
 
     path = Path(path)
     tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items() if k not in SKIPPED}
+    if dtype is not None:
+        tensors = {k: v.to(dtype) if v.is_floating_point() else v for k, v in tensors.items()}
     tmp = path.with_name(path.name + ".tmp")
     save_file(tensors, str(tmp))
     tmp.replace(path)
@@ -194,8 +228,9 @@ def _infer_debit_config(state: dict, path: Path) -> DebitConfig:
 
 
 def read(path: str | Path, img_size: int = 112) -> tuple[DebitConfig, dict, str]:
-    """(config, tensors, format) of a checkpoint: format is ours, croco or debit."""
-    path = Path(path)
+    """(config, tensors, format) of a checkpoint: format is ours, croco or debit. ``path`` as ``resolve``
+    takes it."""
+    path = resolve(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint '{path}' does not exist")
     if path.suffix == ".safetensors":
@@ -224,12 +259,13 @@ OPTIONAL = {
 }
 
 
-def check_state(model: Binocular, state: dict, fmt: str, path) -> dict:
-    """The tensors to load, after checking every key and shape (module docstring)."""
+def check_state(model: Binocular, state: dict, fmt: str, path, fresh: tuple[str, ...] = ()) -> dict:
+    """The tensors to load, after checking every key and shape (module docstring); keys starting with a
+    prefix in ``fresh`` are neither loaded nor required (those parts keep the model's own initialisation)."""
     own = model.state_dict()
     load = {}
     for k, v in state.items():
-        if k in SKIPPED or (k.startswith(DROPPABLE) and k not in own):
+        if k in SKIPPED or (k.startswith(DROPPABLE) and k not in own) or (fresh and k.startswith(fresh)):
             continue
         if not isinstance(v, torch.Tensor):
             raise CheckpointError(f"checkpoint '{path}': '{k}' is a {type(v).__name__}, not a tensor")
@@ -244,15 +280,17 @@ def check_state(model: Binocular, state: dict, fmt: str, path) -> dict:
         if (
             k not in load
             and k not in SKIPPED
+            and not (fresh and k.startswith(fresh))
             and not any(p in k if p.startswith(".") else k.startswith(p) for p in OPTIONAL[fmt])
         ):
             raise CheckpointError(f"checkpoint '{path}': missing key '{k}'")
     return load
 
 
-def load(path: str | Path, config: DebitConfig | None = None, **overrides) -> Binocular:
+def load(path: str | Path, config: DebitConfig | None = None, fresh: tuple[str, ...] = (), **overrides) -> Binocular:
     """A ``Binocular`` with the weights of ``path``. ``config`` (or field ``overrides``, e.g. adapter_dim)
-    changes the model built for the file; its sizes must still match the file's."""
+    changes the model built for the file; its sizes must still match the file's. ``fresh`` (key prefixes,
+    e.g. ``("rpev_head.",)``) leaves those parts as initialised."""
     cfg, state, fmt = read(path, img_size=(config.img_size if config else overrides.get("img_size", 112)))
     if config is not None:
         for f in ("enc_embed_dim", "enc_depth", "dec_embed_dim", "dec_depth", "patch_size", "pos_embed"):
@@ -264,6 +302,6 @@ def load(path: str | Path, config: DebitConfig | None = None, **overrides) -> Bi
         cfg = replace(config, croco_head=config.croco_head or (fmt == "croco"))
     cfg = replace(cfg, **overrides).check()
     model = Binocular(cfg)
-    model.load_state_dict(check_state(model, state, fmt, path), strict=False)
+    model.load_state_dict(check_state(model, state, fmt, path, fresh), strict=False)
     model.checkpoint_format = fmt
     return model

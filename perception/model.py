@@ -8,8 +8,11 @@
   (C_enc -> C_dec); each block lets the observation tokens attend to themselves, then to the goal tokens
   (cross-attention, queries from the observation), then an MLP. Out: (B, N, C_dec).
 - g (``head.proj``, DEBiT's LinearHead): C_dec -> 64 per patch, flattened to (B, N * 64) = (B, 3136).
-- The RPEV head (``rpev_head``): ReLU, Linear(N * 64 -> 1024), then three linear outputs: t (3), R (9
-  values projected to SO(3) by roma's special Procrustes), v (1, no activation).
+- The RPEV head (``rpev_head``): LayerNorm, ReLU, Linear(N * 64 -> 1024), then three linear outputs: t
+  (3), R (9 values projected to SO(3) by roma's special Procrustes), v (1, no activation). The LayerNorm
+  is ours (released DEBiT files have no RPEV head): without it, training drove every one of the 3,136
+  projected features negative within 1,400 steps (lr 3e-4, debit-n), the ReLU passed nothing, and t, R
+  and v became constants (the L1 medians), with CroCo initialisation or without.
 - CroCo's pre-training parts (``croco_head``): ``mask_token`` (1, 1, C_dec) stands in for the masked
   patches of the first image in the decoder; ``prediction_head`` C_dec -> 16 * 16 * 3 pixels per patch.
 
@@ -69,6 +72,7 @@ class RPEVHead(nn.Module):
 
     def __init__(self, in_dim: int, hidden: int):
         super().__init__()
+        self.norm = layer_norm(in_dim)
         self.fc = nn.Linear(in_dim, hidden)
         self.t = nn.Linear(hidden, 3)
         self.rot = nn.Linear(hidden, 9)
@@ -76,7 +80,8 @@ class RPEVHead(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """Xavier weights, zero biases; the rotation output starts near the identity."""
+        """Xavier weights, zero biases, a unit LayerNorm; the rotation output starts near the identity."""
+        self.norm.reset_parameters()
         for lin in (self.fc, self.t, self.rot, self.vis):
             nn.init.xavier_uniform_(lin.weight)
             nn.init.zeros_(lin.bias)
@@ -87,7 +92,7 @@ class RPEVHead(nn.Module):
     def forward(self, rep: torch.Tensor) -> RPEVOut:
         import roma
 
-        h = self.fc(torch.relu(rep))
+        h = self.fc(torch.relu(self.norm(rep)))
         R_raw = self.rot(h).reshape(-1, 3, 3)
         return RPEVOut(self.t(h), roma.special_procrustes(R_raw), self.vis(h).squeeze(-1), R_raw)
 

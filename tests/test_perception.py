@@ -372,6 +372,44 @@ def test_our_checkpoints_round_trip(tmp_path):
         assert torch.equal(back(x, g).t, m(x, g).t)
 
 
+def test_the_rpev_head_still_sees_its_input_when_every_projected_feature_is_negative():
+    """The collapse we trained into: RPEV training drove all of g's outputs below zero, a bare ReLU then
+    passed nothing and t, R, v became constants. The head's LayerNorm keeps them input-dependent."""
+    from perception.model import RPEVHead
+
+    torch.manual_seed(0)
+    head = RPEVHead(64, 32).eval()
+    rep = -(torch.rand(8, 64) + 0.1)  # every feature negative, different per sample
+    with torch.no_grad():
+        out = head(rep)
+    assert (rep < 0).all()
+    assert out.v.std() > 1e-3 and out.t.std(0).min() > 1e-3
+
+
+def test_float16_checkpoints_load_into_float32_models(tmp_path):
+    torch.manual_seed(1)
+    m = Binocular(tiny()).eval()
+    save(m, tmp_path / "h.safetensors", dtype=torch.float16)
+    from safetensors.torch import load_file
+
+    assert {v.dtype for v in load_file(str(tmp_path / "h.safetensors")).values()} == {torch.float16}
+    back = load(tmp_path / "h.safetensors").eval()
+    assert next(back.parameters()).dtype == torch.float32
+    x, g = torch.rand(2, 3, 112, 112), torch.rand(2, 3, 112, 112)
+    with torch.no_grad():
+        a, b = m(x, g), back(x, g)
+    assert torch.allclose(a.v, b.v, atol=2e-2) and not torch.equal(a.v, b.v)  # rounded, not lost
+
+
+def test_a_training_run_directory_names_its_model(tmp_path):
+    m = Binocular(tiny()).eval()
+    save(m, tmp_path / "run" / "model.safetensors") if (tmp_path / "run").mkdir() is None else None
+    back = load(tmp_path / "run")
+    assert back.config == m.config
+    with pytest.raises(CheckpointError, match="directory without model.safetensors"):
+        load(tmp_path)
+
+
 def _first_param(m):
     return next(iter(m.state_dict().values())).clone()
 

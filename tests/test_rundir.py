@@ -199,13 +199,14 @@ def test_a_second_writer_is_refused_and_a_killed_one_leaves_no_stale_lock(full_r
     assert code == 0, err
 
 
-def _start(args, cwd=ROOT):
+def _start(args, cwd=ROOT, new_session=False):
     return subprocess.Popen(
         [sys.executable, "-m", "ans_debit.cli", *map(str, args)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         cwd=cwd,
+        start_new_session=new_session,
     )
 
 
@@ -402,3 +403,34 @@ def test_ctrl_c_works_even_when_started_with_sigint_ignored(tmp_path):
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130 and "interrupted" in err
     assert summary_of(run)["episodes"] >= 1
+
+
+def test_sigterm_to_the_whole_process_group_with_workers_stops_cleanly_and_resumes(tmp_path, capsys):
+    """`kill -TERM -PGID` (a service manager, a batch scheduler) reaches the worker processes too: the
+    run still stops with its summary (multiprocessing.Pool hung here) and --resume finishes it."""
+    # three workers for three episodes: the first to finish waits for work, holding Pool's shared lock
+    args = [
+        "run",
+        "--episodes",
+        "3",
+        "--mapper",
+        "gt",
+        "--pose",
+        "gt",
+        "--max-steps",
+        "300",
+        "--perception",
+        "oracle",
+        "--workers",
+        "3",
+    ]
+    run = tmp_path / "run"
+    p = _start([*args, "--out", run], new_session=True)
+    _wait_lines(run / "episodes.jsonl", 1, p)
+    os.killpg(p.pid, signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 143 and "interrupted" in err and "Traceback" not in err, err
+    assert 1 <= summary_of(run)["episodes"] < 3
+    assert call(capsys, *args, "--out", run, "--resume")[0] == 0
+    assert call(capsys, *args, "--out", tmp_path / "full")[0] == 0
+    assert summary_of(run) == summary_of(tmp_path / "full")

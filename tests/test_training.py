@@ -1,6 +1,7 @@
 """Training: the losses by hand, the schedule, exact resume, and two processes under torchrun agreeing."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -112,8 +113,13 @@ def test_a_saved_state_continues_exactly_and_the_loss_goes_down(tmp_path, task):
         train_step(m3, o3, batches[k], k, cfg)
     for (k, a), b in zip(m1.state_dict().items(), m3.state_dict().values()):
         assert torch.equal(a, b), k
-    if task == "rpev":
-        assert losses[-1] < losses[0]
+    assert all(math.isfinite(x) for x in losses)
+    # and it learns: twelve steps on one batch fit that batch (RPEV at its default lr: 3e-4 diverges at first)
+    fit_cfg = TrainConfig(task=task, steps=12, warmup_steps=2, lr=1e-4 if task == "rpev" else 1e-3)
+    m4, _ = fresh()
+    o4 = make_optimizer(m4, fit_cfg)
+    fit = [train_step(m4, o4, batches[0], k, fit_cfg)["loss"] for k in range(12)]
+    assert fit[-1] < (0.5 if task == "rpev" else 0.9) * fit[0], fit
 
 
 def _train_cmd(out, *extra):
@@ -158,7 +164,8 @@ def test_a_stopped_and_resumed_training_run_equals_an_uninterrupted_one(tmp_path
         _train_cmd(tmp_path / "full", "--steps", "4"), capture_output=True, text=True, env=env, cwd=ROOT, timeout=900
     )
     assert full.returncode == 0, full.stderr
-    # stop the same 4-step run once its state holds step 2 or 3 (Ctrl-C), then resume it
+    # stop the same 4-step run once its state holds step 2 or 3, with SIGTERM to its whole process group
+    # (its rendering worker too, as a service manager or `kill -TERM -PGID` does), then resume it
     import signal
     import time
 
@@ -169,6 +176,7 @@ def test_a_stopped_and_resumed_training_run_equals_an_uninterrupted_one(tmp_path
         text=True,
         env=env,
         cwd=ROOT,
+        start_new_session=True,
     )
     state = tmp_path / "part" / "state.safetensors.json"
     t = time.time()
@@ -176,11 +184,11 @@ def test_a_stopped_and_resumed_training_run_equals_an_uninterrupted_one(tmp_path
         if state.exists() and json.loads(state.read_text())["step"] >= 2:
             break
         time.sleep(0.05)
-    p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=300)
+    os.killpg(p.pid, signal.SIGTERM)
+    _, err = p.communicate(timeout=120)  # multiprocessing.Pool hung here: its worker died holding a lock
     if p.returncode == 0:
         pytest.skip("the run finished before it could be stopped")
-    assert p.returncode == 130 and "continue with --resume" in err, err
+    assert p.returncode == 143 and "continue with --resume" in err and "Traceback" not in err, err
     assert 2 <= json.loads(state.read_text())["step"] < 4
     resumed = subprocess.run(
         _train_cmd(tmp_path / "part", "--steps", "4", "--resume"),
@@ -194,6 +202,13 @@ def test_a_stopped_and_resumed_training_run_equals_an_uninterrupted_one(tmp_path
     a = (tmp_path / "full" / "model.safetensors").read_bytes()
     b = (tmp_path / "part" / "model.safetensors").read_bytes()
     assert a == b
+    card = json.loads((tmp_path / "part" / "model.json").read_text())
+    full_card = json.loads((tmp_path / "full" / "model.json").read_text())
+    assert card["steps"] == 4 and card["pairs_seen"] == 16 and card["hardware"]["cores"] == os.cpu_count()
+    assert 0 < card["train_seconds"] and 0 < full_card["train_seconds"]
+    assert card["final_eval"] == full_card["final_eval"]
+    cmds = (tmp_path / "part" / "commands.txt").read_text().splitlines()
+    assert len(cmds) == 2 and cmds[0].startswith("ans-debit train rpev") and cmds[1] == cmds[0] + " --resume"
     log = (tmp_path / "part" / "log.csv").read_text().splitlines()
     assert [r.split(",")[0] for r in log[1:]] == [
         r.split(",")[0] for r in (tmp_path / "full" / "log.csv").read_text().splitlines()[1:]
@@ -220,3 +235,54 @@ def test_two_processes_under_torchrun_hold_the_same_weights(tmp_path):
     h = [(tmp_path / "ddp" / f"weights-rank{r}.sha256").read_text() for r in (0, 1)]
     assert h[0] == h[1] and len(h[0].strip()) == 64
     assert (tmp_path / "ddp" / "model.safetensors").exists()
+
+
+def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path):
+    """CroCo run -> RPEV run from it -> export: the card holds both stages; the RPEV stage's command, run
+    again, makes the same weights; float16 storage halves the file and barely moves the outputs."""
+    import shlex
+
+    from perception.checkpoints import load
+
+    env = {**os.environ, "ANS_DEBIT_CACHE": str(tmp_path / "cache")}
+
+    def run(cmd):
+        r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=900)
+        return r
+
+    croco = _train_cmd(tmp_path / "croco", "--steps", "2")
+    croco[croco.index("rpev")] = "croco"
+    assert run(croco).returncode == 0
+    r = run(_train_cmd(tmp_path / "rpev", "--steps", "2", "--init", str(tmp_path / "croco")))
+    assert r.returncode == 0, r.stderr
+    cli = [sys.executable, "-m", "ans_debit.cli"]
+    out = tmp_path / "ship" / "enc.safetensors"
+    r = run([*cli, "train", "export", str(tmp_path / "rpev"), "--out", str(out), "--half"])
+    assert r.returncode == 0, r.stderr
+    card = json.loads(out.with_suffix(".json").read_text())["card"]
+    assert [s["task"] for s in card["stages"]] == ["croco", "rpev"]
+    assert card["total_pairs_seen"] == 2 * 2 * 4 and card["dtype"] == "float16"
+    croco_stage, rpev_stage = card["stages"]
+    assert croco_stage["init"] is None and rpev_stage["init"] == str(tmp_path / "croco")
+    assert rpev_stage["commands_run"] and rpev_stage["hardware"]["torch"] == torch.__version__
+    assert all(v < 0.05 for v in card["stored_vs_trained_max_abs_diff"].values())
+    assert out.stat().st_size < 0.6 * (tmp_path / "rpev" / "model.safetensors").stat().st_size
+    m = load(out)
+    assert next(m.parameters()).dtype == torch.float32 and m.config.variant == "debit-p"
+    # the recorded command makes the same run again
+    argv = shlex.split(rpev_stage["command"])
+    assert argv[:3] == ["ans-debit", "train", "rpev"]
+    argv[argv.index("--out") + 1] = str(tmp_path / "again")
+    r = run([*cli, *argv[1:]])
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "again" / "model.safetensors").read_bytes() == (
+        tmp_path / "rpev" / "model.safetensors"
+    ).read_bytes()
+    # user mistakes: one line each
+    for args, msg in (
+        ([str(tmp_path / "again"), "--out", str(out)], "already exists"),
+        ([str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.safetensors")], "not a finished training run"),
+        ([str(tmp_path / "again"), "--out", str(tmp_path / "x.pt")], "must end in .safetensors"),
+    ):
+        r = run([*cli, "train", "export", *args])
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and msg in r.stderr, r.stderr
