@@ -848,6 +848,7 @@ def train_configs(args):
         DataConfig(),
         scenes_per_chunk=args.scenes_per_chunk,
         steps_per_chunk=args.steps_per_chunk,
+        mix_chunks=args.mix_chunks,
         workers=args.workers,
         val_scenes=args.val_scenes,
         val_pairs=args.val_pairs,
@@ -1123,6 +1124,9 @@ def _add_train(sub) -> None:
         p.add_argument("--ckpt-every", type=_number(int, 1, 10_000_000), default=50)
         p.add_argument("--scenes-per-chunk", type=_number(int, 1, 1000), default=4)
         p.add_argument("--steps-per-chunk", type=_number(int, 1, 1_000_000), default=60)
+        p.add_argument(
+            "--mix-chunks", type=_number(int, 1, 1000), default=4, help="batches mix this many most recent chunks"
+        )
         p.add_argument("--goals", type=_number(int, 1, 1000), default=6, help="goal views per training scene")
         p.add_argument("--workers", type=_number(int, 0, 64), default=1, help="rendering processes (0: inline)")
         p.add_argument("--val-scenes", type=_number(int, 1, 14), default=4)

@@ -54,6 +54,10 @@ class DataConfig:
     """Rendering processes."""
     prefetch: int = 2
     """Chunks rendered ahead."""
+    mix_chunks: int = 4
+    """Batches are drawn from the pairs of the current chunk and the ``mix_chunks - 1`` before it: 16 scenes
+    instead of 4 (with one chunk, every 60 steps saw 4 apartments only and the visibility bias followed
+    them: held-out v MAE swung between 0.18 and 0.31 from one evaluation to the next)."""
     pool: PoolConfig = field(default_factory=lambda: PoolConfig(goals=6))
     croco_min_overlap: float = 0.4
     val_scenes: int = 4
@@ -150,6 +154,20 @@ def to_tensor(rgb: np.ndarray):
     from perception.model import Binocular
 
     return Binocular.preprocess(torch.from_numpy(np.ascontiguousarray(rgb)))
+
+
+def merge_chunks(chunks) -> dict:
+    """One chunk of the pairs of several (image indices shifted)."""
+    chunks = list(chunks)
+    if len(chunks) == 1:
+        return chunks[0]
+    offs = np.cumsum([0] + [len(c["rgb"]) for c in chunks[:-1]])
+    return {
+        "rgb": np.concatenate([c["rgb"] for c in chunks]),
+        "a": np.concatenate([c["a"] + o for c, o in zip(chunks, offs)]),
+        "b": np.concatenate([c["b"] + o for c, o in zip(chunks, offs)]),
+        "labels": np.concatenate([c["labels"] for c in chunks]),
+    }
 
 
 def make_batch(
@@ -419,7 +437,10 @@ def train(
 
             net = DistributedDataParallel(model)
         val = val_data(cfg.task, data, cfg.seed) if rank == 0 else None
-        stream = ChunkStream(cfg.task, cfg.seed, data, first_chunk=step // data.steps_per_chunk)
+        first = max(0, step // data.steps_per_chunk - data.mix_chunks + 1)
+        stream = ChunkStream(cfg.task, cfg.seed, data, first_chunk=first)
+        recent: deque = deque(maxlen=data.mix_chunks)
+        loaded = first - 1
         chunk, chunk_id = None, None
         bar = tqdm(
             total=cfg.steps,
@@ -438,7 +459,11 @@ def train(
         try:
             while step < cfg.steps:
                 if chunk_id != step // data.steps_per_chunk:
-                    chunk, chunk_id = stream.get(), step // data.steps_per_chunk
+                    chunk_id = step // data.steps_per_chunk
+                    while loaded < chunk_id:  # the same chunks in the mix wherever a run was resumed
+                        recent.append(stream.get())
+                        loaded += 1
+                    chunk = merge_chunks(recent)
                 batch = make_batch(
                     cfg.task,
                     chunk,
@@ -524,6 +549,7 @@ FLAGS = (
     ("ckpt-every", "train.ckpt_every"),
     ("scenes-per-chunk", "data.scenes_per_chunk"),
     ("steps-per-chunk", "data.steps_per_chunk"),
+    ("mix-chunks", "data.mix_chunks"),
     ("goals", "data.pool.goals"),
     ("workers", "data.workers"),
     ("val-scenes", "data.val_scenes"),

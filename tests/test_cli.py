@@ -168,3 +168,28 @@ def test_bench_sim_json():
     assert p.returncode == 0, p.stderr
     res = json.loads(p.stdout)
     assert res["frames_per_s"] > 0 and res["resolution"] == [112, 112] and "machine" in res
+
+
+def test_bench_agent_times_the_shipped_encoder_with_and_without_the_goal_cache(capsys):
+    code = main(["bench", "agent", "--episodes", "1", "--max-steps", "6", "--perception", "debit", "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 0
+    res = out["agent_steps_per_s"]
+    cached, uncached = res["depth_map_odometry_pose_shipped_cached_goal"], res["depth_map_odometry_pose_shipped_uncached_goal"]
+    assert cached["steps"] == uncached["steps"] > 0  # the same episode either way
+    assert cached["encoder_ms_per_step"] > 0 and uncached["encoder_ms_per_step"] > 0
+    assert res["shipped_goal_cache_speedup_on_the_encoder"] == round(
+        uncached["encoder_ms_per_step"] / cached["encoder_ms_per_step"], 2
+    )
+    assert "encoder_ms_per_step" not in res["gt_map_gt_pose_oracle"]
+
+
+def test_the_default_goal_detector_is_the_shipped_encoder():
+    from ans_debit.components import AgentConfig, DebitPerception, DebitPerceptionConfig
+    from perception.checkpoints import SHIPPED, load
+
+    assert AgentConfig().perception == "debit" and AgentConfig().debit.checkpoint is None
+    p = DebitPerception(DebitPerceptionConfig())
+    ref = load(SHIPPED)
+    for (k, a), b in zip(p.model.state_dict().items(), ref.state_dict().values()):
+        assert a.dtype == b.dtype and bool((a == b).all()), k

@@ -152,3 +152,14 @@ def test_pairs_make_and_eval_oracle_and_constant(tmp_path, capsys, cache):
     assert (tmp_path / "ev" / "rpev-oracle.png").exists() and res["sees_depth"] is True
     again = call(capsys, "pairs", "make", "--scenes", ",".join(SCENES), "--pairs", "30", "--goals", "3", "--out", out)
     assert again[0] == 2 and "already exists" in again[2]
+    # no predictor, no checkpoint: the shipped encoder, as if named
+    from perception.checkpoints import SHIPPED
+
+    code, so, err = call(capsys, "eval", "rpev", "--pairs-dir", out, "--json")
+    assert code == 0, err
+    shipped = json.loads(so)
+    assert shipped["predictor"] == "debit" and shipped["checkpoint"] == str(SHIPPED)
+    code, so, err = call(capsys, "eval", "rpev", "--pairs-dir", out, "--checkpoint", SHIPPED, "--json")
+    assert code == 0 and json.loads(so) == shipped
+    code, _, err = call(capsys, "eval", "rpev", "--pairs-dir", out, "--checkpoint", SHIPPED, "--predictor", "oracle")
+    assert code == 2 and "not both" in err

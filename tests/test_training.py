@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -286,3 +287,24 @@ def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path):
     ):
         r = run([*cli, "train", "export", *args])
         assert r.returncode == 2 and r.stderr.count("\n") == 1 and msg in r.stderr, r.stderr
+
+
+def test_merged_chunks_keep_every_pair_on_its_own_images():
+    from ans_debit.training import merge_chunks
+
+    rng = np.random.default_rng(0)
+    chunks = []
+    for n in (5, 3, 4):
+        rgb = rng.integers(0, 255, (n, 2, 2, 3), dtype=np.uint8)
+        a, b = rng.integers(0, n, 6), rng.integers(0, n, 6)
+        chunks.append({"rgb": rgb, "a": a, "b": b, "labels": rng.random((6, 13)).astype(np.float32)})
+    m = merge_chunks(chunks)
+    assert len(m["rgb"]) == 12 and len(m["a"]) == 18
+    k = 0
+    for c in chunks:
+        for i in range(6):
+            assert np.array_equal(m["rgb"][m["a"][k]], c["rgb"][c["a"][i]])
+            assert np.array_equal(m["rgb"][m["b"][k]], c["rgb"][c["b"][i]])
+            assert np.array_equal(m["labels"][k], c["labels"][i])
+            k += 1
+    assert merge_chunks(chunks[:1]) is chunks[0]
