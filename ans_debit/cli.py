@@ -832,6 +832,7 @@ def train_configs(args):
         batch_size=args.batch_size,
         lr=args.lr,
         min_lr=min(args.min_lr, args.lr),
+        head_lr_scale=args.head_lr_scale,
         warmup_steps=args.warmup_steps,
         weight_decay=args.weight_decay,
         grad_clip=args.grad_clip,
@@ -872,6 +873,10 @@ def cmd_train(args) -> int:
     return 0
 
 
+LEGACY = {"data.mix_chunks": 1, "train.head_lr_scale": 1.0}
+"""Settings added after runs were made, and the value those runs had."""
+
+
 def command_from_config(doc: dict, out: str) -> str | None:
     """The ``ans-debit train`` command that makes a run with exactly the config ``doc`` (config.json), every
     setting spelled out; None when some setting has no flag (the command would make another run)."""
@@ -884,14 +889,22 @@ def command_from_config(doc: dict, out: str) -> str | None:
     t = doc["train"]
     argv = ["train", t["task"]]
     for flag, key in FLAGS:
-        v = get_key(doc, key)
+        try:
+            v = get_key(doc, key)
+        except KeyError:
+            v = LEGACY[key]
         if v is not None:
             argv += [f"--{flag}", str(v)]
     if t["freeze_encoder"]:
         argv.append("--freeze-encoder")
     argv += ["--out", out]
     cfg, data = train_configs(build_parser().parse_args(argv))
-    if json.loads(dumps({"train": asdict(cfg), "data": asdict(data)})) != json.loads(dumps(doc)):
+    made = json.loads(dumps({"train": asdict(cfg), "data": asdict(data)}))
+    for key, old in LEGACY.items():  # a setting added later: absent from older configs, which ran as `old`
+        sec, name = key.split(".")
+        if name not in doc[sec] and made[sec].get(name) == old:
+            del made[sec][name]
+    if made != json.loads(dumps(doc)):
         return None
     return " ".join(["ans-debit", *(shlex.quote(a) for a in argv)])
 
@@ -1113,6 +1126,12 @@ def _add_train(sub) -> None:
         p.add_argument("--batch-size", type=_number(int, 1, 65_536), default=16)
         p.add_argument("--lr", type=_number(float, 0, 1, lo_open=True), default=lr)
         p.add_argument("--min-lr", type=_number(float, 0, 1), default=1e-6)
+        p.add_argument(
+            "--head-lr-scale",
+            type=_number(float, 0, 1e3, lo_open=True),
+            default=0.1,
+            help="the RPEV head's learning rate as a fraction of --lr",
+        )
         p.add_argument("--warmup-steps", type=_number(int, 0, 10_000_000), default=100)
         p.add_argument("--weight-decay", type=_number(float, 0, 10), default=0.05)
         p.add_argument("--grad-clip", type=_number(float, 0, 1e6, lo_open=True), default=1.0)

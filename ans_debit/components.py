@@ -87,8 +87,9 @@ class DebitPerceptionConfig:
     checkpoint: str | None = None
     """Checkpoint file (ours: .safetensors with its .json, or a training run's directory; or a CroCo / DEBiT
     release .pth). None: the encoder shipped with ans-debit (``perception/weights/MODEL_CARD.md``)."""
-    threads: int = 0
-    """torch threads (0: leave torch's default)."""
+    threads: int = 1
+    """torch threads of the encoder (0: torch's default). One keeps every episode bit-identical whatever
+    ``--workers`` is (float sums split over threads may round differently) and lets workers use the cores."""
     cache_goal: bool = True
     """Encode the goal image once per episode and reuse its tokens (False: encode it at every step)."""
     checkpoint_sha256: str | None = None

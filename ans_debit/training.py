@@ -539,6 +539,7 @@ FLAGS = (
     ("batch-size", "train.batch_size"),
     ("lr", "train.lr"),
     ("min-lr", "train.min_lr"),
+    ("head-lr-scale", "train.head_lr_scale"),
     ("warmup-steps", "train.warmup_steps"),
     ("weight-decay", "train.weight_decay"),
     ("grad-clip", "train.grad_clip"),
@@ -645,7 +646,7 @@ def export(run: Path, out: Path, half: bool = False, command_of=None) -> dict:
     how far the stored weights are from the trained ones."""
     import torch
 
-    from perception.checkpoints import load, save
+    from perception.checkpoints import CheckpointError, load, save
     from perception.model import Binocular
 
     from .rundir import atomic_write_text, dumps
@@ -656,7 +657,10 @@ def export(run: Path, out: Path, half: bool = False, command_of=None) -> dict:
     if out.exists() or out.with_suffix(".json").exists():
         raise UserError(f"'{out}' already exists; choose another --out or remove it first")
     stages = lineage(run, command_of)
-    model = load(run / "model.safetensors").eval()
+    try:
+        model = load(run / "model.safetensors").eval()
+    except CheckpointError as e:
+        raise UserError(str(e)) from None
     out.parent.mkdir(parents=True, exist_ok=True)
     dtype = torch.float16 if half else None
     meta = {

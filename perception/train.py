@@ -49,6 +49,10 @@ class TrainConfig:
     batch_size: int = 16
     lr: float = 3e-4
     """Peak learning rate."""
+    head_lr_scale: float = 1.0
+    """The RPEV head's learning rate is ``lr`` times this. Its 3,136 x 1,024 input layer feeds a linear
+    output, so under Adam (every weight moves by about lr per step) one step at lr 1e-4 moved the
+    predicted v of every pair by tenths; 0.1 keeps the head as steady as the body."""
     min_lr: float = 1e-5
     warmup_steps: int = 100
     weight_decay: float = 0.05
@@ -77,6 +81,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be at least 1, not {getattr(self, name)}")
         if not 0.0 < self.mask_ratio < 1.0:
             raise ValueError(f"mask_ratio {self.mask_ratio} is outside (0, 1)")
+        if not self.head_lr_scale > 0:
+            raise ValueError(f"head_lr_scale must be positive, not {self.head_lr_scale}")
         if not (self.lr > 0 and 0 <= self.min_lr <= self.lr):
             raise ValueError("the learning rates need 0 <= min_lr <= lr and lr > 0")
         return self
@@ -123,13 +129,19 @@ def get_lr(step: int, cfg: TrainConfig) -> float:
 
 
 def make_optimizer(model: torch.nn.Module, cfg: TrainConfig) -> torch.optim.AdamW:
-    decay, no_decay = [], []
+    """AdamW with weight decay on matrices only; the RPEV head's groups carry ``lr_scale`` =
+    ``head_lr_scale``."""
+    groups: dict[tuple[bool, bool], list] = {}
     for name, p in model.named_parameters():
         if not p.requires_grad:
             continue
-        (decay if p.ndim >= 2 and "pos_embed" not in name and "mask_token" not in name else no_decay).append(p)
-    groups = [{"params": decay, "weight_decay": cfg.weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
-    return torch.optim.AdamW(groups, lr=cfg.lr, betas=(0.9, 0.95))
+        decay = p.ndim >= 2 and "pos_embed" not in name and "mask_token" not in name
+        groups.setdefault((decay, name.startswith("rpev_head.")), []).append(p)
+    out = []
+    for (decay, head), params in sorted(groups.items()):
+        scale = cfg.head_lr_scale if head else 1.0
+        out.append({"params": params, "weight_decay": cfg.weight_decay if decay else 0.0, "lr_scale": scale})
+    return torch.optim.AdamW(out, lr=cfg.lr, betas=(0.9, 0.95))
 
 
 def freeze(model, cfg: TrainConfig) -> None:
@@ -144,7 +156,7 @@ def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size:
     """One optimisation step (``model`` may be wrapped in DistributedDataParallel); returns the loss and its
     parts."""
     for g in opt.param_groups:
-        g["lr"] = get_lr(step, cfg)
+        g["lr"] = get_lr(step, cfg) * g.get("lr_scale", 1.0)
     model.train()
     if cfg.task == "croco":
         pred = model(batch["img1"], batch["img2"], batch["keep"])
@@ -157,7 +169,7 @@ def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size:
     loss.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.grad_clip)
     opt.step()
-    return {"loss": float(loss.detach()), "grad_norm": float(grad_norm), "lr": opt.param_groups[0]["lr"], **parts}
+    return {"loss": float(loss.detach()), "grad_norm": float(grad_norm), "lr": get_lr(step, cfg), **parts}
 
 
 # ---------------------------------------------------------------------------------- train state

@@ -175,7 +175,10 @@ def test_bench_agent_times_the_shipped_encoder_with_and_without_the_goal_cache(c
     out = json.loads(capsys.readouterr().out)
     assert code == 0
     res = out["agent_steps_per_s"]
-    cached, uncached = res["depth_map_odometry_pose_shipped_cached_goal"], res["depth_map_odometry_pose_shipped_uncached_goal"]
+    cached, uncached = (
+        res["depth_map_odometry_pose_shipped_cached_goal"],
+        res["depth_map_odometry_pose_shipped_uncached_goal"],
+    )
     assert cached["steps"] == uncached["steps"] > 0  # the same episode either way
     assert cached["encoder_ms_per_step"] > 0 and uncached["encoder_ms_per_step"] > 0
     assert res["shipped_goal_cache_speedup_on_the_encoder"] == round(
