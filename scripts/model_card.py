@@ -74,7 +74,7 @@ def main() -> None:
         "Training pairs come from procedural training apartments (seeds 0-9,999) only; val and test "
         "apartments are never rendered for training.",
         "",
-        "| stage | command (remakes the run exactly) | seed | steps | batch | pairs seen | minutes | final held-out figures |",
+        "| stage | command (remakes the run) | seed | steps | batch | pairs seen | minutes | final held-out figures |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for s in card["stages"]:
