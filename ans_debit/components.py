@@ -107,7 +107,7 @@ class AgentConfig:
     """Mapper component (``REGISTRY['mapper']``)."""
     pose: str = "odometry"
     """Pose source (``REGISTRY['pose']``)."""
-    perception: str = "oracle"
+    perception: str = "debit"
     """Goal detector (``REGISTRY['perception']``): the shipped DEBiT encoder by default."""
     policy: str = "frontier"
     """Global policy (``REGISTRY['policy']``)."""
