@@ -51,7 +51,7 @@ def rollout(eps, i, cfg, noise_perception=0.0):
 
 
 def test_oracle_navigator_succeeds_and_is_deterministic(eps):
-    cfg = AgentConfig(mapper="gt", pose="gt")
+    cfg = AgentConfig(mapper="gt", pose="gt", perception="oracle")
     for i in range(len(eps)):
         term, info, traj, modes, agent = rollout(eps, i, cfg)
         assert term and info["success"], (i, info["geodesic_distance"])
@@ -59,21 +59,21 @@ def test_oracle_navigator_succeeds_and_is_deterministic(eps):
         # latch: once seeking, the agent does not go back to exploring in these episodes
         k = modes.index(Mode.SEEK)
         assert all(m in (Mode.SEEK, Mode.STOP) for m in modes[k:])
-    a = rollout(eps, 1, AgentConfig(mapper="depth", pose="odometry"))[2]
-    b = rollout(eps, 1, AgentConfig(mapper="depth", pose="odometry"))[2]
+    a = rollout(eps, 1, AgentConfig(mapper="depth", pose="odometry", perception="oracle"))[2]
+    b = rollout(eps, 1, AgentConfig(mapper="depth", pose="odometry", perception="oracle"))[2]
     assert a == b
 
 
 def test_threshold_one_never_switches(eps):
     term, info, traj, modes, agent = rollout(
-        eps, 0, AgentConfig(mapper="gt", pose="gt", switch=SwitchConfig(threshold=1.0))
+        eps, 0, AgentConfig(mapper="gt", pose="gt", perception="oracle", switch=SwitchConfig(threshold=1.0))
     )
     assert agent.switch_step is None and Mode.SEEK not in modes
 
 
 def test_fusion_gates_outliers(eps):
     env = ImageNavEnv(episodes=eps, depth_sensor=True)
-    agent = ANSAgent(AgentConfig(mapper="gt", pose="gt"))
+    agent = ANSAgent(AgentConfig(mapper="gt", pose="gt", perception="oracle"))
     obs, info = env.reset(seed=0, options={"episode_index": 0})
     agent.reset(0, EnvPrivileged(env))
     seq = iter([np.array([0.0, 0.0, 2.0])] * 5 + [np.array([0.0, 0.0, 8.0])])

@@ -165,10 +165,22 @@ def test_run_with_debit_and_bad_checkpoints_on_the_command_line(tmp_path, capsys
     assert cfg["agent"]["debit"]["checkpoint"] == str(ckpt) and len(cfg["agent"]["debit"]["checkpoint_sha256"]) == 64
     (tmp_path / "bad.pth").write_bytes(b"not a checkpoint")
     for args, msg in (
-        (["--perception", "debit"], "needs a checkpoint"),
+        (["--perception", "debit", "--checkpoint", tmp_path], "directory without model.safetensors"),
         (["--perception", "debit", "--checkpoint", tmp_path / "none.pth"], "does not exist"),
         (["--perception", "debit", "--checkpoint", tmp_path / "bad.pth"], "not a readable torch file"),
     ):
         code, _, err = call(capsys, "run", *args, "--episodes", "1", "--out", tmp_path / "r2")
         assert_one_line_error(code, err, msg)
     assert not (tmp_path / "r2").exists()
+
+
+def test_a_missing_shipped_encoder_is_one_line_that_says_how_to_fix_it(tmp_path, capsys, monkeypatch):
+    import perception.checkpoints as ck
+    from tests.test_rundir import assert_one_line_error, call
+
+    monkeypatch.setattr(ck, "SHIPPED", tmp_path / "gone" / "debit-n.safetensors")
+    code, _, err = call(capsys, "run", "--episodes", "1", "--out", tmp_path / "r")
+    assert_one_line_error(code, err, "missing from this installation")
+    assert "--checkpoint" in err and not (tmp_path / "r").exists()
+    code, _, err = call(capsys, "eval", "rpev", "--scenes", "procedural:v1/10000", "--pairs", "5")
+    assert_one_line_error(code, err, "missing from this installation")
