@@ -51,8 +51,8 @@ class TrainConfig:
     """Peak learning rate."""
     head_lr_scale: float = 1.0
     """The RPEV head's learning rate is ``lr`` times this. Its 3,136 x 1,024 input layer feeds a linear
-    output, so under Adam (every weight moves by about lr per step) one step at lr 1e-4 moved the
-    predicted v of every pair by tenths; 0.1 keeps the head as steady as the body."""
+    output, so under Adam (every weight moves by about lr per step) the predicted v of every pair moved
+    together: held-out v MAE 0.18, 0.34, 0.22 in three evaluations at lr 1e-4; with 0.1, 0.16-0.21."""
     min_lr: float = 1e-5
     warmup_steps: int = 100
     weight_decay: float = 0.05
