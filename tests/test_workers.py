@@ -36,6 +36,12 @@ def _ignore_sigint():
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+def _closes_in_time(pool, timeout_s=30):
+    done = threading.Event()
+    threading.Thread(target=lambda: (pool.close(), done.set()), daemon=True).start()
+    assert done.wait(timeout_s), "close() hung after a worker died"
+
+
 def test_results_come_back_in_order_from_every_worker():
     with OrderedPool(3) as pool:
         out = list(pool.imap(_slow_square, range(20), ahead=2))
@@ -68,9 +74,7 @@ def test_a_killed_worker_is_reported_and_close_does_not_hang(sig, error):
     assert pool.get()[0] == 1
     with pytest.raises(error):
         pool.get()
-    done = threading.Event()
-    threading.Thread(target=lambda: (pool.close(), done.set()), daemon=True).start()
-    assert done.wait(30), "close() hung after a worker died"
+    _closes_in_time(pool)
 
 
 def test_an_idle_worker_killed_from_outside_does_not_hang_the_parent():
@@ -87,9 +91,7 @@ def test_an_idle_worker_killed_from_outside_does_not_hang_the_parent():
     assert pool.get()[0] == 0
     with pytest.raises(Terminated):
         pool.get()
-    done = threading.Event()
-    threading.Thread(target=lambda: (pool.close(), done.set()), daemon=True).start()
-    assert done.wait(30)
+    _closes_in_time(pool)
 
 
 def test_zero_workers_is_refused():
