@@ -838,6 +838,8 @@ def train_configs(args):
         grad_clip=args.grad_clip,
         mask_ratio=args.mask_ratio,
         tau=args.tau,
+        rpev_head=args.rpev_head,
+        covis_weight=args.covis_weight,
         freeze_encoder=args.freeze_encoder,
         seed=args.seed,
         eval_every=args.eval_every,
@@ -850,6 +852,7 @@ def train_configs(args):
         scenes_per_chunk=args.scenes_per_chunk,
         steps_per_chunk=args.steps_per_chunk,
         mix_chunks=args.mix_chunks,
+        balance_v=args.balance_v,
         workers=args.workers,
         val_scenes=args.val_scenes,
         val_pairs=args.val_pairs,
@@ -873,7 +876,13 @@ def cmd_train(args) -> int:
     return 0
 
 
-LEGACY = {"data.mix_chunks": 1, "train.head_lr_scale": 1.0}
+LEGACY = {
+    "data.mix_chunks": 1,
+    "train.head_lr_scale": 1.0,
+    "train.rpev_head": "flat",
+    "train.covis_weight": 0.0,
+    "data.balance_v": 0.0,
+}
 """Settings added after runs were made, and the value those runs had."""
 
 
@@ -1137,6 +1146,25 @@ def _add_train(sub) -> None:
         p.add_argument("--grad-clip", type=_number(float, 0, 1e6, lo_open=True), default=1.0)
         p.add_argument("--mask-ratio", type=_number(float, 0, 1, lo_open=True, hi_open=True), default=0.9)
         p.add_argument("--tau", type=_number(float, 0, 1), default=0.1)
+        p.add_argument(
+            "--rpev-head",
+            choices=("flat", "pooled"),
+            default="flat",
+            help="RPEV head: flat (3,136 features into one wide layer) or pooled (shared per-patch MLP, pooled, "
+            "with per-patch co-visibility logits)",
+        )
+        p.add_argument(
+            "--covis-weight",
+            type=_number(float, 0, 1e3),
+            default=0.0,
+            help="weight of the per-patch co-visibility loss (pooled head)",
+        )
+        p.add_argument(
+            "--balance-v",
+            type=_number(float, 0, 1),
+            default=0.0,
+            help="share of each RPEV batch drawn evenly over bins of v* (the rest uniformly)",
+        )
         p.add_argument("--freeze-encoder", action="store_true")
         p.add_argument("--seed", type=SEED, default=0)
         p.add_argument("--eval-every", type=_number(int, 1, 10_000_000), default=200)

@@ -8,7 +8,12 @@ c * steps_per_chunk .. (c + 1) * steps_per_chunk - 1. Worker processes (``worker
 chunk drawn with (seed, k), and, for CroCo, masks drawn with (seed, k) too, so what a step sees does not
 depend on timing, on the number of workers or on where a run was resumed.
 
-- RPEV pairs: each view with its goal view (DEBiT's pairs: five geodesic parts of a path).
+- RPEV pairs: each view with its goal view (DEBiT's pairs: five geodesic parts of a path), labelled with
+  (t, R, v*) and the co-visibility of each observation patch (is it seen in the goal image: v*'s patch
+  test the other way round). With ``balance_v`` > 0 that share of each batch is drawn evenly over five
+  bins of v* (0, (0, 0.25], ..., (0.75, 1]) instead of uniformly: more than half of the pairs have
+  v* = 0, and the L1 loss drives an unsure prediction to the median (0), so without it no prediction
+  reached 0.5.
 - CroCo pairs: two views of the same path (goal view included) that overlap: v* of each in the other at
   least ``croco_min_overlap``.
 
@@ -60,6 +65,8 @@ class DataConfig:
     them: held-out v MAE swung between 0.18 and 0.31 from one evaluation to the next)."""
     pool: PoolConfig = field(default_factory=lambda: PoolConfig(goals=6))
     croco_min_overlap: float = 0.4
+    balance_v: float = 0.0
+    """RPEV: share of each batch drawn evenly over the bins of v* (module docstring)."""
     val_scenes: int = 4
     """Held-out val apartments for the periodic evaluation..."""
     val_pairs: int = 240
@@ -79,6 +86,7 @@ def _chunk_job(args) -> dict:
     task, seed, c, data_dict = args
     from .pairs import render_pool
     from .sim.camera import CameraConfig
+    from .sim.labels import visibility
     from .sim.scenes import load_scene
 
     data = DataConfig(
@@ -96,7 +104,11 @@ def _chunk_job(args) -> dict:
             for i in np.nonzero(pool.part >= 0)[0]:
                 g = int(pool.goal[i])
                 t, R, v = pool.label(int(i), g)
-                a_idx.append(offset + int(i)), b_idx.append(offset + g), labels.append((*t, *R.reshape(-1), v))
+                covis = visibility(
+                    pool.depth[i], float(pool.hfov[i]), pool.T[i], pool.depth[g], float(pool.hfov[g]), pool.T[g]
+                ).patches
+                a_idx.append(offset + int(i)), b_idx.append(offset + g)
+                labels.append((*t, *R.reshape(-1), v, *covis.reshape(-1)))
         else:
             for g in np.nonzero(pool.part < 0)[0]:
                 group = [int(i) for i in np.nonzero(pool.goal == g)[0]]
@@ -109,7 +121,7 @@ def _chunk_job(args) -> dict:
         "rgb": np.concatenate(rgbs),
         "a": np.array(a_idx, np.int64),
         "b": np.array(b_idx, np.int64),
-        "labels": np.array(labels, np.float32).reshape(-1, 13),
+        "labels": np.array(labels, np.float32).reshape(len(labels), -1) if labels else np.zeros((0, 13), np.float32),
     }
 
 
@@ -180,6 +192,7 @@ def make_batch(
     n_patches: int,
     rank: int = 0,
     world: int = 1,
+    balance_v: float = 0.0,
 ) -> dict:
     """Batch ``step`` from its chunk (seeded by (seed, step)); with several ranks, this rank's share."""
     import torch
@@ -189,6 +202,8 @@ def make_batch(
     if n == 0:
         raise ValueError("a chunk without pairs; render more goals per scene")
     idx = rng.integers(0, n, batch_size)
+    if task == "rpev" and balance_v > 0:
+        idx = balanced(idx, chunk["labels"][:, 12], balance_v, rng)
     keep = None
     if task == "croco":
         n_keep = max(1, int(round(n_patches * (1.0 - mask_ratio))))
@@ -200,13 +215,39 @@ def make_batch(
     if task == "croco":
         return {"img1": to_tensor(a), "img2": to_tensor(b), "keep": torch.from_numpy(keep[rank::world])}
     lab = torch.from_numpy(chunk["labels"][idx])
-    return {
+    out = {
         "obs": to_tensor(a),
         "goal": to_tensor(b),
         "t": lab[:, :3],
         "R": lab[:, 3:12].reshape(-1, 3, 3),
         "v": lab[:, 12],
     }
+    if lab.shape[1] > 13:
+        out["covis"] = lab[:, 13:]
+    return out
+
+
+V_BINS = (0.0, 0.25, 0.5, 0.75)
+"""Upper edges of the first four v* bins for ``balance_v``: {0}, (0, 0.25], (0.25, 0.5], (0.5, 0.75], above."""
+
+
+def v_bin(v: np.ndarray) -> np.ndarray:
+    return np.searchsorted(np.asarray(V_BINS), v, side="left")
+
+
+def balanced(idx: np.ndarray, v: np.ndarray, share: float, rng) -> np.ndarray:
+    """``idx`` with its first round(share * len) entries redrawn: a bin of v* uniformly among the
+    non-empty ones, then a pair of that bin uniformly."""
+    k = int(round(share * len(idx)))
+    if k == 0:
+        return idx
+    bins = v_bin(v)
+    members = [np.nonzero(bins == b)[0] for b in range(len(V_BINS) + 1)]
+    members = [m for m in members if len(m)]
+    idx = idx.copy()
+    for r, b in enumerate(rng.integers(0, len(members), k)):
+        idx[r] = members[b][rng.integers(0, len(members[b]))]
+    return idx
 
 
 # ------------------------------------------------------------------------------------- evaluation
@@ -357,10 +398,14 @@ def build_model(cfg):
     croco = cfg.task == "croco"
     try:
         if cfg.init:
-            # RPEV from a CroCo run: the RPEV head starts fresh (that run never trained it)
-            fresh = ("rpev_head.",) if not croco and _trained_for(cfg.init) == "croco" else ()
-            return load(cfg.init, croco_head=croco, fresh=fresh)
-        return Binocular(variant(cfg.variant, croco_head=croco))
+            from perception.checkpoints import read
+
+            # RPEV from a CroCo run, or with another kind of head: the RPEV head starts fresh
+            init_cfg = read(cfg.init)[0]
+            head = init_cfg.rpev_head if croco else cfg.rpev_head
+            renew = not croco and (_trained_for(cfg.init) == "croco" or init_cfg.rpev_head != head)
+            return load(cfg.init, croco_head=croco, fresh=("rpev_head.",) if renew else (), rpev_head=head)
+        return Binocular(variant(cfg.variant, croco_head=croco, rpev_head="flat" if croco else cfg.rpev_head))
     except (CheckpointError, ValueError) as e:
         raise UserError(str(e)) from None
 
@@ -474,6 +519,7 @@ def train(
                     model.config.num_patches,
                     rank,
                     world,
+                    data.balance_v,
                 )
                 batch = {k: v.to(cfg.device) for k, v in batch.items()}
                 logs = train_step(net, opt, batch, step, cfg, model.config.patch_size)
@@ -545,6 +591,9 @@ FLAGS = (
     ("grad-clip", "train.grad_clip"),
     ("mask-ratio", "train.mask_ratio"),
     ("tau", "train.tau"),
+    ("rpev-head", "train.rpev_head"),
+    ("covis-weight", "train.covis_weight"),
+    ("balance-v", "data.balance_v"),
     ("seed", "train.seed"),
     ("eval-every", "train.eval_every"),
     ("ckpt-every", "train.ckpt_every"),

@@ -54,6 +54,10 @@ class DebitConfig:
     """g: values per patch of the binocular representation (DEBiT: 64; 49 x 64 = 3136)."""
     rpev_hidden: int = 1024
     """Width of the RPEV head's hidden layer."""
+    rpev_head: str = "flat"
+    """flat: the 3,136 flattened features into one wide layer (the first heads of this project); pooled: a
+    small MLP shared by the patches, pooled (mean and max) into the hidden layer, plus a co-visibility logit
+    per observation patch (``perception.model``)."""
     croco_head: bool = False
     """Add CroCo's pre-training parts: the mask token and the reconstruction head (16 x 16 x 3 per patch)."""
     adapter_dim: int = 0
@@ -89,6 +93,8 @@ class DebitConfig:
                 raise ValueError(f"{name}_embed_dim {dim} must be a multiple of 4 for 2-D sin-cos embeddings")
             if self.pos_embed.startswith("RoPE") and (dim // heads) % 4:
                 raise ValueError(f"{name} head dimension {dim // heads} must be a multiple of 4 for 2-D RoPE")
+        if self.rpev_head not in ("flat", "pooled"):
+            raise ValueError(f"rpev_head '{self.rpev_head}' is neither flat nor pooled")
         if not (self.pos_embed == "cosine" or rope_frequency(self.pos_embed) > 0):
             raise ValueError(f"pos_embed '{self.pos_embed}' is neither cosine nor RoPE<frequency> (e.g. RoPE100)")
         if min(self.enc_depth, self.dec_depth, self.proj_dim, self.rpev_hidden) < 1 or self.adapter_dim < 0:

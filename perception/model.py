@@ -13,6 +13,14 @@
   is ours (released DEBiT files have no RPEV head): without it, training drove every one of the 3,136
   projected features negative within 1,400 steps (lr 3e-4, debit-n), the ReLU passed nothing, and t, R
   and v became constants (the L1 medians), with CroCo initialisation or without.
+- The pooled RPEV head (``rpev_head = "pooled"``, ours too): the per-patch features (N, 64) through one
+  LayerNorm and Linear(64 -> W) + GELU shared by every patch, mean- and max-pooled over the patches
+  (2W), Linear(2W -> hidden) + GELU, then the same three outputs, and a co-visibility logit per
+  observation patch (Linear(W -> 1)): is this patch of the observation seen in the goal image. The flat
+  head's 3,136 x hidden input layer, updated by Adam (every weight moves by about lr a step), moved every
+  prediction at once: v of all pairs jumped by ~0.3 from one step to the next at lr 1e-4; the shared
+  layer has 64 x W weights. The co-visibility logits give the decoder a dense target (49 labels a pair
+  instead of one).
 - CroCo's pre-training parts (``croco_head``): ``mask_token`` (1, 1, C_dec) stands in for the masked
   patches of the first image in the decoder; ``prediction_head`` C_dec -> 16 * 16 * 3 pixels per patch.
 
@@ -29,6 +37,7 @@ from typing import NamedTuple
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from .blocks import Adapter, Block, DecoderBlock, PatchEmbed, layer_norm
 from .config import DebitConfig, rope_frequency
@@ -54,6 +63,8 @@ class RPEVOut(NamedTuple):
     R: torch.Tensor
     v: torch.Tensor
     R_raw: torch.Tensor
+    covis: torch.Tensor | None = None
+    """(B, N) logits, the pooled head only: is each observation patch seen in the goal image."""
 
 
 class LinearHead(nn.Module):
@@ -97,6 +108,42 @@ class RPEVHead(nn.Module):
         return RPEVOut(self.t(h), roma.special_procrustes(R_raw), self.vis(h).squeeze(-1), R_raw)
 
 
+class PooledRPEVHead(nn.Module):
+    """(B, N * proj_dim) -> t, R, v and per-patch co-visibility logits (module docstring)."""
+
+    def __init__(self, num_patches: int, proj_dim: int, hidden: int, width: int = 128):
+        super().__init__()
+        self.num_patches, self.proj_dim = num_patches, proj_dim
+        self.norm = layer_norm(proj_dim)
+        self.patch = nn.Linear(proj_dim, width)
+        self.covis = nn.Linear(width, 1)
+        self.fc = nn.Linear(2 * width, hidden)
+        self.t = nn.Linear(hidden, 3)
+        self.rot = nn.Linear(hidden, 9)
+        self.vis = nn.Linear(hidden, 1)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        self.norm.reset_parameters()
+        for lin in (self.patch, self.covis, self.fc, self.t, self.rot, self.vis):
+            nn.init.xavier_uniform_(lin.weight)
+            nn.init.zeros_(lin.bias)
+        with torch.no_grad():
+            self.rot.weight.mul_(0.01)
+            self.rot.bias.copy_(torch.eye(3).reshape(-1))
+
+    def forward(self, rep: torch.Tensor) -> RPEVOut:
+        import roma
+
+        B = rep.shape[0]
+        p = F.gelu(self.patch(self.norm(rep.reshape(B, self.num_patches, self.proj_dim))))
+        h = F.gelu(self.fc(torch.cat([p.mean(1), p.amax(1)], -1)))
+        R_raw = self.rot(h).reshape(-1, 3, 3)
+        return RPEVOut(
+            self.t(h), roma.special_procrustes(R_raw), self.vis(h).squeeze(-1), R_raw, self.covis(p).squeeze(-1)
+        )
+
+
 class Binocular(nn.Module):
     def __init__(self, config: DebitConfig):
         super().__init__()
@@ -124,7 +171,10 @@ class Binocular(nn.Module):
         )
         self.dec_norm = layer_norm(cfg.dec_embed_dim)
         self.head = LinearHead(cfg.dec_embed_dim, cfg.proj_dim)
-        self.rpev_head = RPEVHead(cfg.binocular_dim, cfg.rpev_hidden)
+        if cfg.rpev_head == "pooled":
+            self.rpev_head = PooledRPEVHead(cfg.num_patches, cfg.proj_dim, cfg.rpev_hidden)
+        else:
+            self.rpev_head = RPEVHead(cfg.binocular_dim, cfg.rpev_hidden)
         if cfg.croco_head:
             self.mask_token = nn.Parameter(torch.zeros(1, 1, cfg.dec_embed_dim))
             self.prediction_head = nn.Linear(cfg.dec_embed_dim, cfg.patch_size**2 * 3)

@@ -6,7 +6,8 @@ that render pairs live in ``ans_debit.training``). A batch is a dict of tensors:
 
 - CroCo: ``img1``, ``img2`` (B, 3, S, S) ImageNet-normalised, two views of a scene with a large overlap;
   ``keep`` (B, N) bool, the patches of ``img1`` left visible (``mask_ratio`` of them are masked).
-- RPEV: ``obs``, ``goal`` (B, 3, S, S) and the labels ``t`` (B, 3), ``R`` (B, 3, 3), ``v`` (B,).
+- RPEV: ``obs``, ``goal`` (B, 3, S, S) and the labels ``t`` (B, 3), ``R`` (B, 3, 3), ``v`` (B,), and
+  ``covis`` (B, N): which observation patches are seen in the goal image (for ``covis_weight``).
 
 Losses.
 - CroCo (cross-view completion): the predicted pixels of the masked patches of ``img1`` against the
@@ -14,7 +15,9 @@ Losses.
   ("norm_pix_loss"), mean squared error over the masked patches only.
 - RPEV (DEBiT): |v - v*| + 1[v* > tau] (|t - t*|_1 + |R - R*|_1), averaged over the batch, plus
   ``rot_reg`` times the mean squared distance between the head's raw 3 x 3 output and its projection on
-  SO(3) (keeps the raw output close to a rotation). With ``freeze_encoder`` the encoder gets no gradient.
+  SO(3) (keeps the raw output close to a rotation), plus (ours, with the pooled head) ``covis_weight``
+  times the binary cross-entropy of the per-patch co-visibility logits. With ``freeze_encoder`` the encoder
+  gets no gradient.
 
 Optimisation: AdamW (betas 0.9, 0.95) with weight decay on matrices only, linear warm-up for
 ``warmup_steps`` then cosine decay to ``min_lr``, gradient clipping at ``grad_clip``.
@@ -63,6 +66,11 @@ class TrainConfig:
     """RPEV: the pose terms count for pairs with v* > tau."""
     rot_reg: float = 0.01
     """RPEV: weight of the rotation regulariser."""
+    rpev_head: str = "flat"
+    """RPEV: the head (``perception.config.DebitConfig.rpev_head``); a checkpoint with another head gets a
+    fresh one of this kind."""
+    covis_weight: float = 0.0
+    """RPEV: weight of the per-patch co-visibility loss (needs the pooled head)."""
     freeze_encoder: bool = False
     seed: int = 0
     eval_every: int = 200
@@ -81,6 +89,10 @@ class TrainConfig:
                 raise ValueError(f"{name} must be at least 1, not {getattr(self, name)}")
         if not 0.0 < self.mask_ratio < 1.0:
             raise ValueError(f"mask_ratio {self.mask_ratio} is outside (0, 1)")
+        if self.rpev_head not in ("flat", "pooled"):
+            raise ValueError(f"rpev_head '{self.rpev_head}' is neither flat nor pooled")
+        if self.covis_weight < 0 or (self.covis_weight > 0 and self.rpev_head != "pooled"):
+            raise ValueError("covis_weight must be at least 0, and needs the pooled head (--rpev-head pooled)")
         if not self.head_lr_scale > 0:
             raise ValueError(f"head_lr_scale must be positive, not {self.head_lr_scale}")
         if not (self.lr > 0 and 0 <= self.min_lr <= self.lr):
@@ -107,7 +119,16 @@ def croco_loss(pred: torch.Tensor, img1: torch.Tensor, keep: torch.Tensor, p: in
     return (per_patch * masked).sum() / masked.sum().clamp(min=1.0)
 
 
-def rpev_loss(out, t: torch.Tensor, R: torch.Tensor, v: torch.Tensor, tau: float, rot_reg: float):
+def rpev_loss(
+    out,
+    t: torch.Tensor,
+    R: torch.Tensor,
+    v: torch.Tensor,
+    tau: float,
+    rot_reg: float,
+    covis: torch.Tensor | None = None,
+    covis_weight: float = 0.0,
+):
     """(total, parts) for a batch (module docstring); ``out`` is a ``perception.model.RPEVOut``."""
     gate = (v > tau).float()
     l_v = (out.v - v).abs().mean()
@@ -116,6 +137,12 @@ def rpev_loss(out, t: torch.Tensor, R: torch.Tensor, v: torch.Tensor, tau: float
     l_reg = ((out.R_raw - out.R.detach()) ** 2).sum((-1, -2)).mean()
     total = l_v + l_t + l_R + rot_reg * l_reg
     parts = {"v": l_v, "t": l_t, "R": l_R, "reg": l_reg}
+    if covis_weight > 0:
+        if out.covis is None or covis is None:
+            raise ValueError("the co-visibility loss needs the pooled head's logits and covis labels")
+        l_c = torch.nn.functional.binary_cross_entropy_with_logits(out.covis, covis)
+        total = total + covis_weight * l_c
+        parts["covis"] = l_c
     return total, {k: float(x.detach()) for k, x in parts.items()}
 
 
@@ -164,7 +191,9 @@ def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size:
         parts = {}
     else:
         out = model(batch["obs"], batch["goal"])
-        loss, parts = rpev_loss(out, batch["t"], batch["R"], batch["v"], cfg.tau, cfg.rot_reg)
+        loss, parts = rpev_loss(
+            out, batch["t"], batch["R"], batch["v"], cfg.tau, cfg.rot_reg, batch.get("covis"), cfg.covis_weight
+        )
     opt.zero_grad(set_to_none=True)
     loss.backward()
     grad_norm = torch.nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], cfg.grad_clip)

@@ -566,3 +566,36 @@ def test_features_and_predict_commands_match_the_reference(tmp_path, capsys):
     d = json.loads(capsys.readouterr().out)
     assert abs(d["params_binocular"] / 24e6 - 1) < 0.05 and d["params_total"] > d["params_binocular"]
     assert main(["perception", "describe", "--variant", "debit-x"]) == 2
+
+
+def test_the_pooled_head_reads_each_patch_alone_for_co_visibility_and_round_trips(tmp_path):
+    from perception.model import PooledRPEVHead
+
+    torch.manual_seed(0)
+    head = PooledRPEVHead(num_patches=5, proj_dim=8, hidden=16, width=12).eval()
+    rep = torch.randn(3, 5 * 8)
+    with torch.no_grad():
+        out = head(rep)
+        moved = rep.clone()
+        moved[:, 2 * 8 : 3 * 8] += torch.randn(3, 8)  # patch 2's features only
+        out2 = head(moved)
+    assert out.covis.shape == (3, 5) and out.v.shape == (3,) and out.t.shape == (3, 3)
+    changed = (out2.covis - out.covis).abs().amax(0) > 1e-6
+    assert changed.tolist() == [False, False, True, False, False]
+    assert (out2.v - out.v).abs().max() > 1e-6  # the pooled outputs see every patch
+    assert torch.allclose(out.R, torch.eye(3).expand(3, 3, 3), atol=0.1)  # starts near the identity
+    # a pooled model saves, names its head in the config, and loads back to the same outputs
+    m = Binocular(tiny(rpev_head="pooled")).eval()
+    save(m, tmp_path / "p.safetensors")
+    back = load(tmp_path / "p.safetensors").eval()
+    assert back.config.rpev_head == "pooled" and isinstance(back.rpev_head, PooledRPEVHead)
+    x, g = torch.rand(2, 3, 112, 112), torch.rand(2, 3, 112, 112)
+    with torch.no_grad():
+        assert torch.equal(back(x, g).covis, m(x, g).covis)
+    # a flat checkpoint gets a fresh pooled head on request; without the request its keys do not fit
+    save(Binocular(tiny()), tmp_path / "f.safetensors")
+    assert load(tmp_path / "f.safetensors", fresh=("rpev_head.",), rpev_head="pooled").config.rpev_head == "pooled"
+    with pytest.raises(CheckpointError, match="rpev_head"):
+        load(tmp_path / "f.safetensors", rpev_head="pooled")
+    with pytest.raises(ValueError, match="neither flat nor pooled"):
+        tiny(rpev_head="wide").check()

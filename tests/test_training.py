@@ -308,3 +308,69 @@ def test_merged_chunks_keep_every_pair_on_its_own_images():
             assert np.array_equal(m["labels"][k], c["labels"][i])
             k += 1
     assert merge_chunks(chunks[:1]) is chunks[0]
+
+
+def test_rpev_loss_adds_the_co_visibility_cross_entropy_by_hand():
+    eye = torch.eye(3).expand(2, 3, 3)
+    logits = torch.tensor([[0.0, 2.0], [-1.0, 0.0]])
+    out = RPEVOut(t=torch.zeros(2, 3), R=eye, v=torch.tensor([0.9, 0.05]), R_raw=eye, covis=logits)
+    labels = torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+    total, parts = rpev_loss(out, torch.zeros(2, 3), eye, torch.tensor([0.9, 0.05]), 0.1, 0.0, labels, 0.5)
+
+    def bce(z, y):
+        p = 1 / (1 + math.exp(-z))
+        return -(y * math.log(p) + (1 - y) * math.log(1 - p))
+
+    want = (bce(0, 1) + bce(2, 0) + bce(-1, 0) + bce(0, 1)) / 4
+    assert parts["covis"] == pytest.approx(want, rel=1e-5)
+    assert float(total) == pytest.approx(0.5 * want, rel=1e-5)  # every other term is 0 here
+    _, plain = rpev_loss(out, torch.zeros(2, 3), eye, torch.tensor([0.9, 0.05]), 0.1, 0.0, labels, 0.0)
+    assert "covis" not in plain
+    with pytest.raises(ValueError, match="pooled head"):
+        TrainConfig(covis_weight=1.0).check()
+
+
+def test_balanced_batches_draw_the_bins_of_v_evenly():
+    from ans_debit.training import balanced, make_batch
+
+    rng = np.random.default_rng(0)
+    v = np.concatenate([np.zeros(800), rng.uniform(0.01, 0.25, 150), rng.uniform(0.8, 1.0, 50)]).astype(np.float32)
+    draws = np.concatenate([balanced(rng.integers(0, 1000, 64), v, 1.0, rng) for _ in range(300)])
+    # three non-empty bins of five: each a third of the draws (uniform draws would give 80 / 15 / 5 %)
+    share = [np.mean(v[draws] == 0), np.mean((v[draws] > 0) & (v[draws] <= 0.25)), np.mean(v[draws] > 0.75)]
+    assert np.allclose(share, 1 / 3, atol=0.03), share
+    idx = rng.integers(0, 1000, 16)
+    half = balanced(idx, v, 0.5, rng)
+    assert np.array_equal(half[8:], idx[8:]) and not np.array_equal(half[:8], idx[:8])
+    assert np.array_equal(balanced(idx, v, 0.0, rng), idx)
+    # inside make_batch: seeded by (seed, step), and the co-visibility columns come along
+    chunk = {
+        "rgb": rng.integers(0, 255, (10, 112, 112, 3), dtype=np.uint8),
+        "a": rng.integers(0, 10, 1000),
+        "b": rng.integers(0, 10, 1000),
+        "labels": np.concatenate([np.zeros((1000, 12)), v[:, None], rng.random((1000, 49)) > 0.5], 1).astype(
+            np.float32
+        ),
+    }
+    b1 = make_batch("rpev", chunk, 3, 0, 32, 0.9, 49, balance_v=1.0)
+    b2 = make_batch("rpev", chunk, 3, 0, 32, 0.9, 49, balance_v=1.0)
+    assert torch.equal(b1["v"], b2["v"]) and b1["covis"].shape == (32, 49)
+    assert float((b1["v"] > 0.75).float().mean()) > 0.15  # 5 % of the pairs, a third of the batch
+
+
+def test_rpev_chunks_label_which_observation_patches_the_goal_image_sees():
+    from dataclasses import asdict, replace
+
+    from ans_debit.pairs import PoolConfig
+    from ans_debit.training import DataConfig, _chunk_job
+
+    data = replace(DataConfig(), scenes_per_chunk=1, pool=PoolConfig(goals=3))
+    c = _chunk_job(("rpev", 0, 0, asdict(data)))
+    lab = c["labels"]
+    assert lab.shape == (len(c["a"]), 13 + 49) and set(np.unique(lab[:, 13:])) <= {0.0, 1.0}
+    v, covis = lab[:, 12], lab[:, 13:].mean(1)
+    # the goal sees part of the observation about as much as the observation sees part of the goal
+    assert (v == 0).any() and (v >= 0.5).any()
+    assert covis[v == 0].mean() < 0.05 and covis[v >= 0.5].mean() > 0.3
+    assert np.corrcoef(v, covis)[0, 1] > 0.4
+    assert not np.array_equal(lab[:, 13:].reshape(-1, 7, 7), lab[:, 13:].reshape(-1, 7, 7)[:, :, ::-1])
