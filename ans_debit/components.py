@@ -91,7 +91,8 @@ class DebitPerceptionConfig:
     """torch threads of the encoder (0: torch's default). One keeps every episode bit-identical whatever
     ``--workers`` is (float sums split over threads may round differently) and lets workers use the cores."""
     cache_goal: bool = True
-    """Encode the goal image once per episode and reuse its tokens (False: encode it at every step)."""
+    """Encode the goal image once per episode and reuse its tokens and the decoder's keys and values of them
+    (``perception.model.GoalMemory``; False: encode it at every step)."""
     checkpoint_sha256: str | None = None
     """Recorded by the runner: the content hash of the checkpoint (and of its JSON config for ours)."""
 
@@ -278,7 +279,7 @@ class DebitPerception:
 
         img = Binocular.preprocess(torch.from_numpy(goal_rgb[None]))
         with torch.no_grad():
-            self.goal = self.model.encode(img) if self.cache_goal else img
+            self.goal = self.model.goal_memory(img) if self.cache_goal else img
 
     def __call__(self, obs: dict) -> RPEV:
         import torch

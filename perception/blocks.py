@@ -7,7 +7,8 @@ Shapes: B batch, N tokens, C channels, H heads, d = C / H.
 - ``Attention`` (``qkv``, ``proj``) and ``CrossAttention`` (``projq``, ``projk``, ``projv``, ``proj``):
   scaled dot product with scale 1/sqrt(d), biases on every projection, optional RoPE on q and k.
 - ``Block`` (encoder, pre-norm): x += SA(norm1 x); x += MLP(norm2 x).
-- ``DecoderBlock``: x += SA(norm1 x); x += CA(norm2 x, norm_y y); x += MLP(norm3 x).
+- ``DecoderBlock``: x += SA(norm1 x); x += CA(norm2 x, norm_y y); x += MLP(norm3 x). The goal tokens y
+  are the same in every block, so their keys and values (``memory``) can be computed once per goal.
 - ``Adapter`` (AdaptFormer, Chen et al. 2022): a bottleneck MLP in parallel with a block's MLP, scaled;
   its up-projection starts at zero so a model with fresh adapters computes what it computed without.
   Blocks without adapters hold ``nn.Identity``-like no-ops, so ``forward`` has no branches on the config.
@@ -123,15 +124,30 @@ class CrossAttention(nn.Module):
         self.attention: torch.Tensor | None = None
         """(B, H, Nq, Nk) weights of the last call when ``keep_attention`` is set."""
 
-    def forward(self, x: torch.Tensor, y: torch.Tensor, xpos: torch.Tensor, ypos: torch.Tensor) -> torch.Tensor:
-        B, N, C = x.shape
-        q, k, v = (
-            _heads(self.projq(x), self.heads),
-            _heads(self.projk(y), self.heads),
-            _heads(self.projv(y), self.heads),
-        )
+    def memory(self, y: torch.Tensor, ypos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Keys and values (B, H, Nk, d) of the attended tokens ``y``, rotated where RoPE is on: what the
+        goal contributes, computed once per goal image."""
+        k, v = _heads(self.projk(y), self.heads), _heads(self.projv(y), self.heads)
         if self.rope is not None:
-            q, k = self.rope(q, xpos), self.rope(k, ypos)
+            k = self.rope(k, ypos)
+        return k, v
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        y: torch.Tensor | None,
+        xpos: torch.Tensor,
+        ypos: torch.Tensor | None,
+        kv: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """Queries from ``x`` attend to ``y`` (or to its precomputed ``kv = memory(y, ypos)``)."""
+        B, N, C = x.shape
+        k, v = self.memory(y, ypos) if kv is None else kv
+        q = _heads(self.projq(x), self.heads)
+        if self.rope is not None:
+            q = self.rope(q, xpos)
+        if k.shape[0] != B:  # one goal for a batch of observations
+            k, v = k.expand(B, -1, -1, -1), v.expand(B, -1, -1, -1)
         out, w = _attend(q, k, v, self.keep_attention)
         self.attention = w
         return self.proj(out.transpose(1, 2).reshape(B, N, C))
@@ -179,9 +195,22 @@ class DecoderBlock(nn.Module):
         self.norm_y = layer_norm(dim) if norm_mem else nn.Identity()
         self.adapter = Adapter(dim, adapter_dim, adapter_scale) if adapter_dim else NoAdapter()
 
-    def forward(self, x: torch.Tensor, y: torch.Tensor, xpos: torch.Tensor, ypos: torch.Tensor) -> torch.Tensor:
+    def memory(self, y: torch.Tensor, ypos: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The cross-attention's keys and values of the goal tokens ``y`` (they do not change in the
+        decoder, so a goal's are computed once)."""
+        return self.cross_attn.memory(self.norm_y(y), ypos)
+
+    def forward(
+        self,
+        x: torch.Tensor,
+        y: torch.Tensor | None,
+        xpos: torch.Tensor,
+        ypos: torch.Tensor | None,
+        kv: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
         x = x + self.attn(self.norm1(x), xpos)
-        yn = self.norm_y(y)
-        x = x + self.cross_attn(self.norm2(x), yn, xpos, ypos)
+        if kv is None:
+            kv = self.memory(y, ypos)
+        x = x + self.cross_attn(self.norm2(x), None, xpos, None, kv)
         h = self.norm3(x)
         return x + self.mlp(h) + self.adapter(h)

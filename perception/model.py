@@ -54,6 +54,15 @@ class Tokens(NamedTuple):
     pos: torch.Tensor
 
 
+class GoalMemory(NamedTuple):
+    """What a goal image contributes to every step, computed once (``Binocular.goal_memory``): its
+    ``tokens`` and, per decoder block, the cross-attention's keys and values ``kv`` (B, H, N, d) of them
+    (after ``decoder_embed``, the position embedding and ``norm_y``)."""
+
+    tokens: Tokens
+    kv: tuple
+
+
 class RPEVOut(NamedTuple):
     """Batched RPEV prediction: ``t`` (B, 3) metres in the observation camera (x right, y down, z forward),
     ``R`` (B, 3, 3) in SO(3) (goal camera to observation camera), ``v`` (B,) visibility, ``R_raw`` (B, 3, 3)
@@ -210,11 +219,25 @@ class Binocular(nn.Module):
             x = blk(x, pos)
         return Tokens(self.enc_norm(x), pos)
 
-    def decode(self, obs: Tokens, goal: Tokens, keep: torch.Tensor | None = None) -> torch.Tensor:
-        """D: (B, N, C_dec) observation tokens after attending to the goal tokens. With ``keep`` (CroCo), the
-        observation's masked tokens are ``mask_token``."""
-        x = self.decoder_embed(obs.x)
+    def _goal_side(self, goal: Tokens) -> torch.Tensor:
         y = self.decoder_embed(goal.x)
+        return y if self.dec_pos_embed is None else y + self.dec_pos_embed[None]
+
+    def goal_memory(self, goal: torch.Tensor | Tokens) -> GoalMemory:
+        """A goal image (normalised, (B, 3, S, S)) or its tokens -> ``GoalMemory`` for ``binocular`` / ``rpev``:
+        the per-step work of the goal done once (the encoder, and each decoder block's keys and values)."""
+        tokens = goal if isinstance(goal, Tokens) else self.encode(goal)
+        y = self._goal_side(tokens)
+        return GoalMemory(tokens, tuple(blk.memory(y, tokens.pos) for blk in self.dec_blocks))
+
+    def decode(self, obs: Tokens, goal: Tokens | GoalMemory, keep: torch.Tensor | None = None) -> torch.Tensor:
+        """D: (B, N, C_dec) observation tokens after attending to the goal tokens (or a ``GoalMemory``). With
+        ``keep`` (CroCo), the observation's masked tokens are ``mask_token``."""
+        x = self.decoder_embed(obs.x)
+        if isinstance(goal, GoalMemory):
+            y, kvs = None, goal.kv
+        else:
+            y, kvs = self._goal_side(goal), (None,) * len(self.dec_blocks)
         xpos = obs.pos
         if keep is not None:
             B, N = keep.shape
@@ -224,19 +247,20 @@ class Binocular(nn.Module):
             xpos = patch_positions(B, *self.config.grid, device=x.device)
         if self.dec_pos_embed is not None:
             x = x + self.dec_pos_embed[None]
-            y = y + self.dec_pos_embed[None]
-        for blk in self.dec_blocks:
-            x = blk(x, y, xpos, goal.pos)
+        ypos = None if y is None else goal.pos
+        for blk, kv in zip(self.dec_blocks, kvs):
+            x = blk(x, y, xpos, ypos, kv)
         return self.dec_norm(x)
 
     # ------------------------------------------------------------------------------------ the model
-    def binocular(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens) -> torch.Tensor:
-        """b: normalised observation images (B, 3, S, S) and goal images or their cached ``Tokens`` ->
-        (B, N * proj_dim)."""
-        goal_tokens = goal if isinstance(goal, Tokens) else self.encode(goal)
-        return self.head(self.decode(self.encode(obs_img), goal_tokens))
+    def binocular(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens | GoalMemory) -> torch.Tensor:
+        """b: normalised observation images (B, 3, S, S) and goal images, their cached ``Tokens`` or their
+        ``GoalMemory`` -> (B, N * proj_dim)."""
+        if not isinstance(goal, (Tokens, GoalMemory)):
+            goal = self.encode(goal)
+        return self.head(self.decode(self.encode(obs_img), goal))
 
-    def rpev(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens) -> RPEVOut:
+    def rpev(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens | GoalMemory) -> RPEVOut:
         return self.rpev_head(self.binocular(obs_img, goal))
 
     def forward(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens, keep: torch.Tensor | None = None):

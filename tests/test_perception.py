@@ -75,17 +75,25 @@ def test_fresh_adapters_change_nothing():
         assert torch.allclose(base.binocular(x, y), with_ad.binocular(x, y), atol=1e-6)
 
 
-def test_cached_goal_tokens_give_the_same_representation_and_attention_map():
+@pytest.mark.parametrize("pos_embed", ["cosine", "RoPE100"])
+def test_cached_goal_tokens_and_memory_give_the_same_representation_and_attention_map(pos_embed):
     torch.manual_seed(2)
-    m = Binocular(tiny()).eval()
-    x, g = torch.rand(1, 3, 112, 112), torch.rand(1, 3, 112, 112)
+    m = Binocular(tiny(pos_embed=pos_embed)).eval()
+    x, g = torch.rand(3, 3, 112, 112), torch.rand(1, 3, 112, 112)
     m.last_cross_attention(True)
     with torch.no_grad():
-        direct = m.binocular(x, g)
+        direct = m.binocular(x, g.expand(3, -1, -1, -1))
         att = m.attention_map()
-        cached = m.binocular(x, m.encode(g))
-    assert torch.allclose(direct, cached) and att.shape == (1, 49, 49)
-    assert torch.allclose(att.sum(-1), torch.ones(1, 49), atol=1e-5)
+        cached = m.binocular(x, m.encode(g.expand(3, -1, -1, -1)))
+        memory = m.goal_memory(g)  # one goal for the batch of three observations
+        remembered = m.binocular(x, memory)
+        att_mem = m.attention_map()
+        other = m.binocular(x, m.goal_memory(torch.rand(1, 3, 112, 112)))
+    assert torch.allclose(direct, cached) and att.shape == (3, 49, 49)
+    assert torch.allclose(direct, remembered, atol=1e-6) and torch.allclose(att, att_mem, atol=1e-6)
+    assert not torch.allclose(direct, other, atol=1e-3)  # the memory is the goal's, not a constant
+    assert len(memory.kv) == m.config.dec_depth and memory.kv[0][0].shape == (1, 2, 49, 12)
+    assert torch.allclose(att.sum(-1), torch.ones(3, 49), atol=1e-5)
 
 
 # --------------------------------------------------------------------- position embeddings by hand
