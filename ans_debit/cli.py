@@ -840,6 +840,7 @@ def train_configs(args):
         tau=args.tau,
         rpev_head=args.rpev_head,
         covis_weight=args.covis_weight,
+        corr_weight=args.corr_weight,
         freeze_encoder=args.freeze_encoder,
         seed=args.seed,
         eval_every=args.eval_every,
@@ -881,6 +882,7 @@ LEGACY = {
     "train.head_lr_scale": 1.0,
     "train.rpev_head": "flat",
     "train.covis_weight": 0.0,
+    "train.corr_weight": 0.0,
     "data.balance_v": 0.0,
 }
 """Settings added after runs were made, and the value those runs had."""
@@ -1158,6 +1160,12 @@ def _add_train(sub) -> None:
             type=_number(float, 0, 1e3),
             default=0.0,
             help="weight of the per-patch co-visibility loss (pooled head)",
+        )
+        p.add_argument(
+            "--corr-weight",
+            type=_number(float, 0, 1e3),
+            default=0.0,
+            help="weight of the cross-attention correspondence loss (attend to the goal patch you see)",
         )
         p.add_argument(
             "--balance-v",

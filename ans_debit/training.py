@@ -9,11 +9,11 @@ chunk drawn with (seed, k), and, for CroCo, masks drawn with (seed, k) too, so w
 depend on timing, on the number of workers or on where a run was resumed.
 
 - RPEV pairs: each view with its goal view (DEBiT's pairs: five geodesic parts of a path), labelled with
-  (t, R, v*) and the co-visibility of each observation patch (is it seen in the goal image: v*'s patch
-  test the other way round). With ``balance_v`` > 0 that share of each batch is drawn evenly over five
-  bins of v* (0, (0, 0.25], ..., (0.75, 1]) instead of uniformly: more than half of the pairs have
-  v* = 0, and the L1 loss drives an unsure prediction to the median (0), so without it no prediction
-  reached 0.5.
+  (t, R, v*), the co-visibility of each observation patch (is it seen in the goal image: v*'s patch test
+  the other way round) and its correspondence (the goal patch its centre lands in, or -1). With
+  ``balance_v`` > 0 that share of each batch is drawn evenly over five bins of v* (0, (0, 0.25], ...,
+  (0.75, 1]) instead of uniformly: more than half of the pairs have v* = 0, and the L1 loss drives an
+  unsure prediction to the median (0), so without it no prediction reached 0.5.
 - CroCo pairs: two views of the same path (goal view included) that overlap: v* of each in the other at
   least ``croco_min_overlap``.
 
@@ -86,7 +86,7 @@ def _chunk_job(args) -> dict:
     task, seed, c, data_dict = args
     from .pairs import render_pool
     from .sim.camera import CameraConfig
-    from .sim.labels import visibility
+    from .sim.labels import correspondence, visibility
     from .sim.scenes import load_scene
 
     data = DataConfig(
@@ -104,11 +104,11 @@ def _chunk_job(args) -> dict:
             for i in np.nonzero(pool.part >= 0)[0]:
                 g = int(pool.goal[i])
                 t, R, v = pool.label(int(i), g)
-                covis = visibility(
-                    pool.depth[i], float(pool.hfov[i]), pool.T[i], pool.depth[g], float(pool.hfov[g]), pool.T[g]
-                ).patches
+                views = (pool.depth[i], float(pool.hfov[i]), pool.T[i], pool.depth[g], float(pool.hfov[g]), pool.T[g])
+                covis = visibility(*views).patches
+                corr = correspondence(*views)
                 a_idx.append(offset + int(i)), b_idx.append(offset + g)
-                labels.append((*t, *R.reshape(-1), v, *covis.reshape(-1)))
+                labels.append((*t, *R.reshape(-1), v, *covis.reshape(-1), *corr))
         else:
             for g in np.nonzero(pool.part < 0)[0]:
                 group = [int(i) for i in np.nonzero(pool.goal == g)[0]]
@@ -223,7 +223,9 @@ def make_batch(
         "v": lab[:, 12],
     }
     if lab.shape[1] > 13:
-        out["covis"] = lab[:, 13:]
+        n = (lab.shape[1] - 13) // 2
+        out["covis"] = lab[:, 13 : 13 + n]
+        out["corr"] = lab[:, 13 + n :].long()
     return out
 
 
@@ -593,6 +595,7 @@ FLAGS = (
     ("tau", "train.tau"),
     ("rpev-head", "train.rpev_head"),
     ("covis-weight", "train.covis_weight"),
+    ("corr-weight", "train.corr_weight"),
     ("balance-v", "data.balance_v"),
     ("seed", "train.seed"),
     ("eval-every", "train.eval_every"),

@@ -7,7 +7,9 @@ that render pairs live in ``ans_debit.training``). A batch is a dict of tensors:
 - CroCo: ``img1``, ``img2`` (B, 3, S, S) ImageNet-normalised, two views of a scene with a large overlap;
   ``keep`` (B, N) bool, the patches of ``img1`` left visible (``mask_ratio`` of them are masked).
 - RPEV: ``obs``, ``goal`` (B, 3, S, S) and the labels ``t`` (B, 3), ``R`` (B, 3, 3), ``v`` (B,), and
-  ``covis`` (B, N): which observation patches are seen in the goal image (for ``covis_weight``).
+  ``covis`` (B, N): which observation patches are seen in the goal image (for ``covis_weight``), and
+  ``corr`` (B, N) int: the goal patch each observation patch's centre lands in, -1 for none (for
+  ``corr_weight``).
 
 Losses.
 - CroCo (cross-view completion): the predicted pixels of the masked patches of ``img1`` against the
@@ -16,8 +18,10 @@ Losses.
 - RPEV (DEBiT): |v - v*| + 1[v* > tau] (|t - t*|_1 + |R - R*|_1), averaged over the batch, plus
   ``rot_reg`` times the mean squared distance between the head's raw 3 x 3 output and its projection on
   SO(3) (keeps the raw output close to a rotation), plus (ours, with the pooled head) ``covis_weight``
-  times the binary cross-entropy of the per-patch co-visibility logits. With ``freeze_encoder`` the encoder
-  gets no gradient.
+  times the binary cross-entropy of the per-patch co-visibility logits, plus ``corr_weight`` times the
+  cross-entropy of the last decoder layer's cross-attention (mean over heads) against the corresponding
+  goal patch, over the observation patches that have one (supervised attention, as coarse matchers train
+  theirs). With ``freeze_encoder`` the encoder gets no gradient.
 
 Optimisation: AdamW (betas 0.9, 0.95) with weight decay on matrices only, linear warm-up for
 ``warmup_steps`` then cosine decay to ``min_lr``, gradient clipping at ``grad_clip``.
@@ -71,6 +75,8 @@ class TrainConfig:
     fresh one of this kind."""
     covis_weight: float = 0.0
     """RPEV: weight of the per-patch co-visibility loss (needs the pooled head)."""
+    corr_weight: float = 0.0
+    """RPEV: weight of the cross-attention correspondence loss."""
     freeze_encoder: bool = False
     seed: int = 0
     eval_every: int = 200
@@ -93,6 +99,8 @@ class TrainConfig:
             raise ValueError(f"rpev_head '{self.rpev_head}' is neither flat nor pooled")
         if self.covis_weight < 0 or (self.covis_weight > 0 and self.rpev_head != "pooled"):
             raise ValueError("covis_weight must be at least 0, and needs the pooled head (--rpev-head pooled)")
+        if self.corr_weight < 0:
+            raise ValueError(f"corr_weight must be at least 0, not {self.corr_weight}")
         if not self.head_lr_scale > 0:
             raise ValueError(f"head_lr_scale must be positive, not {self.head_lr_scale}")
         if not (self.lr > 0 and 0 <= self.min_lr <= self.lr):
@@ -128,6 +136,9 @@ def rpev_loss(
     rot_reg: float,
     covis: torch.Tensor | None = None,
     covis_weight: float = 0.0,
+    attention: torch.Tensor | None = None,
+    corr: torch.Tensor | None = None,
+    corr_weight: float = 0.0,
 ):
     """(total, parts) for a batch (module docstring); ``out`` is a ``perception.model.RPEVOut``."""
     gate = (v > tau).float()
@@ -143,7 +154,23 @@ def rpev_loss(
         l_c = torch.nn.functional.binary_cross_entropy_with_logits(out.covis, covis)
         total = total + covis_weight * l_c
         parts["covis"] = l_c
+    if corr_weight > 0:
+        if attention is None or corr is None:
+            raise ValueError("the correspondence loss needs the cross-attention weights and corr labels")
+        l_m = correspondence_loss(attention, corr)
+        total = total + corr_weight * l_m
+        parts["corr"] = l_m
     return total, {k: float(x.detach()) for k, x in parts.items()}
+
+
+def correspondence_loss(attention: torch.Tensor, corr: torch.Tensor) -> torch.Tensor:
+    """Mean of -log attention[b, i, corr[b, i]] over the observation patches i with a corresponding goal
+    patch (corr >= 0); ``attention`` (B, N_obs, N_goal) rows sum to 1. 0 when no patch has one."""
+    valid = corr >= 0
+    if not bool(valid.any()):
+        return attention.sum() * 0.0
+    picked = attention.gather(-1, corr.clamp(min=0).long().unsqueeze(-1)).squeeze(-1)
+    return -(picked.clamp(min=1e-8).log() * valid).sum() / valid.sum()
 
 
 # ----------------------------------------------------------------------------------- optimisation
@@ -190,9 +217,22 @@ def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size:
         loss = croco_loss(pred, batch["img1"], batch["keep"], patch_size)
         parts = {}
     else:
+        inner = getattr(model, "module", model)  # DistributedDataParallel wraps the model
+        if cfg.corr_weight > 0:
+            inner.last_cross_attention(True)
         out = model(batch["obs"], batch["goal"])
         loss, parts = rpev_loss(
-            out, batch["t"], batch["R"], batch["v"], cfg.tau, cfg.rot_reg, batch.get("covis"), cfg.covis_weight
+            out,
+            batch["t"],
+            batch["R"],
+            batch["v"],
+            cfg.tau,
+            cfg.rot_reg,
+            batch.get("covis"),
+            cfg.covis_weight,
+            inner.attention_map() if cfg.corr_weight > 0 else None,
+            batch.get("corr"),
+            cfg.corr_weight,
         )
     opt.zero_grad(set_to_none=True)
     loss.backward()

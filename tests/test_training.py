@@ -367,10 +367,39 @@ def test_rpev_chunks_label_which_observation_patches_the_goal_image_sees():
     data = replace(DataConfig(), scenes_per_chunk=1, pool=PoolConfig(goals=3))
     c = _chunk_job(("rpev", 0, 0, asdict(data)))
     lab = c["labels"]
-    assert lab.shape == (len(c["a"]), 13 + 49) and set(np.unique(lab[:, 13:])) <= {0.0, 1.0}
-    v, covis = lab[:, 12], lab[:, 13:].mean(1)
+    assert lab.shape == (len(c["a"]), 13 + 49 + 49) and set(np.unique(lab[:, 13:62])) <= {0.0, 1.0}
+    v, covis = lab[:, 12], lab[:, 13:62].mean(1)
     # the goal sees part of the observation about as much as the observation sees part of the goal
     assert (v == 0).any() and (v >= 0.5).any()
     assert covis[v == 0].mean() < 0.05 and covis[v >= 0.5].mean() > 0.3
     assert np.corrcoef(v, covis)[0, 1] > 0.4
-    assert not np.array_equal(lab[:, 13:].reshape(-1, 7, 7), lab[:, 13:].reshape(-1, 7, 7)[:, :, ::-1])
+    corr = lab[:, 62:]
+    assert set(np.unique(corr)) <= set(range(-1, 49)) and (corr[v >= 0.5] >= 0).mean() > 0.3
+
+
+def test_correspondence_by_hand_on_a_wall():
+    """A wall 2 m ahead; the second camera 16 px' worth to the right (16 * 2 / 56 m at 90 deg, 112 px):
+    every patch lands one column to the left, the first column nowhere; a nearer occluder hides it."""
+    from ans_debit.sim.labels import correspondence
+
+    depth = np.full((112, 112), 2.0)
+    T_dst = np.eye(4)
+    T_dst[0, 3] = 16 * 2.0 / 56.0
+    corr = correspondence(depth, 90.0, np.eye(4), depth, 90.0, T_dst).reshape(7, 7)
+    want = np.arange(49).reshape(7, 7) - 1
+    want[:, 0] = -1
+    assert np.array_equal(corr, want)
+    assert np.array_equal(correspondence(depth, 90.0, np.eye(4), depth, 90.0, np.eye(4)), np.arange(49))
+    occluded = depth.copy()
+    occluded[:, :56] = 1.0  # the left half of the second view sees something nearer
+    c2 = correspondence(depth, 90.0, np.eye(4), occluded, 90.0, T_dst).reshape(7, 7)
+    assert (c2[:, :4] == -1).all() and np.array_equal(c2[:, 5:], want[:, 5:])
+
+
+def test_the_correspondence_loss_by_hand():
+    from perception.train import correspondence_loss
+
+    att = torch.tensor([[[0.5, 0.5], [0.9, 0.1]], [[0.25, 0.75], [1.0, 0.0]]])
+    corr = torch.tensor([[1, 0], [-1, -1]])
+    assert float(correspondence_loss(att, corr)) == pytest.approx(-(math.log(0.5) + math.log(0.9)) / 2)
+    assert float(correspondence_loss(att, torch.full((2, 2), -1))) == 0.0

@@ -100,3 +100,37 @@ def visibility(
     per = vis.reshape(gh, s, gw, s).mean(axis=(1, 3))
     patches = (per >= config.patch_threshold).astype(np.float32)
     return Visibility(float(np.count_nonzero(patches)) / patches.size, patches, float(vis.mean()))
+
+
+def correspondence(
+    src_depth: np.ndarray,
+    src_hfov_deg: float,
+    T_w_src: np.ndarray,
+    dst_depth: np.ndarray,
+    dst_hfov_deg: float,
+    T_w_dst: np.ndarray,
+    config: VisibilityConfig = VisibilityConfig(),
+) -> np.ndarray:
+    """For each ``patch_px`` patch of the source image (row-major), the patch of the destination image its
+    centre pixel lands in (unprojected with the source depth, moved, projected, and passing the occlusion
+    test against the destination depth), or -1: (gh * gw,) int64. The target of the cross-attention loss
+    (``perception.train``): which goal patch an observation patch should attend to."""
+    H, W = src_depth.shape
+    Hd, Wd = dst_depth.shape
+    p = config.patch_px
+    gh, gw = H // p, W // p
+    v, u = np.meshgrid((np.arange(gh) + 0.5) * p, (np.arange(gw) + 0.5) * p, indexing="ij")
+    z = src_depth[v.astype(int), u.astype(int)].reshape(-1)
+    f = focal_length_px(W, src_hfov_deg)
+    X = np.stack([(u.reshape(-1) - W / 2) / f * z, (v.reshape(-1) - H / 2) / f * z, z], -1)
+    T = relative_transform(T_w_dst, T_w_src)  # source camera -> destination camera
+    Xd = X @ T[:3, :3].T + T[:3, 3]
+    fd = focal_length_px(Wd, dst_hfov_deg)
+    zd = Xd[:, 2]
+    zs = np.where(zd > 1e-3, zd, 1.0)
+    ud, vd = Xd[:, 0] / zs * fd + Wd / 2, Xd[:, 1] / zs * fd + Hd / 2
+    inside = (zd > 1e-3) & (ud >= 0) & (ud < Wd) & (vd >= 0) & (vd < Hd) & (z > 0)
+    ui, vi = np.clip(ud.astype(int), 0, Wd - 1), np.clip(vd.astype(int), 0, Hd - 1)
+    dd = dst_depth[vi, ui]
+    ok = inside & (dd > 0) & (np.abs(zd - dd) <= config.abs_tol_m + config.rel_tol * zd)
+    return np.where(ok, (vi // p) * (Wd // p) + ui // p, -1).astype(np.int64)
