@@ -348,13 +348,14 @@ def test_balanced_batches_draw_the_bins_of_v_evenly():
         "rgb": rng.integers(0, 255, (10, 112, 112, 3), dtype=np.uint8),
         "a": rng.integers(0, 10, 1000),
         "b": rng.integers(0, 10, 1000),
-        "labels": np.concatenate([np.zeros((1000, 12)), v[:, None], rng.random((1000, 49)) > 0.5], 1).astype(
-            np.float32
-        ),
+        "labels": np.concatenate(
+            [np.zeros((1000, 12)), v[:, None], rng.random((1000, 49)) > 0.5, rng.integers(-1, 49, (1000, 49))], 1
+        ).astype(np.float32),
     }
     b1 = make_batch("rpev", chunk, 3, 0, 32, 0.9, 49, balance_v=1.0)
     b2 = make_batch("rpev", chunk, 3, 0, 32, 0.9, 49, balance_v=1.0)
-    assert torch.equal(b1["v"], b2["v"]) and b1["covis"].shape == (32, 49)
+    assert torch.equal(b1["v"], b2["v"]) and b1["covis"].shape == (32, 49) and b1["corr"].dtype == torch.int64
+    assert set(b1["covis"].unique().tolist()) <= {0.0, 1.0} and int(b1["corr"].min()) >= -1
     assert float((b1["v"] > 0.75).float().mean()) > 0.15  # 5 % of the pairs, a third of the batch
 
 
