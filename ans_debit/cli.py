@@ -1126,10 +1126,16 @@ def _add_perception(sub) -> None:
 
 def _add_train(sub) -> None:
     tr = sub.add_parser("train", help="train the learned parts").add_subparsers(dest="train_command", required=True)
+    # rpev's defaults are the recipe of the shipped encoder (docs/training.md); croco ignores the RPEV ones
+    recipe = {
+        "croco": dict(head_lr_scale=0.1, rpev_head="flat", covis_weight=0.0, corr_weight=0.0, balance_v=0.0),
+        "rpev": dict(head_lr_scale=1.0, rpev_head="pooled", covis_weight=1.0, corr_weight=1.0, balance_v=0.5),
+    }
     for task, what, lr in (
         ("croco", "CroCo cross-view completion pre-training", 1.5e-4),
         ("rpev", "relative pose and visibility fine-tuning (from --init, or from scratch)", 1e-4),
     ):
+        d = recipe[task]
         p = tr.add_parser(task, help=what)
         p.add_argument("--variant", default="debit-n", help="model variant when not starting from --init")
         p.add_argument("--init", default=None, help="start from this checkpoint")
@@ -1140,7 +1146,7 @@ def _add_train(sub) -> None:
         p.add_argument(
             "--head-lr-scale",
             type=_number(float, 0, 1e3, lo_open=True),
-            default=0.1,
+            default=d["head_lr_scale"],
             help="the RPEV head's learning rate as a fraction of --lr",
         )
         p.add_argument("--warmup-steps", type=_number(int, 0, 10_000_000), default=100)
@@ -1151,26 +1157,26 @@ def _add_train(sub) -> None:
         p.add_argument(
             "--rpev-head",
             choices=("flat", "pooled"),
-            default="flat",
+            default=d["rpev_head"],
             help="RPEV head: flat (3,136 features into one wide layer) or pooled (shared per-patch MLP, pooled, "
             "with per-patch co-visibility logits)",
         )
         p.add_argument(
             "--covis-weight",
             type=_number(float, 0, 1e3),
-            default=0.0,
+            default=d["covis_weight"],
             help="weight of the per-patch co-visibility loss (pooled head)",
         )
         p.add_argument(
             "--corr-weight",
             type=_number(float, 0, 1e3),
-            default=0.0,
+            default=d["corr_weight"],
             help="weight of the cross-attention correspondence loss (attend to the goal patch you see)",
         )
         p.add_argument(
             "--balance-v",
             type=_number(float, 0, 1),
-            default=0.0,
+            default=d["balance_v"],
             help="share of each RPEV batch drawn evenly over bins of v* (the rest uniformly)",
         )
         p.add_argument("--freeze-encoder", action="store_true")

@@ -62,7 +62,8 @@ def main() -> None:
         f"# Model card: `{ck.name}`",
         "",
         f"DEBiT variant `{cfg['variant']}` (encoder {cfg['enc_embed_dim']} x {cfg['enc_depth']}, decoder "
-        f"{cfg['dec_embed_dim']} x {cfg['dec_depth']}, {cfg['img_size']} px, {cfg['pos_embed']} positions), "
+        f"{cfg['dec_embed_dim']} x {cfg['dec_depth']}, {cfg['img_size']} px, {cfg['pos_embed']} positions, "
+        f"{cfg.get('rpev_head', 'flat')} RPEV head), "
         f"stored as {card['dtype']} ({ck.stat().st_size / 1e6:.1f} MB); largest change of the outputs against "
         f"the float32 weights on random images: "
         + ", ".join(f"{k} {v:.1e}" for k, v in card["stored_vs_trained_max_abs_diff"].items())
