@@ -69,7 +69,8 @@ def main() -> None:
         + ", ".join(f"{k} {v:.1e}" for k, v in card["stored_vs_trained_max_abs_diff"].items())
         + ".",
         "",
-        f"Trained in {len(card['stages'])} stage{'s' if len(card['stages']) != 1 else ''}, {card['total_pairs_seen']:,} training pairs seen, "
+        f"Trained in {len(card['stages'])} stage{'s' if len(card['stages']) != 1 else ''}, "
+        f"{card['total_pairs_seen']:,} training pairs seen, "
         f"{card['total_train_seconds'] / 60:.1f} minutes of training in all, on {hw.get('cpu', 'unrecorded hardware')} "
         f"({hw.get('cores', '?')} cores, torch {hw.get('torch', '?')}, device {hw.get('device', '?')}). "
         "Training pairs come from procedural training apartments (seeds 0-9,999) only; val and test "
