@@ -381,15 +381,16 @@ def weights_sha256(model) -> str:
     return h.hexdigest()
 
 
-def _trained_for(init) -> str | None:
-    """The task an ``ans-debit train`` checkpoint was trained for (from its JSON), None for other files."""
+def _sidecar(init) -> dict:
+    """The JSON beside an ``ans-debit train`` checkpoint (its train config and model config); {} for other
+    files (CroCo / DEBiT releases have no RPEV head to keep)."""
     from perception.checkpoints import CheckpointError, resolve
 
     try:
-        side = resolve(init).with_suffix(".json")
-        return json.loads(side.read_text()).get("train", {}).get("task")
-    except (CheckpointError, OSError, ValueError, AttributeError):
-        return None
+        doc = json.loads(resolve(init).with_suffix(".json").read_text())
+        return doc if isinstance(doc, dict) else {}
+    except (CheckpointError, OSError, ValueError):
+        return {}
 
 
 def build_model(cfg):
@@ -400,12 +401,11 @@ def build_model(cfg):
     croco = cfg.task == "croco"
     try:
         if cfg.init:
-            from perception.checkpoints import read
-
             # RPEV from a CroCo run, or with another kind of head: the RPEV head starts fresh
-            init_cfg = read(cfg.init)[0]
-            head = init_cfg.rpev_head if croco else cfg.rpev_head
-            renew = not croco and (_trained_for(cfg.init) == "croco" or init_cfg.rpev_head != head)
+            side = _sidecar(cfg.init)
+            had = (side.get("config") or {}).get("rpev_head", "flat")
+            head = had if croco else cfg.rpev_head
+            renew = not croco and ((side.get("train") or {}).get("task") == "croco" or had != head)
             return load(cfg.init, croco_head=croco, fresh=("rpev_head.",) if renew else (), rpev_head=head)
         return Binocular(variant(cfg.variant, croco_head=croco, rpev_head="flat" if croco else cfg.rpev_head))
     except (CheckpointError, ValueError) as e:

@@ -87,37 +87,51 @@ class LinearHead(nn.Module):
         return self.proj(dec).flatten(1)
 
 
-class RPEVHead(nn.Module):
-    """(B, N * proj_dim) -> t, R, v (module docstring)."""
+class _Outputs(nn.Module):
+    """What both RPEV heads share: the three linear outputs ``t``, ``rot``, ``vis`` on a hidden vector, their
+    initialisation (Xavier weights, zero biases, the rotation output near the identity) and the projection
+    of R on SO(3)."""
 
-    def __init__(self, in_dim: int, hidden: int):
-        super().__init__()
-        self.norm = layer_norm(in_dim)
-        self.fc = nn.Linear(in_dim, hidden)
+    def _outputs(self, hidden: int) -> None:
         self.t = nn.Linear(hidden, 3)
         self.rot = nn.Linear(hidden, 9)
         self.vis = nn.Linear(hidden, 1)
-        self.reset_parameters()
 
-    def reset_parameters(self) -> None:
-        """Xavier weights, zero biases, a unit LayerNorm; the rotation output starts near the identity."""
+    def _reset(self, *linears: nn.Linear) -> None:
         self.norm.reset_parameters()
-        for lin in (self.fc, self.t, self.rot, self.vis):
+        for lin in (*linears, self.t, self.rot, self.vis):
             nn.init.xavier_uniform_(lin.weight)
             nn.init.zeros_(lin.bias)
         with torch.no_grad():
             self.rot.weight.mul_(0.01)
             self.rot.bias.copy_(torch.eye(3).reshape(-1))
 
-    def forward(self, rep: torch.Tensor) -> RPEVOut:
+    def _predict(self, h: torch.Tensor, covis: torch.Tensor | None = None) -> RPEVOut:
         import roma
 
-        h = self.fc(torch.relu(self.norm(rep)))
         R_raw = self.rot(h).reshape(-1, 3, 3)
-        return RPEVOut(self.t(h), roma.special_procrustes(R_raw), self.vis(h).squeeze(-1), R_raw)
+        return RPEVOut(self.t(h), roma.special_procrustes(R_raw), self.vis(h).squeeze(-1), R_raw, covis)
 
 
-class PooledRPEVHead(nn.Module):
+class RPEVHead(_Outputs):
+    """(B, N * proj_dim) -> t, R, v (module docstring)."""
+
+    def __init__(self, in_dim: int, hidden: int):
+        super().__init__()
+        self.norm = layer_norm(in_dim)
+        self.fc = nn.Linear(in_dim, hidden)
+        self._outputs(hidden)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Xavier weights, zero biases, a unit LayerNorm; the rotation output starts near the identity."""
+        self._reset(self.fc)
+
+    def forward(self, rep: torch.Tensor) -> RPEVOut:
+        return self._predict(self.fc(torch.relu(self.norm(rep))))
+
+
+class PooledRPEVHead(_Outputs):
     """(B, N * proj_dim) -> t, R, v and per-patch co-visibility logits (module docstring)."""
 
     def __init__(self, num_patches: int, proj_dim: int, hidden: int, width: int = 128):
@@ -127,30 +141,16 @@ class PooledRPEVHead(nn.Module):
         self.patch = nn.Linear(proj_dim, width)
         self.covis = nn.Linear(width, 1)
         self.fc = nn.Linear(2 * width, hidden)
-        self.t = nn.Linear(hidden, 3)
-        self.rot = nn.Linear(hidden, 9)
-        self.vis = nn.Linear(hidden, 1)
+        self._outputs(hidden)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        self.norm.reset_parameters()
-        for lin in (self.patch, self.covis, self.fc, self.t, self.rot, self.vis):
-            nn.init.xavier_uniform_(lin.weight)
-            nn.init.zeros_(lin.bias)
-        with torch.no_grad():
-            self.rot.weight.mul_(0.01)
-            self.rot.bias.copy_(torch.eye(3).reshape(-1))
+        self._reset(self.patch, self.covis, self.fc)
 
     def forward(self, rep: torch.Tensor) -> RPEVOut:
-        import roma
-
-        B = rep.shape[0]
-        p = F.gelu(self.patch(self.norm(rep.reshape(B, self.num_patches, self.proj_dim))))
+        p = F.gelu(self.patch(self.norm(rep.reshape(rep.shape[0], self.num_patches, self.proj_dim))))
         h = F.gelu(self.fc(torch.cat([p.mean(1), p.amax(1)], -1)))
-        R_raw = self.rot(h).reshape(-1, 3, 3)
-        return RPEVOut(
-            self.t(h), roma.special_procrustes(R_raw), self.vis(h).squeeze(-1), R_raw, self.covis(p).squeeze(-1)
-        )
+        return self._predict(h, self.covis(p).squeeze(-1))
 
 
 class Binocular(nn.Module):
