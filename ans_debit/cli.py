@@ -160,10 +160,15 @@ SHORTCUTS = {
         lambda: _config_number("agent.oracle.noise"),
         "noise level of the oracle perception",
     ),
+    "--noise": (
+        "env.odometry.model",
+        lambda: _choice("noise", ("locobot", "parametric", "none")),
+        "actuation and odometry noise: locobot (ANS's LoCoBot fits), parametric (odometry only) or none",
+    ),
     "--odometry-noise": (
         "env.odometry.noise_level",
         lambda: _config_number("env.odometry.noise_level"),
-        "odometry noise level (0 = none, 1 = LoCoBot-like)",
+        "scale of the --noise model (0 = none, 1 = its nominal magnitude)",
     ),
     "--max-steps": ("env.max_steps", lambda: _config_number("env.max_steps"), "episode step cap"),
     "--seed": ("seed", lambda: SEED, "run seed: every episode's randomness comes from (seed, index)"),
@@ -1198,11 +1203,71 @@ def _add_train(sub) -> None:
         p.add_argument("--resume", action="store_true")
         p.add_argument("--json", action="store_true")
         p.set_defaults(func=cmd_train)
+    _add_train_mapper(tr)
     ex = tr.add_parser("export", help="a finished run's model as a checkpoint to ship, with its card data")
     ex.add_argument("run", help="the run directory (the runs its --init came from are recorded too)")
     ex.add_argument("--out", required=True, help="FILE.safetensors (FILE.json is written beside it)")
     ex.add_argument("--half", action="store_true", help="store float16 weights (half the size)")
     ex.set_defaults(func=cmd_train_export)
+
+
+def _add_train_mapper(tr) -> None:
+    from .mapper_training import MapperDataConfig, MapperTrainConfig
+
+    t, d = MapperTrainConfig(), MapperDataConfig()
+    p = tr.add_parser("mapper", help="the depth-free mapper: RGB to the egocentric patch (mapping.learned)")
+    p.add_argument(
+        "--design",
+        choices=("ans", "depth"),
+        default=t.design,
+        help="ans (ANS's Neural SLAM mapper: the patch directly) or depth (a depth network, then the projection)",
+    )
+    p.add_argument("--width", type=_number(int, 4, 512), default=t.width, help="channels of the first encoder stage")
+    p.add_argument("--input-px", type=_number(int, 64, 1024), default=t.input_px, help="frames are resized to this")
+    p.add_argument("--fc-dim", type=_number(int, 16, 16384), default=t.fc_dim, help="ans: the bottleneck size")
+    p.add_argument("--steps", type=_number(int, 1, 10_000_000), default=t.steps)
+    p.add_argument("--batch-size", type=_number(int, 1, 65_536), default=t.batch_size)
+    p.add_argument("--lr", type=_number(float, 0, 1, lo_open=True), default=t.lr)
+    p.add_argument("--min-lr", type=_number(float, 0, 1), default=t.min_lr)
+    p.add_argument("--warmup-steps", type=_number(int, 0, 10_000_000), default=t.warmup_steps)
+    p.add_argument("--weight-decay", type=_number(float, 0, 10), default=t.weight_decay)
+    p.add_argument("--grad-clip", type=_number(float, 0, 1e6, lo_open=True), default=t.grad_clip)
+    p.add_argument("--seed", type=SEED, default=t.seed)
+    p.add_argument("--eval-every", type=_number(int, 1, 10_000_000), default=t.eval_every)
+    p.add_argument("--ckpt-every", type=_number(int, 1, 10_000_000), default=t.ckpt_every)
+    p.add_argument("--scenes-per-chunk", type=_number(int, 1, 1000), default=d.scenes_per_chunk)
+    p.add_argument("--steps-per-chunk", type=_number(int, 1, 1_000_000), default=d.steps_per_chunk)
+    p.add_argument("--mix-chunks", type=_number(int, 1, 1000), default=d.mix_chunks)
+    p.add_argument("--goals", type=_number(int, 1, 1000), default=d.goals, help="paths per scene (11 frames each)")
+    p.add_argument("--workers", type=_number(int, 0, 64), default=d.workers, help="rendering processes (0: inline)")
+    p.add_argument("--val-scenes", type=_number(int, 1, 14), default=d.val_scenes)
+    p.add_argument("--val-frames", type=_number(int, 1, 100_000), default=d.val_frames)
+    p.add_argument("--device", default=t.device)
+    p.add_argument("--threads", type=_number(int, 0, 256), default=t.threads)
+    p.add_argument("--out", default=None, help="run directory (default runs/train-mapper-<time>)")
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_train_mapper)
+
+
+def cmd_train_mapper(args) -> int:
+    from dataclasses import fields
+
+    from .mapper_training import MapperDataConfig, MapperTrainConfig, default_out, train
+    from .rundir import dumps
+
+    cfg = MapperTrainConfig(**{f.name: getattr(args, f.name) for f in fields(MapperTrainConfig)})
+    data = MapperDataConfig(
+        **{f.name: getattr(args, f.name) for f in fields(MapperDataConfig) if f.name not in ("camera", "prefetch")}
+    )
+    out = Path(args.out) if args.out else default_out()
+    try:
+        res = train(cfg, data, out, resume=args.resume, show_progress=not args.json, command=_command_line(args))
+    except (KeyboardInterrupt, Terminated) as e:
+        print(f"ans-debit: interrupted; the train state is in {out} (continue with --resume)", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
+    print(dumps({"out": str(out), **res}))
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:

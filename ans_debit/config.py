@@ -1,7 +1,7 @@
 """The complete run configuration (``config.json``): everything that decides a run's results.
 
 ``RunConfig`` nests the agent (``agent.*``: its kind, components, switch, planner, frontier, projection,
-map), the environment (``env.*``: camera, motion, odometry noise, success distance, step cap), the
+map), the environment (``env.*``: camera, motion, actuation and odometry noise, success distance, step cap), the
 episode selection (``episodes.*``) and the seed. Defaults are declared once, in these dataclasses; the
 command line reads them from here (its shortcut flags and ``--set dotted.key=value`` are overrides).
 
@@ -22,11 +22,11 @@ from dataclasses import dataclass, field
 from .components import AGENT_KINDS, KINDS, AgentConfig, check_name
 from .configtools import ConfigError, get_value, leaves
 from .sim.camera import CameraConfig
-from .sim.motion import MotionConfig, OdometryConfig
+from .sim.motion import NOISE_MODELS, MotionConfig, OdometryConfig
 
 TASKS = ("imagenav", "instance_imagenav")
 SPLITS = ("val", "test", "train")
-CONFIG_VERSION = 2
+CONFIG_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -175,6 +175,7 @@ CHOICES: dict[str, tuple[str, ...]] = {
     "agent.kind": AGENT_KINDS,
     "agent.matching.detector": ("sift", "orb"),
     "agent.matching.geometry": ("essential", "pnp"),
+    "env.odometry.model": NOISE_MODELS,
     "episodes.task": TASKS,
     "episodes.split": SPLITS,
     "episodes.up": ("y", "z"),

@@ -18,7 +18,7 @@ from mapping.frames import Pose2D
 from .sim import episodes as ep_mod
 from .sim.episodes import Episode, goal_camera_pose, object_footprint, read_episodes
 from .sim.labels import relative_pose, visibility
-from .sim.motion import Action, MotionConfig, Odometry, OdometryConfig, step, to_episode_frame
+from .sim.motion import Action, Actuation, MotionConfig, Odometry, OdometryConfig, step, to_episode_frame
 from .sim.render import CameraConfig, Renderer
 from .sim.scenes import TRAIN_SEED_RANGE, load_scene
 
@@ -55,7 +55,8 @@ class ImageNavEnv(gym.Env):
     ``Dict``: ``rgb`` (112, 112, 3) uint8, the agent camera (HFOV 90, 1.25 m high); ``imagegoal`` (112,
     112, 3) uint8, the goal image (fixed per episode); ``pose`` (3,) float32, the odometry estimate
     (x, z, yaw) in the episode frame: the start pose is (0, 0, 0), axes as ``mapping.frames`` with the
-    start heading as yaw 0. It is noisy by default (``odometry=OdometryConfig(noise_level=0)`` for none).
+    start heading as yaw 0. It is noisy by default, and so is the motion itself
+    (``odometry=OdometryConfig(model='none')`` for neither; ``ans_debit.sim.motion``).
     With ``depth_sensor=True`` also ``depth`` (112, 112) float32, metres along the optical axis (0: no hit).
 
     ## Rewards
@@ -252,6 +253,9 @@ class ImageNavEnv(gym.Env):
         self._goal_frame = self.renderer.render_T(self._goal_T, self._goal_cam)
         self.odom = Odometry(self.odometry_config, np.random.default_rng(int(self.np_random.integers(2**63 - 1))))
         self.odom.reset()
+        self.actuation = Actuation(
+            self.odometry_config, self.motion, np.random.default_rng(int(self.np_random.integers(2**63 - 1)))
+        )
         self._frame = self.renderer.render_T(self._cam_T(), self.camera)
         self._dist = self._goal_distance(self.pose.x, self.pose.z)
         self._start_dist = self._dist
@@ -318,7 +322,7 @@ class ImageNavEnv(gym.Env):
             self.pitch_deg = float(np.clip(self.pitch_deg + sgn * self.motion.tilt_angle_deg, -lim, lim))
             res = step(self.grid, before, Action.STOP, self.motion)
         else:
-            res = step(self.grid, before, a, self.motion)
+            res = step(self.grid, before, a, self.motion, self.actuation.sample(a))
         self.pose = res.pose
         self._collided = res.collided
         self._path_length += res.moved_m

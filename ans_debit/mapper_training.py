@@ -1,0 +1,379 @@
+"""``ans-debit train mapper`` and ``ans-debit eval mapper``: the depth-free mapper's data, run directory,
+resume, held-out evaluation and metrics (``mapping.learned`` holds the models).
+
+Data. Chunk c holds the views (``ans_debit.pairs.render_pool``: views along shortest paths, half of them
+looking towards the path's goal, the rest anywhere, as the exploring agent looks) of ``scenes_per_chunk``
+training apartments drawn from (seed, c), each frame with its depth image and its label: the depth
+projection (``mapping.projection``, the ``--mapper depth`` patch). Worker processes render the next
+chunks while the model trains; batches mix the ``mix_chunks`` most recent chunks, and batch k is drawn
+with (seed, k) and runs its dropout with a generator seeded by (seed, k), so a resumed run repeats an
+uninterrupted one exactly.
+
+Run directory (``--out``): ``config.json``, ``log.csv`` (loss, learning rate, frames/s, the share of time
+waiting for data), ``eval.csv`` (held-out per-frame figures every ``eval_every`` steps on fixed frames of
+the first ``val_scenes`` val apartments), ``state.safetensors`` (+ ``.json``), ``model.safetensors`` +
+``model.json`` (the final model, its config and card data), ``commands.txt``, ``loss.png``.
+
+Metrics (``frame_metrics``): for each channel (obstacle, explored, and free = explored and not obstacle),
+the per-frame IoU |P & T| / |P | T| and F1 2 |P & T| / (|P| + |T|), averaged over the frames whose union is
+not empty, and ``miou`` = mean of the free and obstacle IoU (IndoLayout's mIoU).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import deque
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import Terminated, UserError
+from .pairs import PoolConfig
+
+
+@dataclass(frozen=True)
+class MapperTrainConfig:
+    design: str = "depth"
+    width: int = 32
+    input_px: int = 128
+    fc_dim: int = 1024
+    steps: int = 3000
+    batch_size: int = 32
+    lr: float = 1e-3
+    min_lr: float = 1e-5
+    warmup_steps: int = 100
+    weight_decay: float = 1e-4
+    grad_clip: float = 1.0
+    seed: int = 0
+    eval_every: int = 250
+    ckpt_every: int = 50
+    device: str = "cpu"
+    threads: int = 1
+
+    def check(self) -> MapperTrainConfig:
+        from mapping.learned import DESIGNS
+
+        if self.design not in DESIGNS:
+            raise ValueError(f"--design '{self.design}' is not one of {', '.join(DESIGNS)}")
+        for name in ("steps", "batch_size", "eval_every", "ckpt_every", "width"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
+        if not (self.lr > 0 and 0 <= self.min_lr <= self.lr):
+            raise ValueError("--lr must be positive and --min-lr in [0, --lr]")
+        if self.input_px % 32 or self.input_px < 64:
+            raise ValueError(f"--input-px {self.input_px} must be a multiple of 32, at least 64")
+        return self
+
+
+@dataclass(frozen=True)
+class MapperDataConfig:
+    scenes_per_chunk: int = 2
+    steps_per_chunk: int = 20
+    goals: int = 16
+    """Paths per scene (each 10 views and its goal view: 176 frames a scene)."""
+    mix_chunks: int = 4
+    workers: int = 1
+    prefetch: int = 2
+    val_scenes: int = 4
+    val_frames: int = 400
+    camera: dict = field(default_factory=lambda: asdict(PoolConfig().camera))
+
+
+def _pool_config(data: MapperDataConfig) -> PoolConfig:
+    from .sim.camera import CameraConfig
+
+    return PoolConfig(goals=data.goals, camera=CameraConfig(**data.camera))
+
+
+def frames_of_scene(scene_id: str, data: MapperDataConfig, seed: int) -> dict:
+    """rgb (N, H, W, 3) uint8, depth (N, H, W) float16 and ego (N, 2, V, V) uint8 of one scene."""
+    from mapping.projection import MapperConfig, project_depth
+
+    from .pairs import render_pool
+    from .sim.scenes import load_scene
+
+    pool = render_pool(load_scene(scene_id), _pool_config(data), seed)
+    cam = _pool_config(data).camera
+    ego = np.stack(
+        [
+            np.stack(project_depth(d, float(h), cam.height_m, MapperConfig(), math.radians(cam.pitch_deg)))
+            for d, h in zip(pool.depth, pool.hfov)
+        ]
+    ).astype(np.uint8)
+    return {"rgb": pool.rgb, "depth": pool.depth.astype(np.float16), "ego": ego}
+
+
+def chunk_scenes(seed: int, c: int, n: int) -> list[str]:
+    from .sim.scenes import TRAIN_SEED_RANGE
+
+    rng = np.random.default_rng(np.random.SeedSequence([0x3A9, seed, c]))
+    return [f"procedural:v1/{int(s)}" for s in rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)]
+
+
+def _chunk_job(args) -> dict:
+    seed, c, data_dict = args
+    data = MapperDataConfig(**data_dict)
+    parts = [
+        frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]))
+        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk))
+    ]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+class FrameStream:
+    """Chunks in order, rendered ``prefetch`` ahead by ``workers`` processes."""
+
+    def __init__(self, seed: int, data: MapperDataConfig, first_chunk: int = 0):
+        from .pairs import worker_signals
+        from .workers import OrderedPool
+
+        self.seed, self.data, self.next_chunk = seed, data, first_chunk
+        self.pool = OrderedPool(data.workers, initializer=worker_signals) if data.workers > 0 else None
+        self.ready: deque = deque()
+        self.waited_s = 0.0
+        for _ in range(data.prefetch):
+            self._submit()
+
+    def _submit(self):
+        args = (self.seed, self.next_chunk, asdict(self.data))
+        if self.pool:
+            self.pool.submit(_chunk_job, args)
+        else:
+            self.ready.append(_chunk_job(args))
+        self.next_chunk += 1
+
+    def get(self) -> dict:
+        t = time.perf_counter()
+        out = self.pool.get() if self.pool else self.ready.popleft()
+        self.waited_s += time.perf_counter() - t
+        self._submit()
+        return out
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.close()
+
+
+def val_frames(data: MapperDataConfig, seed: int = 0, split: str = "val", scenes: int | None = None) -> dict:
+    """Fixed held-out frames: ``val_frames`` drawn evenly from the first ``scenes`` apartments of ``split``."""
+    from .sim.scenes import split_scene_ids
+
+    ids = split_scene_ids(split)[: scenes or data.val_scenes]
+    parts = [frames_of_scene(sid, data, 7000 + seed + k) for k, sid in enumerate(ids)]
+    allf = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    n = len(allf["rgb"])
+    idx = np.sort(np.random.default_rng(np.random.SeedSequence([0xEA2, seed])).permutation(n)[: data.val_frames])
+    return {k: v[idx] for k, v in allf.items()}
+
+
+# ------------------------------------------------------------------------------------------ metrics
+def frame_metrics(pred: np.ndarray, true: np.ndarray) -> dict:
+    """Per-frame IoU and F1 (module docstring) of predicted and true patches (N, 2, V, V) in {0, 1}."""
+    p, t = pred.astype(bool), true.astype(bool)
+    chans = {
+        "obstacle": (p[:, 0], t[:, 0]),
+        "explored": (p[:, 1], t[:, 1]),
+        "free": (p[:, 1] & ~p[:, 0], t[:, 1] & ~t[:, 0]),
+    }
+    out: dict = {"frames": int(len(p))}
+    for name, (a, b) in chans.items():
+        inter = (a & b).sum((1, 2)).astype(np.float64)
+        union = (a | b).sum((1, 2)).astype(np.float64)
+        size = a.sum((1, 2)) + b.sum((1, 2)).astype(np.float64)
+        ok = union > 0
+        out[f"{name}_iou"] = float((inter[ok] / union[ok]).mean()) if ok.any() else float("nan")
+        out[f"{name}_f1"] = float((2 * inter[ok] / size[ok]).mean()) if ok.any() else float("nan")
+    out["miou"] = (out["free_iou"] + out["obstacle_iou"]) / 2
+    return out
+
+
+def predict_frames(model, rgb: np.ndarray, batch: int = 32) -> np.ndarray:
+    """(N, 2, V, V) uint8 patches of uint8 frames."""
+    model.eval()
+    out = []
+    for s in range(0, len(rgb), batch):
+        out += [np.stack(e) for e in model.predict(rgb[s : s + batch])]
+    return np.stack(out).astype(np.uint8)
+
+
+# ------------------------------------------------------------------------------------------ a run
+def get_lr(step: int, cfg: MapperTrainConfig) -> float:
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    t = (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps)
+    return cfg.min_lr + 0.5 * (cfg.lr - cfg.min_lr) * (1 + math.cos(math.pi * min(1.0, t)))
+
+
+def model_config(cfg: MapperTrainConfig, data: MapperDataConfig):
+    from mapping.learned import CameraSpec, LearnedMapperConfig
+
+    cam = data.camera
+    return LearnedMapperConfig(
+        design=cfg.design,
+        width=cfg.width,
+        input_px=cfg.input_px,
+        fc_dim=cfg.fc_dim,
+        camera=CameraSpec(
+            width_px=cam["width_px"],
+            height_px=cam["height_px"],
+            hfov_deg=cam["hfov_deg"],
+            height_m=cam["height_m"],
+            pitch_deg=cam["pitch_deg"],
+        ),
+    )
+
+
+def make_batch(chunk: dict, step: int, seed: int, batch_size: int) -> dict:
+    import torch
+
+    rng = np.random.default_rng(np.random.SeedSequence([0xBA8, seed, step]))
+    idx = rng.integers(0, len(chunk["rgb"]), batch_size)
+    return {
+        "rgb": torch.from_numpy(chunk["rgb"][idx]),
+        "depth": torch.from_numpy(chunk["depth"][idx].astype(np.float32)),
+        "ego": torch.from_numpy(chunk["ego"][idx]),
+    }
+
+
+def train(
+    cfg: MapperTrainConfig,
+    data: MapperDataConfig,
+    out: Path,
+    resume: bool = False,
+    show_progress: bool = True,
+    command: str | None = None,
+) -> dict:
+    """Run (or continue) a mapper training run in ``out``; returns the final held-out figures."""
+    import torch
+    from tqdm import tqdm
+
+    from mapping.checkpoints import save_mapper
+    from mapping.learned import LearnedMapper, mapper_loss
+    from perception.train import load_state, save_state
+    from viz.figures import training_curves
+
+    from .configtools import first_difference
+    from .rundir import RunLock, atomic_write_text, dumps
+    from .training import _append_csv, _truncate_csv, hardware
+
+    try:
+        cfg = cfg.check()
+        mcfg = model_config(cfg, data).check()
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    out = Path(out)
+    doc = {"train": {"task": "mapper", **asdict(cfg)}, "data": asdict(data)}
+    cfg_path, state_path = out / "config.json", out / "state.safetensors"
+    if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not resume:
+        raise UserError(f"training directory '{out}' already exists; pass --resume or choose another --out")
+    out.mkdir(parents=True, exist_ok=True)
+    with RunLock(out):
+        if cfg_path.exists():
+            d = first_difference(json.loads(cfg_path.read_text()), json.loads(dumps(doc)))
+            if d is not None:
+                raise UserError(
+                    f"--resume: '{cfg_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} "
+                    f"there, {json.dumps(d[2])} now"
+                )
+        else:
+            atomic_write_text(cfg_path, dumps(doc, indent=2) + "\n")
+        if command:
+            with open(out / "commands.txt", "a") as fh:
+                fh.write(command + "\n")
+        torch.manual_seed(cfg.seed)
+        model = LearnedMapper(mcfg).to(cfg.device)
+        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        step, seconds_before = 0, 0.0
+        if resume and state_path.exists():
+            meta = load_state(state_path, model, opt)
+            step, seconds_before = int(meta["step"]), float(meta.get("train_seconds", 0.0))
+            _truncate_csv(out / "log.csv", step)
+            _truncate_csv(out / "eval.csv", step)
+        val = val_frames(data, cfg.seed)
+        first = max(0, step // data.steps_per_chunk - data.mix_chunks + 1)
+        stream = FrameStream(cfg.seed, data, first_chunk=first)
+        recent: deque = deque(maxlen=data.mix_chunks)
+        loaded, chunk, chunk_id = first - 1, None, None
+        bar = tqdm(
+            total=cfg.steps, initial=step, desc=f"train mapper ({cfg.design})", unit="step", disable=not show_progress
+        )
+        t_last, frames_since, wait_before = time.perf_counter(), 0, 0.0
+        t_start = t_last
+
+        def extra() -> dict:
+            return {"train_seconds": round(seconds_before + time.perf_counter() - t_start, 2)}
+
+        result: dict = {}
+        try:
+            while step < cfg.steps:
+                if chunk_id != step // data.steps_per_chunk:
+                    chunk_id = step // data.steps_per_chunk
+                    while loaded < chunk_id:
+                        recent.append(stream.get())
+                        loaded += 1
+                    chunk = {k: np.concatenate([c[k] for c in recent]) for k in recent[0]}
+                batch = {k: v.to(cfg.device) for k, v in make_batch(chunk, step, cfg.seed, cfg.batch_size).items()}
+                model.train()
+                torch.manual_seed(int(np.random.SeedSequence([0xD0, cfg.seed, step]).generate_state(1)[0]))
+                for g in opt.param_groups:
+                    g["lr"] = get_lr(step, cfg)
+                outp = model(model.preprocess(batch["rgb"]))
+                loss, parts = mapper_loss(model, outp, batch)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+                opt.step()
+                step += 1
+                frames_since += cfg.batch_size
+                bar.update(1)
+                loss_value = float(loss.detach())
+                bar.set_postfix(loss=f"{loss_value:.4f}")
+                if step % 10 == 0 or step == cfg.steps:
+                    now = time.perf_counter()
+                    waited = stream.waited_s - wait_before
+                    _append_csv(
+                        out / "log.csv",
+                        {
+                            "step": step,
+                            "loss": round(loss_value, 6),
+                            **{k: round(v, 6) for k, v in parts.items()},
+                            "grad_norm": round(float(gn), 6),
+                            "lr": get_lr(step - 1, cfg),
+                            "frames_per_s": round(frames_since / (now - t_last), 2),
+                            "wait_fraction": round(waited / (now - t_last), 4),
+                        },
+                    )
+                    t_last, frames_since, wait_before = now, 0, stream.waited_s
+                if step % cfg.eval_every == 0 or step == cfg.steps:
+                    m = frame_metrics(predict_frames(model, val["rgb"]), val["ego"])
+                    result = {"step": step, **{k: v for k, v in m.items() if k != "frames"}}
+                    _append_csv(out / "eval.csv", result)
+                if step % cfg.ckpt_every == 0 or step == cfg.steps:
+                    save_state(state_path, model, opt, step, extra())
+        except (KeyboardInterrupt, Terminated):
+            save_state(state_path, model, opt, step, extra())
+            raise
+        finally:
+            stream.close()
+            bar.close()
+        meta = {
+            "train": doc["train"],
+            "data": doc["data"],
+            "steps": step,
+            "frames_seen": step * cfg.batch_size,
+            **extra(),
+            "hardware": hardware(cfg.device),
+            "final_eval": result,
+        }
+        save_mapper(model, out / "model.safetensors", meta)
+        training_curves(out / "loss.png", out / "log.csv", out / "eval.csv", f"mapper ({cfg.design})")
+        return result
+
+
+def default_out() -> Path:
+    return Path("runs") / time.strftime("train-mapper-%Y%m%d-%H%M%S")

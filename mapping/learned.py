@@ -1,0 +1,215 @@
+"""The depth-free mapper (``--mapper learned``): one RGB frame to the egocentric (obstacle, explored) patch.
+
+Two designs, trained by ``ans-debit train mapper`` against the depth projection of rendered frames
+(``mapping.projection``, the label source) and compared by ``ans-debit eval mapper``:
+
+- ``ans``: Active Neural SLAM's Neural SLAM mapper (REFERENCE section 6). A ResNet-18-style encoder trained
+  from scratch (``width`` channels in its first stage, 64 in ResNet-18; 2 basic blocks per stage, strides
+  1, 2, 2, 2) on the frame resized to ``input_px``; a 1 x 1 convolution to 64 channels, flatten, a fully
+  connected bottleneck (``fc_dim``, dropout 0.5), a fully connected layer to 64 x 8 x 8, three transposed
+  convolutions (k 4, s 2, p 1; 64 -> 32 -> 16 -> 2) and a sigmoid: the 2 x 64 x 64 patch directly.
+  Loss: binary cross-entropy against the projected patch.
+- ``depth``: a monocular depth network followed by the existing projection. The same encoder with a U-Net
+  decoder (skip connections from every stage) predicts log-depth at half the input resolution, upsampled
+  (bilinear) to the camera's; ``project_depth`` with the camera's intrinsics and height then makes the patch exactly
+  as for the depth sensor. Loss: L1 on log-depth at the camera's resolution over pixels with a reading.
+
+Inputs are uint8 RGB (H, W, 3) of the camera the mapper was trained for (``camera`` in its config: a
+checkpoint refuses another camera); nothing else is read.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from .projection import EgoMap, MapperConfig, project_depth
+
+DESIGNS = ("ans", "depth")
+MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+
+
+@dataclass(frozen=True)
+class CameraSpec:
+    """The camera a mapper was trained for."""
+
+    width_px: int = 112
+    height_px: int = 112
+    hfov_deg: float = 90.0
+    height_m: float = 1.25
+    pitch_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class LearnedMapperConfig:
+    """A learned mapper's architecture (module docstring) and the projection it reproduces."""
+
+    design: str = "depth"
+    """ans (direct patch prediction, ANS's Neural SLAM mapper) or depth (depth network + projection)."""
+    width: int = 32
+    """Channels of the encoder's first stage (ResNet-18: 64); the stages have 1, 2, 4, 8 times this."""
+    input_px: int = 128
+    """The frame is resized to input_px x input_px (ANS: 128)."""
+    fc_dim: int = 1024
+    """ans: the fully connected bottleneck."""
+    max_depth_m: float = 10.0
+    """depth: predictions are clamped to (0.05, max_depth_m]."""
+    camera: CameraSpec = field(default_factory=CameraSpec)
+    projection: MapperConfig = field(default_factory=MapperConfig)
+
+    def check(self) -> LearnedMapperConfig:
+        if self.design not in DESIGNS:
+            raise ValueError(f"unknown mapper design '{self.design}'; choose one of {', '.join(DESIGNS)}")
+        if self.width < 4 or self.input_px % 32 or self.input_px < 64:
+            raise ValueError("width must be at least 4 and input_px a multiple of 32, at least 64")
+        if self.design == "ans" and self.projection.vision_range_cells != 64:
+            raise ValueError("the ans design predicts 64 x 64 patches (agent.projection.vision_range_cells 64)")
+        return self
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.down = None
+        if stride != 1 or cin != cout:
+            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x):
+        y = F.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        return F.relu(y + (x if self.down is None else self.down(x)))
+
+
+class Encoder(nn.Module):
+    """ResNet-18-style: stem (7 x 7 s 2, max-pool s 2) and four stages of two basic blocks; returns the
+    features of the stem and of every stage (strides 4, 4, 8, 16, 32)."""
+
+    def __init__(self, width: int):
+        super().__init__()
+        w = width
+        self.stem = nn.Sequential(nn.Conv2d(3, w, 7, 2, 3, bias=False), nn.BatchNorm2d(w), nn.ReLU(inplace=True))
+        self.pool = nn.MaxPool2d(3, 2, 1)
+        chans = [w, w, 2 * w, 4 * w, 8 * w]
+        self.stages = nn.ModuleList(
+            nn.Sequential(
+                BasicBlock(chans[i], chans[i + 1], 1 if i == 0 else 2), BasicBlock(chans[i + 1], chans[i + 1], 1)
+            )
+            for i in range(4)
+        )
+        self.channels = chans
+
+    def forward(self, x):
+        s = self.stem(x)
+        feats = [s]
+        y = self.pool(s)
+        for st in self.stages:
+            y = st(y)
+            feats.append(y)
+        return feats
+
+
+class LearnedMapper(nn.Module):
+    """Both designs (module docstring); ``forward`` gives the training output (patch logits, or log-depth),
+    ``predict`` the egocentric patches of uint8 frames."""
+
+    def __init__(self, config: LearnedMapperConfig):
+        super().__init__()
+        self.config = config.check()
+        c = self.config
+        self.encoder = Encoder(c.width)
+        ch = self.encoder.channels
+        if c.design == "ans":
+            self.squeeze = nn.Sequential(nn.Conv2d(ch[-1], 64, 1), nn.ReLU(inplace=True))
+            n = 64 * (c.input_px // 32) ** 2
+            self.fc = nn.Sequential(
+                nn.Linear(n, c.fc_dim), nn.ReLU(inplace=True), nn.Dropout(0.5), nn.Linear(c.fc_dim, 64 * 8 * 8)
+            )
+            self.deconv = nn.Sequential(
+                nn.ReLU(inplace=True),
+                nn.ConvTranspose2d(64, 32, 4, 2, 1),
+                nn.ReLU(inplace=True),
+                nn.ConvTranspose2d(32, 16, 4, 2, 1),
+                nn.ReLU(inplace=True),
+                nn.ConvTranspose2d(16, 2, 4, 2, 1),
+            )
+        else:
+            ups, cin = [], ch[-1]
+            for skip in (ch[3], ch[2], ch[1], ch[0]):
+                ups.append(
+                    nn.Sequential(
+                        nn.Conv2d(cin + skip, skip, 3, 1, 1, bias=False),
+                        nn.BatchNorm2d(skip),
+                        nn.ReLU(inplace=True),
+                        nn.Conv2d(skip, skip, 3, 1, 1, bias=False),
+                        nn.BatchNorm2d(skip),
+                        nn.ReLU(inplace=True),
+                    )
+                )
+                cin = skip
+            self.ups = nn.ModuleList(ups)
+            self.head = nn.Conv2d(cin, 1, 3, 1, 1)
+
+    def preprocess(self, rgb: torch.Tensor) -> torch.Tensor:
+        """uint8 (B, H, W, 3) -> normalised float (B, 3, input_px, input_px)."""
+        x = rgb.permute(0, 3, 1, 2).float().div_(255.0)
+        s = self.config.input_px
+        if x.shape[-2:] != (s, s):
+            x = F.interpolate(x, size=(s, s), mode="bilinear", align_corners=False, antialias=True)
+        return (x - MEAN.to(x.device)) / STD.to(x.device)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        feats = self.encoder(x)
+        if self.config.design == "ans":
+            y = self.squeeze(feats[-1]).flatten(1)
+            return self.deconv(self.fc(y).view(-1, 64, 8, 8))
+        y = feats[-1]
+        for up, skip in zip(self.ups, (feats[3], feats[2], feats[1], feats[0])):
+            y = F.interpolate(y, size=skip.shape[-2:], mode="bilinear", align_corners=False)
+            y = up(torch.cat([y, skip], 1))
+        return self.head(y)[:, 0]  # log-depth at half the input resolution
+
+    def depth_from_output(self, out: torch.Tensor) -> torch.Tensor:
+        """Log-depth (B, h, w) -> metres at the camera's resolution (B, H, W)."""
+        c = self.config
+        d = F.interpolate(out[:, None], size=(c.camera.height_px, c.camera.width_px), mode="bilinear")[:, 0]
+        return d.exp().clamp(0.05, c.max_depth_m)
+
+    @torch.no_grad()
+    def predict(self, rgb: np.ndarray) -> list[EgoMap]:
+        """Egocentric patches of uint8 frames (B, H, W, 3) (or one frame (H, W, 3))."""
+        single = rgb.ndim == 3
+        x = torch.from_numpy(np.ascontiguousarray(rgb[None] if single else rgb))
+        out = self(self.preprocess(x))
+        c = self.config
+        if c.design == "ans":
+            p = torch.sigmoid(out).numpy()
+            maps = [EgoMap((q[0] > 0.5).astype(np.float32), (q[1] > 0.5).astype(np.float32)) for q in p]
+        else:
+            depth = self.depth_from_output(out).numpy()
+            pitch = math.radians(c.camera.pitch_deg)
+            maps = [project_depth(d, c.camera.hfov_deg, c.camera.height_m, c.projection, pitch) for d in depth]
+        return maps[0] if single else maps
+
+
+def mapper_loss(model: LearnedMapper, out: torch.Tensor, batch: dict) -> tuple[torch.Tensor, dict]:
+    """BCE on the patch (ans) or L1 on log-depth (depth); the batch holds ``ego`` (B, 2, V, V) {0, 1} and
+    ``depth`` (B, H, W) metres."""
+    if model.config.design == "ans":
+        target = batch["ego"].float()
+        loss = F.binary_cross_entropy_with_logits(out, target)
+        return loss, {"bce": float(loss.detach())}
+    depth = batch["depth"].float()
+    pred = F.interpolate(out[:, None], size=depth.shape[-2:], mode="bilinear")[:, 0]
+    mask = depth > 0
+    loss = (pred - depth.clamp_min(1e-3).log()).abs()[mask].mean() if mask.any() else out.sum() * 0.0
+    return loss, {"l1_log_depth": float(loss.detach())}
