@@ -9,9 +9,12 @@ The map starts at ``agent.map.size_m`` around the start pose and grows when the 
 
 One step (``ANSAgent.act``):
 
-1. pose from the pose component (``odometry``: the observation; ``gt``: the truth), episode frame;
-2. the mapper registers the observation into the global map (``depth``: the depth projection; ``gt``:
-   the scene's true obstacles, explored still from what was seen);
+1. the mapper projects the observation into an egocentric patch (``learned``: predicted from RGB;
+   ``depth``: the depth projection), and the pose component gives the pose, episode frame (``odometry``:
+   the observation; ``corrected``: odometry refined by matching the patch against the map so far;
+   ``gt``: the truth);
+2. the mapper registers the patch into the global map at that pose (``gt``: the scene's true obstacles,
+   explored still from what was seen);
 3. perception gives (t, R, v) (``oracle``: the simulator's labels, optionally noisy; ``none``: v = 0);
 4. the switch (below) decides between explore and seek;
 5. explore: the frontier policy picks a long-term goal every ``global_every_steps`` steps (or when the
@@ -132,13 +135,16 @@ class ANSAgent:
             self.perception.reset(obs["imagegoal"])
             self._goal_started = True
         pose = self.pose_source(obs)
+        ego = self.mapper.project(obs)
+        if hasattr(self.pose_source, "correct"):  # refine the pose by matching the patch against the map
+            pose = self.pose_source.correct(pose, ego, self.map, self.mapper.resolution_m)
         self._grow(pose)
         cell = self._cell(pose)
         if self.last_pose is not None and self.last_action is not None:
             moved = math.hypot(pose.x - self.last_pose.x, pose.z - self.last_pose.z)
             self.planner.note_motion(self._cell(self.last_pose), self.last_pose.yaw, self.last_action, moved)
         # map
-        self.last_ego = self.mapper.update(self.map, obs, pose)
+        self.last_ego = self.mapper.register(self.map, ego, pose)
         self.map.mark_agent(pose)
         self.trajectory.append((pose.x, pose.z))
         # perception and the switch

@@ -161,7 +161,8 @@ def bench_agent(
     variants: tuple[str, ...] = ("shipped",),
 ) -> dict:
     """Agent steps/s (simulator step + mapping + perception + planning) on val episodes: the true map and
-    pose and the depth mapper with odometry under the oracle, and the depth mapper with odometry under each
+    pose, the depth mapper with odometry and the learned mapper with corrected pose under the oracle, the
+    default pipeline (learned mapper, corrected pose, shipped DEBiT), and the depth mapper with odometry under each
     other perception. DEBiT is timed per variant (``shipped``: the shipped encoder; a variant name: random
     weights of that size, as the time does not depend on them), with and without the goal-token cache, and
     its encoder's own ms per step is reported beside the navigator's steps/s."""
@@ -169,17 +170,19 @@ def bench_agent(
     from dataclasses import replace
 
     from .agent import ANSAgent
-    from .components import AgentConfig, DebitPerception, DebitPerceptionConfig
+    from .components import AgentConfig, DebitPerception, DebitPerceptionConfig, LearnedMapper
     from .envs import ImageNavEnv, shipped_episodes
     from .episode_sets import stratified_order
 
     eps = stratified_order(shipped_episodes("val"))[:episodes]
     settings = [("gt_map_gt_pose_oracle", AgentConfig(mapper="gt", pose="gt", perception="oracle"))]
-    settings.append(("depth_map_odometry_pose_oracle", AgentConfig(perception="oracle")))
+    depth_odo = dict(mapper="depth", pose="odometry")
+    settings.append(("depth_map_odometry_pose_oracle", AgentConfig(perception="oracle", **depth_odo)))
+    settings.append(("learned_map_corrected_pose_oracle", AgentConfig(perception="oracle")))
     tmp = tempfile.TemporaryDirectory()
     for p in perceptions:
         if p == "matching":
-            settings.append(("depth_map_odometry_pose_matching", AgentConfig(perception="matching")))
+            settings.append(("depth_map_odometry_pose_matching", AgentConfig(perception="matching", **depth_odo)))
         elif p == "debit":
             import torch
 
@@ -196,9 +199,11 @@ def bench_agent(
                     save(Binocular(variant(v)), path)
                 for cache in (True, False):
                     cfg = AgentConfig(
-                        perception="debit", debit=DebitPerceptionConfig(checkpoint=path, cache_goal=cache)
+                        perception="debit", debit=DebitPerceptionConfig(checkpoint=path, cache_goal=cache), **depth_odo
                     )
                     settings.append((f"depth_map_odometry_pose_{v}_{'cached' if cache else 'uncached'}_goal", cfg))
+                if v == "shipped":  # the default pipeline: no depth, no ground truth
+                    settings.append(("learned_map_corrected_pose_shipped_debit (default)", AgentConfig()))
     res = {}
     for name, cfg in settings:
         env = ImageNavEnv(episodes=eps, depth_sensor=True)
@@ -206,7 +211,7 @@ def bench_agent(
         # an untimed warm-up: torch imports much of itself lazily on the first forward pass (about 4 s
         # here), which is start-up, not the navigator's speed
         _rollout(env, agent, _start(env, agent, 0), 3)
-        steps, t_total, enc_s, enc_calls = 0, 0.0, 0.0, 0
+        steps, t_total, enc_s, enc_calls, map_s, map_calls = 0, 0.0, 0.0, 0, 0.0, 0
         for i in range(len(eps)):
             obs = _start(env, agent, i)
             t = time.perf_counter()
@@ -214,9 +219,13 @@ def bench_agent(
             t_total += time.perf_counter() - t
             if isinstance(agent.perception, DebitPerception):
                 enc_s, enc_calls = enc_s + agent.perception.seconds, enc_calls + agent.perception.calls
+            if isinstance(agent.mapper, LearnedMapper):
+                map_s, map_calls = map_s + agent.mapper.seconds, map_calls + agent.mapper.calls
         res[name] = {"steps_per_s": round(steps / t_total, 1), "steps": steps}
         if enc_calls:
             res[name]["encoder_ms_per_step"] = round(enc_s / enc_calls * 1000, 2)
+        if map_calls:
+            res[name]["learned_mapper_ms_per_step"] = round(map_s / map_calls * 1000, 2)
     for v in variants if "debit" in perceptions else ():
         a = res[f"depth_map_odometry_pose_{v}_cached_goal"]["encoder_ms_per_step"]
         b = res[f"depth_map_odometry_pose_{v}_uncached_goal"]["encoder_ms_per_step"]

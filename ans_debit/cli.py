@@ -655,6 +655,78 @@ def cmd_pairs_make(args) -> int:
     return 0
 
 
+def cmd_eval_mapper(args) -> int:
+    import time as _time
+    from dataclasses import replace
+
+    import numpy as np
+
+    from mapping.checkpoints import WEIGHTS, load_mapper, resolve
+    from perception.checkpoints import CheckpointError
+    from viz.figures import mapper_figure
+
+    from .mapper_training import MapperDataConfig, frame_metrics, predict_frames, val_frames
+    from .rundir import atomic_write_text, dumps
+    from .training import _file_sha
+
+    try:
+        path = resolve(args.checkpoint, WEIGHTS / "mapper.safetensors")
+        model = load_mapper(path)
+    except CheckpointError as e:
+        raise UserError(str(e)) from None
+    cam = model.config.camera
+    camera = {"width_px": cam.width_px, "height_px": cam.height_px, "hfov_deg": cam.hfov_deg}
+    camera.update(height_m=cam.height_m, pitch_deg=cam.pitch_deg)
+    data = MapperDataConfig(val_frames=args.frames, camera=camera)
+    t0 = _time.perf_counter()
+    frames = val_frames(data, 0, args.split, args.scenes)
+    pred = predict_frames(model, frames["rgb"])
+    res: dict = {"checkpoint": str(path), "sha256": _file_sha(path), "design": model.config.design}
+    res.update(split=args.split, scenes=args.scenes, **frame_metrics(pred, frames["ego"]))
+    # the naive reference: every frame gets the per-cell majority patch of frames from two train apartments
+    train = val_frames(MapperDataConfig(val_frames=10**9, camera=camera), 0, "train", 2)
+    const = (train["ego"].mean(0) > 0.5).astype(np.uint8)
+    res["constant"] = frame_metrics(np.broadcast_to(const, pred.shape), frames["ego"])
+    res["seconds"] = round(_time.perf_counter() - t0, 1)
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        k = np.linspace(0, len(pred) - 1, 8).astype(int)
+        mapper_figure(
+            out / "mapper-frames.png", frames["rgb"][k], pred[k], frames["ego"][k], f"{path.name}, {args.split}"
+        )
+    if args.episodes:
+        from .config import RunConfig, check
+        from .runner import run_episodes
+
+        base = RunConfig()
+        cfg = replace(
+            base,
+            agent=replace(
+                base.agent,
+                mapper="learned",
+                pose="gt",
+                perception="oracle",
+                learned=replace(base.agent.learned, checkpoint=str(path)),
+            ),
+            episodes=replace(base.episodes, split=args.split, num_episodes=args.episodes),
+        )
+        run_dir = (out or Path(_time.strftime("runs/eval-mapper-%Y%m%d-%H%M%S"))) / "episodes"
+        s = run_episodes(check(cfg), run_dir, show_progress=not args.json)
+        res["episodes"] = {
+            "run": str(run_dir),
+            "count": s.get("episodes"),
+            "map_obstacle_iou": s.get("map_obstacle_iou"),
+            "explored_area_error_m2": s.get("explored_area_error_m2"),
+            "explored_area_abs_error_m2": s.get("explored_area_abs_error_m2"),
+            "success_rate": s.get("success_rate"),
+        }
+    if out is not None:
+        atomic_write_text(out / "eval-mapper.json", dumps(res, indent=2) + "\n")
+    print(dumps(res, indent=None if args.json else 2))
+    return 0
+
+
 def cmd_eval_rpev(args) -> int:
     import numpy as np
     from tqdm import tqdm
@@ -929,6 +1001,16 @@ def cmd_train_export(args) -> int:
     from .rundir import dumps
     from .training import export
 
+    try:
+        task = json.loads((Path(args.run) / "config.json").read_text())["train"]["task"]
+    except (OSError, ValueError, KeyError, TypeError):
+        task = None
+    if task == "mapper":
+        from .mapper_training import export as export_mapper
+
+        print(dumps(export_mapper(Path(args.run), Path(args.out), half=args.half)))
+        return 0
+
     print(dumps(export(Path(args.run), Path(args.out), half=args.half, command_of=command_from_config)))
     return 0
 
@@ -1108,6 +1190,22 @@ def _add_perception(sub) -> None:
     er.add_argument("--out", default=None, help="folder for the figure and the JSON")
     er.add_argument("--json", action="store_true")
     er.set_defaults(func=cmd_eval_rpev)
+    em = ev.add_parser(
+        "mapper", help="per-frame IoU / F1 of a learned mapper on held-out frames, and whole-episode maps"
+    )
+    em.add_argument("--checkpoint", default=None, help="a learned mapper (file or train run); default: the shipped one")
+    em.add_argument("--split", type=_choice("split", ("val", "test")), default="val")
+    em.add_argument("--scenes", type=_number(int, 1, 1000), default=14, help="apartments the frames come from")
+    em.add_argument("--frames", type=_number(int, 1, 1_000_000), default=1000)
+    em.add_argument(
+        "--episodes",
+        type=_number(int, 0, 100_000),
+        default=0,
+        help="also run this many episodes (true pose, oracle perception) and score the aggregated maps",
+    )
+    em.add_argument("--out", default=None, help="folder for the figure, the JSON and the episodes' run")
+    em.add_argument("--json", action="store_true")
+    em.set_defaults(func=cmd_eval_mapper)
     pe = sub.add_parser("perception", help="the DEBiT encoder").add_subparsers(dest="perception_command", required=True)
     de = pe.add_parser("describe", help="a variant's configuration and parameter counts")
     de.add_argument("--variant", default="debit-t")
@@ -1204,6 +1302,7 @@ def _add_train(sub) -> None:
         p.add_argument("--json", action="store_true")
         p.set_defaults(func=cmd_train)
     _add_train_mapper(tr)
+    _add_train_pose(tr)
     ex = tr.add_parser("export", help="a finished run's model as a checkpoint to ship, with its card data")
     ex.add_argument("run", help="the run directory (the runs its --init came from are recorded too)")
     ex.add_argument("--out", required=True, help="FILE.safetensors (FILE.json is written beside it)")
@@ -1248,6 +1347,57 @@ def _add_train_mapper(tr) -> None:
     p.add_argument("--resume", action="store_true")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_train_mapper)
+
+
+def _add_train_pose(tr) -> None:
+    from .pose_training import PoseDataConfig, PoseTrainConfig
+
+    t, d = PoseTrainConfig(), PoseDataConfig()
+    p = tr.add_parser("pose", help="the odometry-error estimator of --pose corrected (mapping.pose_estimator)")
+    p.add_argument("--steps", type=_number(int, 1, 10_000_000), default=t.steps)
+    p.add_argument("--batch-size", type=_number(int, 1, 65_536), default=t.batch_size)
+    p.add_argument("--lr", type=_number(float, 0, 1, lo_open=True), default=t.lr)
+    p.add_argument("--min-lr", type=_number(float, 0, 1), default=t.min_lr)
+    p.add_argument("--warmup-steps", type=_number(int, 0, 10_000_000), default=t.warmup_steps)
+    p.add_argument("--grad-clip", type=_number(float, 0, 1e6, lo_open=True), default=t.grad_clip)
+    p.add_argument("--seed", type=SEED, default=t.seed)
+    p.add_argument("--eval-every", type=_number(int, 1, 10_000_000), default=t.eval_every)
+    p.add_argument("--ckpt-every", type=_number(int, 1, 10_000_000), default=t.ckpt_every)
+    p.add_argument("--scenes-per-chunk", type=_number(int, 1, 1000), default=d.scenes_per_chunk)
+    p.add_argument("--trajectories-per-scene", type=_number(int, 1, 1000), default=d.trajectories_per_scene)
+    p.add_argument("--steps-per-trajectory", type=_number(int, 1, 100_000), default=d.steps_per_trajectory)
+    p.add_argument("--steps-per-chunk", type=_number(int, 1, 1_000_000), default=d.steps_per_chunk)
+    p.add_argument("--mix-chunks", type=_number(int, 1, 1000), default=d.mix_chunks)
+    p.add_argument("--workers", type=_number(int, 0, 64), default=d.workers)
+    p.add_argument(
+        "--noise", dest="noise_model", type=_choice("noise", ("locobot", "parametric")), default=d.noise_model
+    )
+    p.add_argument("--noise-level", type=_number(float, 0, 100, lo_open=True), default=d.noise_level)
+    p.add_argument("--val-scenes", type=_number(int, 1, 14), default=d.val_scenes)
+    p.add_argument("--device", default=t.device)
+    p.add_argument("--threads", type=_number(int, 0, 256), default=t.threads)
+    p.add_argument("--out", default=None, help="run directory (default runs/train-pose-<time>)")
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_train_pose)
+
+
+def cmd_train_pose(args) -> int:
+    from dataclasses import fields
+
+    from .pose_training import PoseDataConfig, PoseTrainConfig, train
+    from .rundir import dumps
+
+    cfg = PoseTrainConfig(**{f.name: getattr(args, f.name) for f in fields(PoseTrainConfig)})
+    data = PoseDataConfig(**{f.name: getattr(args, f.name) for f in fields(PoseDataConfig) if f.name != "prefetch"})
+    out = Path(args.out) if args.out else Path("runs") / time.strftime("train-pose-%Y%m%d-%H%M%S")
+    try:
+        res = train(cfg, data, out, resume=args.resume, show_progress=not args.json, command=_command_line(args))
+    except (KeyboardInterrupt, Terminated) as e:
+        print(f"ans-debit: interrupted; the train state is in {out} (continue with --resume)", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
+    print(dumps({"out": str(out), **res}))
+    return 0
 
 
 def cmd_train_mapper(args) -> int:

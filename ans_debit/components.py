@@ -5,9 +5,10 @@ Four kinds of component make the ANS + DEBiT navigator (``ans_debit.agent``):
 ==========  ====================================================  ==========================================
 kind        contract                                              registered
 ==========  ====================================================  ==========================================
-mapper      ``update(map, obs, pose) -> EgoMap``: registers one   ``depth`` (project the depth sensor),
-            observation into the global map                       ``gt`` (oracle: the scene's true obstacles)
-pose        ``__call__(obs) -> Pose2D`` in the episode frame      ``odometry`` (the pose sensor), ``gt``
+mapper      ``project(obs) -> EgoMap``, ``register(map, ego,      ``learned`` (RGB only), ``depth`` (project
+            pose)``: one observation into the global map          the depth sensor), ``gt`` (oracle)
+pose        ``__call__(obs) -> Pose2D`` in the episode frame;     ``corrected`` (odometry + matching),
+            optionally ``correct(pose, ego, map, res)``           ``odometry`` (the pose sensor), ``gt``
 perception  ``reset(goal_rgb)``, ``__call__(obs) -> RPEV``        ``oracle`` (simulator labels), ``none``,
                                                                   ``matching`` (features), ``debit``
 policy      ``__call__(obstacle, explored, cell) -> cell|None``   ``frontier``
@@ -34,6 +35,7 @@ import numpy as np
 
 from mapping.frames import Pose2D
 from mapping.global_map import GlobalMap, MapConfig
+from mapping.pose_correction import CorrectedPose, CorrectionConfig
 from mapping.projection import EgoMap, MapperConfig, project_depth
 from perception.matching import MatchingConfig
 from perception.types import RPEV
@@ -98,16 +100,27 @@ class DebitPerceptionConfig:
 
 
 @dataclass(frozen=True)
+class LearnedMapperSettings:
+    """The depth-free mapper (``--mapper learned``, ``mapping.learned``)."""
+
+    checkpoint: str | None = None
+    """Its checkpoint (a .safetensors with its .json, or a ``train mapper`` run directory). None: the mapper
+    shipped with ans-debit (``mapping/weights/MODEL_CARD.md``)."""
+    threads: int = 1
+    """torch threads (0: torch's default; one keeps episodes bit-identical whatever ``--workers`` is)."""
+
+
+@dataclass(frozen=True)
 class AgentConfig:
     """The agent (``agent.*`` in a run config). Component settings are nested; each component receives only
     its own section."""
 
     kind: str = "ans"
     """ans (the navigator) or shortest-path (the privileged oracle agent)."""
-    mapper: str = "depth"
-    """Mapper component (``REGISTRY['mapper']``)."""
-    pose: str = "odometry"
-    """Pose source (``REGISTRY['pose']``)."""
+    mapper: str = "learned"
+    """Mapper component (``REGISTRY['mapper']``): the depth-free learned mapper by default."""
+    pose: str = "corrected"
+    """Pose source (``REGISTRY['pose']``): odometry corrected by matching by default."""
     perception: str = "debit"
     """Goal detector (``REGISTRY['perception']``): the shipped DEBiT encoder by default."""
     policy: str = "frontier"
@@ -125,6 +138,8 @@ class AgentConfig:
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     projection: MapperConfig = field(default_factory=MapperConfig)
+    learned: LearnedMapperSettings = field(default_factory=LearnedMapperSettings)
+    correction: CorrectionConfig = field(default_factory=CorrectionConfig)
     map: MapConfig = field(default_factory=MapConfig)
     oracle: OraclePerceptionConfig = field(default_factory=OraclePerceptionConfig)
     matching: MatchingConfig = field(default_factory=MatchingConfig)
@@ -154,9 +169,60 @@ class DepthMapper:
             obs["depth"], self.camera.hfov_deg, self.camera.height_m, self.config, math.radians(self.camera.pitch_deg)
         )
 
+    @property
+    def resolution_m(self) -> float:
+        """Cell side of the egocentric patches (metres)."""
+        return self.config.resolution_m
+
+    def register(self, gmap: GlobalMap, ego: EgoMap, pose: Pose2D) -> EgoMap:
+        gmap.register(ego, pose, self.resolution_m)
+        return ego
+
     def update(self, gmap: GlobalMap, obs: dict, pose: Pose2D) -> EgoMap:
-        ego = self.project(obs)
-        gmap.register(ego, pose, self.config.resolution_m)
+        return self.register(gmap, self.project(obs), pose)
+
+
+_MAPPERS: dict = {}
+
+
+def learned_mapper_model(path: str | None):
+    """The learned mapper of a checkpoint (None: the shipped one), loaded once per process."""
+    from mapping.checkpoints import WEIGHTS, load_mapper, resolve
+
+    key = str(resolve(path, WEIGHTS / "mapper.safetensors").resolve())
+    if key not in _MAPPERS:
+        _MAPPERS.clear()
+        _MAPPERS[key] = load_mapper(key)
+    return _MAPPERS[key]
+
+
+class LearnedMapper(DepthMapper):
+    """The depth-free mapper: the egocentric patch predicted from the RGB frame alone (``mapping.learned``),
+    registered like the depth projection. It refuses a camera other than the one it was trained for."""
+
+    def __init__(self, config: LearnedMapperSettings, camera: CameraConfig):
+        import torch
+
+        if config.threads:
+            torch.set_num_threads(config.threads)
+        self.model = learned_mapper_model(config.checkpoint)
+        mc = self.model.config
+        want = (mc.camera.width_px, mc.camera.height_px, mc.camera.hfov_deg, mc.camera.height_m, mc.camera.pitch_deg)
+        have = (camera.width_px, camera.height_px, camera.hfov_deg, camera.height_m, camera.pitch_deg)
+        if tuple(map(float, want)) != tuple(map(float, have)):
+            raise ValueError(
+                f"the learned mapper was trained for a {want[0]}x{want[1]} camera, HFOV {want[2]}, {want[3]} m high, "
+                f"pitch {want[4]}; this camera is {have[0]}x{have[1]}, HFOV {have[2]}, {have[3]} m, pitch {have[4]} "
+                "(train one for it: ans-debit train mapper)"
+            )
+        self.config, self.camera = mc.projection, camera
+        self.seconds, self.calls = 0.0, 0
+
+    def project(self, obs: dict) -> EgoMap:
+        t0 = time.perf_counter()
+        ego = self.model.predict(obs["rgb"])
+        self.seconds += time.perf_counter() - t0
+        self.calls += 1
         return ego
 
 
@@ -169,8 +235,8 @@ class GTMapper(DepthMapper):
         self._spec = None
         self._truth = None
 
-    def update(self, gmap: GlobalMap, obs: dict, pose: Pose2D) -> EgoMap:
-        ego = super().update(gmap, obs, pose)
+    def register(self, gmap: GlobalMap, ego: EgoMap, pose: Pose2D) -> EgoMap:
+        ego = super().register(gmap, ego, pose)
         if gmap.spec != self._spec:  # the map grew: resample the truth once
             self._spec, self._truth = gmap.spec, self.privileged.obstacle_map(gmap.spec)
         gmap.data[0] = self._truth
@@ -316,6 +382,11 @@ REGISTRY: dict[str, dict[str, Component]] = {
             "projection",
             sensors=("depth",),
         ),
+        "learned": Component(
+            lambda c, ctx: LearnedMapper(c, ctx.camera),
+            "the depth-free mapper: the patch predicted from RGB alone (the shipped one, or agent.learned.checkpoint)",
+            "learned",
+        ),
         "gt": Component(
             lambda c, ctx: GTMapper(c, ctx.camera, ctx.privileged),
             "oracle: the scene's true obstacles (explored from the depth projection)",
@@ -325,6 +396,11 @@ REGISTRY: dict[str, dict[str, Component]] = {
         ),
     },
     "pose": {
+        "corrected": Component(
+            lambda c, ctx: CorrectedPose(c),
+            "odometry corrected by matching each patch against the map (mapping.pose_correction)",
+            "correction",
+        ),
         "odometry": Component(lambda c, ctx: OdometryPose(), "the odometry sensor (noisy)"),
         "gt": Component(lambda c, ctx: GTPose(ctx.privileged), "oracle: the true pose", oracle=True),
     },

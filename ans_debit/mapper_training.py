@@ -126,11 +126,12 @@ def _chunk_job(args) -> dict:
 class FrameStream:
     """Chunks in order, rendered ``prefetch`` ahead by ``workers`` processes."""
 
-    def __init__(self, seed: int, data: MapperDataConfig, first_chunk: int = 0):
+    def __init__(self, seed: int, data, first_chunk: int = 0, job=None):
         from .pairs import worker_signals
         from .workers import OrderedPool
 
         self.seed, self.data, self.next_chunk = seed, data, first_chunk
+        self.job = job or _chunk_job
         self.pool = OrderedPool(data.workers, initializer=worker_signals) if data.workers > 0 else None
         self.ready: deque = deque()
         self.waited_s = 0.0
@@ -140,9 +141,9 @@ class FrameStream:
     def _submit(self):
         args = (self.seed, self.next_chunk, asdict(self.data))
         if self.pool:
-            self.pool.submit(_chunk_job, args)
+            self.pool.submit(self.job, args)
         else:
-            self.ready.append(_chunk_job(args))
+            self.ready.append(self.job(args))
         self.next_chunk += 1
 
     def get(self) -> dict:
@@ -377,3 +378,72 @@ def train(
 
 def default_out() -> Path:
     return Path("runs") / time.strftime("train-mapper-%Y%m%d-%H%M%S")
+
+
+# ------------------------------------------------------------------------------------------- export
+def command_of(doc: dict, out: str) -> str:
+    """The ``ans-debit train mapper`` command that makes a run with the config ``doc``, every setting spelled
+    out (the flags are the config fields' names)."""
+    t, d = doc["train"], doc["data"]
+    argv = ["ans-debit", "train", "mapper"]
+    for k, v in t.items():
+        if k != "task":
+            argv += [f"--{k.replace('_', '-')}", str(v)]
+    for k, v in d.items():
+        if k not in ("camera", "prefetch"):
+            argv += [f"--{k.replace('_', '-')}", str(v)]
+    return " ".join(argv + ["--out", out])
+
+
+def export(run: Path, out: Path, half: bool = False) -> dict:
+    """A finished mapper run's model as a checkpoint to ship (``out`` .safetensors + .json) with its card
+    data; the stored model is checked against the trained one on a few frames."""
+    import torch
+
+    from mapping.checkpoints import load_mapper, save_mapper
+    from perception.checkpoints import CheckpointError
+
+    from .rundir import atomic_write_text, dumps
+
+    run, out = Path(run), Path(out)
+    if out.suffix != ".safetensors":
+        raise UserError(f"--out '{out}' must end in .safetensors (its .json is written beside it)")
+    if out.exists() or out.with_suffix(".json").exists():
+        raise UserError(f"'{out}' already exists; choose another --out or remove it first")
+    for f in ("config.json", "model.json", "model.safetensors"):
+        if not (run / f).is_file():
+            raise UserError(f"'{run}' is not a finished training run (no {f}); finish it with --resume")
+    try:
+        model = load_mapper(run / "model.safetensors")
+    except CheckpointError as e:
+        raise UserError(str(e)) from None
+    doc = json.loads((run / "config.json").read_text())
+    card = json.loads((run / "model.json").read_text())
+    cmds = (run / "commands.txt").read_text().splitlines() if (run / "commands.txt").exists() else []
+    meta = {
+        "card": {
+            "exported_from": str(run.resolve()),
+            "command": command_of(doc, str(run)),
+            "commands_run": cmds,
+            "seed": doc["train"]["seed"],
+            "steps": card["steps"],
+            "frames_seen": card["frames_seen"],
+            "train_seconds": card["train_seconds"],
+            "hardware": card["hardware"],
+            "final_eval": card["final_eval"],
+            "dtype": "float16" if half else "float32",
+        }
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_mapper(model, out, meta, half=half)
+    back = load_mapper(out)
+    x = torch.randint(0, 256, (4, model.config.camera.height_px, model.config.camera.width_px, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        a, b = model(model.preprocess(x)), back(back.preprocess(x))
+    diff = float((a - b).abs().max())
+    meta["card"]["stored_vs_trained_max_abs_diff"] = diff
+    side = out.with_suffix(".json")
+    full = json.loads(side.read_text())
+    full.update(meta)
+    atomic_write_text(side, dumps(full, indent=2) + "\n")
+    return {"out": str(out), "bytes": out.stat().st_size, "dtype": meta["card"]["dtype"], "max_abs_diff": diff}

@@ -197,6 +197,78 @@ def episode_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
 
 
+DRIFT_EVERY = 100
+"""Pose errors are recorded every this many steps (``Tracker``)."""
+
+
+class Tracker:
+    """The evaluator's view of an episode's localisation and mapping (nothing of it reaches the agent):
+
+    - every ``DRIFT_EVERY`` steps, the position (m) and heading (deg) error of the agent's pose estimate
+      and of the raw odometry reading against the true pose (``pose_error_m`` / ``_deg``,
+      ``odometry_error_m`` / ``_deg``: lists, entry k at step 100 (k + 1));
+    - a shadow map: the depth projection registered at the true pose (what the agent truly saw); at the end
+      ``map_obstacle_iou`` = IoU of the agent's obstacle cells (within its explored area, dilated by a cell)
+      and the scene's true obstacles within the shadow's explored area (dilated by a cell), and the
+      explored areas of the agent's map and of the shadow (m^2) and their difference."""
+
+    def __init__(self, cfg: RunConfig):
+        from mapping.global_map import GlobalMap
+
+        self.cfg = cfg
+        self.shadow = GlobalMap.centred(cfg.agent.map)
+        self.truth = None
+        self.errors: dict[str, list] = {
+            k: [] for k in ("pose_error_m", "pose_error_deg", "odometry_error_m", "odometry_error_deg")
+        }
+
+    def before_act(self, env, obs) -> None:
+        from mapping.projection import project_depth
+
+        self.truth = env.episode_frame_pose()
+        self.reading = obs["pose"]
+        cam = self.cfg.env.camera
+        pitch = math.radians(cam.pitch_deg)  # as the depth mapper: the navigator does not tilt its camera
+        ego = project_depth(obs["depth"], cam.hfov_deg, cam.height_m, self.cfg.agent.projection, pitch)
+        self.shadow.grow_to_hold(self.truth, self.cfg.agent.map)
+        self.shadow.register(ego, self.truth, self.cfg.agent.projection.resolution_m)
+
+    def after_act(self, agent, step: int) -> None:
+        if (step + 1) % DRIFT_EVERY or agent.last_pose is None:
+            return
+        t = self.truth
+        for key, (x, z, yaw) in (("pose", agent.last_pose), ("odometry", self.reading)):
+            self.errors[f"{key}_error_m"].append(round(math.hypot(float(x) - t.x, float(z) - t.z), 4))
+            dyaw = math.degrees(math.remainder(float(yaw) - t.yaw, 2 * math.pi))
+            self.errors[f"{key}_error_deg"].append(round(abs(dyaw), 3))
+
+    def record(self, env, agent) -> dict:
+        import cv2
+
+        from .privileged import EnvPrivileged
+
+        gmap = agent.map
+        spec, res = gmap.spec, gmap.spec.resolution_m
+        rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
+        x, z = spec.cell_to_world(rows, cols)
+        r, c = self.shadow.spec.world_to_cell(x, z)
+        ok = self.shadow.spec.in_bounds(r, c)
+        seen = np.zeros(spec.shape, bool)
+        seen[ok] = self.shadow.explored[r[ok], c[ok]] > 0.5
+        k = np.ones((3, 3), np.uint8)
+        true_obst = (EnvPrivileged(env).obstacle_map(spec) > 0.5) & (cv2.dilate(seen.astype(np.uint8), k) > 0)
+        explored = gmap.explored > 0.5
+        pred = (gmap.obstacle > 0.5) & (cv2.dilate(explored.astype(np.uint8), k) > 0)
+        union = int((pred | true_obst).sum())
+        area = res * res
+        return {
+            **self.errors,
+            "map_obstacle_iou": float((pred & true_obst).sum() / union) if union else None,
+            "explored_area_m2": round(float(explored.sum() * area), 3),
+            "true_explored_area_m2": round(float((self.shadow.explored > 0.5).sum() * area), 3),
+        }
+
+
 def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
     """Run episode ``index`` and return its record (the line written to episodes.jsonl). The agent sees
     only its sensors; the privileged handle goes to it only when an oracle component is configured."""
@@ -204,7 +276,7 @@ def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
     from .privileged import EnvPrivileged
 
     agent = make_agent(cfg)
-    env = _env_for(cfg, "depth" in agent.sensors)
+    env = _env_for(cfg, True)  # the evaluator's shadow map reads depth; the agent only its own sensors
     s = episode_seed(cfg.seed, index)
     obs, info = env.reset(seed=s, options={"episode": ep})
     agent.reset(s, EnvPrivileged(env) if is_oracle_config(cfg.agent) else None)
@@ -213,8 +285,13 @@ def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
     d0 = info["geodesic_distance"]
     stopped, steps = False, 0
     switch_vis = None
+    track = Tracker(cfg) if hasattr(agent, "map") else None
     while steps < cfg.env.max_steps:
+        if track is not None:
+            track.before_act(env, obs)
         a = agent.act({k: obs[k] for k in agent.sensors})
+        if track is not None:
+            track.after_act(agent, steps)
         if getattr(agent, "switch_step", None) is not None and switch_vis is None:
             switch_vis = float(env.goal_labels()["visibility"])  # the evaluator's view, not the agent's
         if recorder is not None:
@@ -239,6 +316,7 @@ def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
         "switch_true_visibility": switch_vis,
         "false_switch": None if switch_vis is None else bool(switch_vis < FALSE_SWITCH_VISIBILITY),
         "final_mode": None if mode is None else str(mode.value if hasattr(mode, "value") else mode),
+        **(track.record(env, agent) if track is not None else {}),
     }
     rec = finite_or_none(rec)
     if recorder is not None:
@@ -272,8 +350,29 @@ def summarize_run(records: list[dict], cfg: RunConfig) -> dict:
     s["mean_switch_step"] = float(np.mean([r["switch_step"] for r in switched])) if switched else None
     fs = [r["false_switch"] for r in switched if r.get("false_switch") is not None]
     s["false_switch_rate"] = float(np.mean(fs)) if fs else None
+    s.update(localisation_summary(records))
     s["config"] = to_dict(cfg)
     return finite_or_none(s)
+
+
+def localisation_summary(records: list[dict]) -> dict:
+    """Drift (mean error at step 100, over the episodes that lasted that long; m and deg) of the agent's pose
+    and of raw odometry, and the mean map figures (``Tracker``)."""
+    out: dict = {}
+    for key in ("pose_error_m", "pose_error_deg", "odometry_error_m", "odometry_error_deg"):
+        v = [r[key][0] for r in records if r.get(key)]
+        out[f"{key.replace('_error', '_drift')}_per_100"] = float(np.mean(v)) if v else None
+    out["drift_episodes"] = sum(1 for r in records if r.get("pose_error_m"))
+    iou = [r["map_obstacle_iou"] for r in records if r.get("map_obstacle_iou") is not None]
+    out["map_obstacle_iou"] = float(np.mean(iou)) if iou else None
+    err = [
+        r["explored_area_m2"] - r["true_explored_area_m2"]
+        for r in records
+        if r.get("explored_area_m2") is not None and r.get("true_explored_area_m2") is not None
+    ]
+    out["explored_area_error_m2"] = float(np.mean(err)) if err else None
+    out["explored_area_abs_error_m2"] = float(np.mean(np.abs(err))) if err else None
+    return out
 
 
 def write_summary(out_dir: Path, records: list[dict], cfg: RunConfig) -> dict:

@@ -73,7 +73,7 @@ def save_model(model, kind: str, path: str | Path, meta: dict | None = None, hal
 def load_model(path: Path, kind: str, config_cls, build):
     """The model of kind ``kind`` in ``path``: its config read into ``config_cls``, built by ``build(config)``,
     its tensors checked against the model's before they are copied."""
-    from safetensors import SafetensorsError
+    from safetensors import SafetensorError
     from safetensors.torch import load_file
 
     side = path.with_suffix(".json")
@@ -91,7 +91,7 @@ def load_model(path: Path, kind: str, config_cls, build):
     model = build(_dataclass_from(config_cls, doc["config"], f"checkpoint '{path}'"))
     try:
         tensors = load_file(str(path))
-    except (SafetensorsError, OSError, ValueError) as e:
+    except (SafetensorError, OSError, RuntimeError, ValueError) as e:
         raise CheckpointError(f"checkpoint '{path}' is not a readable safetensors file ({e}); truncated?") from None
     want = model.state_dict()
     for k, v in tensors.items():

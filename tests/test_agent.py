@@ -23,7 +23,7 @@ def test_bad_config_is_refused():
     with pytest.raises(ValueError, match="unknown mapper 'lidar'.*choose one of depth, gt"):
         ANSAgent(AgentConfig(mapper="lidar"))
     with pytest.raises(ValueError, match="outside"):
-        ANSAgent(AgentConfig(switch=SwitchConfig(threshold=1.5)))
+        ANSAgent(AgentConfig(mapper="depth", switch=SwitchConfig(threshold=1.5)))
 
 
 @pytest.fixture(scope="module")

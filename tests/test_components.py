@@ -26,7 +26,9 @@ def test_oracles_are_exactly_the_components_named_gt_or_oracle(kind, name):
 
 
 def test_sensors_come_from_the_configured_components():
-    assert sensors_of(AgentConfig()) == ("rgb", "imagegoal", "pose", "depth")
+    assert sensors_of(AgentConfig()) == ("rgb", "imagegoal", "pose")  # the default: learned mapper, no depth
+    assert sensors_of(AgentConfig(mapper="depth")) == ("rgb", "imagegoal", "pose", "depth")
+    assert not is_oracle_config(AgentConfig())
     assert not is_oracle_config(AgentConfig(perception="none"))
     assert is_oracle_config(AgentConfig(perception="none", pose="gt"))
     assert is_oracle_config(AgentConfig(kind="shortest-path", perception="none"))
@@ -77,6 +79,14 @@ def test_the_non_oracle_agent_runs_on_its_sensors_alone():
     assert not hasattr(agent, "env")
 
 
+def test_the_default_navigator_runs_without_depth_and_without_ground_truth():
+    # learned mapper, corrected pose, shipped DEBiT: the observations hold rgb, the goal and odometry only, and
+    # the handle raises on any use
+    agent = _sensor_rollout(AgentConfig(), steps=40)
+    assert agent.sensors == ("rgb", "imagegoal", "pose")
+    assert agent.map.explored.sum() > 200 and agent.step_i == 40
+
+
 @pytest.mark.parametrize(
     "cfg",
     [
@@ -117,7 +127,7 @@ def test_map_grows_around_an_agent_that_walks_far(tmp_path):
     scenes._CACHE[("test:corridor", "y", 1.0, None, None)] = scene
     try:
         env = ImageNavEnv(episodes=[ep], depth_sensor=True)
-        agent = ANSAgent(AgentConfig(pose="gt", perception="none"))
+        agent = ANSAgent(AgentConfig(mapper="depth", pose="gt", perception="none"))
         obs, _ = env.reset(seed=0, options={"episode_index": 0})
         agent.reset(0, EnvPrivileged(env))
         start_shape = agent.map.spec.shape

@@ -104,8 +104,8 @@ def test_the_navigator_runs_with_the_learned_perception_interfaces(tmp_path):
     save(Binocular(variant("debit-p")), ckpt)
     eps = shipped_episodes("val")[:1]
     for cfg in (
-        AgentConfig(perception="matching"),
-        AgentConfig(perception="debit", debit=DebitPerceptionConfig(str(ckpt))),
+        AgentConfig(mapper="depth", pose="odometry", perception="matching"),
+        AgentConfig(mapper="depth", pose="odometry", perception="debit", debit=DebitPerceptionConfig(str(ckpt))),
     ):
         assert not is_oracle_config(cfg)
         agent = ANSAgent(cfg)

@@ -16,7 +16,9 @@ T = 0.5
 
 
 def make(**switch):
-    agent = ANSAgent(AgentConfig(perception="none", switch=SwitchConfig(threshold=T, **switch)))
+    agent = ANSAgent(
+        AgentConfig(mapper="depth", pose="odometry", perception="none", switch=SwitchConfig(threshold=T, **switch))
+    )
     agent.reset(0)
     return agent
 
@@ -71,7 +73,7 @@ def test_the_latch_keeps_fusing_above_release_ratio_times_t():
 
 
 def test_a_zero_visibility_estimate_above_a_zero_threshold_has_a_floor_weight():
-    a = ANSAgent(AgentConfig(perception="none", switch=SwitchConfig(threshold=0.0)))
+    a = ANSAgent(AgentConfig(mapper="depth", pose="odometry", perception="none", switch=SwitchConfig(threshold=0.0)))
     a.reset(0)
     a._switch(P0, est(2.0, v=1e-6))
     assert a.mode == Mode.SEEK and a.fused_w == pytest.approx(1e-3)

@@ -175,3 +175,29 @@ def training_curves(out: str | Path, log_csv: str | Path, eval_csv: str | Path, 
     axes[1].set_xlabel("step")
     axes[1].set_title("held-out evaluation")
     save_png(fig, out)
+
+
+def mapper_figure(out: str | Path, rgb: np.ndarray, pred: np.ndarray, true: np.ndarray, title: str = "") -> None:
+    """Frames with the predicted and the true egocentric patch side by side (one row per frame): grey
+    explored, black obstacle, white unknown; the agent at the bottom centre, looking up."""
+
+    def paint(ego):
+        img = np.ones(ego.shape[1:] + (3,), np.float32)
+        img[ego[1] > 0] = 0.75
+        img[ego[0] > 0] = 0.0
+        return img
+
+    n = len(rgb)
+    fig, axes = plt.subplots(n, 3, figsize=(6.6, 2.2 * n), dpi=100, squeeze=False)
+    for i in range(n):
+        for j, (im, name) in enumerate(
+            ((rgb[i], "RGB"), (paint(pred[i]), "predicted"), (paint(true[i]), "depth projection"))
+        ):
+            ax = axes[i, j]
+            ax.imshow(im, interpolation="nearest")
+            ax.set_xticks([]), ax.set_yticks([])
+            if i == 0:
+                ax.set_title(name, fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    save_png(fig, out)

@@ -35,7 +35,10 @@ def blueprint():
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial2DView(origin="map", name="map"),
+                rrb.Horizontal(
+                    rrb.Spatial2DView(origin="map", name="map (the agent's)"),
+                    rrb.Spatial2DView(origin="true_map", name="true map, true (red) and believed (blue) path"),
+                ),
                 rrb.TimeSeriesView(origin="plots", name="visibility v vs threshold T"),
             ),
             rrb.Vertical(
@@ -131,6 +134,12 @@ class RerunRecorder:
             ),
             static=True,
         )
+        self.rec.log(
+            "true_map",
+            rr.AnnotationContext([(0, "free", (235, 235, 225)), (1, "obstacle", (40, 40, 60))]),
+            static=True,
+        )
+        self.true_traj: list = []
         self.rec.log("goal/image", rr.Image(env._goal_frame.rgb))
         g = env.episode.goal_pose
         self.rec.log(
@@ -195,6 +204,18 @@ class RerunRecorder:
 
         traj = [px(x, z) for x, z in agent.trajectory]
         self.rec.log("map/trajectory", rr.LineStrips2D([traj], colors=[[255, 60, 60]]))
+        # the evaluator's view beside it: the scene's true obstacles on the agent's map grid, the true path
+        # (red) and the path the agent believes it took (blue); their gap is the localisation drift
+        if step % self.map_every == 0:
+            from ans_debit.privileged import EnvPrivileged
+
+            truth = EnvPrivileged(self.env).obstacle_map(spec)
+            self.rec.log("true_map/image", rr.SegmentationImage(truth.astype(np.uint8)))
+        t = self.env.episode_frame_pose()
+        self.true_traj.append((t.x, t.z))  # episode frame: the map may grow, so pixels are made at each step
+        true_px = [px(x, z) for x, z in self.true_traj]
+        self.rec.log("true_map/true_path", rr.LineStrips2D([true_px], colors=[[230, 40, 40]]))
+        self.rec.log("true_map/believed_path", rr.LineStrips2D([traj], colors=[[40, 90, 230]]))
         if agent.ltg is not None:
             self.rec.log(
                 "map/long_term_goal",

@@ -1,0 +1,90 @@
+"""Write the shipped mapper's model card (markdown) from its exported JSON and ``eval mapper --json`` outputs.
+
+    python scripts/mapper_card.py mapping/weights/mapper.safetensors \
+        --val "depth network (shipped)=V/depth.json" "ANS mapper=V/ans.json" \
+        --test "depth network (shipped)=T/depth.json" "ANS mapper=T/ans.json" \
+        --notes notes.md --out mapping/weights/MODEL_CARD.md
+
+Every figure in the card is read from those files; nothing is typed in by hand. The constant row is the
+naive reference each ``eval mapper`` output carries (taken from the first file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def _rows(specs: list[str]) -> list[tuple[str, dict]]:
+    out = []
+    for s in specs:
+        name, _, path = s.rpartition("=")
+        out.append((name, json.loads(Path(path).read_text())))
+    return out
+
+
+COLS = ("obstacle_iou", "obstacle_f1", "explored_iou", "explored_f1", "free_iou", "miou")
+
+
+def table(rows: list[tuple[str, dict]]) -> str:
+    lines = [
+        "| mapper | obstacle IoU | obstacle F1 | explored IoU | explored F1 | free IoU | mIoU (free, obstacle) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, r in rows + [("constant (majority patch of 2 train apartments)", rows[0][1]["constant"])]:
+        lines.append(f"| {name} | " + " | ".join(f"{r[k]:.3f}" for k in COLS) + " |")
+    first = rows[0][1]
+    lines.append("")
+    lines.append(f"{first['frames']} frames from {first['scenes']} {first['split']} apartments.")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("checkpoint")
+    ap.add_argument("--val", nargs="+", required=True)
+    ap.add_argument("--test", nargs="+", default=[])
+    ap.add_argument("--notes", default=None, help="markdown appended after the tables")
+    ap.add_argument("--out", required=True)
+    a = ap.parse_args()
+    ck = Path(a.checkpoint)
+    doc = json.loads(ck.with_suffix(".json").read_text())
+    card, cfg = doc["card"], doc["config"]
+    h = card["hardware"]
+    lines = [
+        "# The shipped depth-free mapper",
+        "",
+        f"`{ck.name}` ({ck.stat().st_size / 1e6:.1f} MB, {card['dtype']}) with `{ck.with_suffix('.json').name}`: "
+        f"design `{cfg['design']}`, encoder width {cfg['width']}, input {cfg['input_px']} px, for a "
+        f"{cfg['camera']['width_px']}x{cfg['camera']['height_px']} camera, HFOV {cfg['camera']['hfov_deg']}, "
+        f"{cfg['camera']['height_m']} m high (`mapping.learned`). It sees one RGB frame and nothing else.",
+        "",
+        "## How it was made",
+        "",
+        "```bash",
+        card["command"],
+        f"ans-debit train export {card['exported_from']} --out {ck} {'--half' if card['dtype'] == 'float16' else ''}",
+        "```",
+        "",
+        f"- seed {card['seed']}; {card['steps']} steps, {card['frames_seen']:,} training frames (rendered from "
+        f"training apartments while it trained); training time {card['train_seconds'] / 60:.1f} min",
+        f"- hardware: {h['cpu']}, {h['cores']} cores, torch {h['torch']}, device {h['device']}",
+        f"- stored minus trained output, max abs: {card['stored_vs_trained_max_abs_diff']:.2e}",
+        "",
+        "## Per-frame figures against the depth projection (`ans-debit eval mapper`)",
+        "",
+        "Val (used for the choice of design):",
+        "",
+        table(_rows(a.val)),
+        "",
+    ]
+    if a.test:
+        lines += ["Test (never used for choices):", "", table(_rows(a.test)), ""]
+    if a.notes:
+        lines += [Path(a.notes).read_text().rstrip(), ""]
+    Path(a.out).write_text("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,324 @@
+"""The depth-free mapper (mapping.learned, its trainer, checkpoints and metrics) and pose correction."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ans_debit.mapper_training import MapperDataConfig, MapperTrainConfig, frame_metrics, train
+from mapping.checkpoints import load_mapper, save_mapper
+from mapping.frames import GridSpec, Pose2D
+from mapping.global_map import GlobalMap, MapConfig
+from mapping.learned import LearnedMapper, LearnedMapperConfig, mapper_loss
+from mapping.pose_correction import CorrectedPose, CorrectionConfig, compose, match, relative_motion
+from mapping.projection import EgoMap
+from perception.checkpoints import CheckpointError
+
+
+# ------------------------------------------------------------------------------------------ metrics
+def _naive(pred, true):
+    """Per-frame IoU and F1 written out cell by cell."""
+    out = {}
+    for name in ("obstacle", "explored", "free"):
+        ious, f1s = [], []
+        for p, t in zip(pred, true):
+            inter = union = np_ = nt = 0
+            for i in range(p.shape[1]):
+                for j in range(p.shape[2]):
+                    if name == "obstacle":
+                        a, b = p[0, i, j] == 1, t[0, i, j] == 1
+                    elif name == "explored":
+                        a, b = p[1, i, j] == 1, t[1, i, j] == 1
+                    else:
+                        a, b = p[1, i, j] == 1 and p[0, i, j] == 0, t[1, i, j] == 1 and t[0, i, j] == 0
+                    inter += a and b
+                    union += a or b
+                    np_ += a
+                    nt += b
+            if union:
+                ious.append(inter / union)
+                f1s.append(2 * inter / (np_ + nt))
+        out[f"{name}_iou"], out[f"{name}_f1"] = np.mean(ious), np.mean(f1s)
+    return out
+
+
+def test_frame_metrics_against_a_cell_by_cell_count():
+    rng = np.random.default_rng(0)
+    pred = (rng.random((5, 2, 9, 9)) < 0.3).astype(np.uint8)
+    true = (rng.random((5, 2, 9, 9)) < 0.4).astype(np.uint8)
+    true[2] = 0
+    pred[2] = 0  # an empty frame: left out, not counted as 0 or 1
+    got, ref = frame_metrics(pred, true), _naive(pred, true)
+    for k, v in ref.items():
+        assert got[k] == pytest.approx(v, abs=1e-12), k
+    assert got["miou"] == pytest.approx((ref["free_iou"] + ref["obstacle_iou"]) / 2)
+    assert got["frames"] == 5
+    same = frame_metrics(true, true)
+    assert same["obstacle_iou"] == same["explored_f1"] == 1.0
+    assert frame_metrics(1 - true[:2], true[:2])["explored_iou"] == 0.0
+
+
+# ------------------------------------------------------------------------------------------ models
+@pytest.mark.parametrize("design", ["ans", "depth"])
+def test_both_designs_give_patches_and_learn_a_batch(design):
+    torch.manual_seed(0)
+    cfg = LearnedMapperConfig(design=design, width=8, input_px=64, fc_dim=64)
+    m = LearnedMapper(cfg)
+    rgb = torch.randint(0, 256, (4, 112, 112, 3), dtype=torch.uint8)
+    depth = 0.5 + 3 * torch.rand(4, 112, 112)
+    ego = torch.zeros(4, 2, 64, 64, dtype=torch.uint8)  # a learnable target: the same wall and fan in every frame
+    ego[:, 0, 20:23, 10:50] = 1
+    ego[:, 1, 20:, 8:56] = 1
+    batch = {"rgb": rgb, "depth": depth, "ego": ego}
+    opt = torch.optim.Adam(m.parameters(), 3e-3)
+    losses = []
+    for _ in range(25):
+        m.train()
+        loss, _ = mapper_loss(m, m(m.preprocess(rgb)), batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.8 * losses[0]
+    out = m.eval().predict(rgb.numpy())
+    assert len(out) == 4 and all(isinstance(e, EgoMap) for e in out)
+    assert out[0].obstacle.shape == (64, 64) and set(np.unique(out[0].explored)) <= {0.0, 1.0}
+    one = m.predict(rgb.numpy()[0])
+    assert np.array_equal(one.obstacle, out[0].obstacle)
+
+
+def test_depth_design_projects_its_depth_like_the_sensor():
+    from mapping.projection import project_depth
+
+    m = LearnedMapper(LearnedMapperConfig(design="depth", width=8, input_px=64)).eval()
+    rgb = np.random.default_rng(1).integers(0, 256, (2, 112, 112, 3), dtype=np.uint8)
+    with torch.no_grad():
+        d = m.depth_from_output(m(m.preprocess(torch.from_numpy(rgb)))).numpy()
+    got = m.predict(rgb)
+    for e, dd in zip(got, d):
+        ref = project_depth(dd, 90.0, 1.25)
+        assert np.array_equal(e.obstacle, ref.obstacle) and np.array_equal(e.explored, ref.explored)
+
+
+def test_config_errors():
+    with pytest.raises(ValueError, match="unknown mapper design"):
+        LearnedMapperConfig(design="lidar").check()
+    with pytest.raises(ValueError, match="multiple of 32"):
+        LearnedMapperConfig(input_px=100).check()
+
+
+# ------------------------------------------------------------------------------------- checkpoints
+def test_checkpoint_round_trip_and_clear_errors(tmp_path):
+    m = LearnedMapper(LearnedMapperConfig(design="ans", width=8, input_px=64, fc_dim=32)).eval()
+    path = tmp_path / "m.safetensors"
+    save_mapper(m, path, {"note": 1})
+    back = load_mapper(path)
+    x = torch.randint(0, 256, (2, 112, 112, 3), dtype=torch.uint8)
+    with torch.no_grad():
+        assert torch.equal(m(m.preprocess(x)), back(back.preprocess(x)))
+    assert back.config == m.config
+    # another model's config: a DEBiT checkpoint's JSON
+    side = json.loads(path.with_suffix(".json").read_text())
+    bad = tmp_path / "debit.safetensors"
+    bad.write_bytes(path.read_bytes())
+    bad.with_suffix(".json").write_text(json.dumps({"config": {"patch_size": 16, "variant": "debit-n"}}))
+    with pytest.raises(CheckpointError, match="holds a debit model, not a mapper"):
+        load_mapper(bad)
+    # wrong shapes: the JSON says width 16, the tensors are width 8
+    wide = tmp_path / "wide.safetensors"
+    wide.write_bytes(path.read_bytes())
+    wide.with_suffix(".json").write_text(json.dumps({**side, "config": {**side["config"], "width": 16}}))
+    with pytest.raises(CheckpointError, match=r"wide.safetensors': tensor '.*' has shape"):
+        load_mapper(wide)
+    # truncated
+    cut = tmp_path / "cut.safetensors"
+    cut.write_bytes(path.read_bytes()[:5000])
+    cut.with_suffix(".json").write_text(path.with_suffix(".json").read_text())
+    with pytest.raises(CheckpointError, match="cut.safetensors' is not a readable safetensors file"):
+        load_mapper(cut)
+    # an unknown config field, a missing JSON, a missing file
+    odd = tmp_path / "odd.safetensors"
+    odd.write_bytes(path.read_bytes())
+    odd.with_suffix(".json").write_text(json.dumps({**side, "config": {**side["config"], "layers": 3}}))
+    with pytest.raises(CheckpointError, match="unknown config field 'layers'"):
+        load_mapper(odd)
+    path.with_suffix(".json").unlink()
+    with pytest.raises(CheckpointError, match="m.json' is missing beside it"):
+        load_mapper(path)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_mapper(tmp_path / "nothing.safetensors")
+
+
+def test_the_component_refuses_another_camera(tmp_path):
+    from ans_debit.components import LearnedMapper as Component
+    from ans_debit.components import LearnedMapperSettings
+    from ans_debit.sim.camera import CameraConfig
+
+    m = LearnedMapper(LearnedMapperConfig(width=8, input_px=64))
+    save_mapper(m, tmp_path / "m.safetensors")
+    settings = LearnedMapperSettings(checkpoint=str(tmp_path / "m.safetensors"))
+    Component(settings, CameraConfig())
+    with pytest.raises(ValueError, match="trained for a 112x112 camera, HFOV 90.0.*this camera is 112x112, HFOV 70"):
+        Component(settings, CameraConfig(hfov_deg=70.0))
+
+
+# ------------------------------------------------------------------------------------------ training
+def test_training_resumes_exactly(tmp_path, monkeypatch):
+    from ans_debit.training import weights_sha256
+    from perception import train as ptrain
+
+    cfg = MapperTrainConfig(
+        design="ans", width=4, input_px=64, fc_dim=16, steps=6, batch_size=4, eval_every=3, ckpt_every=3
+    )
+    data = MapperDataConfig(
+        scenes_per_chunk=1, steps_per_chunk=2, goals=2, mix_chunks=2, workers=0, val_scenes=1, val_frames=12
+    )
+    full = tmp_path / "full"
+    train(cfg, data, full, show_progress=False)
+    # the same run stopped (Ctrl-C) right after its checkpoint at step 3, then resumed
+    orig = ptrain.save_state
+
+    def stop_at_3(path, model, opt, step, extra=None):
+        orig(path, model, opt, step, extra)
+        if step == 3:
+            raise KeyboardInterrupt
+
+    short = tmp_path / "short"
+    monkeypatch.setattr(ptrain, "save_state", stop_at_3)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, data, short, show_progress=False)
+    monkeypatch.setattr(ptrain, "save_state", orig)
+    assert not (short / "model.safetensors").exists()
+    train(cfg, data, short, resume=True, show_progress=False)
+    a, c = (load_mapper(d / "model.safetensors") for d in (full, short))
+    assert weights_sha256(a) == weights_sha256(c)
+    assert (short / "eval.csv").read_text() == (full / "eval.csv").read_text()
+    with pytest.raises(Exception, match="other settings"):
+        train(MapperTrainConfig(**{**cfg.__dict__, "lr": 5e-4}), data, short, resume=True, show_progress=False)
+    # a different seed trains other weights
+    other = tmp_path / "other"
+    train(MapperTrainConfig(**{**cfg.__dict__, "seed": 1}), data, other, show_progress=False)
+    assert weights_sha256(load_mapper(other / "model.safetensors")) != weights_sha256(a)
+
+
+# ---------------------------------------------------------------------------------- pose correction
+def test_relative_motion_and_compose_invert():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        a = Pose2D(*rng.normal(size=2), float(rng.uniform(-3, 3)))
+        b = Pose2D(*rng.normal(size=2), float(rng.uniform(-3, 3)))
+        c = compose(a, relative_motion(a, b))
+        assert c.x == pytest.approx(b.x) and c.z == pytest.approx(b.z)
+        assert math.remainder(c.yaw - b.yaw, 2 * math.pi) == pytest.approx(0, abs=1e-12)
+    # forward 1 m at yaw 0 is -Z; left is -X
+    assert relative_motion(Pose2D(0, 0, 0), Pose2D(0, -1, 0))[:2] == pytest.approx((1, 0))
+    assert relative_motion(Pose2D(0, 0, 0), Pose2D(-1, 0, 0))[:2] == pytest.approx((0, 1))
+
+
+def _room_map(pose: Pose2D) -> tuple[GlobalMap, EgoMap]:
+    """A map with an L of walls and a box, and the patch the agent at ``pose`` sees of it."""
+    gm = GlobalMap(GridSpec(rows=200, cols=200, resolution_m=0.05, origin_x=-5.0, origin_z=-5.0))
+    walls = np.zeros((200, 200), np.float32)
+    walls[40:44, 60:160] = 1  # a wall 2.8-3 m ahead (z = -3)
+    walls[40:140, 150:154] = 1  # a wall on the right
+    walls[70:80, 80:90] = 1  # a box
+    gm.data[0] = walls
+    gm.data[1] = 1.0
+    V = 64
+    ego = np.zeros((2, V, V), np.float32)
+    res = 0.05
+    for i in range(V):
+        for j in range(V):
+            f, r = (V - 1 - i + 0.5) * res, (j - V // 2 + 0.5) * res
+            x = pose.x - math.sin(pose.yaw) * f + math.cos(pose.yaw) * r
+            z = pose.z - math.cos(pose.yaw) * f - math.sin(pose.yaw) * r
+            rr, cc = gm.spec.world_to_cell(x, z)
+            if abs(r) < f:  # a 90 deg fan
+                ego[1, i, j] = 1
+                ego[0, i, j] = walls[rr, cc]
+    return gm, EgoMap(ego[0], ego[1])
+
+
+def test_matching_recovers_an_offset_and_keeps_the_prior_without_structure():
+    truth = Pose2D(0.02, 0.01, math.radians(3.0))
+    gm, ego = _room_map(truth)
+    cfg = CorrectionConfig(prior_weight=0.5)
+    prior = Pose2D(truth.x + 0.05, truth.z - 0.025, truth.yaw - math.radians(0.75))
+    best, info = match(gm, ego, prior, 0.05, cfg)
+    assert info["matched"] and info["gain"] > 0
+    err_before = math.hypot(prior.x - truth.x, prior.z - truth.z)
+    assert math.hypot(best.x - truth.x, best.z - truth.z) < err_before / 2
+    assert abs(best.yaw - truth.yaw) < abs(prior.yaw - truth.yaw) / 2
+    # at the truth it stays
+    same, _ = match(gm, ego, truth, 0.05, cfg)
+    assert math.hypot(same.x - truth.x, same.z - truth.z) <= 0.025 + 1e-9
+    # nothing to match: an empty patch or an empty map
+    empty = EgoMap(np.zeros_like(ego.obstacle), ego.explored)
+    assert match(gm, empty, prior, 0.05, cfg) == (prior, {"matched": False, "offset": (0.0, 0.0, 0.0), "gain": 0.0})
+    blank = GlobalMap(gm.spec)
+    assert match(blank, ego, prior, 0.05, cfg)[0] == prior
+
+
+def test_corrected_pose_integrates_odometry_motion_from_its_own_estimate():
+    src = CorrectedPose(CorrectionConfig(estimator=False))
+    assert src({"pose": np.array([0.0, 0.0, 0.0])}) == Pose2D(0.0, 0.0, 0.0)
+    src.estimate = Pose2D(1.0, 0.0, 0.0)  # as if a correction had moved it 1 m along +X
+    p = src({"pose": np.array([0.0, -0.25, 0.0])})  # the odometry says: 0.25 m forward
+    assert p.x == pytest.approx(1.0) and p.z == pytest.approx(-0.25) and p.yaw == pytest.approx(0.0)
+
+
+def test_default_navigator_uses_no_depth_and_no_ground_truth():
+    from ans_debit.components import BASE_SENSORS, AgentConfig, is_oracle_config, sensors_of
+    from ans_debit.config import RunConfig
+
+    a = RunConfig().agent
+    assert (a.mapper, a.pose, a.perception) == ("learned", "corrected", "debit")
+    assert sensors_of(a) == BASE_SENSORS and "depth" not in sensors_of(a)
+    assert not is_oracle_config(a)
+    assert RunConfig().env.odometry.model == "locobot"
+    assert sensors_of(AgentConfig(mapper="depth")) == BASE_SENSORS + ("depth",)
+    assert MapConfig().resolution_m == 0.05
+
+
+# ---------------------------------------------------------------------------------- pose estimator
+def test_warp_previous_moves_cells_the_way_the_agent_moved():
+    from mapping.pose_estimator import warp_previous
+
+    V, res = 64, 0.05
+    prev = np.zeros((2, V, V))
+    prev[0, 30, 20] = 1  # 1.675 m ahead, 0.575 m to the left
+    assert np.argwhere(warp_previous(prev, (0.0, 0.0, 0.0), res)[0]).tolist() == [[30, 20]]
+    assert np.argwhere(warp_previous(prev, (0.25, 0.0, 0.0), res)[0]).tolist() == [[35, 20]]  # 5 cells nearer
+    assert np.argwhere(warp_previous(prev, (0.0, 0.25, 0.0), res)[0]).tolist() == [[30, 25]]  # stepped left
+    # turning left by the angle of the point's bearing puts it straight ahead, at the same range
+    f, r = (V - 1 - 30 + 0.5) * res, (20 - V // 2 + 0.5) * res
+    got = np.argwhere(warp_previous(prev, (0.0, 0.0, math.atan2(-r, f)), res)[0])
+    assert 1 <= len(got) <= 2 and all(abs(c - V // 2) <= 1 for c in got[:, 1])  # nearest cell: may land twice
+    assert all(abs((V - 1 - g + 0.5) * res - math.hypot(f, r)) < 2 * res for g in got[:, 0])
+
+
+def test_pose_estimator_learns_a_turn_bias_from_trajectories():
+    """A toy version of what it is for: the sensor's yaw bias on left turns is read off the patches."""
+    from ans_debit.pose_training import PoseDataConfig, inputs, trajectories
+    from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
+
+    torch.manual_seed(0)
+    data = PoseDataConfig(steps_per_trajectory=30)
+    d = trajectories("procedural:v1/3", data, 2, 0)
+    m = PoseEstimator(PoseEstimatorConfig(fc_dim=32))
+    x = torch.from_numpy(inputs(m, d["prev"], d["cur"], d["sensed"]))
+    y = torch.from_numpy(d["target"]) / torch.tensor(m.config.target_scale, dtype=torch.float32)
+    opt = torch.optim.Adam(m.parameters(), 1e-3)
+    first = None
+    for _ in range(40):
+        m.train()
+        loss = ((m(x) - y) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        first = first if first is not None else loss.item()
+    assert loss.item() < 0.6 * first
+    res = m.eval().residual(d["prev"][0], d["cur"][0], tuple(d["sensed"][0]))
+    assert len(res) == 3 and all(math.isfinite(v) for v in res)
