@@ -1005,7 +1005,7 @@ def cmd_train_export(args) -> int:
         task = json.loads((Path(args.run) / "config.json").read_text())["train"]["task"]
     except (OSError, ValueError, KeyError, TypeError):
         task = None
-    if task == "mapper":
+    if task in ("mapper", "pose"):
         from .mapper_training import export as export_mapper
 
         print(dumps(export_mapper(Path(args.run), Path(args.out), half=args.half)))

@@ -108,6 +108,8 @@ class LearnedMapperSettings:
     shipped with ans-debit (``mapping/weights/MODEL_CARD.md``)."""
     threads: int = 1
     """torch threads (0: torch's default; one keeps episodes bit-identical whatever ``--workers`` is)."""
+    checkpoint_sha256: str | None = None
+    """Recorded by the runner: the content hash of the checkpoint (and of its JSON)."""
 
 
 @dataclass(frozen=True)

@@ -93,6 +93,8 @@ RESOLVED_KEYS = (
     "episodes.set_sha256",
     "episodes.selected_sha256",
     "agent.debit.checkpoint_sha256",
+    "agent.learned.checkpoint_sha256",
+    "agent.correction.estimator_sha256",
 )
 """Recorded by the runner, refused by ``--set``."""
 

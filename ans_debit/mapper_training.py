@@ -382,25 +382,34 @@ def default_out() -> Path:
 
 # ------------------------------------------------------------------------------------------- export
 def command_of(doc: dict, out: str) -> str:
-    """The ``ans-debit train mapper`` command that makes a run with the config ``doc``, every setting spelled
-    out (the flags are the config fields' names)."""
+    """The ``ans-debit train mapper|pose`` command that makes a run with the config ``doc``, every setting
+    spelled out (the flags are the config fields' names; the pose trainer's noise model is ``--noise``)."""
     t, d = doc["train"], doc["data"]
-    argv = ["ans-debit", "train", "mapper"]
+    argv = ["ans-debit", "train", t["task"]]
     for k, v in t.items():
         if k != "task":
             argv += [f"--{k.replace('_', '-')}", str(v)]
     for k, v in d.items():
         if k not in ("camera", "prefetch"):
-            argv += [f"--{k.replace('_', '-')}", str(v)]
+            argv += ["--noise" if k == "noise_model" else f"--{k.replace('_', '-')}", str(v)]
     return " ".join(argv + ["--out", out])
 
 
+def _load_run_model(path: Path, task: str):
+    from mapping.checkpoints import load_mapper, load_model
+    from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
+
+    if task == "pose":
+        return load_model(path, "pose", PoseEstimatorConfig, PoseEstimator)
+    return load_mapper(path)
+
+
 def export(run: Path, out: Path, half: bool = False) -> dict:
-    """A finished mapper run's model as a checkpoint to ship (``out`` .safetensors + .json) with its card
-    data; the stored model is checked against the trained one on a few frames."""
+    """A finished mapper or pose-estimator run's model as a checkpoint to ship (``out`` .safetensors + .json)
+    with its card data; the stored model is checked against the trained one on random inputs."""
     import torch
 
-    from mapping.checkpoints import load_mapper, save_mapper
+    from mapping.checkpoints import save_model
     from perception.checkpoints import CheckpointError
 
     from .rundir import atomic_write_text, dumps
@@ -413,11 +422,12 @@ def export(run: Path, out: Path, half: bool = False) -> dict:
     for f in ("config.json", "model.json", "model.safetensors"):
         if not (run / f).is_file():
             raise UserError(f"'{run}' is not a finished training run (no {f}); finish it with --resume")
+    doc = json.loads((run / "config.json").read_text())
+    task = doc["train"]["task"]
     try:
-        model = load_mapper(run / "model.safetensors")
+        model = _load_run_model(run / "model.safetensors", task)
     except CheckpointError as e:
         raise UserError(str(e)) from None
-    doc = json.loads((run / "config.json").read_text())
     card = json.loads((run / "model.json").read_text())
     cmds = (run / "commands.txt").read_text().splitlines() if (run / "commands.txt").exists() else []
     meta = {
@@ -427,7 +437,7 @@ def export(run: Path, out: Path, half: bool = False) -> dict:
             "commands_run": cmds,
             "seed": doc["train"]["seed"],
             "steps": card["steps"],
-            "frames_seen": card["frames_seen"],
+            "examples_seen": card.get("frames_seen", card.get("samples_seen")),
             "train_seconds": card["train_seconds"],
             "hardware": card["hardware"],
             "final_eval": card["final_eval"],
@@ -435,11 +445,19 @@ def export(run: Path, out: Path, half: bool = False) -> dict:
         }
     }
     out.parent.mkdir(parents=True, exist_ok=True)
-    save_mapper(model, out, meta, half=half)
-    back = load_mapper(out)
-    x = torch.randint(0, 256, (4, model.config.camera.height_px, model.config.camera.width_px, 3), dtype=torch.uint8)
-    with torch.no_grad():
-        a, b = model(model.preprocess(x)), back(back.preprocess(x))
+    save_model(model, task, out, meta, half=half)
+    back = _load_run_model(out, task)
+    g = torch.Generator().manual_seed(0)
+    if task == "pose":
+        V = model.config.vision_range_cells
+        x = (torch.rand(4, 4, V, V, generator=g) > 0.7).float()
+        with torch.no_grad():
+            a, b = model(x), back(x)
+    else:
+        cam = model.config.camera
+        x = torch.randint(0, 256, (4, cam.height_px, cam.width_px, 3), dtype=torch.uint8, generator=g)
+        with torch.no_grad():
+            a, b = model(model.preprocess(x)), back(back.preprocess(x))
     diff = float((a - b).abs().max())
     meta["card"]["stored_vs_trained_max_abs_diff"] = diff
     side = out.with_suffix(".json")

@@ -127,7 +127,38 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
                 cfg.agent, debit=replace(cfg.agent.debit, checkpoint_sha256=_checkpoint_sha(cfg.agent.debit.checkpoint))
             ),
         )
-    return cfg, selected
+    a = cfg.agent
+    if a.kind == "ans" and a.mapper == "learned":
+        sha = _mapping_checkpoint_sha(a.learned.checkpoint, "mapper.safetensors", "mapper", cfg)
+        a = replace(a, learned=replace(a.learned, checkpoint_sha256=sha))
+    if a.kind == "ans" and a.pose == "corrected" and a.correction.estimator:
+        sha = _mapping_checkpoint_sha(a.correction.estimator_checkpoint, "pose-estimator.safetensors", "pose", cfg)
+        a = replace(a, correction=replace(a.correction, estimator_sha256=sha))
+    return replace(cfg, agent=a), selected
+
+
+def _mapping_checkpoint_sha(path: str | None, default: str, kind: str, cfg: RunConfig) -> str:
+    """SHA-256 of a learned mapper's or pose estimator's checkpoint (and its JSON), after checking that it
+    loads and (mapper) fits the camera; a one-line error otherwise, before anything is written."""
+    from mapping.checkpoints import WEIGHTS, load_mapper, load_model, resolve
+    from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
+    from perception.checkpoints import CheckpointError
+
+    from .training import _file_sha
+
+    try:
+        p = resolve(path, WEIGHTS / default)
+        if kind == "mapper":
+            from .components import LearnedMapper, LearnedMapperSettings
+
+            LearnedMapper(LearnedMapperSettings(checkpoint=str(p), threads=0), cfg.env.camera)
+            load_mapper(p)
+        else:
+            load_model(p, "pose", PoseEstimatorConfig, PoseEstimator)
+    except (CheckpointError, ValueError) as e:
+        key = "agent.learned.checkpoint" if kind == "mapper" else "agent.correction.estimator_checkpoint"
+        raise UserError(f"{e} (another one: --set {key}=FILE)") from None
+    return _file_sha(p) + _file_sha(p.with_suffix(".json"))[:16]
 
 
 def _checkpoint_sha(path: str | None) -> str:

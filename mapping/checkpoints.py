@@ -47,7 +47,7 @@ def resolve(path: str | Path | None, default: Path) -> Path:
             f"checkpoint '{p}' is a directory without model.safetensors (a finished training run has one)"
         )
     if not p.is_file():
-        hint = "; reinstall ans-debit or give --checkpoint" if path is None else ""
+        hint = " (the shipped one is missing from this installation; reinstall ans-debit)" if path is None else ""
         raise CheckpointError(f"checkpoint '{p}' does not exist{hint}")
     return p
 

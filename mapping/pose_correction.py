@@ -41,6 +41,8 @@ class CorrectionConfig:
     """Add the learned estimator's residual to the odometry's motion (``mapping.pose_estimator``)..."""
     estimator_checkpoint: str | None = None
     """...of this checkpoint (a .safetensors with its .json, or a ``train pose`` run); None: the shipped one."""
+    estimator_sha256: str | None = None
+    """Recorded by the runner: the content hash of the estimator's checkpoint (and of its JSON)."""
     matching: bool = True
     """Refine the result by correlative matching against the map."""
 

@@ -45,6 +45,7 @@ def main() -> None:
     ap.add_argument("checkpoint")
     ap.add_argument("--val", nargs="+", required=True)
     ap.add_argument("--test", nargs="+", default=[])
+    ap.add_argument("--pose", default=None, help="the shipped pose estimator (its exported .safetensors)")
     ap.add_argument("--notes", default=None, help="markdown appended after the tables")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
@@ -67,7 +68,7 @@ def main() -> None:
         f"ans-debit train export {card['exported_from']} --out {ck} {'--half' if card['dtype'] == 'float16' else ''}",
         "```",
         "",
-        f"- seed {card['seed']}; {card['steps']} steps, {card['frames_seen']:,} training frames (rendered from "
+        f"- seed {card['seed']}; {card['steps']} steps, {card['examples_seen']:,} training frames (rendered from "
         f"training apartments while it trained); training time {card['train_seconds'] / 60:.1f} min",
         f"- hardware: {h['cpu']}, {h['cores']} cores, torch {h['torch']}, device {h['device']}",
         f"- stored minus trained output, max abs: {card['stored_vs_trained_max_abs_diff']:.2e}",
@@ -81,6 +82,34 @@ def main() -> None:
     ]
     if a.test:
         lines += ["Test (never used for choices):", "", table(_rows(a.test)), ""]
+    if a.pose:
+        pk = Path(a.pose)
+        pc = json.loads(pk.with_suffix(".json").read_text())["card"]
+        e, ph = pc["final_eval"], pc["hardware"]
+        lines += [
+            "# The shipped odometry-error estimator",
+            "",
+            f"`{pk.name}` ({pk.stat().st_size / 1e6:.1f} MB, {pc['dtype']}): ANS's pose estimator "
+            "(`mapping.pose_estimator`), the learned half of `--pose corrected`.",
+            "",
+            "```bash",
+            pc["command"],
+            f"ans-debit train export {pc['exported_from']} --out {pk} {'--half' if pc['dtype'] == 'float16' else ''}",
+            "```",
+            "",
+            f"- seed {pc['seed']}; {pc['steps']} steps, {pc['examples_seen']:,} training samples (steps of "
+            f"simulated trajectories in training apartments); training time {pc['train_seconds'] / 60:.1f} min",
+            f"- hardware: {ph['cpu']}, {ph['cores']} cores, torch {ph['torch']}, device {ph['device']}",
+            "",
+            "Held-out val trajectories (steps of the robot under the LoCoBot noise; RMSE of the odometry's error "
+            "per step, raw and after the estimator's correction):",
+            "",
+            "| | forward (cm) | left (cm) | yaw (deg) |",
+            "|---|---|---|---|",
+            f"| raw odometry | {e['raw_forward_cm']:.3f} | {e['raw_left_cm']:.3f} | {e['raw_yaw_deg']:.4f} |",
+            f"| corrected | {e['rmse_forward_cm']:.3f} | {e['rmse_left_cm']:.3f} | {e['rmse_yaw_deg']:.4f} |",
+            "",
+        ]
     if a.notes:
         lines += [Path(a.notes).read_text().rstrip(), ""]
     Path(a.out).write_text("\n".join(lines))

@@ -322,3 +322,46 @@ def test_pose_estimator_learns_a_turn_bias_from_trajectories():
     assert loss.item() < 0.6 * first
     res = m.eval().residual(d["prev"][0], d["cur"][0], tuple(d["sensed"][0]))
     assert len(res) == 3 and all(math.isfinite(v) for v in res)
+
+
+def test_missing_or_mismatched_mapping_checkpoints_are_one_line_errors(tmp_path, monkeypatch, capsys):
+    import mapping.checkpoints as mc
+    from tests.test_rundir import assert_one_line_error, call
+
+    monkeypatch.setattr(mc, "WEIGHTS", tmp_path / "gone")
+    code, _, err = call(capsys, "run", "--episodes", "1", "--out", tmp_path / "r")
+    assert_one_line_error(code, err, "missing from this installation")
+    assert "--set agent.learned.checkpoint=FILE" in err and not (tmp_path / "r").exists()
+    # a mapper for another camera
+    save_mapper(LearnedMapper(LearnedMapperConfig(width=8, input_px=64)), tmp_path / "m.safetensors")
+    code, _, err = call(
+        capsys,
+        "run",
+        "--episodes",
+        "1",
+        "--set",
+        f"agent.learned.checkpoint={tmp_path / 'm.safetensors'}",
+        "--set",
+        "env.camera.hfov_deg=60",
+        "--pose",
+        "odometry",
+        "--out",
+        tmp_path / "r2",
+    )
+    assert_one_line_error(code, err, "trained for a 112x112 camera, HFOV 90.0")
+    # a DEBiT checkpoint given as the pose estimator
+    from perception.checkpoints import shipped
+
+    code, _, err = call(
+        capsys,
+        "run",
+        "--episodes",
+        "1",
+        "--mapper",
+        "depth",
+        "--set",
+        f"agent.correction.estimator_checkpoint={shipped()}",
+        "--out",
+        tmp_path / "r3",
+    )
+    assert_one_line_error(code, err, "holds a debit model, not a pose model")
