@@ -709,6 +709,7 @@ def cmd_eval_mapper(args) -> int:
                 perception="oracle",
                 learned=replace(base.agent.learned, checkpoint=str(path)),
             ),
+            env=replace(base.env, max_steps=args.max_steps),
             episodes=replace(base.episodes, split=args.split, num_episodes=args.episodes),
         )
         run_dir = (out or Path(_time.strftime("runs/eval-mapper-%Y%m%d-%H%M%S"))) / "episodes"
@@ -1203,6 +1204,7 @@ def _add_perception(sub) -> None:
         default=0,
         help="also run this many episodes (true pose, oracle perception) and score the aggregated maps",
     )
+    em.add_argument("--max-steps", type=_number(int, 1, 1_000_000), default=1000, help="step cap of those episodes")
     em.add_argument("--out", default=None, help="folder for the figure, the JSON and the episodes' run")
     em.add_argument("--json", action="store_true")
     em.set_defaults(func=cmd_eval_mapper)

@@ -365,3 +365,71 @@ def test_missing_or_mismatched_mapping_checkpoints_are_one_line_errors(tmp_path,
         tmp_path / "r3",
     )
     assert_one_line_error(code, err, "holds a debit model, not a pose model")
+
+
+def test_eval_mapper_reports_frames_and_whole_episode_maps(tmp_path, capsys):
+    from tests.test_rundir import call
+
+    save_mapper(
+        LearnedMapper(LearnedMapperConfig(width=8, input_px=64, fc_dim=32, design="ans")), tmp_path / "m.safetensors"
+    )
+    code, out, err = call(
+        capsys,
+        "eval",
+        "mapper",
+        "--checkpoint",
+        tmp_path / "m.safetensors",
+        "--scenes",
+        "1",
+        "--frames",
+        "12",
+        "--episodes",
+        "1",
+        "--max-steps",
+        "15",
+        "--out",
+        tmp_path / "ev",
+        "--json",
+    )
+    assert code == 0, err
+    res = json.loads(out)
+    for k in ("obstacle_iou", "explored_iou", "obstacle_f1", "explored_f1", "frames"):
+        assert k in res and res["constant"][k] is not None
+    assert res["frames"] == 12 and res["design"] == "ans"
+    ep = res["episodes"]
+    assert ep["count"] == 1 and ep["explored_area_error_m2"] is not None
+    assert (tmp_path / "ev" / "mapper-frames.png").read_bytes()[:4] == b"\x89PNG"
+    assert json.loads((tmp_path / "ev" / "eval-mapper.json").read_text()) == res
+    rec = json.loads((tmp_path / "ev" / "episodes" / "episodes.jsonl").read_text().splitlines()[0])
+    assert rec["true_explored_area_m2"] > 0 and "map_obstacle_iou" in rec
+
+
+def test_runs_record_the_drift_of_the_pose_and_of_raw_odometry():
+    from dataclasses import replace
+
+    from ans_debit.config import RunConfig
+    from ans_debit.envs import shipped_episodes
+    from ans_debit.episode_sets import stratified_order
+    from ans_debit.runner import run_one
+    from ans_debit.sim.motion import OdometryConfig
+
+    ep = stratified_order(shipped_episodes("val"))[2]  # a hard one: it does not end before step 100
+    base = RunConfig()
+    base = replace(base, env=replace(base.env, max_steps=100))
+
+    def rec(pose, model="locobot"):
+        cfg = replace(
+            base,
+            agent=replace(base.agent, mapper="depth", pose=pose, perception="none"),
+            env=replace(base.env, odometry=OdometryConfig(model=model)),
+        )
+        return run_one(cfg, 0, ep)
+
+    odo = rec("odometry")
+    assert odo["steps"] == 100 and odo["pose_error_m"] == odo["odometry_error_m"] and odo["pose_error_m"][0] > 0.05
+    assert odo["odometry_error_deg"][0] > 2.0  # 36 left turns of the first spin alone make 7 deg
+    gt = rec("gt")
+    assert gt["pose_error_m"] == [0.0] and gt["pose_error_deg"] == [0.0] and gt["odometry_error_m"][0] > 0.05
+    quiet = rec("odometry", "none")
+    assert quiet["odometry_error_m"] == [0.0] and quiet["odometry_error_deg"] == [0.0]
+    assert 0 < gt["map_obstacle_iou"] <= 1 and gt["true_explored_area_m2"] > 1
