@@ -20,7 +20,7 @@ def test_goal_point_from_camera_translation():
 
 
 def test_bad_config_is_refused():
-    with pytest.raises(ValueError, match="unknown mapper 'lidar'.*choose one of depth, gt"):
+    with pytest.raises(ValueError, match="unknown mapper 'lidar'.*choose one of depth, learned, gt"):
         ANSAgent(AgentConfig(mapper="lidar"))
     with pytest.raises(ValueError, match="outside"):
         ANSAgent(AgentConfig(mapper="depth", switch=SwitchConfig(threshold=1.5)))

@@ -15,6 +15,7 @@ from ans_debit.components import KINDS, REGISTRY, AgentConfig, is_oracle_config,
 from ans_debit.envs import ImageNavEnv, shipped_episodes
 from ans_debit.episode_sets import stratified_order
 from ans_debit.privileged import EnvPrivileged
+from ans_debit.sim.motion import OdometryConfig
 from tests.conftest import box_room
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -126,7 +127,8 @@ def test_map_grows_around_an_agent_that_walks_far(tmp_path):
 
     scenes._CACHE[("test:corridor", "y", 1.0, None, None)] = scene
     try:
-        env = ImageNavEnv(episodes=[ep], depth_sensor=True)
+        # no actuation noise: the test is about the map growing as the agent walks far, with the true pose
+        env = ImageNavEnv(episodes=[ep], depth_sensor=True, odometry=OdometryConfig(model="none"))
         agent = ANSAgent(AgentConfig(mapper="depth", pose="gt", perception="none"))
         obs, _ = env.reset(seed=0, options={"episode_index": 0})
         agent.reset(0, EnvPrivileged(env))

@@ -296,7 +296,7 @@ NUMERIC = [
     (["bench", "sim", "--seconds", "0"], "--seconds: 0 is outside (0,"),
     (["bench", "agent", "--episodes", "0"], "--episodes: 0 is outside"),
     (["run", "--split", "nope"], "unknown split 'nope'"),
-    (["run", "--mapper", "lidar"], "unknown mapper 'lidar'; choose one of learned, depth, gt"),
+    (["run", "--mapper", "lidar"], "unknown mapper 'lidar'; choose one of depth, learned, gt"),
     (["run", "--perception", "dino"], "unknown perception 'dino'; choose one of oracle, none, matching, debit"),
     (["run", "--set", "agent.switch.gate_m=-1"], "'agent.switch.gate_m' = -1.0 must be greater than 0"),
     (["run", "--set", "episodes.count=3"], "is recorded by the runner"),

@@ -299,27 +299,32 @@ def test_warp_previous_moves_cells_the_way_the_agent_moved():
     assert all(abs((V - 1 - g + 0.5) * res - math.hypot(f, r)) < 2 * res for g in got[:, 0])
 
 
-def test_pose_estimator_learns_a_turn_bias_from_trajectories():
-    """A toy version of what it is for: the sensor's yaw bias on left turns is read off the patches."""
+def test_pose_estimator_fits_residuals_of_trajectories():
+    """Trajectories under LoCoBot noise carry learnable residuals (the turns' sideways and yaw biases): the
+    estimator fits them, measured in eval mode (no dropout) before and after."""
     from ans_debit.pose_training import PoseDataConfig, inputs, trajectories
     from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
 
     torch.manual_seed(0)
-    data = PoseDataConfig(steps_per_trajectory=30)
-    d = trajectories("procedural:v1/3", data, 2, 0)
-    m = PoseEstimator(PoseEstimatorConfig(fc_dim=32))
+    d = trajectories("procedural:v1/3", PoseDataConfig(steps_per_trajectory=40), 2, 0)
+    assert d["target"].shape == (80, 3) and abs(d["target"][:, 1]).max() > 0.01  # 2 cm sideways per turn
+    m = PoseEstimator(PoseEstimatorConfig(fc_dim=64))
     x = torch.from_numpy(inputs(m, d["prev"], d["cur"], d["sensed"]))
     y = torch.from_numpy(d["target"]) / torch.tensor(m.config.target_scale, dtype=torch.float32)
+
+    def eval_loss():
+        with torch.no_grad():
+            return ((m.eval()(x) - y) ** 2).mean().item()
+
+    before = eval_loss()
     opt = torch.optim.Adam(m.parameters(), 1e-3)
-    first = None
-    for _ in range(40):
+    for _ in range(80):
         m.train()
         loss = ((m(x) - y) ** 2).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()
-        first = first if first is not None else loss.item()
-    assert loss.item() < 0.6 * first
+    assert eval_loss() < 0.5 * before
     res = m.eval().residual(d["prev"][0], d["cur"][0], tuple(d["sensed"][0]))
     assert len(res) == 3 and all(math.isfinite(v) for v in res)
 

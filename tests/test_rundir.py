@@ -358,16 +358,16 @@ def test_an_existing_recording_is_not_overwritten(tmp_path, capsys):
     assert rrd.read_bytes() == b"precious" and not (tmp_path / "r").exists()
 
 
-DEFAULT = ["--episodes", "3", "--max-steps", "50", "--perception-noise", "0.5"]  # depth mapper, noisy odometry
+DEFAULT = ["--episodes", "3", "--max-steps", "50"]  # learned mapper, corrected pose, DEBiT, LoCoBot noise
 
 
 def test_the_default_config_is_deterministic_across_workers_and_a_real_ctrl_c(tmp_path, capsys):
     """Same seed and config: identical episode lines with one worker, two workers, and Ctrl-C + --resume;
-    every random stream (odometry noise, oracle noise) comes from (seed, episode index)."""
+    every random stream (actuation and odometry noise) comes from (seed, episode index)."""
     assert call(capsys, "run", *DEFAULT, "--out", tmp_path / "one")[0] == 0
     cfg = json.loads((tmp_path / "one" / "config.json").read_text())
-    assert cfg["agent"]["mapper"] == "depth" and cfg["agent"]["pose"] == "odometry"
-    assert cfg["env"]["odometry"]["noise_level"] > 0
+    assert cfg["agent"]["mapper"] == "learned" and cfg["agent"]["pose"] == "corrected"
+    assert cfg["env"]["odometry"]["noise_level"] > 0 and cfg["env"]["odometry"]["model"] == "locobot"
     lines = (tmp_path / "one" / "episodes.jsonl").read_text()
     assert call(capsys, "run", *DEFAULT, "--workers", "2", "--out", tmp_path / "two")[0] == 0
     assert (tmp_path / "two" / "episodes.jsonl").read_text() == lines
