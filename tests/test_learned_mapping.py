@@ -438,3 +438,30 @@ def test_runs_record_the_drift_of_the_pose_and_of_raw_odometry():
     quiet = rec("odometry", "none")
     assert quiet["odometry_error_m"] == [0.0] and quiet["odometry_error_deg"] == [0.0]
     assert 0 < gt["map_obstacle_iou"] <= 1 and gt["true_explored_area_m2"] > 1
+
+
+def test_corrected_pose_adds_the_estimators_residual_to_the_sensed_motion():
+    class Stub:  # a fixed residual: 10 cm more forward and 1 deg more to the left than the odometry says
+        config = type("C", (), {"vision_range_cells": 64})()
+
+        def __init__(self):
+            self.seen = []
+
+        def residual(self, prev, cur, sensed):
+            self.seen.append((prev.shape, cur.shape, sensed))
+            return (0.1, 0.0, math.radians(1.0))
+
+    src = CorrectedPose(CorrectionConfig(estimator=False, matching=False))
+    src.model = Stub()
+    ego = EgoMap(np.zeros((64, 64), np.float32), np.zeros((64, 64), np.float32))
+    gm = GlobalMap(GridSpec(rows=10, cols=10, resolution_m=0.05, origin_x=0.0, origin_z=0.0))
+    p0 = src({"pose": np.array([0.0, 0.0, 0.0])})
+    assert src.correct(p0, ego, gm, 0.05) == Pose2D(0.0, 0.0, 0.0) and src.model.seen == []  # nothing before
+    p1 = src({"pose": np.array([0.0, -0.25, 0.0])})  # the odometry: 0.25 m forward
+    assert p1.z == pytest.approx(-0.25)
+    q = src.correct(p1, ego, gm, 0.05)
+    assert q.z == pytest.approx(-0.35) and q.x == pytest.approx(0.0) and math.degrees(q.yaw) == pytest.approx(1.0)
+    assert src.model.seen[0][:2] == ((2, 64, 64), (2, 64, 64)) and src.model.seen[0][2][0] == pytest.approx(0.25)
+    # the next step starts from the corrected estimate
+    p2 = src({"pose": np.array([0.0, -0.25, 0.0])})  # no motion
+    assert (p2.x, p2.z, p2.yaw) == pytest.approx((q.x, q.z, q.yaw))
