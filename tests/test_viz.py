@@ -50,8 +50,55 @@ def test_recording_verifies_and_holds_the_timeline_entities(tmp_path):
         "plots/threshold",
         "log/mode",
         "log/action",
+        "true_map/image",
+        "true_map/true_path",
+        "true_map/believed_path",
     ):
         assert path in out, path
+
+
+def test_the_true_map_panel_holds_the_scene_and_the_two_paths(tmp_path):
+    """Read back: the true map is logged once per map size (the truth does not change), the paths every step,
+    and with the true pose the believed path is the true one."""
+    from rerun.chunk import RrdReader
+
+    rrd = tmp_path / "run.rrd"
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "ans_debit.cli",
+            "run",
+            "--episodes",
+            "1",
+            "--max-steps",
+            "30",
+            "--mapper",
+            "depth",
+            "--pose",
+            "gt",
+            "--perception",
+            "none",
+            "--out",
+            str(tmp_path / "r"),
+            "--rrd",
+            str(rrd),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert p.returncode == 0, p.stderr
+    rows: dict = {}
+    for ch in RrdReader(str(rrd)).stream():
+        if ch.entity_path.startswith("/true_map/"):
+            b = ch.to_record_batch()
+            col = [n for n in b.schema.names if n.endswith(("buffer", "strips"))]
+            if col:
+                rows.setdefault(ch.entity_path, []).extend(v for v in b.column(col[0]).to_pylist() if v is not None)
+    assert len(rows["/true_map/image"]) == 1
+    assert len(rows["/true_map/true_path"]) == len(rows["/true_map/believed_path"]) == 30
+    assert rows["/true_map/true_path"][-1] == rows["/true_map/believed_path"][-1]
 
 
 def test_only_viz_imports_rerun_at_runtime():

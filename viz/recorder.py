@@ -140,6 +140,7 @@ class RerunRecorder:
             static=True,
         )
         self.true_traj: list = []
+        self.true_spec = None
         self.rec.log("goal/image", rr.Image(env._goal_frame.rgb))
         g = env.episode.goal_pose
         self.rec.log(
@@ -206,9 +207,10 @@ class RerunRecorder:
         self.rec.log("map/trajectory", rr.LineStrips2D([traj], colors=[[255, 60, 60]]))
         # the evaluator's view beside it: the scene's true obstacles on the agent's map grid, the true path
         # (red) and the path the agent believes it took (blue); their gap is the localisation drift
-        if step % self.map_every == 0:
+        if getattr(self, "true_spec", None) != spec:  # the truth changes only when the map grows
             from ans_debit.privileged import EnvPrivileged
 
+            self.true_spec = spec
             truth = EnvPrivileged(self.env).obstacle_map(spec)
             self.rec.log("true_map/image", rr.SegmentationImage(truth.astype(np.uint8)))
         t = self.env.episode_frame_pose()
