@@ -940,12 +940,10 @@ def train_configs(args):
     return cfg, data
 
 
-def cmd_train(args) -> int:
+def _run_trainer(train, cfg, data, out: Path, args) -> int:
+    """Run a ``train`` command's trainer; Ctrl-C or SIGTERM says where the train state is."""
     from .rundir import dumps
-    from .training import default_out, train
 
-    cfg, data = train_configs(args)
-    out = Path(args.out) if args.out else default_out(cfg.task)
     try:
         res = train(cfg, data, out, resume=args.resume, show_progress=not args.json, command=_command_line(args))
     except (KeyboardInterrupt, Terminated) as e:
@@ -953,6 +951,14 @@ def cmd_train(args) -> int:
         return 143 if isinstance(e, Terminated) else 130
     print(dumps({"out": str(out), **res}))
     return 0
+
+
+def cmd_train(args) -> int:
+    from .training import default_out, train
+
+    cfg, data = train_configs(args)
+    out = Path(args.out) if args.out else default_out(cfg.task)
+    return _run_trainer(train, cfg, data, out, args)
 
 
 LEGACY = {
@@ -1388,38 +1394,24 @@ def cmd_train_pose(args) -> int:
     from dataclasses import fields
 
     from .pose_training import PoseDataConfig, PoseTrainConfig, train
-    from .rundir import dumps
 
     cfg = PoseTrainConfig(**{f.name: getattr(args, f.name) for f in fields(PoseTrainConfig)})
     data = PoseDataConfig(**{f.name: getattr(args, f.name) for f in fields(PoseDataConfig) if f.name != "prefetch"})
     out = Path(args.out) if args.out else Path("runs") / time.strftime("train-pose-%Y%m%d-%H%M%S")
-    try:
-        res = train(cfg, data, out, resume=args.resume, show_progress=not args.json, command=_command_line(args))
-    except (KeyboardInterrupt, Terminated) as e:
-        print(f"ans-debit: interrupted; the train state is in {out} (continue with --resume)", file=sys.stderr)
-        return 143 if isinstance(e, Terminated) else 130
-    print(dumps({"out": str(out), **res}))
-    return 0
+    return _run_trainer(train, cfg, data, out, args)
 
 
 def cmd_train_mapper(args) -> int:
     from dataclasses import fields
 
     from .mapper_training import MapperDataConfig, MapperTrainConfig, default_out, train
-    from .rundir import dumps
 
     cfg = MapperTrainConfig(**{f.name: getattr(args, f.name) for f in fields(MapperTrainConfig)})
     data = MapperDataConfig(
         **{f.name: getattr(args, f.name) for f in fields(MapperDataConfig) if f.name not in ("camera", "prefetch")}
     )
     out = Path(args.out) if args.out else default_out()
-    try:
-        res = train(cfg, data, out, resume=args.resume, show_progress=not args.json, command=_command_line(args))
-    except (KeyboardInterrupt, Terminated) as e:
-        print(f"ans-debit: interrupted; the train state is in {out} (continue with --resume)", file=sys.stderr)
-        return 143 if isinstance(e, Terminated) else 130
-    print(dumps({"out": str(out), **res}))
-    return 0
+    return _run_trainer(train, cfg, data, out, args)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -114,48 +114,13 @@ def chunk_scenes(seed: int, c: int, n: int) -> list[str]:
 
 
 def _chunk_job(args) -> dict:
-    seed, c, data_dict = args
+    _, seed, c, data_dict = args  # training.ChunkStream's arguments: (task, seed, chunk, data)
     data = MapperDataConfig(**data_dict)
     parts = [
         frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]))
         for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk))
     ]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-
-
-class FrameStream:
-    """Chunks in order, rendered ``prefetch`` ahead by ``workers`` processes."""
-
-    def __init__(self, seed: int, data, first_chunk: int = 0, job=None):
-        from .pairs import worker_signals
-        from .workers import OrderedPool
-
-        self.seed, self.data, self.next_chunk = seed, data, first_chunk
-        self.job = job or _chunk_job
-        self.pool = OrderedPool(data.workers, initializer=worker_signals) if data.workers > 0 else None
-        self.ready: deque = deque()
-        self.waited_s = 0.0
-        for _ in range(data.prefetch):
-            self._submit()
-
-    def _submit(self):
-        args = (self.seed, self.next_chunk, asdict(self.data))
-        if self.pool:
-            self.pool.submit(self.job, args)
-        else:
-            self.ready.append(self.job(args))
-        self.next_chunk += 1
-
-    def get(self) -> dict:
-        t = time.perf_counter()
-        out = self.pool.get() if self.pool else self.ready.popleft()
-        self.waited_s += time.perf_counter() - t
-        self._submit()
-        return out
-
-    def close(self):
-        if self.pool is not None:
-            self.pool.close()
 
 
 def val_frames(data: MapperDataConfig, seed: int = 0, split: str = "val", scenes: int | None = None) -> dict:
@@ -239,36 +204,46 @@ def make_batch(chunk: dict, step: int, seed: int, batch_size: int) -> dict:
     }
 
 
-def train(
-    cfg: MapperTrainConfig,
-    data: MapperDataConfig,
+def supervised_run(
+    cfg,
+    data,
     out: Path,
+    task: str,
+    build,
+    make_val,
+    job,
+    make_batch,
+    loss_fn,
+    evaluate,
+    salt: int,
+    rate_name: str,
+    title: str,
     resume: bool = False,
     show_progress: bool = True,
     command: str | None = None,
 ) -> dict:
-    """Run (or continue) a mapper training run in ``out``; returns the final held-out figures."""
+    """The loop that ``train mapper`` and ``train pose`` share (checked ``cfg``, the data config ``data``):
+    the run directory (config.json checked against the stored one on ``--resume``, commands.txt), the
+    model and optimiser from ``build()`` after seeding torch, the train state, the chunks of ``job``
+    rendered by worker processes (``training.ChunkStream``) and mixed over ``data.mix_chunks``, batch k
+    from ``make_batch(chunk, k)`` with its dropout seeded by (``salt``, seed, k), ``loss_fn(model, batch) ->
+    (loss, parts)``, the log, ``evaluate(model, val)`` every ``eval_every`` steps on ``make_val()``,
+    checkpoints, and the final model (``mapping.checkpoints.save_model`` with kind ``task``) and curves."""
     import torch
     from tqdm import tqdm
 
-    from mapping.checkpoints import save_mapper
-    from mapping.learned import LearnedMapper, mapper_loss
+    from mapping.checkpoints import save_model
     from perception.train import load_state, save_state
     from viz.figures import training_curves
 
     from .configtools import first_difference
     from .rundir import RunLock, atomic_write_text, dumps
-    from .training import _append_csv, _truncate_csv, hardware
+    from .training import ChunkStream, _append_csv, _truncate_csv, hardware
 
-    try:
-        cfg = cfg.check()
-        mcfg = model_config(cfg, data).check()
-    except ValueError as e:
-        raise UserError(str(e)) from None
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     out = Path(out)
-    doc = {"train": {"task": "mapper", **asdict(cfg)}, "data": asdict(data)}
+    doc = {"train": {"task": task, **asdict(cfg)}, "data": asdict(data)}
     cfg_path, state_path = out / "config.json", out / "state.safetensors"
     if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not resume:
         raise UserError(f"training directory '{out}' already exists; pass --resume or choose another --out")
@@ -287,23 +262,20 @@ def train(
             with open(out / "commands.txt", "a") as fh:
                 fh.write(command + "\n")
         torch.manual_seed(cfg.seed)
-        model = LearnedMapper(mcfg).to(cfg.device)
-        opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+        model, opt = build()
         step, seconds_before = 0, 0.0
         if resume and state_path.exists():
             meta = load_state(state_path, model, opt)
             step, seconds_before = int(meta["step"]), float(meta.get("train_seconds", 0.0))
             _truncate_csv(out / "log.csv", step)
             _truncate_csv(out / "eval.csv", step)
-        val = val_frames(data, cfg.seed)
+        val = make_val()
         first = max(0, step // data.steps_per_chunk - data.mix_chunks + 1)
-        stream = FrameStream(cfg.seed, data, first_chunk=first)
+        stream = ChunkStream(task, cfg.seed, data, first_chunk=first, job=job)
         recent: deque = deque(maxlen=data.mix_chunks)
         loaded, chunk, chunk_id = first - 1, None, None
-        bar = tqdm(
-            total=cfg.steps, initial=step, desc=f"train mapper ({cfg.design})", unit="step", disable=not show_progress
-        )
-        t_last, frames_since, wait_before = time.perf_counter(), 0, 0.0
+        bar = tqdm(total=cfg.steps, initial=step, desc=f"train {title}", unit="step", disable=not show_progress)
+        t_last, seen_since, wait_before = time.perf_counter(), 0, 0.0
         t_start = t_last
 
         def extra() -> dict:
@@ -318,19 +290,18 @@ def train(
                         recent.append(stream.get())
                         loaded += 1
                     chunk = {k: np.concatenate([c[k] for c in recent]) for k in recent[0]}
-                batch = {k: v.to(cfg.device) for k, v in make_batch(chunk, step, cfg.seed, cfg.batch_size).items()}
+                batch = {k: v.to(cfg.device) for k, v in make_batch(chunk, step).items()}
                 model.train()
-                torch.manual_seed(int(np.random.SeedSequence([0xD0, cfg.seed, step]).generate_state(1)[0]))
+                torch.manual_seed(int(np.random.SeedSequence([salt, cfg.seed, step]).generate_state(1)[0]))
                 for g in opt.param_groups:
                     g["lr"] = get_lr(step, cfg)
-                outp = model(model.preprocess(batch["rgb"]))
-                loss, parts = mapper_loss(model, outp, batch)
+                loss, parts = loss_fn(model, batch)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
                 opt.step()
                 step += 1
-                frames_since += cfg.batch_size
+                seen_since += cfg.batch_size
                 bar.update(1)
                 loss_value = float(loss.detach())
                 bar.set_postfix(loss=f"{loss_value:.4f}")
@@ -345,14 +316,13 @@ def train(
                             **{k: round(v, 6) for k, v in parts.items()},
                             "grad_norm": round(float(gn), 6),
                             "lr": get_lr(step - 1, cfg),
-                            "frames_per_s": round(frames_since / (now - t_last), 2),
+                            f"{rate_name}_per_s": round(seen_since / (now - t_last), 2),
                             "wait_fraction": round(waited / (now - t_last), 4),
                         },
                     )
-                    t_last, frames_since, wait_before = now, 0, stream.waited_s
+                    t_last, seen_since, wait_before = now, 0, stream.waited_s
                 if step % cfg.eval_every == 0 or step == cfg.steps:
-                    m = frame_metrics(predict_frames(model, val["rgb"]), val["ego"])
-                    result = {"step": step, **{k: v for k, v in m.items() if k != "frames"}}
+                    result = {"step": step, **evaluate(model, val)}
                     _append_csv(out / "eval.csv", result)
                 if step % cfg.ckpt_every == 0 or step == cfg.steps:
                     save_state(state_path, model, opt, step, extra())
@@ -366,14 +336,61 @@ def train(
             "train": doc["train"],
             "data": doc["data"],
             "steps": step,
-            "frames_seen": step * cfg.batch_size,
+            f"{rate_name}_seen": step * cfg.batch_size,
             **extra(),
             "hardware": hardware(cfg.device),
             "final_eval": result,
         }
-        save_mapper(model, out / "model.safetensors", meta)
-        training_curves(out / "loss.png", out / "log.csv", out / "eval.csv", f"mapper ({cfg.design})")
+        save_model(model, task, out / "model.safetensors", meta)
+        training_curves(out / "loss.png", out / "log.csv", out / "eval.csv", title)
         return result
+
+
+def train(
+    cfg: MapperTrainConfig,
+    data: MapperDataConfig,
+    out: Path,
+    resume: bool = False,
+    show_progress: bool = True,
+    command: str | None = None,
+) -> dict:
+    """Run (or continue) a mapper training run in ``out``; returns the final held-out figures."""
+    import torch
+
+    from mapping.learned import LearnedMapper, mapper_loss
+
+    try:
+        cfg = cfg.check()
+        mcfg = model_config(cfg, data).check()
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+    def build():
+        model = LearnedMapper(mcfg).to(cfg.device)
+        return model, torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+
+    def evaluate(model, val) -> dict:
+        m = frame_metrics(predict_frames(model, val["rgb"]), val["ego"])
+        return {k: v for k, v in m.items() if k != "frames"}
+
+    return supervised_run(
+        cfg,
+        data,
+        out,
+        "mapper",
+        build,
+        lambda: val_frames(data, cfg.seed),
+        _chunk_job,
+        lambda chunk, step: make_batch(chunk, step, cfg.seed, cfg.batch_size),
+        lambda model, batch: mapper_loss(model, model(model.preprocess(batch["rgb"])), batch),
+        evaluate,
+        0xD0,
+        "frames",
+        f"mapper ({cfg.design})",
+        resume,
+        show_progress,
+        command,
+    )
 
 
 def default_out() -> Path:

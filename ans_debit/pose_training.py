@@ -16,16 +16,13 @@ forward and left (cm) and yaw (deg), the estimator's and the zero residual's (ra
 
 from __future__ import annotations
 
-import json
 import math
-import time
-from collections import deque
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from .errors import Terminated, UserError
+from .errors import UserError
 
 
 @dataclass(frozen=True)
@@ -126,7 +123,7 @@ def chunk_scenes(seed: int, c: int, n: int) -> list[str]:
 
 
 def _chunk_job(args) -> dict:
-    seed, c, data_dict = args
+    _, seed, c, data_dict = args  # training.ChunkStream's arguments: (task, seed, chunk, data)
     data = PoseDataConfig(**data_dict)
     parts = [
         trajectories(
@@ -146,12 +143,16 @@ def val_samples(data: PoseDataConfig, seed: int = 0) -> dict:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def inputs(model, prev: np.ndarray, cur: np.ndarray, sensed: np.ndarray) -> np.ndarray:
+def _warped(prev: np.ndarray, sensed: np.ndarray, res: float) -> np.ndarray:
     from mapping.pose_estimator import warp_previous
 
-    res = model.config.resolution_m
-    warped = np.stack([warp_previous(p, tuple(s), res) for p, s in zip(prev, sensed)])
-    return np.concatenate([cur, warped], 1).astype(np.float32)
+    return np.stack([warp_previous(p, tuple(s), res) for p, s in zip(prev, sensed)])
+
+
+def inputs(model, prev: np.ndarray, cur: np.ndarray, sensed: np.ndarray) -> np.ndarray:
+    """The estimator's (B, 4, V, V) inputs: the current patches and the previous ones warped by the sensed
+    motion."""
+    return np.concatenate([cur, _warped(prev, sensed, model.config.resolution_m)], 1).astype(np.float32)
 
 
 def evaluate(model, val: dict) -> dict:
@@ -188,130 +189,45 @@ def train(
     show_progress: bool = True,
     command=None,
 ) -> dict:
+    """Run (or continue) a pose-estimator training run in ``out`` (``mapper_training.supervised_run``)."""
     import torch
-    from tqdm import tqdm
 
-    from mapping.checkpoints import save_model
     from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
-    from perception.train import load_state, save_state
-    from viz.figures import training_curves
 
-    from .configtools import first_difference
-    from .mapper_training import get_lr
-    from .rundir import RunLock, atomic_write_text, dumps
-    from .training import _append_csv, _truncate_csv, hardware
+    from .mapper_training import supervised_run
 
     try:
         cfg = cfg.check()
     except ValueError as e:
         raise UserError(str(e)) from None
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    out = Path(out)
-    doc = {"train": {"task": "pose", **asdict(cfg)}, "data": asdict(data)}
-    cfg_path, state_path = out / "config.json", out / "state.safetensors"
-    if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not resume:
-        raise UserError(f"training directory '{out}' already exists; pass --resume or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    with RunLock(out):
-        if cfg_path.exists():
-            d = first_difference(json.loads(cfg_path.read_text()), json.loads(dumps(doc)))
-            if d is not None:
-                raise UserError(
-                    f"--resume: '{cfg_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} there, "
-                    f"{json.dumps(d[2])} now"
-                )
-        else:
-            atomic_write_text(cfg_path, dumps(doc, indent=2) + "\n")
-        if command:
-            with open(out / "commands.txt", "a") as fh:
-                fh.write(command + "\n")
-        torch.manual_seed(cfg.seed)
+    scale = torch.tensor(PoseEstimatorConfig().target_scale, dtype=torch.float32)
+
+    def build():
         model = PoseEstimator(PoseEstimatorConfig()).to(cfg.device)
-        opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-        step, seconds_before = 0, 0.0
-        if resume and state_path.exists():
-            meta = load_state(state_path, model, opt)
-            step, seconds_before = int(meta["step"]), float(meta.get("train_seconds", 0.0))
-            _truncate_csv(out / "log.csv", step)
-            _truncate_csv(out / "eval.csv", step)
-        val = val_samples(data, cfg.seed)
-        from .mapper_training import FrameStream
+        return model, torch.optim.Adam(model.parameters(), lr=cfg.lr)
 
-        first = max(0, step // data.steps_per_chunk - data.mix_chunks + 1)
-        stream = FrameStream(cfg.seed, data, first_chunk=first, job=_chunk_job)
-        recent: deque = deque(maxlen=data.mix_chunks)
-        loaded, chunk, chunk_id = first - 1, None, None
-        scale = torch.tensor(model.config.target_scale, dtype=torch.float32)
-        bar = tqdm(total=cfg.steps, initial=step, desc="train pose", unit="step", disable=not show_progress)
-        t_last, n_since, wait_before = time.perf_counter(), 0, 0.0
-        t_start = t_last
+    def make_batch(chunk, step):
+        rng = np.random.default_rng(np.random.SeedSequence([0xBA9, cfg.seed, step]))
+        idx = rng.integers(0, len(chunk["target"]), cfg.batch_size)
+        res = PoseEstimatorConfig().resolution_m
+        x = np.concatenate([chunk["cur"][idx], _warped(chunk["prev"][idx], chunk["sensed"][idx], res)], 1)
+        return {"x": torch.from_numpy(x.astype(np.float32)), "y": torch.from_numpy(chunk["target"][idx]) / scale}
 
-        def extra() -> dict:
-            return {"train_seconds": round(seconds_before + time.perf_counter() - t_start, 2)}
-
-        result: dict = {}
-        try:
-            while step < cfg.steps:
-                if chunk_id != step // data.steps_per_chunk:
-                    chunk_id = step // data.steps_per_chunk
-                    while loaded < chunk_id:
-                        recent.append(stream.get())
-                        loaded += 1
-                    chunk = {k: np.concatenate([c[k] for c in recent]) for k in recent[0]}
-                rng = np.random.default_rng(np.random.SeedSequence([0xBA9, cfg.seed, step]))
-                idx = rng.integers(0, len(chunk["target"]), cfg.batch_size)
-                x = torch.from_numpy(inputs(model, chunk["prev"][idx], chunk["cur"][idx], chunk["sensed"][idx]))
-                y = torch.from_numpy(chunk["target"][idx]) / scale
-                model.train()
-                torch.manual_seed(int(np.random.SeedSequence([0xD1, cfg.seed, step]).generate_state(1)[0]))
-                for g in opt.param_groups:
-                    g["lr"] = get_lr(step, cfg)
-                loss = ((model(x.to(cfg.device)) - y.to(cfg.device)) ** 2).mean()
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                opt.step()
-                step += 1
-                n_since += cfg.batch_size
-                loss_value = float(loss.detach())
-                bar.update(1)
-                bar.set_postfix(loss=f"{loss_value:.4f}")
-                if step % 10 == 0 or step == cfg.steps:
-                    now = time.perf_counter()
-                    waited = stream.waited_s - wait_before
-                    _append_csv(
-                        out / "log.csv",
-                        {
-                            "step": step,
-                            "loss": round(loss_value, 6),
-                            "grad_norm": round(float(gn), 6),
-                            "lr": get_lr(step - 1, cfg),
-                            "samples_per_s": round(n_since / (now - t_last), 2),
-                            "wait_fraction": round(waited / (now - t_last), 4),
-                        },
-                    )
-                    t_last, n_since, wait_before = now, 0, stream.waited_s
-                if step % cfg.eval_every == 0 or step == cfg.steps:
-                    result = {"step": step, **evaluate(model, val)}
-                    _append_csv(out / "eval.csv", result)
-                if step % cfg.ckpt_every == 0 or step == cfg.steps:
-                    save_state(state_path, model, opt, step, extra())
-        except (KeyboardInterrupt, Terminated):
-            save_state(state_path, model, opt, step, extra())
-            raise
-        finally:
-            stream.close()
-            bar.close()
-        meta = {
-            "train": doc["train"],
-            "data": doc["data"],
-            "steps": step,
-            "samples_seen": step * cfg.batch_size,
-            **extra(),
-            "hardware": hardware(cfg.device),
-            "final_eval": result,
-        }
-        save_model(model, "pose", out / "model.safetensors", meta)
-        training_curves(out / "loss.png", out / "log.csv", out / "eval.csv", "pose estimator")
-        return result
+    return supervised_run(
+        cfg,
+        data,
+        out,
+        "pose",
+        build,
+        lambda: val_samples(data, cfg.seed),
+        _chunk_job,
+        make_batch,
+        lambda model, batch: (((model(batch["x"]) - batch["y"]) ** 2).mean(), {}),
+        evaluate,
+        0xD1,
+        "samples",
+        "pose estimator",
+        resume,
+        show_progress,
+        command,
+    )

@@ -140,7 +140,7 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
 def _mapping_checkpoint_sha(path: str | None, default: str, kind: str, cfg: RunConfig) -> str:
     """SHA-256 of a learned mapper's or pose estimator's checkpoint (and its JSON), after checking that it
     loads and (mapper) fits the camera; a one-line error otherwise, before anything is written."""
-    from mapping.checkpoints import WEIGHTS, load_mapper, load_model, resolve
+    from mapping.checkpoints import WEIGHTS, load_model, resolve
     from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
     from perception.checkpoints import CheckpointError
 
@@ -151,8 +151,8 @@ def _mapping_checkpoint_sha(path: str | None, default: str, kind: str, cfg: RunC
         if kind == "mapper":
             from .components import LearnedMapper, LearnedMapperSettings
 
+            # loads it (once per process: the episodes reuse it) and checks it against the camera
             LearnedMapper(LearnedMapperSettings(checkpoint=str(p), threads=0), cfg.env.camera)
-            load_mapper(p)
         else:
             load_model(p, "pose", PoseEstimatorConfig, PoseEstimator)
     except (CheckpointError, ValueError) as e:

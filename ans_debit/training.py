@@ -126,13 +126,15 @@ def _chunk_job(args) -> dict:
 
 
 class ChunkStream:
-    """Chunks in order, rendered ``prefetch`` ahead by ``workers`` processes (module docstring)."""
+    """Chunks in order, rendered ``prefetch`` ahead by ``workers`` processes (module docstring): chunk c is
+    ``job((task, seed, c, asdict(data)))`` (``_chunk_job`` here; the mapper and pose trainers give theirs)."""
 
-    def __init__(self, task: str, seed: int, data: DataConfig, first_chunk: int = 0):
+    def __init__(self, task: str, seed: int, data, first_chunk: int = 0, job=None):
         from .pairs import worker_signals
         from .workers import OrderedPool
 
         self.task, self.seed, self.data = task, seed, data
+        self.job = job or _chunk_job
         self.next_chunk = first_chunk
         self.pool = OrderedPool(data.workers, initializer=worker_signals) if data.workers > 0 else None
         self.ready: deque = deque()
@@ -143,9 +145,9 @@ class ChunkStream:
     def _submit(self):
         args = (self.task, self.seed, self.next_chunk, asdict(self.data))
         if self.pool:
-            self.pool.submit(_chunk_job, args)
+            self.pool.submit(self.job, args)
         else:
-            self.ready.append(_chunk_job(args))
+            self.ready.append(self.job(args))
         self.next_chunk += 1
 
     def get(self) -> dict:

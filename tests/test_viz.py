@@ -5,32 +5,19 @@ from pathlib import Path
 RERUN = str(Path(sys.executable).with_name("rerun"))
 
 
-def test_recording_verifies_and_holds_the_timeline_entities(tmp_path):
+def _record(tmp_path, *flags) -> Path:
+    """Run one episode with ``flags`` and a recording; the .rrd's path."""
     rrd = tmp_path / "run.rrd"
+    argv = [sys.executable, "-m", "ans_debit.cli", "run", "--episodes", "1", *flags]
     p = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "ans_debit.cli",
-            "run",
-            "--episodes",
-            "1",
-            "--max-steps",
-            "45",
-            "--mapper",
-            "gt",
-            "--pose",
-            "gt",
-            "--out",
-            str(tmp_path / "r"),
-            "--rrd",
-            str(rrd),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
+        [*argv, "--out", str(tmp_path / "r"), "--rrd", str(rrd)], capture_output=True, text=True, timeout=600
     )
     assert p.returncode == 0, p.stderr
+    return rrd
+
+
+def test_recording_verifies_and_holds_the_timeline_entities(tmp_path):
+    rrd = _record(tmp_path, "--max-steps", "45", "--mapper", "gt", "--pose", "gt")
     v = subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
     assert v.returncode == 0, v.stdout + v.stderr
     out = subprocess.run([RERUN, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120).stdout
@@ -62,33 +49,7 @@ def test_the_true_map_panel_holds_the_scene_and_the_two_paths(tmp_path):
     and with the true pose the believed path is the true one."""
     from rerun.chunk import RrdReader
 
-    rrd = tmp_path / "run.rrd"
-    p = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "ans_debit.cli",
-            "run",
-            "--episodes",
-            "1",
-            "--max-steps",
-            "30",
-            "--mapper",
-            "depth",
-            "--pose",
-            "gt",
-            "--perception",
-            "none",
-            "--out",
-            str(tmp_path / "r"),
-            "--rrd",
-            str(rrd),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert p.returncode == 0, p.stderr
+    rrd = _record(tmp_path, "--max-steps", "30", "--mapper", "depth", "--pose", "gt", "--perception", "none")
     rows: dict = {}
     for ch in RrdReader(str(rrd)).stream():
         if ch.entity_path.startswith("/true_map/"):
