@@ -264,36 +264,31 @@ def _run_config(args):
     return cfg
 
 
-def _segment_path(rrd: Path) -> Path:
-    """The first free ``NAME.segK.rrd`` beside an existing recording (K = 2, 3, ...)."""
-    k = 2
-    while (p := rrd.with_name(f"{rrd.stem}.seg{k}{rrd.suffix}")).exists():
-        k += 1
-    return p
-
-
 def _recording_target(args) -> Path | None:
-    """Where this run's recording goes, checked before anything is written: a resumed run keeps its
-    earlier recording and writes this segment to ``NAME.segK.rrd``."""
+    """The folder this run's recording goes to (one ``episode-NNN.rrd`` per episode), checked before
+    anything is written. A folder that already holds a recording is refused unless ``--resume``: then the
+    finished episodes' files stay as they are and the missing episodes are recorded beside them."""
     if not args.rrd:
         return None
     p = Path(args.rrd)
-    if p.is_dir():
-        raise UserError(f"--rrd '{p}' is a directory; give a file name such as {p / 'run.rrd'}")
-    if p.exists():
-        if not args.resume:
-            raise UserError(
-                f"recording '{p}' already exists; choose another --rrd, remove it, or pass --resume to add a segment"
-            )
-        p = _segment_path(p)
-        print(f"ans-debit: the earlier recording stays in {args.rrd}; this segment goes to {p}", file=sys.stderr)
+    if p.suffix == ".rrd" or p.is_file():
+        raise UserError(
+            f"--rrd takes a folder (each episode is recorded to FOLDER/episode-NNN.rrd), not the file '{p}'; "
+            f"give e.g. --rrd {p.with_suffix('')}"
+        )
+    if p.is_dir() and any(p.glob("episode-*.rrd")) and not args.resume:
+        raise UserError(
+            f"--rrd '{p}' already holds a recording; choose another folder, remove it, or pass --resume to "
+            "record the missing episodes beside it"
+        )
     try:
-        p.resolve().parent.mkdir(parents=True, exist_ok=True)
-        with open(p, "ab"):
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / ".write-test"
+        with open(probe, "ab"):
             pass
-        p.unlink()
+        probe.unlink()
     except OSError as e:
-        raise UserError(f"cannot write the recording '{p}': {e.strerror}") from None
+        raise UserError(f"cannot write the recording folder '{p}': {e.strerror}") from None
     return p
 
 
@@ -312,7 +307,7 @@ def cmd_run(args) -> int:
         def factory():
             from viz.recorder import RerunRecorder
 
-            return RerunRecorder(str(rrd) if rrd else None, spawn=args.spawn)
+            return RerunRecorder(rrd, spawn=args.spawn)
 
     try:
         summary = run_episodes(
@@ -343,9 +338,28 @@ def cmd_sweep(args) -> int:
 
     ts = parse_thresholds(args.thresholds)
     cfg = _run_config(args)
+    if (args.rrd or args.spawn) and args.workers > 1:
+        raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
     out = Path(args.out) if args.out else Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
+    rrd = _recording_target(args)
+    factory = None
+    if rrd is not None or args.spawn:
+
+        def factory(t, name):
+            from viz.recorder import RerunRecorder
+
+            return RerunRecorder(rrd / name if rrd is not None else None, spawn=args.spawn, name=f"T={t:g}")
+
     try:
-        rows = run_sweep(cfg, ts, out, workers=args.workers, resume=args.resume, show_progress=not args.json)
+        rows = run_sweep(
+            cfg,
+            ts,
+            out,
+            workers=args.workers,
+            resume=args.resume,
+            show_progress=not args.json,
+            recorder_factory=factory,
+        )
     except (KeyboardInterrupt, Terminated) as e:
         code = 143 if isinstance(e, Terminated) else 130
         print(f"ans-debit: interrupted; finished thresholds are in {out} (continue with --resume)", file=sys.stderr)
@@ -1047,16 +1061,26 @@ def _add_scene_args(p):
     )
 
 
+def _add_recording_args(p) -> None:
+    p.add_argument(
+        "--rrd",
+        default=None,
+        metavar="FOLDER",
+        help="record every episode for rerun: FOLDER/episode-NNN.rrd (a sweep: FOLDER/T_<t>/...), with an index",
+    )
+    p.add_argument("--spawn", action="store_true", help="open a rerun viewer and stream the episodes to it")
+
+
 def _add_run_commands(sub) -> None:
     r = sub.add_parser("run", help="run the navigator over an episode set and write a run directory")
     _add_run_args(r)
-    r.add_argument("--rrd", default=None, help="save a rerun recording of the run to this .rrd file")
-    r.add_argument("--spawn", action="store_true", help="open a rerun viewer and stream the run to it")
+    _add_recording_args(r)
     r.set_defaults(func=cmd_run)
 
     sw = sub.add_parser("sweep", help="threshold sensitivity: one run per T, sweep.csv/md/png")
     sw.add_argument("--thresholds", required=True, help="lo:hi:step (e.g. 0.1:0.9:0.1) or a list (0.2,0.5,0.8)")
     _add_run_args(sw, threshold=False)
+    _add_recording_args(sw)
     sw.set_defaults(func=cmd_sweep)
 
     c = sub.add_parser("config", help="print the complete run config (defaults plus overrides) as JSON")

@@ -702,9 +702,11 @@ def run_sweep(
     workers: int = 1,
     resume: bool = False,
     show_progress: bool = True,
+    recorder_factory=None,
 ) -> list[dict]:
     """One run per threshold under ``out_dir/T_<t>`` (``threshold_name``); then sweep.csv, sweep.md and
-    sweep.png. ``sweep.json`` records the base config and the thresholds; ``--resume`` refuses others."""
+    sweep.png. ``sweep.json`` records the base config and the thresholds; ``--resume`` refuses others.
+    ``recorder_factory(t, name)``, if given, makes each threshold's rerun recorder (``name`` = T_<t>)."""
     from viz.figures import sweep_plot
 
     out_dir = Path(out_dir)
@@ -739,7 +741,15 @@ def run_sweep(
             if show_progress:
                 print(f"threshold {t:g} -> {sub}")
             tcfg = replace(cfg, agent=replace(cfg.agent, switch=replace(cfg.agent.switch, threshold=t)))
-            s = run_episodes(tcfg, sub, workers=workers, resume=resume or sub.exists(), show_progress=show_progress)
+            factory = None if recorder_factory is None else (lambda t=t: recorder_factory(t, threshold_name(t)))
+            s = run_episodes(
+                tcfg,
+                sub,
+                workers=workers,
+                resume=resume or sub.exists(),
+                recorder_factory=factory,
+                show_progress=show_progress,
+            )
             rows.append(_sweep_row(t, s))
         csv = (
             ",".join(SWEEP_COLUMNS)

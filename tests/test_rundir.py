@@ -221,7 +221,7 @@ def _wait_lines(path: Path, n: int, proc, timeout=300):
 
 @pytest.mark.parametrize("sig,status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
 def test_a_signal_writes_the_summary_closes_the_recording_and_resume_finishes(full_run, tmp_path, sig, status):
-    run, rrd = tmp_path / "run", tmp_path / "rec.rrd"
+    run, rrd = tmp_path / "run", tmp_path / "rec"
     p = _start(["run", "--episodes", "3", *BASE, "--out", run, "--rrd", rrd])
     _wait_lines(run / "episodes.jsonl", 1, p)
     p.send_signal(sig)
@@ -230,17 +230,22 @@ def test_a_signal_writes_the_summary_closes_the_recording_and_resume_finishes(fu
     s = summary_of(run)
     n = len((run / "episodes.jsonl").read_text().splitlines())
     assert 1 <= s["episodes"] == n < 3
-    v = subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
-    assert v.returncode == 0, v.stdout + v.stderr
-    first = rrd.read_bytes()
+    files = sorted(rrd.glob("episode-*.rrd"))
+    v = subprocess.run([RERUN, "rrd", "verify", *map(str, files)], capture_output=True, text=True, timeout=120)
+    assert v.returncode == 0, v.stdout + v.stderr  # the episode cut short is a readable recording too
+    done = {json.loads(line)["index"] for line in (run / "episodes.jsonl").read_text().splitlines()}
+    kept = {i: (rrd / f"episode-{i:03d}.rrd").read_bytes() for i in done}
     p = _start(["run", "--episodes", "3", *BASE, "--out", run, "--rrd", rrd, "--resume", "--json"])
     out, err = p.communicate(timeout=600)
     assert p.returncode == 0, err
     assert summary_of(run) == summary_of(full_run)
-    seg = tmp_path / "rec.seg2.rrd"
-    assert rrd.read_bytes() == first and seg.exists() and str(seg) in err  # the earlier segment is kept
-    v = subprocess.run([RERUN, "rrd", "verify", str(seg)], capture_output=True, text=True, timeout=120)
+    assert {i: (rrd / f"episode-{i:03d}.rrd").read_bytes() for i in done} == kept  # finished episodes stay
+    files = sorted(rrd.glob("episode-*.rrd"))
+    assert [f.name for f in files] == ["episode-000.rrd", "episode-001.rrd", "episode-002.rrd"]
+    v = subprocess.run([RERUN, "rrd", "verify", *map(str, files)], capture_output=True, text=True, timeout=120)
     assert v.returncode == 0, v.stdout + v.stderr
+    rows = [json.loads(line) for line in (rrd / "index.jsonl").read_text().splitlines()]
+    assert sorted(r["index"] for r in rows) == [0, 1, 2]  # one index line per finished episode, none twice
 
 
 def test_json_output_is_strict_with_null_for_missing_values(tmp_path, capsys):
@@ -338,8 +343,8 @@ def test_disk_full_is_a_one_line_error_and_leaves_no_tmp(tmp_path, target, msg):
     "args,msg",
     [
         (["--out", "/proc/ans-debit-no"], "cannot write to run directory"),
-        (["--rrd", "/proc/ans-debit-no.rrd"], "cannot write the recording"),
-        (["--rrd", "/"], "is a directory"),
+        (["--rrd", "/proc/ans-debit-no"], "cannot write the recording folder"),
+        (["--rrd", "/tmp/run.rrd"], "takes a folder"),
     ],
 )
 def test_unwritable_outputs_are_one_line_errors(tmp_path, capsys, args, msg):
@@ -351,11 +356,17 @@ def test_unwritable_outputs_are_one_line_errors(tmp_path, capsys, args, msg):
 
 
 def test_an_existing_recording_is_not_overwritten(tmp_path, capsys):
-    rrd = tmp_path / "keep.rrd"
-    rrd.write_bytes(b"precious")
+    rrd = tmp_path / "keep"
+    rrd.mkdir()
+    (rrd / "episode-000.rrd").write_bytes(b"precious")
     code, _, err = call(capsys, "run", "--episodes", "1", *BASE, "--out", tmp_path / "r", "--rrd", rrd)
-    assert_one_line_error(code, err, "already exists")
-    assert rrd.read_bytes() == b"precious" and not (tmp_path / "r").exists()
+    assert_one_line_error(code, err, "already holds a recording")
+    assert (rrd / "episode-000.rrd").read_bytes() == b"precious" and not (tmp_path / "r").exists()
+    f = tmp_path / "file"
+    f.write_bytes(b"precious")
+    code, _, err = call(capsys, "run", "--episodes", "1", *BASE, "--out", tmp_path / "r", "--rrd", f)
+    assert_one_line_error(code, err, "takes a folder")
+    assert f.read_bytes() == b"precious"
 
 
 DEFAULT = ["--episodes", "3", "--max-steps", "50"]  # learned mapper, corrected pose, DEBiT, LoCoBot noise

@@ -1,65 +1,152 @@
+import json
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+import pytest
+
+from viz.mapview import CLASSES, PALETTE
+
 RERUN = str(Path(sys.executable).with_name("rerun"))
 
 
-def _record(tmp_path, *flags) -> Path:
-    """Run one episode with ``flags`` and a recording; the .rrd's path."""
-    rrd = tmp_path / "run.rrd"
-    argv = [sys.executable, "-m", "ans_debit.cli", "run", "--episodes", "1", *flags]
+def _record(tmp_path, *flags, episodes=1) -> Path:
+    """Run ``episodes`` episodes with ``flags`` and a recording; the recording folder."""
+    rec = tmp_path / "rec"
+    argv = [sys.executable, "-m", "ans_debit.cli", "run", "--episodes", str(episodes), *flags]
     p = subprocess.run(
-        [*argv, "--out", str(tmp_path / "r"), "--rrd", str(rrd)], capture_output=True, text=True, timeout=600
+        [*argv, "--out", str(tmp_path / "r"), "--rrd", str(rec)], capture_output=True, text=True, timeout=600
     )
     assert p.returncode == 0, p.stderr
-    return rrd
+    return rec
 
 
-def test_recording_verifies_and_holds_the_timeline_entities(tmp_path):
-    rrd = _record(tmp_path, "--max-steps", "45", "--mapper", "gt", "--pose", "gt")
-    v = subprocess.run([RERUN, "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+def _rows(rrd: Path) -> dict:
+    """entity path -> [(step or None, {column: value})] for every row of a recording."""
+    from rerun.chunk import RrdReader
+
+    out: dict = {}
+    for ch in RrdReader(str(rrd)).stream():
+        b = ch.to_record_batch()
+        b = b.select([n for n in b.schema.names if n != "log_time"])  # wall clock: not read here
+        for row in b.to_pylist():
+            out.setdefault(ch.entity_path, []).append((row.get("step"), row))
+    return out
+
+
+@pytest.fixture(scope="module")
+def two_episodes(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rec")
+    return _record(tmp, "--max-steps", "45", "--mapper", "depth", "--pose", "gt", episodes=2)
+
+
+def test_each_episode_is_its_own_verified_recording_with_the_timeline_entities(two_episodes):
+    files = sorted(two_episodes.glob("episode-*.rrd"))
+    assert [f.name for f in files] == ["episode-000.rrd", "episode-001.rrd"]
+    v = subprocess.run([RERUN, "rrd", "verify", *map(str, files)], capture_output=True, text=True, timeout=120)
     assert v.returncode == 0, v.stdout + v.stderr
-    out = subprocess.run([RERUN, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120).stdout
-    for path in (
-        "world/scene",
-        "world/agent/camera/rgb",
-        "world/agent/camera",
-        "world/trajectory",
-        "goal/image",
-        "map/image",
-        "map/trajectory",
-        "map/short_term_goal",
-        "map/path",
-        "map/frontiers",
-        "map/goal_estimate",
-        "plots/visibility",
-        "plots/threshold",
-        "log/mode",
-        "log/action",
-        "true_map/image",
-        "true_map/true_path",
-        "true_map/believed_path",
-    ):
-        assert path in out, path
+    ids = set()
+    for f in files:
+        rows = _rows(f)
+        for path in (
+            "/episode",
+            "/world/scene",
+            "/world/goal",
+            "/world/agent",
+            "/world/agent_base",
+            "/world/agent/camera",
+            "/world/agent/camera/rgb",
+            "/world/trajectory",
+            "/goal/image",
+            "/map",
+            "/map/image",
+            "/map/trajectory",
+            "/map/agent",
+            "/map/goal",
+            "/map/short_term_goal",
+            "/map/path",
+            "/true_map/image",
+            "/true_map/true_path",
+            "/true_map/believed_path",
+            "/plots/visibility/v",
+            "/plots/visibility/T",
+            "/plots/distance/planner_target_m",
+            "/plots/distance/goal_geodesic_m",
+            "/mode",
+            "/log/step",
+            "/log/episode",
+        ):
+            assert path in rows, (f.name, path)
+        # each episode's own step timeline, from 0, one step a row
+        steps = sorted(s for s, _ in rows["/world/agent"])
+        assert steps == list(range(45)), f.name
+        names = [r["RecordingInfo:name"][0] for _, r in rows["/__properties"] if r.get("RecordingInfo:name")]
+        assert names[-1].startswith(f"ep {int(f.stem[-3:]):03d} val-") and names[-1].endswith(("success", "failure"))
+        ids.add(names[-1])
+    assert len(ids) == 2
+    index = [json.loads(line) for line in (two_episodes / "index.jsonl").read_text().splitlines()]
+    assert [r["file"] for r in index] == ["episode-000.rrd", "episode-001.rrd"]
+    assert all(r["bytes"] == (two_episodes / r["file"]).stat().st_size for r in index)
+    readme = (two_episodes / "README.md").read_text()
+    assert "episode-001.rrd" in readme and "rerun " in readme
+
+
+def test_the_map_palette_is_static_and_the_map_image_is_a_bounded_crop(two_episodes):
+    rows = _rows(two_episodes / "episode-000.rrd")
+    for root in ("/map", "/true_map"):
+        ctx = [r for s, r in rows[root] if r.get("AnnotationContext:context")]
+        assert len(ctx) == 1 and ctx[0] is not None and rows[root][0][0] is None  # static: no step
+        classes = {c["class_id"]: c for c in ctx[0]["AnnotationContext:context"][0]}
+        for i, name in enumerate(CLASSES):
+            info = classes[i]["class_description"]["info"]
+            assert info["label"] == name
+            rgba = info["color"]
+            assert ((rgba >> 24) & 255, (rgba >> 16) & 255, (rgba >> 8) & 255) == PALETTE[name]
+    images = [r for s, r in rows["/map/image"] if r.get("SegmentationImage:buffer")]
+    assert images
+    side_cells = 24.0 / 0.05  # the agent's whole map
+    for r in images:
+        fmt = r["SegmentationImage:format"][0]
+        w, h = fmt["width"], fmt["height"]
+        assert 160 <= w < side_cells and 160 <= h < side_cells  # cropped: at least 8 m, less than the map
+        buf = np.frombuffer(bytes(r["SegmentationImage:buffer"][0]), np.uint8)
+        assert buf.size == w * h and buf.max() < len(CLASSES)
+    # logged when it changes: never the same image at two consecutive log calls
+    bufs = [bytes(r["SegmentationImage:buffer"][0]) for r in images]
+    assert all(a != b for a, b in zip(bufs, bufs[1:]))
 
 
 def test_the_true_map_panel_holds_the_scene_and_the_two_paths(tmp_path):
-    """Read back: the true map is logged once per map size (the truth does not change), the paths every step,
-    and with the true pose the believed path is the true one."""
-    from rerun.chunk import RrdReader
+    """Read back: the true map is logged when its crop changes, the paths every step, and with the true pose
+    the believed path is the true one."""
+    rec = _record(tmp_path, "--max-steps", "30", "--mapper", "depth", "--pose", "gt", "--perception", "none")
+    rows = _rows(rec / "episode-000.rrd")
+    images = [r for _, r in rows["/true_map/image"]]
+    assert 1 <= len(images) < 30
+    true = [r["LineStrips2D:strips"] for _, r in rows["/true_map/true_path"] if r.get("LineStrips2D:strips")]
+    believed = [r["LineStrips2D:strips"] for _, r in rows["/true_map/believed_path"] if r.get("LineStrips2D:strips")]
+    assert len(true) == len(believed) == 30
+    assert np.allclose(np.array(true[-1][0]), np.array(believed[-1][0]), atol=1e-4)
 
-    rrd = _record(tmp_path, "--max-steps", "30", "--mapper", "depth", "--pose", "gt", "--perception", "none")
-    rows: dict = {}
-    for ch in RrdReader(str(rrd)).stream():
-        if ch.entity_path.startswith("/true_map/"):
-            b = ch.to_record_batch()
-            col = [n for n in b.schema.names if n.endswith(("buffer", "strips"))]
-            if col:
-                rows.setdefault(ch.entity_path, []).extend(v for v in b.column(col[0]).to_pylist() if v is not None)
-    assert len(rows["/true_map/image"]) == 1
-    assert len(rows["/true_map/true_path"]) == len(rows["/true_map/believed_path"]) == 30
-    assert rows["/true_map/true_path"][-1] == rows["/true_map/believed_path"][-1]
+
+def test_the_switch_is_marked_once_and_the_mode_changes_are_state_changes(tmp_path):
+    """The oracle's visibility passes T = 0.01 a few steps in (episode 0): the switch is marked at the step the
+    run reports, the mode lanes go explore -> seek (-> stop), and the episode panel names the result."""
+    flags = ["--max-steps", "60", "--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--threshold", "0.01"]
+    rec = _record(tmp_path, *flags)
+    run = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()][0]
+    assert run["switch_step"] is not None
+    rows = _rows(rec / "episode-000.rrd")
+    marks = [s for s, r in rows["/plots/visibility/switch"] if s is not None]
+    assert marks == [run["switch_step"]]  # the agent switches inside act() at step k; step k is logged after
+    states = [(s, r["StateChange:state"][0]) for s, r in rows["/mode"] if r.get("StateChange:state")]
+    assert states[0] == (0, "explore") and states[1] == (run["switch_step"], "seek")
+    assert all(a[1] != b[1] for a, b in zip(states, states[1:]))  # logged on change only
+    assert states[-1][1] == run["final_mode"]
+    doc = [r["TextDocument:text"][0] for _, r in rows["/episode"]][-1]
+    assert f"switch step: **{run['switch_step']}**" in doc
+    assert ("**success**" if run["success"] else "**failure**") in doc
 
 
 def test_only_viz_imports_rerun_at_runtime():

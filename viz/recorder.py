@@ -1,17 +1,35 @@
-"""Rerun logging of navigator runs: every step on the ``step`` timeline, one recording per run.
+"""Rerun logging of navigator runs: one recording per episode, each on its own ``step`` timeline.
 
-Entity paths (static things logged once per episode):
+A run recorded with ``--rrd FOLDER`` writes ``FOLDER/episode-NNN.rrd`` (one rerun recording per episode,
+named after the episode: index, id, scene, difficulty and, once it ends, its result), ``FOLDER/index.jsonl``
+(a line per finished episode: its file, result, switch step and size) and ``FOLDER/README.md`` (that
+index as a table, with the commands that open it). ``rerun FOLDER/*.rrd`` opens every episode in one
+viewer (the recordings list on the left switches between them); ``rerun FOLDER/episode-003.rrd`` opens
+one, and step 40 of it is step 40 on its ``step`` timeline.
 
-- ``world/scene`` (static): the scene mesh, world frame (habitat's, +Y up), coloured by mean albedo;
-- ``world/agent`` (Transform3D) / ``world/agent/camera`` (Pinhole, OpenCV axes) / ``.../camera/rgb``;
-- ``world/trajectory`` (LineStrips3D) and ``world/goal_estimate`` (Points3D) in world coordinates;
-- ``goal/image`` (static per episode): the goal image;
-- ``map/image``: the occupancy map as class ids (unknown / explored / obstacle / visited, colours from
-  the ``map`` annotation context; every ``map_every`` steps), rows = +Z down;
-  ``map/trajectory``, ``map/long_term_goal``, ``map/short_term_goal``, ``map/path``, ``map/frontiers``,
-  ``map/goal_estimate`` in map pixel coordinates;
-- ``plots/visibility`` and ``plots/threshold`` (Scalars): v against T;
-- ``log/mode`` and ``log/action`` (TextLog): explore / seek / stop, and the action taken;
+Entity paths (per episode recording; static = logged once):
+
+- ``episode`` (static TextDocument): the episode's id, scene, difficulty, start distance, then its result;
+- ``world`` (static): habitat's +Y-up frame; ``world/scene`` the scene mesh without its ceiling, coloured
+  by mean albedo; ``world/goal`` the true goal; ``world/agent`` (Transform3D) / ``world/agent/camera``
+  (Pinhole) / ``.../camera/rgb`` (JPEG); ``world/agent_base`` (the agent on the floor, no rotation: the
+  3-D view's origin, so its eye follows the agent from above and behind); ``world/trajectory``,
+  ``world/goal_estimate``;
+- ``goal/image`` (static): the goal image;
+- ``map/image``: the agent's map cropped to the region in use (``viz.mapview.crop_window``), its cell
+  classes as a SegmentationImage (one byte a cell) coloured by the static ``map`` annotation context
+  (``viz.mapview.PALETTE``), logged when it changes (at most every ``map_every`` steps);
+  ``map/trajectory``, ``map/agent``, ``map/path``, ``map/short_term_goal``, ``map/long_term_goal``,
+  ``map/goal_estimate`` and ``map/goal`` (the true goal, the evaluator's) in the crop's pixel coordinates;
+- ``true_map/image`` (logged when the crop or the map changes), ``true_map/true_path``,
+  ``true_map/believed_path``, ``true_map/agent``, ``true_map/goal``: the evaluator's view on the same
+  crop: the scene's true obstacles, the true path and the path the agent believes it took;
+- ``plots/visibility/{v,T,switch}``: v against the threshold T, the switch marked; ``plots/distance/
+  {planner_target_m,goal_geodesic_m}``: the planner's distance to its current target and the true
+  geodesic distance to the goal;
+- ``mode`` (StateChange): explore / seek / stop as coloured lanes;
+- ``log/step`` and ``log/episode`` (TextLog): one line a step (mode, action, v, distances) and the
+  episode's events (start, switch, stop, end);
 - ``perception/cross_attention`` (with ``--perception debit``): the last decoder layer's cross-attention
   over the observation (``attention_image``).
 
@@ -20,37 +38,88 @@ Only this package imports rerun. ``NullRecorder`` is the no-op stand-in, so logg
 
 from __future__ import annotations
 
+import json
 import math
+import time
+from pathlib import Path
 
 import numpy as np
 
-from mapping.frames import Pose2D, from_episode_frame
+from mapping.frames import Pose2D, from_episode_frame, to_episode_frame
+
+from .mapview import CLASSES, LEGEND, PALETTE, crop_window, map_classes
 
 ACTION_NAMES = ["STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "LOOK_UP", "LOOK_DOWN"]
+MODE_COLORS = {"explore": 0x3C8CDCFF, "seek": 0xF0A000FF, "stop": 0xDC3C3CFF, "oracle": 0x909090FF}
+CEILING_ABOVE_FLOOR_M = 2.0
+"""Triangles wholly above this height are left out of the 3-D view, so it can look down into the rooms."""
+
+CROP_MARGIN_M, CROP_MIN_M, CROP_SNAP_M = 1.5, 8.0, 2.0
+
+# the layout (shares of the viewer's width and of each column's height); viz.webview finds the panels by them
+COLUMN_SHARES = [5.0, 2.0, 4.0]
+MAP_COLUMN_ROWS = [4.0, 2.0, 2.0, 1.4]  # maps | visibility plot | distance plot | mode lanes
+IMAGE_COLUMN_ROWS = [1.0, 1.0, 1.0]  # observation | goal image | cross-attention
+SCENE_COLUMN_ROWS = [2.4, 4.5, 3.0]  # episode | 3-D scene | text log
 
 
 def blueprint():
     import rerun.blueprint as rrb
 
+    def lane(*views, shares):
+        return rrb.Vertical(*views, row_shares=shares)
+
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Vertical(
+            lane(
                 rrb.Horizontal(
-                    rrb.Spatial2DView(origin="map", name="map (the agent's)"),
-                    rrb.Spatial2DView(origin="true_map", name="true map, true (red) and believed (blue) path"),
+                    rrb.Spatial2DView(origin="map", name="agent's map (cropped to the region in use)"),
+                    rrb.Spatial2DView(origin="true_map", name="true map: true path (red), believed path (blue)"),
                 ),
-                rrb.TimeSeriesView(origin="plots", name="visibility v vs threshold T"),
+                rrb.TimeSeriesView(origin="plots/visibility", name="visibility v, threshold T, switch"),
+                rrb.TimeSeriesView(origin="plots/distance", name="distance (m): planner target, goal"),
+                rrb.StateTimelineView(origin="mode", name="mode"),
+                shares=MAP_COLUMN_ROWS,
             ),
-            rrb.Vertical(
+            lane(
                 rrb.Spatial2DView(origin="world/agent/camera/rgb", name="observation"),
                 rrb.Spatial2DView(origin="goal", name="goal image"),
                 rrb.Spatial2DView(origin="perception", name="cross-attention (DEBiT)"),
-                rrb.TextLogView(origin="log", name="mode / action"),
+                shares=IMAGE_COLUMN_ROWS,
             ),
-            rrb.Spatial3DView(origin="world", name="scene"),
-            column_shares=[2, 1, 2],
+            lane(
+                rrb.TextDocumentView(origin="episode", name="episode"),
+                rrb.Spatial3DView(
+                    origin="world/agent_base",
+                    contents="/world/**",
+                    name="scene (ceiling cut away)",
+                    eye_controls=rrb.EyeControls3D(
+                        kind=rrb.Eye3DKind.Orbital,
+                        position=[0.0, 6.0, 4.5],
+                        look_target=[0.0, 0.0, 0.0],
+                        eye_up=[0.0, 1.0, 0.0],
+                    ),
+                ),
+                rrb.TextLogView(
+                    origin="log",
+                    name="log",
+                    columns=rrb.TextLogColumns(
+                        timeline_columns=[rrb.components.TimelineColumn(visible=True, timeline="step")],
+                        text_log_columns=[
+                            rrb.components.TextLogColumn(visible=False, kind="EntityPath"),
+                            rrb.components.TextLogColumn(visible=False, kind="LogLevel"),
+                            rrb.components.TextLogColumn(visible=True, kind="Body"),
+                        ],
+                    ),
+                    format_options=rrb.TextLogFormat(monospace_body=True),
+                ),
+                shares=SCENE_COLUMN_ROWS,
+            ),
+            column_shares=COLUMN_SHARES,
         ),
-        collapse_panels=True,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed"),
     )
 
 
@@ -66,6 +135,14 @@ def attention_image(att: np.ndarray, obs_size: int = 112) -> np.ndarray:
     rgb = (colormaps["magma"](peak)[..., :3] * 255).astype(np.uint8)
     k = max(obs_size // n, 1)
     return np.repeat(np.repeat(rgb, k, 0), k, 1)
+
+
+def episode_file(index: int) -> str:
+    return f"episode-{int(index):03d}.rrd"
+
+
+def _fmt(v, spec="{:.2f}"):
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else spec.format(v)
 
 
 class NullRecorder:
@@ -85,190 +162,435 @@ class NullRecorder:
 
 
 class RerunRecorder:
-    """Writes a .rrd file (``path``) and/or spawns a viewer (``spawn``). Episodes follow each other on the
-    ``step`` timeline (``episode`` timeline = episode index)."""
+    """Records each episode as its own rerun recording: to ``folder/episode-NNN.rrd`` (with the run-level
+    ``index.jsonl`` and ``README.md``), and/or streamed to a spawned viewer (``spawn``). ``name`` prefixes
+    the recordings' names (a sweep passes ``T=0.5``); ``map_every`` bounds how often the map image is
+    logged (it is logged only when it changed, and at most every ``map_every`` steps)."""
 
     def __init__(
-        self, path: str | None = None, spawn: bool = False, application_id: str = "ans-debit", map_every: int = 1
+        self,
+        folder: str | Path | None = None,
+        spawn: bool = False,
+        name: str = "",
+        application_id: str = "ans-debit",
+        map_every: int = 1,
     ):
         import rerun as rr
 
         self.rr = rr
-        self.rec = rr.RecordingStream(application_id)
-        if path:
-            self.rec.save(str(path), default_blueprint=blueprint())
-        if spawn:
-            self.rec.spawn(default_blueprint=blueprint())
-        self.map_every = map_every
-        self.global_step = 0
-        self.traj_world: list = []
+        self.folder = Path(folder) if folder is not None else None
+        if self.folder is not None:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        self.spawn = spawn
+        self._viewer_up = False
+        self.name = name
+        self.application_id = application_id
+        self.map_every = max(int(map_every), 1)
+        self.run_token = time.strftime("%Y%m%d-%H%M%S")
+        self.rec = None
+
+    # ------------------------------------------------------------------------------------ episodes
+    def _open(self, index: int):
+        rr = self.rr
+        label = f"{self.name}/" if self.name else ""
+        rec = rr.RecordingStream(self.application_id, recording_id=f"{label}episode-{index:03d}/{self.run_token}")
+        sinks = []
+        if self.folder is not None:
+            sinks.append(rr.FileSink(str(self.folder / episode_file(index))))
+        if self.spawn:
+            if not self._viewer_up:
+                rr.spawn(connect=False)
+                self._viewer_up = True
+            sinks.append(rr.GrpcSink())
+        rec.set_sinks(*sinks, default_blueprint=blueprint())
+        return rec
+
+    def _title(self, ep, result: str = "") -> str:
+        head = f"{self.name} " if self.name else ""
+        return f"{head}ep {self.index:03d} {ep.episode_id} · {ep.scene_id} · {ep.difficulty}" + (
+            f" · {result}" if result else ""
+        )
 
     def begin_episode(self, index, env, agent, cfg) -> None:
         rr = self.rr
-        self.index = index
-        self.env = env
-        self.agent = agent
-        self.cfg = cfg
-        self.traj_world = []
-        self.rec.set_time("episode", sequence=int(index))
-        self.rec.set_time("step", sequence=self.global_step)
+        self.index, self.env, self.agent, self.cfg = int(index), env, agent, cfg
+        self.rec = rec = self._open(self.index)
+        ep = env.episode
+        rec.send_recording_name(self._title(ep))
+        rec.set_time("step", sequence=0)
+        self.map_key = None
+        self.map_logged_at = -(10**9)
+        self.true_key = None
+        self.true_grid = None
+        self.true_traj: list = []
+        self.traj_world: list = []
+        self.last_mode = None
+        self.switch_logged = False
+        self._episode_doc(ep, None)
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
         sc = env.scene
         colors = np.array([m.texture.reshape(-1, 3).mean(0) for m in sc.materials], np.uint8)[sc.tri_material]
-        self.rec.log(
+        keep = sc.vertices[sc.triangles][:, :, 1].min(1) < env.grid.floor_y + CEILING_ABOVE_FLOOR_M
+        tris = sc.triangles[keep]
+        rec.log(
             "world/scene",
             rr.Mesh3D(
-                vertex_positions=sc.vertices, triangle_indices=sc.triangles, vertex_colors=np.repeat(colors, 3, axis=0)
-            ),
-            static=False,
-        )
-        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
-        self.rec.log(
-            "map",
-            rr.AnnotationContext(
-                [
-                    (0, "unknown", (128, 128, 128)),
-                    (1, "explored", (235, 235, 225)),
-                    (2, "obstacle", (40, 40, 60)),
-                    (3, "visited", (120, 170, 255)),
-                ]
+                vertex_positions=sc.vertices[tris.reshape(-1)],
+                triangle_indices=np.arange(tris.size, dtype=np.uint32).reshape(-1, 3),
+                vertex_colors=np.repeat(colors[keep], 3, axis=0),
             ),
             static=True,
         )
-        self.rec.log(
-            "true_map",
-            rr.AnnotationContext([(0, "free", (235, 235, 225)), (1, "obstacle", (40, 40, 60))]),
+        g = ep.goal_pose
+        rec.log(
+            "world/goal",
+            rr.Points3D(
+                [[g.x, env.grid.floor_y + 0.05, g.z]], colors=[PALETTE["goal"]], radii=0.2, labels=["goal (true)"]
+            ),
             static=True,
         )
-        self.true_traj: list = []
-        self.true_spec = None
-        self.rec.log("goal/image", rr.Image(env._goal_frame.rgb))
-        g = env.episode.goal_pose
-        self.rec.log(
-            "world/goal_true",
-            rr.Points3D([[g.x, env.grid.floor_y + 0.05, g.z]], colors=[[0, 200, 0]], radii=0.15, labels=["goal"]),
-        )
-        self.rec.log(
-            "log/mode",
-            rr.TextLog(
-                f"episode {index} ({env.episode.episode_id}, {env.episode.scene_id}, {env.episode.difficulty}) starts",
-                level="INFO",
-            ),
-        )
-
-    def _map_image(self, agent) -> np.ndarray:
-        """Map classes (uint8, one byte a cell): 0 unknown, 1 explored, 2 obstacle, 3 visited."""
-        m = agent.map
-        img = np.zeros(m.obstacle.shape, np.uint8)
-        img[m.explored > 0.5] = 1
-        img[m.obstacle > 0.5] = 2
-        img[m.data[3] > 0.5] = 3
-        return img
-
-    def log_step(self, step, obs, info, agent, action) -> None:
-        rr = self.rr
-        self.rec.set_time("step", sequence=self.global_step)
-        self.global_step += 1
-        env = self.env
-        # agent camera in the world
-        T = env._cam_T()
-        self.rec.log("world/agent", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         cam = env.camera
         f = cam.width_px / 2 / math.tan(math.radians(cam.hfov_deg) / 2)
-        self.rec.log(
+        rec.log(
             "world/agent/camera",
             rr.Pinhole(
                 focal_length=f,
                 width=cam.width_px,
                 height=cam.height_px,
                 camera_xyz=rr.ViewCoordinates.RDF,
-                image_plane_distance=0.3,
+                image_plane_distance=0.4,
+                color=PALETTE["agent"],
+                line_width=0.02,
+            ),
+            static=True,
+        )
+        rec.log("world/agent_base", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
+        rec.log(
+            "world/agent_base",
+            rr.Points3D([[0.0, 0.3, 0.0]], colors=[PALETTE["agent"]], radii=0.2, labels=["agent"]),
+            static=True,
+        )
+        rec.log("goal/image", rr.Image(env._goal_frame.rgb), static=True)
+        classes = rr.AnnotationContext([(i, c, PALETTE[c]) for i, c in enumerate(CLASSES)])
+        for root in ("map", "true_map"):  # static: it holds for the whole recording, whatever the viewer drops
+            rec.log(root, classes, static=True)
+        rec.log(
+            "mode",
+            rr.StateConfiguration(
+                values=list(MODE_COLORS),
+                labels=list(MODE_COLORS),
+                colors=np.array(list(MODE_COLORS.values()), np.uint32),
+            ),
+            static=True,
+        )
+        for path, color, name in (
+            ("plots/visibility/v", (60, 110, 230), "visibility v"),
+            ("plots/visibility/T", (230, 140, 0), "threshold T"),
+            ("plots/distance/planner_target_m", PALETTE["path"], "planner: to its target"),
+            ("plots/distance/goal_geodesic_m", PALETTE["goal"], "true geodesic to the goal"),
+        ):
+            rec.log(path, rr.SeriesLines(colors=[color], names=[name], widths=[2.0]), static=True)
+        rec.log(
+            "plots/visibility/switch",
+            rr.SeriesPoints(colors=[(220, 40, 40)], names=["switch"], markers=["diamond"], marker_sizes=[8.0]),
+            static=True,
+        )
+        rec.log(
+            "log/episode",
+            rr.TextLog(
+                f"start: {ep.episode_id} in {ep.scene_id} ({ep.difficulty}), "
+                f"{_fmt(ep.geodesic_distance, '{:.1f}')} m to the goal",
+                level="INFO",
             ),
         )
-        self.rec.log("world/agent/camera/rgb", rr.Image(obs["rgb"]).compress(jpeg_quality=90))
+
+    def _episode_doc(self, ep, record) -> None:
+        rr = self.rr
+        lines = [
+            f"**{self.name + ' · ' if self.name else ''}episode {self.index}** `{ep.episode_id}` · scene "
+            f"**{ep.scene_id}** · **{ep.difficulty}** · starts {_fmt(ep.geodesic_distance, '{:.2f}')} m from the "
+            "goal (geodesic)",
+            "",
+        ]
+        if record is None:
+            lines.append("result: *running*")
+        else:
+            ok = "**success**" if record.get("success") else "**failure**"
+            lines += [
+                f"result: {ok} after {record.get('steps')} steps, SPL {_fmt(record.get('spl'), '{:.3f}')}, "
+                f"ends {_fmt(record.get('distance_to_goal'), '{:.2f}')} m from the goal; "
+                f"switch step: **{_fmt(record.get('switch_step'), '{}')}**, final mode {record.get('final_mode')}",
+            ]
+        lines += ["", LEGEND]
+        self.rec.log("episode", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+
+    # ------------------------------------------------------------------------------------ steps
+    def log_step(self, step, obs, info, agent, action) -> None:
+        rr, rec, env = self.rr, self.rec, self.env
+        rec.set_time("step", sequence=int(step))
+        T = env._cam_T()
+        rec.log("world/agent", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         p = info["agent_pose"]
-        self.traj_world.append([p[0], env.grid.floor_y + 0.05, p[1]])
-        self.rec.log("world/trajectory", rr.LineStrips3D([self.traj_world], colors=[[255, 80, 80]]))
+        rec.log("world/agent_base", rr.Transform3D(translation=[float(p[0]), env.grid.floor_y, float(p[1])]))
+        rec.log("world/agent/camera/rgb", rr.Image(obs["rgb"]).compress(jpeg_quality=85))
+        p = info["agent_pose"]
+        pt = [float(p[0]), env.grid.floor_y + 0.05, float(p[1])]
+        if not self.traj_world or self.traj_world[-1] != pt:
+            self.traj_world.append(pt)
+            rec.log("world/trajectory", rr.LineStrips3D([self.traj_world], colors=[PALETTE["trajectory"]], radii=0.03))
         name = ACTION_NAMES[int(action)] if 0 <= int(action) < len(ACTION_NAMES) else str(action)
         mode = str(getattr(getattr(agent, "mode", None), "value", "oracle"))
-        self.rec.log("log/action", rr.TextLog(f"step {step}: {mode} -> {name}"))
+        if mode != self.last_mode:
+            rec.log("mode", rr.StateChange(state=mode))
+            if self.last_mode is not None:
+                rec.log("log/episode", rr.TextLog(f"mode {self.last_mode} -> {mode}", level="WARN"))
+            self.last_mode = mode
+        goal_d = float(info.get("geodesic_distance", float("nan")))
+        rec.log("plots/distance/goal_geodesic_m", rr.Scalars(goal_d))
+        v = target_d = float("nan")
         if hasattr(agent, "map"):
-            self._log_agent(agent, step)
+            v, target_d = self._log_agent(agent, int(step))
+        rec.log(
+            "log/step",
+            rr.TextLog(
+                f"{mode:<7} {name:<12} v {_fmt(v):>5}  target {_fmt(target_d, '{:.1f}'):>4} m  "
+                f"goal {_fmt(goal_d, '{:.1f}'):>4} m"
+            ),
+        )
 
-    def _log_agent(self, agent, step) -> None:
-        rr = self.rr
-        if step % self.map_every == 0:
-            self.rec.log("map/image", rr.SegmentationImage(self._map_image(agent)))
-        spec = agent.map.spec
+    def _log_agent(self, agent, step) -> tuple[float, float]:
+        rr, rec, env = self.rr, self.rec, self.env
+        m = agent.map
+        spec = m.spec
+        res = spec.resolution_m
 
-        def px(x, z):
-            return [(x - spec.origin_x) / spec.resolution_m, (z - spec.origin_z) / spec.resolution_m]
+        def cell(x, z):  # (row, col), continuous, of an episode-frame point on the agent's map
+            return (z - spec.origin_z) / res, (x - spec.origin_x) / res
 
-        traj = [px(x, z) for x, z in agent.trajectory]
-        self.rec.log("map/trajectory", rr.LineStrips2D([traj], colors=[[255, 60, 60]]))
-        # the evaluator's view beside it: the scene's true obstacles on the agent's map grid, the true path
-        # (red) and the path the agent believes it took (blue); their gap is the localisation drift
-        if getattr(self, "true_spec", None) != spec:  # the truth changes only when the map grows
+        true_goal = to_episode_frame(env.start_pose, env.episode.goal_pose)
+        pose = agent.last_pose
+        points = [cell(pose.x, pose.z), cell(true_goal.x, true_goal.z)]
+        if agent.ltg is not None:
+            points.append((agent.ltg[0] + 0.5, agent.ltg[1] + 0.5))
+        if agent.fused is not None:
+            points.append(cell(float(agent.fused[0]), float(agent.fused[1])))
+        known = (m.explored > 0.5) | (m.obstacle > 0.5)
+        r0, r1, c0, c1 = crop_window(
+            known,
+            points,
+            margin=int(round(CROP_MARGIN_M / res)),
+            min_side=int(round(CROP_MIN_M / res)),
+            snap=int(round(CROP_SNAP_M / res)),
+        )
+
+        def px(rc):  # image (x, y) in the crop
+            return [rc[1] - c0, rc[0] - r0]
+
+        fr = agent.policy.last_frontiers
+        classes = map_classes(
+            m.explored, m.obstacle, m.data[3], fr if fr is not None and fr.shape == m.obstacle.shape else None
+        )
+        crop = classes[r0:r1, c0:c1]
+        key = (spec, (r0, r1, c0, c1), crop.tobytes())
+        if key != self.map_key and step - self.map_logged_at >= self.map_every:
+            rec.log("map/image", rr.SegmentationImage(crop))
+            self.map_key, self.map_logged_at = key, step
+        # the evaluator's view on the same crop: the scene's true obstacles on the agent's map grid
+        if self.true_grid is None or self.true_grid[0] != spec:
             from ans_debit.privileged import EnvPrivileged
 
-            self.true_spec = spec
-            truth = EnvPrivileged(self.env).obstacle_map(spec)
-            self.rec.log("true_map/image", rr.SegmentationImage(truth.astype(np.uint8)))
-        t = self.env.episode_frame_pose()
-        self.true_traj.append((t.x, t.z))  # episode frame: the map may grow, so pixels are made at each step
-        true_px = [px(x, z) for x, z in self.true_traj]
-        self.rec.log("true_map/true_path", rr.LineStrips2D([true_px], colors=[[230, 40, 40]]))
-        self.rec.log("true_map/believed_path", rr.LineStrips2D([traj], colors=[[40, 90, 230]]))
+            self.true_grid = (spec, EnvPrivileged(env).obstacle_map(spec))
+        tkey = (spec, (r0, r1, c0, c1))
+        if tkey != self.true_key:
+            t_classes = np.where(self.true_grid[1][r0:r1, c0:c1], 2, 1).astype(np.uint8)
+            rec.log("true_map/image", rr.SegmentationImage(t_classes))
+            self.true_key = tkey
+
+        traj = [px(cell(x, z)) for x, z in agent.trajectory]
+        rec.log(
+            "map/trajectory", rr.LineStrips2D([traj], colors=[PALETTE["trajectory"]], radii=rr.Radius.ui_points(1.5))
+        )
+        heading = [math.cos(pose.yaw), math.sin(pose.yaw)]
+        self._arrow("map/agent", px(cell(pose.x, pose.z)), heading, "agent")
+        tp = env.episode_frame_pose()
+        self.true_traj.append((tp.x, tp.z))
+        rec.log(
+            "true_map/true_path",
+            rr.LineStrips2D(
+                [[px(cell(x, z)) for x, z in self.true_traj]],
+                colors=[PALETTE["trajectory"]],
+                radii=rr.Radius.ui_points(1.5),
+            ),
+        )
+        rec.log(
+            "true_map/believed_path",
+            rr.LineStrips2D([traj], colors=[PALETTE["believed_path"]], radii=rr.Radius.ui_points(1.5)),
+        )
+        self._arrow("true_map/agent", px(cell(tp.x, tp.z)), [math.cos(tp.yaw), math.sin(tp.yaw)], "agent (true)")
+        g = px(cell(true_goal.x, true_goal.z))
+        for root in ("map", "true_map"):
+            rec.log(
+                f"{root}/goal",
+                rr.Points2D(
+                    [g], colors=[PALETTE["goal"]], radii=rr.Radius.ui_points(7.0), labels=["goal"], draw_order=30
+                ),
+            )
         if agent.ltg is not None:
-            self.rec.log(
+            rec.log(
                 "map/long_term_goal",
                 rr.Points2D(
-                    [[agent.ltg[1] + 0.5, agent.ltg[0] + 0.5]], colors=[[255, 160, 0]], radii=4, labels=["LTG"]
+                    [px((agent.ltg[0] + 0.5, agent.ltg[1] + 0.5))],
+                    colors=[PALETTE["long_term_goal"]],
+                    radii=rr.Radius.ui_points(6.0),
+                    labels=["long-term goal"],
+                    draw_order=28,
                 ),
             )
         else:
-            self.rec.log("map/long_term_goal", rr.Clear(recursive=False))
+            rec.log("map/long_term_goal", rr.Clear(recursive=False))
         plan = agent.last_plan
+        target_d = float("nan")
         if plan is not None:
+            target_d = float(plan.distance_cells) * res
             r, c = plan.short_term_goal
-            self.rec.log("map/short_term_goal", rr.Points2D([[c + 0.5, r + 0.5]], colors=[[0, 200, 255]], radii=2.5))
+            rec.log(
+                "map/short_term_goal",
+                rr.Points2D(
+                    [px((r + 0.5, c + 0.5))], colors=[PALETTE["path"]], radii=rr.Radius.ui_points(3.0), draw_order=27
+                ),
+            )
             if plan.reachable:
                 path = agent.planner.path(plan, agent._cell(agent.last_pose))
-                self.rec.log("map/path", rr.LineStrips2D([path[:, ::-1] + 0.5], colors=[[0, 200, 255]]))
-        fr = agent.policy.last_frontiers
-        if fr is not None:
-            ys, xs = np.nonzero(fr[::2, ::2])
-            self.rec.log(
-                "map/frontiers",
-                rr.Points2D(np.stack([xs * 2 + 0.5, ys * 2 + 0.5], -1), colors=[[255, 0, 255]], radii=0.8),
-            )
+                rec.log(
+                    "map/path",
+                    rr.LineStrips2D(
+                        [[px((r + 0.5, c + 0.5)) for r, c in path]],
+                        colors=[PALETTE["path"]],
+                        radii=rr.Radius.ui_points(1.5),
+                    ),
+                )
+            else:
+                rec.log("map/path", rr.Clear(recursive=False))
+        rec.log("plots/distance/planner_target_m", rr.Scalars(target_d))
         if agent.fused is not None:
             gx, gz = float(agent.fused[0]), float(agent.fused[1])
-            self.rec.log(
-                "map/goal_estimate", rr.Points2D([px(gx, gz)], colors=[[0, 220, 0]], radii=4, labels=["goal?"])
+            rec.log(
+                "map/goal_estimate",
+                rr.Points2D(
+                    [px(cell(gx, gz))],
+                    colors=[PALETTE["goal_estimate"]],
+                    radii=rr.Radius.ui_points(6.0),
+                    labels=["goal estimate"],
+                    draw_order=29,
+                ),
             )
-            wx, wz, _ = from_episode_frame(self.env.start_pose, Pose2D(gx, gz, 0.0))
-            self.rec.log(
+            w = from_episode_frame(env.start_pose, Pose2D(gx, gz, 0.0))
+            rec.log(
                 "world/goal_estimate",
-                rr.Points3D([[wx, self.env.grid.floor_y + 0.1, wz]], colors=[[0, 220, 0]], radii=0.12),
+                rr.Points3D([[w.x, env.grid.floor_y + 0.1, w.z]], colors=[PALETTE["goal_estimate"]], radii=0.15),
             )
+        else:
+            rec.log("map/goal_estimate", rr.Clear(recursive=False))
+            rec.log("world/goal_estimate", rr.Clear(recursive=False))
         att = getattr(agent.perception, "attention", None)
         if att is not None:
-            self.rec.log("perception/cross_attention", rr.Image(attention_image(att, obs_size=112)))
+            # one pixel a patch (the viewer scales it to the panel): 147 bytes a step, not 37 KB
+            rec.log("perception/cross_attention", rr.Image(attention_image(att, obs_size=1)))
         v = agent.last_rpev.v if agent.last_rpev is not None else float("nan")
-        self.rec.log("plots/visibility", rr.Scalars(float(v)))
-        self.rec.log("plots/threshold", rr.Scalars(float(agent.config.switch.threshold)))
-        mode = agent.mode.value
-        self.rec.log("log/mode", rr.TextLog(mode, level="WARN" if mode != "explore" else "INFO"))
+        thr = float(agent.config.switch.threshold)
+        rec.log("plots/visibility/v", rr.Scalars(float(v)))
+        rec.log("plots/visibility/T", rr.Scalars(thr))
+        if agent.switch_step is not None and not self.switch_logged:
+            self.switch_logged = True
+            rec.log("plots/visibility/switch", rr.Scalars(float(v) if math.isfinite(v) else thr))
+            rec.log("log/episode", rr.TextLog(f"switch: v {_fmt(v)} >= T {thr:.2f}, the goal is seen", level="WARN"))
+        return float(v), target_d
+
+    def _arrow(self, path, origin, heading, label) -> None:
+        rr = self.rr
+        k = 8.0  # cells: 40 cm at 5 cm cells
+        self.rec.log(
+            path,
+            rr.Arrows2D(
+                origins=[origin],
+                vectors=[[heading[0] * k, heading[1] * k]],
+                colors=[PALETTE["agent"]],
+                radii=rr.Radius.ui_points(2.5),
+                labels=[label],
+                show_labels=False,
+                draw_order=31,
+            ),
+        )
 
     def end_episode(self, record) -> None:
-        rr = self.rr
-        msg = (
-            f"episode {record['index']} ends: success {record['success']:.0f}, SPL {record['spl']:.3f}, "
-            f"steps {record['steps']}, switch step {record['switch_step']}"
+        rr, rec = self.rr, self.rec
+        if rec is None:
+            return
+        ok = "success" if record.get("success") else "failure"
+        rec.log(
+            "log/episode",
+            rr.TextLog(
+                f"end: {ok}, {record.get('steps')} steps, SPL {_fmt(record.get('spl'), '{:.3f}')}, "
+                f"switch step {_fmt(record.get('switch_step'), '{}')}",
+                level="INFO",
+            ),
         )
-        self.rec.log("log/mode", rr.TextLog(msg, level="INFO"))
-        self.rec.log("map/goal_estimate", rr.Clear(recursive=False))
+        ep = self.env.episode
+        self._episode_doc(ep, record)
+        rec.send_recording_name(self._title(ep, ok))
+        rec.flush()
+        rec.disconnect()
+        self.rec = None
+        if self.folder is not None:
+            self._index(record)
+
+    def _index(self, record) -> None:
+        from ans_debit.rundir import atomic_write_text
+
+        f = self.folder / episode_file(self.index)
+        row = {
+            "index": self.index,
+            "file": f.name,
+            "episode_id": record.get("episode_id"),
+            "scene_id": record.get("scene_id"),
+            "difficulty": record.get("difficulty"),
+            "success": record.get("success"),
+            "spl": record.get("spl"),
+            "steps": record.get("steps"),
+            "switch_step": record.get("switch_step"),
+            "bytes": f.stat().st_size if f.exists() else None,
+        }
+        idx = self.folder / "index.jsonl"
+        with open(idx, "a") as fh:
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+        rows: dict = {}
+        for line in idx.read_text().splitlines():
+            try:
+                r = json.loads(line)
+                rows[int(r["index"])] = r
+            except (ValueError, KeyError, TypeError):
+                continue  # a line cut short by a crash: the episode file is rewritten by --resume anyway
+        md = [
+            f"# Recording{' ' + self.name if self.name else ''}: one rerun recording per episode",
+            "",
+            f"Open them all in one viewer: `rerun {self.folder}/*.rrd` (the recordings list on the left",
+            f"switches episodes), or one: `rerun {self.folder}/episode-000.rrd`. Each has its own `step` timeline.",
+            "",
+            "| episode | file | id | scene | difficulty | success | SPL | steps | switch step | MB |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for i in sorted(rows):
+            r = rows[i]
+            md.append(
+                f"| {i} | {r['file']} | {r['episode_id']} | {r['scene_id']} | {r['difficulty']} | "
+                f"{_fmt(r['success'], '{:.0f}')} | {_fmt(r['spl'], '{:.3f}')} | {r['steps']} | "
+                f"{_fmt(r['switch_step'], '{}')} | {_fmt((r['bytes'] or 0) / 1e6, '{:.2f}')} |"
+            )
+        atomic_write_text(self.folder / "README.md", "\n".join(md) + "\n")
 
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        if self.rec is not None:  # an episode cut short: what it logged so far stays in its file
+            self.rec.flush()
+            self.rec.disconnect()
+            self.rec = None
