@@ -364,11 +364,32 @@ def cmd_sweep(args) -> int:
         code = 143 if isinstance(e, Terminated) else 130
         print(f"ans-debit: interrupted; finished thresholds are in {out} (continue with --resume)", file=sys.stderr)
         return code
+    if rrd is not None:
+        _sweep_recording_index(rrd, ts)
     if args.json:
         print(dumps(rows))
     else:
         print((out / "sweep.md").read_text())
     return 0
+
+
+def _sweep_recording_index(rrd: Path, thresholds: list[float]) -> None:
+    """``FOLDER/README.md`` of a sweep's recording: a folder per threshold, and how to compare them."""
+    from .rundir import atomic_write_text
+    from .runner import threshold_name
+
+    lines = [
+        "# Threshold sweep recording: a folder per threshold, a rerun recording per episode",
+        "",
+        f"Compare one episode across thresholds in one viewer: `rerun {rrd}/T_*/episode-000.rrd`",
+        "(the recordings list on the left names each by its threshold). All of one threshold:",
+        f"`rerun {rrd}/{threshold_name(thresholds[0])}/*.rrd`.",
+        "",
+        "| T | folder |",
+        "|---|---|",
+        *[f"| {t:g} | {threshold_name(t)}/ |" for t in thresholds],
+    ]
+    atomic_write_text(rrd / "README.md", "\n".join(lines) + "\n")
 
 
 def cmd_config(args) -> int:

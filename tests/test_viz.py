@@ -149,6 +149,21 @@ def test_the_switch_is_marked_once_and_the_mode_changes_are_state_changes(tmp_pa
     assert ("**success**" if run["success"] else "**failure**") in doc
 
 
+def test_a_sweep_records_each_threshold_beside_the_others(tmp_path):
+    rec = tmp_path / "rec"
+    argv = [sys.executable, "-m", "ans_debit.cli", "sweep", "--thresholds", "0.3,0.6", "--episodes", "1"]
+    argv += ["--max-steps", "15", "--mapper", "depth", "--pose", "gt", "--out", str(tmp_path / "s"), "--rrd", str(rec)]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert "T_0.30/" in (rec / "README.md").read_text()
+    for t in (0.3, 0.6):
+        rows = _rows(rec / f"T_{t:.2f}" / "episode-000.rrd")
+        names = [r["RecordingInfo:name"][0] for _, r in rows["/__properties"] if r.get("RecordingInfo:name")]
+        assert names[-1].startswith(f"T={t:g} ep 000 ")
+        thr = [r["Scalars:scalars"][0] for s, r in rows["/plots/visibility/T"] if s is not None]
+        assert len(thr) == 15 and set(thr) == {t}
+
+
 def test_only_viz_imports_rerun_at_runtime():
     code = (
         "import sys; import ans_debit.runner, ans_debit.agent, ans_debit.envs, mapping.global_map, planning.fmm;"
