@@ -232,3 +232,76 @@ def bench_agent(
         res[f"{v}_goal_cache_speedup_on_the_encoder"] = round(b / a, 2)
     tmp.cleanup()
     return {"agent_steps_per_s": res, "machine": machine_info()}
+
+
+def recording_sizes(folder) -> dict:
+    """Per episode file of a recording folder: its steps (rows on ``world/agent``), its size on disk and
+    decoded (the Arrow data a viewer holds: the sum over its chunks), and the decoded size by entity."""
+    from pathlib import Path
+
+    from rerun.chunk import RrdReader
+
+    out = {}
+    for f in sorted(Path(folder).glob("episode-*.rrd")):
+        by_entity: dict[str, int] = {}
+        steps = 0
+        for ch in RrdReader(str(f)).stream():
+            b = ch.to_record_batch()
+            by_entity[ch.entity_path] = by_entity.get(ch.entity_path, 0) + b.nbytes
+            if ch.entity_path == "/world/agent" and "step" in b.schema.names:
+                steps += b.num_rows
+        out[f.name] = {"steps": steps, "file_bytes": f.stat().st_size, "decoded_bytes": sum(by_entity.values())}
+        out[f.name]["decoded_bytes_by_entity"] = by_entity
+    return out
+
+
+def bench_recording(episodes: int = 2, max_steps: int = 500, split: str = "val") -> dict:
+    """What ``--rrd`` costs with the default navigator: MB per 100 steps on disk and decoded (what the
+    viewer, the browser's included, holds in memory), the largest entities, and seconds per step with and
+    without the recorder on the same episodes."""
+    import tempfile
+    from pathlib import Path
+
+    from viz.recorder import RerunRecorder
+
+    from .config import RunConfig
+    from .configtools import with_value
+    from .runner import run_episodes
+
+    cfg = with_value(RunConfig(), "episodes.num_episodes", episodes)
+    cfg = with_value(with_value(cfg, "episodes.split", split), "env.max_steps", max_steps)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        # untimed warm-up: the first run pays torch's lazy imports and the checkpoints' loading
+        warm = with_value(with_value(cfg, "episodes.num_episodes", 1), "env.max_steps", 3)
+        run_episodes(warm, tmp / "warm", recorder_factory=lambda: RerunRecorder(tmp / "warm-rec"), show_progress=False)
+        t = time.perf_counter()
+        plain = run_episodes(cfg, tmp / "plain", show_progress=False)
+        t_plain = time.perf_counter() - t
+        t = time.perf_counter()
+        rec = run_episodes(
+            cfg, tmp / "rec", recorder_factory=lambda: RerunRecorder(tmp / "recording"), show_progress=False
+        )
+        t_rec = time.perf_counter() - t
+        files = recording_sizes(tmp / "recording")
+    steps = sum(f["steps"] for f in files.values())
+    mb = 1e6
+    entity: dict[str, int] = {}
+    for f in files.values():
+        for k, v in f.pop("decoded_bytes_by_entity").items():
+            entity[k] = entity.get(k, 0) + v
+    top = sorted(entity.items(), key=lambda kv: -kv[1])[:6]
+    return {
+        "episodes": len(files),
+        "steps": steps,
+        "file_mb_per_100_steps": round(sum(f["file_bytes"] for f in files.values()) / mb / steps * 100, 3),
+        "decoded_mb_per_100_steps": round(sum(f["decoded_bytes"] for f in files.values()) / mb / steps * 100, 3),
+        "largest_episode": max(
+            ({"file": k, **{n: v[n] for n in ("steps", "file_bytes", "decoded_bytes")}} for k, v in files.items()),
+            key=lambda r: r["decoded_bytes"],
+        ),
+        "decoded_mb_per_100_steps_by_entity": {k: round(v / mb / steps * 100, 3) for k, v in top},
+        "seconds_per_step": {"without_recorder": round(t_plain / steps, 4), "with_recorder": round(t_rec / steps, 4)},
+        "same_metrics": {k: plain[k] for k in ("success_rate", "spl")} == {k: rec[k] for k in ("success_rate", "spl")},
+        "machine": machine_info(),
+    }

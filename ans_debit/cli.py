@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -264,10 +265,22 @@ def _run_config(args):
     return cfg
 
 
+def _check_spawn(args) -> None:
+    """--spawn opens rerun's native viewer in a window: refuse it up front where there is no screen."""
+    if getattr(args, "spawn", False) and sys.platform.startswith("linux"):
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise UserError(
+                "--spawn opens a viewer window and this machine has no screen (DISPLAY is unset); record with "
+                "--rrd FOLDER and open it with 'rerun FOLDER/*.rrd' where there is one, or serve one episode to a "
+                "browser with 'rerun --serve-web FOLDER/episode-000.rrd'"
+            )
+
+
 def _recording_target(args) -> Path | None:
     """The folder this run's recording goes to (one ``episode-NNN.rrd`` per episode), checked before
     anything is written. A folder that already holds a recording is refused unless ``--resume``: then the
     finished episodes' files stay as they are and the missing episodes are recorded beside them."""
+    _check_spawn(args)
     if not args.rrd:
         return None
     p = Path(args.rrd)
@@ -489,6 +502,14 @@ def cmd_bench_agent(args) -> int:
         perceptions=tuple(p.strip() for p in args.perception.split(",") if p.strip()),
         variants=tuple(v.strip() for v in args.variants.split(",") if v.strip()),
     )
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+    return 0
+
+
+def cmd_bench_recording(args) -> int:
+    from .bench import bench_recording
+
+    res = bench_recording(episodes=args.episodes, max_steps=args.max_steps, split=args.split)
     print(json.dumps(res) if args.json else json.dumps(res, indent=2))
     return 0
 
@@ -1146,6 +1167,12 @@ def _add_sim_and_bench(sub) -> None:
     )
     ba.add_argument("--json", action="store_true", help="one line of JSON")
     ba.set_defaults(func=cmd_bench_agent)
+    br = b.add_parser("recording", help="--rrd cost: MB per 100 steps on disk and decoded, s/step with and without")
+    br.add_argument("--episodes", type=_number(int, 1, 420), default=2)
+    br.add_argument("--max-steps", type=_number(int, 1, 100_000), default=500)
+    br.add_argument("--split", default="val", choices=("val", "test"))
+    br.add_argument("--json", action="store_true", help="one line of JSON")
+    br.set_defaults(func=cmd_bench_recording)
 
 
 def _add_episodes(sub) -> None:

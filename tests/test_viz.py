@@ -1,4 +1,5 @@
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -162,6 +163,27 @@ def test_a_sweep_records_each_threshold_beside_the_others(tmp_path):
         assert names[-1].startswith(f"T={t:g} ep 000 ")
         thr = [r["Scalars:scalars"][0] for s, r in rows["/plots/visibility/T"] if s is not None]
         assert len(thr) == 15 and set(thr) == {t}
+
+
+def test_spawn_without_a_screen_is_a_one_line_error_and_writes_nothing(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    argv = [sys.executable, "-m", "ans_debit.cli", "run", "--episodes", "1", "--out", str(tmp_path / "r"), "--spawn"]
+    p = subprocess.run(argv, capture_output=True, text=True, timeout=120, env=env)
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert p.stderr.strip().count("\n") == 0 and "no screen" in p.stderr and "--rrd FOLDER" in p.stderr
+    assert not (tmp_path / "r").exists()
+
+
+def test_recording_sizes_add_up(two_episodes):
+    from ans_debit.bench import recording_sizes
+
+    sizes = recording_sizes(two_episodes)
+    assert sorted(sizes) == ["episode-000.rrd", "episode-001.rrd"]
+    for name, s in sizes.items():
+        assert s["steps"] == 45 and s["file_bytes"] == (two_episodes / name).stat().st_size
+        assert s["decoded_bytes"] == sum(s["decoded_bytes_by_entity"].values())
+        # the map is the largest thing per step, and the whole map (480 x 480 cells) is never logged
+        assert s["decoded_bytes_by_entity"]["/map/image"] < 45 * 480 * 480
 
 
 def test_only_viz_imports_rerun_at_runtime():

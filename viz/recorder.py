@@ -55,6 +55,8 @@ CEILING_ABOVE_FLOOR_M = 2.0
 """Triangles wholly above this height are left out of the 3-D view, so it can look down into the rooms."""
 
 CROP_MARGIN_M, CROP_MIN_M, CROP_SNAP_M = 1.5, 8.0, 2.0
+FLUSH_TIMEOUT_S = 30.0
+"""A viewer that went away (--spawn) cannot hold the run: the end of an episode waits at most this long."""
 
 # the layout (shares of the viewer's width and of each column's height); viz.webview finds the panels by them
 COLUMN_SHARES = [5.0, 2.0, 4.0]
@@ -538,7 +540,7 @@ class RerunRecorder:
         ep = self.env.episode
         self._episode_doc(ep, record)
         rec.send_recording_name(self._title(ep, ok))
-        rec.flush()
+        rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         rec.disconnect()
         self.rec = None
         if self.folder is not None:
@@ -591,6 +593,6 @@ class RerunRecorder:
 
     def close(self) -> None:
         if self.rec is not None:  # an episode cut short: what it logged so far stays in its file
-            self.rec.flush()
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
             self.rec.disconnect()
             self.rec = None

@@ -11,7 +11,9 @@ panel. Used by ``tests/test_browser.py`` and ``scripts/recording_screenshots.py`
 from __future__ import annotations
 
 import functools
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -55,6 +57,15 @@ def require_browser() -> None:
         import playwright.sync_api  # noqa: F401
     except ImportError:
         raise BrowserMissing("the playwright package is missing: run 'bash scripts/setup-browser.sh'") from None
+
+
+def rerun_binary() -> str:
+    """The rerun executable itself (rerun-sdk's ``rerun_cli/rerun``), not the Python wrapper script: a
+    signal to the wrapper would leave the viewer's server running."""
+    import rerun_cli
+
+    exe = Path(rerun_cli.__file__).with_name("rerun")
+    return str(exe) if exe.exists() else (shutil.which("rerun", path=str(Path(sys.executable).parent)) or "rerun")
 
 
 def _free_port() -> int:
@@ -124,11 +135,11 @@ class WebViewer:
         self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
         threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
         web_port = _free_port()
-        rerun = shutil.which("rerun", path=str(Path(sys.executable).parent)) or "rerun"
         self.server = subprocess.Popen(
-            [rerun, "--serve-web", "--web-viewer-port", str(web_port), "--port", "0"],
+            [rerun_binary(), "--serve-web", "--web-viewer-port", str(web_port), "--port", "0"],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,  # its own process group: close() ends it and anything it started
         )
         viewer = f"http://127.0.0.1:{web_port}/"
         deadline = time.time() + 60
@@ -163,11 +174,15 @@ class WebViewer:
                     pass
                 setattr(self, name, None)
         if getattr(self, "server", None) is not None:
-            self.server.terminate()
-            try:
-                self.server.wait(10)
-            except subprocess.TimeoutExpired:
-                self.server.kill()
+            for sig, wait in ((signal.SIGTERM, 10), (signal.SIGKILL, 5)):
+                try:
+                    os.killpg(self.server.pid, sig)
+                    self.server.wait(wait)
+                    break
+                except ProcessLookupError:
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
             self.server = None
         if getattr(self, "httpd", None) is not None:
             self.httpd.shutdown()
