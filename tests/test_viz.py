@@ -61,7 +61,6 @@ def test_each_episode_is_its_own_verified_recording_with_the_timeline_entities(t
             "/world/trajectory",
             "/goal/image",
             "/map",
-            "/map/image",
             "/map/trajectory",
             "/map/agent",
             "/map/goal",
@@ -93,7 +92,7 @@ def test_each_episode_is_its_own_verified_recording_with_the_timeline_entities(t
     assert "episode-001.rrd" in readme and "rerun " in readme
 
 
-def test_the_map_palette_is_static_and_the_map_image_is_a_bounded_crop(two_episodes):
+def test_the_map_palette_is_static_and_the_map_is_logged_in_changed_tiles(two_episodes):
     rows = _rows(two_episodes / "episode-000.rrd")
     for root in ("/map", "/true_map"):
         ctx = [r for s, r in rows[root] if r.get("AnnotationContext:context")]
@@ -104,18 +103,54 @@ def test_the_map_palette_is_static_and_the_map_image_is_a_bounded_crop(two_episo
             assert info["label"] == name
             rgba = info["color"]
             assert ((rgba >> 24) & 255, (rgba >> 16) & 255, (rgba >> 8) & 255) == PALETTE[name]
-    images = [r for s, r in rows["/map/image"] if r.get("SegmentationImage:buffer")]
-    assert images
-    side_cells = 24.0 / 0.05  # the agent's whole map
-    for r in images:
-        fmt = r["SegmentationImage:format"][0]
-        w, h = fmt["width"], fmt["height"]
-        assert 160 <= w < side_cells and 160 <= h < side_cells  # cropped: at least 8 m, less than the map
-        buf = np.frombuffer(bytes(r["SegmentationImage:buffer"][0]), np.uint8)
-        assert buf.size == w * h and buf.max() < len(CLASSES)
-    # logged when it changes: never the same image at two consecutive log calls
-    bufs = [bytes(r["SegmentationImage:buffer"][0]) for r in images]
-    assert all(a != b for a, b in zip(bufs, bufs[1:]))
+    # the agent's map: tiles of 2 m on the map's grid (40 cells, + 2 of overlap), logged when they change
+    tiles = {p: v for p, v in rows.items() if p.startswith("/map/tiles/")}
+    assert len(tiles) >= 16  # at least the 8 m x 8 m window
+    logs, offsets = 0, {}
+    for path, entries in tiles.items():
+        i, j = int(path[-7:-4]), int(path[-3:])
+        images = [(s, r) for s, r in entries if r.get("SegmentationImage:buffer")]
+        assert images, path
+        for _, r in images:
+            fmt = r["SegmentationImage:format"][0]
+            assert fmt["width"] <= 42 and fmt["height"] <= 42
+            buf = np.frombuffer(bytes(r["SegmentationImage:buffer"][0]), np.uint8)
+            assert buf.size == fmt["width"] * fmt["height"] and buf.max() < len(CLASSES)
+        # never the same tile twice in a row, unless it was cleared between (it left the window and came back)
+        seq = [
+            "clear" if r.get("Clear:is_recursive") is not None else bytes(r["SegmentationImage:buffer"][0])
+            for _, r in sorted(entries, key=lambda e: e[0])
+            if r.get("Clear:is_recursive") is not None or r.get("SegmentationImage:buffer")
+        ]
+        assert all(a != b or a == "clear" for a, b in zip(seq, seq[1:])), path
+        logs += len(images)
+        for s, r in entries:
+            if r.get("Transform3D:translation"):
+                tx, ty, _ = r["Transform3D:translation"][0]
+                offsets.setdefault(s, []).append((j * 40 - tx, i * 40 - ty))  # = the crop's (c0, r0)
+    assert logs < 0.5 * 45 * len(tiles)  # far fewer than every tile at every step
+    for s, o in offsets.items():  # every tile placed by the same crop origin
+        assert len(set(o)) == 1, (s, set(o))
+    # the tiles as the viewer composes them at the last step: the agent's arrow (in the same crop
+    # coordinates) stands on a visited cell
+    last = 44
+    canvas = np.full((1200, 1200), 255, np.uint8)
+    for entries in tiles.values():
+        seen = sorted((e for e in entries if e[0] <= last), key=lambda e: e[0])
+        img = tr = None
+        for _, r in seen:
+            if r.get("Clear:is_recursive") is not None:
+                img = tr = None
+            if r.get("SegmentationImage:buffer"):
+                f = r["SegmentationImage:format"][0]
+                img = np.frombuffer(bytes(r["SegmentationImage:buffer"][0]), np.uint8).reshape(f["height"], f["width"])
+            if r.get("Transform3D:translation"):
+                tr = r["Transform3D:translation"][0]
+        if img is not None:
+            x, y = int(round(tr[0])) + 400, int(round(tr[1])) + 400
+            canvas[y : y + img.shape[0], x : x + img.shape[1]] = img
+    x, y = [r["Arrows2D:origins"][0] for s, r in rows["/map/agent"] if s == last][0]
+    assert canvas[int(y) + 400, int(x) + 400] == CLASSES.index("visited")
 
 
 def test_the_true_map_panel_holds_the_scene_and_the_two_paths(tmp_path):
@@ -182,8 +217,9 @@ def test_recording_sizes_add_up(two_episodes):
     for name, s in sizes.items():
         assert s["steps"] == 45 and s["file_bytes"] == (two_episodes / name).stat().st_size
         assert s["decoded_bytes"] == sum(s["decoded_bytes_by_entity"].values())
-        # the map is the largest thing per step, and the whole map (480 x 480 cells) is never logged
-        assert s["decoded_bytes_by_entity"]["/map/image"] < 45 * 480 * 480
+        # the whole map (480 x 480 cells) is never logged at every step: the changed tiles are
+        tiles = sum(v for k, v in s["decoded_bytes_by_entity"].items() if k.startswith("/map/tiles/"))
+        assert 0 < tiles < 45 * 480 * 480 / 4
 
 
 def test_only_viz_imports_rerun_at_runtime():

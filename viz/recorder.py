@@ -16,9 +16,10 @@ Entity paths (per episode recording; static = logged once):
   3-D view's origin, so its eye follows the agent from above and behind); ``world/trajectory``,
   ``world/goal_estimate``;
 - ``goal/image`` (static): the goal image;
-- ``map/image``: the agent's map cropped to the region in use (``viz.mapview.crop_window``), its cell
-  classes as a SegmentationImage (one byte a cell) coloured by the static ``map`` annotation context
-  (``viz.mapview.PALETTE``), logged when it changes (at most every ``map_every`` steps);
+- ``map/tiles/rRRRcCCC``: the agent's map cropped to the region in use (``viz.mapview.crop_window``) in
+  tiles of 2 m (40 x 40 cells): its cell classes as SegmentationImages (one byte a cell) coloured by the
+  static ``map`` annotation context (``viz.mapview.PALETTE``); a tile is logged again only when one of
+  its cells changed (at most every ``map_every`` steps);
   ``map/trajectory``, ``map/agent``, ``map/path``, ``map/short_term_goal``, ``map/long_term_goal``,
   ``map/goal_estimate`` and ``map/goal`` (the true goal, the evaluator's) in the crop's pixel coordinates;
 - ``true_map/image`` (logged when the crop or the map changes), ``true_map/true_path``,
@@ -55,6 +56,8 @@ CEILING_ABOVE_FLOOR_M = 2.0
 """Triangles wholly above this height are left out of the 3-D view, so it can look down into the rooms."""
 
 CROP_MARGIN_M, CROP_MIN_M, CROP_SNAP_M = 1.5, 8.0, 2.0
+TILE_OVERLAP = 2
+"""Cells by which a map tile overlaps its right and lower neighbours (a cell can be under a screen pixel)."""
 FLUSH_TIMEOUT_S = 30.0
 """A viewer that went away (--spawn) cannot hold the run: the end of an episode waits at most this long."""
 
@@ -220,7 +223,8 @@ class RerunRecorder:
         ep = env.episode
         rec.send_recording_name(self._title(ep))
         rec.set_time("step", sequence=0)
-        self.map_key = None
+        self.tiles: dict = {}
+        self.tile_spec = self.tile_origin = None
         self.map_logged_at = -(10**9)
         self.true_key = None
         self.true_grid = None
@@ -392,11 +396,9 @@ class RerunRecorder:
         classes = map_classes(
             m.explored, m.obstacle, m.data[3], fr if fr is not None and fr.shape == m.obstacle.shape else None
         )
-        crop = classes[r0:r1, c0:c1]
-        key = (spec, (r0, r1, c0, c1), crop.tobytes())
-        if key != self.map_key and step - self.map_logged_at >= self.map_every:
-            rec.log("map/image", rr.SegmentationImage(crop))
-            self.map_key, self.map_logged_at = key, step
+        if step - self.map_logged_at >= self.map_every:
+            self._log_tiles(classes, spec, (r0, r1, c0, c1), int(round(CROP_SNAP_M / res)))
+            self.map_logged_at = step
         # the evaluator's view on the same crop: the scene's true obstacles on the agent's map grid
         if self.true_grid is None or self.true_grid[0] != spec:
             from ans_debit.privileged import EnvPrivileged
@@ -507,6 +509,35 @@ class RerunRecorder:
             rec.log("plots/visibility/switch", rr.Scalars(float(v) if math.isfinite(v) else thr))
             rec.log("log/episode", rr.TextLog(f"switch: v {_fmt(v)} >= T {thr:.2f}, the goal is seen", level="WARN"))
         return float(v), target_d
+
+    def _log_tiles(self, classes: np.ndarray, spec, window, t: int) -> None:
+        """The map inside ``window`` as tiles on the map's own grid of t cells (``map/tiles/rRRRcCCC``, each
+        t + TILE_OVERLAP cells a side so that neighbours overlap, placed at its offset in the crop): only the
+        tiles whose cells changed are logged again,
+        a tile that leaves the window is cleared, and all of them when the map grows (its cells move)."""
+        rr, rec = self.rr, self.rec
+        r0, r1, c0, c1 = window
+        if self.tile_spec != spec:
+            if self.tiles:
+                rec.log("map/tiles", rr.Clear(recursive=True))
+            self.tiles, self.tile_spec = {}, spec
+        moved = self.tile_origin != (r0, c0)
+        self.tile_origin = (r0, c0)
+        want = {(i, j) for i in range(r0 // t, -(-r1 // t)) for j in range(c0 // t, -(-c1 // t))}
+        for key in sorted(set(self.tiles) - want):
+            rec.log(f"map/tiles/r{key[0]:03d}c{key[1]:03d}", rr.Clear(recursive=False))
+            del self.tiles[key]
+        for i, j in sorted(want):
+            # wider and taller than the grid step: the overlap hides the seams the viewer leaves between tiles
+            tile = classes[i * t : (i + 1) * t + TILE_OVERLAP, j * t : (j + 1) * t + TILE_OVERLAP]
+            path = f"map/tiles/r{i:03d}c{j:03d}"
+            old = self.tiles.get((i, j))
+            if old is None or moved:
+                rec.log(path, rr.Transform3D(translation=[j * t - c0, i * t - r0, 0.0]))
+            data = tile.tobytes()
+            if old != data:
+                rec.log(path, rr.SegmentationImage(tile))
+                self.tiles[(i, j)] = data
 
     def _arrow(self, path, origin, heading, label) -> None:
         rr = self.rr
