@@ -114,6 +114,8 @@ def test_the_3d_view_starts_on_the_agent(viewer):
     for step, img in shots.items():
         red = _near(_crop(img, centre, 0), PALETTE["agent"], 40).sum()
         assert red > 40, (step, int(red))  # the agent's marker (and its trajectory) in the middle of the view
+        green = _near(_crop(img, (x0, y0, x1, y1)), PALETTE["goal"], 40).sum()
+        assert green > 20, (step, int(green))  # the true goal (2.9 m away) in view too
 
 
 def test_the_plots_and_the_mode_lanes(viewer):

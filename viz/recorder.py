@@ -100,7 +100,7 @@ def blueprint():
                     name="scene (ceiling cut away)",
                     eye_controls=rrb.EyeControls3D(
                         kind=rrb.Eye3DKind.Orbital,
-                        position=[0.0, 6.0, 4.5],
+                        position=[0.0, 8.5, 6.0],
                         look_target=[0.0, 0.0, 0.0],
                         eye_up=[0.0, 1.0, 0.0],
                     ),
