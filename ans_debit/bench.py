@@ -289,6 +289,7 @@ def bench_recording(episodes: int = 2, max_steps: int = 500, split: str = "val")
     entity: dict[str, int] = {}
     for f in files.values():
         for k, v in f.pop("decoded_bytes_by_entity").items():
+            k = "/map/tiles/*" if k.startswith("/map/tiles/") else k  # the map's tiles as one
             entity[k] = entity.get(k, 0) + v
     top = sorted(entity.items(), key=lambda kv: -kv[1])[:6]
     return {

@@ -162,8 +162,11 @@ def test_the_true_map_panel_holds_the_scene_and_the_two_paths(tmp_path):
     assert 1 <= len(images) < 30
     true = [r["LineStrips2D:strips"] for _, r in rows["/true_map/true_path"] if r.get("LineStrips2D:strips")]
     believed = [r["LineStrips2D:strips"] for _, r in rows["/true_map/believed_path"] if r.get("LineStrips2D:strips")]
-    assert len(true) == len(believed) == 30
+    assert 1 <= len(true) <= 30 and 1 <= len(believed) <= 30  # logged when they gain a point or the crop moves
     assert np.allclose(np.array(true[-1][0]), np.array(believed[-1][0]), atol=1e-4)
+    run = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()][0]
+    moved = run["path_length"] / 0.25  # forward steps that moved the agent a full step, at most
+    assert len(true[-1][0]) >= 2 and len(true[-1][0]) <= 30 and len(true[-1][0]) >= min(moved, 30) * 0.5
 
 
 def test_the_switch_is_marked_once_and_the_mode_changes_are_state_changes(tmp_path):

@@ -21,7 +21,8 @@ Entity paths (per episode recording; static = logged once):
   static ``map`` annotation context (``viz.mapview.PALETTE``); a tile is logged again only when one of
   its cells changed (at most every ``map_every`` steps);
   ``map/trajectory``, ``map/agent``, ``map/path``, ``map/short_term_goal``, ``map/long_term_goal``,
-  ``map/goal_estimate`` and ``map/goal`` (the true goal, the evaluator's) in the crop's pixel coordinates;
+  ``map/goal_estimate`` and ``map/goal`` (the true goal, the evaluator's) in the crop's pixel coordinates
+  (the paths logged when they gain a point or the crop moves);
 - ``true_map/image`` (logged when the crop or the map changes), ``true_map/true_path``,
   ``true_map/believed_path``, ``true_map/agent``, ``true_map/goal``: the evaluator's view on the same
   crop: the scene's true obstacles, the true path and the path the agent believes it took;
@@ -223,6 +224,7 @@ class RerunRecorder:
         ep = env.episode
         rec.send_recording_name(self._title(ep))
         rec.set_time("step", sequence=0)
+        self.path_keys: dict = {}
         self.tiles: dict = {}
         self.tile_spec = self.tile_origin = None
         self.map_logged_at = -(10**9)
@@ -410,26 +412,21 @@ class RerunRecorder:
             rec.log("true_map/image", rr.SegmentationImage(t_classes))
             self.true_key = tkey
 
-        traj = [px(cell(x, z)) for x, z in agent.trajectory]
-        rec.log(
-            "map/trajectory", rr.LineStrips2D([traj], colors=[PALETTE["trajectory"]], radii=rr.Radius.ui_points(1.5))
-        )
+        def path(entity, points, color):  # logged when it has a new point or the crop moved
+            pts = [p for k, p in enumerate(points) if k == 0 or p != points[k - 1]]
+            key = (spec, r0, c0, len(pts), pts[-1] if pts else None)
+            if self.path_keys.get(entity) != key:
+                xy = [px(cell(x, z)) for x, z in pts]
+                rec.log(entity, rr.LineStrips2D([xy], colors=[color], radii=rr.Radius.ui_points(1.5)))
+                self.path_keys[entity] = key
+
+        path("map/trajectory", agent.trajectory, PALETTE["trajectory"])
         heading = [math.cos(pose.yaw), math.sin(pose.yaw)]
         self._arrow("map/agent", px(cell(pose.x, pose.z)), heading, "agent")
         tp = env.episode_frame_pose()
         self.true_traj.append((tp.x, tp.z))
-        rec.log(
-            "true_map/true_path",
-            rr.LineStrips2D(
-                [[px(cell(x, z)) for x, z in self.true_traj]],
-                colors=[PALETTE["trajectory"]],
-                radii=rr.Radius.ui_points(1.5),
-            ),
-        )
-        rec.log(
-            "true_map/believed_path",
-            rr.LineStrips2D([traj], colors=[PALETTE["believed_path"]], radii=rr.Radius.ui_points(1.5)),
-        )
+        path("true_map/true_path", self.true_traj, PALETTE["trajectory"])
+        path("true_map/believed_path", agent.trajectory, PALETTE["believed_path"])
         self._arrow("true_map/agent", px(cell(tp.x, tp.z)), [math.cos(tp.yaw), math.sin(tp.yaw)], "agent (true)")
         g = px(cell(true_goal.x, true_goal.z))
         for root in ("map", "true_map"):
