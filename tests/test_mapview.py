@@ -29,12 +29,10 @@ def test_colorize_uses_the_palette_and_refuses_unknown_classes():
 
 def test_palette_colours_are_far_apart():
     """Every class and overlay colour is distinguishable at a glance (and in a screenshot): no two closer
-    than 60 in RGB, except the trajectory and the agent, which are the same red on purpose."""
+    than 60 in RGB."""
     keys = list(PALETTE)
     for i, a in enumerate(keys):
         for b in keys[i + 1 :]:
-            if {a, b} == {"trajectory", "agent"}:
-                continue
             d = np.linalg.norm(np.subtract(PALETTE[a], PALETTE[b]))
             assert d > 60, (a, b, d)
 

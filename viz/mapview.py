@@ -22,8 +22,8 @@ PALETTE: dict[str, tuple[int, int, int]] = {
     "visited": (126, 176, 255),
     "frontier": (226, 60, 226),
     # drawn over the map
-    "trajectory": (240, 60, 50),
-    "agent": (240, 60, 50),
+    "trajectory": (245, 120, 100),
+    "agent": (200, 0, 0),
     "path": (0, 190, 240),
     "long_term_goal": (255, 150, 0),
     "goal": (20, 170, 60),
@@ -34,7 +34,7 @@ PALETTE: dict[str, tuple[int, int, int]] = {
 
 LEGEND = (
     "**map colours**: unknown grey, free cream, obstacle black, visited blue, frontier magenta; "
-    "trajectory and agent red, planned path cyan, long-term goal orange, goal estimate yellow, true goal "
+    "trajectory light red, agent dark red, planned path cyan, long-term goal orange, goal estimate yellow, true goal "
     "green; on the true map the believed path is blue"
 )
 """The palette in words, for the recording's episode panel."""

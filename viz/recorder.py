@@ -110,7 +110,11 @@ def blueprint():
                     origin="log",
                     name="log",
                     columns=rrb.TextLogColumns(
-                        timeline_columns=[rrb.components.TimelineColumn(visible=True, timeline="step")],
+                        # the step is the body's first column: the viewer's own step column cuts 3 digits
+                        timeline_columns=[
+                            rrb.components.TimelineColumn(visible=False, timeline="step"),
+                            rrb.components.TimelineColumn(visible=False, timeline="log_time"),
+                        ],
                         text_log_columns=[
                             rrb.components.TextLogColumn(visible=False, kind="EntityPath"),
                             rrb.components.TextLogColumn(visible=False, kind="LogLevel"),
@@ -303,13 +307,10 @@ class RerunRecorder:
             rr.SeriesPoints(colors=[(220, 40, 40)], names=["switch"], markers=["diamond"], marker_sizes=[8.0]),
             static=True,
         )
-        rec.log(
-            "log/episode",
-            rr.TextLog(
-                f"start: {ep.episode_id} in {ep.scene_id} ({ep.difficulty}), "
-                f"{_fmt(ep.geodesic_distance, '{:.1f}')} m to the goal",
-                level="INFO",
-            ),
+        self.cur_step = 0
+        self._event(
+            f"start: {ep.episode_id} in {ep.scene_id} ({ep.difficulty}), "
+            f"{_fmt(ep.geodesic_distance, '{:.1f}')} m to the goal"
         )
 
     def _episode_doc(self, ep, record) -> None:
@@ -336,6 +337,7 @@ class RerunRecorder:
     def log_step(self, step, obs, info, agent, action) -> None:
         rr, rec, env = self.rr, self.rec, self.env
         rec.set_time("step", sequence=int(step))
+        self.cur_step = int(step)
         T = env._cam_T()
         rec.log("world/agent", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         p = info["agent_pose"]
@@ -351,7 +353,7 @@ class RerunRecorder:
         if mode != self.last_mode:
             rec.log("mode", rr.StateChange(state=mode))
             if self.last_mode is not None:
-                rec.log("log/episode", rr.TextLog(f"mode {self.last_mode} -> {mode}", level="WARN"))
+                self._event(f"mode {self.last_mode} -> {mode}", "WARN")
             self.last_mode = mode
         goal_d = float(info.get("geodesic_distance", float("nan")))
         rec.log("plots/distance/goal_geodesic_m", rr.Scalars(goal_d))
@@ -361,7 +363,7 @@ class RerunRecorder:
         rec.log(
             "log/step",
             rr.TextLog(
-                f"{mode:<7} {name:<12} v {_fmt(v):>5}  target {_fmt(target_d, '{:.1f}'):>4} m  "
+                f"{step:>4} {mode:<7} {name:<12} v {_fmt(v):>5}  target {_fmt(target_d, '{:.1f}'):>4} m  "
                 f"goal {_fmt(goal_d, '{:.1f}'):>4} m"
             ),
         )
@@ -504,7 +506,7 @@ class RerunRecorder:
         if agent.switch_step is not None and not self.switch_logged:
             self.switch_logged = True
             rec.log("plots/visibility/switch", rr.Scalars(float(v) if math.isfinite(v) else thr))
-            rec.log("log/episode", rr.TextLog(f"switch: v {_fmt(v)} >= T {thr:.2f}, the goal is seen", level="WARN"))
+            self._event(f"switch: v {_fmt(v)} >= T {thr:.2f}, the goal is seen", "WARN")
         return float(v), target_d
 
     def _log_tiles(self, classes: np.ndarray, spec, window, t: int) -> None:
@@ -536,6 +538,10 @@ class RerunRecorder:
                 rec.log(path, rr.SegmentationImage(tile))
                 self.tiles[(i, j)] = data
 
+    def _event(self, text: str, level: str = "INFO") -> None:
+        """A line of the episode's events in the log, after the step (the log's first column)."""
+        self.rec.log("log/episode", self.rr.TextLog(f"{self.cur_step:>4} {text}", level=level))
+
     def _arrow(self, path, origin, heading, label) -> None:
         rr = self.rr
         k = 8.0  # cells: 40 cm at 5 cm cells
@@ -553,17 +559,13 @@ class RerunRecorder:
         )
 
     def end_episode(self, record) -> None:
-        rr, rec = self.rr, self.rec
+        rec = self.rec
         if rec is None:
             return
         ok = "success" if record.get("success") else "failure"
-        rec.log(
-            "log/episode",
-            rr.TextLog(
-                f"end: {ok}, {record.get('steps')} steps, SPL {_fmt(record.get('spl'), '{:.3f}')}, "
-                f"switch step {_fmt(record.get('switch_step'), '{}')}",
-                level="INFO",
-            ),
+        self._event(
+            f"end: {ok}, {record.get('steps')} steps, SPL {_fmt(record.get('spl'), '{:.3f}')}, "
+            f"switch step {_fmt(record.get('switch_step'), '{}')}"
         )
         ep = self.env.episode
         self._episode_doc(ep, record)
