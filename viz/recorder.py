@@ -174,8 +174,8 @@ class NullRecorder:
 class RerunRecorder:
     """Records each episode as its own rerun recording: to ``folder/episode-NNN.rrd`` (with the run-level
     ``index.jsonl`` and ``README.md``), and/or streamed to a spawned viewer (``spawn``). ``name`` prefixes
-    the recordings' names (a sweep passes ``T=0.5``); ``map_every`` bounds how often the map image is
-    logged (it is logged only when it changed, and at most every ``map_every`` steps)."""
+    the recordings' names (a sweep passes ``T=0.5``); ``map_every`` bounds how often the map's tiles are
+    logged (a tile only when its cells changed, and at most every ``map_every`` steps)."""
 
     def __init__(
         self,
