@@ -58,17 +58,17 @@ def test_each_episode_is_its_own_verified_recording_with_the_timeline_entities(t
             "/world/agent_base",
             "/world/agent/camera",
             "/world/agent/camera/rgb",
-            "/world/trajectory",
+            "/world/trajectory/p000",
             "/goal/image",
             "/map",
-            "/map/trajectory",
+            "/map/trajectory/p000",
             "/map/agent",
             "/map/goal",
             "/map/short_term_goal",
             "/map/path",
             "/true_map/image",
-            "/true_map/true_path",
-            "/true_map/believed_path",
+            "/true_map/true_path/p000",
+            "/true_map/believed_path/p000",
             "/plots/visibility/v",
             "/plots/visibility/T",
             "/plots/distance/planner_target_m",
@@ -160,13 +160,64 @@ def test_the_true_map_panel_holds_the_scene_and_the_two_paths(tmp_path):
     rows = _rows(rec / "episode-000.rrd")
     images = [r for _, r in rows["/true_map/image"]]
     assert 1 <= len(images) < 30
-    true = [r["LineStrips2D:strips"] for _, r in rows["/true_map/true_path"] if r.get("LineStrips2D:strips")]
-    believed = [r["LineStrips2D:strips"] for _, r in rows["/true_map/believed_path"] if r.get("LineStrips2D:strips")]
-    assert 1 <= len(true) <= 30 and 1 <= len(believed) <= 30  # logged when they gain a point or the crop moves
-    assert np.allclose(np.array(true[-1][0]), np.array(believed[-1][0]), atol=1e-4)
+
+    def path(root):  # the path as the viewer shows it at the last step: the latest of each piece, joined
+        pieces = sorted(p for p in rows if p.startswith(root + "/p"))
+        out, logs = [], 0
+        for p in pieces:
+            strips = [r["LineStrips2D:strips"][0] for _, r in rows[p] if r.get("LineStrips2D:strips")]
+            logs += len(strips)
+            out += strips[-1][1:] if out else strips[-1]  # a piece starts at the previous one's last point
+        return np.array(out), logs
+
+    true, n_true = path("/true_map/true_path")
+    believed, n_believed = path("/true_map/believed_path")
+    assert true.shape == believed.shape and np.allclose(true, believed, atol=1e-4)  # the true pose: one path
     run = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()][0]
-    moved = run["path_length"] / 0.25  # forward steps that moved the agent a full step, at most
-    assert len(true[-1][0]) >= 2 and len(true[-1][0]) <= 30 and len(true[-1][0]) >= min(moved, 30) * 0.5
+    # one point per position the agent took (turns add none), joined into one line from the start
+    assert 2 <= len(true) <= 31 and np.allclose(np.abs(np.diff(true, axis=0)).sum(1) > 0, True)
+    length_m = np.linalg.norm(np.diff(true, axis=0), axis=1).sum() * 0.05
+    assert length_m == pytest.approx(run["path_length"], rel=0.02, abs=0.05)
+    assert n_true <= 30 and n_believed <= 30
+
+
+def test_a_growing_path_is_logged_in_pieces_that_join_up():
+    from viz.recorder import PATH_PIECE, RerunRecorder
+
+    class Rec:  # stands in for the recording stream: keeps what was logged, in order
+        def __init__(self):
+            self.log_calls = []
+
+        def log(self, path, value):
+            self.log_calls.append((path, value))
+
+    r = RerunRecorder()
+    r.rec, r.path_pieces = Rec(), {}
+    pts: list = []
+    for i in range(3 * PATH_PIECE + 7):
+        pts.append([float(i), float(i % 7)])
+        r._log_path("map/trajectory", pts, lambda xy: list(map(list, xy)), frame=("crop", 0))
+
+    def shown():  # the latest value of each piece, joined at the shared points
+        latest = {}
+        for path, v in r.rec.log_calls:
+            if path.startswith("map/trajectory/p"):
+                latest[path] = v
+            elif path == "map/trajectory":  # a recursive clear
+                latest = {}
+        out = []
+        for p in sorted(latest):
+            out += latest[p][1:] if out else latest[p]
+        return out
+
+    assert shown() == pts
+    logged = sum(len(v) for p, v in r.rec.log_calls)
+    assert logged <= len(pts) * (PATH_PIECE + 1)  # linear in the path's length, not quadratic
+    assert len({p for p, _ in r.rec.log_calls}) == 4  # pieces p000..p003
+    n = len(r.rec.log_calls)
+    r._log_path("map/trajectory", pts, lambda xy: list(map(list, xy)), frame=("crop", 40))  # the crop moved
+    assert r.rec.log_calls[n][0] == "map/trajectory" and len(r.rec.log_calls) == n + 1 + 4  # cleared, all again
+    assert shown() == pts
 
 
 def test_the_switch_is_marked_once_and_the_mode_changes_are_state_changes(tmp_path):

@@ -13,7 +13,7 @@ Entity paths (per episode recording; static = logged once):
 - ``world`` (static): habitat's +Y-up frame; ``world/scene`` the scene mesh without its ceiling, coloured
   by mean albedo; ``world/goal`` the true goal; ``world/agent`` (Transform3D) / ``world/agent/camera``
   (Pinhole) / ``.../camera/rgb`` (JPEG); ``world/agent_base`` (the agent on the floor, no rotation: the
-  3-D view's origin, so its eye follows the agent from above and behind); ``world/trajectory``,
+  3-D view's origin, so its eye follows the agent from above and behind); ``world/trajectory/pNNN``,
   ``world/goal_estimate``;
 - ``goal/image`` (static): the goal image;
 - ``map/tiles/rRRRcCCC``: the agent's map cropped to the region in use (``viz.mapview.crop_window``) in
@@ -22,7 +22,7 @@ Entity paths (per episode recording; static = logged once):
   its cells changed (at most every ``map_every`` steps);
   ``map/trajectory``, ``map/agent``, ``map/path``, ``map/short_term_goal``, ``map/long_term_goal``,
   ``map/goal_estimate`` and ``map/goal`` (the true goal, the evaluator's) in the crop's pixel coordinates
-  (the paths logged when they gain a point or the crop moves);
+  (each path as pieces of 50 points, ``.../pNNN``, only the growing piece logged again);
 - ``true_map/image`` (logged when the crop or the map changes), ``true_map/true_path``,
   ``true_map/believed_path``, ``true_map/agent``, ``true_map/goal``: the evaluator's view on the same
   crop: the scene's true obstacles, the true path and the path the agent believes it took;
@@ -57,6 +57,8 @@ CEILING_ABOVE_FLOOR_M = 2.0
 """Triangles wholly above this height are left out of the 3-D view, so it can look down into the rooms."""
 
 CROP_MARGIN_M, CROP_MIN_M, CROP_SNAP_M = 1.5, 8.0, 2.0
+PATH_PIECE = 50
+"""Points a logged piece of a path holds (a path is re-logged only in its last piece as it grows)."""
 TILE_OVERLAP = 2
 """Cells by which a map tile overlaps its right and lower neighbours (a cell can be under a screen pixel)."""
 FLUSH_TIMEOUT_S = 30.0
@@ -228,7 +230,7 @@ class RerunRecorder:
         ep = env.episode
         rec.send_recording_name(self._title(ep))
         rec.set_time("step", sequence=0)
-        self.path_keys: dict = {}
+        self.path_pieces: dict = {}
         self.tiles: dict = {}
         self.tile_spec = self.tile_origin = None
         self.map_logged_at = -(10**9)
@@ -347,7 +349,12 @@ class RerunRecorder:
         pt = [float(p[0]), env.grid.floor_y + 0.05, float(p[1])]
         if not self.traj_world or self.traj_world[-1] != pt:
             self.traj_world.append(pt)
-            rec.log("world/trajectory", rr.LineStrips3D([self.traj_world], colors=[PALETTE["trajectory"]], radii=0.03))
+            self._log_path(
+                "world/trajectory",
+                self.traj_world,
+                lambda xyz: rr.LineStrips3D([xyz], colors=[PALETTE["trajectory"]], radii=0.03),
+                None,
+            )
         name = ACTION_NAMES[int(action)] if 0 <= int(action) < len(ACTION_NAMES) else str(action)
         mode = str(getattr(getattr(agent, "mode", None), "value", "oracle"))
         if mode != self.last_mode:
@@ -414,13 +421,14 @@ class RerunRecorder:
             rec.log("true_map/image", rr.SegmentationImage(t_classes))
             self.true_key = tkey
 
-        def path(entity, points, color):  # logged when it has a new point or the crop moved
+        def path(entity, points, color):
             pts = [p for k, p in enumerate(points) if k == 0 or p != points[k - 1]]
-            key = (spec, r0, c0, len(pts), pts[-1] if pts else None)
-            if self.path_keys.get(entity) != key:
-                xy = [px(cell(x, z)) for x, z in pts]
-                rec.log(entity, rr.LineStrips2D([xy], colors=[color], radii=rr.Radius.ui_points(1.5)))
-                self.path_keys[entity] = key
+            self._log_path(
+                entity,
+                [px(cell(x, z)) for x, z in pts],
+                lambda xy: rr.LineStrips2D([xy], colors=[color], radii=rr.Radius.ui_points(1.5)),
+                (spec, r0, c0),
+            )
 
         path("map/trajectory", agent.trajectory, PALETTE["trajectory"])
         heading = [math.cos(pose.yaw), math.sin(pose.yaw)]
@@ -537,6 +545,29 @@ class RerunRecorder:
             if old != data:
                 rec.log(path, rr.SegmentationImage(tile))
                 self.tiles[(i, j)] = data
+
+    def _log_path(self, entity: str, points: list, make, frame) -> None:
+        """A growing path as pieces of PATH_PIECE points (``entity/pNNN``; each piece starts at the previous
+        one's last point): a step re-logs only the piece that grew, so a long episode's paths cost O(steps),
+        not O(steps^2). All pieces are logged again when ``frame`` (the crop, the map) changes."""
+        rr, rec = self.rr, self.rec
+        state = self.path_pieces.get(entity)
+        if state is None or state[0] != frame:
+            if state is not None:
+                rec.log(entity, rr.Clear(recursive=True))
+            state = (frame, [])
+        logged = state[1]
+        k = PATH_PIECE
+        for i in range(max(1, -(-(len(points) - 1) // k))):
+            piece = points[i * k : (i + 1) * k + 1]
+            if i < len(logged) and logged[i] == len(piece):
+                continue
+            rec.log(f"{entity}/p{i:03d}", make(piece))
+            if i < len(logged):
+                logged[i] = len(piece)
+            else:
+                logged.append(len(piece))
+        self.path_pieces[entity] = state
 
     def _event(self, text: str, level: str = "INFO") -> None:
         """A line of the episode's events in the log, after the step (the log's first column)."""
