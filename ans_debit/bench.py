@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import platform
+import re
 import time
 
 import numpy as np
@@ -289,7 +290,8 @@ def bench_recording(episodes: int = 2, max_steps: int = 500, split: str = "val")
     entity: dict[str, int] = {}
     for f in files.values():
         for k, v in f.pop("decoded_bytes_by_entity").items():
-            k = "/map/tiles/*" if k.startswith("/map/tiles/") else k  # the map's tiles as one
+            # the map's tiles as one, and each path's pieces as one
+            k = "/map/tiles/*" if k.startswith("/map/tiles/") else re.sub(r"/p\d{3}$", "/p*", k)
             entity[k] = entity.get(k, 0) + v
     top = sorted(entity.items(), key=lambda kv: -kv[1])[:6]
     return {
