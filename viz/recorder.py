@@ -61,6 +61,7 @@ PATH_PIECE = 50
 """Points a logged piece of a path holds (a path is re-logged only in its last piece as it grows)."""
 TILE_OVERLAP = 2
 """Cells by which a map tile overlaps its right and lower neighbours (a cell can be under a screen pixel)."""
+BATCH_SECONDS = 2.0
 FLUSH_TIMEOUT_S = 30.0
 """A viewer that went away (--spawn) cannot hold the run: the end of an episode waits at most this long."""
 
@@ -205,7 +206,13 @@ class RerunRecorder:
     def _open(self, index: int):
         rr = self.rr
         label = f"{self.name}/" if self.name else ""
-        rec = rr.RecordingStream(self.application_id, recording_id=f"{label}episode-{index:03d}/{self.run_token}")
+        rec = rr.RecordingStream(
+            self.application_id,
+            recording_id=f"{label}episode-{index:03d}/{self.run_token}",
+            # rows gathered for BATCH_SECONDS into one chunk per entity: a step's handful of small rows per
+            # entity would otherwise each become a chunk with its own header (on disk and in the viewer)
+            batcher_config=rr.ChunkBatcherConfig(flush_tick=BATCH_SECONDS, flush_num_bytes=8_000_000),
+        )
         sinks = []
         if self.folder is not None:
             sinks.append(rr.FileSink(str(self.folder / episode_file(index))))
