@@ -265,22 +265,21 @@ def _run_config(args):
     return cfg
 
 
-def _check_spawn(args) -> None:
-    """--spawn opens rerun's native viewer in a window: refuse it up front where there is no screen."""
-    if getattr(args, "spawn", False) and sys.platform.startswith("linux"):
+def _recording_target(args) -> Path | None:
+    """The folder this run's recording goes to (one ``episode-NNN.rrd`` per episode), checked with the
+    rest of ``--rrd``/``--spawn`` before anything is written. A folder that already holds a recording is
+    refused unless ``--resume``: then the finished episodes' files stay as they are and the missing
+    episodes are recorded beside them. ``--spawn`` opens rerun's native viewer in a window: refused up front
+    where there is no screen."""
+    if (args.rrd or args.spawn) and args.workers > 1:
+        raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
+    if args.spawn and sys.platform.startswith("linux"):
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise UserError(
                 "--spawn opens a viewer window and this machine has no screen (DISPLAY is unset); record with "
                 "--rrd FOLDER and open it with 'rerun FOLDER/*.rrd' where there is one, or serve one episode to a "
                 "browser with 'rerun --serve-web FOLDER/episode-000.rrd'"
             )
-
-
-def _recording_target(args) -> Path | None:
-    """The folder this run's recording goes to (one ``episode-NNN.rrd`` per episode), checked before
-    anything is written. A folder that already holds a recording is refused unless ``--resume``: then the
-    finished episodes' files stay as they are and the missing episodes are recorded beside them."""
-    _check_spawn(args)
     if not args.rrd:
         return None
     p = Path(args.rrd)
@@ -310,8 +309,6 @@ def cmd_run(args) -> int:
     from .runner import run_episodes
 
     cfg = _run_config(args)
-    if (args.rrd or args.spawn) and args.workers > 1:
-        raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
     out = Path(args.out) if args.out else Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
     rrd = _recording_target(args)
     factory = None
@@ -351,8 +348,6 @@ def cmd_sweep(args) -> int:
 
     ts = parse_thresholds(args.thresholds)
     cfg = _run_config(args)
-    if (args.rrd or args.spawn) and args.workers > 1:
-        raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
     out = Path(args.out) if args.out else Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
     rrd = _recording_target(args)
     factory = None

@@ -1,4 +1,4 @@
-"""The map as the recording shows it: a fixed palette of cell classes, a crop on the region in use, a legend.
+"""The map as the recording shows it: a fixed palette of cell classes (and in words), a crop on the region in use.
 
 Pure numpy and OpenCV, no rerun: the recorder draws with these, and the tests check them directly.
 

@@ -245,6 +245,7 @@ class RerunRecorder:
         self.true_grid = None
         self.true_traj: list = []
         self.traj_world: list = []
+        self.true_goal = to_episode_frame(env.start_pose, ep.goal_pose)  # the evaluator's, for the maps
         self.last_mode = None
         self.switch_logged = False
         self._episode_doc(ep, None)
@@ -352,7 +353,6 @@ class RerunRecorder:
         p = info["agent_pose"]
         rec.log("world/agent_base", rr.Transform3D(translation=[float(p[0]), env.grid.floor_y, float(p[1])]))
         rec.log("world/agent/camera/rgb", rr.Image(obs["rgb"]).compress(jpeg_quality=85))
-        p = info["agent_pose"]
         pt = [float(p[0]), env.grid.floor_y + 0.05, float(p[1])]
         if not self.traj_world or self.traj_world[-1] != pt:
             self.traj_world.append(pt)
@@ -391,7 +391,7 @@ class RerunRecorder:
         def cell(x, z):  # (row, col), continuous, of an episode-frame point on the agent's map
             return (z - spec.origin_z) / res, (x - spec.origin_x) / res
 
-        true_goal = to_episode_frame(env.start_pose, env.episode.goal_pose)
+        true_goal = self.true_goal
         pose = agent.last_pose
         points = [cell(pose.x, pose.z), cell(true_goal.x, true_goal.z)]
         if agent.ltg is not None:
@@ -410,11 +410,11 @@ class RerunRecorder:
         def px(rc):  # image (x, y) in the crop
             return [rc[1] - c0, rc[0] - r0]
 
-        fr = agent.policy.last_frontiers
-        classes = map_classes(
-            m.explored, m.obstacle, m.data[3], fr if fr is not None and fr.shape == m.obstacle.shape else None
-        )
         if step - self.map_logged_at >= self.map_every:
+            fr = agent.policy.last_frontiers
+            classes = map_classes(
+                m.explored, m.obstacle, m.data[3], fr if fr is not None and fr.shape == m.obstacle.shape else None
+            )
             self._log_tiles(classes, spec, (r0, r1, c0, c1), int(round(CROP_SNAP_M / res)))
             self.map_logged_at = step
         # the evaluator's view on the same crop: the scene's true obstacles on the agent's map grid
@@ -428,12 +428,14 @@ class RerunRecorder:
             rec.log("true_map/image", rr.SegmentationImage(t_classes))
             self.true_key = tkey
 
-        def path(entity, points, color):
+        def path(entity, points, color):  # points in the episode frame, made pixels only where logged
             pts = [p for k, p in enumerate(points) if k == 0 or p != points[k - 1]]
             self._log_path(
                 entity,
-                [px(cell(x, z)) for x, z in pts],
-                lambda xy: rr.LineStrips2D([xy], colors=[color], radii=rr.Radius.ui_points(1.5)),
+                pts,
+                lambda piece: rr.LineStrips2D(
+                    [[px(cell(x, z)) for x, z in piece]], colors=[color], radii=rr.Radius.ui_points(1.5)
+                ),
                 (spec, r0, c0),
             )
 
@@ -478,11 +480,11 @@ class RerunRecorder:
                 ),
             )
             if plan.reachable:
-                path = agent.planner.path(plan, agent._cell(agent.last_pose))
+                route = agent.planner.path(plan, agent._cell(agent.last_pose))
                 rec.log(
                     "map/path",
                     rr.LineStrips2D(
-                        [[px((r + 0.5, c + 0.5)) for r, c in path]],
+                        [[px((r + 0.5, c + 0.5)) for r, c in route]],
                         colors=[PALETTE["path"]],
                         radii=rr.Radius.ui_points(1.5),
                     ),
@@ -527,8 +529,8 @@ class RerunRecorder:
     def _log_tiles(self, classes: np.ndarray, spec, window, t: int) -> None:
         """The map inside ``window`` as tiles on the map's own grid of t cells (``map/tiles/rRRRcCCC``, each
         t + TILE_OVERLAP cells a side so that neighbours overlap, placed at its offset in the crop): only the
-        tiles whose cells changed are logged again,
-        a tile that leaves the window is cleared, and all of them when the map grows (its cells move)."""
+        tiles whose cells changed are logged again, a tile that leaves the window is cleared, and all of them
+        when the map grows (its cells move)."""
         rr, rec = self.rr, self.rec
         r0, r1, c0, c1 = window
         if self.tile_spec != spec:
@@ -554,9 +556,10 @@ class RerunRecorder:
                 self.tiles[(i, j)] = data
 
     def _log_path(self, entity: str, points: list, make, frame) -> None:
-        """A growing path as pieces of PATH_PIECE points (``entity/pNNN``; each piece starts at the previous
-        one's last point): a step re-logs only the piece that grew, so a long episode's paths cost O(steps),
-        not O(steps^2). All pieces are logged again when ``frame`` (the crop, the map) changes."""
+        """A growing path as pieces of PATH_PIECE points (``entity/pNNN``, ``make(piece)`` the archetype of
+        one; each piece starts at the previous one's last point): a step re-logs only the piece that grew,
+        so a long episode's paths cost O(steps), not O(steps^2). All pieces are logged again when ``frame``
+        (the crop, the map) changes."""
         rr, rec = self.rr, self.rec
         state = self.path_pieces.get(entity)
         if state is None or state[0] != frame:
