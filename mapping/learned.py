@@ -15,7 +15,10 @@ Two designs, trained by ``ans-debit train mapper`` against the depth projection 
   as for the depth sensor. Loss: L1 on log-depth at the camera's resolution over pixels with a reading.
 
 Inputs are uint8 RGB (H, W, 3) of the camera the mapper was trained for (``camera`` in its config: a
-checkpoint refuses another camera); nothing else is read.
+checkpoint refuses another camera); nothing else is read. ``preprocess`` keeps the permuted frames'
+channels-last layout (a third faster to train on a CPU than NCHW); the residual shortcuts' strided 1 x 1
+convolutions are ``perception.blocks.PointwiseConv2d``, which oneDNN's AVX2 kernels differentiate right in
+that layout (``ans-debit check gradients``).
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from perception.blocks import PointwiseConv2d
 
 from .projection import EgoMap, MapperConfig, project_depth
 
@@ -82,7 +87,9 @@ class BasicBlock(nn.Module):
         self.bn2 = nn.BatchNorm2d(cout)
         self.down = None
         if stride != 1 or cin != cout:
-            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+            # PointwiseConv2d: oneDNN's AVX2 kernel for strided 1 x 1 convolutions of channels-last inputs gets
+            # the weight gradients wrong below 8 input channels (width 4 here); same parameters as nn.Conv2d
+            self.down = nn.Sequential(PointwiseConv2d(cin, cout, stride, bias=False), nn.BatchNorm2d(cout))
 
     def forward(self, x):
         y = F.relu(self.bn1(self.conv1(x)))

@@ -27,6 +27,29 @@ def layer_norm(dim: int) -> nn.LayerNorm:
     return nn.LayerNorm(dim, eps=1e-6)
 
 
+class PointwiseConv2d(nn.Conv2d):
+    """A 1 x 1 convolution (no padding) whose stride is taken by subsampling its input first: the same output
+    and the same parameters as ``nn.Conv2d(cin, cout, 1, stride)``, so checkpoints load unchanged.
+
+    Why: oneDNN 3.x's AVX2 1 x 1 backward-weights kernel (the path of every x86 CPU without AVX-512: AMD
+    desktops and servers, older Intel) computes wrong weight gradients, or writes past its workspace and
+    aborts the process, for a strided 1 x 1 convolution of a channels-last input with fewer input channels
+    than its 8-channel block. Channels-last inputs are what a permuted (B, H, W, 3) frame gives, and they are
+    a third faster to train on here, so the layout stays; the stride-1 kernel is right at every channel
+    count. ``ans-debit check gradients`` and the test suite's convolution audit (``ans_debit.gradcheck``) flag
+    a plain strided 1 x 1 convolution of such an input."""
+
+    def __init__(self, cin: int, cout: int, stride: int = 1, bias: bool = True):
+        super().__init__(cin, cout, 1, stride, 0, bias=bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, cin, H, W) -> (B, cout, ceil(H / stride), ceil(W / stride))."""
+        sh, sw = self.stride
+        if sh > 1 or sw > 1:
+            x = x[:, :, ::sh, ::sw]
+        return F.conv2d(x, self.weight, self.bias)
+
+
 class PatchEmbed(nn.Module):
     def __init__(self, img_size: int, patch_size: int, dim: int):
         super().__init__()
