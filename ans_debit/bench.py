@@ -308,3 +308,58 @@ def bench_recording(episodes: int = 2, max_steps: int = 500, split: str = "val")
         "same_metrics": {k: plain[k] for k in ("success_rate", "spl")} == {k: rec[k] for k in ("success_rate", "spl")},
         "machine": machine_info(),
     }
+
+
+TRAIN_BENCH = {"mapper": ("mapper-shipped", 32), "pose": ("pose-shipped", 64), "debit": ("debit-n-shipped", 16)}
+"""``bench train``: model -> (the gradient check's case of its shipped configuration, its training batch)."""
+
+
+def _train_step(t, opt, batch: dict) -> None:
+    import torch
+
+    t.model.train()
+    loss = t.step_loss(batch)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(t.model.parameters(), 1.0)
+    opt.step()
+
+
+def bench_train(models: tuple[str, ...] = ("mapper", "pose"), steps: int = 10, threads: int = 1) -> dict:
+    """Training steps/s of each model at its shipped configuration and its training command's batch size,
+    on ``threads`` torch threads (the training commands use 1): forward through the real input path (uint8
+    frames through the model's ``preprocess``), loss, backward, gradient clipping and the optimiser's step,
+    on batches made up front, so the figure is the model's compute alone (rendering runs in worker
+    processes during training). Two warm-up steps, then ``steps`` timed ones."""
+    import torch
+
+    from .gradcheck import build, cases, cpu_path
+
+    unknown = [m for m in models if m not in TRAIN_BENCH]
+    if unknown:
+        raise ValueError(f"unknown model '{unknown[0]}' for bench train; choose from {', '.join(TRAIN_BENCH)}")
+    torch.set_num_threads(threads)
+    by_name = {c.name: c for c in cases()}
+    out = {"machine": {**machine_info(), **cpu_path()}, "threads": threads, "models": {}}
+    for name in models:
+        case_name, batch_size = TRAIN_BENCH[name]
+        torch.manual_seed(0)
+        t = build(by_name[case_name])
+        opt = t.optimizer()
+        rng = np.random.default_rng(0)
+        batches = [t.batch(rng, batch_size) for _ in range(2)]
+
+        for k in range(2):
+            _train_step(t, opt, batches[k % 2])
+        t0 = time.perf_counter()
+        for k in range(steps):
+            _train_step(t, opt, batches[k % 2])
+        dt = time.perf_counter() - t0
+        out["models"][name] = {
+            "case": case_name,
+            "batch_size": batch_size,
+            "steps_per_s": round(steps / dt, 3),
+            "samples_per_s": round(steps * batch_size / dt, 1),
+            "ms_per_step": round(1000 * dt / steps, 1),
+        }
+    return out

@@ -509,6 +509,68 @@ def cmd_bench_recording(args) -> int:
     return 0
 
 
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(v.strip() for v in text.split(",") if v.strip())
+
+
+def cmd_bench_train(args) -> int:
+    from .bench import bench_train
+
+    try:
+        res = bench_train(models=_names(args.models), steps=args.steps, threads=args.threads)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+    return 0
+
+
+ISA_CAPS = {
+    "native": {},
+    "AVX2": {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"},
+    "AVX": {"ONEDNN_MAX_CPU_ISA": "AVX", "ATEN_CPU_CAPABILITY": "default", "MKL_ENABLE_INSTRUCTIONS": "AVX"},
+    "SSE41": {"ONEDNN_MAX_CPU_ISA": "SSE41", "ATEN_CPU_CAPABILITY": "default", "MKL_ENABLE_INSTRUCTIONS": "SSE4_2"},
+}
+"""``check gradients --isa``: the environment that caps oneDNN, ATen and MKL at an instruction set."""
+
+
+def cmd_check_gradients(args) -> int:
+    from .gradcheck import cases, check_isolated
+
+    isas = _names(args.isa)
+    bad = [i for i in isas if i not in ISA_CAPS]
+    if bad:
+        raise UserError(f"--isa '{bad[0]}' is not one of {', '.join(ISA_CAPS)}")
+    names = list(_names(args.cases)) if args.cases else None
+    known = [c.name for c in cases()]
+    if names and any(n not in known for n in names):
+        first = next(n for n in names if n not in known)
+        raise UserError(f"--cases: unknown case '{first}'; choose from {', '.join(known)}")
+    threads = tuple(int(t) for t in _names(args.threads) if t.isdigit() and int(t) > 0)
+    if not threads or len(threads) != len(_names(args.threads)):
+        raise UserError(f"--threads '{args.threads}' must be a comma list of positive integers, e.g. 1,2")
+    report = {"ok": True, "runs": []}
+    for isa in isas:
+        r = check_isolated(names, threads, batch_size=args.batch_size, env=ISA_CAPS[isa], progress=not args.json)
+        report["runs"].append({"isa": isa, **r})
+        report["ok"] &= r["ok"]
+        if not args.json:
+            m = r["machine"]
+            print(f"{isa}: {m['cpu']}, oneDNN {m['onednn']}, ATen {m['aten_capability']}")
+            for c in r["cases"]:
+                if "crashed" in c:
+                    line = c["crashed"]
+                else:
+                    line = f"max rel. error {c['max_grad_rel_error']:.1e} (tolerance {c['tolerance']:.1e})"
+                    if c["unsafe_convolutions"]:
+                        line += "; unsafe: " + "; ".join(c["unsafe_convolutions"])
+                print(f"  {'ok  ' if c['ok'] else 'FAIL'} {c['case']:<22} {c['threads']} thread(s)  {line}")
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print("all gradients agree" if report["ok"] else "some gradients disagree (FAIL above)")
+    return 0 if report["ok"] else 1
+
+
 def cmd_bench_sim(args) -> int:
     from .bench import bench_sim
 
@@ -1162,6 +1224,25 @@ def _add_sim_and_bench(sub) -> None:
     )
     ba.add_argument("--json", action="store_true", help="one line of JSON")
     ba.set_defaults(func=cmd_bench_agent)
+    bt = b.add_parser("train", help="training steps/s of the mapper, pose estimator and DEBiT (model compute)")
+    bt.add_argument("--models", default="mapper,pose", help="comma list: mapper, pose, debit")
+    bt.add_argument("--steps", type=_number(int, 1, 10_000), default=10)
+    bt.add_argument("--threads", type=_number(int, 1, 256), default=1)
+    bt.add_argument("--json", action="store_true", help="one line of JSON")
+    bt.set_defaults(func=cmd_bench_train)
+    c = sub.add_parser("check", help="checks of this machine's kernels").add_subparsers(
+        dest="check_command", required=True
+    )
+    cg = c.add_parser(
+        "gradients",
+        help="every trainable model's gradients with oneDNN against torch's own kernels (ans_debit.gradcheck)",
+    )
+    cg.add_argument("--isa", default="native", help=f"comma list of kernel caps: {', '.join(ISA_CAPS)}")
+    cg.add_argument("--cases", default="", help="comma list of cases (default: all)")
+    cg.add_argument("--threads", default="1,2", help="comma list of torch thread counts")
+    cg.add_argument("--batch-size", type=_number(int, 1, 256), default=4)
+    cg.add_argument("--json", action="store_true", help="one line of JSON")
+    cg.set_defaults(func=cmd_check_gradients)
     br = b.add_parser("recording", help="--rrd cost: MB per 100 steps on disk and decoded, s/step with and without")
     br.add_argument("--episodes", type=_number(int, 1, 420), default=2)
     br.add_argument("--max-steps", type=_number(int, 1, 100_000), default=500)
