@@ -50,3 +50,28 @@ def small_episode_file(tmp_path_factory, apartment):
     path = tmp_path_factory.mktemp("eps") / "small.json.gz"
     write_episodes(generate_episodes(apartment, 4, seed=5, renderer=Renderer(apartment), id_prefix="s-"), path)
     return path
+
+
+def refuse_unsafe(call):
+    """The suite's convolution guard: a differentiated call of the pattern that oneDNN's AVX2 kernels get
+    wrong (``ans_debit.gradcheck.unsafe``) fails the test."""
+    from ans_debit.gradcheck import unsafe
+
+    if unsafe(call):
+        raise AssertionError(
+            f"a {call.describe()} is differentiated: oneDNN's AVX2 kernels get its weight gradients wrong; "
+            "use perception.blocks.PointwiseConv2d or an NCHW input (ans_debit/gradcheck.py)"
+        )
+
+
+@pytest.fixture(autouse=True)
+def _no_unsafe_convolution(request):
+    """Every convolution that any test differentiates is audited (``refuse_unsafe``), on any machine; tests
+    that plant the pattern on purpose are marked ``unsafe_conv``."""
+    if request.node.get_closest_marker("unsafe_conv"):
+        yield
+        return
+    from ans_debit.gradcheck import conv_audit
+
+    with conv_audit(refuse_unsafe):
+        yield
