@@ -61,6 +61,7 @@ def test_frame_metrics_against_a_cell_by_cell_count():
 
 
 # ------------------------------------------------------------------------------------------ models
+@pytest.mark.trains
 @pytest.mark.parametrize("design", ["ans", "depth"])
 def test_both_designs_give_patches_and_learn_a_batch(design):
     torch.manual_seed(0)
@@ -165,6 +166,7 @@ def test_the_component_refuses_another_camera(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------ training
+@pytest.mark.trains
 def test_training_resumes_exactly(tmp_path, monkeypatch):
     from ans_debit.training import weights_sha256
     from perception import train as ptrain
@@ -299,6 +301,7 @@ def test_warp_previous_moves_cells_the_way_the_agent_moved():
     assert all(abs((V - 1 - g + 0.5) * res - math.hypot(f, r)) < 2 * res for g in got[:, 0])
 
 
+@pytest.mark.trains
 def test_pose_estimator_fits_residuals_of_trajectories():
     """Trajectories under LoCoBot noise carry learnable residuals (the turns' sideways and yaw biases): the
     estimator fits them, measured in eval mode (no dropout) before and after."""

@@ -40,6 +40,7 @@ def tiny(**kw):
     )
 
 
+@pytest.mark.trains
 @pytest.mark.parametrize("pos_embed", ["cosine", "RoPE100"])
 def test_shapes_gradients_and_determinism(pos_embed):
     torch.manual_seed(0)

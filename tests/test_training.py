@@ -92,6 +92,7 @@ def _batches(task, n, seed=0):
             }
 
 
+@pytest.mark.trains
 @pytest.mark.parametrize("task", ["rpev", "croco"])
 def test_a_saved_state_continues_exactly_and_the_loss_goes_down(tmp_path, task):
     cfg = TrainConfig(task=task, steps=8, warmup_steps=2, lr=1e-3)
@@ -159,6 +160,7 @@ def _train_cmd(out, *extra):
     ]
 
 
+@pytest.mark.trains
 def test_a_stopped_and_resumed_training_run_equals_an_uninterrupted_one(tmp_path):
     env = {**os.environ, "ANS_DEBIT_CACHE": str(tmp_path / "cache")}
     full = subprocess.run(
@@ -225,6 +227,7 @@ def test_a_stopped_and_resumed_training_run_equals_an_uninterrupted_one(tmp_path
     assert other.returncode == 2 and "train.steps is 4 there, 5 now" in other.stderr
 
 
+@pytest.mark.trains
 def test_two_processes_under_torchrun_hold_the_same_weights(tmp_path):
     torchrun = str(Path(sys.executable).with_name("torchrun"))
     env = {**os.environ, "ANS_DEBIT_CACHE": str(tmp_path / "cache"), "OMP_NUM_THREADS": "1"}
@@ -238,6 +241,7 @@ def test_two_processes_under_torchrun_hold_the_same_weights(tmp_path):
     assert (tmp_path / "ddp" / "model.safetensors").exists()
 
 
+@pytest.mark.trains
 def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path):
     """CroCo run -> RPEV run from it -> export: the card holds both stages; the RPEV stage's command, run
     again, makes the same weights; float16 storage halves the file and barely moves the outputs."""
