@@ -1,3 +1,9 @@
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -75,3 +81,29 @@ def _no_unsafe_convolution(request):
 
     with conv_audit(refuse_unsafe):
         yield
+
+
+AVX2_CAPS = {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
+AVX2_PASS = "test_the_tests_that_train_pass_on_the_avx2_kernel_path"
+avx2_pass_key = pytest.StashKey[tuple]()
+
+
+def pytest_collection_finish(session):
+    """When the AVX2 pass (tests/test_gradients.py) is selected, start it now, in a child process beside the
+    rest of the suite (which mostly keeps one of two cores busy); its test waits for it and reads its log."""
+    if os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper() == "AVX2":
+        return  # the whole session already runs on that path: the test says so and skips
+    if not any(item.name == AVX2_PASS for item in session.items):
+        return
+    root = Path(__file__).resolve().parents[1]
+    log = tempfile.TemporaryFile(mode="w+")
+    cmd = [sys.executable, "-m", "pytest", "-q", "-m", "trains", "-p", "no:cacheprovider", str(root / "tests")]
+    proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, **AVX2_CAPS}, cwd=root)
+    session.config.stash[avx2_pass_key] = (proc, log)
+
+
+def pytest_unconfigure(config):
+    proc, log = config.stash.get(avx2_pass_key, (None, None))
+    if proc is not None and proc.poll() is None:  # the suite stopped early (Ctrl-C, -x): stop the pass too
+        proc.kill()
+        proc.wait()

@@ -193,21 +193,21 @@ def test_check_gradients_and_bench_train_print_json(capsys):
     assert pose["samples_per_s"] == pytest.approx(64 * pose["steps_per_s"], rel=0.01)
 
 
-def test_the_tests_that_train_pass_on_the_avx2_kernel_path():
+def test_the_tests_that_train_pass_on_the_avx2_kernel_path(request):
     """The tests marked ``trains`` again, with oneDNN, ATen and MKL capped at AVX2: the path of AMD and older
-    Intel CPUs, exercised on every machine that runs the suite (an AVX-512 CI machine included)."""
+    Intel CPUs, exercised on every machine that runs the suite (an AVX-512 CI machine included). The pass
+    is started when collection ends (conftest), beside the rest of the suite; this test waits for it."""
+    from conftest import AVX2_CAPS, avx2_pass_key
+
     if os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper() == "AVX2":
         pytest.skip("this whole session already runs on the AVX2 kernel path (ONEDNN_MAX_CPU_ISA=AVX2)")
-    p = subprocess.run(
-        [sys.executable, "-m", "pytest", "-q", "-m", "trains", "-p", "no:cacheprovider", str(ROOT / "tests")],
-        capture_output=True,
-        text=True,
-        env={**os.environ, **AVX2},
-        cwd=ROOT,
-        timeout=1800,
-    )
-    tail = p.stdout.strip().splitlines()[-1] if p.stdout.strip() else ""
-    assert p.returncode == 0, p.stdout[-4000:] + p.stderr[-2000:]
+    assert AVX2_CAPS == AVX2
+    proc, log = request.config.stash[avx2_pass_key]
+    rc = proc.wait(timeout=1800)
+    log.seek(0)
+    out = log.read()
+    tail = out.strip().splitlines()[-1] if out.strip() else ""
+    assert rc == 0, out[-6000:]
     assert " passed" in tail and "failed" not in tail and "error" not in tail, tail
     assert int(tail.split(" passed")[0].split()[-1]) >= 10, tail  # the marked tests ran
 
