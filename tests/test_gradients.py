@@ -107,11 +107,11 @@ PLANT = textwrap.dedent(
 )
 
 
-@pytest.mark.trains
 @pytest.mark.parametrize("threads", [1, 2])
 def test_the_check_fails_with_the_fix_reverted_on_the_avx2_path(threads):
     """With the fix reverted, the mapper of the training test (width 4) either aborts in oneDNN's kernel or
-    its case fails: its convolutions are audited as unsafe, whatever the machine's kernels compute."""
+    its case fails: its convolutions are audited as unsafe, whatever the machine's kernels compute. (Not
+    marked ``trains``: it sets the AVX2 caps itself.)"""
     env = {**os.environ, **AVX2}
     try:
         reverted = _run([sys.executable, "-c", PLANT, str(threads), "revert"], env)
@@ -153,7 +153,6 @@ NUMERIC = textwrap.dedent(
 )
 
 
-@pytest.mark.trains
 def test_the_comparison_sees_the_wrong_weight_gradients_of_the_avx2_kernel():
     """The issue's standalone convolution (batch 8) on the AVX2 path with two threads (one thread aborts; the
     issue's batch of 32 can spin forever): the relative error the check computes is far above any case's
@@ -179,7 +178,6 @@ def test_the_commands_refuse_bad_input_with_one_line(capsys):
         assert err.startswith("ans-debit: error: ") and what in err and err.count("\n") == 1, err
 
 
-@pytest.mark.trains
 def test_check_gradients_and_bench_train_print_json(capsys):
     assert main(["check", "gradients", "--cases", "pose-fc64", "--threads", "1", "--isa", "native,AVX2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
