@@ -263,6 +263,16 @@ class Binocular(nn.Module):
     def rpev(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens | GoalMemory) -> RPEVOut:
         return self.rpev_head(self.binocular(obs_img, goal))
 
+    def rpev_pairs(self, images: torch.Tensor, obs_idx: torch.Tensor, goal_idx: torch.Tensor) -> RPEVOut:
+        """In-batch pair reuse: normalised views (V, 3, S, S), each encoded once, and P pairs of them (indices
+        (P,) into the views: observation ``obs_idx[p]``, goal ``goal_idx[p]``) -> the RPEV of every pair.
+        The encoder's cost is shared by every pair a view takes part in; the decoder and the head run per
+        pair. Equal to ``rpev(images[obs_idx], images[goal_idx])``."""
+        tokens = self.encode(images)
+        obs = Tokens(tokens.x[obs_idx], tokens.pos[obs_idx])
+        goal = Tokens(tokens.x[goal_idx], tokens.pos[goal_idx])
+        return self.rpev_head(self.head(self.decode(obs, goal)))
+
     def forward(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens, keep: torch.Tensor | None = None):
         """RPEV of (observation, goal); with ``keep``, CroCo's completion of the masked observation instead
         (one entry point, so that DistributedDataParallel sees every use)."""

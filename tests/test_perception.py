@@ -608,3 +608,28 @@ def test_the_pooled_head_reads_each_patch_alone_for_co_visibility_and_round_trip
         load(tmp_path / "f.safetensors", rpev_head="pooled")
     with pytest.raises(ValueError, match="neither flat nor pooled"):
         tiny(rpev_head="wide").check()
+
+
+@pytest.mark.trains
+@pytest.mark.parametrize("head", ["flat", "pooled"])
+def test_in_batch_pair_reuse_equals_encoding_every_pair(head):
+    """rpev_pairs encodes each view once; against the plain per-pair model on the same pairs: the same
+    outputs and the same gradients."""
+    torch.manual_seed(0)
+    m = Binocular(tiny(rpev_head=head)).train()
+    views = Binocular.preprocess(torch.randint(0, 256, (4, 112, 112, 3), dtype=torch.uint8))
+    a, b = (torch.tensor(x) for x in zip(*[(i, j) for i in range(4) for j in range(4) if i != j]))
+    fast = m.rpev_pairs(views, a, b)
+    loss_fast = fast.t.sum() + fast.v.sum() + fast.R_raw.square().sum()
+    grads_fast = torch.autograd.grad(loss_fast, list(m.parameters()), allow_unused=True)
+    plain = m.rpev(views[a], views[b])
+    loss_plain = plain.t.sum() + plain.v.sum() + plain.R_raw.square().sum()
+    grads_plain = torch.autograd.grad(loss_plain, list(m.parameters()), allow_unused=True)
+    assert fast.t.shape == (12, 3) and torch.allclose(fast.t, plain.t, atol=1e-5)
+    assert torch.allclose(fast.v, plain.v, atol=1e-5) and torch.allclose(fast.R, plain.R, atol=1e-5)
+    if head == "pooled":
+        assert torch.allclose(fast.covis, plain.covis, atol=1e-5)
+    for (name, _), gf, gp in zip(m.named_parameters(), grads_fast, grads_plain):
+        assert (gf is None) == (gp is None), name
+        if gf is not None:
+            assert torch.allclose(gf, gp, rtol=1e-4, atol=1e-6), name
