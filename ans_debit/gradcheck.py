@@ -20,15 +20,16 @@ to every key of a query, which the softmax ignores (``projk.bias``, relative err
 noise-sized norm); a tensor whose gradient is below 1/1000 of the model's moves nothing an optimiser step
 would notice, and its error is measured against that floor.
 
-Tolerance. The two float32 passes differ in the order of their sums, and how far that moves a gradient
-depends on the model: in most cases here the worst parameter differs by under 1e-5, but the depth design's
-U-Net trained on an L1 loss sums per-pixel gradients of +-1/N that nearly cancel, and there the two float32
-passes are each 0.4-1.4% from the float64 pass (as far from it as from each other). So each case measures
-its own float32 rounding: the same pass in float64 (torch's own kernels) against the float32 reference,
-the largest relative error r of any parameter; the case's tolerance is ``GRAD_RTOL`` (1e-3) +
-``ROUNDING_FACTOR`` (3) x r. oneDNN's fault gives 0.3-1.1 (stride 2) and 0.09 (stride 4) of the weight
-gradient of the convolution it hits, far above the tolerance of every case (see ``ans-debit check
-gradients --json``: ``tolerance`` per case).
+Tolerance, ``GRAD_RTOL`` = 0.03. Two float32 passes that add the same numbers in another order differ, and
+in the mapper's deep batch-normalised stacks the difference is large for float32: the gradients of the
+depth design's U-Net, trained on an L1 loss whose per-pixel terms of +-1/N nearly cancel, move by up to
+1.1e-2 of a tensor's norm between two correct passes, and the shipped ``ans`` mapper's by up to 4.5e-3.
+Measured on AMD EPYC (Zen 3) over every case: oneDNN against torch's own kernels at 1 and 2 threads, with
+the kernels capped at AVX2, AVX and SSE4.1, and each of those against the same pass on the batch in
+another order; no correct pair of passes differed by more than 1.1e-2. Every other model stays below
+1e-5. oneDNN's fault moves the weight gradient of the convolution it hits by 0.29-1.1 of its norm at stride
+2 (the mapper's shortcuts) and 0.09 at stride 4. 0.03 is about three times the largest correct difference
+and a tenth of the fault at stride 2; the audit below catches the pattern whatever the numbers.
 
 Convolution audit. Independently of the machine, ``conv_audit`` records every 2-D convolution a pass calls
 (input channels, kernel, stride, padding, whether the input is channels-last) and ``unsafe`` names the calls
@@ -50,15 +51,13 @@ from importlib import resources
 
 import numpy as np
 
-GRAD_RTOL = 1e-3
+GRAD_RTOL = 0.03
 """Largest relative gradient error accepted per parameter tensor (module docstring)."""
 GRAD_FLOOR = 1e-3
 """A parameter's gradient error is relative to the larger of its own gradient's norm and this fraction of the
 whole model's gradient norm (module docstring)."""
 LOSS_RTOL = 1e-4
 """Largest relative difference of the loss between the two passes."""
-ROUNDING_FACTOR = 3.0
-"""A case's tolerance is GRAD_RTOL plus this many times the float32 rounding of its reference pass."""
 
 
 # ------------------------------------------------------------------------------------ the machine
@@ -375,21 +374,6 @@ def _pass(t: Trainable, batch: dict, seed: int, onednn: bool) -> tuple[float, di
     return float(loss.detach()), grads, calls
 
 
-def _pass_float64(case: Case, t: Trainable, batch: dict, seed: int) -> dict:
-    """The same pass in float64 (torch's own kernels: oneDNN has none for it) on a copy of the model: the
-    inputs are made by the real float32 input path, then widened."""
-    import torch
-
-    model = build(case).model
-    model.load_state_dict(t.model.state_dict())
-    model.double().train()
-    prepared = {k: v.double() if torch.is_tensor(v) and v.is_floating_point() else v for k, v in
-                t.prepare(t.model, batch).items()}  # fmt: skip
-    torch.manual_seed(seed)
-    t.loss(model, prepared).backward()
-    return {n: p.grad.detach() for n, p in model.named_parameters() if p.grad is not None}
-
-
 def _rel_errors(grads: dict, ref: dict) -> dict:
     """Per parameter: ||g - g_ref|| / max(||g_ref||, GRAD_FLOOR ||G_ref||) (module docstring)."""
     total = float(sum(float((g.double() ** 2).sum()) for g in ref.values())) ** 0.5
@@ -404,9 +388,8 @@ def _rel_errors(grads: dict, ref: dict) -> dict:
 
 def check_case(case: Case, batch_size: int = 4, seed: int = 0) -> dict:
     """One forward-backward pass of ``case`` with oneDNN against the same pass without it (module
-    docstring): the loss of both, each parameter's relative gradient error (the worst five), the float32
-    rounding of the reference pass itself (against float64) and the tolerance it sets, the convolutions
-    called and those of the unsafe pattern, and ``ok``."""
+    docstring): the loss of both, each parameter's relative gradient error (the worst five), the
+    tolerance, the convolutions called and those of the unsafe pattern, and ``ok``."""
     import torch
 
     torch.manual_seed(seed)
@@ -416,8 +399,7 @@ def check_case(case: Case, batch_size: int = 4, seed: int = 0) -> dict:
     ref_loss, ref, _ = _pass(t, batch, seed, onednn=False)
     missing = sorted(set(ref) ^ set(grads))
     errors = _rel_errors(grads, ref)
-    rounding = max(_rel_errors(ref, _pass_float64(case, t, batch, seed)).values(), default=0.0)
-    tol = GRAD_RTOL + ROUNDING_FACTOR * rounding
+    tol = GRAD_RTOL
     worst = sorted(errors.items(), key=lambda kv: -kv[1])[:5]
     bad = [c.describe() for c in dict.fromkeys(c for c in calls if unsafe(c))]
     loss_err = abs(loss - ref_loss) / max(abs(ref_loss), 1e-12)
@@ -429,7 +411,6 @@ def check_case(case: Case, batch_size: int = 4, seed: int = 0) -> dict:
         "loss": loss,
         "loss_reference": ref_loss,
         "max_grad_rel_error": max(errors.values(), default=0.0),
-        "float32_rounding": rounding,
         "tolerance": tol,
         "worst": [{"parameter": n, "rel_error": e} for n, e in worst],
         "parameters_compared": len(errors),
@@ -510,7 +491,7 @@ def check_isolated(
     return {
         "machine": machine,
         "tolerance": {
-            "grad_rel": GRAD_RTOL, "rounding_factor": ROUNDING_FACTOR, "grad_floor": GRAD_FLOOR, "loss_rel": LOSS_RTOL
+            "grad_rel": GRAD_RTOL, "grad_floor": GRAD_FLOOR, "loss_rel": LOSS_RTOL
         },  # fmt: skip
         "ok": all(r["ok"] for r in results),
         "cases": results,

@@ -31,7 +31,7 @@ def test_every_trainable_model_differentiates_like_torchs_own_kernels():
     assert sorted(c["case"] for c in r["cases"]) == sorted(2 * [c.name for c in gradcheck.cases()])
     for c in r["cases"]:  # every model was differentiated through convolutions, every parameter compared
         assert c["convolutions"] > 0 and c["parameters_compared"] > 4, c["case"]
-        assert c["max_grad_rel_error"] < c["tolerance"] <= 0.05, c["case"]
+        assert c["max_grad_rel_error"] < c["tolerance"] == 0.03, c["case"]
 
 
 @pytest.mark.parametrize(
