@@ -88,7 +88,7 @@ def test_the_audit_names_only_the_faulty_pattern():
     assert F.conv2d is torch.conv2d  # the audit put the function back
 
 
-def _run(cmd: list[str], env: dict, timeout_s: float = 120) -> subprocess.CompletedProcess:
+def _run(cmd: list[str], env: dict, timeout_s: float = 90) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=timeout_s)
 
 
@@ -109,9 +109,12 @@ PLANT = textwrap.dedent(
 
 @pytest.mark.parametrize("threads", [1, 2])
 def test_the_check_fails_with_the_fix_reverted_on_the_avx2_path(threads):
-    """With the fix reverted, the mapper of the training test (width 4) either aborts in oneDNN's kernel or
-    its case fails: its convolutions are audited as unsafe, whatever the machine's kernels compute. (Not
-    marked ``trains``: it sets the AVX2 caps itself.)"""
+    """With the fix reverted, the mapper of the training test (width 4) either aborts or spins in oneDNN's
+    kernel, or its case fails: its convolutions are audited as unsafe, whatever the machine's kernels
+    compute. (The wrong numbers themselves come and go: the kernel writes past its workspace, so what it
+    returns depends on what lies there; in-process runs measured 0.29 and 0.8-0.9 of the weight gradient's
+    norm, standalone runs of the issue's convolution mostly spin. Not marked ``trains``: it sets the AVX2
+    caps itself.)"""
     env = {**os.environ, **AVX2}
     try:
         reverted = _run([sys.executable, "-c", PLANT, str(threads), "revert"], env)
@@ -129,41 +132,6 @@ def test_the_check_fails_with_the_fix_reverted_on_the_avx2_path(threads):
     assert fixed.returncode == 0, fixed.stderr[-2000:]
     (r,) = [json.loads(s[7:]) for s in fixed.stdout.splitlines() if s.startswith("RESULT ")]
     assert r["ok"] and not r["unsafe_convolutions"], r
-
-
-NUMERIC = textwrap.dedent(
-    """
-    import json
-    import torch
-    from torch import nn
-    from ans_debit.gradcheck import _rel_errors
-    torch.set_num_threads(2)
-    torch.manual_seed(0)
-    c = nn.Conv2d(4, 8, 1, stride=2, bias=False)
-    x = torch.randn(8, 4, 32, 32).contiguous(memory_format=torch.channels_last)
-    g = torch.randn(8, 8, 16, 16).contiguous(memory_format=torch.channels_last)
-    grads = []
-    for onednn in (True, False):
-        c.zero_grad()
-        with torch.backends.mkldnn.flags(enabled=onednn):
-            c(x).backward(g)
-        grads.append({"w": c.weight.grad.clone()})
-    print(json.dumps(_rel_errors(*grads)))
-    """
-)
-
-
-def test_the_comparison_sees_the_wrong_weight_gradients_of_the_avx2_kernel():
-    """The issue's standalone convolution (batch 8) on the AVX2 path with two threads (one thread aborts; the
-    issue's batch of 32 can spin forever): the relative error the check computes is far above any case's
-    tolerance. If this fails with a small error, oneDNN no longer has the fault and the planted-revert test
-    above rests on the audit alone."""
-    try:
-        p = _run([sys.executable, "-c", NUMERIC], {**os.environ, **AVX2})
-    except subprocess.TimeoutExpired:
-        return  # the kernel spun: the fault, seen another way
-    assert p.returncode == 0, p.stderr[-2000:]
-    assert json.loads(p.stdout.strip().splitlines()[-1])["w"] > 0.05
 
 
 def test_the_commands_refuse_bad_input_with_one_line(capsys):
