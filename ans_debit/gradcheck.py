@@ -28,8 +28,9 @@ Measured on AMD EPYC (Zen 3) over every case, oneDNN against torch's own kernels
 the kernels uncapped and capped at AVX2, AVX and SSE4.1, and for the mapper cases each pass against the
 same pass on the batch in another order: no correct pair of passes differed by more than 1.1e-2, and the
 pose estimator and DEBiT cases stay below 2e-5. oneDNN's fault moves the weight gradient of the
-convolution it hits by 0.29-1.1 of its norm at stride 2 (the mapper's shortcuts) and 0.09 at stride 4. 0.03 is about three times the largest correct difference
-and a tenth of the fault at stride 2; the audit below catches the pattern whatever the numbers.
+convolution it hits by 0.29-1.1 of its norm at stride 2 (the mapper's shortcuts) and 0.09 at stride 4.
+0.03 is about three times the largest correct difference and a tenth of the fault at stride 2; the audit
+below catches the pattern whatever the numbers.
 
 Convolution audit. Independently of the machine, ``conv_audit`` records every 2-D convolution a pass calls
 (input channels, kernel, stride, padding, whether the input is channels-last) and ``unsafe`` names the calls
