@@ -534,23 +534,22 @@ ISA_CAPS = {
 
 
 def cmd_check_gradients(args) -> int:
-    from .gradcheck import cases, check_isolated
+    from .gradcheck import check_isolated
 
     isas = _names(args.isa)
     bad = [i for i in isas if i not in ISA_CAPS]
     if bad:
         raise UserError(f"--isa '{bad[0]}' is not one of {', '.join(ISA_CAPS)}")
     names = list(_names(args.cases)) if args.cases else None
-    known = [c.name for c in cases()]
-    if names and any(n not in known for n in names):
-        first = next(n for n in names if n not in known)
-        raise UserError(f"--cases: unknown case '{first}'; choose from {', '.join(known)}")
     threads = tuple(int(t) for t in _names(args.threads) if t.isdigit() and int(t) > 0)
     if not threads or len(threads) != len(_names(args.threads)):
         raise UserError(f"--threads '{args.threads}' must be a comma list of positive integers, e.g. 1,2")
     report = {"ok": True, "runs": []}
     for isa in isas:
-        r = check_isolated(names, threads, batch_size=args.batch_size, env=ISA_CAPS[isa], progress=not args.json)
+        try:
+            r = check_isolated(names, threads, args.batch_size, env=ISA_CAPS[isa], progress=not args.json)
+        except ValueError as e:  # an unknown case, refused before any child starts
+            raise UserError(f"--cases: {e}") from None
         report["runs"].append({"isa": isa, **r})
         report["ok"] &= r["ok"]
         if not args.json:

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ans_debit.cli import ISA_CAPS
 from ans_debit.sim import textures as tx
 from ans_debit.sim.scene import Lighting, MeshBuilder
 
@@ -83,7 +84,7 @@ def _no_unsafe_convolution(request):
         yield
 
 
-AVX2_CAPS = {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
+AVX2_CAPS = ISA_CAPS["AVX2"]
 AVX2_PASS = "test_the_tests_that_train_pass_on_the_avx2_kernel_path"
 avx2_pass_key = pytest.StashKey[tuple]()
 
