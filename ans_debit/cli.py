@@ -713,13 +713,15 @@ def _scene_list(args) -> list[str]:
 
 def _pair_set(args, show_progress=True):
     """The pair set of an eval command: a folder, or pairs made on the fly from scenes."""
-    from .pairs import read_pair_set
+    from .pairs import read_negatives, read_pair_set
 
     if args.pairs_dir:
         try:
-            return read_pair_set(args.pairs_dir)
+            ps, meta = read_pair_set(args.pairs_dir)
+            negatives = read_negatives(args.pairs_dir)
         except ValueError as e:
             raise UserError(str(e)) from None
+        return ps, {**meta, **({"negatives": negatives} if negatives is not None else {})}
     return _make_pairs(args, show_progress)
 
 
@@ -728,7 +730,7 @@ def _make_pairs(args, show_progress=True):
 
     from tqdm import tqdm
 
-    from .pairs import PoolConfig, PoolError, build_pools, pairs_from_pools
+    from .pairs import PoolConfig, PoolError, build_pools, negatives_from_pools, pairs_from_pools
     from .sim.meshio import SceneLoadError
 
     scenes = _scene_list(args)
@@ -745,11 +747,14 @@ def _make_pairs(args, show_progress=True):
                 progress=bar.update,
             )
         ps, names = pairs_from_pools(pools, args.pairs, args.seed)
+        n_neg = args.pairs // 2 if args.negatives is None else args.negatives
+        negatives = negatives_from_pools(pools, n_neg, args.seed) if n_neg else None
     except SceneLoadError as e:
         raise UserError(str(e)) from None
     except PoolError as e:
         raise UserError(str(e)) from None
-    return ps, {"pool_config": asdict(cfg), "seed": args.seed, "scenes": names, "pairs": len(ps.v)}
+    meta = {"pool_config": asdict(cfg), "seed": args.seed, "scenes": names, "pairs": len(ps.v)}
+    return ps, {**meta, **({"negatives": negatives} if negatives is not None else {})}
 
 
 def cmd_pairs_make(args) -> int:
@@ -759,11 +764,13 @@ def cmd_pairs_make(args) -> int:
     if out.exists() and any(out.iterdir()):
         raise UserError(f"'{out}' already exists and is not empty; choose another --out")
     ps, meta = _make_pairs(args)
+    negatives = meta.pop("negatives", None)
     try:
-        doc = write_pair_set(out, ps, meta["scenes"], {k: v for k, v in meta.items() if k != "scenes"})
+        doc = write_pair_set(out, ps, meta.pop("scenes"), meta, negatives)
     except OSError as e:
         raise UserError(f"cannot write the pair set to '{out}': {e.strerror}") from None
-    print(json.dumps({k: doc[k] for k in ("pairs", "per_part", "v_mean", "v_positive_fraction", "sha256")}))
+    keys = ("pairs", "per_part", "v_mean", "v_positive_fraction", "sha256", "same_apartment_negatives")
+    print(json.dumps({k: doc[k] for k in keys if k in doc}))
     return 0
 
 
@@ -844,7 +851,7 @@ def cmd_eval_rpev(args) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from perception.rpev_metrics import evaluate, rotation_error_deg
+    from perception.rpev_metrics import evaluate, negative_scores, rotation_error_deg
     from viz.figures import rpev_figure
 
     from . import predictors as P
@@ -862,25 +869,31 @@ def cmd_eval_rpev(args) -> int:
         except CheckpointError as e:
             raise UserError(str(e)) from None
     ps, meta = _pair_set(args, not args.json)
+    negatives = meta.pop("negatives", None)
     name = args.predictor or "debit"
     quiet = True if args.json else None
-    with tqdm(total=len(ps.v), desc=f"{name} predictions", unit="pair", disable=quiet) as bar:
-        if name == "oracle":
-            pred = P.predict_oracle(ps)
-        elif name == "constant":
-            pred = P.predict_constant(ps, P.train_pairs())
-        elif name == "matching":
-            pred = P.predict_matching(ps, P.calibrated_matching_config(P.train_pairs()), progress=bar.update)
-        else:
+
+    def predict(pairs, what: str) -> dict:
+        with tqdm(total=len(pairs.v), desc=f"{name} {what}", unit="pair", disable=quiet) as bar:
+            if name == "oracle":
+                return P.predict_oracle(pairs)
+            if name == "constant":
+                return P.predict_constant(pairs, P.train_pairs())
+            if name == "matching":
+                return P.predict_matching(pairs, P.calibrated_matching_config(P.train_pairs()), progress=bar.update)
             from perception.checkpoints import CheckpointError
 
             try:
-                pred = P.predict_checkpoint(ps, checkpoint, progress=bar.update)
+                return P.predict_checkpoint(pairs, checkpoint, progress=bar.update)
             except CheckpointError as e:
                 raise UserError(str(e)) from None
+
+    pred = predict(ps, "predictions")
     labels = {"t": ps.t, "R": ps.R, "v": ps.v}
     res = evaluate(pred, labels, ps.part, PART_NAMES, tau=args.tau)
     res.update(predictor=name, sees_depth=P.SEES_DEPTH[name], checkpoint=checkpoint, pairs_sha256=meta.get("sha256"))
+    if negatives is not None:
+        res["same_apartment_negatives"] = negative_scores(predict(negatives, "same-apartment negatives")["v"])
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -1035,6 +1048,8 @@ def train_configs(args):
         seed=args.seed,
         eval_every=args.eval_every,
         ckpt_every=args.ckpt_every,
+        snapshot_every=args.snapshot_every,
+        patch_embed=args.patch_embed,
         device=args.device,
         threads=args.threads,
     )
@@ -1044,6 +1059,7 @@ def train_configs(args):
         steps_per_chunk=args.steps_per_chunk,
         mix_chunks=args.mix_chunks,
         balance_v=args.balance_v,
+        group_views=args.group_views,
         workers=args.workers,
         val_scenes=args.val_scenes,
         val_pairs=args.val_pairs,
@@ -1080,6 +1096,9 @@ LEGACY = {
     "train.covis_weight": 0.0,
     "train.corr_weight": 0.0,
     "data.balance_v": 0.0,
+    "data.group_views": 0,
+    "train.patch_embed": "linear",
+    "train.snapshot_every": 0,
 }
 """Settings added after runs were made, and the value those runs had."""
 
@@ -1305,6 +1324,12 @@ def _add_pair_source(p, default_pairs: int) -> None:
     p.add_argument("--pairs", type=_number(int, 1, 10_000_000), default=default_pairs, help="number of pairs")
     p.add_argument("--goals", type=_number(int, 1, 10_000), default=8, help="goal views per scene")
     p.add_argument(
+        "--negatives",
+        type=_number(int, 0, 10_000_000),
+        default=None,
+        help="same-apartment negatives besides the pairs (v* = 0, another path's goal; default half of --pairs)",
+    )
+    p.add_argument(
         "--goal-camera",
         type=_choice("goal camera", ("agent", "instance")),
         default="agent",
@@ -1436,6 +1461,25 @@ def _add_train(sub) -> None:
             type=_number(float, 0, 1),
             default=d["balance_v"],
             help="share of each RPEV batch drawn evenly over bins of v* (the rest uniformly)",
+        )
+        p.add_argument(
+            "--group-views",
+            type=_number(int, 0, 64),
+            default=0,
+            help="in-batch pair reuse: batches of groups of this many views of one apartment (even, >= 4), every "
+            "ordered pair of a group trained on, each view encoded once; --batch-size then counts views",
+        )
+        p.add_argument(
+            "--patch-embed",
+            choices=("linear", "conv"),
+            default="linear",
+            help="from scratch: the patch embedding, linear (ViT's) or conv (a stem of stride-2 3x3 convolutions)",
+        )
+        p.add_argument(
+            "--snapshot-every",
+            type=_number(int, 0, 10_000_000),
+            default=0,
+            help="also keep the model every this many steps in OUT/snapshots (to score several budgets); 0: never",
         )
         p.add_argument("--freeze-encoder", action="store_true")
         p.add_argument("--seed", type=SEED, default=0)

@@ -137,8 +137,7 @@ def conv_audit(on_call: Callable[[ConvCall], None] | None = None) -> Iterator[li
                 kernel=(int(weight.shape[2]), int(weight.shape[3])),
                 stride=_pair(stride),
                 padding=str(padding),
-                channels_last=not input.is_contiguous()
-                and input.is_contiguous(memory_format=torch.channels_last),
+                channels_last=not input.is_contiguous() and input.is_contiguous(memory_format=torch.channels_last),
             )
             calls.append(call)
             if on_call is not None:
@@ -491,9 +490,7 @@ def check_isolated(
     bar.close()
     return {
         "machine": machine,
-        "tolerance": {
-            "grad_rel": GRAD_RTOL, "grad_floor": GRAD_FLOOR, "loss_rel": LOSS_RTOL
-        },  # fmt: skip
+        "tolerance": {"grad_rel": GRAD_RTOL, "grad_floor": GRAD_FLOOR, "loss_rel": LOSS_RTOL},  # fmt: skip
         "ok": all(r["ok"] for r in results),
         "cases": results,
     }

@@ -321,6 +321,59 @@ def pairs_from_pools(pools: dict[str, ViewPool], n: int, seed: int) -> tuple[Pai
     return ps, scenes
 
 
+def negatives_from_pools(pools: dict[str, ViewPool], n: int, seed: int) -> PairSet:
+    """``n`` same-apartment negatives spread evenly over the pools: a view of one path with the goal view of
+    another path of the same apartment, kept when neither sees the other (v* = 0 both ways), so that the
+    pair shares the apartment's wallpapers, floors and furniture and nothing else. ``part`` is -1 and
+    ``geodesic`` NaN (the goal is not on the view's path); t, R are the true relative pose."""
+    from .sim.labels import visibility
+
+    rng = np.random.default_rng(np.random.SeedSequence([0x9A3, int(seed)]))
+    scenes = list(pools)
+    queues = []
+    for s in scenes:
+        p = pools[s]
+        goals = np.nonzero(p.part < 0)[0]
+        cand = [(int(i), int(g)) for i in np.nonzero(p.part >= 0)[0] for g in goals if g != p.goal[i]]
+        queues.append([cand[k] for k in rng.permutation(len(cand))])
+    cols = {f: [] for f in PairSet._fields}
+    pos = [0] * len(scenes)
+    while len(cols["v"]) < n:
+        took = False
+        for si, s in enumerate(scenes):
+            p, q = pools[s], queues[si]
+            while pos[si] < len(q) and len(cols["v"]) < n:
+                i, g = q[pos[si]]
+                pos[si] += 1
+                a = (p.depth[i], float(p.hfov[i]), p.T[i])
+                b = (p.depth[g], float(p.hfov[g]), p.T[g])
+                if visibility(*b, *a).v > 0 or visibility(*a, *b).v > 0:
+                    continue
+                t, R, _ = p.label(i, g)
+                cols["obs"].append(p.rgb[i]), cols["goal"].append(p.rgb[g]), cols["t"].append(t)
+                cols["R"].append(R), cols["v"].append(0.0), cols["part"].append(-1)
+                cols["geodesic"].append(np.nan), cols["scene"].append(si)
+                cols["obs_depth"].append(p.depth[i].astype(np.float16)), cols["goal_hfov"].append(float(p.hfov[g]))
+                took = True
+                break
+        if not took:
+            break  # every candidate tried
+    if not cols["v"]:
+        raise PoolError("no same-apartment negatives: every scene has a single path; render more goals per scene")
+    return PairSet(
+        np.stack(cols["obs"]),
+        np.stack(cols["goal"]),
+        np.array(cols["t"], np.float32),
+        np.array(cols["R"], np.float32),
+        np.array(cols["v"], np.float32),
+        np.array(cols["part"], np.int8),
+        np.array(cols["geodesic"], np.float32),
+        np.array(cols["scene"], np.int32),
+        np.stack(cols["obs_depth"]),
+        np.array(cols["goal_hfov"], np.float32),
+    )
+
+
 def pairs_sha256(ps: PairSet) -> str:
     h = hashlib.sha256()
     for f in ("obs", "goal", "t", "R", "v", "part"):
@@ -328,11 +381,18 @@ def pairs_sha256(ps: PairSet) -> str:
     return h.hexdigest()
 
 
-def write_pair_set(out: Path, ps: PairSet, scenes: list[str], meta: dict) -> dict:
-    """``pairs.npz``, ``pairs.json`` and ``pairs.png`` in ``out`` (written atomically, one by one)."""
+def write_pair_set(out: Path, ps: PairSet, scenes: list[str], meta: dict, negatives: PairSet | None = None) -> dict:
+    """``pairs.npz``, ``pairs.json`` and ``pairs.png`` in ``out`` (written atomically, one by one), and the
+    same-apartment negatives in ``negatives.npz`` if given (``negatives_from_pools``; not in the content
+    hash, which stays that of the pairs)."""
     from viz.figures import pairs_histogram
 
     out.mkdir(parents=True, exist_ok=True)
+    if negatives is not None:
+        tmp = out / "negatives.tmp.npz"
+        np.savez_compressed(tmp, **negatives._asdict())
+        os.replace(tmp, out / "negatives.npz")
+        meta = {**meta, "same_apartment_negatives": len(negatives.v)}
     tmp = out / "pairs.tmp.npz"
     np.savez_compressed(tmp, **ps._asdict())
     os.replace(tmp, out / "pairs.npz")
@@ -362,3 +422,15 @@ def read_pair_set(folder: str | Path) -> tuple[PairSet, dict]:
     except (OSError, ValueError, KeyError) as e:
         raise ValueError(f"'{folder}' is not a pair set made by 'ans-debit pairs make' ({e})") from None
     return ps, meta
+
+
+def read_negatives(folder: str | Path) -> PairSet | None:
+    """The same-apartment negatives of a pair set folder; None for a pair set made without them."""
+    path = Path(folder) / "negatives.npz"
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as z:
+            return PairSet(*(z[f] for f in PairSet._fields))
+    except (OSError, ValueError, KeyError) as e:
+        raise ValueError(f"'{path}' is not a negatives file written by 'ans-debit pairs make' ({e})") from None

@@ -66,7 +66,12 @@ class DataConfig:
     pool: PoolConfig = field(default_factory=lambda: PoolConfig(goals=6))
     croco_min_overlap: float = 0.4
     balance_v: float = 0.0
-    """RPEV: share of each batch drawn evenly over the bins of v* (module docstring)."""
+    """RPEV: share of each batch drawn evenly over the bins of v* (module docstring); with ``group_views``, the
+    pairs' loss weights instead."""
+    group_views: int = 0
+    """RPEV, in-batch pair reuse: batches of groups of this many views of one apartment (even, at least 4),
+    every ordered pair of a group labelled and trained on; ``batch_size`` then counts views (module
+    docstring). 0: separate (view, goal view) pairs."""
     val_scenes: int = 4
     """Held-out val apartments for the periodic evaluation..."""
     val_pairs: int = 240
@@ -95,12 +100,17 @@ def _chunk_job(args) -> dict:
             "pool": PoolConfig(**{**data_dict["pool"], "camera": CameraConfig(**data_dict["pool"]["camera"])}),
         }
     )
-    rgbs, a_idx, b_idx, labels = [], [], [], []
+    rgbs, a_idx, b_idx, labels, groups, group_labels = [], [], [], [], [], []
     offset = 0
     for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk)):
         pool = render_pool(load_scene(sid), data.pool, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]))
         rgbs.append(pool.rgb)
-        if task == "rpev":
+        if task == "rpev" and data.group_views:
+            rng = np.random.default_rng(np.random.SeedSequence([0x6A0, seed, c, k]))
+            for members in view_groups(pool, data.group_views, rng):
+                groups.append(offset + members)
+                group_labels.append(label_group(pool, members))
+        elif task == "rpev":
             for i in np.nonzero(pool.part >= 0)[0]:
                 g = int(pool.goal[i])
                 t, R, v = pool.label(int(i), g)
@@ -117,12 +127,69 @@ def _chunk_job(args) -> dict:
                     if min(v, vis[(j, i)]) >= data.croco_min_overlap:
                         a_idx.append(offset + i), b_idx.append(offset + j)
         offset += len(pool.rgb)
-    return {
+    out = {
         "rgb": np.concatenate(rgbs),
         "a": np.array(a_idx, np.int64),
         "b": np.array(b_idx, np.int64),
         "labels": np.array(labels, np.float32).reshape(len(labels), -1) if labels else np.zeros((0, 13), np.float32),
     }
+    if data.group_views and task == "rpev":
+        out["groups"] = np.stack(groups).astype(np.int64)
+        out["group_labels"] = np.stack(group_labels).astype(np.float32)
+    return out
+
+
+def ordered_pairs(g: int) -> tuple[np.ndarray, np.ndarray]:
+    """(obs, goal) positions of every ordered pair of distinct views of a group of ``g``, in row-major order."""
+    i, j = np.nonzero(~np.eye(g, dtype=bool))
+    return i, j
+
+
+def view_groups(pool, g: int, rng) -> list[np.ndarray]:
+    """Groups of ``g`` view indices of one apartment's pool for in-batch pair reuse: the paths are paired up
+    (in a random order; an odd one out is paired with a random other), and each pair of paths A, B gives
+    groups of A's goal view with g/2 - 1 of A's views and B's goal view with g/2 - 1 of B's, until one path
+    runs out. Pairs within a path are the DEBiT pairs and their neighbours (many overlap); pairs across the
+    two paths are views of the same apartment, the same wallpapers and furniture, that mostly do not overlap:
+    the hard negatives. A pool with a single path gives groups of that path alone."""
+    goals = [int(x) for x in np.nonzero(pool.part < 0)[0]]
+    views = {q: [int(x) for x in np.nonzero((pool.goal == q) & (pool.part >= 0))[0]] for q in goals}
+    h = g // 2 - 1
+    order = [goals[x] for x in rng.permutation(len(goals))]
+    couples = [order[x : x + 2] for x in range(0, len(order) - 1, 2)]
+    if len(order) % 2 and len(order) > 1:
+        couples.append([order[-1], order[int(rng.integers(0, len(order) - 1))]])
+    out = []
+    if len(order) == 1:  # one path: groups of g - 1 of its views with its goal view
+        vs = [views[order[0]][x] for x in rng.permutation(len(views[order[0]]))]
+        for s in range(0, len(vs) - (g - 1) + 1, g - 1):
+            out.append(np.array([order[0], *vs[s : s + g - 1]]))
+        return out
+    for qa, qb in couples:
+        va = [views[qa][x] for x in rng.permutation(len(views[qa]))]
+        vb = [views[qb][x] for x in rng.permutation(len(views[qb]))]
+        for s in range(0, min(len(va), len(vb)) - h + 1, h):
+            out.append(np.array([qa, *va[s : s + h], qb, *vb[s : s + h]]))
+    return out
+
+
+def label_group(pool, members: np.ndarray) -> np.ndarray:
+    """The labels of every ordered pair of a group (``ordered_pairs`` order): (t, R, v*, co-visibility,
+    correspondence) as for separate pairs, each visibility computed once for both of its uses."""
+    from .sim.labels import correspondence, relative_pose, visibility
+
+    def view(x):
+        return pool.depth[x], float(pool.hfov[x]), pool.T[x]
+
+    m = [int(x) for x in members]
+    vis = {(a, b): visibility(*view(a), *view(b)) for a in m for b in m if a != b}  # b's view of a's pixels
+    rows = []
+    for i, j in zip(*ordered_pairs(len(m))):
+        o, q = m[i], m[j]
+        rp = relative_pose(pool.T[o], pool.T[q])
+        corr = correspondence(*view(o), *view(q))
+        rows.append((*rp.t, *rp.R.reshape(-1), vis[(q, o)].v, *vis[(o, q)].patches.reshape(-1), *corr))
+    return np.array(rows, np.float32)
 
 
 class ChunkStream:
@@ -176,12 +243,16 @@ def merge_chunks(chunks) -> dict:
     if len(chunks) == 1:
         return chunks[0]
     offs = np.cumsum([0] + [len(c["rgb"]) for c in chunks[:-1]])
-    return {
+    out = {
         "rgb": np.concatenate([c["rgb"] for c in chunks]),
         "a": np.concatenate([c["a"] + o for c, o in zip(chunks, offs)]),
         "b": np.concatenate([c["b"] + o for c, o in zip(chunks, offs)]),
         "labels": np.concatenate([c["labels"] for c in chunks]),
     }
+    if "groups" in chunks[0]:
+        out["groups"] = np.concatenate([c["groups"] + o for c, o in zip(chunks, offs)])
+        out["group_labels"] = np.concatenate([c["group_labels"] for c in chunks])
+    return out
 
 
 def make_batch(
@@ -200,6 +271,8 @@ def make_batch(
     import torch
 
     rng = np.random.default_rng(np.random.SeedSequence([0xBA7, seed, step]))
+    if "groups" in chunk:
+        return group_batch(chunk, rng, batch_size, rank, world, balance_v)
     n = len(chunk["a"])
     if n == 0:
         raise ValueError("a chunk without pairs; render more goals per scene")
@@ -216,19 +289,53 @@ def make_batch(
     a, b = chunk["rgb"][chunk["a"][idx]], chunk["rgb"][chunk["b"][idx]]
     if task == "croco":
         return {"img1": to_tensor(a), "img2": to_tensor(b), "keep": torch.from_numpy(keep[rank::world])}
-    lab = torch.from_numpy(chunk["labels"][idx])
-    out = {
-        "obs": to_tensor(a),
-        "goal": to_tensor(b),
-        "t": lab[:, :3],
-        "R": lab[:, 3:12].reshape(-1, 3, 3),
-        "v": lab[:, 12],
-    }
+    return {"obs": to_tensor(a), "goal": to_tensor(b), **_label_dict(torch.from_numpy(chunk["labels"][idx]))}
+
+
+def _label_dict(lab) -> dict:
+    out = {"t": lab[:, :3], "R": lab[:, 3:12].reshape(-1, 3, 3), "v": lab[:, 12]}
     if lab.shape[1] > 13:
         n = (lab.shape[1] - 13) // 2
         out["covis"] = lab[:, 13 : 13 + n]
         out["corr"] = lab[:, 13 + n :].long()
     return out
+
+
+def group_batch(chunk: dict, rng, batch_size: int, rank: int, world: int, balance_v: float) -> dict:
+    """In-batch pair reuse: ``batch_size / G`` groups of G views drawn uniformly from the chunk, this rank's
+    share of them; ``views`` (V, 3, S, S), every ordered pair of each group (``obs_idx``, ``goal_idx`` into
+    the views) with its labels, and with ``balance_v`` > 0 the pairs' loss weights ``w`` (``pair_weights``)."""
+    import torch
+
+    groups = chunk["groups"]
+    g = groups.shape[1]
+    if batch_size % g:
+        raise ValueError(f"--batch-size {batch_size} is not a multiple of --group-views {g}")
+    if len(groups) == 0:
+        raise ValueError("a chunk without view groups; render more goals per scene")
+    pick = rng.integers(0, len(groups), batch_size // g)[rank::world]
+    oi, gi = ordered_pairs(g)
+    base = (np.arange(len(pick)) * g)[:, None]
+    lab = chunk["group_labels"][pick].reshape(-1, chunk["group_labels"].shape[-1])
+    out = {
+        "views": to_tensor(chunk["rgb"][groups[pick].reshape(-1)]),
+        "obs_idx": torch.from_numpy((base + oi[None]).reshape(-1)),
+        "goal_idx": torch.from_numpy((base + gi[None]).reshape(-1)),
+        **_label_dict(torch.from_numpy(lab)),
+    }
+    if balance_v > 0:
+        out["w"] = torch.from_numpy(pair_weights(lab[:, 12], balance_v).astype(np.float32))
+    return out
+
+
+def pair_weights(v: np.ndarray, share: float) -> np.ndarray:
+    """Loss weights that make the pairs of a batch count as ``balanced`` draws would: a pair of v* bin b
+    weighs q_b / p_b, where p_b is the bin's share of the batch and q_b = (1 - share) p_b + share / (non-empty
+    bins). The weights average 1."""
+    bins = v_bin(v)
+    p = np.bincount(bins, minlength=len(V_BINS) + 1) / len(v)
+    q = (1.0 - share) * p + share * (p > 0) / max(int((p > 0).sum()), 1)
+    return (q / np.where(p > 0, p, 1.0))[bins]
 
 
 V_BINS = (0.0, 0.25, 0.5, 0.75)
@@ -409,9 +516,36 @@ def build_model(cfg):
             head = had if croco else cfg.rpev_head
             renew = not croco and ((side.get("train") or {}).get("task") == "croco" or had != head)
             return load(cfg.init, croco_head=croco, fresh=("rpev_head.",) if renew else (), rpev_head=head)
-        return Binocular(variant(cfg.variant, croco_head=croco, rpev_head="flat" if croco else cfg.rpev_head))
+        return Binocular(
+            variant(
+                cfg.variant,
+                croco_head=croco,
+                rpev_head="flat" if croco else cfg.rpev_head,
+                patch_embed=cfg.patch_embed,
+            )
+        )
     except (CheckpointError, ValueError) as e:
         raise UserError(str(e)) from None
+
+
+def pairs_per_step(cfg, data: DataConfig) -> int:
+    """Training pairs a step sees: the batch, or with in-batch pair reuse every ordered pair of its groups."""
+    if cfg.task == "rpev" and data.group_views:
+        return cfg.batch_size * (data.group_views - 1)
+    return cfg.batch_size
+
+
+def check_data(cfg, data: DataConfig) -> None:
+    if data.group_views:
+        if cfg.task != "rpev":
+            raise UserError("--group-views is for train rpev (in-batch pair reuse), not for train croco")
+        if data.group_views < 4 or data.group_views % 2:
+            raise UserError(f"--group-views must be an even number of at least 4 (or 0), not {data.group_views}")
+        if cfg.batch_size % data.group_views:
+            raise UserError(
+                f"with --group-views {data.group_views}, --batch-size counts views and must be a multiple of it "
+                f"(not {cfg.batch_size})"
+            )
 
 
 def train(
@@ -433,8 +567,14 @@ def train(
         cfg = cfg.check()
     except ValueError as e:
         raise UserError(str(e)) from None
+    check_data(cfg, data)
+    per_step = pairs_per_step(cfg, data)
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
+    if data.group_views and (cfg.batch_size // data.group_views) % world:
+        raise UserError(
+            f"the {cfg.batch_size // data.group_views} view groups a step are not a multiple of the {world} processes"
+        )
     if cfg.batch_size % world:
         raise UserError(f"--batch-size {cfg.batch_size} is not a multiple of the {world} processes")
     if cfg.threads:
@@ -528,7 +668,7 @@ def train(
                 batch = {k: v.to(cfg.device) for k, v in batch.items()}
                 logs = train_step(net, opt, batch, step, cfg, model.config.patch_size)
                 step += 1
-                pairs_since += cfg.batch_size
+                pairs_since += per_step
                 bar.update(1)
                 bar.set_postfix(loss=f"{logs['loss']:.4f}")
                 if rank == 0 and (step % 10 == 0 or step == cfg.steps):
@@ -550,6 +690,10 @@ def train(
                 if step % cfg.ckpt_every == 0 or step == cfg.steps:
                     if rank == 0:
                         save_state(state_path, model, opt, step, extra())
+                if rank == 0 and cfg.snapshot_every and step % cfg.snapshot_every == 0:
+                    snap = out / "snapshots" / f"step-{step:07d}.safetensors"
+                    snap.parent.mkdir(exist_ok=True)
+                    save(model, snap, {"train": asdict(cfg), "steps": step, "pairs_seen": step * per_step, **extra()})
         except (KeyboardInterrupt, Terminated):
             if rank == 0:
                 save_state(state_path, model, opt, step, extra())
@@ -561,7 +705,8 @@ def train(
             meta = {
                 "train": asdict(cfg),
                 "steps": step,
-                "pairs_seen": step * cfg.batch_size,
+                "pairs_seen": step * per_step,
+                "views_encoded": step * cfg.batch_size * (1 if data.group_views else 2),
                 **extra(),
                 "processes": world,
                 "hardware": hardware(cfg.device),
@@ -599,6 +744,9 @@ FLAGS = (
     ("covis-weight", "train.covis_weight"),
     ("corr-weight", "train.corr_weight"),
     ("balance-v", "data.balance_v"),
+    ("group-views", "data.group_views"),
+    ("patch-embed", "train.patch_embed"),
+    ("snapshot-every", "train.snapshot_every"),
     ("seed", "train.seed"),
     ("eval-every", "train.eval_every"),
     ("ckpt-every", "train.ckpt_every"),

@@ -66,6 +66,29 @@ class PatchEmbed(nn.Module):
         return x.flatten(2).transpose(1, 2), patch_positions(B, x.shape[2], x.shape[3], img.device)
 
 
+class ConvPatchEmbed(PatchEmbed):
+    """``PatchEmbed``'s interface, with a convolutional stem in place of the single patch convolution:
+    log2(patch_size) 3 x 3 stride-2 convolutions (padding 1, GELU after each; channels doubling up to
+    ``dim``), then ``proj``, a 1 x 1 convolution (stride 1) to ``dim``."""
+
+    def __init__(self, img_size: int, patch_size: int, dim: int):
+        super().__init__(img_size, patch_size, dim)
+        n = patch_size.bit_length() - 1
+        widths = [3] + [max(dim >> (n - 1 - k), 8) for k in range(n)]
+        layers: list[nn.Module] = []
+        for cin, cout in zip(widths[:-1], widths[1:]):
+            layers += [nn.Conv2d(cin, cout, 3, 2, 1), nn.GELU()]
+        self.stem = nn.Sequential(*layers)
+        self.proj = nn.Conv2d(widths[-1], dim, 1)
+
+    def forward(self, img: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        B, _, H, W = img.shape
+        if (H, W) != (self.img_size, self.img_size):
+            raise ValueError(f"images must be {self.img_size} x {self.img_size}, not {H} x {W}")
+        x = self.proj(self.stem(img))
+        return x.flatten(2).transpose(1, 2), patch_positions(B, x.shape[2], x.shape[3], img.device)
+
+
 class Mlp(nn.Module):
     def __init__(self, dim: int, hidden: int):
         super().__init__()

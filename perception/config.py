@@ -39,6 +39,10 @@ class DebitConfig:
     img_size: int = 112
     """Input images are img_size x img_size pixels."""
     patch_size: int = 16
+    patch_embed: str = "linear"
+    """linear (one patch_size x patch_size stride-patch_size convolution: ViT's, CroCo's, DEBiT's) or conv (a
+    stem of 3 x 3 stride-2 convolutions with GELUs, then a 1 x 1 one: Xiao et al. 2021, "Early convolutions
+    help transformers see better"; patch_size must be a power of 2)."""
     enc_embed_dim: int = 384
     enc_depth: int = 8
     enc_num_heads: int = 6
@@ -97,6 +101,10 @@ class DebitConfig:
             raise ValueError(f"rpev_head '{self.rpev_head}' is neither flat nor pooled")
         if not (self.pos_embed == "cosine" or rope_frequency(self.pos_embed) > 0):
             raise ValueError(f"pos_embed '{self.pos_embed}' is neither cosine nor RoPE<frequency> (e.g. RoPE100)")
+        if self.patch_embed not in ("linear", "conv"):
+            raise ValueError(f"patch_embed '{self.patch_embed}' is neither linear nor conv")
+        if self.patch_embed == "conv" and (self.patch_size < 2 or self.patch_size & (self.patch_size - 1)):
+            raise ValueError(f"a conv patch embedding needs a power-of-2 patch_size, not {self.patch_size}")
         if min(self.enc_depth, self.dec_depth, self.proj_dim, self.rpev_hidden) < 1 or self.adapter_dim < 0:
             raise ValueError("depths, proj_dim and rpev_hidden must be at least 1 and adapter_dim at least 0")
         return self

@@ -39,7 +39,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .blocks import Adapter, Block, DecoderBlock, PatchEmbed, layer_norm
+from .blocks import Adapter, Block, ConvPatchEmbed, DecoderBlock, PatchEmbed, layer_norm
 from .config import DebitConfig, rope_frequency
 from .pos_embed import RoPE2D, patch_positions, sincos_2d
 
@@ -157,7 +157,8 @@ class Binocular(nn.Module):
     def __init__(self, config: DebitConfig):
         super().__init__()
         cfg = self.config = config.check()
-        self.patch_embed = PatchEmbed(cfg.img_size, cfg.patch_size, cfg.enc_embed_dim)
+        embed = ConvPatchEmbed if cfg.patch_embed == "conv" else PatchEmbed
+        self.patch_embed = embed(cfg.img_size, cfg.patch_size, cfg.enc_embed_dim)
         rows, cols = cfg.grid
         freq = rope_frequency(cfg.pos_embed)
         self.rope = RoPE2D(freq) if freq > 0 else None
@@ -273,9 +274,18 @@ class Binocular(nn.Module):
         goal = Tokens(tokens.x[goal_idx], tokens.pos[goal_idx])
         return self.rpev_head(self.head(self.decode(obs, goal)))
 
-    def forward(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens, keep: torch.Tensor | None = None):
-        """RPEV of (observation, goal); with ``keep``, CroCo's completion of the masked observation instead
-        (one entry point, so that DistributedDataParallel sees every use)."""
+    def forward(
+        self,
+        obs_img: torch.Tensor,
+        goal: torch.Tensor | Tokens | None = None,
+        keep: torch.Tensor | None = None,
+        pairs: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ):
+        """RPEV of (observation, goal); with ``keep``, CroCo's completion of the masked observation instead;
+        with ``pairs`` (obs_idx, goal_idx), ``rpev_pairs`` of the views ``obs_img`` (one entry point, so that
+        DistributedDataParallel sees every use)."""
+        if pairs is not None:
+            return self.rpev_pairs(obs_img, *pairs)
         if keep is not None:
             return self.croco(obs_img, goal, keep)
         return self.rpev(obs_img, goal)

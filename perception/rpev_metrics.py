@@ -7,6 +7,9 @@
 - The switch: for each threshold T, precision and recall of "v > T" against "v* > T" (what the navigator's
   explore -> seek switch relies on).
 
+- Same-apartment negatives (``negative_scores``): views paired with the goal view of another path of the
+  same apartment that neither sees the other; the false-positive rate of the switch on them.
+
 Each overall and per geodesic part, with its number of pairs. A value that does not exist (no pair in a
 group) is None.
 """
@@ -41,6 +44,17 @@ def switch_scores(v_pred: np.ndarray, v_true: np.ndarray, thresholds=SWITCH_THRE
             "fn": fn,
         }
     return out
+
+
+def negative_scores(v_pred: np.ndarray, thresholds=SWITCH_THRESHOLDS) -> dict:
+    """Pairs whose goal is not visible (v* = 0: the same-apartment negatives): the share of them that would
+    switch, "v > T", for each threshold T (the false-positive rate), and the mean predicted v."""
+    v = np.asarray(v_pred, float)
+    return {
+        "pairs": int(len(v)),
+        "v_mean": None if len(v) == 0 else float(v.mean()),
+        "false_positive_rate": {f"{T:.1f}": None if len(v) == 0 else float((v > T).mean()) for T in thresholds},
+    }
 
 
 def rpev_scores(t_pred, R_pred, v_pred, t_true, R_true, v_true, tau: float = 0.1) -> dict:

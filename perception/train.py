@@ -9,7 +9,9 @@ that render pairs live in ``ans_debit.training``). A batch is a dict of tensors:
 - RPEV: ``obs``, ``goal`` (B, 3, S, S) and the labels ``t`` (B, 3), ``R`` (B, 3, 3), ``v`` (B,), and
   ``covis`` (B, N): which observation patches are seen in the goal image (for ``covis_weight``), and
   ``corr`` (B, N) int: the goal patch each observation patch's centre lands in, -1 for none (for
-  ``corr_weight``).
+  ``corr_weight``); optionally ``w`` (B,), the pairs' loss weights.
+- RPEV with in-batch pair reuse: ``views`` (V, 3, S, S) instead of ``obs`` and ``goal``, and ``obs_idx``,
+  ``goal_idx`` (B,) into them (``perception.model.Binocular.rpev_pairs``: each view encoded once).
 
 Losses.
 - CroCo (cross-view completion): the predicted pixels of the masked patches of ``img1`` against the
@@ -83,6 +85,11 @@ class TrainConfig:
     """Held-out evaluation every this many steps (and at the end)."""
     ckpt_every: int = 100
     """Save the train state every this many steps."""
+    snapshot_every: int = 0
+    """Also keep the model every this many steps (``snapshots/step-NNNNNNN.safetensors`` with its card data:
+    steps, pairs seen, training seconds), to score a run at several budgets afterwards; 0: never."""
+    patch_embed: str = "linear"
+    """From scratch: the patch embedding (``perception.config.DebitConfig.patch_embed``: linear or conv)."""
     device: str = "cpu"
     threads: int = 0
     """torch threads (0: torch's default)."""
@@ -93,6 +100,10 @@ class TrainConfig:
         for name in ("steps", "batch_size", "eval_every", "ckpt_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, not {getattr(self, name)}")
+        if self.snapshot_every < 0:
+            raise ValueError(f"snapshot_every must be at least 0, not {self.snapshot_every}")
+        if self.patch_embed not in ("linear", "conv"):
+            raise ValueError(f"patch_embed '{self.patch_embed}' is neither linear nor conv")
         if not 0.0 < self.mask_ratio < 1.0:
             raise ValueError(f"mask_ratio {self.mask_ratio} is outside (0, 1)")
         if self.rpev_head not in ("flat", "pooled"):
@@ -139,35 +150,41 @@ def rpev_loss(
     attention: torch.Tensor | None = None,
     corr: torch.Tensor | None = None,
     corr_weight: float = 0.0,
+    w: torch.Tensor | None = None,
 ):
-    """(total, parts) for a batch (module docstring); ``out`` is a ``perception.model.RPEVOut``."""
+    """(total, parts) for a batch (module docstring); ``out`` is a ``perception.model.RPEVOut``. ``w`` (B,):
+    the pairs' weights (mean 1; None: all 1), for every term."""
+    w = torch.ones_like(v) if w is None else w
     gate = (v > tau).float()
-    l_v = (out.v - v).abs().mean()
-    l_t = (gate * (out.t - t).abs().sum(-1)).mean()
-    l_R = (gate * (out.R - R).abs().sum((-1, -2))).mean()
+    l_v = (w * (out.v - v).abs()).mean()
+    l_t = (w * gate * (out.t - t).abs().sum(-1)).mean()
+    l_R = (w * gate * (out.R - R).abs().sum((-1, -2))).mean()
     l_reg = ((out.R_raw - out.R.detach()) ** 2).sum((-1, -2)).mean()
     total = l_v + l_t + l_R + rot_reg * l_reg
     parts = {"v": l_v, "t": l_t, "R": l_R, "reg": l_reg}
     if covis_weight > 0:
         if out.covis is None or covis is None:
             raise ValueError("the co-visibility loss needs the pooled head's logits and covis labels")
-        l_c = torch.nn.functional.binary_cross_entropy_with_logits(out.covis, covis)
+        l_c = torch.nn.functional.binary_cross_entropy_with_logits(out.covis, covis, weight=w[:, None])
         total = total + covis_weight * l_c
         parts["covis"] = l_c
     if corr_weight > 0:
         if attention is None or corr is None:
             raise ValueError("the correspondence loss needs the cross-attention weights and corr labels")
-        l_m = correspondence_loss(attention, corr)
+        l_m = correspondence_loss(attention, corr, w)
         total = total + corr_weight * l_m
         parts["corr"] = l_m
     return total, {k: float(x.detach()) for k, x in parts.items()}
 
 
-def correspondence_loss(attention: torch.Tensor, corr: torch.Tensor) -> torch.Tensor:
+def correspondence_loss(attention: torch.Tensor, corr: torch.Tensor, w: torch.Tensor | None = None) -> torch.Tensor:
     """Mean of -log attention[b, i, corr[b, i]] over the observation patches i with a corresponding goal
-    patch (corr >= 0); ``attention`` (B, N_obs, N_goal) rows sum to 1. 0 when no patch has one."""
-    valid = corr >= 0
-    if not bool(valid.any()):
+    patch (corr >= 0), weighted by the pair weights ``w`` (B,) if given; ``attention`` (B, N_obs, N_goal) rows
+    sum to 1. 0 when no patch has one."""
+    valid = (corr >= 0).float()
+    if w is not None:
+        valid = valid * w[:, None]
+    if not bool((valid > 0).any()):
         return attention.sum() * 0.0
     picked = attention.gather(-1, corr.clamp(min=0).long().unsqueeze(-1)).squeeze(-1)
     return -(picked.clamp(min=1e-8).log() * valid).sum() / valid.sum()
@@ -220,7 +237,10 @@ def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size:
         inner = getattr(model, "module", model)  # DistributedDataParallel wraps the model
         if cfg.corr_weight > 0:
             inner.last_cross_attention(True)
-        out = model(batch["obs"], batch["goal"])
+        if "views" in batch:  # in-batch pair reuse (ans_debit.training.group_batch)
+            out = model(batch["views"], pairs=(batch["obs_idx"], batch["goal_idx"]))
+        else:
+            out = model(batch["obs"], batch["goal"])
         loss, parts = rpev_loss(
             out,
             batch["t"],
@@ -233,6 +253,7 @@ def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size:
             inner.attention_map() if cfg.corr_weight > 0 else None,
             batch.get("corr"),
             cfg.corr_weight,
+            batch.get("w"),
         )
     opt.zero_grad(set_to_none=True)
     loss.backward()

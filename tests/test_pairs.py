@@ -94,6 +94,28 @@ def _rot_y(deg):
     return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
 
 
+def test_same_apartment_negatives_see_nothing_of_each_other(pools):
+    from ans_debit.pairs import negatives_from_pools
+
+    neg = negatives_from_pools(pools, 20, seed=0)
+    assert len(neg.v) == 20 and (neg.v == 0).all() and (neg.part == -1).all()
+    assert sorted(np.bincount(neg.scene).tolist()) == [10, 10]  # spread over the scenes
+    again = negatives_from_pools(pools, 20, seed=0)
+    assert np.array_equal(neg.obs, again.obs) and np.array_equal(neg.goal, again.goal)
+    # reference: find each pair back in its pool and label it both ways with ViewPool.label
+    for k in range(len(neg.v)):
+        p = pools[SCENES[neg.scene[k]]]
+        i = int(np.nonzero((p.rgb == neg.obs[k]).all(axis=(1, 2, 3)))[0][0])
+        g = int(np.nonzero((p.rgb == neg.goal[k]).all(axis=(1, 2, 3)))[0][0])
+        assert p.part[i] >= 0 and p.part[g] < 0 and p.goal[i] != g  # a view and another path's goal
+        assert p.label(i, g)[2] == 0.0 and p.label(g, i)[2] == 0.0
+        np.testing.assert_allclose(neg.t[k], p.label(i, g)[0], atol=1e-5)
+    # asking for more than exist gives what exists, each once
+    many = negatives_from_pools(pools, 10_000, seed=0)
+    keys = {(int(s), o.tobytes(), q.tobytes()) for s, o, q in zip(many.scene, many.obs, many.goal)}
+    assert 20 < len(many.v) == len(keys)
+
+
 def test_rpev_scores_by_hand():
     R0 = np.eye(3)
     t_true = np.array([[0, 0, 2.0], [1, 0, 1.0], [0, 0, 3.0], [0, 0, 1.0]])
@@ -150,6 +172,16 @@ def test_pairs_make_and_eval_oracle_and_constant(tmp_path, capsys, cache):
     assert res["pairs"] == 30 and set(res["by_part"]) == {"<=1m", "1-1.5m", "1.5-2m", "2-4m", ">4m"}
     assert all(s["precision"] in (None, 1.0) for s in res["switch"].values())
     assert (tmp_path / "ev" / "rpev-oracle.png").exists() and res["sees_depth"] is True
+    # the same-apartment negatives (half as many as the pairs by default): the oracle never switches on them,
+    # the constant predictor (the train pairs' mean v, about 0.2) switches on all of them below that and on
+    # none above
+    neg = res["same_apartment_negatives"]
+    assert neg["pairs"] == 15 == made["same_apartment_negatives"] and neg["v_mean"] == 0.0
+    assert set(neg["false_positive_rate"].values()) == {0.0}
+    code, so, err = call(capsys, "eval", "rpev", "--predictor", "constant", "--pairs-dir", out, "--json")
+    const = json.loads(so)["same_apartment_negatives"]
+    rates = [const["false_positive_rate"][f"{T:.1f}"] for T in (0.1, 0.5, 0.9)]
+    assert 0.1 < const["v_mean"] < 0.5 and rates == [1.0, 0.0, 0.0], const
     again = call(capsys, "pairs", "make", "--scenes", ",".join(SCENES), "--pairs", "30", "--goals", "3", "--out", out)
     assert again[0] == 2 and "already exists" in again[2]
     # no predictor, no checkpoint: the shipped encoder, as if named

@@ -633,3 +633,38 @@ def test_in_batch_pair_reuse_equals_encoding_every_pair(head):
         assert (gf is None) == (gp is None), name
         if gf is not None:
             assert torch.allclose(gf, gp, rtol=1e-4, atol=1e-6), name
+
+
+def test_a_conv_stem_gives_the_same_tokens_interface_and_round_trips_through_a_checkpoint(tmp_path):
+    from perception.blocks import ConvPatchEmbed
+    from perception.checkpoints import load, save
+
+    stem = ConvPatchEmbed(112, 16, 64)
+    convs = [m for m in stem.stem if isinstance(m, torch.nn.Conv2d)]
+    # four 3 x 3 stride-2 convolutions (112 -> 56 -> 28 -> 14 -> 7), widths doubling up to the token width
+    assert [(c.in_channels, c.out_channels, c.kernel_size, c.stride) for c in convs] == [
+        (3, 8, (3, 3), (2, 2)),
+        (8, 16, (3, 3), (2, 2)),
+        (16, 32, (3, 3), (2, 2)),
+        (32, 64, (3, 3), (2, 2)),
+    ]
+    x, pos = stem(torch.randn(2, 3, 112, 112))
+    assert x.shape == (2, 49, 64) and pos.shape == (2, 49, 2) and pos[0, 8].tolist() == [1, 1]
+    # a token depends on its own 16 x 16 patch's neighbourhood only (receptive field 31 px, not the image)
+    img = torch.randn(1, 3, 112, 112)
+    far = img.clone()
+    far[..., 80:, 80:] = 0.0
+    a, b = stem(img)[0], stem(far)[0]
+    assert torch.equal(a[0, 0], b[0, 0]) and not torch.equal(a[0, 48], b[0, 48])
+    torch.manual_seed(0)
+    m = Binocular(variant("debit-p", patch_embed="conv", rpev_head="pooled")).eval()
+    save(m, tmp_path / "c.safetensors", {})
+    back = load(tmp_path / "c.safetensors").eval()
+    assert back.config.patch_embed == "conv"
+    o, g = torch.randn(2, 3, 112, 112), torch.randn(2, 3, 112, 112)
+    with torch.no_grad():
+        assert torch.equal(m.rpev(o, g).v, back.rpev(o, g).v)
+    with pytest.raises(ValueError, match="power-of-2 patch_size"):
+        variant("debit-p", patch_embed="conv", patch_size=14, img_size=112)
+    with pytest.raises(ValueError, match="neither linear nor conv"):
+        variant("debit-p", patch_embed="cnn")

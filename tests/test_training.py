@@ -408,3 +408,201 @@ def test_the_correspondence_loss_by_hand():
     corr = torch.tensor([[1, 0], [-1, -1]])
     assert float(correspondence_loss(att, corr)) == pytest.approx(-(math.log(0.5) + math.log(0.9)) / 2)
     assert float(correspondence_loss(att, torch.full((2, 2), -1))) == 0.0
+
+
+# --------------------------------------------------------------------------- in-batch pair reuse
+def _group_chunk(goals=3, g=6):
+    from dataclasses import asdict, replace
+
+    from ans_debit.pairs import PoolConfig
+    from ans_debit.training import DataConfig, _chunk_job
+
+    data = replace(DataConfig(), scenes_per_chunk=1, group_views=g, pool=PoolConfig(goals=goals))
+    return data, _chunk_job(("rpev", 0, 0, asdict(data)))
+
+
+def test_view_groups_take_two_paths_of_one_apartment_with_their_goal_views():
+    from ans_debit.pairs import PoolConfig, render_pool
+    from ans_debit.sim.scenes import load_scene
+    from ans_debit.training import view_groups
+
+    pool = render_pool(load_scene("procedural:v1/5"), PoolConfig(goals=3), 0)
+    groups = view_groups(pool, 6, np.random.default_rng(0))
+    assert groups and all(len(m) == 6 and len(set(m.tolist())) == 6 for m in groups)
+    for m in groups:
+        goal_views = [int(x) for x in m if pool.part[x] < 0]
+        assert len(goal_views) == 2 and goal_views[0] != goal_views[1] and pool.part[m[0]] < 0
+        # the first half on the first goal's path, the second half on the second's
+        assert set(pool.goal[m[:3]].tolist()) == {m[0]} and set(pool.goal[m[3:]].tolist()) == {m[3]}
+    # within one couple of paths no view is used twice; three paths make two couples (the odd one out with
+    # one of the others), so every path is in some group
+    couples: dict = {}
+    for m in groups:
+        couples.setdefault((int(m[0]), int(m[3])), []).extend(int(x) for x in m if pool.part[x] >= 0)
+    assert all(len(u) == len(set(u)) for u in couples.values()) and len(couples) == 2
+    assert {q for c in couples for q in c} == set(np.nonzero(pool.part < 0)[0].tolist())
+    one = render_pool(load_scene("procedural:v1/5"), PoolConfig(goals=1), 0)
+    solo = view_groups(one, 4, np.random.default_rng(0))
+    assert solo and all(one.part[m[0]] < 0 and (one.part[m[1:]] >= 0).all() for m in solo)
+
+
+def test_group_labels_are_the_separate_pairs_labels_of_every_ordered_pair():
+    """The reference: each ordered pair labelled on its own with the label functions, as the separate-pair
+    chunks do (``ViewPool.label``, visibility of the observation in the goal, correspondence)."""
+    from ans_debit.pairs import PoolConfig, render_pool
+    from ans_debit.sim.labels import correspondence, visibility
+    from ans_debit.sim.scenes import load_scene
+    from ans_debit.training import label_group, ordered_pairs, view_groups
+
+    pool = render_pool(load_scene("procedural:v1/5"), PoolConfig(goals=2), 0)
+    members = view_groups(pool, 4, np.random.default_rng(1))[0]
+    lab = label_group(pool, members)
+    oi, gi = ordered_pairs(4)
+    assert lab.shape == (12, 13 + 49 + 49) and sorted(zip(oi, gi)) == [
+        (i, j) for i in range(4) for j in range(4) if i != j
+    ]
+    for row, i, j in zip(lab, oi, gi):
+        o, q = int(members[i]), int(members[j])
+        t, R, v = pool.label(o, q)
+        views = (pool.depth[o], float(pool.hfov[o]), pool.T[o], pool.depth[q], float(pool.hfov[q]), pool.T[q])
+        np.testing.assert_allclose(row[:3], t, atol=1e-5)
+        np.testing.assert_allclose(row[3:12], R.reshape(-1), atol=1e-5)
+        assert row[12] == pytest.approx(v, abs=1e-6)
+        assert np.array_equal(row[13:62], visibility(*views).patches.reshape(-1).astype(np.float32))
+        assert np.array_equal(row[62:], correspondence(*views).astype(np.float32))
+    # the group holds pairs that overlap and the across-path pairs that mostly do not
+    assert (lab[:, 12] > 0).any() and (lab[:, 12] == 0).any()
+
+
+def test_group_batches_index_their_views_and_carry_their_labels():
+    from ans_debit.training import make_batch, merge_chunks, ordered_pairs, to_tensor
+
+    data, c = _group_chunk(goals=3, g=6)
+    both = merge_chunks([c, c])  # group indices shifted with the images
+    assert np.array_equal(both["groups"][len(c["groups"]) :], c["groups"] + len(c["rgb"]))
+    b = make_batch("rpev", both, 5, 0, 12, 0.9, 49)
+    assert b["views"].shape == (12, 3, 112, 112) and b["obs_idx"].shape == (2 * 30,) and "w" not in b
+    again = make_batch("rpev", both, 5, 0, 12, 0.9, 49)
+    assert torch.equal(b["views"], again["views"]) and torch.equal(b["v"], again["v"])
+    # which groups were drawn: find each block of 6 views among the chunk's groups, and check its labels
+    oi, gi = ordered_pairs(6)
+    views = to_tensor(both["rgb"])
+    for k in range(2):
+        block = b["views"][6 * k : 6 * k + 6]
+        hits = [r for r, m in enumerate(both["groups"]) if torch.equal(views[m], block)]
+        assert hits
+        lab = both["group_labels"][hits[0]]
+        assert np.allclose(b["v"][30 * k : 30 * k + 30].numpy(), lab[:, 12])
+        assert torch.equal(b["obs_idx"][30 * k : 30 * k + 30], torch.from_numpy(6 * k + oi))
+        assert torch.equal(b["goal_idx"][30 * k : 30 * k + 30], torch.from_numpy(6 * k + gi))
+    # ranks split the groups, not the pairs of a group
+    r0 = make_batch("rpev", both, 5, 0, 12, 0.9, 49, rank=0, world=2)
+    r1 = make_batch("rpev", both, 5, 0, 12, 0.9, 49, rank=1, world=2)
+    assert torch.equal(torch.cat([r0["views"], r1["views"]]), b["views"]) and len(r0["v"]) == 30
+    with pytest.raises(ValueError, match="not a multiple of --group-views 6"):
+        make_batch("rpev", both, 5, 0, 8, 0.9, 49)
+
+
+def test_pair_weights_give_each_bin_the_share_balanced_draws_would():
+    """Reference: the share of bin b among ``balanced`` draws is (1 - s) p_b + s / (non-empty bins)."""
+    from ans_debit.training import pair_weights, v_bin
+
+    rng = np.random.default_rng(0)
+    v = np.concatenate([np.zeros(70), rng.uniform(0.3, 0.5, 20), rng.uniform(0.8, 1.0, 10)])
+    for s in (0.0, 0.5, 1.0):
+        w = pair_weights(v, s)
+        assert w.mean() == pytest.approx(1.0)
+        share = [w[v_bin(v) == b].sum() / len(v) for b in (0, 2, 4)]
+        p = np.array([0.7, 0.2, 0.1])
+        assert np.allclose(share, (1 - s) * p + s / 3), (s, share)
+
+
+def test_weighted_rpev_loss_counts_each_pair_by_its_weight():
+    """Weights (2, 0) on two different pairs give the unweighted loss of the first pair twice."""
+    from perception.train import rpev_loss
+
+    g = torch.Generator().manual_seed(0)
+    P = 2
+    out = RPEVOut(
+        t=torch.randn(P, 3, generator=g),
+        R=torch.eye(3).expand(P, 3, 3) + 0.1 * torch.randn(P, 3, 3, generator=g),
+        v=torch.rand(P, generator=g),
+        R_raw=torch.randn(P, 3, 3, generator=g),
+        covis=torch.randn(P, 49, generator=g),
+    )
+    lab = dict(t=torch.randn(P, 3, generator=g), R=torch.eye(3).expand(P, 3, 3), v=torch.tensor([0.6, 0.3]))
+    covis = (torch.rand(P, 49, generator=g) > 0.5).float()
+    att = torch.softmax(torch.randn(P, 49, 49, generator=g), -1)
+    corr = torch.randint(-1, 49, (P, 49), generator=g)
+
+    def first_twice(x):
+        return torch.stack([x[0], x[0]])
+
+    kw = dict(covis_weight=1.0, corr_weight=1.0)
+    w_total, w_parts = rpev_loss(
+        out, **lab, tau=0.1, rot_reg=0.0, covis=covis, attention=att, corr=corr, w=torch.tensor([2.0, 0.0]), **kw
+    )
+    dup = RPEVOut(*(first_twice(x) for x in out))
+    r_total, r_parts = rpev_loss(
+        dup,
+        **{k: first_twice(x) for k, x in lab.items()},
+        tau=0.1,
+        rot_reg=0.0,
+        covis=first_twice(covis),
+        attention=first_twice(att),
+        corr=first_twice(corr),
+        **kw,
+    )
+    for k in ("v", "t", "R", "covis", "corr"):
+        assert w_parts[k] == pytest.approx(r_parts[k], rel=1e-5), k
+    ones, _ = rpev_loss(out, **lab, tau=0.1, rot_reg=0.0, covis=covis, attention=att, corr=corr, w=torch.ones(P), **kw)
+    none, _ = rpev_loss(out, **lab, tau=0.1, rot_reg=0.0, covis=covis, attention=att, corr=corr, **kw)
+    assert float(ones) == pytest.approx(float(none))
+
+
+@pytest.mark.trains
+def test_a_grouped_run_counts_every_ordered_pair_and_resumes_exactly(tmp_path, monkeypatch):
+    import perception.train as pt
+    from ans_debit.cli import build_parser, train_configs
+    from ans_debit.training import train
+
+    monkeypatch.setenv("ANS_DEBIT_CACHE", str(tmp_path / "cache"))
+    grouped = ("--group-views", "4", "--batch-size", "8", "--snapshot-every", "2", "--steps", "4")
+
+    def configs(out):
+        return train_configs(build_parser().parse_args(_train_cmd(out, *grouped)[3:]))
+
+    train(*configs(tmp_path / "full"), tmp_path / "full", show_progress=False)
+    card = json.loads((tmp_path / "full" / "model.json").read_text())
+    assert card["steps"] == 4 and card["pairs_seen"] == 4 * 8 * 3 and card["views_encoded"] == 4 * 8
+    snaps = sorted(p.name for p in (tmp_path / "full" / "snapshots").glob("*.safetensors"))
+    assert snaps == ["step-0000002.safetensors", "step-0000004.safetensors"]
+    snap = json.loads((tmp_path / "full" / "snapshots" / "step-0000002.json").read_text())
+    assert snap["steps"] == 2 and snap["pairs_seen"] == 2 * 8 * 3 and 0 < snap["train_seconds"] < card["train_seconds"]
+    # stopped after two steps (Ctrl-C), then resumed: the same weights as the run that did not stop
+    real = pt.train_step
+    calls = []
+
+    def stop_at_third(*a, **k):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(pt, "train_step", stop_at_third)
+    with pytest.raises(KeyboardInterrupt):
+        train(*configs(tmp_path / "part"), tmp_path / "part", show_progress=False)
+    monkeypatch.setattr(pt, "train_step", real)
+    assert json.loads((tmp_path / "part" / "state.safetensors.json").read_text())["step"] == 2
+    train(*configs(tmp_path / "part"), tmp_path / "part", resume=True, show_progress=False)
+    a = (tmp_path / "full" / "model.safetensors").read_bytes()
+    assert a == (tmp_path / "part" / "model.safetensors").read_bytes()
+    # bad settings: one line each
+    for extra, msg in (
+        (("--group-views", "5"), "even number of at least 4"),
+        (("--group-views", "4", "--batch-size", "6"), "must be a multiple of it"),
+    ):
+        r = subprocess.run(
+            _train_cmd(tmp_path / "bad", "--steps", "1", *extra), capture_output=True, text=True, cwd=ROOT, timeout=300
+        )
+        assert r.returncode == 2 and r.stderr.count("\n") == 1 and msg in r.stderr, r.stderr
