@@ -913,6 +913,38 @@ def cmd_eval_rpev(args) -> int:
     return 0
 
 
+def cmd_eval_scaling(args) -> int:
+    from tqdm import tqdm
+
+    from . import scaling
+    from .pairs import read_pair_set
+    from .rundir import dumps
+
+    runs = {}
+    for spec in args.runs:
+        label, _, path = spec.rpartition("=")
+        run = Path(path)
+        if not (run / "config.json").is_file():
+            raise UserError(f"'{run}' is not a training run directory (no config.json)")
+        if not scaling.snapshots(run):
+            raise UserError(f"'{run}' has no snapshots yet; train it with --snapshot-every N")
+        runs[label or run.name] = run
+    try:
+        read_pair_set(args.pairs_dir)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    total = sum(len(scaling.snapshots(r)) for r in runs.values())
+    curves, fits = {}, {}
+    with tqdm(total=total, desc="snapshots", unit="snapshot", disable=True if args.json else None) as bar:
+        for label, run in runs.items():
+            curves[label] = scaling.score_run(run, Path(args.pairs_dir), args.tau, progress=bar.update)
+            fits[label] = scaling.trends(curves[label])
+    if args.out:
+        scaling.scaling_figure(Path(args.out), curves, fits)
+    print(dumps({"curves": curves, "trends": fits}, indent=None if args.json else 2))
+    return 0
+
+
 def cmd_perception_describe(args) -> int:
     import time as _time
     from dataclasses import asdict
@@ -1369,6 +1401,16 @@ def _add_perception(sub) -> None:
     er.add_argument("--out", default=None, help="folder for the figure and the JSON")
     er.add_argument("--json", action="store_true")
     er.set_defaults(func=cmd_eval_rpev)
+    es = ev.add_parser(
+        "scaling",
+        help="score the snapshots of training runs on a pair set: quality against compute, with fitted trends",
+    )
+    es.add_argument("runs", nargs="+", help="run directories (train rpev --snapshot-every), each LABEL=DIR or DIR")
+    es.add_argument("--pairs-dir", required=True, help="a pair set made by 'ans-debit pairs make'")
+    es.add_argument("--tau", type=_number(float, 0, 1), default=0.1)
+    es.add_argument("--out", default=None, help="PNG of the curves (e.g. docs/figures/encoder-scaling.png)")
+    es.add_argument("--json", action="store_true")
+    es.set_defaults(func=cmd_eval_scaling)
     em = ev.add_parser(
         "mapper", help="per-frame IoU / F1 of a learned mapper on held-out frames, and whole-episode maps"
     )
