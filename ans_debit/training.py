@@ -790,7 +790,8 @@ def _stage(run: Path, command_of=None) -> dict:
         "init": t["init"],
         "steps": card["steps"],
         "batch_size": t["batch_size"],
-        "pairs_seen": card["steps"] * t["batch_size"],
+        "pairs_seen": card.get("pairs_seen", card["steps"] * t["batch_size"]),
+        "group_views": doc.get("data", {}).get("group_views", 0),
         "train_seconds": seconds,
         "train_seconds_from": source,
         "processes": card.get("processes", 1),
@@ -838,7 +839,13 @@ def lineage(run: Path, command_of=None) -> list[dict]:
         except CheckpointError:
             return stages
         if not (init.parent / "config.json").is_file() or not (init.parent / "model.json").is_file():
-            return stages  # a foreign or hand-made checkpoint: recorded by its hash only
+            # a shipped checkpoint carries its own stages on its card (a session that continues from the last
+            # committed checkpoint: its run directory is gone); a foreign one is recorded by its hash only
+            earlier = (_sidecar(init).get("card") or {}).get("stages") if init.is_file() else None
+            if isinstance(earlier, list):
+                stages[0]["init_card"] = str(init)
+                stages[:0] = [{**e, "from_card_of": str(init)} for e in earlier if isinstance(e, dict)]
+            return stages
         run = init.parent
 
 

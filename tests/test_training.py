@@ -283,6 +283,16 @@ def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path):
     assert (tmp_path / "again" / "model.safetensors").read_bytes() == (
         tmp_path / "rpev" / "model.safetensors"
     ).read_bytes()
+    # a later session continues from the shipped file (its run directories gone): the card keeps every stage
+    r = run(_train_cmd(tmp_path / "more", "--steps", "2", "--init", str(out)))
+    assert r.returncode == 0, r.stderr
+    out2 = tmp_path / "ship" / "enc2.safetensors"
+    r = run([*cli, "train", "export", str(tmp_path / "more"), "--out", str(out2)])
+    assert r.returncode == 0, r.stderr
+    card2 = json.loads(out2.with_suffix(".json").read_text())["card"]
+    assert [s["task"] for s in card2["stages"]] == ["croco", "rpev", "rpev"]
+    assert [s.get("from_card_of") for s in card2["stages"]] == [str(out), str(out), None]
+    assert card2["stages"][2]["init_card"] == str(out) and card2["total_pairs_seen"] == 3 * 2 * 4
     # user mistakes: one line each
     for args, msg in (
         ([str(tmp_path / "again"), "--out", str(out)], "already exists"),
