@@ -7,6 +7,9 @@ step, so a snapshot before the end is a point of that run, not of a run that sto
 length decays earlier, so it usually scores at or above the snapshot): the curves compare recipes fairly
 at the final budget and conservatively before it.
 
+A run started from another model (``--init``: the run it came from, or a shipped checkpoint's card)
+continues that model's curve: ``train_seconds_total`` and ``pairs_seen_total`` add what was spent before.
+
 Scores are kept in ``RUN/snapshots/scores.jsonl`` (one line per snapshot and pair set, appended and flushed),
 so a curve grows as its run goes on and a rerun scores only the new snapshots.
 
@@ -54,6 +57,32 @@ def snapshots(run: Path) -> list[Path]:
     return snaps
 
 
+def spent_before(run: Path) -> tuple[float, int]:
+    """(training seconds, pairs) spent on the model a run started from (``--init``): the stages on a shipped
+    checkpoint's card, or the run it came from and the ones before that; (0, 0) from scratch."""
+    from perception.checkpoints import CheckpointError, resolve
+
+    from .training import _sidecar
+
+    try:
+        init = json.loads((run / "config.json").read_text()).get("train", {}).get("init")
+    except (OSError, ValueError):
+        return 0.0, 0
+    if not init:
+        return 0.0, 0
+    try:
+        path = resolve(init)
+    except CheckpointError:
+        return 0.0, 0
+    card = _sidecar(path).get("card") or {}
+    if "total_train_seconds" in card:
+        return float(card["total_train_seconds"]), int(card.get("total_pairs_seen", 0))
+    side = _sidecar(path)
+    home = path.parent.parent if path.parent.name == "snapshots" else path.parent  # a run's model or snapshot
+    s, p = spent_before(home) if (home / "config.json").is_file() else (0.0, 0)
+    return s + float(side.get("train_seconds") or 0.0), p + int(side.get("pairs_seen") or 0)
+
+
 def summary(res: dict, negatives: dict | None) -> dict:
     """The curve's figures of one ``perception.rpev_metrics.evaluate`` result."""
     sw = res["switch"]["0.5"]
@@ -93,6 +122,7 @@ def score_run(run: Path, pairs_dir: Path, tau: float = 0.1, progress=None) -> li
             except (ValueError, KeyError):
                 continue  # a line cut short by a stopped scorer is scored again
     rows = []
+    s0, p0 = spent_before(run)
     for snap in snapshots(run):
         card = json.loads(snap.with_suffix(".json").read_text())
         key = (_file_sha(snap), meta["sha256"])
@@ -114,7 +144,13 @@ def score_run(run: Path, pairs_dir: Path, tau: float = 0.1, progress=None) -> li
                 fh.write(json.dumps(row) + "\n")
                 fh.flush()
             done[key] = row
-        rows.append(done[key])
+        rows.append(
+            {
+                **done[key],
+                "train_seconds_total": done[key]["train_seconds"] + s0,
+                "pairs_seen_total": done[key]["pairs_seen"] + p0,
+            }
+        )
         if progress:
             progress(1)
     return rows
@@ -135,7 +171,11 @@ def trends(rows: list[dict]) -> dict:
     use = rows[1:] if len(rows) > 2 else rows
     out = {}
     for m, err in FITTED.items():
-        pts = [(r["train_seconds"], err(r[m])) for r in use if r.get(m) is not None and r.get("train_seconds")]
+        pts = [
+            (r.get("train_seconds_total", r["train_seconds"]), err(r[m]))
+            for r in use
+            if r.get(m) is not None and r.get("train_seconds")
+        ]
         fit = fit_power_law([p[0] for p in pts], [p[1] for p in pts])
         if fit is None:
             out[m] = None
@@ -166,7 +206,7 @@ def scaling_figure(out: Path, curves: dict[str, list[dict]], fits: dict[str, dic
     for k, (label, rows) in enumerate(curves.items()):
         col = colors[k % len(colors)]
         for j, m in enumerate(names):
-            pts = [(r["train_seconds"], r["pairs_seen"], r[m]) for r in rows if r.get(m) is not None]
+            pts = [(r["train_seconds_total"], r["pairs_seen_total"], r[m]) for r in rows if r.get(m) is not None]
             if not pts:
                 continue
             s, p, y = (np.array(v, float) for v in zip(*pts))

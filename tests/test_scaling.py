@@ -108,3 +108,33 @@ def test_eval_scaling_draws_the_figure_and_refuses_what_is_not_a_run(scored, cap
     code, _, err = call(capsys, "eval", "scaling", run, "--pairs-dir", tmp_path)
     assert_one_line_error(code, err, "is not a pair set")
     assert math.isfinite(doc["curves"]["tiny"][0]["vis_mae"])
+
+
+def test_a_run_from_a_shipped_checkpoint_continues_its_curve(scored, tmp_path):
+    import shutil
+
+    from perception.checkpoints import save
+    from perception.config import variant
+    from perception.model import Binocular
+
+    root, run = scored
+    shipped = tmp_path / "enc.safetensors"
+    save(
+        Binocular(variant("debit-p", rpev_head="pooled")),
+        shipped,
+        {"card": {"total_train_seconds": 100.0, "total_pairs_seen": 500}},
+    )
+    more = tmp_path / "more"
+    (more / "snapshots").mkdir(parents=True)
+    (more / "config.json").write_text(json.dumps({"train": {"init": str(shipped)}}))
+    for f in ("step-0000010.safetensors", "step-0000010.json"):
+        shutil.copy(run / "snapshots" / f, more / "snapshots" / f)
+    (row,) = scaling.score_run(more, root / "pairs")
+    assert row["train_seconds_total"] == 100.0 + 20.0 and row["pairs_seen_total"] == 500 + 160
+    # from a run directory: that run's own seconds and pairs, and what it started from
+    (tmp_path / "next" / "snapshots").mkdir(parents=True)
+    (tmp_path / "next" / "config.json").write_text(
+        json.dumps({"train": {"init": str(more / "snapshots" / "step-0000010.safetensors")}})
+    )
+    assert scaling.spent_before(tmp_path / "next") == (100.0 + 20.0, 500 + 160)
+    assert scaling.spent_before(run) == (0.0, 0)
