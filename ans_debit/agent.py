@@ -47,8 +47,9 @@ import numpy as np
 from mapping.frames import Pose2D, agent_to_frame
 from mapping.global_map import GlobalMap
 from perception.types import RPEV
-from planning.fmm import FORWARD, LEFT, STOP, FMMPlanner, disk
+from planning.fmm import FORWARD, LEFT, RIGHT, STOP, FMMPlanner, disk
 
+from .belief import GoalBelief
 from .components import AgentConfig, BuildContext, build, check_name, sensors_of
 from .sim.camera import CameraConfig
 
@@ -112,6 +113,10 @@ class ANSAgent:
         self.last_ego = None
         self.trajectory: list[tuple[float, float]] = []
         self._goal_started = False
+        self.belief = GoalBelief(self.map.spec)
+        self.sightings: list[tuple[float, float, float, float, float]] = []  # x, z, heading dx, dz, v
+        self.confirm: dict | None = None
+        self.rejections = 0
 
     # -------------------------------------------------------------------------------------- step
     def _cell(self, pose: Pose2D) -> tuple[float, float]:
@@ -124,6 +129,7 @@ class ANSAgent:
         if self.map.spec.shape == self.planner.shape:
             return
         self.planner.grow(top, left, self.map.spec.shape)
+        self.belief.grow(top, left, self.map.spec)
         self.policy.shift(top, left)
         if self.ltg is not None:
             self.ltg = (self.ltg[0] + top, self.ltg[1] + left)
@@ -150,7 +156,10 @@ class ANSAgent:
         # perception and the switch
         rpev = self.perception(obs)
         self.last_rpev = rpev
-        self._switch(pose, rpev)
+        if cfg.switch.rule == "evidence":
+            self._evidence(pose, rpev, self.map.seen(self.last_ego, pose, self.mapper.resolution_m))
+        else:
+            self._switch(pose, rpev)
         action = self._seek(pose, cell) if self.mode == Mode.SEEK else None
         if action is None and cfg.initial_spin and self.step_i < self.full_turn_steps:
             action = LEFT
@@ -160,14 +169,60 @@ class ANSAgent:
         self.step_i += 1
         return int(action)
 
+    def _sighting(self, pose: Pose2D, rpev: RPEV) -> np.ndarray:
+        """The estimate's episode-frame point, recorded with the goal camera's heading (from R: the goal
+        camera's forward axis seen from the agent) for the look before STOP."""
+        est = np.array(goal_point_from_t(pose, rpev.t))
+        d = np.asarray(rpev.R, float) @ np.array([0.0, 0.0, 1.0])  # goal forward, in the agent's camera
+        hx, hz = agent_to_frame(pose, float(d[2]), float(d[0]))
+        self.sightings.append((float(est[0]), float(est[1]), hx - pose.x, hz - pose.z, float(rpev.v)))
+        return est
+
+    def _rejected(self, xz) -> bool:
+        r = self.config.switch.reject_radius_m
+        return any(math.hypot(xz[0] - x, xz[1] - z) <= r for x, z in self.belief.rejected_points)
+
+    def _evidence(self, pose: Pose2D, rpev: RPEV, seen: np.ndarray) -> None:
+        """The evidence rule (``ans_debit.belief``): update the goal belief, switch on its peak."""
+        cfg = self.config.switch
+        T = cfg.threshold
+        rng = math.hypot(float(rpev.t[0]), float(rpev.t[2]))
+        sigma = cfg.evidence_sigma_m + cfg.evidence_sigma_per_m * rng
+        sighted = rpev.v > T
+        est = self._sighting(pose, rpev) if sighted else None
+        factor = 1.0 - cfg.evidence_miss * (1.0 - min(rpev.v / T, 1.0)) if T > 0 else 1.0
+        keep = (float(est[0]), float(est[1]), 2.0 * sigma) if sighted else None
+        self.belief.look(seen, factor, keep)
+        if sighted:
+            self.belief.add(float(est[0]), float(est[1]), max(float(rpev.v), 1e-3), sigma)
+            self.since_support = 0
+        else:
+            self.since_support += 1
+        if self.confirm is not None:
+            return  # judging a place: the look before STOP decides
+        peak, xz = self.belief.peak()
+        level = cfg.evidence_level * max(T, 1e-3)
+        if self.mode == Mode.EXPLORE and xz is not None and peak >= level:
+            self.mode, self.fused, self.fused_w = Mode.SEEK, np.array(xz), peak
+            if self.switch_step is None:
+                self.switch_step = self.step_i
+        elif self.mode == Mode.SEEK:
+            if xz is None or peak < cfg.evidence_release * level:
+                self.mode, self.fused, self.fused_w = Mode.EXPLORE, None, 0.0
+            else:
+                self.fused, self.fused_w = np.array(xz), peak
+
     def _switch(self, pose: Pose2D, rpev: RPEV) -> None:
         """Fuse an estimate with v above the (hysteresis) threshold; latch into seek mode."""
         cfg = self.config.switch
         T = cfg.threshold
-        if not rpev.v > (T if self.mode == Mode.EXPLORE else cfg.release_ratio * T):
+        if not rpev.v > (T if self.mode == Mode.EXPLORE else cfg.release_ratio * T) or self.confirm is not None:
             self.since_support += 1
             return
-        est = np.array(goal_point_from_t(pose, rpev.t))
+        if self._rejected(goal_point_from_t(pose, rpev.t)):
+            self.since_support += 1
+            return
+        est = self._sighting(pose, rpev)
         w = max(rpev.v, 1e-3)
         if self.fused is not None and np.linalg.norm(est - self.fused) > cfg.gate_m:
             w *= 0.1
@@ -185,14 +240,58 @@ class ANSAgent:
         k = self.config.planner.goal_radius_cells
         return np.argwhere(disk(k) > 0) + [r - k, c - k]
 
+    def _goal_heading(self) -> float | None:
+        """The goal camera's believed yaw: the v-weighted mean heading of the sightings near the target."""
+        r = max(self.config.switch.reject_radius_m, 1.0)
+        hx = hz = 0.0
+        for x, z, dx, dz, v in self.sightings:
+            if math.hypot(x - self.fused[0], z - self.fused[1]) <= r:
+                n = math.hypot(dx, dz) or 1.0
+                hx, hz = hx + v * dx / n, hz + v * dz / n
+        if hx == 0.0 and hz == 0.0:
+            return None
+        return math.atan2(-hx, -hz)  # forward is (-sin yaw, -cos yaw)
+
+    def _look_before_stop(self, pose: Pose2D) -> int | None:
+        """Turn to face the goal's believed heading; STOP as soon as a view gives v > T with the goal within
+        ``confirm_distance_m``, or once facing it if the best such view on the way gave v >= ``confirm_ratio``
+        * T (standing a little off the goal camera's spot, the truth itself is often below T); otherwise
+        reject the place (``reject_radius_m``) and go back to exploring (None)."""
+        cfg = self.config.switch
+        c = self.confirm
+        r = self.last_rpev
+        near = r is not None and math.hypot(float(r.t[0]), float(r.t[2])) <= cfg.confirm_distance_m
+        if near and r.v > cfg.threshold:
+            self.mode = Mode.STOP
+            return STOP
+        if near:
+            c["best"] = max(c.get("best", 0.0), float(r.v))
+        if c["yaw"] is not None and c["turns"] < cfg.confirm_max_turns:
+            err = (c["yaw"] - pose.yaw + math.pi) % (2 * math.pi) - math.pi
+            if abs(math.degrees(err)) > self.config.turn_angle_deg / 2:
+                c["turns"] += 1
+                return LEFT if err > 0 else RIGHT
+        if c.get("best", 0.0) >= cfg.confirm_ratio * cfg.threshold:
+            self.mode = Mode.STOP
+            return STOP
+        self.belief.reject(float(c["target"][0]), float(c["target"][1]), cfg.reject_radius_m)
+        self.rejections += 1
+        self.confirm, self.mode, self.fused, self.fused_w = None, Mode.EXPLORE, None, 0.0
+        return None
+
     def _seek(self, pose: Pose2D, cell) -> int | None:
         cfg = self.config.switch
+        if self.confirm is not None:
+            return self._look_before_stop(pose)
         out = self.planner.plan(self.map.obstacle, cell, pose.yaw, self._goal_cells(self.fused), self.map.data[3])
         self.last_plan = out
         dist_m = out.distance_cells * self.map.spec.resolution_m
         straight = math.hypot(pose.x - self.fused[0], pose.z - self.fused[1])
         # reached: by the planner's distance, or (goal inside mapped obstacles) by the straight-line one
         if dist_m < cfg.stop_distance_m or straight < (0.5 if out.reachable else 1.0) * cfg.stop_distance_m:
+            if cfg.confirm_stop:
+                self.confirm = {"target": self.fused.copy(), "yaw": self._goal_heading(), "turns": 0}
+                return self._look_before_stop(pose)
             self.mode = Mode.STOP
             return STOP
         self.unreachable = 0 if out.reachable else self.unreachable + 1

@@ -72,6 +72,31 @@ class SwitchConfig:
     """...or after this many steps without a supporting estimate..."""
     stale_radius_m: float = 1.0
     """...while standing within this of the fused goal (metres)."""
+    rule: str = "first"
+    """first: the paper's rule above (the first estimate with v > T switches, estimates are fused by a
+    v-weighted mean); evidence: a goal belief on the map (``ans_debit.belief``) that sightings (v > T) add to
+    and looks that find nothing take from, sought once its peak reaches ``evidence_level * T``."""
+    evidence_level: float = 2.0
+    """evidence: the belief's peak that switches to seek, in units of T (about two sightings at v = T)."""
+    evidence_release: float = 0.5
+    """evidence: back to exploring when the peak falls below this share of the switch level."""
+    evidence_sigma_m: float = 0.3
+    """evidence: spread of a sighting at zero range (metres)..."""
+    evidence_sigma_per_m: float = 0.15
+    """...growing by this per metre of predicted range."""
+    evidence_miss: float = 0.3
+    """evidence: a look multiplies the belief on the cells it sees by 1 - miss * (1 - min(v / T, 1))."""
+    confirm_stop: bool = False
+    """Look before STOP: on arriving, turn to the goal's believed heading and STOP only if that view gives
+    v > T with the goal within ``confirm_distance_m``; otherwise reject the place and explore on."""
+    confirm_distance_m: float = 1.0
+    """The predicted distance to the goal camera that confirms a STOP (metres)."""
+    confirm_ratio: float = 0.6
+    """...or, once facing the goal's heading, the best view of the look gave v >= confirm_ratio * T."""
+    confirm_max_turns: int = 18
+    """At most this many turns to face the goal's heading before judging the view."""
+    reject_radius_m: float = 1.0
+    """A rejected place: no estimate within this of it counts again (metres)."""
 
 
 @dataclass(frozen=True)

@@ -112,6 +112,15 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.switch.unreachable_steps": (1, 100_000, True, True),
     "agent.switch.stale_steps": (1, 100_000, True, True),
     "agent.switch.stale_radius_m": (0, INF, True, False),
+    "agent.switch.evidence_level": (0, INF, False, False),
+    "agent.switch.evidence_release": (0, 1, True, True),
+    "agent.switch.evidence_sigma_m": (0, INF, False, False),
+    "agent.switch.evidence_sigma_per_m": (0, INF, True, False),
+    "agent.switch.evidence_miss": (0, 1, True, True),
+    "agent.switch.confirm_distance_m": (0, INF, False, False),
+    "agent.switch.confirm_max_turns": (0, 1000, True, True),
+    "agent.switch.confirm_ratio": (0, 1, True, True),
+    "agent.switch.reject_radius_m": (0, INF, True, False),
     "agent.planner.step_size_cells": (1, 1000, True, True),
     "agent.planner.dilation_cells": (0, 50, True, True),
     "agent.planner.min_dilation_cells": (0, 50, True, True),
@@ -186,6 +195,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 
 CHOICES: dict[str, tuple[str, ...]] = {
     "agent.kind": AGENT_KINDS,
+    "agent.switch.rule": ("first", "evidence"),
     "agent.matching.detector": ("sift", "orb"),
     "agent.matching.geometry": ("essential", "pnp"),
     "env.odometry.model": NOISE_MODELS,

@@ -101,7 +101,26 @@ class GlobalMap:
     def register(self, ego: EgoMap, pose: Pose2D, res_ego: float | None = None) -> None:
         """Merge an egocentric patch observed at ``pose`` (episode frame) by per-channel maximum: every map
         cell whose centre falls inside the patch takes the value of the patch cell containing that centre."""
-        V = ego.obstacle.shape[0]
+        look = self._lookup(ego.obstacle.shape[0], pose, res_ego)
+        if look is None:
+            return
+        (r0, r1, c0, c1), rr, cc, er, ec = look
+        for ch, patch in ((OBSTACLE, ego.obstacle), (EXPLORED, ego.explored)):
+            win = self.data[ch, r0:r1, c0:c1]
+            win[rr, cc] = np.maximum(win[rr, cc], patch[er, ec])
+
+    def seen(self, ego: EgoMap, pose: Pose2D, res_ego: float | None = None, level: float = 0.5) -> np.ndarray:
+        """(rows, cols) bool: the map cells this patch sees (its explored channel above ``level``), placed as
+        ``register`` places it."""
+        out = np.zeros(self.spec.shape, bool)
+        look = self._lookup(ego.explored.shape[0], pose, res_ego)
+        if look is not None:
+            (r0, r1, c0, c1), rr, cc, er, ec = look
+            out[r0 + rr, c0 + cc] = ego.explored[er, ec] > level
+        return out
+
+    def _lookup(self, V: int, pose: Pose2D, res_ego: float | None):
+        """For a V x V patch at ``pose``: the map window, its cells inside the patch and their patch cells."""
         res_ego = res_ego or self.spec.resolution_m
         res = self.spec.resolution_m
         # window of the map that the patch can touch (its far corners are sqrt(1.25) V cells away)
@@ -110,7 +129,7 @@ class GlobalMap:
         r0, r1 = max(pr - reach, 0), min(pr + reach + 1, self.spec.rows)
         c0, c1 = max(pc - reach, 0), min(pc + reach + 1, self.spec.cols)
         if r0 >= r1 or c0 >= c1:
-            return
+            return None
         # map cell centres -> the agent's (forward, right) metres -> egocentric cell (the projection's layout)
         dz = (self.spec.origin_z + (np.arange(r0, r1) + 0.5) * res - pose.z)[:, None]
         dx = (self.spec.origin_x + (np.arange(c0, c1) + 0.5) * res - pose.x)[None, :]
@@ -121,10 +140,7 @@ class GlobalMap:
         ec = V // 2 + np.floor(right / res_ego).astype(np.int64)
         inside = (er >= 0) & (er < V) & (ec >= 0) & (ec < V)
         rr, cc = np.nonzero(inside)
-        er, ec = er[rr, cc], ec[rr, cc]
-        for ch, patch in ((OBSTACLE, ego.obstacle), (EXPLORED, ego.explored)):
-            win = self.data[ch, r0:r1, c0:c1]
-            win[rr, cc] = np.maximum(win[rr, cc], patch[er, ec])
+        return (r0, r1, c0, c1), rr, cc, er[rr, cc], ec[rr, cc]
 
     def mark_agent(self, pose: Pose2D) -> None:
         """Current location (a 3x3 block, cleared each step) and visited (accumulated)."""

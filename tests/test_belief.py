@@ -1,0 +1,131 @@
+"""The evidence rule: the goal belief by hand (sightings, looks, rejections, growth), the switch on its
+peak, and the look before STOP, on scripted estimates (an empty map and poses the test sets)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ans_debit.agent import Mode
+from ans_debit.belief import GoalBelief
+from mapping.frames import GridSpec, Pose2D
+from perception.types import RPEV
+from planning.fmm import LEFT, RIGHT, STOP
+from tests.test_switch import P0, T, _seek_at, est, make
+
+SPEC = GridSpec(-5.0, -5.0, 0.1, 100, 100)
+
+
+def test_a_sighting_is_a_gaussian_bump_of_its_weight():
+    b = GoalBelief(SPEC)
+    b.add(1.0, -2.0, 0.8, 0.3)
+    peak, xz = b.peak()
+    assert peak == pytest.approx(0.8, rel=0.06) and xz == pytest.approx((1.0, -2.0), abs=0.06)
+    r, c = SPEC.world_to_cell(1.0 + 0.3, -2.0)  # one sigma to the side: exp(-1/2) of the peak, by hand
+    cx = SPEC.origin_x + (c + 0.5) * 0.1
+    cz = SPEC.origin_z + (r + 0.5) * 0.1
+    d2 = (cx - 1.0) ** 2 + (cz + 2.0) ** 2
+    assert b.mass[r, c] == pytest.approx(0.8 * math.exp(-0.5 * d2 / 0.09), rel=1e-5)
+    assert b.mass[SPEC.world_to_cell(1.0 + 1.0, -2.0)] == 0.0  # beyond 3 sigma: nothing
+    b.add(1.0, -2.0, 0.8, 0.3)  # evidence adds up
+    assert b.peak()[0] == pytest.approx(1.6, rel=0.06)
+
+
+def test_a_look_fades_what_it_sees_except_this_steps_sighting():
+    b = GoalBelief(SPEC)
+    b.add(1.0, -2.0, 1.0, 0.3)
+    b.add(-2.0, 2.0, 1.0, 0.3)
+    before = b.mass.copy()
+    seen = np.zeros(SPEC.shape, bool)
+    seen[:, :50] = True  # the left half of the map (x < 0)
+    b.look(seen, 0.25)
+    assert np.allclose(b.mass[:, :50], 0.25 * before[:, :50]) and np.array_equal(b.mass[:, 50:], before[:, 50:])
+    b2 = GoalBelief(SPEC)
+    b2.add(-2.0, 2.0, 1.0, 0.3)
+    b2.look(np.ones(SPEC.shape, bool), 0.0, keep=(-2.0, 2.0, 0.5))  # the sighting's own place is kept
+    assert b2.peak()[0] == pytest.approx(1.0, rel=0.06)
+    b2.look(np.ones(SPEC.shape, bool), 1.0)  # v >= T: nothing fades
+    assert b2.peak()[0] == pytest.approx(1.0, rel=0.06)
+
+
+def test_a_rejected_place_stays_empty_and_the_belief_grows_with_the_map():
+    b = GoalBelief(SPEC)
+    b.add(1.0, -2.0, 1.0, 0.3)
+    b.reject(1.0, -2.0, 1.0)
+    assert b.peak() == (0.0, None) and b.rejected_points == [(1.0, -2.0)]
+    b.add(1.2, -2.0, 1.0, 0.3)  # inside the rejected disk: no evidence there
+    inside = b.rejected
+    assert (b.mass[inside] == 0).all() and b.mass.max() > 0  # the bump's tail outside the disk remains
+    b.add(3.0, 3.0, 0.7, 0.3)
+    peak, xz = b.peak()
+    grown = GridSpec(SPEC.origin_x - 2.0, SPEC.origin_z - 1.0, 0.1, 130, 140)
+    b.grow(10, 20, grown)
+    assert b.mass.shape == (130, 140) and b.rejected.shape == (130, 140)
+    p2, xz2 = b.peak()
+    assert p2 == peak and xz2 == pytest.approx(xz)  # the same place in the episode frame
+    assert b.rejected[grown.world_to_cell(1.0, -2.0)]
+
+
+def test_the_evidence_rule_needs_more_than_one_sighting_and_forgets_a_lone_one():
+    a = make(rule="evidence", evidence_level=2.0, evidence_miss=0.5)
+    seen = np.zeros(a.map.spec.shape, bool)
+    a._evidence(P0, est(2.0, v=0.9), seen)  # one sighting: 0.9 < 2 T = 1.0
+    assert a.mode == Mode.EXPLORE and a.switch_step is None
+    everything = np.ones(a.map.spec.shape, bool)
+    for _ in range(3):  # looking at it and seeing nothing (v = 0) fades it: 0.9 * 0.5^3
+        a._evidence(P0, est(2.0, v=0.0), everything)
+    assert a.belief.peak()[0] == pytest.approx(0.9 * 0.125, rel=0.06)
+    a._evidence(P0, est(2.0, v=0.8), seen)  # a second sighting there: 0.11 + 0.8 < 1.0, not yet
+    assert a.mode == Mode.EXPLORE
+    # two sightings in a row at the same place do: seek its peak, recorded as the switch step
+    b = make(rule="evidence", evidence_level=2.0)
+    b.step_i = 4
+    b._evidence(P0, est(2.0, v=0.6), seen)
+    b._evidence(P0, est(2.0, v=0.6), seen)
+    assert b.mode == Mode.SEEK and b.switch_step == 4 and np.allclose(b.fused, [0.0, -2.0], atol=0.05)
+    # T keeps its meaning: v == T is not a sighting
+    c = make(rule="evidence", evidence_level=0.5)
+    c._evidence(P0, est(2.0, v=T), seen)
+    assert c.belief.peak() == (0.0, None) and c.mode == Mode.EXPLORE
+
+
+def test_the_evidence_rule_falls_back_when_the_peak_fades():
+    a = make(rule="evidence", evidence_level=1.0, evidence_release=0.5, evidence_miss=1.0)
+    seen = np.zeros(a.map.spec.shape, bool)
+    a._evidence(P0, est(2.0, v=0.9), seen)
+    assert a.mode == Mode.SEEK
+    a._evidence(P0, est(2.0, v=0.2), np.ones(a.map.spec.shape, bool))  # factor 1 - (1 - 0.4) = 0.4: 0.36 < 0.25?
+    assert a.mode == Mode.SEEK  # 0.36 >= 0.5 * 0.5
+    a._evidence(P0, est(2.0, v=0.2), np.ones(a.map.spec.shape, bool))  # 0.144 < 0.25
+    assert a.mode == Mode.EXPLORE and a.fused is None
+
+
+def test_look_before_stop_turns_to_the_goal_heading_and_stops_only_on_confirmation():
+    # the goal camera 0.3 m ahead, looking to the agent's left (its forward axis is the agent's -x)
+    left = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # R: goal forward (0,0,1) -> (-1,0,0)
+    a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_ratio=0.6)
+    a._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
+    a.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), left, 0.1)  # arriving: not seen from here
+    assert _seek_at(a, P0) == LEFT and a.confirm["yaw"] == pytest.approx(math.pi / 2)
+    pose = P0
+    for k in range(8):  # 90 deg at 10 deg a turn: keeps turning left while v stays low
+        pose = Pose2D(0.0, 0.0, math.radians(10 * (k + 1)))
+        assert _seek_at(a, pose) == LEFT
+    pose = Pose2D(0.0, 0.0, math.pi / 2)
+    a.last_rpev = RPEV(np.array([0.0, 0.0, 0.2]), np.eye(3), 0.9)  # facing it: v > T, 0.2 m away
+    assert _seek_at(a, pose) == STOP and a.mode == Mode.STOP
+    # not confirmed: the place is rejected, exploring resumes, and an estimate there no longer switches
+    b = make(confirm_stop=True, stop_distance_m=0.35, confirm_max_turns=2)
+    b._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
+    b.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), left, 0.05)
+    assert _seek_at(b, P0) == LEFT and _seek_at(b, Pose2D(0.0, 0.0, 0.17)) == LEFT
+    assert _seek_at(b, Pose2D(0.0, 0.0, 0.35)) is None  # two turns spent, best v 0.05 < 0.6 T
+    assert b.mode == Mode.EXPLORE and b.rejections == 1 and b.fused is None
+    b._switch(P0, RPEV(np.array([0.0, 0.0, 0.4]), left, 0.9))
+    assert b.mode == Mode.EXPLORE and b.switch_step == 0
+    # a goal heading to the right turns right
+    right = left.T
+    c = make(confirm_stop=True, stop_distance_m=0.35)
+    c._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), right, 0.9))
+    c.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), right, 0.1)
+    assert _seek_at(c, P0) == RIGHT
