@@ -933,11 +933,11 @@ def cmd_eval_scaling(args) -> int:
         read_pair_set(args.pairs_dir)
     except ValueError as e:
         raise UserError(str(e)) from None
-    total = sum(len(scaling.snapshots(r)) for r in runs.values())
+    total = sum(len(scaling.thin(scaling.snapshots(r), args.points)) for r in runs.values())
     curves, fits = {}, {}
     with tqdm(total=total, desc="snapshots", unit="snapshot", disable=True if args.json else None) as bar:
         for label, run in runs.items():
-            curves[label] = scaling.score_run(run, Path(args.pairs_dir), args.tau, progress=bar.update)
+            curves[label] = scaling.score_run(run, Path(args.pairs_dir), args.tau, bar.update, args.points)
             fits[label] = scaling.trends(curves[label])
     if args.out:
         scaling.scaling_figure(Path(args.out), curves, fits)
@@ -1408,6 +1408,12 @@ def _add_perception(sub) -> None:
     es.add_argument("runs", nargs="+", help="run directories (train rpev --snapshot-every), each LABEL=DIR or DIR")
     es.add_argument("--pairs-dir", required=True, help="a pair set made by 'ans-debit pairs make'")
     es.add_argument("--tau", type=_number(float, 0, 1), default=0.1)
+    es.add_argument(
+        "--points",
+        type=_number(int, 1, 10_000),
+        default=None,
+        help="score at most this many snapshots a run, spread in log steps (the last always); default all",
+    )
     es.add_argument("--out", default=None, help="PNG of the curves (e.g. docs/figures/encoder-scaling.png)")
     es.add_argument("--json", action="store_true")
     es.set_defaults(func=cmd_eval_scaling)

@@ -346,6 +346,8 @@ def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
         "switch_step": getattr(agent, "switch_step", None),
         "switch_true_visibility": switch_vis,
         "false_switch": None if switch_vis is None else bool(switch_vis < FALSE_SWITCH_VISIBILITY),
+        "wrong_stop": bool(stopped and not m.success),
+        "rejected_places": getattr(agent, "rejections", None),
         "final_mode": None if mode is None else str(mode.value if hasattr(mode, "value") else mode),
         **(track.record(env, agent) if track is not None else {}),
     }
@@ -381,6 +383,9 @@ def summarize_run(records: list[dict], cfg: RunConfig) -> dict:
     s["mean_switch_step"] = float(np.mean([r["switch_step"] for r in switched])) if switched else None
     fs = [r["false_switch"] for r in switched if r.get("false_switch") is not None]
     s["false_switch_rate"] = float(np.mean(fs)) if fs else None
+    # STOP called farther than the success distance, over all episodes (a wrong STOP ends the episode)
+    ws = [bool(r["wrong_stop"]) for r in records if r.get("wrong_stop") is not None]
+    s["wrong_stop_rate"] = float(np.mean(ws)) if ws else None
     s.update(localisation_summary(records))
     s["config"] = to_dict(cfg)
     return finite_or_none(s)
@@ -582,7 +587,8 @@ def summary_markdown(summary: dict) -> str:
     tail = (
         f"\nswitched in {_num(summary.get('switched_fraction'), '.3f')} of the episodes, mean switch step "
         f"{_num(summary.get('mean_switch_step'), '.1f')}, false-switch rate "
-        f"{_num(summary.get('false_switch_rate'), '.3f')}\n"
+        f"{_num(summary.get('false_switch_rate'), '.3f')}, wrong-STOP rate "
+        f"{_num(summary.get('wrong_stop_rate'), '.3f')}\n"
     )
     return head + "\n".join(lines) + "\n" + tail
 
@@ -660,6 +666,7 @@ SWEEP_COLUMNS = [
     "mean_switch_step",
     "false_switch_rate",
     "switched_fraction",
+    "wrong_stop_rate",
 ]
 
 
@@ -686,6 +693,7 @@ def _sweep_row(t: float, s: dict) -> dict:
         "mean_switch_step": s.get("mean_switch_step"),
         "false_switch_rate": s.get("false_switch_rate"),
         "switched_fraction": s.get("switched_fraction"),
+        "wrong_stop_rate": s.get("wrong_stop_rate"),
     }
 
 

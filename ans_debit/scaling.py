@@ -46,6 +46,18 @@ UNFIT = {
 HOURS = (8, 24)
 
 
+def thin(snaps: list[Path], n: int | None) -> list[Path]:
+    """At most ``n`` of a run's snapshots, spread evenly in log steps, the last always kept (None: all)."""
+    if n is None or len(snaps) <= n:
+        return snaps
+    if n == 1:
+        return snaps[-1:]
+    steps = np.log([max(int(json.loads(p.with_suffix(".json").read_text()).get("steps") or 1), 1) for p in snaps])
+    want = np.linspace(steps[0], steps[-1], n)
+    keep = sorted({int(np.argmin(np.abs(steps - w))) for w in want} | {len(snaps) - 1})
+    return [snaps[k] for k in keep]
+
+
 def snapshots(run: Path) -> list[Path]:
     """A run's snapshots in step order, and its final model if it finished."""
     snaps = sorted((run / "snapshots").glob("step-*.safetensors"))
@@ -102,8 +114,9 @@ def summary(res: dict, negatives: dict | None) -> dict:
     return out
 
 
-def score_run(run: Path, pairs_dir: Path, tau: float = 0.1, progress=None) -> list[dict]:
-    """Every snapshot of ``run`` scored on the pair set (cached in ``scores.jsonl``), in step order."""
+def score_run(run: Path, pairs_dir: Path, tau: float = 0.1, progress=None, points: int | None = None) -> list[dict]:
+    """Every snapshot of ``run`` (or ``points`` of them, ``thin``) scored on the pair set (cached in
+    ``scores.jsonl``), in step order."""
     from perception.rpev_metrics import evaluate, negative_scores
 
     from .pairs import PART_NAMES, read_negatives, read_pair_set
@@ -123,7 +136,7 @@ def score_run(run: Path, pairs_dir: Path, tau: float = 0.1, progress=None) -> li
                 continue  # a line cut short by a stopped scorer is scored again
     rows = []
     s0, p0 = spent_before(run)
-    for snap in snapshots(run):
+    for snap in thin(snapshots(run), points):
         card = json.loads(snap.with_suffix(".json").read_text())
         key = (_file_sha(snap), meta["sha256"])
         if key not in done:

@@ -176,5 +176,8 @@ def test_switch_statistics_on_constructed_lines():
     ]
     s = summarize_run(lines, RunConfig())
     assert s["switched_fraction"] == 0.75 and s["mean_switch_step"] == 50.0 and s["false_switch_rate"] == 1 / 3
+    assert s["wrong_stop_rate"] is None  # lines without the field (runs before it existed)
+    stops = [dict(r, wrong_stop=w) for r, w in zip(lines, (False, True, False, False))]
+    assert summarize_run(stops, RunConfig())["wrong_stop_rate"] == 0.25  # over all episodes
     none = summarize_run([rec(0.0, 0.0, 0.0, 5.0, index=0, switch_step=None, false_switch=None)], RunConfig())
     assert none["switched_fraction"] == 0.0 and none["mean_switch_step"] is None and none["false_switch_rate"] is None

@@ -86,6 +86,10 @@ def test_snapshots_are_scored_once_each_in_step_order(scored, monkeypatch):
     monkeypatch.setattr(predictors, "predict_checkpoint", lambda *a, **k: calls.append(1))
     assert scaling.score_run(run, root / "pairs") == rows and calls == []
     assert len((run / "snapshots" / "scores.jsonl").read_text().splitlines()) == 3
+    # fewer points: spread in log steps (10, 20, 30 -> 10 and 30), the last always kept
+    snaps = scaling.snapshots(run)
+    assert [p.name for p in scaling.thin(snaps, 2)] == ["step-0000010.safetensors", "step-0000030.safetensors"]
+    assert scaling.thin(snaps, 1) == snaps[-1:] and scaling.thin(snaps, None) == snaps
 
 
 def test_eval_scaling_draws_the_figure_and_refuses_what_is_not_a_run(scored, capsys, tmp_path):
