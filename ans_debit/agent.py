@@ -34,6 +34,18 @@ estimates with ``v > release_ratio * T`` (hysteresis) and stays in seek mode. It
 exploration (dropping the estimate) when the estimate is unreachable on the map for ``unreachable_steps``
 consecutive plans, or stale: no supporting estimate for ``stale_steps`` steps while the agent already
 stands within ``stale_radius_m`` of the fused point without having stopped.
+
+The evidence rule (``agent.switch.rule=evidence``; the rule above is ``first``, the paper's). Every step
+updates a goal belief on the map (``ans_debit.belief``): a sighting (v > T) adds v times a Gaussian where
+it places the goal, and the cells the agent sees this step lose evidence unless v is near T. The agent
+seeks the belief's peak once it reaches ``evidence_level * T``, follows the peak as it moves, and explores
+again when it falls below ``evidence_release`` times that level.
+
+Look before STOP (``agent.switch.confirm_stop``, either rule). Arrived at the target, the agent turns to
+face the goal camera's believed heading (the v-weighted mean of the sightings' goal orientations near the
+target) and STOPs once a view gives v > T with the goal within ``confirm_distance_m``, or, facing it, if the
+best such view gave ``confirm_ratio * T``; otherwise the place is rejected (no estimate within
+``reject_radius_m`` of it counts again) and exploration resumes.
 """
 
 from __future__ import annotations

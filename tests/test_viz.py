@@ -283,3 +283,25 @@ def test_only_viz_imports_rerun_at_runtime():
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert p.stdout.strip() == "False"
+
+
+def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path):
+    """The oracle's visibility passes T = 0.2 a few steps in: the belief layer appears (the goal-estimate
+    colour, its opacity following the belief), and with the look before STOP demanding an impossible
+    distance every arrival is rejected and marked."""
+    flags = ["--max-steps", "150", "--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--threshold", "0.2"]
+    sets = ["--set", "agent.switch.rule=evidence", "--set", "agent.switch.confirm_stop=true"]
+    sets += ["--set", "agent.switch.confirm_distance_m=0.001", "--set", "agent.switch.confirm_ratio=1"]
+    rec = _record(tmp_path, *flags, *sets)
+    run = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()][0]
+    rows = _rows(rec / "episode-000.rrd")
+    images = [r for s, r in rows.get("/map/belief", []) if r.get("Image:buffer") is not None]
+    assert images and run["switch_step"] is not None
+    fmt = images[-1]["Image:format"][0]
+    h, w = fmt["height"], fmt["width"]
+    px = np.asarray(images[-1]["Image:buffer"][0], np.uint8).reshape(h, w, 4)
+    assert (px[..., :3] == PALETTE["goal_estimate"]).all() and px[..., 3].max() == 200 and px[..., 3].min() == 0
+    assert run["wrong_stop"] is False and run["rejected_places"] >= 1
+    marks = [r for s, r in rows.get("/map/rejected", []) if r.get("Points2D:positions") is not None]
+    assert marks and len(marks[-1]["Points2D:positions"][0]) == run["rejected_places"]
+    assert marks[-1]["Points2D:colors"][0] == int.from_bytes(bytes([*PALETTE["rejected"], 255]), "big")

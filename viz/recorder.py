@@ -67,6 +67,8 @@ FLUSH_TIMEOUT_S = 30.0
 
 # the layout (shares of the viewer's width and of each column's height); viz.webview finds the panels by them
 COLUMN_SHARES = [5.0, 2.0, 4.0]
+BELIEF_CELLS = 4
+"""Map cells a side per pixel of the goal-belief layer (a 4 x coarser image: a few KB a logged step)."""
 MAP_COLUMN_ROWS = [4.0, 2.0, 2.0, 1.4]  # maps | visibility plot | distance plot | mode lanes
 IMAGE_COLUMN_ROWS = [1.0, 1.0, 1.0]  # observation | goal image | cross-attention
 SCENE_COLUMN_ROWS = [2.4, 4.5, 3.0]  # episode | 3-D scene | text log
@@ -241,6 +243,8 @@ class RerunRecorder:
         self.tiles: dict = {}
         self.tile_spec = self.tile_origin = None
         self.map_logged_at = -(10**9)
+        self.belief_logged = False
+        self.rejected_logged = 0
         self.true_key = None
         self.true_grid = None
         self.true_traj: list = []
@@ -416,6 +420,7 @@ class RerunRecorder:
                 m.explored, m.obstacle, m.data[3], fr if fr is not None and fr.shape == m.obstacle.shape else None
             )
             self._log_tiles(classes, spec, (r0, r1, c0, c1), int(round(CROP_SNAP_M / res)))
+            self._log_belief(agent, (r0, r1, c0, c1))
             self.map_logged_at = step
         # the evaluator's view on the same crop: the scene's true obstacles on the agent's map grid
         if self.true_grid is None or self.true_grid[0] != spec:
@@ -525,6 +530,46 @@ class RerunRecorder:
             rec.log("plots/visibility/switch", rr.Scalars(float(v) if math.isfinite(v) else thr))
             self._event(f"switch: v {_fmt(v)} >= T {thr:.2f}, the goal is seen", "WARN")
         return float(v), target_d
+
+    def _log_belief(self, agent, window) -> None:
+        """The evidence rule's goal belief over the crop (``map/belief``: the goal-estimate colour, its opacity
+        the belief over its peak, BELIEF_CELLS map cells a pixel) and the rejected places (``map/rejected``)."""
+        rr, rec = self.rr, self.rec
+        belief = getattr(agent, "belief", None)
+        if belief is None or belief.mass.shape != agent.map.obstacle.shape:
+            return
+        r0, r1, c0, c1 = window
+        k = BELIEF_CELLS
+        b = belief.mass[r0:r1, c0:c1]
+        peak = float(belief.mass.max())
+        if agent.config.switch.rule == "evidence" and peak > 0:
+            h, w = -(-b.shape[0] // k), -(-b.shape[1] // k)
+            pad = np.zeros((h * k, w * k), np.float32)
+            pad[: b.shape[0], : b.shape[1]] = b
+            coarse = pad.reshape(h, k, w, k).max(axis=(1, 3)) / peak
+            img = np.zeros((h, w, 4), np.uint8)
+            img[..., :3] = PALETTE["goal_estimate"]
+            img[..., 3] = np.round(200 * np.clip(coarse, 0, 1)).astype(np.uint8)
+            rec.log("map/belief", rr.Transform3D(scale=[k, k, 1]))
+            rec.log("map/belief", rr.Image(img, draw_order=15))
+            self.belief_logged = True
+        elif self.belief_logged:
+            rec.log("map/belief", rr.Clear(recursive=False))
+            self.belief_logged = False
+        pts = belief.rejected_points
+        if pts and len(pts) != self.rejected_logged:
+            spec, res = agent.map.spec, agent.map.spec.resolution_m
+            rec.log(
+                "map/rejected",
+                rr.Points2D(
+                    [[(x - spec.origin_x) / res - c0, (z - spec.origin_z) / res - r0] for x, z in pts],
+                    colors=[PALETTE["rejected"]],
+                    radii=rr.Radius.ui_points(6.0),
+                    labels=["rejected"] * len(pts),
+                    draw_order=29,
+                ),
+            )
+            self.rejected_logged = len(pts)
 
     def _log_tiles(self, classes: np.ndarray, spec, window, t: int) -> None:
         """The map inside ``window`` as tiles on the map's own grid of t cells (``map/tiles/rRRRcCCC``, each
