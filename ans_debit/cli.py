@@ -892,8 +892,18 @@ def cmd_eval_rpev(args) -> int:
     labels = {"t": ps.t, "R": ps.R, "v": ps.v}
     res = evaluate(pred, labels, ps.part, PART_NAMES, tau=args.tau)
     res.update(predictor=name, sees_depth=P.SEES_DEPTH[name], checkpoint=checkpoint, pairs_sha256=meta.get("sha256"))
-    if negatives is not None:
-        res["same_apartment_negatives"] = negative_scores(predict(negatives, "same-apartment negatives")["v"])
+    neg_v = predict(negatives, "same-apartment negatives")["v"] if negatives is not None else None
+    if neg_v is not None:
+        res["same_apartment_negatives"] = negative_scores(neg_v)
+    if args.profile_out:
+        from .noise_profile import make_profile
+        from .rundir import atomic_write_text
+
+        prof = make_profile(pred, ps, neg_v, source=f"{name} {checkpoint or ''} on {meta.get('sha256', '')[:12]}")
+        try:
+            atomic_write_text(Path(args.profile_out), dumps(prof, indent=2) + "\n")
+        except OSError as e:
+            raise UserError(f"cannot write the profile to '{args.profile_out}': {e.strerror}") from None
     if args.out:
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -1399,6 +1409,11 @@ def _add_perception(sub) -> None:
     _add_pair_source(er, 300)
     er.add_argument("--tau", type=_number(float, 0, 1), default=0.1, help="pose metrics over pairs with v* > tau")
     er.add_argument("--out", default=None, help="folder for the figure and the JSON")
+    er.add_argument(
+        "--profile-out",
+        default=None,
+        help="write the detector's noise profile (JSON) for the oracle: --set agent.oracle.profile=FILE",
+    )
     er.add_argument("--json", action="store_true")
     er.set_defaults(func=cmd_eval_rpev)
     es = ev.add_parser(

@@ -105,6 +105,13 @@ class OraclePerceptionConfig:
 
     noise: float = 0.0
     """Noise level: t gets N(0, (0.1 m * level * (1 + |t|/2))^2) per axis, v gets N(0, (0.1 * level)^2)."""
+    profile: str | None = None
+    """A detector-noise profile (``eval rpev --profile-out``; ``ans_debit.noise_profile``): the labels get
+    that detector's measured errors instead of ``noise``."""
+    profile_scale: float = 1.0
+    """The profile's errors times this (0: none, 1: as measured, 2: twice as large)."""
+    profile_sha256: str | None = None
+    """Recorded by the runner: the content hash of the profile."""
 
 
 @dataclass(frozen=True)
@@ -293,6 +300,11 @@ class OraclePerception:
 
     def __init__(self, config: OraclePerceptionConfig, privileged, rng: np.random.Generator):
         self.noise, self.privileged, self.rng = config.noise, privileged, rng
+        self.profile = None
+        if config.profile:
+            from .noise_profile import ProfileNoise, read_profile
+
+            self.profile = ProfileNoise(read_profile(config.profile), config.profile_scale, rng)
 
     def reset(self, goal_rgb: np.ndarray) -> None:
         pass
@@ -300,6 +312,9 @@ class OraclePerception:
     def __call__(self, obs: dict) -> RPEV:
         lab = self.privileged.goal_labels()
         t, v = np.array(lab.t, float), float(lab.v)
+        if self.profile is not None:
+            t, R, v = self.profile(t, lab.R, v)
+            return RPEV(t, R, v)
         if self.noise > 0:
             t += self.rng.normal(0.0, 0.1 * self.noise * (1 + np.linalg.norm(t) / 2), 3)
             v = float(v + self.rng.normal(0.0, 0.1 * self.noise))

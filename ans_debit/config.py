@@ -94,6 +94,7 @@ RESOLVED_KEYS = (
     "episodes.selected_sha256",
     "agent.debit.checkpoint_sha256",
     "agent.learned.checkpoint_sha256",
+    "agent.oracle.profile_sha256",
     "agent.correction.estimator_sha256",
 )
 """Recorded by the runner, refused by ``--set``."""
@@ -157,6 +158,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.map.grow_step_m": (0, 1000, False, True),
     "agent.map.max_size_m": (1, 10_000, True, True),
     "agent.oracle.noise": (0, 100, True, True),
+    "agent.oracle.profile_scale": (0, 100, True, True),
     "agent.matching.upsample": (1, 8, True, True),
     "agent.matching.ratio": (0, 1, False, True),
     "agent.matching.ransac_px": (0, 100, False, True),

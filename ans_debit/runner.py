@@ -128,6 +128,16 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
             ),
         )
     a = cfg.agent
+    if a.kind == "ans" and a.perception == "oracle" and a.oracle.profile:
+        from .noise_profile import ProfileError, read_profile
+
+        try:
+            read_profile(a.oracle.profile)
+        except ProfileError as err:
+            raise UserError(str(err)) from None
+        from .training import _file_sha
+
+        a = replace(a, oracle=replace(a.oracle, profile_sha256=_file_sha(Path(a.oracle.profile))))
     if a.kind == "ans" and a.mapper == "learned":
         sha = _mapping_checkpoint_sha(a.learned.checkpoint, "mapper.safetensors", "mapper", cfg)
         a = replace(a, learned=replace(a.learned, checkpoint_sha256=sha))

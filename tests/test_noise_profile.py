@@ -1,0 +1,117 @@
+"""Detector-noise profiles: the oracle's sampled errors reproduce the measured ones, bin by bin."""
+
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ans_debit.noise_profile import ProfileError, ProfileNoise, make_profile, read_profile
+from tests.test_rundir import assert_one_line_error, call
+
+
+def _measured(n=4000, seed=0):
+    """A synthetic detector on synthetic pairs: v errors that depend on the v* bin, t errors that grow with
+    range, a rotation error, and false positives on negatives."""
+    rng = np.random.default_rng(seed)
+    v = np.concatenate([np.zeros(n // 2), rng.uniform(0.3, 0.45, n // 2)])
+    rngs = rng.uniform(0.2, 6.0, n)
+    t = np.stack([np.zeros(n), np.zeros(n), rngs], 1)
+    ps = SimpleNamespace(v=v, t=t, R=np.repeat(np.eye(3)[None], n, 0))
+    v_pred = np.where(v == 0, 0.0, v + rng.normal(0.1, 0.05, n))
+    t_pred = t + np.stack([rng.laplace(0, 0.1 * rngs), np.zeros(n), rng.normal(0.3, 0.2 * rngs)], 1)
+    ang = np.radians(rng.uniform(0, 30, n))
+    R_pred = np.array([[[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]] for a in ang])
+    neg = rng.beta(1, 6, n)  # the negatives' predicted v
+    return ps, {"t": t_pred, "R": R_pred, "v": v_pred}, neg
+
+
+def test_sampled_errors_reproduce_the_measured_ones_bin_by_bin():
+    ps, pred, neg = _measured()
+    prof = make_profile(pred, ps, neg, source="synthetic")
+    noise = ProfileNoise(prof, 1.0, np.random.default_rng(1))
+    # v* in (0.25, 0.5]: v errors ~ N(0.1, 0.05); out of view (v* = 0): the negatives' v
+    inside = [noise(np.array([0.0, 0.0, 3.0]), np.eye(3), 0.4)[2] - 0.4 for _ in range(5000)]
+    truth = pred["v"][(ps.v > 0.25) & (ps.v <= 0.5)] - ps.v[(ps.v > 0.25) & (ps.v <= 0.5)]
+    for q in (0.1, 0.5, 0.9):
+        assert np.quantile(inside, q) == pytest.approx(np.quantile(truth, q), abs=0.01)
+    out = [noise(np.array([0.0, 0.0, 3.0]), np.eye(3), 0.0)[2] for _ in range(5000)]
+    for q in (0.5, 0.9, 0.99):
+        assert np.quantile(out, q) == pytest.approx(np.quantile(neg, q), abs=0.015)
+    # translation errors of the 2-4 m bin, per component, and the rotation angle
+    far = (np.linalg.norm(ps.t, axis=1) >= 2) & (np.linalg.norm(ps.t, axis=1) < 4)
+    draws = [noise(np.array([0.0, 0.0, 3.0]), np.eye(3), 0.4) for _ in range(5000)]
+    ex = np.array([d[0][0] for d in draws])
+    ez = np.array([d[0][2] - 3.0 for d in draws])
+    ang = np.degrees(np.array([math.acos(np.clip((np.trace(d[1]) - 1) / 2, -1, 1)) for d in draws]))
+    for q in (0.1, 0.5, 0.9):
+        assert np.quantile(ex, q) == pytest.approx(np.quantile((pred["t"] - ps.t)[far, 0], q), abs=0.03)
+        assert np.quantile(ez, q) == pytest.approx(np.quantile((pred["t"] - ps.t)[far, 2], q), abs=0.05)
+        assert np.quantile(ang, q) == pytest.approx(30 * q, abs=1.0)
+
+
+def test_the_scale_goes_from_the_oracle_to_twice_the_errors():
+    ps, pred, neg = _measured()
+    prof = make_profile(pred, ps, neg)
+    t0, R0 = np.array([0.3, 0.0, 2.5]), np.eye(3)
+    zero = ProfileNoise(prof, 0.0, np.random.default_rng(0))
+    for _ in range(20):
+        t, R, v = zero(t0, R0, 0.4)
+        assert np.array_equal(t, t0) and np.allclose(R, R0) and v == 0.4
+    one = [ProfileNoise(prof, 1.0, np.random.default_rng(3))(t0, R0, 0.4)[0][2] - 2.5 for _ in range(1)]
+    a = ProfileNoise(prof, 1.0, np.random.default_rng(3))
+    b = ProfileNoise(prof, 2.0, np.random.default_rng(3))
+    for _ in range(50):  # the same draws, doubled
+        ta, _, va = a(t0, R0, 0.4)
+        tb, _, vb = b(t0, R0, 0.4)
+        assert tb - t0 == pytest.approx(2 * (ta - t0)) and vb - 0.4 == pytest.approx(min(2 * (va - 0.4), 0.6))
+    assert one
+
+
+def test_eval_rpev_writes_a_profile_and_runs_refuse_a_bad_one(tmp_path, capsys):
+    from tests.test_pairs import SCENES
+
+    out = tmp_path / "prof.json"
+    code, so, err = call(
+        capsys,
+        "eval",
+        "rpev",
+        "--predictor",
+        "constant",
+        "--scenes",
+        ",".join(SCENES),
+        "--pairs",
+        "20",
+        "--goals",
+        "3",
+        "--profile-out",
+        out,
+        "--json",
+    )
+    assert code == 0, err
+    prof = read_profile(out)
+    assert sum(prof["v_error_pairs"]) == 20 and prof["negatives_pairs"] == 10
+    assert len(prof["quantiles"]) == len(prof["v_error"][0] or prof["quantiles"])
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"version": 99}))
+    with pytest.raises(ProfileError, match="is not a noise profile"):
+        read_profile(bad)
+    code, _, err = call(
+        capsys,
+        "run",
+        "--episodes",
+        "1",
+        "--perception",
+        "oracle",
+        "--mapper",
+        "gt",
+        "--pose",
+        "gt",
+        "--set",
+        f"agent.oracle.profile={bad}",
+        "--out",
+        tmp_path / "r",
+    )
+    assert_one_line_error(code, err, "is not a noise profile")
+    assert not (tmp_path / "r" / "episodes.jsonl").exists()
