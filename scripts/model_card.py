@@ -28,14 +28,17 @@ def _fmt(x, spec):
 
 def table(rows: list[tuple[str, dict]]) -> str:
     lines = [
-        "| predictor | 1 m & 10 deg | 2 m & 20 deg | vis-acc +-0.05 | vis MAE | switch P / R at T = 0.5 |",
-        "|---|---|---|---|---|---|",
+        "| predictor | 1 m & 10 deg | 2 m & 20 deg | vis-acc +-0.05 | vis MAE | switch P / R at T = 0.5 | "
+        "same-apartment negatives: v > 0.5 |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name, r in rows:
         sw = r["switch"]["0.5"]
+        neg = (r.get("same_apartment_negatives") or {}).get("false_positive_rate", {}).get("0.5")
         lines.append(
             f"| {name} | {r['pose_acc_1m10deg']:.1f} | {r['pose_acc_2m20deg']:.1f} | {r['vis_acc']:.1f} | "
-            f"{r['vis_mae']:.3f} | {_fmt(sw['precision'], '.2f')} / {_fmt(sw['recall'], '.2f')} |"
+            f"{r['vis_mae']:.3f} | {_fmt(sw['precision'], '.2f')} / {_fmt(sw['recall'], '.2f')} | "
+            f"{_fmt(neg, '.3f')} |"
         )
     first = rows[0][1]
     lines.append("")
@@ -51,6 +54,8 @@ def main() -> None:
     ap.add_argument("checkpoint")
     ap.add_argument("--val", nargs="+", required=True)
     ap.add_argument("--test", nargs="+", required=True)
+    ap.add_argument("--other", nargs="+", default=None, help="pairs from procedural seeds outside every split")
+    ap.add_argument("--other-title", default="procedural seeds outside every split")
     ap.add_argument("--notes", default=None, help="a markdown file appended to the card")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
@@ -71,19 +76,23 @@ def main() -> None:
         "",
         f"Trained in {len(card['stages'])} stage{'s' if len(card['stages']) != 1 else ''}, "
         f"{card['total_pairs_seen']:,} training pairs seen, "
-        f"{card['total_train_seconds'] / 60:.1f} minutes of training in all, on {hw.get('cpu', 'unrecorded hardware')} "
-        f"({hw.get('cores', '?')} cores, torch {hw.get('torch', '?')}, device {hw.get('device', '?')}). "
+        f"{card['total_train_seconds'] / 60:.1f} minutes of training in all (each stage's hardware in the table; "
+        f"the last: torch {hw.get('torch', '?')}, device {hw.get('device', '?')}). "
         "Training pairs come from procedural training apartments (seeds 0-9,999) only; val and test "
         "apartments are never rendered for training.",
         "",
-        "| stage | command (remakes the run) | seed | steps | batch | pairs seen | minutes | final held-out figures |",
-        "|---|---|---|---|---|---|---|---|",
+        "| stage | command (remakes the run) | seed | steps | batch | pairs seen | minutes | hardware | final held-out "
+        "figures |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for s in card["stages"]:
         ev = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in (s.get("final_eval") or {}).items()}
+        h = s.get("hardware") or {}
+        batch = f"{s['batch_size']} views, groups of {s['group_views']}" if s.get("group_views") else s["batch_size"]
         parts.append(
-            f"| {s['task']} | `{s['command']}` | {s['seed']} | {s['steps']} | {s['batch_size']} | "
-            f"{s['pairs_seen']:,} | {s['train_seconds'] / 60:.1f} ({s['train_seconds_from']}) | `{json.dumps(ev)}` |"
+            f"| {s['task']} | `{s['command']}` | {s['seed']} | {s['steps']} | {batch} | "
+            f"{s['pairs_seen']:,} | {s['train_seconds'] / 60:.1f} ({s['train_seconds_from']}) | "
+            f"{h.get('cpu', '?')}, {h.get('cores', '?')} cores | `{json.dumps(ev)}` |"
         )
     parts += [
         "",
@@ -96,6 +105,13 @@ def main() -> None:
         table(_rows(a.test)),
         "",
     ]
+    if a.other:
+        parts += [
+            f"## RPEV metrics on pairs from {a.other_title} (never used for choices)",
+            "",
+            table(_rows(a.other)),
+            "",
+        ]
     if a.notes:
         parts.append(Path(a.notes).read_text().rstrip() + "\n")
     Path(a.out).write_text("\n".join(parts))
