@@ -28,7 +28,7 @@ PALETTE: dict[str, tuple[int, int, int]] = {
     "long_term_goal": (255, 150, 0),
     "goal": (20, 170, 60),
     "goal_estimate": (250, 215, 0),
-    "rejected": (120, 120, 120),
+    "rejected": (140, 70, 20),
     "believed_path": (40, 90, 230),
 }
 """RGB of every map class and overlay. The agent's map and the true map use the same colours."""
@@ -36,7 +36,7 @@ PALETTE: dict[str, tuple[int, int, int]] = {
 LEGEND = (
     "**map colours**: unknown grey, free cream, obstacle black, visited blue, frontier magenta; "
     "trajectory light red, agent dark red, planned path cyan, long-term goal orange, goal estimate yellow (the "
-    "evidence rule's goal belief a yellow haze, rejected places grey), true goal "
+    "evidence rule's goal belief a yellow haze, rejected places brown), true goal "
     "green; on the true map the believed path is blue"
 )
 """The palette in words, for the recording's episode panel."""
