@@ -46,11 +46,6 @@ def _bin(value: float, edges) -> int:
     return int(np.clip(np.searchsorted(np.asarray(edges), value, side="right") - 1, 0, len(edges) - 2))
 
 
-def rotation_angle_deg(R_pred: np.ndarray, R_true: np.ndarray) -> np.ndarray:
-    tr = np.einsum("pij,pij->p", R_pred, R_true)
-    return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
-
-
 def make_profile(pred: dict, ps, negatives_v=None, source: str = "") -> dict:
     """The profile (module docstring) of predictions ``pred`` (t, R, v) on the pair set ``ps``."""
     v_true, v_pred = np.asarray(ps.v, float), np.asarray(pred["v"], float)
@@ -58,7 +53,9 @@ def make_profile(pred: dict, ps, negatives_v=None, source: str = "") -> dict:
     rng = np.linalg.norm(t_true, axis=1)
     vb = np.array([_bin(v, V_EDGES) for v in v_true])
     rb = np.array([_bin(r, RANGE_EDGES) for r in rng])
-    rot = rotation_angle_deg(np.asarray(pred["R"], float), np.asarray(ps.R, float))
+    from perception.rpev_metrics import rotation_error_deg
+
+    rot = rotation_error_deg(np.asarray(pred["R"], float), np.asarray(ps.R, float))
     return {
         "version": PROFILE_VERSION,
         "source": source,

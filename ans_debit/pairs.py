@@ -279,6 +279,22 @@ class PairSet(NamedTuple):
     goal_hfov: np.ndarray
 
 
+def _stack(cols: dict) -> PairSet:
+    """A PairSet of per-pair column lists (``PairSet._fields``)."""
+    return PairSet(
+        np.stack(cols["obs"]),
+        np.stack(cols["goal"]),
+        np.array(cols["t"], np.float32),
+        np.array(cols["R"], np.float32),
+        np.array(cols["v"], np.float32),
+        np.array(cols["part"], np.int8),
+        np.array(cols["geodesic"], np.float32),
+        np.array(cols["scene"], np.int32),
+        np.stack(cols["obs_depth"]),
+        np.array(cols["goal_hfov"], np.float32),
+    )
+
+
 def pairs_from_pools(pools: dict[str, ViewPool], n: int, seed: int) -> tuple[PairSet, list[str]]:
     """``n`` (view, goal view) pairs spread evenly over the pools (the paper's pairs: each view with its own
     goal), in a seeded order."""
@@ -306,19 +322,7 @@ def pairs_from_pools(pools: dict[str, ViewPool], n: int, seed: int) -> tuple[Pai
         cols["v"].append(v), cols["part"].append(int(p.part[i])), cols["geodesic"].append(float(p.geodesic[i]))
         cols["scene"].append(si), cols["obs_depth"].append(p.depth[i].astype(np.float16))
         cols["goal_hfov"].append(float(p.hfov[g]))
-    ps = PairSet(
-        np.stack(cols["obs"]),
-        np.stack(cols["goal"]),
-        np.array(cols["t"], np.float32),
-        np.array(cols["R"], np.float32),
-        np.array(cols["v"], np.float32),
-        np.array(cols["part"], np.int8),
-        np.array(cols["geodesic"], np.float32),
-        np.array(cols["scene"], np.int32),
-        np.stack(cols["obs_depth"]),
-        np.array(cols["goal_hfov"], np.float32),
-    )
-    return ps, scenes
+    return _stack(cols), scenes
 
 
 def negatives_from_pools(pools: dict[str, ViewPool], n: int, seed: int) -> PairSet:
@@ -360,18 +364,7 @@ def negatives_from_pools(pools: dict[str, ViewPool], n: int, seed: int) -> PairS
             break  # every candidate tried
     if not cols["v"]:
         raise PoolError("no same-apartment negatives: every scene has a single path; render more goals per scene")
-    return PairSet(
-        np.stack(cols["obs"]),
-        np.stack(cols["goal"]),
-        np.array(cols["t"], np.float32),
-        np.array(cols["R"], np.float32),
-        np.array(cols["v"], np.float32),
-        np.array(cols["part"], np.int8),
-        np.array(cols["geodesic"], np.float32),
-        np.array(cols["scene"], np.int32),
-        np.stack(cols["obs_depth"]),
-        np.array(cols["goal_hfov"], np.float32),
-    )
+    return _stack(cols)
 
 
 def pairs_sha256(ps: PairSet) -> str:

@@ -86,10 +86,10 @@ def spent_before(run: Path) -> tuple[float, int]:
         path = resolve(init)
     except CheckpointError:
         return 0.0, 0
-    card = _sidecar(path).get("card") or {}
+    side = _sidecar(path)
+    card = side.get("card") or {}
     if "total_train_seconds" in card:
         return float(card["total_train_seconds"]), int(card.get("total_pairs_seen", 0))
-    side = _sidecar(path)
     home = path.parent.parent if path.parent.name == "snapshots" else path.parent  # a run's model or snapshot
     s, p = spent_before(home) if (home / "config.json").is_file() else (0.0, 0)
     return s + float(side.get("train_seconds") or 0.0), p + int(side.get("pairs_seen") or 0)
