@@ -892,14 +892,21 @@ def cmd_eval_rpev(args) -> int:
     labels = {"t": ps.t, "R": ps.R, "v": ps.v}
     res = evaluate(pred, labels, ps.part, PART_NAMES, tau=args.tau)
     res.update(predictor=name, sees_depth=P.SEES_DEPTH[name], checkpoint=checkpoint, pairs_sha256=meta.get("sha256"))
-    neg_v = predict(negatives, "same-apartment negatives")["v"] if negatives is not None else None
+    neg = predict(negatives, "same-apartment negatives") if negatives is not None else None
+    neg_v = neg["v"] if neg is not None else None
     if neg_v is not None:
         res["same_apartment_negatives"] = negative_scores(neg_v)
     if args.profile_out:
         from .noise_profile import make_profile
         from .rundir import atomic_write_text
 
-        prof = make_profile(pred, ps, neg_v, source=f"{name} {checkpoint or ''} on {meta.get('sha256', '')[:12]}")
+        prof = make_profile(
+            pred,
+            ps,
+            neg_v,
+            source=f"{name} {checkpoint or ''} on {meta.get('sha256', '')[:12]}",
+            negatives_t=None if neg is None else neg["t"],
+        )
         try:
             atomic_write_text(Path(args.profile_out), dumps(prof, indent=2) + "\n")
         except OSError as e:

@@ -3,12 +3,16 @@
 ``ans-debit eval rpev --profile-out FILE`` writes a profile of the detector it scores (JSON): on the pair
 set, per bin of the true visibility v* (``V_EDGES``), the quantiles of the error v - v*; on the
 same-apartment negatives (v* = 0, another path's goal), the quantiles of the predicted v (the false
-positives); per bin of the true range ||t*|| (``RANGE_EDGES``), the quantiles of the translation error's
+positives) and up to ``NEGATIVE_POINTS`` of the predicted goal points (t's right and forward components:
+where a false positive sends the agent); per bin of the true range ||t*|| (``RANGE_EDGES``), the quantiles of the translation error's
 right (x) and forward (z) components and of the rotation error angle. ``--set agent.oracle.profile=FILE``
 gives the oracle perception those errors (``ProfileNoise``): each step it draws, from the simulator's
 labels' bins, an error from each measured distribution (inverse CDF, linear between the stored quantiles),
 times ``agent.oracle.profile_scale`` (0: the oracle, 1: the measured detector, 2: twice its errors). A goal
-out of view (v* = 0) gets the negatives' v: what the detector says looking at the apartment's other places.
+out of view (v* = 0) gets the negatives' v: what the detector says looking at the apartment's other places,
+and (scale > 0) one of the negatives' predicted goal points in place of the true t: a false positive points
+where the detector believed the goal was, not at the goal (an older profile without those points keeps the
+true t plus the range's error).
 
 The profile keeps the marginal distributions per bin, not the correlation between steps (a detector that
 is wrong about one view tends to be wrong about the next one too), so it is a lower bound on how hard the
@@ -29,6 +33,8 @@ RANGE_EDGES = (0.0, 1.0, 2.0, 4.0, math.inf)
 """Bins of the true range ||t*|| (metres)."""
 QUANTILES = tuple(np.round(np.linspace(0.0, 1.0, 201), 4).tolist())
 """Stored quantiles of each distribution (every 0.5%: the tails are where false positives live)."""
+NEGATIVE_POINTS = 1000
+"""At most this many of the negatives' predicted (x, z) goal points are stored (an even subsample)."""
 PROFILE_VERSION = 1
 
 
@@ -46,8 +52,17 @@ def _bin(value: float, edges) -> int:
     return int(np.clip(np.searchsorted(np.asarray(edges), value, side="right") - 1, 0, len(edges) - 2))
 
 
-def make_profile(pred: dict, ps, negatives_v=None, source: str = "") -> dict:
-    """The profile (module docstring) of predictions ``pred`` (t, R, v) on the pair set ``ps``."""
+def _points(t) -> list[list[float]] | None:
+    if t is None or len(t) == 0:
+        return None
+    t = np.asarray(t, float)
+    keep = np.unique(np.linspace(0, len(t) - 1, min(len(t), NEGATIVE_POINTS)).round().astype(int))
+    return [[round(float(x), 4), round(float(z), 4)] for x, z in t[keep][:, [0, 2]]]
+
+
+def make_profile(pred: dict, ps, negatives_v=None, source: str = "", negatives_t=None) -> dict:
+    """The profile (module docstring) of predictions ``pred`` (t, R, v) on the pair set ``ps``;
+    ``negatives_v`` / ``negatives_t``: the predicted v and t (N, 3) on the same-apartment negatives."""
     v_true, v_pred = np.asarray(ps.v, float), np.asarray(pred["v"], float)
     t_true, t_pred = np.asarray(ps.t, float), np.asarray(pred["t"], float)
     rng = np.linalg.norm(t_true, axis=1)
@@ -66,6 +81,7 @@ def make_profile(pred: dict, ps, negatives_v=None, source: str = "") -> dict:
         "v_error_pairs": [int((vb == k).sum()) for k in range(len(V_EDGES) - 1)],
         "negatives_v": _q(negatives_v) if negatives_v is not None else None,
         "negatives_pairs": 0 if negatives_v is None else int(len(negatives_v)),
+        "negatives_t_xz": _points(negatives_t),
         "t_error_x": [_q((t_pred - t_true)[rb == k, 0]) for k in range(len(RANGE_EDGES) - 1)],
         "t_error_z": [_q((t_pred - t_true)[rb == k, 2]) for k in range(len(RANGE_EDGES) - 1)],
         "rotation_error_deg": [_q(rot[rb == k]) for k in range(len(RANGE_EDGES) - 1)],
@@ -108,8 +124,12 @@ class ProfileNoise:
             v_out = v + s * self._draw(self.p["v_error"][kv])
         kr = _bin(float(np.linalg.norm(t)), RANGE_EDGES)
         t = np.array(t, float)
-        t[0] += s * self._draw(self.p["t_error_x"][kr])
-        t[2] += s * self._draw(self.p["t_error_z"][kr])
+        points = self.p.get("negatives_t_xz")
+        if kv == 0 and points and s > 0:  # a false positive points where the detector believed the goal was
+            t[0], t[2] = points[int(self.rng.integers(len(points)))]
+        else:
+            t[0] += s * self._draw(self.p["t_error_x"][kr])
+            t[2] += s * self._draw(self.p["t_error_z"][kr])
         ang = math.radians(s * self._draw(self.p["rotation_error_deg"][kr])) * (1 if self.rng.random() < 0.5 else -1)
         c, si = math.cos(ang), math.sin(ang)
         yaw = np.array([[c, 0.0, si], [0.0, 1.0, 0.0], [-si, 0.0, c]])

@@ -27,6 +27,27 @@ def _measured(n=4000, seed=0):
     return ps, {"t": t_pred, "R": R_pred, "v": v_pred}, neg
 
 
+def test_a_false_positive_points_where_the_detector_believed_the_goal_was():
+    """Out of view (v* = 0), the drawn t is one of the negatives' predicted points, not the true t plus an
+    error: a false positive must be able to send the agent away from the goal."""
+    ps, pred, neg = _measured(n=600)
+    rng = np.random.default_rng(5)
+    neg_t = np.stack([rng.uniform(-3, 3, 1500), rng.normal(0, 0.1, 1500), rng.uniform(0.5, 5, 1500)], 1)
+    prof = make_profile(pred, ps, neg, negatives_t=neg_t)
+    assert len(prof["negatives_t_xz"]) == 1000  # an even subsample of 1500
+    noise = ProfileNoise(prof, 1.0, np.random.default_rng(2))
+    true_t = np.array([0.0, 0.0, 9.0])  # far from every negative's point
+    draws = np.array([noise(true_t, np.eye(3), 0.0)[0] for _ in range(4000)])
+    assert np.all(draws[:, 2] < 5.01)  # never the true range
+    for q in (0.1, 0.5, 0.9):
+        assert np.quantile(draws[:, 0], q) == pytest.approx(np.quantile(neg_t[:, 0], q), abs=0.2)
+        assert np.quantile(draws[:, 2], q) == pytest.approx(np.quantile(neg_t[:, 2], q), abs=0.2)
+    # in view the true t keeps its range's error; at scale 0 the oracle is exact even out of view
+    assert abs(noise(true_t, np.eye(3), 0.4)[0][2] - 9.0) < 3.0
+    t0, _, _ = ProfileNoise(prof, 0.0, np.random.default_rng(2))(true_t, np.eye(3), 0.0)
+    assert np.array_equal(t0, true_t)
+
+
 def test_sampled_errors_reproduce_the_measured_ones_bin_by_bin():
     ps, pred, neg = _measured()
     prof = make_profile(pred, ps, neg, source="synthetic")
@@ -92,6 +113,7 @@ def test_eval_rpev_writes_a_profile_and_runs_refuse_a_bad_one(tmp_path, capsys):
     assert code == 0, err
     prof = read_profile(out)
     assert sum(prof["v_error_pairs"]) == 20 and prof["negatives_pairs"] == 10
+    assert len(prof["negatives_t_xz"]) == 10
     assert len(prof["quantiles"]) == len(prof["v_error"][0] or prof["quantiles"])
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"version": 99}))
