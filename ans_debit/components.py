@@ -110,6 +110,12 @@ class OraclePerceptionConfig:
     that detector's measured errors instead of ``noise``."""
     profile_scale: float = 1.0
     """The profile's errors times this (0: none, 1: as measured, 2: twice as large)."""
+    profile_view_m: float = 0.5
+    """The profile's errors are a function of the view (a real detector wrong about one view is wrong about
+    the next): one draw per cell of ``profile_view_m`` metres and ``profile_view_deg`` of heading, the same
+    every time the agent looks from there in the episode. 0: a fresh draw every step (independent errors)."""
+    profile_view_deg: float = 30.0
+    """The heading bin of ``profile_view_m``."""
     profile_sha256: str | None = None
     """Recorded by the runner: the content hash of the profile."""
 
@@ -305,6 +311,8 @@ class OraclePerception:
             from .noise_profile import ProfileNoise, read_profile
 
             self.profile = ProfileNoise(read_profile(config.profile), config.profile_scale, rng)
+        self.view_m, self.view_deg = config.profile_view_m, config.profile_view_deg
+        self.view_seed = int(rng.integers(2**32))
 
     def reset(self, goal_rgb: np.ndarray) -> None:
         pass
@@ -313,7 +321,12 @@ class OraclePerception:
         lab = self.privileged.goal_labels()
         t, v = np.array(lab.t, float), float(lab.v)
         if self.profile is not None:
-            t, R, v = self.profile(t, lab.R, v)
+            key = None
+            if self.view_m > 0 and self.view_deg > 0:  # the view's cell: the same errors from the same view
+                p = self.privileged.true_pose()
+                yaw = math.degrees(p.yaw) % 360.0
+                key = (self.view_seed, math.floor(p.x / self.view_m), math.floor(p.z / self.view_m), int(yaw // self.view_deg))
+            t, R, v = self.profile(t, lab.R, v, key=key)
             return RPEV(t, R, v)
         if self.noise > 0:
             t += self.rng.normal(0.0, 0.1 * self.noise * (1 + np.linalg.norm(t) / 2), 3)

@@ -159,6 +159,8 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.map.max_size_m": (1, 10_000, True, True),
     "agent.oracle.noise": (0, 100, True, True),
     "agent.oracle.profile_scale": (0, 100, True, True),
+    "agent.oracle.profile_view_m": (0, INF, True, False),
+    "agent.oracle.profile_view_deg": (0, 360, True, True),
     "agent.matching.upsample": (1, 8, True, True),
     "agent.matching.ratio": (0, 1, False, True),
     "agent.matching.ransac_px": (0, 100, False, True),

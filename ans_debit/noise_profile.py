@@ -14,9 +14,10 @@ and (scale > 0) one of the negatives' predicted goal points in place of the true
 where the detector believed the goal was, not at the goal (an older profile without those points keeps the
 true t plus the range's error).
 
-The profile keeps the marginal distributions per bin, not the correlation between steps (a detector that
-is wrong about one view tends to be wrong about the next one too), so it is a lower bound on how hard the
-real detector is for the navigator.
+The profile keeps the marginal distributions per bin. A real detector wrong about one view is wrong about
+the next one too: the oracle draws once per view cell (``agent.oracle.profile_view_m`` metres and
+``profile_view_deg`` degrees of heading; the same errors whenever the agent looks from there) rather than
+every step, which would let a navigator average independent errors away.
 """
 
 from __future__ import annotations
@@ -115,7 +116,21 @@ class ProfileNoise:
             return fallback
         return float(np.interp(self.rng.random(), self.q, np.asarray(quantiles, float)))
 
-    def __call__(self, t: np.ndarray, R: np.ndarray, v: float) -> tuple[np.ndarray, np.ndarray, float]:
+    def __call__(
+        self, t: np.ndarray, R: np.ndarray, v: float, key: tuple[int, ...] | None = None
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """Noisy (t, R, v) of the labels (t, R, v). ``key`` (non-negative ints after the first): draw from a
+        generator seeded by it instead of the running one, so the same key gets the same errors."""
+        if key is not None:
+            saved = self.rng
+            self.rng = np.random.default_rng([int(k) % 2**32 for k in key])
+            try:
+                return self._noisy(t, R, v)
+            finally:
+                self.rng = saved
+        return self._noisy(t, R, v)
+
+    def _noisy(self, t: np.ndarray, R: np.ndarray, v: float) -> tuple[np.ndarray, np.ndarray, float]:
         s = self.scale
         kv = _bin(v, V_EDGES)
         if kv == 0 and self.p.get("negatives_v") is not None:

@@ -137,3 +137,41 @@ def test_eval_rpev_writes_a_profile_and_runs_refuse_a_bad_one(tmp_path, capsys):
     )
     assert_one_line_error(code, err, "is not a noise profile")
     assert not (tmp_path / "r" / "episodes.jsonl").exists()
+
+
+def test_the_oracle_draws_once_per_view_so_errors_do_not_average_away(monkeypatch):
+    """The profile's errors are a function of the view (``profile_view_m`` / ``profile_view_deg``): looking
+    again from the same cell and heading gives the same reading, another view a fresh draw; 0 draws every
+    step."""
+    import ans_debit.noise_profile as N
+    from ans_debit.components import OraclePerception, OraclePerceptionConfig
+    from mapping.frames import Pose2D
+
+    ps, pred, neg = _measured(n=600)
+    prof = make_profile(pred, ps, neg)
+    monkeypatch.setattr(N, "read_profile", lambda path: prof)
+
+    class Privileged:
+        pose = Pose2D(x=1.2, z=0.0, yaw=-0.7)
+
+        def true_pose(self):
+            return self.pose
+
+        def goal_labels(self):
+            return SimpleNamespace(t=np.array([0.2, 0.0, 2.5]), R=np.eye(3), v=0.4)
+
+    def perception(view_m):
+        return OraclePerception(OraclePerceptionConfig(profile="p", profile_view_m=view_m), Privileged(), np.random.default_rng(0))
+
+    per = perception(0.5)
+    a, b = per({}), per({})
+    assert a.v == b.v and np.array_equal(a.t, b.t)  # the same view, the same errors
+    Privileged.pose = Pose2D(x=1.3, z=0.0, yaw=-0.7)  # 10 cm on, the same 0.5 m cell
+    assert per({}).v == a.v
+    Privileged.pose = Pose2D(x=2.2, z=0.0, yaw=-0.7)  # another cell: one fresh draw, kept
+    others = {per({}).v for _ in range(3)}
+    assert len(others) == 1 and others != {a.v}
+    Privileged.pose = Pose2D(x=1.2, z=0.0, yaw=-0.7 + math.radians(45.0))  # the same place, another heading
+    assert per({}).v != a.v
+    free = perception(0.0)  # independent: every step a new draw
+    assert len({free({}).v for _ in range(10)}) > 5
