@@ -44,8 +44,10 @@ again when it falls below ``evidence_release`` times that level.
 Look before STOP (``agent.switch.confirm_stop``, either rule). Arrived at the target, the agent turns to
 face the goal camera's believed heading (the v-weighted mean of the sightings' goal orientations near the
 target) and STOPs once a view gives v > T with the goal within ``confirm_distance_m``, or, facing it, if the
-best such view gave ``confirm_ratio * T``; otherwise the place is rejected (no estimate within
-``reject_radius_m`` of it counts again) and exploration resumes.
+best such view gave ``confirm_ratio * T``. A view that sees the goal (v > T) but farther away refines the
+target: the agent seeks that view's estimate and looks again there (at most ``confirm_max_refines`` times
+in a row: most wrong STOPs are a metre or two off, not at the wrong place). Otherwise the place is rejected
+(no estimate within ``reject_radius_m`` of it counts again) and exploration resumes.
 """
 
 from __future__ import annotations
@@ -129,6 +131,7 @@ class ANSAgent:
         self.sightings: list[tuple[float, float, float, float, float]] = []  # x, z, heading dx, dz, v
         self.confirm: dict | None = None
         self.rejections = 0
+        self.refines = 0  # refinements in a row of the look before STOP (reset by a rejection)
 
     # -------------------------------------------------------------------------------------- step
     def _cell(self, pose: Pose2D) -> tuple[float, float]:
@@ -276,6 +279,8 @@ class ANSAgent:
         if near and r.v > cfg.threshold:
             self.mode = Mode.STOP
             return STOP
+        if r is not None and r.v > cfg.threshold and self.refines < cfg.confirm_max_refines:
+            return self._refine(pose, r)
         if near:
             c["best"] = max(c.get("best", 0.0), float(r.v))
         if c["yaw"] is not None and c["turns"] < cfg.confirm_max_turns:
@@ -288,8 +293,23 @@ class ANSAgent:
             return STOP
         self.belief.reject(float(c["target"][0]), float(c["target"][1]), cfg.reject_radius_m)
         self.rejections += 1
+        self.refines = 0
         self.confirm, self.mode, self.fused, self.fused_w = None, Mode.EXPLORE, None, 0.0
         return None
+
+    def _refine(self, pose: Pose2D, rpev: RPEV) -> int | None:
+        """The look saw the goal, farther than the confirm distance: seek this view's estimate instead (the
+        belief forgets the place it stood on: the goal is not there, the detector says, but near)."""
+        c = self.confirm
+        est = goal_point_from_t(pose, rpev.t)
+        self.refines += 1
+        self.confirm = None
+        if self.config.switch.rule == "evidence":
+            self.belief.clear(float(c["target"][0]), float(c["target"][1]), self.config.switch.stop_distance_m * 2)
+            self.belief.add(est[0], est[1], self.config.switch.evidence_level * self.config.switch.threshold, 0.3)
+        self.fused, self.fused_w, self.since_support = np.array(est), max(float(rpev.v), 1e-3), 0
+        self.mode = Mode.SEEK
+        return self._seek(pose, self._cell(pose))
 
     def _seek(self, pose: Pose2D, cell) -> int | None:
         cfg = self.config.switch

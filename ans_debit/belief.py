@@ -77,6 +77,14 @@ class GoalBelief:
                 mask[win] &= d2 > keep[2] ** 2
         self.mass[mask] *= np.float32(max(factor, 0.0))
 
+    def clear(self, x: float, z: float, radius_m: float) -> None:
+        """Zero the evidence within ``radius_m`` of (x, z), without rejecting the place for good."""
+        w = self._window(x, z, radius_m)
+        if w is None:
+            return
+        win, d2 = w
+        self.mass[win][d2 <= radius_m**2] = 0.0
+
     def reject(self, x: float, z: float, radius_m: float) -> None:
         """Clear a place for good (``radius_m`` around (x, z))."""
         w = self._window(x, z, radius_m)

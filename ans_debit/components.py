@@ -97,6 +97,10 @@ class SwitchConfig:
     """At most this many turns to face the goal's heading before judging the view."""
     reject_radius_m: float = 1.0
     """A rejected place: no estimate within this of it counts again (metres)."""
+    confirm_max_refines: int = 3
+    """Look before STOP: a view that sees the goal (v > T) farther than ``confirm_distance_m`` moves the
+    target to that view's estimate (the goal is near, the estimate was off) instead of rejecting the place,
+    at most this many times in a row; 0: such a view does not confirm and the place is judged as above."""
 
 
 @dataclass(frozen=True)

@@ -120,6 +120,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.switch.evidence_miss": (0, 1, True, True),
     "agent.switch.confirm_distance_m": (0, INF, False, False),
     "agent.switch.confirm_max_turns": (0, 1000, True, True),
+    "agent.switch.confirm_max_refines": (0, 1000, True, True),
     "agent.switch.confirm_ratio": (0, 1, True, True),
     "agent.switch.reject_radius_m": (0, INF, True, False),
     "agent.planner.step_size_cells": (1, 1000, True, True),

@@ -129,3 +129,31 @@ def test_look_before_stop_turns_to_the_goal_heading_and_stops_only_on_confirmati
     c._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), right, 0.9))
     c.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), right, 0.1)
     assert _seek_at(c, P0) == RIGHT
+
+
+@pytest.mark.parametrize("rule", ["first", "evidence"])
+def test_a_look_that_sees_the_goal_farther_on_refines_the_target_instead_of_rejecting(rule):
+    """Arrived at an estimate 0.3 m ahead, the look sees the goal (v > T) 2.5 m on: the target moves there
+    (seek again, nothing rejected), at most ``confirm_max_refines`` times in a row; with 0 the place is
+    judged as before (rejected: the view was not within the confirm distance)."""
+    a = make(rule=rule, confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_max_refines=2)
+    a.mode, a.fused, a.fused_w = Mode.SEEK, np.array([0.0, -0.3]), 1.0
+    a.last_rpev = est(2.5, v=0.9)
+    action = _seek_at(a, P0)
+    assert action is not None and action != STOP
+    assert a.mode == Mode.SEEK and a.confirm is None and a.rejections == 0 and a.refines == 1
+    assert np.allclose(a.fused, [0.0, -2.5], atol=0.1)
+    if rule == "evidence":  # the belief's peak moved with it, the place stood on forgot
+        peak, xz = a.belief.peak()
+        assert np.allclose(xz, [0.0, -2.5], atol=0.15) and a.belief.mass[a.map.spec.world_to_cell(0.0, -0.3)] == 0
+    # arrived at the refined target, seen farther again: the second refine; a third is not allowed
+    a.fused = np.array([0.0, -0.3])
+    assert _seek_at(a, P0) != STOP and a.refines == 2
+    a.fused = np.array([0.0, -0.3])
+    a.last_rpev = est(2.5, v=0.9)
+    assert _seek_at(a, P0) is None and a.rejections == 1 and a.refines == 0 and a.mode == Mode.EXPLORE
+    # confirm_max_refines 0: not confirmed, not refined: rejected
+    b = make(rule=rule, confirm_stop=True, stop_distance_m=0.35, confirm_max_turns=0, confirm_max_refines=0)
+    b.mode, b.fused, b.fused_w = Mode.SEEK, np.array([0.0, -0.3]), 1.0
+    b.last_rpev = est(2.5, v=0.9)
+    assert _seek_at(b, P0) is None and b.rejections == 1 and b.mode == Mode.EXPLORE
