@@ -36,6 +36,10 @@ from perception.blocks import PointwiseConv2d
 from .projection import EgoMap, MapperConfig, project_depth
 
 DESIGNS = ("ans", "depth")
+NCHW_FROM_STAGE = 2
+"""At inference (no gradients) the encoder's stages from this one on (stride 16 and 32) run in NCHW: on one
+CPU core their 3 x 3 convolutions of 8 x 8 and 4 x 4 maps take about half the time they take channels-last,
+and the mapper's step about 12% less (``ans-debit bench agent``). Training keeps channels-last throughout."""
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
 STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
 
@@ -119,7 +123,9 @@ class Encoder(nn.Module):
         s = self.stem(x)
         feats = [s]
         y = self.pool(s)
-        for st in self.stages:
+        for i, st in enumerate(self.stages):
+            if i == NCHW_FROM_STAGE and not torch.is_grad_enabled():
+                y = y.contiguous()  # inference: the small deep maps convolve faster in NCHW than channels-last
             y = st(y)
             feats.append(y)
         return feats

@@ -107,10 +107,25 @@ class _Outputs(nn.Module):
             self.rot.bias.copy_(torch.eye(3).reshape(-1))
 
     def _predict(self, h: torch.Tensor, covis: torch.Tensor | None = None) -> RPEVOut:
+        R_raw = self.rot(h).reshape(-1, 3, 3)
+        return RPEVOut(self.t(h), special_procrustes(R_raw), self.vis(h).squeeze(-1), R_raw, covis)
+
+
+def special_procrustes(M: torch.Tensor) -> torch.Tensor:
+    """The rotation nearest (Frobenius) to each 3 x 3 matrix of ``M`` (B, 3, 3): roma's differentiable one
+    where gradients flow, and without them an SVD in float64 (U diag(1, 1, det(U V^T)) V^T), the same
+    rotation at a twentieth of the cost of one navigator step's encoder call."""
+    if torch.is_grad_enabled() and M.requires_grad:
         import roma
 
-        R_raw = self.rot(h).reshape(-1, 3, 3)
-        return RPEVOut(self.t(h), roma.special_procrustes(R_raw), self.vis(h).squeeze(-1), R_raw, covis)
+        return roma.special_procrustes(M)
+    import numpy as np
+
+    a = M.detach().to("cpu", torch.float64).numpy()
+    U, _, Vt = np.linalg.svd(a)
+    flip = np.ones(a.shape[:-1])
+    flip[..., 2] = np.sign(np.linalg.det(U @ Vt))
+    return torch.from_numpy((U * flip[..., None, :]) @ Vt).to(M.device, M.dtype)
 
 
 class RPEVHead(_Outputs):

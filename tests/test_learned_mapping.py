@@ -468,3 +468,21 @@ def test_corrected_pose_adds_the_estimators_residual_to_the_sensed_motion():
     # the next step starts from the corrected estimate
     p2 = src({"pose": np.array([0.0, -0.25, 0.0])})  # no motion
     assert (p2.x, p2.z, p2.yaw) == pytest.approx((q.x, q.z, q.yaw))
+
+
+@pytest.mark.parametrize("design", ["ans", "depth"])
+def test_inference_layout_gives_the_training_layouts_output(design):
+    """Without gradients the deep stages run in NCHW (``NCHW_FROM_STAGE``), with them channels-last: the same
+    outputs up to float rounding, and the inference layout really is the other one."""
+    import mapping.learned as L
+
+    torch.manual_seed(0)
+    m = LearnedMapper(LearnedMapperConfig(design=design, width=8, fc_dim=32)).eval()
+    x = m.preprocess(torch.from_numpy(np.random.default_rng(0).integers(0, 255, (2, 112, 112, 3), dtype=np.uint8)))
+    with torch.no_grad():
+        fast = m(x)
+        feats = m.encoder(x)
+    slow = m(x)
+    assert torch.allclose(fast, slow.detach(), atol=1e-4, rtol=1e-4)
+    assert feats[L.NCHW_FROM_STAGE + 1].is_contiguous()
+    assert not feats[L.NCHW_FROM_STAGE].is_contiguous()  # the earlier stages stay channels-last

@@ -668,3 +668,30 @@ def test_a_conv_stem_gives_the_same_tokens_interface_and_round_trips_through_a_c
         variant("debit-p", patch_embed="conv", patch_size=14, img_size=112)
     with pytest.raises(ValueError, match="neither linear nor conv"):
         variant("debit-p", patch_embed="cnn")
+
+
+def test_special_procrustes_without_gradients_is_the_nearest_rotation():
+    """The inference path (an SVD in float64) against roma's differentiable one, and against the definition:
+    a rotation (R^T R = I, det +1) no farther from M than any of 2,000 random rotations."""
+    import roma
+    import torch
+
+    from perception.model import special_procrustes
+
+    g = torch.Generator().manual_seed(0)
+    M = torch.randn(64, 3, 3, generator=g)
+    M[:8] *= -1  # some with det < 0: the nearest rotation is not the orthogonal polar factor
+    with torch.no_grad():
+        R = special_procrustes(M)
+    assert torch.allclose(R, roma.special_procrustes(M), atol=1e-5)
+    eye = torch.eye(3).expand(64, 3, 3)
+    assert torch.allclose(R.transpose(1, 2) @ R, eye, atol=1e-5)
+    assert torch.allclose(torch.linalg.det(R), torch.ones(64), atol=1e-5)
+    others = roma.random_rotmat(2000, generator=g) if "generator" in roma.random_rotmat.__code__.co_varnames else roma.random_rotmat(2000)
+    best = (R - M).flatten(1).norm(dim=1)
+    for k in range(8):
+        assert best[k] <= (others - M[k]).flatten(1).norm(dim=1).min() + 1e-5
+    Mg = M.clone().requires_grad_(True)  # with gradients: roma's, differentiable
+    Rg = special_procrustes(Mg)
+    Rg.sum().backward()
+    assert Mg.grad is not None and torch.allclose(Rg.detach(), R, atol=1e-5)
