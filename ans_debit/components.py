@@ -329,7 +329,8 @@ class OraclePerception:
             if self.view_m > 0 and self.view_deg > 0:  # the view's cell: the same errors from the same view
                 p = self.privileged.true_pose()
                 yaw = math.degrees(p.yaw) % 360.0
-                key = (self.view_seed, math.floor(p.x / self.view_m), math.floor(p.z / self.view_m), int(yaw // self.view_deg))
+                cell = (math.floor(p.x / self.view_m), math.floor(p.z / self.view_m), int(yaw // self.view_deg))
+                key = (self.view_seed, *cell)
             t, R, v = self.profile(t, lab.R, v, key=key)
             return RPEV(t, R, v)
         if self.noise > 0:

@@ -4,9 +4,9 @@
 set, per bin of the true visibility v* (``V_EDGES``), the quantiles of the error v - v*; on the
 same-apartment negatives (v* = 0, another path's goal), the quantiles of the predicted v (the false
 positives) and up to ``NEGATIVE_POINTS`` of the predicted goal points (t's right and forward components:
-where a false positive sends the agent); per bin of the true range ||t*|| (``RANGE_EDGES``), the quantiles of the translation error's
-right (x) and forward (z) components and of the rotation error angle. ``--set agent.oracle.profile=FILE``
-gives the oracle perception those errors (``ProfileNoise``): each step it draws, from the simulator's
+where a false positive sends the agent); per bin of the true range ||t*|| (``RANGE_EDGES``), the quantiles
+of the translation error's right (x) and forward (z) components and of the rotation error angle.
+``--set agent.oracle.profile=FILE`` gives the oracle perception those errors (``ProfileNoise``): each step it draws, from the simulator's
 labels' bins, an error from each measured distribution (inverse CDF, linear between the stored quantiles),
 times ``agent.oracle.profile_scale`` (0: the oracle, 1: the measured detector, 2: twice its errors). A goal
 out of view (v* = 0) gets the negatives' v: what the detector says looking at the apartment's other places,

@@ -161,7 +161,9 @@ def test_the_oracle_draws_once_per_view_so_errors_do_not_average_away(monkeypatc
             return SimpleNamespace(t=np.array([0.2, 0.0, 2.5]), R=np.eye(3), v=0.4)
 
     def perception(view_m):
-        return OraclePerception(OraclePerceptionConfig(profile="p", profile_view_m=view_m), Privileged(), np.random.default_rng(0))
+        return OraclePerception(
+            OraclePerceptionConfig(profile="p", profile_view_m=view_m), Privileged(), np.random.default_rng(0)
+        )
 
     per = perception(0.5)
     a, b = per({}), per({})

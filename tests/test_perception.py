@@ -687,7 +687,8 @@ def test_special_procrustes_without_gradients_is_the_nearest_rotation():
     eye = torch.eye(3).expand(64, 3, 3)
     assert torch.allclose(R.transpose(1, 2) @ R, eye, atol=1e-5)
     assert torch.allclose(torch.linalg.det(R), torch.ones(64), atol=1e-5)
-    others = roma.random_rotmat(2000, generator=g) if "generator" in roma.random_rotmat.__code__.co_varnames else roma.random_rotmat(2000)
+    torch.manual_seed(1)
+    others = roma.random_rotmat(2000)
     best = (R - M).flatten(1).norm(dim=1)
     for k in range(8):
         assert best[k] <= (others - M[k]).flatten(1).norm(dim=1).min() + 1e-5
