@@ -8,8 +8,8 @@ where a false positive sends the agent); per bin of the true range ||t*|| (``RAN
 of the translation error's right (x) and forward (z) components and of the rotation error angle.
 ``--set agent.oracle.profile=FILE`` gives the oracle perception those errors (``ProfileNoise``): it draws,
 from the simulator's labels' bins, an error from each measured distribution (inverse CDF, linear between
-the stored quantiles), times ``agent.oracle.profile_scale`` (0: the oracle, 1: the measured detector, 2: twice its errors). A goal
-out of view (v* = 0) gets the negatives' v: what the detector says looking at the apartment's other places,
+the stored quantiles), times ``agent.oracle.profile_scale`` (0: the oracle, 1: the measured detector, 2:
+twice its errors). A goal out of view (v* = 0) gets the negatives' v: what the detector says looking at the apartment's other places,
 and (scale > 0) one of the negatives' predicted goal points in place of the true t: a false positive points
 where the detector believed the goal was, not at the goal (an older profile without those points keeps the
 true t plus the range's error).
