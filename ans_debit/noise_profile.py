@@ -1,18 +1,18 @@
 """Detector-noise profiles: a goal detector's measured errors, replayed by the oracle perception.
 
 ``ans-debit eval rpev --profile-out FILE`` writes a profile of the detector it scores (JSON): on the pair
-set, per bin of the true visibility v* (``V_EDGES``), the quantiles of the error v - v*; on the
-same-apartment negatives (v* = 0, another path's goal), the quantiles of the predicted v (the false
-positives) and up to ``NEGATIVE_POINTS`` of the predicted goal points (t's right and forward components:
-where a false positive sends the agent); per bin of the true range ||t*|| (``RANGE_EDGES``), the quantiles
-of the translation error's right (x) and forward (z) components and of the rotation error angle.
-``--set agent.oracle.profile=FILE`` gives the oracle perception those errors (``ProfileNoise``): it draws,
-from the simulator's labels' bins, an error from each measured distribution (inverse CDF, linear between
-the stored quantiles), times ``agent.oracle.profile_scale`` (0: the oracle, 1: the measured detector, 2:
-twice its errors). A goal out of view (v* = 0) gets the negatives' v: what the detector says looking at the apartment's other places,
-and (scale > 0) one of the negatives' predicted goal points in place of the true t: a false positive points
-where the detector believed the goal was, not at the goal (an older profile without those points keeps the
-true t plus the range's error).
+set, per bin of the true visibility v* (``V_EDGES``), the quantiles of the error v - v*; on the same-
+apartment negatives (v* = 0, another path's goal), the quantiles of the predicted v (the false positives)
+and up to ``NEGATIVE_POINTS`` of the predicted goal points (t's right and forward components: where a
+false positive sends the agent); per bin of the true range ||t*|| (``RANGE_EDGES``), the quantiles of the
+translation error's right (x) and forward (z) components and of the rotation error angle. ``--set
+agent.oracle.profile=FILE`` gives the oracle perception those errors (``ProfileNoise``): it draws, from
+the simulator's labels' bins, an error from each measured distribution (inverse CDF, linear between the
+stored quantiles), times ``agent.oracle.profile_scale`` (0: the oracle, 1: the measured detector, 2: twice
+its errors). A goal out of view (v* = 0) gets the negatives' v: what the detector says looking at the
+apartment's other places, and (scale > 0) one of the negatives' predicted goal points in place of the true
+t: a false positive points where the detector believed the goal was, not at the goal (an older profile
+without those points keeps the true t plus the range's error).
 
 The profile keeps the marginal distributions per bin. A real detector wrong about one view is wrong about
 the next one too: the oracle draws once per view cell (``agent.oracle.profile_view_m`` metres and
