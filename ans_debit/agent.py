@@ -16,6 +16,8 @@ One step (``ANSAgent.act``):
 2. the mapper registers the patch into the global map at that pose (``gt``: the scene's true obstacles,
    explored still from what was seen);
 3. perception gives (t, R, v) (``oracle``: the simulator's labels, optionally noisy; ``none``: v = 0);
+   DEBiT beside the learned mapper runs in a second thread from the step's start, while 1-2 run
+   (``agent.parallel_perception``; the result is the same);
 4. the switch (below) decides between explore and seek;
 5. explore: the frontier policy picks a long-term goal every ``global_every_steps`` steps (or when the
    goal was reached or became unreachable); when no frontier is left, the agent revisits the explored
@@ -132,6 +134,15 @@ class ANSAgent:
         self.confirm: dict | None = None
         self.rejections = 0
         self.refines = 0  # refinements in a row of the look before STOP (reset by a rejection)
+        self._parallel = bool(
+            cfg.parallel_perception
+            and getattr(self.perception, "parallel_safe", False)
+            and getattr(self.mapper, "overlaps_perception", False)
+        )
+        if self._parallel and getattr(self, "_pool", None) is None:  # one thread for the agent's lifetime
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="perception")
 
     # -------------------------------------------------------------------------------------- step
     def _cell(self, pose: Pose2D) -> tuple[float, float]:
@@ -155,6 +166,8 @@ class ANSAgent:
         if not self._goal_started:
             self.perception.reset(obs["imagegoal"])
             self._goal_started = True
+        # the detector reads only the observation: it may run while the mapper and the pose work
+        pending = self._pool.submit(self.perception, obs) if self._parallel else None
         pose = self.pose_source(obs)
         ego = self.mapper.project(obs)
         if hasattr(self.pose_source, "correct"):  # refine the pose by matching the patch against the map
@@ -169,7 +182,7 @@ class ANSAgent:
         self.map.mark_agent(pose)
         self.trajectory.append((pose.x, pose.z))
         # perception and the switch
-        rpev = self.perception(obs)
+        rpev = pending.result() if pending is not None else self.perception(obs)
         self.last_rpev = rpev
         if cfg.switch.rule == "evidence":
             self._evidence(pose, rpev, self.map.seen(self.last_ego, pose, self.mapper.resolution_m))

@@ -174,6 +174,12 @@ class AgentConfig:
     initial_spin: bool = True
     """Turn a full circle at the start (turns cost no path length) to map the surroundings and look for the
     goal before choosing where to go."""
+    parallel_perception: bool = True
+    """Run the goal detector in a second thread while the mapper and the pose work on the same observation
+    (both read only the observation; the step's result is the same, bit for bit). Only for detectors that
+    declare it safe (``parallel_safe``: DEBiT) beside a mapper that runs a network (``overlaps_perception``:
+    the learned one; beside the cheap depth projection the thread costs more than it hides). On one free
+    core it gains nothing; on two it hides the shorter of the encoder and the learned mapper."""
     turn_angle_deg: float = 10.0
     """The agent's own belief of its turn step (degrees): full circles take 360 / this turns, and the planner
     turns while its heading error exceeds about half of it. The environment's real turn is
@@ -243,6 +249,9 @@ def learned_mapper_model(path: str | None):
 class LearnedMapper(DepthMapper):
     """The depth-free mapper: the egocentric patch predicted from the RGB frame alone (``mapping.learned``),
     registered like the depth projection. It refuses a camera other than the one it was trained for."""
+
+    overlaps_perception = True
+    """A network per step: worth running beside the detector's thread (``AgentConfig.parallel_perception``)."""
 
     def __init__(self, config: LearnedMapperSettings, camera: CameraConfig):
         import torch
@@ -384,6 +393,10 @@ class DebitPerception:
     """The DEBiT binocular encoder with its RPEV head; the goal image is encoded once per episode and its
     tokens reused at every step. ``attention`` holds the last decoder layer's cross-attention (49 x 49,
     mean over heads) of the last step, for the recording."""
+
+    parallel_safe = True
+    """It reads only ``obs["rgb"]`` and its own state, draws no random numbers: the agent may call it in a
+    second thread (``AgentConfig.parallel_perception``)."""
 
     def __init__(self, config: DebitPerceptionConfig):
         import torch

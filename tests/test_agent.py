@@ -94,3 +94,28 @@ def test_fusion_gates_outliers(eps):
     expect = np.array([pose.x - 2.0 * math.sin(pose.yaw), pose.z - 2.0 * math.cos(pose.yaw)])  # 2 m ahead
     # five estimates at 2 m and one outlier at 8 m: the fused point moves by less than 0.15 m
     assert np.linalg.norm(agent.fused - expect) < 0.15
+
+
+def test_the_detector_in_its_own_thread_changes_nothing(eps):
+    """``parallel_perception``: DEBiT runs in a second thread while the learned mapper and the corrected pose
+    work; the rollout (every pose, mode and prediction) is the one of the sequential agent, bit for bit."""
+
+    def run(parallel):
+        env = ImageNavEnv(episodes=eps, depth_sensor=False)
+        agent = ANSAgent(AgentConfig(parallel_perception=parallel))
+        obs, info = env.reset(seed=2, options={"episode_index": 2})
+        agent.reset(2, EnvPrivileged(env))
+        out = []
+        for _ in range(60):
+            a = agent.act({k: obs[k] for k in agent.sensors})
+            r = agent.last_rpev
+            out.append((a, tuple(info["agent_pose"]), agent.mode, r.v, tuple(r.t), agent.map.data.sum()))
+            obs, _, term, _, info = env.step(a)
+            if term:
+                break
+        return out, agent
+
+    seq, a0 = run(False)
+    par, a1 = run(True)
+    assert a0._parallel is False and a1._parallel is True  # the thread really ran the detector
+    assert len(seq) == len(par) and seq == par
