@@ -342,6 +342,8 @@ class ANSAgent:
         self.unreachable = 0 if out.reachable else self.unreachable + 1
         stale = self.since_support >= cfg.stale_steps and straight < cfg.stale_radius_m
         if self.unreachable >= cfg.unreachable_steps or stale:
+            if cfg.rule == "evidence":  # the belief forgets the place, or its peak would switch straight back
+                self.belief.clear(float(self.fused[0]), float(self.fused[1]), cfg.reject_radius_m)
             self.mode, self.fused, self.fused_w, self.unreachable = Mode.EXPLORE, None, 0.0, 0
             return None
         return out.action

@@ -157,3 +157,23 @@ def test_a_look_that_sees_the_goal_farther_on_refines_the_target_instead_of_reje
     b.mode, b.fused, b.fused_w = Mode.SEEK, np.array([0.0, -0.3]), 1.0
     b.last_rpev = est(2.5, v=0.9)
     assert _seek_at(b, P0) is None and b.rejections == 1 and b.mode == Mode.EXPLORE
+
+
+def test_an_unreachable_peak_is_forgotten_so_the_agent_does_not_switch_straight_back():
+    """Evidence rule: the seek falls back after ``unreachable_steps`` plans; the belief clears that place (new
+    sightings may build it again), else its peak would switch back at the next step, for the whole episode."""
+    a = make(rule="evidence", evidence_level=1.0, unreachable_steps=3)
+    seen = np.zeros(a.map.spec.shape, bool)
+    a._evidence(P0, est(2.0, v=0.9), seen)
+    assert a.mode == Mode.SEEK
+    gr, gc = a.map.spec.world_to_cell(0.0, -2.0)
+    a.map.data[0, gr - 8 : gr + 9, gc - 8 : gc + 9] = 1.0  # a box of obstacles around the goal
+    a.map.data[0, gr - 3 : gr + 4, gc - 3 : gc + 4] = 0.0
+    for _ in range(2):
+        assert _seek_at(a, P0) is not None and a.mode == Mode.SEEK
+    assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE
+    a._evidence(P0, est(2.0, v=0.0), seen)  # nothing new seen: no switch back
+    assert a.mode == Mode.EXPLORE and a.belief.peak()[0] < 1.0 * T  # only the bump's tail is left
+    assert not a.belief.rejected.any()  # not rejected for good: a new sighting there counts again
+    a._evidence(P0, est(2.0, v=0.9), seen)
+    assert a.mode == Mode.SEEK
