@@ -35,6 +35,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--max-steps", type=int, default=None)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="passed to every run")
+    ap.add_argument("--label", default=None, help="the arm's name in the table and plot (default: the rule)")
+    ap.add_argument("--also", action="append", default=[], metavar="CURVE.json", help="add another curve's rows")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     try:
@@ -70,7 +72,7 @@ def main(argv=None) -> int:
             sm = json.loads((d / "summary.json").read_text())
             rows.append(
                 {
-                    "rule": rule,
+                    "rule": args.label or rule,
                     "scale": s,
                     "episodes": sm["episodes"],
                     "success_rate": sm["success_rate"],
@@ -86,8 +88,14 @@ def main(argv=None) -> int:
     tmp = out / "curve.json.tmp"
     tmp.write_text(json.dumps(meta, indent=2) + "\n")
     tmp.replace(out / "curve.json")
+    for other in args.also:  # the table and the plot show them too; curve.json keeps this curve's rows
+        try:
+            rows = json.loads(Path(other).read_text())["rows"] + rows
+        except (OSError, ValueError, KeyError) as e:
+            print(f"error: --also '{other}' is not a curve.json of this script ({e})", file=sys.stderr)
+            return 2
     lines = [
-        "| rule | scale | episodes | SR [95% CI] | SPL | soft-SPL | DTG (m) | false-switch rate | wrong-STOP rate |",
+        "| arm | scale | episodes | SR [95% CI] | SPL | soft-SPL | DTG (m) | false-switch rate | wrong-STOP rate |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
 
@@ -118,10 +126,10 @@ def plot(path: Path, rows: list[dict], args) -> None:
         rs = [r for r in rows if r["rule"] == rule]
         x = [r["scale"] for r in rs]
         c = f"C{k}"
-        ax.plot(x, [r["success_rate"] for r in rs], "o-", color=c, label=f"SR, rule {rule}")
+        ax.plot(x, [r["success_rate"] for r in rs], "o-", color=c, label=f"SR, {rule}")
         ax.fill_between(x, [r["sr_ci95"][0] for r in rs], [r["sr_ci95"][1] for r in rs], color=c, alpha=0.15)
         ws = [float("nan") if r["wrong_stop_rate"] is None else r["wrong_stop_rate"] for r in rs]
-        ax.plot(x, ws, "s--", color=c, alpha=0.7, label=f"wrong-STOP rate, rule {rule}")
+        ax.plot(x, ws, "s--", color=c, alpha=0.7, label=f"wrong-STOP rate, {rule}")
     ax.set_xlabel("detector errors (x the measured profile; 0 = oracle)")
     ax.set_ylabel("rate (SR: 95% interval shaded)")
     ax.set_ylim(0, 1)
