@@ -313,13 +313,13 @@ class ANSAgent:
     def _refine(self, pose: Pose2D, rpev: RPEV) -> int | None:
         """The look saw the goal, farther than the confirm distance: seek this view's estimate instead (the
         belief forgets the place it stood on: the goal is not there, the detector says, but near)."""
-        c = self.confirm
+        c, cfg = self.confirm, self.config.switch
         est = goal_point_from_t(pose, rpev.t)
         self.refines += 1
         self.confirm = None
-        if self.config.switch.rule == "evidence":
-            self.belief.clear(float(c["target"][0]), float(c["target"][1]), self.config.switch.stop_distance_m * 2)
-            self.belief.add(est[0], est[1], self.config.switch.evidence_level * self.config.switch.threshold, 0.3)
+        if cfg.rule == "evidence":
+            self.belief.clear(float(c["target"][0]), float(c["target"][1]), cfg.stop_distance_m * 2)
+            self.belief.add(est[0], est[1], cfg.evidence_level * cfg.threshold, cfg.evidence_sigma_m)
         self.fused, self.fused_w, self.since_support = np.array(est), max(float(rpev.v), 1e-3), 0
         self.mode = Mode.SEEK
         return self._seek(pose, self._cell(pose))

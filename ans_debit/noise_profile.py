@@ -111,41 +111,32 @@ class ProfileNoise:
         self.p, self.scale, self.rng = profile, float(scale), rng
         self.q = np.asarray(profile["quantiles"], float)
 
-    def _draw(self, quantiles, fallback: float = 0.0) -> float:
+    def _draw(self, rng: np.random.Generator, quantiles, fallback: float = 0.0) -> float:
         if quantiles is None:
             return fallback
-        return float(np.interp(self.rng.random(), self.q, np.asarray(quantiles, float)))
+        return float(np.interp(rng.random(), self.q, np.asarray(quantiles, float)))
 
     def __call__(
         self, t: np.ndarray, R: np.ndarray, v: float, key: tuple[int, ...] | None = None
     ) -> tuple[np.ndarray, np.ndarray, float]:
         """Noisy (t, R, v) of the labels (t, R, v). ``key`` (non-negative ints after the first): draw from a
         generator seeded by it instead of the running one, so the same key gets the same errors."""
-        if key is not None:
-            saved = self.rng
-            self.rng = np.random.default_rng([int(k) % 2**32 for k in key])
-            try:
-                return self._noisy(t, R, v)
-            finally:
-                self.rng = saved
-        return self._noisy(t, R, v)
-
-    def _noisy(self, t: np.ndarray, R: np.ndarray, v: float) -> tuple[np.ndarray, np.ndarray, float]:
+        rng = self.rng if key is None else np.random.default_rng([int(k) % 2**32 for k in key])
         s = self.scale
         kv = _bin(v, V_EDGES)
         if kv == 0 and self.p.get("negatives_v") is not None:
-            v_out = s * self._draw(self.p["negatives_v"])  # out of view: what it says of other places
+            v_out = s * self._draw(rng, self.p["negatives_v"])  # out of view: what it says of other places
         else:
-            v_out = v + s * self._draw(self.p["v_error"][kv])
+            v_out = v + s * self._draw(rng, self.p["v_error"][kv])
         kr = _bin(float(np.linalg.norm(t)), RANGE_EDGES)
         t = np.array(t, float)
         points = self.p.get("negatives_t_xz")
         if kv == 0 and points and s > 0:  # a false positive points where the detector believed the goal was
-            t[0], t[2] = points[int(self.rng.integers(len(points)))]
+            t[0], t[2] = points[int(rng.integers(len(points)))]
         else:
-            t[0] += s * self._draw(self.p["t_error_x"][kr])
-            t[2] += s * self._draw(self.p["t_error_z"][kr])
-        ang = math.radians(s * self._draw(self.p["rotation_error_deg"][kr])) * (1 if self.rng.random() < 0.5 else -1)
+            t[0] += s * self._draw(rng, self.p["t_error_x"][kr])
+            t[2] += s * self._draw(rng, self.p["t_error_z"][kr])
+        ang = math.radians(s * self._draw(rng, self.p["rotation_error_deg"][kr])) * (1 if rng.random() < 0.5 else -1)
         c, si = math.cos(ang), math.sin(ang)
         yaw = np.array([[c, 0.0, si], [0.0, 1.0, 0.0], [-si, 0.0, c]])
         return t, yaw @ np.asarray(R, float), float(np.clip(v_out, 0.0, 1.0))

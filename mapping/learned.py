@@ -39,7 +39,7 @@ DESIGNS = ("ans", "depth")
 NCHW_FROM_STAGE = 2
 """At inference (no gradients) the encoder's stages from this one on (stride 16 and 32) run in NCHW: on one
 CPU core their 3 x 3 convolutions of 8 x 8 and 4 x 4 maps take about half the time they take channels-last,
-and the mapper's step about 12% less (``ans-debit bench agent``). Training keeps channels-last throughout."""
+and the mapper's step about 12% less CPU time (a micro-benchmark). Training keeps channels-last throughout."""
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
 STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
 

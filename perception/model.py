@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -119,8 +120,6 @@ def special_procrustes(M: torch.Tensor) -> torch.Tensor:
         import roma
 
         return roma.special_procrustes(M)
-    import numpy as np
-
     a = M.detach().to("cpu", torch.float64).numpy()
     U, _, Vt = np.linalg.svd(a)
     flip = np.ones(a.shape[:-1])
