@@ -39,10 +39,10 @@ def viewer(tmp_path_factory):
     p = subprocess.run([*argv, "--out", str(tmp / "r"), "--rrd", str(tmp / "rec")], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     record = json.loads((tmp / "r" / "episodes.jsonl").read_text().splitlines()[0])
-    assert record["switch_step"] is not None
+    assert record["switch_step"] is not None and record["steps"] - 1 - record["switch_step"] >= 3, record
     with WebViewer(tmp / "rec" / "episode-000.rrd", W, H) as v:
         shots = {}
-        for step in (2, record["switch_step"] + 4, record["steps"] - 1):
+        for step in (2, record["switch_step"], record["steps"] - 1):
             v.step(step)
             shots[step] = v.screenshot(tmp / f"step-{step:03d}.png")
     keep = os.environ.get("ANS_DEBIT_SCREENSHOTS")
@@ -51,6 +51,31 @@ def viewer(tmp_path_factory):
         for f in tmp.glob("step-*.png"):
             shutil.copy(f, keep)
     return record, shots
+
+
+@pytest.fixture(scope="module")
+def evidence_viewer(tmp_path_factory):
+    """The evidence rule with the look before STOP demanding an impossible distance (as in test_viz): the
+    oracle's sightings build a belief, and every arrival is rejected and marked; the last step is shot."""
+    from viz.webview import WebViewer
+
+    tmp = tmp_path_factory.mktemp("browser-evidence")
+    flags = ["--max-steps", "150", "--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--threshold", "0.2"]
+    flags += ["--set", "agent.switch.rule=evidence", "--set", "agent.switch.confirm_stop=true"]
+    flags += ["--set", "agent.switch.confirm_distance_m=0.001", "--set", "agent.switch.confirm_ratio=1"]
+    argv = [sys.executable, "-m", "ans_debit.cli", "run", "--episodes", "1", *flags]
+    p = subprocess.run([*argv, "--out", str(tmp / "r"), "--rrd", str(tmp / "rec")], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    record = json.loads((tmp / "r" / "episodes.jsonl").read_text().splitlines()[0])
+    assert record["rejected_places"] >= 1, record
+    with WebViewer(tmp / "rec" / "episode-000.rrd", W, H) as v:
+        v.step(record["steps"] - 1)
+        shot = v.screenshot(tmp / "evidence-last.png")
+    keep = os.environ.get("ANS_DEBIT_SCREENSHOTS")
+    if keep:
+        os.makedirs(keep, exist_ok=True)
+        shutil.copy(tmp / "evidence-last.png", keep)
+    return record, shot
 
 
 def _crop(img, rect, inset=6):
@@ -134,3 +159,19 @@ def test_the_plots_and_the_mode_lanes(viewer):
 
     mode = _crop(img, p["mode"])
     assert _near(mode, lane("explore"), 20).sum() > 500 and _near(mode, lane("seek"), 20).sum() > 100
+
+
+def test_the_goal_belief_and_the_rejected_places_are_drawn_over_a_visible_map(viewer, evidence_viewer):
+    """The evidence rule's layer: the belief's iso-lines in the goal-estimate colour (far more of it than
+    the paper rule's single estimate marker draws), the rejected places' brown marks, and the map still
+    seen under them (a layer that hid the map, as a translucent image of opacity 1 does, fails here)."""
+    _, shot = evidence_viewer
+    _, paper = viewer
+    rect = _panels()["map"]
+    m = _crop(shot, rect)
+    yellow = _near(m, PALETTE["goal_estimate"], 40).sum()
+    paper_yellow = _near(_crop(paper[max(paper)], rect), PALETTE["goal_estimate"], 40).sum()
+    assert yellow > 1500 and yellow > 4 * max(paper_yellow, 1), (int(yellow), int(paper_yellow))
+    assert _near(m, PALETTE["rejected"], 30).sum() > 30
+    share = {k: _near(m, PALETTE[k], 10).mean() for k in ("unknown", "free", "obstacle")}
+    assert share["unknown"] > 0.1 and share["free"] > 0.05 and share["obstacle"] > 0.0005, share

@@ -77,3 +77,50 @@ def test_crop_window_of_an_empty_map_is_centred_and_a_small_map_is_shown_whole()
     assert (a0 + a1) / 2 == pytest.approx(200, abs=40) and a1 - a0 >= 160
     small = np.ones((100, 120), bool)
     assert crop_window(small, [], 30, 160, 40) == (0, 100, 0, 120)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_belief_contours_outline_the_blocks_at_or_above_each_level(seed):
+    """Against the definition: every polyline vertex is the centre of a border block (at or above the
+    level, with a 4-neighbour below it or off the grid), every border block lies on some polyline, and a
+    region one block wide is drawn as its bounds."""
+    from viz.mapview import belief_contours
+
+    rng = np.random.default_rng(seed)
+    h, w, k = 57, 64, 2
+    yy, xx = np.mgrid[0:h, 0:w]
+    mass = np.zeros((h, w), np.float32)
+    for _ in range(4):
+        cy, cx, s, a = rng.uniform(0, h), rng.uniform(0, w), rng.uniform(2, 8), rng.uniform(0.3, 1)
+        mass += a * np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * s * s))
+    peak = float(mass.max()) * 1.1  # the whole map's peak may lie outside the crop
+    out = belief_contours(mass, peak, levels=(0.25, 0.5, 0.75), cells=k)
+    assert {lvl for lvl, _ in out} <= {0.25, 0.5, 0.75} and out
+    H, W = -(-h // k), -(-w // k)
+    coarse = np.zeros((H, W))
+    for i in range(H):
+        for j in range(W):
+            coarse[i, j] = mass[i * k : (i + 1) * k, j * k : (j + 1) * k].max() / peak
+    for level in (0.25, 0.5, 0.75):
+        inside = coarse >= level
+        padded = np.pad(inside, 1)
+        border = inside & ~(padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:])
+        lines = [xy for lvl, xy in out if lvl == level]
+        assert bool(lines) == bool(inside.any())
+        covered = np.zeros_like(border)
+        for xy in lines:
+            assert (xy[0] == xy[-1]).all()
+            if (xy % k == 0).all():  # a one-block-wide region: its bounds
+                (x0, y0), (x1, y1) = xy.min(0) / k, xy.max(0) / k
+                blocks = inside[int(y0) : int(y1), int(x0) : int(x1)]
+                assert blocks.all() and min(blocks.shape) == 1
+                covered[int(y0) : int(y1), int(x0) : int(x1)] = True
+                continue
+            ij = xy[:, ::-1] / k - 0.5
+            assert np.allclose(ij, np.round(ij)) and border[tuple(np.round(ij).astype(int).T)].all()
+            for a, b in zip(ij, ij[1:]):  # the blocks along each straight run
+                n = int(np.abs(b - a).max())
+                for t in range(n + 1):
+                    covered[tuple(np.round(a + (b - a) * t / max(n, 1)).astype(int))] = True
+        assert (covered == border).all(), level
+    assert belief_contours(mass, 0.0) == [] and belief_contours(np.zeros((0, 0)), 1.0) == []

@@ -287,7 +287,7 @@ def test_only_viz_imports_rerun_at_runtime():
 
 def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path):
     """The oracle's visibility passes T = 0.2 a few steps in: the belief layer appears (the goal-estimate
-    colour, its opacity following the belief), and with the look before STOP demanding an impossible
+    colour's iso-lines), and with the look before STOP demanding an impossible
     distance every arrival is rejected and marked."""
     flags = ["--max-steps", "150", "--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--threshold", "0.2"]
     sets = ["--set", "agent.switch.rule=evidence", "--set", "agent.switch.confirm_stop=true"]
@@ -295,12 +295,14 @@ def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path)
     rec = _record(tmp_path, *flags, *sets)
     run = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()][0]
     rows = _rows(rec / "episode-000.rrd")
-    images = [r for s, r in rows.get("/map/belief", []) if r.get("Image:buffer") is not None]
-    assert images and run["switch_step"] is not None
-    fmt = images[-1]["Image:format"][0]
-    h, w = fmt["height"], fmt["width"]
-    px = np.asarray(images[-1]["Image:buffer"][0], np.uint8).reshape(h, w, 4)
-    assert (px[..., :3] == PALETTE["goal_estimate"]).all() and px[..., 3].max() == 200 and px[..., 3].min() == 0
+    lines = [r for s, r in rows.get("/map/belief", []) if r.get("LineStrips2D:strips") is not None]
+    assert lines and run["switch_step"] is not None
+    last = lines[-1]
+    assert last["LineStrips2D:colors"] == [int.from_bytes(bytes([*PALETTE["goal_estimate"], 255]), "big")]
+    strips = [np.asarray(x, float) for x in last["LineStrips2D:strips"]]
+    assert all(len(x) >= 5 and (x[0] == x[-1]).all() for x in strips)  # closed outlines
+    # the highest level (three quarters of the peak) is drawn thickest (ui points are negative radii)
+    assert min(last["LineStrips2D:radii"]) == pytest.approx(-(0.75 + 1.5 * 0.75))
     assert run["wrong_stop"] is False and run["rejected_places"] >= 1
     marks = [r for s, r in rows.get("/map/rejected", []) if r.get("Points2D:positions") is not None]
     assert marks and len(marks[-1]["Points2D:positions"][0]) == run["rejected_places"]

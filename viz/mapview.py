@@ -36,7 +36,7 @@ PALETTE: dict[str, tuple[int, int, int]] = {
 LEGEND = (
     "**map colours**: unknown grey, free cream, obstacle black, visited blue, frontier magenta; "
     "trajectory light red, agent dark red, planned path cyan, long-term goal orange, goal estimate yellow (the "
-    "evidence rule's goal belief a yellow haze, rejected places brown), true goal "
+    "evidence rule's goal belief yellow iso-lines at a quarter, half and three quarters of its peak, rejected places brown), true goal "
     "green; on the true map the believed path is blue"
 )
 """The palette in words, for the recording's episode panel."""
@@ -61,6 +61,45 @@ def colorize(classes: np.ndarray) -> np.ndarray:
     if classes.size and int(classes.max()) >= len(CLASSES):
         raise ValueError(f"map class {int(classes.max())} is not one of {len(CLASSES)} classes")
     return LUT[classes]
+
+
+BELIEF_CELLS = 2
+"""Map cells a side of the grid the goal belief's iso-lines are traced on (``belief_contours``)."""
+BELIEF_LEVELS = (0.25, 0.5, 0.75)
+"""The belief's iso-lines, as shares of its peak."""
+
+
+def belief_contours(
+    mass: np.ndarray, peak: float, levels=BELIEF_LEVELS, cells: int = BELIEF_CELLS
+) -> list[tuple[float, np.ndarray]]:
+    """Iso-lines of a goal belief ``mass`` (H, W) on the map grid: for each level, the outlines of the regions
+    where the belief, max-pooled over ``cells`` x ``cells`` blocks, is at least ``level * peak``, as
+    ``(level, (N, 2) float32 points)`` closed polylines of image (x, y) in cell units (a cell's centre at
+    +0.5, the map image's own convention) through the centres of the region's border blocks (half a block
+    inside its edge); a region one block wide is outlined by its blocks' bounds. ``peak`` is the
+    belief's maximum over the whole map (the crop may not hold it); none at or below 0."""
+    import cv2
+
+    if peak <= 0 or mass.size == 0:
+        return []
+    h, w = mass.shape
+    H, W = -(-h // cells), -(-w // cells)
+    pad = np.zeros((H * cells, W * cells), np.float32)
+    pad[:h, :w] = mass
+    coarse = pad.reshape(H, cells, W, cells).max(axis=(1, 3)) / peak
+    out = []
+    for level in levels:
+        mask = (coarse >= level).astype(np.uint8)
+        if not mask.any():
+            continue
+        contours, _ = cv2.findContours(mask, cv2.RETR_LIST, cv2.CHAIN_APPROX_SIMPLE)
+        for c in contours:
+            xy = (c[:, 0, :].astype(np.float32) + 0.5) * cells
+            if len(xy) < 3:  # a block or a one-block-wide run: its outline, not a point or a segment
+                lo, hi = xy.min(0) - cells / 2, xy.max(0) + cells / 2
+                xy = np.array([lo, [hi[0], lo[1]], hi, [lo[0], hi[1]]], np.float32)
+            out.append((float(level), np.vstack([xy, xy[:1]])))
+    return out
 
 
 def crop_window(

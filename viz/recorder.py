@@ -49,7 +49,7 @@ import numpy as np
 
 from mapping.frames import Pose2D, from_episode_frame, to_episode_frame
 
-from .mapview import CLASSES, LEGEND, PALETTE, crop_window, map_classes
+from .mapview import CLASSES, LEGEND, PALETTE, belief_contours, crop_window, map_classes
 
 ACTION_NAMES = ["STOP", "MOVE_FORWARD", "TURN_LEFT", "TURN_RIGHT", "LOOK_UP", "LOOK_DOWN"]
 MODE_COLORS = {"explore": 0x3C8CDCFF, "seek": 0xF0A000FF, "stop": 0xDC3C3CFF, "oracle": 0x909090FF}
@@ -67,8 +67,6 @@ FLUSH_TIMEOUT_S = 30.0
 
 # the layout (shares of the viewer's width and of each column's height); viz.webview finds the panels by them
 COLUMN_SHARES = [5.0, 2.0, 4.0]
-BELIEF_CELLS = 4
-"""Map cells a side per pixel of the goal-belief layer (a 4 x coarser image: a few KB a logged step)."""
 MAP_COLUMN_ROWS = [4.0, 2.0, 2.0, 1.4]  # maps | visibility plot | distance plot | mode lanes
 IMAGE_COLUMN_ROWS = [1.0, 1.0, 1.0]  # observation | goal image | cross-attention
 SCENE_COLUMN_ROWS = [2.4, 4.5, 3.0]  # episode | 3-D scene | text log
@@ -430,7 +428,7 @@ class RerunRecorder:
         tkey = (spec, (r0, r1, c0, c1))
         if tkey != self.true_key:
             t_classes = np.where(self.true_grid[1][r0:r1, c0:c1], 2, 1).astype(np.uint8)
-            rec.log("true_map/image", rr.SegmentationImage(t_classes))
+            rec.log("true_map/image", rr.SegmentationImage(t_classes, opacity=1.0))
             self.true_key = tkey
 
         def path(entity, points, color):  # points in the episode frame, made pixels only where logged
@@ -532,26 +530,28 @@ class RerunRecorder:
         return float(v), target_d
 
     def _log_belief(self, agent, window) -> None:
-        """The evidence rule's goal belief over the crop (``map/belief``: the goal-estimate colour, its opacity
-        the belief over its peak, BELIEF_CELLS map cells a pixel) and the rejected places (``map/rejected``)."""
+        """The evidence rule's goal belief over the crop as iso-lines (``map/belief``: the goal-estimate colour,
+        ``viz.mapview.belief_contours``, thicker for higher levels) and the
+        rejected places (``map/rejected``). Lines rather than a translucent image: rerun draws an image of
+        opacity 1 over the map without blending (its transparent pixels come out black) and halves the
+        tiles' opacity once another image shares their view."""
         rr, rec = self.rr, self.rec
         belief = getattr(agent, "belief", None)
         if belief is None or belief.mass.shape != agent.map.obstacle.shape:
             return
         r0, r1, c0, c1 = window
-        k = BELIEF_CELLS
-        b = belief.mass[r0:r1, c0:c1]
         peak = float(belief.mass.max())
-        if agent.config.switch.rule == "evidence" and peak > 0:
-            h, w = -(-b.shape[0] // k), -(-b.shape[1] // k)
-            pad = np.zeros((h * k, w * k), np.float32)
-            pad[: b.shape[0], : b.shape[1]] = b
-            coarse = pad.reshape(h, k, w, k).max(axis=(1, 3)) / peak
-            img = np.zeros((h, w, 4), np.uint8)
-            img[..., :3] = PALETTE["goal_estimate"]
-            img[..., 3] = np.round(200 * np.clip(coarse, 0, 1)).astype(np.uint8)
-            rec.log("map/belief", rr.Transform3D(scale=[k, k, 1]))
-            rec.log("map/belief", rr.Image(img, draw_order=15))
+        strips = belief_contours(belief.mass[r0:r1, c0:c1], peak) if agent.config.switch.rule == "evidence" else []
+        if strips:
+            rec.log(
+                "map/belief",
+                rr.LineStrips2D(
+                    [line for _, line in strips],
+                    colors=[PALETTE["goal_estimate"]],
+                    radii=[rr.Radius.ui_points(0.75 + 1.5 * level) for level, _ in strips],
+                    draw_order=15,
+                ),
+            )
             self.belief_logged = True
         elif self.belief_logged:
             rec.log("map/belief", rr.Clear(recursive=False))
@@ -597,7 +597,7 @@ class RerunRecorder:
                 rec.log(path, rr.Transform3D(translation=[j * t - c0, i * t - r0, 0.0]))
             data = tile.tobytes()
             if old != data:
-                rec.log(path, rr.SegmentationImage(tile))
+                rec.log(path, rr.SegmentationImage(tile, opacity=1.0))
                 self.tiles[(i, j)] = data
 
     def _log_path(self, entity: str, points: list, make, frame) -> None:

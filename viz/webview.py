@@ -75,12 +75,26 @@ def _free_port() -> int:
 
 
 class _CORSHandler(SimpleHTTPRequestHandler):
+    def __init__(self, *args, served: threading.Event | None = None, **kwargs):
+        self.served = served
+        super().__init__(*args, **kwargs)
+
     def end_headers(self):
         self.send_header("Access-Control-Allow-Origin", "*")
         super().end_headers()
 
+    def do_GET(self):
+        super().do_GET()
+        if self.served is not None and self.path.endswith(".rrd"):
+            self.served.set()  # the whole file was written to the viewer
+
     def log_message(self, *args):
         pass
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Two screenshots show the same thing (a blinking cursor aside)."""
+    return bool((np.abs(a.astype(np.int16) - b).max(-1) > 30).mean() < 0.001)
 
 
 def _split(total: float, shares: list[float], gap: float = 2.0) -> list[tuple[float, float]]:
@@ -131,7 +145,8 @@ class WebViewer:
         require_browser()
         from playwright.sync_api import sync_playwright
 
-        handler = functools.partial(_CORSHandler, directory=str(self.rrd.parent))
+        self.served = threading.Event()
+        handler = functools.partial(_CORSHandler, directory=str(self.rrd.parent), served=self.served)
         self.httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
         threading.Thread(target=self.httpd.serve_forever, daemon=True).start()
         web_port = _free_port()
@@ -202,17 +217,27 @@ class WebViewer:
 
     def playing(self) -> bool:
         """Whether the play button is lit (the viewer plays the recording while it loads)."""
-        px = self.screenshot()[self.height - 14, 16:36].astype(int)
+        return self._playing(self.screenshot())
+
+    def _playing(self, img: np.ndarray) -> bool:
+        px = img[self.height - 14, 16:36].astype(int)
         return bool((np.abs(px - PLAYING_BLUE).sum(-1) < 40).sum() >= 4)
 
     def _wait_loaded(self) -> float:
+        """Until the recording is in: its file served whole, the viewer done playing it as it arrived, and
+        the page unchanged over two looks 2 s apart (on a busy machine the viewer can sit idle for seconds
+        before it starts, so "not playing" alone is not "loaded")."""
         t0 = time.time()
         time.sleep(5)
-        while self.playing():
+        prev = None
+        while True:
+            img = self.screenshot()
+            if self.served.is_set() and not self._playing(img) and prev is not None and _same(img, prev):
+                break
             if time.time() - t0 > self.load_timeout:
                 raise TimeoutError(f"the recording was still loading after {self.load_timeout:.0f} s")
+            prev = img
             time.sleep(2)
-        time.sleep(2)
         return time.time() - t0
 
     def step(self, n: int, settle: float = 4.0) -> None:
