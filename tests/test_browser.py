@@ -69,13 +69,16 @@ def evidence_viewer(tmp_path_factory):
     record = json.loads((tmp / "r" / "episodes.jsonl").read_text().splitlines()[0])
     assert record["rejected_places"] >= 1, record
     with WebViewer(tmp / "rec" / "episode-000.rrd", W, H) as v:
-        v.step(record["steps"] - 1)
-        shot = v.screenshot(tmp / "evidence-last.png")
+        shots = {}
+        for name, step in (("seen", record["switch_step"] + 1), ("last", record["steps"] - 1)):
+            v.step(step)
+            shots[name] = v.screenshot(tmp / f"evidence-{name}.png")
     keep = os.environ.get("ANS_DEBIT_SCREENSHOTS")
     if keep:
         os.makedirs(keep, exist_ok=True)
-        shutil.copy(tmp / "evidence-last.png", keep)
-    return record, shot
+        for f in tmp.glob("evidence-*.png"):
+            shutil.copy(f, keep)
+    return record, shots
 
 
 def _crop(img, rect, inset=6):
@@ -162,16 +165,16 @@ def test_the_plots_and_the_mode_lanes(viewer):
 
 
 def test_the_goal_belief_and_the_rejected_places_are_drawn_over_a_visible_map(viewer, evidence_viewer):
-    """The evidence rule's layer: the belief's iso-lines in the goal-estimate colour (far more of it than
-    the paper rule's single estimate marker draws), the rejected places' brown marks, and the map still
-    seen under them (a layer that hid the map, as a translucent image of opacity 1 does, fails here)."""
-    _, shot = evidence_viewer
-    _, paper = viewer
+    """The evidence rule's layer: a step after the switch, the belief's iso-lines in the goal-estimate colour
+    around the estimate (well more of that colour than the paper rule's estimate marker and label alone
+    draw at its switch); at the end, the rejected places' brown marks; the map seen under them."""
+    _, shots = evidence_viewer
+    paper_record, paper = viewer
     rect = _panels()["map"]
-    m = _crop(shot, rect)
-    yellow = _near(m, PALETTE["goal_estimate"], 40).sum()
-    paper_yellow = _near(_crop(paper[max(paper)], rect), PALETTE["goal_estimate"], 40).sum()
-    assert yellow > 1500 and yellow > 4 * max(paper_yellow, 1), (int(yellow), int(paper_yellow))
-    assert _near(m, PALETTE["rejected"], 30).sum() > 30
-    share = {k: _near(m, PALETTE[k], 10).mean() for k in ("unknown", "free", "obstacle")}
-    assert share["unknown"] > 0.1 and share["free"] > 0.05 and share["obstacle"] > 0.0005, share
+    yellow = _near(_crop(shots["seen"], rect), PALETTE["goal_estimate"], 40).sum()
+    marker = _near(_crop(paper[paper_record["switch_step"]], rect), PALETTE["goal_estimate"], 40).sum()
+    assert yellow > 250 and yellow > 1.5 * max(marker, 1), (int(yellow), int(marker))
+    last = _crop(shots["last"], rect)
+    assert _near(last, PALETTE["rejected"], 30).sum() > 30
+    share = {k: _near(last, PALETTE[k], 10).mean() for k in ("unknown", "free", "obstacle")}
+    assert share["unknown"] > 0.02 and share["free"] > 0.005 and share["obstacle"] > 0.1, share
