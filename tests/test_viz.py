@@ -307,3 +307,5 @@ def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path)
     marks = [r for s, r in rows.get("/map/rejected", []) if r.get("Points2D:positions") is not None]
     assert marks and len(marks[-1]["Points2D:positions"][0]) == run["rejected_places"]
     assert marks[-1]["Points2D:colors"][0] == int.from_bytes(bytes([*PALETTE["rejected"], 255]), "big")
+    events = [r["TextLog:text"][0] for s, r in rows.get("/log/episode", []) if r.get("TextLog:text") is not None]
+    assert sum("place rejected at" in e for e in events) == run["rejected_places"]

@@ -36,8 +36,8 @@ PALETTE: dict[str, tuple[int, int, int]] = {
 LEGEND = (
     "**map colours**: unknown grey, free cream, obstacle black, visited blue, frontier magenta; "
     "trajectory light red, agent dark red, planned path cyan, long-term goal orange, goal estimate yellow (the "
-    "evidence rule's goal belief yellow iso-lines at a quarter, half and three quarters of its peak, rejected places brown), true goal "
-    "green; on the true map the believed path is blue"
+    "evidence rule's goal belief yellow iso-lines at a quarter, half and three quarters of its peak, rejected "
+    "places brown), true goal green; on the true map the believed path is blue"
 )
 """The palette in words, for the recording's episode panel."""
 

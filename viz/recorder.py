@@ -242,7 +242,8 @@ class RerunRecorder:
         self.tile_spec = self.tile_origin = None
         self.map_logged_at = -(10**9)
         self.belief_logged = False
-        self.rejected_logged = 0
+        self.rejected_logged = None
+        self.rejected_count = 0
         self.true_key = None
         self.true_grid = None
         self.true_traj: list = []
@@ -557,7 +558,13 @@ class RerunRecorder:
             rec.log("map/belief", rr.Clear(recursive=False))
             self.belief_logged = False
         pts = belief.rejected_points
-        if pts and len(pts) != self.rejected_logged:
+        for x, z in pts[self.rejected_count :]:
+            self._event(
+                f"place rejected at x {x:.1f}, z {z:.1f} m: the look before STOP did not confirm the goal", "WARN"
+            )
+        self.rejected_count = len(pts)
+        # in crop pixels: logged again when the crop moves too, or the marks would drift off their places
+        if pts and (len(pts), r0, c0) != self.rejected_logged:
             spec, res = agent.map.spec, agent.map.spec.resolution_m
             rec.log(
                 "map/rejected",
@@ -569,7 +576,7 @@ class RerunRecorder:
                     draw_order=29,
                 ),
             )
-            self.rejected_logged = len(pts)
+            self.rejected_logged = (len(pts), r0, c0)
 
     def _log_tiles(self, classes: np.ndarray, spec, window, t: int) -> None:
         """The map inside ``window`` as tiles on the map's own grid of t cells (``map/tiles/rRRRcCCC``, each
