@@ -10,6 +10,10 @@
 - Same-apartment negatives (``negative_scores``): views paired with the goal view of another path of the
   same apartment that neither sees the other; the false-positive rate of the switch on them.
 
+- Range (``range_scores``, ``by_range``): for the pairs with v* > tau, per bin of the true distance to the
+  goal camera, the median predicted and true distance and the median signed error ||t|| - ||t*|| (the range
+  bias: negative, the detector places the goal too near, and a navigator stops short).
+
 Each overall and per geodesic part, with its number of pairs. A value that does not exist (no pair in a
 group) is None.
 """
@@ -57,6 +61,35 @@ def negative_scores(v_pred: np.ndarray, thresholds=SWITCH_THRESHOLDS) -> dict:
     }
 
 
+RANGE_BINS_M = (1.0, 2.0, 3.0, 5.0)
+"""Upper edges (metres) of the first four true-range bins of ``range_scores``; the last bin is open."""
+
+
+def _range_bin_names() -> list[str]:
+    edges = (0.0, *RANGE_BINS_M)
+    return [f"{a:g}-{b:g}m" for a, b in zip(edges, edges[1:])] + [f">={RANGE_BINS_M[-1]:g}m"]
+
+
+def range_scores(t_pred, t_true, v_true, tau: float = 0.1) -> dict:
+    """Per bin of true range (``RANGE_BINS_M``) over the pairs with v* > tau: ``pairs``, the median true and
+    predicted range and the median of ``||t|| - ||t*||`` (``range_bias_m``); None where a bin is empty."""
+    d_true = np.linalg.norm(np.asarray(t_true, float), axis=1)
+    d_pred = np.linalg.norm(np.asarray(t_pred, float), axis=1)
+    keep = np.asarray(v_true, float) > tau
+    bins = np.searchsorted(np.asarray(RANGE_BINS_M), d_true, side="right")
+    out = {}
+    for b, name in enumerate(_range_bin_names()):
+        sel = keep & (bins == b)
+        empty = not sel.any()
+        out[name] = {
+            "pairs": int(sel.sum()),
+            "median_true_m": None if empty else float(np.median(d_true[sel])),
+            "median_pred_m": None if empty else float(np.median(d_pred[sel])),
+            "range_bias_m": None if empty else float(np.median(d_pred[sel] - d_true[sel])),
+        }
+    return out
+
+
 def rpev_scores(t_pred, R_pred, v_pred, t_true, R_true, v_true, tau: float = 0.1) -> dict:
     """The metrics of one group of pairs (module docstring)."""
     t_err = np.linalg.norm(t_pred - t_true, axis=1)
@@ -88,6 +121,7 @@ def evaluate(pred: dict, labels: dict, part: np.ndarray, part_names, tau: float 
     ]
     out = rpev_scores(*args, tau=tau)
     out["tau"] = tau
+    out["by_range"] = range_scores(args[0], args[3], args[5], tau)
     out["by_part"] = {}
     for k, name in enumerate(part_names):
         sel = np.asarray(part) == k

@@ -142,6 +142,23 @@ def test_rpev_scores_by_hand():
     }
 
 
+def test_range_scores_by_hand():
+    from perception.rpev_metrics import range_scores
+
+    # true ranges 0.5, 1.5, 1.5, 2.5, 4, 6 m (along x, z); the third is below tau and does not count
+    t_true = np.array([[0, 0, 0.5], [0, 0, 1.5], [0, 0, 1.5], [1.5, 0, 2.0], [0, 0, 4.0], [0, 0, 6.0]])
+    v_true = np.array([0.5, 0.5, 0.05, 0.5, 0.5, 0.5])
+    t_pred = t_true * np.array([1.0, 0.8, 3.0, 0.6, 0.5, 1.0])[:, None]  # a detector that shortens far goals
+    s = range_scores(t_pred, t_true, v_true, tau=0.1)
+    assert list(s) == ["0-1m", "1-2m", "2-3m", "3-5m", ">=5m"]
+    assert [b["pairs"] for b in s.values()] == [1, 1, 1, 1, 1]
+    assert s["1-2m"]["median_true_m"] == pytest.approx(1.5) and s["1-2m"]["median_pred_m"] == pytest.approx(1.2)
+    assert s["2-3m"]["range_bias_m"] == pytest.approx(1.5 - 2.5) and s["3-5m"]["range_bias_m"] == pytest.approx(-2.0)
+    assert s["0-1m"]["range_bias_m"] == 0.0 and s[">=5m"]["range_bias_m"] == 0.0
+    none = range_scores(t_pred, t_true, np.zeros(6), tau=0.1)
+    assert all(b["pairs"] == 0 and b["range_bias_m"] is None for b in none.values())
+
+
 def test_evaluate_groups_by_part():
     n = 5
     labels = {"t": np.zeros((n, 3)), "R": np.stack([np.eye(3)] * n), "v": np.full(n, 0.5)}
@@ -150,6 +167,7 @@ def test_evaluate_groups_by_part():
     assert res["pose_acc_1m10deg"] == 100.0 and res["vis_acc"] == 80.0
     assert res["by_part"]["b"]["vis_acc"] == 0.0 and res["by_part"]["c"]["pairs"] == 0
     assert res["by_part"]["e"]["pairs"] == 2 and res["by_part"]["c"]["vis_mae"] is None
+    assert res["by_range"]["0-1m"]["pairs"] == 5 and res["by_range"]["0-1m"]["range_bias_m"] == 0.0
 
 
 # ------------------------------------------------------------------------------------------ commands
