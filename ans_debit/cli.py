@@ -1093,6 +1093,7 @@ def train_configs(args):
         rpev_head=args.rpev_head,
         covis_weight=args.covis_weight,
         corr_weight=args.corr_weight,
+        balance_range=args.balance_range,
         freeze_encoder=args.freeze_encoder,
         seed=args.seed,
         eval_every=args.eval_every,
@@ -1144,6 +1145,7 @@ LEGACY = {
     "train.rpev_head": "flat",
     "train.covis_weight": 0.0,
     "train.corr_weight": 0.0,
+    "train.balance_range": 0.0,
     "data.balance_v": 0.0,
     "data.group_views": 0,
     "train.patch_embed": "linear",
@@ -1525,6 +1527,13 @@ def _add_train(sub) -> None:
             type=_number(float, 0, 1e3),
             default=d["corr_weight"],
             help="weight of the cross-attention correspondence loss (attend to the goal patch you see)",
+        )
+        p.add_argument(
+            "--balance-range",
+            type=_number(float, 0, 1),
+            default=0.0,
+            help="RPEV: weight the pose terms as if this share of the pairs that see the goal were drawn evenly "
+            "over bins of true range (0-1, 1-2, 2-3, 3-5, 5+ m); 0: as drawn",
         )
         p.add_argument(
             "--balance-v",

@@ -560,7 +560,6 @@ def train(
     from perception.train import freeze, load_state, make_optimizer, save_state, train_step
     from viz.figures import training_curves
 
-    from .configtools import first_difference
     from .rundir import RunLock, atomic_write_text, dumps
 
     try:
@@ -595,7 +594,7 @@ def train(
         lock.__enter__()
     try:
         if cfg_path.exists():
-            d = first_difference(json.loads(cfg_path.read_text()), json.loads(dumps(doc)))
+            d = resume_difference(json.loads(cfg_path.read_text()), json.loads(dumps(doc)))
             if d is not None:
                 raise UserError(
                     f"--resume: '{cfg_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} "
@@ -722,6 +721,21 @@ def train(
             lock.__exit__(None, None, None)
 
 
+def resume_difference(old: dict, now: dict) -> tuple[str, object, object] | None:
+    """The first difference between a run's config.json (``old``) and the settings of its resume (``now``),
+    both JSON forms, or None. A setting added since the run began (``ans_debit.cli.LEGACY``) and absent from
+    ``old`` is no difference when ``now`` has its old default: the run went that way."""
+    from .cli import LEGACY
+    from .configtools import first_difference
+
+    now = json.loads(json.dumps(now))
+    for key, value in LEGACY.items():
+        sec, name = key.split(".")
+        if name not in old.get(sec, {}) and now.get(sec, {}).get(name) == value:
+            del now[sec][name]
+    return first_difference(old, now)
+
+
 def default_out(task: str) -> Path:
     return Path("runs") / time.strftime(f"train-{task}-%Y%m%d-%H%M%S")
 
@@ -743,6 +757,7 @@ FLAGS = (
     ("rpev-head", "train.rpev_head"),
     ("covis-weight", "train.covis_weight"),
     ("corr-weight", "train.corr_weight"),
+    ("balance-range", "train.balance_range"),
     ("balance-v", "data.balance_v"),
     ("group-views", "data.group_views"),
     ("patch-embed", "train.patch_embed"),

@@ -23,7 +23,10 @@ Losses.
   times the binary cross-entropy of the per-patch co-visibility logits, plus ``corr_weight`` times the
   cross-entropy of the last decoder layer's cross-attention (mean over heads) against the corresponding
   goal patch, over the observation patches that have one (supervised attention, as coarse matchers train
-  theirs). With ``freeze_encoder`` the encoder gets no gradient.
+  theirs). With ``freeze_encoder`` the encoder gets no gradient. With ``balance_range`` > 0 the pose terms
+  of the pairs with v* > tau are weighted over bins of their true range (``range_weights``), so that the
+  few far pairs are not drowned by the many near ones (a detector trained on the pairs as drawn places far
+  goals too near).
 
 Optimisation: AdamW (betas 0.9, 0.95) with weight decay on matrices only, linear warm-up for
 ``warmup_steps`` then cosine decay to ``min_lr``, gradient clipping at ``grad_clip``.
@@ -79,6 +82,9 @@ class TrainConfig:
     """RPEV: weight of the per-patch co-visibility loss (needs the pooled head)."""
     corr_weight: float = 0.0
     """RPEV: weight of the cross-attention correspondence loss."""
+    balance_range: float = 0.0
+    """RPEV: the pose terms' weights count the pairs with v* > tau as if this share of them were drawn evenly
+    over the bins of true range (``range_weights``); 0: as drawn."""
     freeze_encoder: bool = False
     seed: int = 0
     eval_every: int = 200
@@ -112,6 +118,8 @@ class TrainConfig:
             raise ValueError("covis_weight must be at least 0, and needs the pooled head (--rpev-head pooled)")
         if self.corr_weight < 0:
             raise ValueError(f"corr_weight must be at least 0, not {self.corr_weight}")
+        if not 0.0 <= self.balance_range <= 1.0:
+            raise ValueError(f"balance_range must be in [0, 1], not {self.balance_range}")
         if not self.head_lr_scale > 0:
             raise ValueError(f"head_lr_scale must be positive, not {self.head_lr_scale}")
         if not (self.lr > 0 and 0 <= self.min_lr <= self.lr):
@@ -138,6 +146,26 @@ def croco_loss(pred: torch.Tensor, img1: torch.Tensor, keep: torch.Tensor, p: in
     return (per_patch * masked).sum() / masked.sum().clamp(min=1.0)
 
 
+def range_weights(t: torch.Tensor, v: torch.Tensor, tau: float, share: float) -> torch.Tensor:
+    """(B,) weights of the pose terms: among the pairs with v* > tau, a pair whose true range ||t*|| falls
+    in bin b (``perception.rpev_metrics.RANGE_BINS_M``) weighs q_b / p_b, with p_b the bin's share of those
+    pairs and q_b = (1 - share) p_b + share / (non-empty bins); they average 1 over those pairs. The other
+    pairs weigh 1 (the gate drops their pose terms anyway)."""
+    from .rpev_metrics import RANGE_BINS_M
+
+    gate = v > tau
+    w = torch.ones_like(v)
+    n = int(gate.sum())
+    if share <= 0 or n == 0:
+        return w
+    edges = torch.tensor(RANGE_BINS_M, dtype=t.dtype, device=t.device)
+    bins = torch.bucketize(t.norm(dim=-1), edges, right=True)[gate]
+    p = torch.bincount(bins, minlength=len(RANGE_BINS_M) + 1).to(v.dtype) / n
+    q = (1.0 - share) * p + share * (p > 0).to(v.dtype) / int((p > 0).sum())
+    w[gate] = (q / torch.where(p > 0, p, torch.ones_like(p)))[bins]
+    return w
+
+
 def rpev_loss(
     out,
     t: torch.Tensor,
@@ -151,14 +179,17 @@ def rpev_loss(
     corr: torch.Tensor | None = None,
     corr_weight: float = 0.0,
     w: torch.Tensor | None = None,
+    balance_range: float = 0.0,
 ):
     """(total, parts) for a batch (module docstring); ``out`` is a ``perception.model.RPEVOut``. ``w`` (B,):
-    the pairs' weights (mean 1; None: all 1), for every term."""
+    the pairs' weights (mean 1; None: all 1), for every term; ``balance_range``: the pose terms' range
+    weights (``range_weights``) on top."""
     w = torch.ones_like(v) if w is None else w
     gate = (v > tau).float()
+    w_pose = w * gate * range_weights(t, v, tau, balance_range)
     l_v = (w * (out.v - v).abs()).mean()
-    l_t = (w * gate * (out.t - t).abs().sum(-1)).mean()
-    l_R = (w * gate * (out.R - R).abs().sum((-1, -2))).mean()
+    l_t = (w_pose * (out.t - t).abs().sum(-1)).mean()
+    l_R = (w_pose * (out.R - R).abs().sum((-1, -2))).mean()
     l_reg = ((out.R_raw - out.R.detach()) ** 2).sum((-1, -2)).mean()
     total = l_v + l_t + l_R + rot_reg * l_reg
     parts = {"v": l_v, "t": l_t, "R": l_R, "reg": l_reg}
@@ -254,6 +285,7 @@ def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size:
             batch.get("corr"),
             cfg.corr_weight,
             batch.get("w"),
+            cfg.balance_range,
         )
     opt.zero_grad(set_to_none=True)
     loss.backward()

@@ -71,6 +71,52 @@ def test_learning_rate_schedule():
         TrainConfig(mask_ratio=1.0).check()
 
 
+def test_range_weights_against_counting_by_hand():
+    from perception.train import range_weights
+
+    # true ranges: 0.5, 0.7, 0.9 (bin 0-1 m), 1.5 (1-2 m), 4.0 (3-5 m); one more at 2.5 m below tau
+    d = torch.tensor([0.5, 0.7, 0.9, 1.5, 4.0, 2.5])
+    t = torch.stack([torch.zeros(6), torch.zeros(6), d], -1)
+    v = torch.tensor([0.5, 0.5, 0.5, 0.5, 0.5, 0.05])
+    w = range_weights(t, v, tau=0.1, share=1.0)
+    # fully balanced: three non-empty bins of a third each; bin 0 holds 3 of the 5 gated pairs
+    ref = [(1 / 3) / (3 / 5)] * 3 + [(1 / 3) / (1 / 5)] * 2 + [1.0]
+    assert w.tolist() == pytest.approx(ref)
+    assert float(w[:5].mean()) == pytest.approx(1.0)
+    half = range_weights(t, v, tau=0.1, share=0.5)
+    assert half[0] == pytest.approx((0.5 * 3 / 5 + 0.5 / 3) / (3 / 5)) and float(half[:5].mean()) == pytest.approx(1.0)
+    assert range_weights(t, v, 0.1, 0.0).tolist() == [1.0] * 6
+    assert range_weights(t, torch.zeros(6), 0.1, 1.0).tolist() == [1.0] * 6
+    # in the loss: the translation term of each gated pair is scaled by its weight
+    eye = torch.eye(3).expand(6, 3, 3)
+    err = torch.arange(1.0, 7.0)
+    out = RPEVOut(t=t + err[:, None] * torch.tensor([1.0, 0, 0]), R=eye, v=v, R_raw=eye)
+    _, plain = rpev_loss(out, t, eye, v, tau=0.1, rot_reg=0.0)
+    _, bal = rpev_loss(out, t, eye, v, tau=0.1, rot_reg=0.0, balance_range=1.0)
+    assert plain["t"] == pytest.approx(15 / 6) and bal["t"] == pytest.approx(float((w * err)[:5].sum()) / 6)
+    assert bal["t"] != pytest.approx(plain["t"])
+    with pytest.raises(ValueError, match="balance_range"):
+        TrainConfig(balance_range=1.5).check()
+
+
+def test_a_run_from_before_a_setting_existed_resumes_with_its_old_default_only():
+    from dataclasses import asdict
+
+    from ans_debit.training import DataConfig, resume_difference
+
+    now = json.loads(json.dumps({"train": asdict(TrainConfig(task="rpev")), "data": asdict(DataConfig())}))
+    old = json.loads(json.dumps(now))
+    del old["train"]["balance_range"]  # a config.json written before --balance-range existed
+    assert resume_difference(old, now) is None
+    changed = json.loads(json.dumps(now))
+    changed["train"]["balance_range"] = 0.3
+    assert resume_difference(old, changed) == ("train.balance_range", "<missing>", 0.3)
+    changed = json.loads(json.dumps(now))
+    changed["train"]["lr"] = 1.0
+    assert resume_difference(old, changed)[0] == "train.lr"
+    assert "balance_range" in now["train"]  # the caller's dict is left alone
+
+
 def _batches(task, n, seed=0):
     g = torch.Generator().manual_seed(seed)
     for _ in range(n):
