@@ -1139,18 +1139,6 @@ def cmd_train(args) -> int:
     return _run_trainer(train, cfg, data, out, args)
 
 
-LEGACY = {
-    "data.mix_chunks": 1,
-    "train.head_lr_scale": 1.0,
-    "train.rpev_head": "flat",
-    "train.covis_weight": 0.0,
-    "train.corr_weight": 0.0,
-    "train.balance_range": 0.0,
-    "data.balance_v": 0.0,
-    "data.group_views": 0,
-    "train.patch_embed": "linear",
-    "train.snapshot_every": 0,
-}
 """Settings added after runs were made, and the value those runs had."""
 
 
@@ -1161,7 +1149,7 @@ def command_from_config(doc: dict, out: str) -> str | None:
     from dataclasses import asdict
 
     from .rundir import dumps
-    from .training import FLAGS, get_key
+    from .training import FLAGS, LEGACY, get_key
 
     t = doc["train"]
     argv = ["train", t["task"]]

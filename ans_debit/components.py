@@ -86,9 +86,11 @@ class SwitchConfig:
     """...growing by this per metre of predicted range."""
     evidence_miss: float = 0.3
     """evidence: a look multiplies the belief on the cells it sees by 1 - miss * (1 - min(v / T, 1))."""
-    confirm_stop: bool = False
+    confirm_stop: bool = True
     """Look before STOP: on arriving, turn to the goal's believed heading and STOP only if that view gives
-    v > T with the goal within ``confirm_distance_m``; otherwise reject the place and explore on."""
+    v > T with the goal within ``confirm_distance_m``; otherwise reject the place and explore on. On by
+    default: on 56 val episodes it never lowered SR and always cut the wrong STOPs (docs/switch-and-stop.md);
+    false is the paper's agent."""
     confirm_distance_m: float = 1.0
     """The predicted distance to the goal camera that confirms a STOP (metres)."""
     confirm_ratio: float = 0.6

@@ -723,9 +723,8 @@ def train(
 
 def resume_difference(old: dict, now: dict) -> tuple[str, object, object] | None:
     """The first difference between a run's config.json (``old``) and the settings of its resume (``now``),
-    both JSON forms, or None. A setting added since the run began (``ans_debit.cli.LEGACY``) and absent from
+    both JSON forms, or None. A setting added since the run began (``LEGACY``) and absent from
     ``old`` is no difference when ``now`` has its old default: the run went that way."""
-    from .cli import LEGACY
     from .configtools import first_difference
 
     now = json.loads(json.dumps(now))
@@ -776,6 +775,20 @@ FLAGS = (
     ("threads", "train.threads"),
 )
 """``train croco|rpev`` flags and the config.json keys they set."""
+
+LEGACY = {
+    "data.mix_chunks": 1,
+    "train.head_lr_scale": 1.0,
+    "train.rpev_head": "flat",
+    "train.covis_weight": 0.0,
+    "train.corr_weight": 0.0,
+    "train.balance_range": 0.0,
+    "data.balance_v": 0.0,
+    "data.group_views": 0,
+    "train.patch_embed": "linear",
+    "train.snapshot_every": 0,
+}
+"""Settings added after runs were made with them absent, and the value those runs went with."""
 
 
 def get_key(doc: dict, key: str):
