@@ -16,6 +16,8 @@ T = 0.5
 
 
 def make(**switch):
+    """The paper's agent (STOP on arrival, no look) unless ``switch`` says otherwise: these tests are its rules."""
+    switch = {"confirm_stop": False, **switch}
     agent = ANSAgent(
         AgentConfig(mapper="depth", pose="odometry", perception="none", switch=SwitchConfig(threshold=T, **switch))
     )
@@ -93,6 +95,14 @@ def test_stop_when_the_fused_goal_is_reached():
     action = _seek_at(b, P0)
     assert action != STOP and b.mode == Mode.SEEK and b.last_plan.reachable
     assert b.last_plan.distance_cells * 0.05 == pytest.approx(2.0, abs=0.2)
+
+
+def test_by_default_the_agent_looks_before_it_stops():
+    a = ANSAgent(AgentConfig(mapper="depth", pose="odometry", perception="none", switch=SwitchConfig(threshold=T)))
+    a.reset(0)
+    a._switch(P0, est(0.3))  # arrived, as in the test above: the default agent looks instead of stopping,
+    # and with no detector view to confirm the goal it rejects the place and explores again
+    assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE and len(a.belief.rejected_points) == 1
 
 
 def test_an_unreachable_goal_falls_back_to_exploring_after_n_plans():
