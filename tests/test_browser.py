@@ -23,62 +23,69 @@ W, H = 1600, 900
 LANE_ALPHA = 0.78  # the state lanes are drawn at this opacity over the panel's white
 
 
-@pytest.fixture(scope="module")
-def viewer(tmp_path_factory):
+def _record_and_shoot(tmp, flags, check, shots_of):
+    """Run one episode with ``flags`` and record it, ``check`` its episode record, then scrub the web viewer
+    to each ``(key, step, file name)`` of ``shots_of(record)`` and screenshot it; ``ANS_DEBIT_SCREENSHOTS=DIR``
+    keeps the screenshots."""
     from viz.webview import BrowserMissing, WebViewer, require_browser
 
     try:
         require_browser()
     except BrowserMissing as e:
         pytest.fail(str(e))  # asked for on purpose: a missing browser is a failure, not a skip
-    tmp = tmp_path_factory.mktemp("browser")
-    # DEBiT (the default perception, so the cross-attention panel is filled) passes T = 0.25 some steps in
-    # on this episode: the recording holds both explore and seek
-    flags = ["--max-steps", "60", "--mapper", "depth", "--pose", "gt", "--threshold", "0.25"]
     argv = [sys.executable, "-m", "ans_debit.cli", "run", "--episodes", "1", *flags]
     p = subprocess.run([*argv, "--out", str(tmp / "r"), "--rrd", str(tmp / "rec")], capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     record = json.loads((tmp / "r" / "episodes.jsonl").read_text().splitlines()[0])
-    assert record["switch_step"] is not None and record["steps"] - 1 - record["switch_step"] >= 3, record
+    check(record)
+    shots, names = {}, []
     with WebViewer(tmp / "rec" / "episode-000.rrd", W, H) as v:
-        shots = {}
-        for step in (2, record["switch_step"], record["steps"] - 1):
+        for key, step, name in shots_of(record):
             v.step(step)
-            shots[step] = v.screenshot(tmp / f"step-{step:03d}.png")
+            shots[key] = v.screenshot(tmp / name)
+            names.append(name)
     keep = os.environ.get("ANS_DEBIT_SCREENSHOTS")
     if keep:
         os.makedirs(keep, exist_ok=True)
-        for f in tmp.glob("step-*.png"):
-            shutil.copy(f, keep)
+        for name in names:
+            shutil.copy(tmp / name, keep)
     return record, shots
+
+
+@pytest.fixture(scope="module")
+def viewer(tmp_path_factory):
+    # DEBiT (the default perception, so the cross-attention panel is filled) passes T = 0.25 some steps in
+    # on this episode: the recording holds both explore and seek
+    flags = ["--max-steps", "60", "--mapper", "depth", "--pose", "gt", "--threshold", "0.25"]
+
+    def check(record):
+        assert record["switch_step"] is not None and record["steps"] - 1 - record["switch_step"] >= 3, record
+
+    def shots_of(record):
+        return [(s, s, f"step-{s:03d}.png") for s in (2, record["switch_step"], record["steps"] - 1)]
+
+    return _record_and_shoot(tmp_path_factory.mktemp("browser"), flags, check, shots_of)
 
 
 @pytest.fixture(scope="module")
 def evidence_viewer(tmp_path_factory):
     """The evidence rule with the look before STOP demanding an impossible distance (as in test_viz): the
-    oracle's sightings build a belief, and every arrival is rejected and marked; the last step is shot."""
-    from viz.webview import WebViewer
-
-    tmp = tmp_path_factory.mktemp("browser-evidence")
+    oracle's sightings build a belief, and every arrival is rejected and marked; a step after the switch and
+    the last step are shot."""
     flags = ["--max-steps", "150", "--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--threshold", "0.2"]
     flags += ["--set", "agent.switch.rule=evidence", "--set", "agent.switch.confirm_stop=true"]
     flags += ["--set", "agent.switch.confirm_distance_m=0.001", "--set", "agent.switch.confirm_ratio=1"]
-    argv = [sys.executable, "-m", "ans_debit.cli", "run", "--episodes", "1", *flags]
-    p = subprocess.run([*argv, "--out", str(tmp / "r"), "--rrd", str(tmp / "rec")], capture_output=True, text=True)
-    assert p.returncode == 0, p.stderr
-    record = json.loads((tmp / "r" / "episodes.jsonl").read_text().splitlines()[0])
-    assert record["rejected_places"] >= 1, record
-    with WebViewer(tmp / "rec" / "episode-000.rrd", W, H) as v:
-        shots = {}
-        for name, step in (("seen", record["switch_step"] + 1), ("last", record["steps"] - 1)):
-            v.step(step)
-            shots[name] = v.screenshot(tmp / f"evidence-{name}.png")
-    keep = os.environ.get("ANS_DEBIT_SCREENSHOTS")
-    if keep:
-        os.makedirs(keep, exist_ok=True)
-        for f in tmp.glob("evidence-*.png"):
-            shutil.copy(f, keep)
-    return record, shots
+
+    def check(record):
+        assert record["rejected_places"] >= 1, record
+
+    def shots_of(record):
+        return [
+            ("seen", record["switch_step"] + 1, "evidence-seen.png"),
+            ("last", record["steps"] - 1, "evidence-last.png"),
+        ]
+
+    return _record_and_shoot(tmp_path_factory.mktemp("browser-evidence"), flags, check, shots_of)
 
 
 def _crop(img, rect, inset=6):
