@@ -541,8 +541,9 @@ class RerunRecorder:
         if belief is None or belief.mass.shape != agent.map.obstacle.shape:
             return
         r0, r1, c0, c1 = window
-        peak = float(belief.mass.max())
-        strips = belief_contours(belief.mass[r0:r1, c0:c1], peak) if agent.config.switch.rule == "evidence" else []
+        strips = []
+        if agent.config.switch.rule == "evidence":  # the paper's rule keeps no belief: no pass over the map
+            strips = belief_contours(belief.mass[r0:r1, c0:c1], float(belief.mass.max()))
         if strips:
             rec.log(
                 "map/belief",
