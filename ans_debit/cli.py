@@ -796,24 +796,35 @@ def cmd_eval_mapper(args) -> int:
     cam = model.config.camera
     camera = {"width_px": cam.width_px, "height_px": cam.height_px, "hfov_deg": cam.hfov_deg}
     camera.update(height_m=cam.height_m, pitch_deg=cam.pitch_deg)
-    data = MapperDataConfig(val_frames=args.frames, camera=camera)
+    from .sim.occupancy_labels import LABELS
+
+    data = MapperDataConfig(val_frames=args.frames, camera=camera, label=args.label)
     t0 = _time.perf_counter()
-    frames = val_frames(data, 0, args.split, args.scenes)
+    frames = val_frames(data, 0, args.split, args.scenes, extra_labels=LABELS)
     pred = predict_frames(model, frames["rgb"])
     res: dict = {"checkpoint": str(path), "sha256": _file_sha(path), "design": model.config.design}
-    res.update(split=args.split, scenes=args.scenes, **frame_metrics(pred, frames["ego"]))
+    res.update(split=args.split, scenes=args.scenes, label=args.label, **frame_metrics(pred, frames["ego"]))
     # the naive reference: every frame gets the per-cell majority patch of frames from two train apartments
-    train = val_frames(MapperDataConfig(val_frames=10**9, camera=camera), 0, "train", 2)
-    const = (train["ego"].mean(0) > 0.5).astype(np.uint8)
-    res["constant"] = frame_metrics(np.broadcast_to(const, pred.shape), frames["ego"])
+    train = val_frames(MapperDataConfig(val_frames=10**9, camera=camera), 0, "train", 2, extra_labels=LABELS)
+    const = {k: (train[f"ego_{k}"].mean(0) > 0.5).astype(np.uint8) for k in LABELS}
+    res["constant"] = frame_metrics(np.broadcast_to(const[args.label], pred.shape), frames["ego"])
+    res["by_label"] = {
+        k: {
+            **frame_metrics(pred, frames[f"ego_{k}"]),
+            "constant": frame_metrics(np.broadcast_to(const[k], pred.shape), frames[f"ego_{k}"]),
+        }
+        for k in LABELS
+    }
     res["seconds"] = round(_time.perf_counter() - t0, 1)
     out = Path(args.out) if args.out else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         k = np.linspace(0, len(pred) - 1, 8).astype(int)
-        mapper_figure(
-            out / "mapper-frames.png", frames["rgb"][k], pred[k], frames["ego"][k], f"{path.name}, {args.split}"
-        )
+        names = {"depth": "depth projection", "visible": "true, visible", "anticipated": "true, anticipated"}
+        shown = {names[n]: frames[f"ego_{n}"][k] for n in ("depth", "visible")}
+        if args.label == "anticipated":
+            shown[names["anticipated"]] = frames["ego_anticipated"][k]
+        mapper_figure(out / "mapper-frames.png", frames["rgb"][k], pred[k], shown, f"{path.name}, {args.split}")
     if args.episodes:
         from .config import RunConfig, check
         from .runner import run_episodes
@@ -1434,6 +1445,12 @@ def _add_perception(sub) -> None:
     )
     em.add_argument("--checkpoint", default=None, help="a learned mapper (file or train run); default: the shipped one")
     em.add_argument("--split", type=_choice("split", ("val", "test")), default="val")
+    em.add_argument(
+        "--label",
+        type=_choice("label", ("depth", "visible", "anticipated")),
+        default="depth",
+        help="the label of the headline figures and the figure (by_label reports all three)",
+    )
     em.add_argument("--scenes", type=_number(int, 1, 1000), default=14, help="apartments the frames come from")
     em.add_argument("--frames", type=_number(int, 1, 1_000_000), default=1000)
     em.add_argument(
@@ -1583,10 +1600,26 @@ def _add_train_mapper(tr) -> None:
     p = tr.add_parser("mapper", help="the depth-free mapper: RGB to the egocentric patch (mapping.learned)")
     p.add_argument(
         "--design",
-        choices=("ans", "depth"),
+        choices=("ans", "depth", "bev"),
         default=t.design,
-        help="ans (ANS's Neural SLAM mapper: the patch directly) or depth (a depth network, then the projection)",
+        help="ans (ANS's Neural SLAM mapper: the patch directly), depth (a depth network, then the projection) "
+        "or bev (image features carried to the ground plane by the camera geometry, a convolutional head)",
     )
+    p.add_argument(
+        "--label",
+        type=_choice("label", ("depth", "visible", "anticipated")),
+        default=d.label,
+        help="the patch ans / bev learn: depth (the depth projection), visible (the true occupancy of what the "
+        "camera sees) or anticipated (the true occupancy of the whole field of view)",
+    )
+    p.add_argument("--loss", type=_choice("loss", ("bce", "focal")), default=t.loss, help="ans / bev: the patch loss")
+    p.add_argument(
+        "--obstacle-weight",
+        type=_number(float, 0, 1000, lo_open=True),
+        default=t.obstacle_weight,
+        help="ans / bev: weight of the obstacle cells in the patch loss",
+    )
+    p.add_argument("--bev-channels", type=_number(int, 1, 512), default=t.bev_channels, help="bev: channels per height")
     p.add_argument("--width", type=_number(int, 4, 512), default=t.width, help="channels of the first encoder stage")
     p.add_argument("--input-px", type=_number(int, 64, 1024), default=t.input_px, help="frames are resized to this")
     p.add_argument("--fc-dim", type=_number(int, 16, 16384), default=t.fc_dim, help="ans: the bottleneck size")

@@ -194,6 +194,18 @@ def cases() -> list[Case]:
             "tests/test_learned_mapping.py::test_both_designs_give_patches_and_learn_a_batch",
         ),
         Case(
+            "mapper-bev-w32",
+            "mapper",
+            {"design": "bev", "width": 32},
+            "ans-debit train mapper --design bev (issue 22's candidate)",
+        ),
+        Case(
+            "mapper-bev-w8",
+            "mapper",
+            {"design": "bev", "width": 8, "input_px": 64, "fc_dim": 64},
+            "tests/test_learned_mapping.py::test_both_designs_give_patches_and_learn_a_batch",
+        ),
+        Case(
             "mapper-depth-w8",
             "mapper",
             {"design": "depth", "width": 8, "input_px": 64, "fc_dim": 64},

@@ -40,6 +40,11 @@ class MapperTrainConfig:
     width: int = 32
     input_px: int = 128
     fc_dim: int = 1024
+    bev_channels: int = 16
+    loss: str = "bce"
+    """ans, bev: bce or focal (``mapping.learned.patch_loss``)."""
+    obstacle_weight: float = 1.0
+    """ans, bev: the weight of the obstacle channel's positive cells in the patch loss (walls are thin)."""
     steps: int = 3000
     batch_size: int = 32
     lr: float = 1e-3
@@ -54,10 +59,14 @@ class MapperTrainConfig:
     threads: int = 1
 
     def check(self) -> MapperTrainConfig:
-        from mapping.learned import DESIGNS
+        from mapping.learned import DESIGNS, LOSSES
 
         if self.design not in DESIGNS:
             raise ValueError(f"--design '{self.design}' is not one of {', '.join(DESIGNS)}")
+        if self.loss not in LOSSES:
+            raise ValueError(f"--loss '{self.loss}' is not one of {', '.join(LOSSES)}")
+        if not self.obstacle_weight > 0:
+            raise ValueError("--obstacle-weight must be positive")
         for name in ("steps", "batch_size", "eval_every", "ckpt_every", "width"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
@@ -79,7 +88,18 @@ class MapperDataConfig:
     prefetch: int = 2
     val_scenes: int = 4
     val_frames: int = 400
+    label: str = "depth"
+    """The patch the ans and bev designs learn (``ans_debit.sim.occupancy_labels.LABELS``): depth (the depth
+    projection), visible (the true occupancy of what the camera sees) or anticipated (the true occupancy of
+    the field of view, hidden cells too). The depth design learns depth whatever this says."""
     camera: dict = field(default_factory=lambda: asdict(PoolConfig().camera))
+
+    def check(self) -> MapperDataConfig:
+        from .sim.occupancy_labels import LABELS
+
+        if self.label not in LABELS:
+            raise ValueError(f"--label '{self.label}' is not one of {', '.join(LABELS)}")
+        return self
 
 
 def _pool_config(data: MapperDataConfig) -> PoolConfig:
@@ -88,22 +108,36 @@ def _pool_config(data: MapperDataConfig) -> PoolConfig:
     return PoolConfig(goals=data.goals, camera=CameraConfig(**data.camera))
 
 
-def frames_of_scene(scene_id: str, data: MapperDataConfig, seed: int) -> dict:
-    """rgb (N, H, W, 3) uint8, depth (N, H, W) float16 and ego (N, 2, V, V) uint8 of one scene."""
+def ego_labels(scene, pool, camera, name: str) -> np.ndarray:
+    """(N, 2, V, V) uint8 label patches ``name`` (``MapperDataConfig.label``) of a scene's rendered views."""
     from mapping.projection import MapperConfig, project_depth
 
+    from .sim.occupancy_labels import occupancy_label
+
+    if name == "depth":
+        pitch = math.radians(camera.pitch_deg)
+        maps = [
+            project_depth(d, float(h), camera.height_m, MapperConfig(), pitch) for d, h in zip(pool.depth, pool.hfov)
+        ]
+    else:
+        grid = scene.navgrid
+        maps = [occupancy_label(grid, d, T, float(h), name) for d, T, h in zip(pool.depth, pool.T, pool.hfov)]
+    return np.stack([np.stack(m) for m in maps]).astype(np.uint8)
+
+
+def frames_of_scene(scene_id: str, data: MapperDataConfig, seed: int, extra_labels: tuple[str, ...] = ()) -> dict:
+    """rgb (N, H, W, 3) uint8, depth (N, H, W) float16 and ego (N, 2, V, V) uint8 (the ``data.label`` patch)
+    of one scene, and ``ego_<name>`` for each of ``extra_labels``."""
     from .pairs import render_pool
     from .sim.scenes import load_scene
 
-    pool = render_pool(load_scene(scene_id), _pool_config(data), seed)
+    scene = load_scene(scene_id)
+    pool = render_pool(scene, _pool_config(data), seed)
     cam = _pool_config(data).camera
-    ego = np.stack(
-        [
-            np.stack(project_depth(d, float(h), cam.height_m, MapperConfig(), math.radians(cam.pitch_deg)))
-            for d, h in zip(pool.depth, pool.hfov)
-        ]
-    ).astype(np.uint8)
-    return {"rgb": pool.rgb, "depth": pool.depth.astype(np.float16), "ego": ego}
+    out = {"rgb": pool.rgb, "depth": pool.depth.astype(np.float16), "ego": ego_labels(scene, pool, cam, data.label)}
+    for name in extra_labels:
+        out[f"ego_{name}"] = out["ego"] if name == data.label else ego_labels(scene, pool, cam, name)
+    return out
 
 
 def chunk_scenes(seed: int, c: int, n: int) -> list[str]:
@@ -123,12 +157,19 @@ def _chunk_job(args) -> dict:
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def val_frames(data: MapperDataConfig, seed: int = 0, split: str = "val", scenes: int | None = None) -> dict:
-    """Fixed held-out frames: ``val_frames`` drawn evenly from the first ``scenes`` apartments of ``split``."""
+def val_frames(
+    data: MapperDataConfig,
+    seed: int = 0,
+    split: str = "val",
+    scenes: int | None = None,
+    extra_labels: tuple[str, ...] = (),
+) -> dict:
+    """Fixed held-out frames: ``val_frames`` drawn evenly from the first ``scenes`` apartments of ``split``
+    (the same frames whatever the label)."""
     from .sim.scenes import split_scene_ids
 
     ids = split_scene_ids(split)[: scenes or data.val_scenes]
-    parts = [frames_of_scene(sid, data, 7000 + seed + k) for k, sid in enumerate(ids)]
+    parts = [frames_of_scene(sid, data, 7000 + seed + k, extra_labels) for k, sid in enumerate(ids)]
     allf = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     n = len(allf["rgb"])
     idx = np.sort(np.random.default_rng(np.random.SeedSequence([0xEA2, seed])).permutation(n)[: data.val_frames])
@@ -182,6 +223,7 @@ def model_config(cfg: MapperTrainConfig, data: MapperDataConfig):
         width=cfg.width,
         input_px=cfg.input_px,
         fc_dim=cfg.fc_dim,
+        bev_channels=cfg.bev_channels,
         camera=CameraSpec(
             width_px=cam["width_px"],
             height_px=cam["height_px"],
@@ -236,9 +278,8 @@ def supervised_run(
     from perception.train import load_state, save_state
     from viz.figures import training_curves
 
-    from .configtools import first_difference
     from .rundir import RunLock, atomic_write_text, dumps
-    from .training import ChunkStream, _append_csv, _truncate_csv, hardware
+    from .training import ChunkStream, _append_csv, _truncate_csv, hardware, resume_difference
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -250,7 +291,7 @@ def supervised_run(
     out.mkdir(parents=True, exist_ok=True)
     with RunLock(out):
         if cfg_path.exists():
-            d = first_difference(json.loads(cfg_path.read_text()), json.loads(dumps(doc)))
+            d = resume_difference(json.loads(cfg_path.read_text()), json.loads(dumps(doc)))
             if d is not None:
                 raise UserError(
                     f"--resume: '{cfg_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} "
@@ -361,6 +402,7 @@ def train(
 
     try:
         cfg = cfg.check()
+        data = data.check()
         mcfg = model_config(cfg, data).check()
     except ValueError as e:
         raise UserError(str(e)) from None
@@ -382,7 +424,9 @@ def train(
         lambda: val_frames(data, cfg.seed),
         _chunk_job,
         lambda chunk, step: make_batch(chunk, step, cfg.seed, cfg.batch_size),
-        lambda model, batch: mapper_loss(model, model(model.preprocess(batch["rgb"])), batch),
+        lambda model, batch: mapper_loss(
+            model, model(model.preprocess(batch["rgb"])), batch, cfg.loss, cfg.obstacle_weight
+        ),
         evaluate,
         0xD0,
         "frames",

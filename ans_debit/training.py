@@ -787,6 +787,10 @@ LEGACY = {
     "data.group_views": 0,
     "train.patch_embed": "linear",
     "train.snapshot_every": 0,
+    "data.label": "depth",
+    "train.loss": "bce",
+    "train.obstacle_weight": 1.0,
+    "train.bev_channels": 16,
 }
 """Settings added after runs were made with them absent, and the value those runs went with."""
 

@@ -8,7 +8,16 @@ Two designs, trained by ``ans-debit train mapper`` against the depth projection 
   1, 2, 2, 2) on the frame resized to ``input_px``; a 1 x 1 convolution to 64 channels, flatten, a fully
   connected bottleneck (``fc_dim``, dropout 0.5), a fully connected layer to 64 x 8 x 8, three transposed
   convolutions (k 4, s 2, p 1; 64 -> 32 -> 16 -> 2) and a sigmoid: the 2 x 64 x 64 patch directly.
-  Loss: binary cross-entropy against the projected patch.
+  Loss: binary cross-entropy against the label patch (``--label``: the depth projection or the true
+  occupancy, ``ans_debit.sim.occupancy_labels``), optionally focal and with the obstacle cells weighted
+  (``--loss``, ``--obstacle-weight``).
+- ``bev``: the same encoder; its stride 4, 8 and 16 features, each reduced to ``bev_channels`` by a 1 x 1
+  convolution and summed at stride 4 (upsampled bilinearly), are looked up for every cell of the patch at
+  the pixel where the camera's known geometry (intrinsics, height, pitch) puts that cell's ground point
+  and the points ``BEV_HEIGHTS_M`` above it (bilinear; outside the image: zeros, with a mask channel per
+  height saying so). The ground-plane stack goes through four 3 x 3 convolutions at the patch's resolution
+  (the last two dilated) to the 2 logits: spatial structure is kept from the image to the patch instead
+  of passing through a fully connected bottleneck. Loss as ans.
 - ``depth``: a monocular depth network followed by the existing projection. The same encoder with a U-Net
   decoder (skip connections from every stage) predicts log-depth at half the input resolution, upsampled
   (bilinear) to the camera's; ``project_depth`` with the camera's intrinsics and height then makes the patch exactly
@@ -35,7 +44,12 @@ from perception.blocks import PointwiseConv2d
 
 from .projection import EgoMap, MapperConfig, project_depth
 
-DESIGNS = ("ans", "depth")
+DESIGNS = ("ans", "depth", "bev")
+PATCH_DESIGNS = ("ans", "bev")
+"""The designs that predict the patch itself (and learn it from ``train mapper --label``)."""
+LOSSES = ("bce", "focal")
+BEV_HEIGHTS_M = (0.0, 0.3, 0.6, 0.9, 1.2)
+"""bev: the heights above the floor at which each ground cell looks up the image features."""
 NCHW_FROM_STAGE = 2
 """At inference (no gradients) the encoder's stages from this one on (stride 16 and 32) run in NCHW: on one
 CPU core their 3 x 3 convolutions of 8 x 8 and 4 x 4 maps take about half the time they take channels-last,
@@ -60,13 +74,16 @@ class LearnedMapperConfig:
     """A learned mapper's architecture (module docstring) and the projection it reproduces."""
 
     design: str = "depth"
-    """ans (direct patch prediction, ANS's Neural SLAM mapper) or depth (depth network + projection)."""
+    """ans (direct patch prediction, ANS's Neural SLAM mapper), depth (depth network + projection) or bev
+    (image features carried to the ground plane by the camera's geometry, then a convolutional head)."""
     width: int = 32
     """Channels of the encoder's first stage (ResNet-18: 64); the stages have 1, 2, 4, 8 times this."""
     input_px: int = 128
     """The frame is resized to input_px x input_px (ANS: 128)."""
     fc_dim: int = 1024
     """ans: the fully connected bottleneck."""
+    bev_channels: int = 16
+    """bev: feature channels looked up per height (the head sees that many times the heights, plus a mask each)."""
     max_depth_m: float = 10.0
     """depth: predictions are clamped to (0.05, max_depth_m]."""
     camera: CameraSpec = field(default_factory=CameraSpec)
@@ -77,6 +94,8 @@ class LearnedMapperConfig:
             raise ValueError(f"unknown mapper design '{self.design}'; choose one of {', '.join(DESIGNS)}")
         if self.width < 4 or self.input_px % 32 or self.input_px < 64:
             raise ValueError("width must be at least 4 and input_px a multiple of 32, at least 64")
+        if self.bev_channels < 1:
+            raise ValueError("bev_channels must be at least 1")
         if self.design == "ans" and self.projection.vision_range_cells != 64:
             raise ValueError("the ans design predicts 64 x 64 patches (agent.projection.vision_range_cells 64)")
         return self
@@ -155,6 +174,26 @@ class LearnedMapper(nn.Module):
                 nn.ReLU(inplace=True),
                 nn.ConvTranspose2d(16, 2, 4, 2, 1),
             )
+        elif c.design == "bev":
+            b, k = c.bev_channels, len(BEV_HEIGHTS_M)
+            self.reduce = nn.ModuleList(nn.Conv2d(ch[i], b, 1) for i in (1, 2, 3))
+            self.register_buffer("bev_grid", bev_sampling_grid(c), persistent=False)
+            hid = 32
+
+            def block(cin, cout, dil):
+                return [
+                    nn.Conv2d(cin, cout, 3, 1, dil, dilation=dil, bias=False),
+                    nn.BatchNorm2d(cout),
+                    nn.ReLU(inplace=True),
+                ]
+
+            self.bev_head = nn.Sequential(
+                *block(b * k + k, hid, 1),
+                *block(hid, hid, 1),
+                *block(hid, hid, 2),
+                *block(hid, hid, 4),
+                nn.Conv2d(hid, 2, 1),
+            )
         else:
             ups, cin = [], ch[-1]
             for skip in (ch[3], ch[2], ch[1], ch[0]):
@@ -185,11 +224,29 @@ class LearnedMapper(nn.Module):
         if self.config.design == "ans":
             y = self.squeeze(feats[-1]).flatten(1)
             return self.deconv(self.fc(y).view(-1, 64, 8, 8))
+        if self.config.design == "bev":
+            return self.bev_forward(feats)
         y = feats[-1]
         for up, skip in zip(self.ups, (feats[3], feats[2], feats[1], feats[0])):
             y = F.interpolate(y, size=skip.shape[-2:], mode="bilinear", align_corners=False)
             y = up(torch.cat([y, skip], 1))
         return self.head(y)[:, 0]  # log-depth at half the input resolution
+
+    def bev_forward(self, feats) -> torch.Tensor:
+        """bev: patch logits (B, 2, V, V) from the encoder's features (module docstring)."""
+        f4 = feats[1]
+        y = self.reduce[0](f4)
+        for red, f in zip(self.reduce[1:], (feats[2], feats[3])):
+            y = y + F.interpolate(red(f), size=f4.shape[-2:], mode="bilinear", align_corners=False)
+        B, C = y.shape[:2]
+        g = self.bev_grid  # (V, V * K, 2), (x, y) in [-1, 1]; outside the image: -2
+        V, K = g.shape[0], len(BEV_HEIGHTS_M)
+        s = F.grid_sample(
+            y.contiguous(), g.expand(B, *g.shape), mode="bilinear", padding_mode="zeros", align_corners=False
+        )
+        s = s.view(B, C, V, V, K).permute(0, 1, 4, 2, 3).reshape(B, C * K, V, V)
+        mask = (g[..., 0].abs() <= 1).float().view(1, V, V, K).permute(0, 3, 1, 2).expand(B, K, V, V)
+        return self.bev_head(torch.cat([s, mask], 1))
 
     def depth_from_output(self, out: torch.Tensor) -> torch.Tensor:
         """Log-depth (B, h, w) -> metres at the camera's resolution (B, H, W)."""
@@ -204,7 +261,7 @@ class LearnedMapper(nn.Module):
         x = torch.from_numpy(np.ascontiguousarray(rgb[None] if single else rgb))
         out = self(self.preprocess(x))
         c = self.config
-        if c.design == "ans":
+        if c.design in PATCH_DESIGNS:
             p = torch.sigmoid(out).numpy()
             maps = [EgoMap((q[0] > 0.5).astype(np.float32), (q[1] > 0.5).astype(np.float32)) for q in p]
         else:
@@ -214,15 +271,59 @@ class LearnedMapper(nn.Module):
         return maps[0] if single else maps
 
 
-def mapper_loss(model: LearnedMapper, out: torch.Tensor, batch: dict) -> tuple[torch.Tensor, dict]:
-    """BCE on the patch (ans) or L1 on log-depth (depth); the batch holds ``ego`` (B, 2, V, V) {0, 1} and
-    ``depth`` (B, H, W) metres."""
-    if model.config.design == "ans":
-        target = batch["ego"].float()
-        loss = F.binary_cross_entropy_with_logits(out, target)
-        return loss, {"bce": float(loss.detach())}
+def bev_sampling_grid(c: LearnedMapperConfig) -> torch.Tensor:
+    """(V, V * K, 2) grid_sample coordinates (x, y in [-1, 1], align_corners False) of the image pixel where
+    each patch cell's point at each of ``BEV_HEIGHTS_M`` lies (cell (row, col) at offsets k = 0..K-1 of
+    its row); points behind the camera or outside the image get -2 (outside: zeros)."""
+    cam, pr = c.camera, c.projection
+    V, res = pr.vision_range_cells, pr.resolution_m
+    rows, cols = np.mgrid[0:V, 0:V]
+    fwd = (V - 1 - rows + 0.5) * res
+    right = (cols - V // 2 + 0.5) * res
+    f_px = (cam.width_px / 2.0) / math.tan(math.radians(cam.hfov_deg) / 2.0)
+    p = math.radians(cam.pitch_deg)
+    out = np.empty((V, V, len(BEV_HEIGHTS_M), 2), np.float32)
+    for k, h in enumerate(BEV_HEIGHTS_M):
+        up = h - cam.height_m
+        z = fwd * math.cos(p) + up * math.sin(p)  # along the optical axis (pitch > 0 looks up)
+        ydown = fwd * math.sin(p) - up * math.cos(p)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = 2 * (f_px * right / z + cam.width_px / 2.0) / cam.width_px - 1
+            y = 2 * (f_px * ydown / z + cam.height_px / 2.0) / cam.height_px - 1
+        bad = ~((z > 0.05) & (np.abs(x) <= 1) & (np.abs(y) <= 1))
+        out[:, :, k, 0] = np.where(bad, -2.0, x)
+        out[:, :, k, 1] = np.where(bad, -2.0, y)
+    return torch.from_numpy(out.reshape(V, V * len(BEV_HEIGHTS_M), 2))
+
+
+def patch_loss(logits: torch.Tensor, target: torch.Tensor, loss: str = "bce", obstacle_weight: float = 1.0):
+    """Mean per-cell loss of patch logits (B, 2, V, V) against {0, 1} targets: binary cross-entropy, or focal
+    (gamma 2: (1 - p_t)^2 times it); the obstacle channel's positive cells count ``obstacle_weight`` times."""
+    if loss not in LOSSES:
+        raise ValueError(f"unknown patch loss '{loss}'; choose one of {', '.join(LOSSES)}")
+    t = target.float()
+    ce = F.binary_cross_entropy_with_logits(logits, t, reduction="none")
+    if loss == "focal":
+        p = torch.sigmoid(logits)
+        pt = p * t + (1 - p) * (1 - t)
+        ce = ce * (1 - pt) ** 2
+    if obstacle_weight != 1.0:
+        w = torch.ones_like(t)
+        w[:, 0] = 1.0 + (obstacle_weight - 1.0) * t[:, 0]
+        ce = ce * w
+    return ce.mean()
+
+
+def mapper_loss(
+    model: LearnedMapper, out: torch.Tensor, batch: dict, loss: str = "bce", obstacle_weight: float = 1.0
+) -> tuple[torch.Tensor, dict]:
+    """The patch loss (ans, bev; ``patch_loss``) or L1 on log-depth (depth); the batch holds ``ego`` (B, 2, V,
+    V) {0, 1} and ``depth`` (B, H, W) metres."""
+    if model.config.design in PATCH_DESIGNS:
+        value = patch_loss(out, batch["ego"], loss, obstacle_weight)
+        return value, {loss: float(value.detach())}
     depth = batch["depth"].float()
     pred = F.interpolate(out[:, None], size=depth.shape[-2:], mode="bilinear")[:, 0]
     mask = depth > 0
-    loss = (pred - depth.clamp_min(1e-3).log()).abs()[mask].mean() if mask.any() else out.sum() * 0.0
-    return loss, {"l1_log_depth": float(loss.detach())}
+    value = (pred - depth.clamp_min(1e-3).log()).abs()[mask].mean() if mask.any() else out.sum() * 0.0
+    return value, {"l1_log_depth": float(value.detach())}

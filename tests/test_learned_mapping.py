@@ -62,7 +62,7 @@ def test_frame_metrics_against_a_cell_by_cell_count():
 
 # ------------------------------------------------------------------------------------------ models
 @pytest.mark.trains
-@pytest.mark.parametrize("design", ["ans", "depth"])
+@pytest.mark.parametrize("design", ["ans", "depth", "bev"])
 def test_both_designs_give_patches_and_learn_a_batch(design):
     torch.manual_seed(0)
     cfg = LearnedMapperConfig(design=design, width=8, input_px=64, fc_dim=64)
@@ -101,6 +101,66 @@ def test_depth_design_projects_its_depth_like_the_sensor():
     for e, dd in zip(got, d):
         ref = project_depth(dd, 90.0, 1.25)
         assert np.array_equal(e.obstacle, ref.obstacle) and np.array_equal(e.explored, ref.explored)
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, -20.0, 15.0])
+def test_bev_grid_looks_up_the_pixel_whose_ray_meets_the_cell(pitch_deg):
+    """Each cell's lookup point, turned back into a pixel ray (mapping.frames' conventions), meets the plane
+    of its height at the cell's centre; cells outside the view are flagged."""
+    from mapping.frames import camera_to_world, pixel_rays
+    from mapping.learned import BEV_HEIGHTS_M, CameraSpec, bev_sampling_grid
+
+    cam = CameraSpec(width_px=112, height_px=84, hfov_deg=79.0, height_m=1.25, pitch_deg=pitch_deg)
+    cfg = LearnedMapperConfig(design="bev", camera=cam)
+    g = bev_sampling_grid(cfg).numpy().reshape(64, 64, len(BEV_HEIGHTS_M), 2)
+    T = camera_to_world(0.0, 0.0, 0.0, cam.height_m, np.radians(pitch_deg))  # yaw 0: forward is -Z, right +X
+    f_px = (cam.width_px / 2) / np.tan(np.radians(cam.hfov_deg) / 2)
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(400):
+        row, col, k = rng.integers(0, 64), rng.integers(0, 64), rng.integers(0, len(BEV_HEIGHTS_M))
+        fwd, right = (63 - row + 0.5) * 0.05, (col - 32 + 0.5) * 0.05
+        x, y = g[row, col, k]
+        # the same cell seen through the reference pinhole: its world point in camera coordinates
+        p = np.linalg.inv(T) @ np.array([right, BEV_HEIGHTS_M[k], -fwd, 1.0])
+        inside = (
+            p[2] > 0.05 and abs(p[0] / p[2] * f_px) <= cam.width_px / 2 and abs(p[1] / p[2] * f_px) <= cam.height_px / 2
+        )
+        assert (x >= -1) == inside, (row, col, k)
+        if not inside:
+            continue
+        u, v = (x + 1) / 2 * cam.width_px, (y + 1) / 2 * cam.height_px  # continuous pixel coordinates
+        ray = np.array([(u - cam.width_px / 2) / f_px, (v - cam.height_px / 2) / f_px, 1.0])
+        d = T[:3, :3] @ ray
+        t = (BEV_HEIGHTS_M[k] - T[1, 3]) / d[1] if abs(d[1]) > 1e-9 else np.inf
+        if not np.isfinite(t):  # a ray level with the plane (the camera's own height): compare directions
+            continue
+        hit = T[:3, 3] + t * d
+        assert hit[0] == pytest.approx(right, abs=1e-4) and hit[2] == pytest.approx(-fwd, abs=1e-4)
+        checked += 1
+    assert checked > 100
+    assert pixel_rays(4, 4, 90.0).shape == (16, 3)  # the conventions this test leans on
+
+
+def test_patch_loss_against_a_hand_count():
+    from mapping.learned import patch_loss
+
+    logits = torch.tensor([[[[2.0, -1.0]], [[0.5, 0.0]]]])  # (1, 2, 1, 2): obstacle row, explored row
+    target = torch.tensor([[[[1, 0]], [[1, 1]]]])
+    p = torch.sigmoid(logits)
+    q = p.numpy().astype(np.float64)
+    ce = [-np.log(q[0, 0, 0, 0]), -np.log(1 - q[0, 0, 0, 1]), -np.log(q[0, 1, 0, 0]), -np.log(q[0, 1, 0, 1])]
+    ce = [float(c) for c in ce]
+    assert float(patch_loss(logits, target)) == pytest.approx(sum(ce) / 4, rel=1e-6)
+    # the obstacle channel's positive cell (only the first) counts 5 times
+    assert float(patch_loss(logits, target, obstacle_weight=5.0)) == pytest.approx(
+        (5 * ce[0] + sum(ce[1:])) / 4, rel=1e-6
+    )
+    pt = [float(p[0, 0, 0, 0]), 1 - float(p[0, 0, 0, 1]), float(p[0, 1, 0, 0]), float(p[0, 1, 0, 1])]
+    focal = sum((1 - q) ** 2 * c for q, c in zip(pt, ce)) / 4
+    assert float(patch_loss(logits, target, "focal")) == pytest.approx(focal, rel=1e-6)
+    with pytest.raises(ValueError, match="bce, focal"):
+        patch_loss(logits, target, "dice")
 
 
 def test_config_errors():
@@ -404,6 +464,12 @@ def test_eval_mapper_reports_frames_and_whole_episode_maps(tmp_path, capsys):
     for k in ("obstacle_iou", "explored_iou", "obstacle_f1", "explored_f1", "frames"):
         assert k in res and res["constant"][k] is not None
     assert res["frames"] == 12 and res["design"] == "ans"
+    # every label scored on the same frames; the headline is the depth projection's
+    assert set(res["by_label"]) == {"depth", "visible", "anticipated"}
+    assert res["by_label"]["depth"]["obstacle_iou"] == res["obstacle_iou"]
+    lab = res["by_label"]
+    assert lab["visible"]["constant"]["explored_iou"] != lab["anticipated"]["constant"]["explored_iou"]
+    assert res["by_label"]["visible"]["constant"]["frames"] == 12
     ep = res["episodes"]
     assert ep["count"] == 1 and ep["explored_area_error_m2"] is not None
     assert (tmp_path / "ev" / "mapper-frames.png").read_bytes()[:4] == b"\x89PNG"
@@ -470,7 +536,7 @@ def test_corrected_pose_adds_the_estimators_residual_to_the_sensed_motion():
     assert (p2.x, p2.z, p2.yaw) == pytest.approx((q.x, q.z, q.yaw))
 
 
-@pytest.mark.parametrize("design", ["ans", "depth"])
+@pytest.mark.parametrize("design", ["ans", "depth", "bev"])
 def test_inference_layout_gives_the_training_layouts_output(design):
     """Without gradients the deep stages run in NCHW (``NCHW_FROM_STAGE``), with them channels-last: the same
     outputs up to float rounding, and the inference layout really is the other one."""

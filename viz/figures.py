@@ -177,9 +177,10 @@ def training_curves(out: str | Path, log_csv: str | Path, eval_csv: str | Path, 
     save_png(fig, out)
 
 
-def mapper_figure(out: str | Path, rgb: np.ndarray, pred: np.ndarray, true: np.ndarray, title: str = "") -> None:
-    """Frames with the predicted and the true egocentric patch side by side (one row per frame): grey
-    explored, black obstacle, white unknown; the agent at the bottom centre, looking up."""
+def mapper_figure(out: str | Path, rgb: np.ndarray, pred: np.ndarray, true, title: str = "") -> None:
+    """Frames with the predicted and the true egocentric patches side by side (one row per frame): grey
+    explored, black obstacle, white unknown; the agent at the bottom centre, looking up. ``true`` is one
+    label (N, 2, V, V) (the depth projection) or a dict of them by column title."""
 
     def paint(ego):
         img = np.ones(ego.shape[1:] + (3,), np.float32)
@@ -187,12 +188,12 @@ def mapper_figure(out: str | Path, rgb: np.ndarray, pred: np.ndarray, true: np.n
         img[ego[0] > 0] = 0.0
         return img
 
-    n = len(rgb)
-    fig, axes = plt.subplots(n, 3, figsize=(6.6, 2.2 * n), dpi=100, squeeze=False)
+    labels = true if isinstance(true, dict) else {"depth projection": true}
+    n, m = len(rgb), 2 + len(labels)
+    fig, axes = plt.subplots(n, m, figsize=(2.2 * m, 2.2 * n), dpi=100, squeeze=False)
     for i in range(n):
-        for j, (im, name) in enumerate(
-            ((rgb[i], "RGB"), (paint(pred[i]), "predicted"), (paint(true[i]), "depth projection"))
-        ):
+        cols = [(rgb[i], "RGB"), (paint(pred[i]), "predicted")] + [(paint(v[i]), k) for k, v in labels.items()]
+        for j, (im, name) in enumerate(cols):
             ax = axes[i, j]
             ax.imshow(im, interpolation="nearest")
             ax.set_xticks([]), ax.set_yticks([])
