@@ -15,8 +15,8 @@ Two designs, trained by ``ans-debit train mapper`` against the depth projection 
   convolution and summed at stride 4 (upsampled bilinearly), are looked up for every cell of the patch at
   the pixel where the camera's known geometry (intrinsics, height, pitch) puts that cell's ground point
   and the points ``BEV_HEIGHTS_M`` above it (bilinear; outside the image: zeros, with a mask channel per
-  height saying so). The ground-plane stack goes through four 3 x 3 convolutions at the patch's resolution
-  (the last two dilated) to the 2 logits: spatial structure is kept from the image to the patch instead
+  height saying so). The ground-plane stack goes through a 1 x 1 convolution to 32 channels and three 3 x 3
+  ones at the patch's resolution (dilated 1, 2 and 4: a 15-cell field) to the 2 logits: spatial structure is kept from the image to the patch instead
   of passing through a fully connected bottleneck. Loss as ans.
 - ``depth``: a monocular depth network followed by the existing projection. The same encoder with a U-Net
   decoder (skip connections from every stage) predicts log-depth at half the input resolution, upsampled
@@ -188,7 +188,9 @@ class LearnedMapper(nn.Module):
                 ]
 
             self.bev_head = nn.Sequential(
-                *block(b * k + k, hid, 1),
+                nn.Conv2d(b * k + k, hid, 1, bias=False),
+                nn.BatchNorm2d(hid),
+                nn.ReLU(inplace=True),
                 *block(hid, hid, 1),
                 *block(hid, hid, 2),
                 *block(hid, hid, 4),
@@ -246,7 +248,7 @@ class LearnedMapper(nn.Module):
         )
         s = s.view(B, C, V, V, K).permute(0, 1, 4, 2, 3).reshape(B, C * K, V, V)
         mask = (g[..., 0].abs() <= 1).float().view(1, V, V, K).permute(0, 3, 1, 2).expand(B, K, V, V)
-        return self.bev_head(torch.cat([s, mask], 1))
+        return self.bev_head(torch.cat([s, mask], 1).contiguous(memory_format=torch.channels_last))
 
     def depth_from_output(self, out: torch.Tensor) -> torch.Tensor:
         """Log-depth (B, h, w) -> metres at the camera's resolution (B, H, W)."""
