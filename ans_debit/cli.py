@@ -1673,6 +1673,17 @@ def _add_train_pose(tr) -> None:
     )
     p.add_argument("--noise-level", type=_number(float, 0, 100, lo_open=True), default=d.noise_level)
     p.add_argument("--val-scenes", type=_number(int, 1, 14), default=d.val_scenes)
+    p.add_argument(
+        "--patches",
+        type=_choice("patches", ("depth", "learned")),
+        default=d.patches,
+        help="the estimator's input patches: depth (the depth projection) or learned (the learned mapper's)",
+    )
+    p.add_argument(
+        "--mapper-checkpoint",
+        default=d.mapper_checkpoint,
+        help="--patches learned: a mapper (default: the shipped one)",
+    )
     p.add_argument("--device", default=t.device)
     p.add_argument("--threads", type=_number(int, 0, 256), default=t.threads)
     p.add_argument("--out", default=None, help="run directory (default runs/train-pose-<time>)")

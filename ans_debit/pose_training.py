@@ -5,9 +5,12 @@ Data. Trajectory k of chunk c runs in a training apartment drawn from (seed, c):
 random navigable cell and takes ``steps_per_trajectory`` actions (forward with probability 0.6, else a
 turn; after a collision it turns), moving under the actuation noise and reading the odometry sensor of
 ``env.odometry`` (the run's noise model, LoCoBot by default). Each step gives a sample: the egocentric
-patches before and after it (the depth projection, the ``--mapper depth`` patch), the sensed motion and the
-target, the true motion minus the sensed one. A sample depends only on (seed, chunk, trajectory), so a
-resumed run repeats an uninterrupted one. Held-out samples come from the first val apartments.
+patches before and after it, the sensed motion and the target, the true motion minus the sensed one. The
+patches are ``patches``: the depth projection (``depth``, the ``--mapper depth`` patch) or the learned
+mapper's prediction from the RGB frame (``learned``, ``mapper_checkpoint`` or the shipped mapper: the
+patches ``--pose corrected`` sees in the default pipeline, as ANS trains its pose estimator). A sample
+depends only on (seed, chunk, trajectory), so a resumed run repeats an uninterrupted one. Held-out samples
+come from the first val apartments, with the same patches.
 
 Run directory as ``train mapper`` (``config.json``, ``log.csv``, ``eval.csv``: RMSE of the residual in
 forward and left (cm) and yaw (deg), the estimator's and the zero residual's (raw odometry), ``state``,
@@ -61,6 +64,32 @@ class PoseDataConfig:
     noise_model: str = "locobot"
     noise_level: float = 1.0
     val_scenes: int = 3
+    patches: str = "depth"
+    """depth (the depth projection) or learned (the learned mapper's patches from RGB)."""
+    mapper_checkpoint: str = ""
+    """patches learned: the mapper (a file or a train run); empty: the shipped one."""
+
+    def check(self) -> PoseDataConfig:
+        if self.patches not in ("depth", "learned"):
+            raise ValueError(f"--patches '{self.patches}' is not one of depth, learned")
+        if self.patches == "depth" and self.mapper_checkpoint:
+            raise ValueError("--mapper-checkpoint is for --patches learned; drop it or pass --patches learned")
+        return self
+
+
+_MAPPERS: dict = {}
+
+
+def _mapper(checkpoint: str):
+    """The learned mapper of ``checkpoint`` (empty: the shipped one), loaded once per process."""
+    if checkpoint not in _MAPPERS:
+        import torch
+
+        from mapping.checkpoints import WEIGHTS, load_mapper, resolve
+
+        torch.set_num_threads(1)
+        _MAPPERS[checkpoint] = load_mapper(resolve(checkpoint or None, WEIGHTS / "mapper.safetensors")).eval()
+    return _MAPPERS[checkpoint]
 
 
 def trajectories(scene_id: str, data: PoseDataConfig, n: int, seed: int) -> dict:
@@ -89,7 +118,11 @@ def trajectories(scene_id: str, data: PoseDataConfig, n: int, seed: int) -> dict
         reading = odo.reset()
 
         def patch(p):
-            e = project_depth(r.render(p, cam).depth, cam.hfov_deg, cam.height_m, MapperConfig())
+            frame = r.render(p, cam)
+            if data.patches == "learned":
+                e = _mapper(data.mapper_checkpoint).predict(frame.rgb)
+            else:
+                e = project_depth(frame.depth, cam.hfov_deg, cam.height_m, MapperConfig())
             return np.stack(e).astype(np.uint8)
 
         prev = patch(pose)
@@ -193,12 +226,20 @@ def train(
     import torch
 
     from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
+    from perception.checkpoints import CheckpointError
 
     from .mapper_training import supervised_run
 
     try:
         cfg = cfg.check()
-    except ValueError as e:
+        data = data.check()
+        if data.patches == "learned":
+            cam = _mapper(data.mapper_checkpoint).config.camera
+            if (cam.width_px, cam.height_px, cam.hfov_deg, cam.height_m, cam.pitch_deg) != (112, 112, 90.0, 1.25, 0.0):
+                raise ValueError(
+                    f"--mapper-checkpoint was trained for another camera ({cam}); the trajectories use the default one"
+                )
+    except (ValueError, CheckpointError) as e:
         raise UserError(str(e)) from None
     scale = torch.tensor(PoseEstimatorConfig().target_scale, dtype=torch.float32)
 

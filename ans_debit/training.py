@@ -791,6 +791,8 @@ LEGACY = {
     "train.loss": "bce",
     "train.obstacle_weight": 1.0,
     "train.bev_channels": 16,
+    "data.patches": "depth",
+    "data.mapper_checkpoint": "",
 }
 """Settings added after runs were made with them absent, and the value those runs went with."""
 

@@ -392,6 +392,47 @@ def test_pose_estimator_fits_residuals_of_trajectories():
     assert len(res) == 3 and all(math.isfinite(v) for v in res)
 
 
+def test_pose_samples_from_the_learned_mappers_patches(tmp_path, capsys):
+    """--patches learned: the same trajectories (motions and targets) with the given mapper's patches; a mapper
+    whose output biases say "obstacle everywhere, nothing explored" shows in every sample."""
+    from ans_debit.pose_training import PoseDataConfig, trajectories
+    from tests.test_rundir import call
+
+    m = LearnedMapper(LearnedMapperConfig(design="ans", width=4, input_px=64, fc_dim=16)).eval()
+    with torch.no_grad():
+        m.deconv[-1].weight.zero_()
+        m.deconv[-1].bias.copy_(torch.tensor([10.0, -10.0]))
+    save_mapper(m, tmp_path / "m.safetensors")
+    base = PoseDataConfig(steps_per_trajectory=5)
+    dep = trajectories("procedural:v1/3", base, 1, 0)
+    lrn = trajectories(
+        "procedural:v1/3",
+        PoseDataConfig(steps_per_trajectory=5, patches="learned", mapper_checkpoint=str(tmp_path / "m.safetensors")),
+        1,
+        0,
+    )
+    np.testing.assert_array_equal(dep["target"], lrn["target"])
+    np.testing.assert_array_equal(dep["sensed"], lrn["sensed"])
+    assert (lrn["cur"][:, 0] == 1).all() and (lrn["cur"][:, 1] == 0).all()
+    assert not (dep["cur"][:, 0] == 1).all()
+    code, _, err = call(
+        capsys, "train", "pose", "--mapper-checkpoint", tmp_path / "m.safetensors", "--out", tmp_path / "p"
+    )
+    assert code == 2 and "--patches learned" in err and "Traceback" not in err
+    code, _, err = call(
+        capsys,
+        "train",
+        "pose",
+        "--patches",
+        "learned",
+        "--mapper-checkpoint",
+        tmp_path / "none.safetensors",
+        "--out",
+        tmp_path / "q",
+    )
+    assert code == 2 and "does not exist" in err and "Traceback" not in err
+
+
 def test_missing_or_mismatched_mapping_checkpoints_are_one_line_errors(tmp_path, monkeypatch, capsys):
     import mapping.checkpoints as mc
     from tests.test_rundir import assert_one_line_error, call
