@@ -27,17 +27,49 @@ def _rows(specs: list[str]) -> list[tuple[str, dict]]:
 COLS = ("obstacle_iou", "obstacle_f1", "explored_iou", "explored_f1", "free_iou", "miou")
 
 
-def table(rows: list[tuple[str, dict]]) -> str:
+LABEL_TITLES = {
+    "depth": "the depth projection",
+    "visible": "the true occupancy of what the camera sees (visible)",
+    "anticipated": "the true occupancy of the field of view (anticipated)",
+}
+
+
+def table(rows: list[tuple[str, dict]], label: str = "depth") -> str:
+    """The per-frame table against ``label`` (an ``eval mapper`` output's ``by_label`` entry; files from before
+    labels existed hold the depth projection's figures only, at the top level)."""
+
+    def figs(r: dict) -> dict | None:
+        if "by_label" in r:
+            return r["by_label"].get(label)
+        return r if label == "depth" else None
+
     lines = [
         "| mapper | obstacle IoU | obstacle F1 | explored IoU | explored F1 | free IoU | mIoU (free, obstacle) |",
         "|---|---|---|---|---|---|---|",
     ]
-    for name, r in rows + [("constant (majority patch of 2 train apartments)", rows[0][1]["constant"])]:
-        lines.append(f"| {name} | " + " | ".join(f"{r[k]:.3f}" for k in COLS) + " |")
-    first = rows[0][1]
+    first = next((figs(r) for _, r in rows if figs(r) is not None), None)
+    if first is None:
+        return ""
+    for name, r in rows + [
+        ("constant (majority patch of 2 train apartments)", {"by_label": {label: first["constant"]}})
+    ]:
+        f = figs(r)
+        lines.append(
+            f"| {name} | " + (" | ".join(f"{f[k]:.3f}" for k in COLS) if f else " | ".join("n/a" for _ in COLS)) + " |"
+        )
+    meta = rows[0][1]
     lines.append("")
-    lines.append(f"{first['frames']} frames from {first['scenes']} {first['split']} apartments.")
+    lines.append(f"{meta['frames']} frames from {meta['scenes']} {meta['split']} apartments.")
     return "\n".join(lines)
+
+
+def tables(rows: list[tuple[str, dict]]) -> list[str]:
+    out = []
+    for label, title in LABEL_TITLES.items():
+        t = table(rows, label)
+        if t:
+            out += [f"Against {title}:", "", t, ""]
+    return out
 
 
 def main() -> None:
@@ -73,15 +105,14 @@ def main() -> None:
         f"- hardware: {h['cpu']}, {h['cores']} cores, torch {h['torch']}, device {h['device']}",
         f"- stored minus trained output, max abs: {card['stored_vs_trained_max_abs_diff']:.2e}",
         "",
-        "## Per-frame figures against the depth projection (`ans-debit eval mapper`)",
+        "## Per-frame figures (`ans-debit eval mapper`)",
         "",
-        "Val (used for the choice of design):",
+        "### Val (used for the choices)",
         "",
-        table(_rows(a.val)),
-        "",
+        *tables(_rows(a.val)),
     ]
     if a.test:
-        lines += ["Test (never used for choices):", "", table(_rows(a.test)), ""]
+        lines += ["### Test (never used for choices)", "", *tables(_rows(a.test))]
     if a.pose:
         pk = Path(a.pose)
         pc = json.loads(pk.with_suffix(".json").read_text())["card"]
