@@ -879,6 +879,16 @@ def cmd_eval_rpev(args) -> int:
             checkpoint = str(resolve(args.checkpoint))
         except CheckpointError as e:
             raise UserError(str(e)) from None
+    cal = None
+    if args.range_calibration:
+        from perception.calibration import CalibrationError, load
+
+        if args.predictor:
+            raise UserError("--range-calibration applies to a DEBiT checkpoint, not to --predictor")
+        try:
+            cal = load(args.range_calibration)
+        except CalibrationError as e:
+            raise UserError(str(e)) from None
     ps, meta = _pair_set(args, not args.json)
     negatives = meta.pop("negatives", None)
     name = args.predictor or "debit"
@@ -899,10 +909,37 @@ def cmd_eval_rpev(args) -> int:
             except CheckpointError as e:
                 raise UserError(str(e)) from None
 
-    pred = predict(ps, "predictions")
+    raw = predict(ps, "predictions")
+    pred = raw
+    if cal is not None:
+        from perception.calibration import apply
+
+        pred = {**raw, "t": apply(raw["t"], cal)}
     labels = {"t": ps.t, "R": ps.R, "v": ps.v}
     res = evaluate(pred, labels, ps.part, PART_NAMES, tau=args.tau)
     res.update(predictor=name, sees_depth=P.SEES_DEPTH[name], checkpoint=checkpoint, pairs_sha256=meta.get("sha256"))
+    if cal is not None:
+        res["range_calibration"] = str(args.range_calibration)
+    if args.calibration_out:
+        from perception.calibration import CalibrationError, fit
+
+        from .rundir import atomic_write_text
+        from .training import _file_sha
+
+        try:
+            doc = fit(raw["t"], ps.t, ps.v, tau=args.tau)
+        except CalibrationError as e:
+            raise UserError(str(e)) from None
+        doc.update(
+            predictor=name,
+            checkpoint=checkpoint,
+            checkpoint_sha256=_file_sha(Path(checkpoint)) if checkpoint else None,
+            pairs_sha256=meta.get("sha256"),
+        )
+        try:
+            atomic_write_text(Path(args.calibration_out), dumps(doc, indent=2) + "\n")
+        except OSError as e:
+            raise UserError(f"cannot write the calibration to '{args.calibration_out}': {e.strerror}") from None
     neg = predict(negatives, "same-apartment negatives") if negatives is not None else None
     neg_v = neg["v"] if neg is not None else None
     if neg_v is not None:
@@ -1417,6 +1454,16 @@ def _add_perception(sub) -> None:
     _add_pair_source(er, 300)
     er.add_argument("--tau", type=_number(float, 0, 1), default=0.1, help="pose metrics over pairs with v* > tau")
     er.add_argument("--out", default=None, help="folder for the figure and the JSON")
+    er.add_argument(
+        "--range-calibration",
+        default=None,
+        help="score the checkpoint's predictions mapped through this range calibration (perception.calibration)",
+    )
+    er.add_argument(
+        "--calibration-out",
+        default=None,
+        help="fit a range calibration of the predictions on these pairs and write it here (fit it on train pairs)",
+    )
     er.add_argument(
         "--profile-out",
         default=None,

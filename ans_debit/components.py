@@ -139,8 +139,13 @@ class DebitPerceptionConfig:
     cache_goal: bool = True
     """Encode the goal image once per episode and reuse its tokens and the decoder's keys and values of them
     (``perception.model.GoalMemory``; False: encode it at every step)."""
+    range_calibration: str | None = None
+    """A range calibration of this checkpoint (``eval rpev --calibration-out``; ``perception.calibration``):
+    the predicted distance to the goal is mapped through it. None: as predicted."""
     checkpoint_sha256: str | None = None
     """Recorded by the runner: the content hash of the checkpoint (and of its JSON config for ours)."""
+    range_calibration_sha256: str | None = None
+    """Recorded by the runner: the content hash of the range calibration."""
 
 
 @dataclass(frozen=True)
@@ -407,6 +412,11 @@ class DebitPerception:
             torch.set_num_threads(config.threads)
         self.model = debit_model(config.checkpoint)
         self.model.last_cross_attention(True)
+        self.calibration = None
+        if config.range_calibration:
+            from perception.calibration import load
+
+            self.calibration = load(config.range_calibration)
         self.cache_goal = config.cache_goal
         self.goal = None
         self.attention = None
@@ -434,7 +444,12 @@ class DebitPerception:
         self.calls += 1
         att = self.model.attention_map()
         self.attention = None if att is None else att[0].numpy()
-        return RPEV(r.t[0].numpy().astype(float), r.R[0].numpy().astype(float), float(r.v[0]))
+        t = r.t[0].numpy().astype(float)
+        if self.calibration is not None:
+            from perception.calibration import apply
+
+            t = apply(t, self.calibration)
+        return RPEV(t, r.R[0].numpy().astype(float), float(r.v[0]))
 
 
 @dataclass(frozen=True)

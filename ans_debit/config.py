@@ -93,6 +93,7 @@ RESOLVED_KEYS = (
     "episodes.set_sha256",
     "episodes.selected_sha256",
     "agent.debit.checkpoint_sha256",
+    "agent.debit.range_calibration_sha256",
     "agent.learned.checkpoint_sha256",
     "agent.oracle.profile_sha256",
     "agent.correction.estimator_sha256",

@@ -128,6 +128,16 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
             ),
         )
     a = cfg.agent
+    if a.perception == "debit" and a.debit.range_calibration:
+        from perception.calibration import CalibrationError, load
+
+        try:
+            load(a.debit.range_calibration)
+        except CalibrationError as err:
+            raise UserError(str(err)) from None
+        from .training import _file_sha
+
+        a = replace(a, debit=replace(a.debit, range_calibration_sha256=_file_sha(Path(a.debit.range_calibration))))
     if a.kind == "ans" and a.perception == "oracle" and a.oracle.profile:
         from .noise_profile import ProfileError, read_profile
 

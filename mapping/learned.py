@@ -16,8 +16,9 @@ Two designs, trained by ``ans-debit train mapper`` against the depth projection 
   the pixel where the camera's known geometry (intrinsics, height, pitch) puts that cell's ground point
   and the points ``BEV_HEIGHTS_M`` above it (bilinear; outside the image: zeros, with a mask channel per
   height saying so). The ground-plane stack goes through a 1 x 1 convolution to 32 channels and three 3 x 3
-  ones at the patch's resolution (dilated 1, 2 and 4: a 15-cell field) to the 2 logits: spatial structure is kept from the image to the patch instead
-  of passing through a fully connected bottleneck. Loss as ans.
+  ones at the patch's resolution (dilated 1, 2 and 4: a 15-cell field) to the 2 logits: spatial
+  structure is kept from the image to the patch instead of passing through a fully connected bottleneck.
+  Loss as ans.
 - ``depth``: a monocular depth network followed by the existing projection. The same encoder with a U-Net
   decoder (skip connections from every stage) predicts log-depth at half the input resolution, upsampled
   (bilinear) to the camera's; ``project_depth`` with the camera's intrinsics and height then makes the patch exactly
