@@ -927,7 +927,15 @@ def cmd_eval_rpev(args) -> int:
         from .training import _file_sha
 
         try:
-            doc = fit(raw["t"], ps.t, ps.v, tau=args.tau)
+            doc = fit(
+                raw["t"],
+                ps.t,
+                ps.v,
+                np.asarray(raw["v"]),
+                tau=args.tau,
+                min_v=args.calibration_min_v,
+                per_knot=args.calibration_per_knot,
+            )
         except CalibrationError as e:
             raise UserError(str(e)) from None
         doc.update(
@@ -1463,6 +1471,18 @@ def _add_perception(sub) -> None:
         "--calibration-out",
         default=None,
         help="fit a range calibration of the predictions on these pairs and write it here (fit it on train pairs)",
+    )
+    er.add_argument(
+        "--calibration-min-v",
+        type=_number(float, 0, 1),
+        default=0.5,
+        help="--calibration-out: fit on the pairs whose predicted v is at least this (the navigator's T)",
+    )
+    er.add_argument(
+        "--calibration-per-knot",
+        type=_number(int, 5, 100_000),
+        default=30,
+        help="--calibration-out: pairs per knot (at most 12 knots)",
     )
     er.add_argument(
         "--profile-out",

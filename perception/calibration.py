@@ -4,12 +4,13 @@ means.
 A detector trained on few pairs regresses its distance towards the mean (the shipped encoder puts goals
 3-5 m away at about 2.4 m, ``eval rpev``'s ``by_range``). Fitted on pairs (``ans-debit eval rpev
 --calibration-out FILE``, on a pair set of training apartments so that the held-out ones stay held out), the
-calibration is a monotone map from the predicted floor-plane distance ``hypot(t_x, t_z)`` to the median-like
-true one: the isotonic (pool-adjacent-violators) regression of the true distance on the predicted one over
-the pairs whose goal is visible (v* > tau, where the pose label means something), kept as ``knots`` points
-at quantiles of the predicted distance, interpolated linearly between them and continued beyond the ends
-with the end knots' ratio. Applied (``agent.debit.range_calibration``), it rescales t's floor-plane
-components by the mapped distance over the predicted one: the bearing, the height and R are unchanged.
+calibration is a monotone map from the predicted floor-plane distance ``hypot(t_x, t_z)`` to the true one,
+fitted over the pairs the navigator acts on (predicted v >= ``min_v``) whose goal is in view (v* > tau,
+where the pose label means something): bins of equal count by predicted distance, the median predicted and
+true distance of each a knot, the true medians made non-decreasing (pool adjacent violators); linear
+between knots, shifted by the first knot's offset below it and scaled by the last knot's ratio beyond it.
+Applied (``agent.debit.range_calibration``), it rescales t's floor-plane components by the mapped distance
+over the predicted one: the bearing, the height and R are unchanged.
 """
 
 from __future__ import annotations
@@ -47,26 +48,44 @@ def floor_distance(t: np.ndarray) -> np.ndarray:
     return np.hypot(t[..., 0], t[..., 2])
 
 
-def fit(pred_t: np.ndarray, true_t: np.ndarray, v_true: np.ndarray, tau: float = 0.1, knots: int = 12) -> dict:
+def fit(
+    pred_t: np.ndarray,
+    true_t: np.ndarray,
+    v_true: np.ndarray,
+    v_pred: np.ndarray | None = None,
+    tau: float = 0.1,
+    min_v: float = 0.5,
+    per_knot: int = 30,
+    max_knots: int = 12,
+) -> dict:
     """The calibration (module docstring) of predictions ``pred_t`` (N, 3) against labels ``true_t`` (N, 3)
-    over the pairs with ``v_true > tau``."""
+    over the pairs the navigator acts on with a meaningful pose label: ``v_true > tau`` and ``v_pred >=
+    min_v`` (the detector says it sees the goal). The pairs sorted by predicted distance are cut into equal
+    bins of at least ``per_knot`` (at most ``max_knots`` bins); each bin gives a knot (median predicted, median
+    true distance), made non-decreasing by the isotonic fit."""
     keep = np.asarray(v_true) > tau
+    if v_pred is not None:
+        keep &= np.asarray(v_pred) >= min_v
     d_pred, d_true = floor_distance(pred_t)[keep], floor_distance(true_t)[keep]
     ok = np.isfinite(d_pred) & np.isfinite(d_true) & (d_pred > 1e-3)
     d_pred, d_true = d_pred[ok], d_true[ok]
-    if len(d_pred) < 2 * knots:
+    n_knots = min(max_knots, len(d_pred) // max(1, per_knot))
+    if n_knots < 2:
         raise CalibrationError(
-            f"{len(d_pred)} pairs with the goal in view (v* > {tau}) are too few for {knots} knots; "
-            "use a larger pair set"
+            f"{len(d_pred)} pairs with the goal in view (v* > {tau}, predicted v >= {min_v}) are too few for two "
+            f"knots of {per_knot}; use a larger pair set"
         )
     order = np.argsort(d_pred, kind="stable")
-    x, y = d_pred[order], isotonic(d_true[order])
-    idx = np.unique(np.round(np.linspace(0, len(x) - 1, knots)).astype(int))
+    bins = np.array_split(order, n_knots)
+    xs = np.array([np.median(d_pred[b]) for b in bins])
+    ys = isotonic(np.array([np.median(d_true[b]) for b in bins]))
     pts = []
-    for i in idx:
-        if not pts or x[i] > pts[-1][0] + 1e-6:
-            pts.append([float(x[i]), float(max(y[i], pts[-1][1] if pts else 0.0))])
-    return {"kind": KIND, "version": VERSION, "tau": tau, "pairs": int(len(x)), "knots": pts}
+    for x, y in zip(xs, ys):
+        if not pts or x > pts[-1][0] + 1e-6:
+            pts.append([float(x), float(y)])
+    if len(pts) < 2:
+        raise CalibrationError("the predicted distances are all the same; no calibration can be fitted")
+    return {"kind": KIND, "version": VERSION, "tau": tau, "min_v": min_v, "pairs": int(len(d_pred)), "knots": pts}
 
 
 def check(doc: object, where: str) -> dict:
@@ -103,13 +122,13 @@ def load(path: str | Path) -> dict:
 
 
 def mapped_distance(d: np.ndarray | float, cal: dict) -> np.ndarray:
-    """The calibrated distance of predicted floor-plane distance(s) ``d`` (metres)."""
+    """The calibrated distance of predicted floor-plane distance(s) ``d`` (metres): linear between the knots;
+    below the first, shifted by its offset (never below zero); beyond the last, scaled by its ratio."""
     k = np.asarray(cal["knots"], float)
     d = np.asarray(d, float)
     out = np.interp(d, k[:, 0], k[:, 1])
-    lo, hi = d < k[0, 0], d > k[-1, 0]
-    out = np.where(lo, d * k[0, 1] / k[0, 0], out)
-    return np.where(hi, d * k[-1, 1] / k[-1, 0], out)
+    out = np.where(d < k[0, 0], np.maximum(d + (k[0, 1] - k[0, 0]), 0.0), out)
+    return np.where(d > k[-1, 0], d * k[-1, 1] / k[-1, 0], out)
 
 
 def apply(t: np.ndarray, cal: dict) -> np.ndarray:

@@ -43,13 +43,15 @@ def _pairs(n=600, scale=1.6, seed=1):
 
 def test_fit_recovers_a_shrunk_range_and_apply_keeps_the_bearing():
     pred_t, true_t, v = _pairs()
-    cal = C.fit(pred_t, true_t, v, tau=0.1)
-    assert cal["pairs"] == int((v > 0.1).sum())
+    v_pred = np.clip(v + 0.1, 0, 1)
+    cal = C.fit(pred_t, true_t, v, v_pred, tau=0.1, min_v=0.5)
+    assert cal["pairs"] == int(((v > 0.1) & (v_pred >= 0.5)).sum())
     k = np.asarray(cal["knots"])
     assert (np.diff(k[:, 0]) > 0).all() and (np.diff(k[:, 1]) >= 0).all()
     for d in (0.5, 1.0, 2.0, 2.8):
         assert C.mapped_distance(d, cal) == pytest.approx(1.6 * d, rel=0.08)
     assert C.mapped_distance(10.0, cal) == pytest.approx(10.0 * k[-1, 1] / k[-1, 0])  # beyond: the end ratio
+    assert C.mapped_distance(0.01, cal) == pytest.approx(max(0.0, 0.01 + k[0, 1] - k[0, 0]))  # below: the offset
     t = np.array([0.6, -0.2, -0.8])  # 1 m ahead-right, 20 cm low
     out = C.apply(t, cal)
     assert np.hypot(out[0], out[2]) == pytest.approx(float(C.mapped_distance(1.0, cal)))
@@ -57,7 +59,7 @@ def test_fit_recovers_a_shrunk_range_and_apply_keeps_the_bearing():
     assert out[1] == t[1]
     np.testing.assert_allclose(C.apply(pred_t[:3], cal)[1], C.apply(pred_t[1], cal))
     with pytest.raises(C.CalibrationError, match="too few"):
-        C.fit(pred_t[:10], true_t[:10], v[:10])
+        C.fit(pred_t[:40], true_t[:40], v[:40])
 
 
 def test_bad_files_are_refused_with_what_to_do(tmp_path):
@@ -81,7 +83,7 @@ def test_bad_files_are_refused_with_what_to_do(tmp_path):
 def test_the_debit_component_maps_its_distances(tmp_path):
     from ans_debit.components import DebitPerception, DebitPerceptionConfig
 
-    doubling = {"kind": C.KIND, "version": 1, "knots": [[1.0, 2.0], [2.0, 4.0]]}  # twice as far, everywhere
+    doubling = {"kind": C.KIND, "version": 1, "knots": [[1e-4, 2e-4], [100.0, 200.0]]}  # twice as far
     path = tmp_path / "cal.json"
     path.write_text(json.dumps(doubling))
     rng = np.random.default_rng(0)
@@ -101,8 +103,10 @@ def test_eval_rpev_writes_a_calibration_and_runs_refuse_a_bad_one(tmp_path, caps
     from tests.test_pairs import SCENES
 
     out = tmp_path / "cal.json"
-    args = ["eval", "rpev", "--scenes", ",".join(SCENES), "--pairs", "60", "--goals", "3", "--tau", "0.0", "--json"]
-    code, so, err = call(capsys, *args, "--calibration-out", out)
+    args = ["eval", "rpev", "--scenes", ",".join(SCENES), "--pairs", "120", "--goals", "6", "--tau", "0.0", "--json"]
+    code, so, err = call(
+        capsys, *args, "--calibration-out", out, "--calibration-min-v", "0", "--calibration-per-knot", "10"
+    )
     assert code == 0, err
     cal = C.load(out)
     assert cal["checkpoint_sha256"] and cal["pairs_sha256"] == json.loads(so)["pairs_sha256"]
