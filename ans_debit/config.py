@@ -100,6 +100,13 @@ RESOLVED_KEYS = (
 )
 """Recorded by the runner, refused by ``--set``."""
 
+ADDED_KEYS: dict[str, object] = {
+    "agent.debit.range_calibration": None,
+    "agent.debit.range_calibration_sha256": None,
+}
+"""Settings added to this config version after run directories were written without them, and the value
+those runs went with: ``--resume`` of such a run accepts their absence while the value is that one."""
+
 INF = math.inf
 # dotted key -> (low, high, low inclusive, high inclusive); every numeric leaf of RunConfig is listed
 RANGES: dict[str, tuple[float, float, bool, bool]] = {

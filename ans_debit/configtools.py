@@ -186,14 +186,20 @@ def apply_override(cfg, assignment: str):
     return with_value(cfg, key, parse_value(text, types_[key], key))
 
 
-def first_difference(old: dict, new: dict, prefix: str = "") -> tuple[str, object, object] | None:
-    """(dotted key, old value, new value) of the first difference between two JSON forms, or None."""
+def first_difference(
+    old: dict, new: dict, prefix: str = "", added: dict | None = None
+) -> tuple[str, object, object] | None:
+    """(dotted key, old value, new value) of the first difference between two JSON forms, or None. ``added``
+    maps dotted keys added to the format since ``old`` may have been written to the value a form without
+    them meant: such a key absent from ``old`` is no difference while ``new`` has that value."""
     for k in list(new) + [k for k in old if k not in new]:
         a, b = old.get(k, "<missing>"), new.get(k, "<missing>")
         if isinstance(a, dict) and isinstance(b, dict):
-            d = first_difference(a, b, f"{prefix}{k}.")
+            d = first_difference(a, b, f"{prefix}{k}.", added)
             if d is not None:
                 return d
         elif a != b:
+            if a == "<missing>" and added and f"{prefix}{k}" in added and added[f"{prefix}{k}"] == b:
+                continue
             return (f"{prefix}{k}", a, b)
     return None

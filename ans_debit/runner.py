@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .config import CONFIG_VERSION, RunConfig, check
+from .config import ADDED_KEYS, CONFIG_VERSION, RunConfig, check
 from .configtools import ConfigError, first_difference, from_dict, to_dict
 from .episode_sets import content_sha256, stratified_order, train_episodes
 from .errors import Terminated, UserError, uninterrupted
@@ -456,7 +456,7 @@ def _check_config_file(cfg_path: Path, cfg: RunConfig) -> None:
             f"'{cfg_path}' has config version {ver}, this ans-debit writes version {CONFIG_VERSION}; "
             f"continue it with the ans-debit that made it, or start a new --out"
         )
-    d = first_difference(old, to_dict(cfg))
+    d = first_difference(old, to_dict(cfg), added=ADDED_KEYS)
     if d is not None:
         key, a, b = d
         raise UserError(
@@ -755,7 +755,8 @@ def run_sweep(
                 old = json.loads(meta_path.read_text())
             except (OSError, ValueError) as e:
                 raise UserError(f"'{meta_path}' is not readable ({e}); choose another --out") from None
-            d = first_difference({k: old.get(k) for k in ("config", "thresholds")}, meta)
+            added = {f"config.{k}": v for k, v in ADDED_KEYS.items()}
+            d = first_difference({k: old.get(k) for k in ("config", "thresholds")}, meta, added=added)
             if d is not None:
                 raise UserError(
                     f"--resume: '{meta_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} there, "

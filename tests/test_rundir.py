@@ -141,6 +141,31 @@ def test_resume_refuses_another_config_naming_the_first_key(full_run, tmp_path, 
     assert snapshot(run) == before
 
 
+def test_a_run_written_before_a_setting_existed_resumes_with_its_old_value(full_run, tmp_path, capsys):
+    """config.ADDED_KEYS: a run directory from before ``agent.debit.range_calibration`` existed continues
+    while the setting keeps the value those runs went with, and is refused when it is changed."""
+    from ans_debit.config import ADDED_KEYS
+
+    run = tmp_path / "run"
+    shutil.copytree(full_run, run)
+    cfg = json.loads((run / "config.json").read_text())
+    for key in ADDED_KEYS:
+        sec, sub, name = key.split(".")
+        del cfg[sec][sub][name]
+    (run / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")
+    (run / "summary.json").unlink()
+    code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", run, "--resume")
+    assert code == 0, err
+    assert summary_of(run) == summary_of(full_run)
+    cal = tmp_path / "cal.json"
+    cal.write_text(json.dumps({"kind": "ans-debit range calibration", "version": 1, "knots": [[1, 1], [2, 2]]}))
+    before = snapshot(run)
+    args = ["run", "--episodes", "3", *BASE, "--set", f"agent.debit.range_calibration={cal}", "--out", run, "--resume"]
+    code, _, err = call(capsys, *args)
+    assert_one_line_error(code, err, 'agent.debit.range_calibration is "<missing>" there')
+    assert snapshot(run) == before
+
+
 def test_resume_refuses_a_changed_episode_file_at_the_same_path(tmp_path, capsys, small_episode_file):
     eps = tmp_path / "eps.json.gz"
     shutil.copy(small_episode_file, eps)
