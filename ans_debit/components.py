@@ -412,11 +412,14 @@ class DebitPerception:
             torch.set_num_threads(config.threads)
         self.model = debit_model(config.checkpoint)
         self.model.last_cross_attention(True)
-        self.calibration = None
+        self.calibrate = None
+        """t -> t mapped through the range calibration (loaded once), or None."""
         if config.range_calibration:
-            from perception.calibration import load
+            from functools import partial
 
-            self.calibration = load(config.range_calibration)
+            from perception.calibration import apply, load
+
+            self.calibrate = partial(apply, cal=load(config.range_calibration))
         self.cache_goal = config.cache_goal
         self.goal = None
         self.attention = None
@@ -445,10 +448,8 @@ class DebitPerception:
         att = self.model.attention_map()
         self.attention = None if att is None else att[0].numpy()
         t = r.t[0].numpy().astype(float)
-        if self.calibration is not None:
-            from perception.calibration import apply
-
-            t = apply(t, self.calibration)
+        if self.calibrate is not None:
+            t = self.calibrate(t)
         return RPEV(t, r.R[0].numpy().astype(float), float(r.v[0]))
 
 

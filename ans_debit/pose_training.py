@@ -83,11 +83,8 @@ _MAPPERS: dict = {}
 def _mapper(checkpoint: str):
     """The learned mapper of ``checkpoint`` (empty: the shipped one), loaded once per process."""
     if checkpoint not in _MAPPERS:
-        import torch
-
         from mapping.checkpoints import WEIGHTS, load_mapper, resolve
 
-        torch.set_num_threads(1)
         _MAPPERS[checkpoint] = load_mapper(resolve(checkpoint or None, WEIGHTS / "mapper.safetensors")).eval()
     return _MAPPERS[checkpoint]
 
