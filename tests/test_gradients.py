@@ -123,11 +123,14 @@ def test_the_check_fails_with_the_fix_reverted_on_the_avx2_path(threads):
     lines = [json.loads(s[7:]) for s in reverted.stdout.splitlines() if s.startswith("RESULT ")] if reverted else []
     if reverted is None:
         pass
-    elif reverted.returncode == 0:
-        (r,) = lines
-        assert not r["ok"] and any("4 input channels, channels-last" in u for u in r["unsafe_convolutions"]), r
-    else:  # oneDNN's kernel wrote past its workspace: glibc aborts, or the process segfaults
-        assert reverted.returncode < 0 and not lines, reverted.stderr[-500:]
+    else:
+        # rc 0: the case ran and must fail. rc < 0: oneDNN's kernel wrote past its workspace and glibc
+        # aborted or the process segfaulted, before the case ended or after it printed (at exit, when the
+        # corrupted heap is freed); whatever it printed must still be the failing case.
+        assert reverted.returncode <= 0, reverted.stderr[-500:]
+        assert lines or reverted.returncode < 0, reverted.stderr[-500:]
+        for r in lines:
+            assert not r["ok"] and any("4 input channels, channels-last" in u for u in r["unsafe_convolutions"]), r
     fixed = _run([sys.executable, "-c", PLANT, str(threads), "keep"], env)
     assert fixed.returncode == 0, fixed.stderr[-2000:]
     (r,) = [json.loads(s[7:]) for s in fixed.stdout.splitlines() if s.startswith("RESULT ")]
