@@ -103,6 +103,10 @@ RESOLVED_KEYS = (
 ADDED_KEYS: dict[str, object] = {
     "agent.debit.range_calibration": None,
     "agent.debit.range_calibration_sha256": None,
+    "agent.map.fusion": "max",
+    "agent.map.hit": 1.0,
+    "agent.map.miss": 0.5,
+    "agent.map.clip": 4.0,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one."""
@@ -166,6 +170,9 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.map.grow_margin_m": (0, 1000, True, True),
     "agent.map.grow_step_m": (0, 1000, False, True),
     "agent.map.max_size_m": (1, 10_000, True, True),
+    "agent.map.hit": (0, 100, False, True),
+    "agent.map.miss": (0, 100, True, True),
+    "agent.map.clip": (0, 1000, False, True),
     "agent.oracle.noise": (0, 100, True, True),
     "agent.oracle.profile_scale": (0, 100, True, True),
     "agent.oracle.profile_view_m": (0, INF, True, False),
@@ -209,6 +216,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 CHOICES: dict[str, tuple[str, ...]] = {
     "agent.kind": AGENT_KINDS,
     "agent.switch.rule": ("first", "evidence"),
+    "agent.map.fusion": ("max", "logodds"),
     "agent.matching.detector": ("sift", "orb"),
     "agent.matching.geometry": ("essential", "pnp"),
     "env.odometry.model": NOISE_MODELS,

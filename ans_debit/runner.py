@@ -267,7 +267,9 @@ class Tracker:
         from mapping.global_map import GlobalMap
 
         self.cfg = cfg
-        self.shadow = GlobalMap.centred(cfg.agent.map)
+        # what the agent truly saw: the depth projection at the true pose, merged by maximum whatever the
+        # agent's own fusion rule
+        self.shadow = GlobalMap.centred(replace(cfg.agent.map, fusion="max"))
         self.truth = None
         self.errors: dict[str, list] = {
             k: [] for k in ("pose_error_m", "pose_error_deg", "odometry_error_m", "odometry_error_deg")

@@ -7,7 +7,12 @@ The map lives in the *episode frame* (``mapping.frames``: the start pose is (0, 
 
 Registration (as ANS's rotate-then-translate of the egocentric patch, sampled exactly): the egocentric
 patch (``projection.EgoMap``: agent at the middle of the bottom edge, looking up the patch) is placed at
-the agent's pose and merged into the map by a per-channel maximum. Each map cell near the agent takes the
+the agent's pose and merged into the map by a per-channel maximum (``MapConfig.fusion = "max"``, ANS's
+rule: an obstacle once marked stays). ``fusion = "logodds"`` keeps an occupancy log-odds per cell instead:
+every patch that sees a cell (its explored channel) adds ``hit`` where it marks an obstacle and subtracts
+``miss`` where it marks free floor, clipped to +-``clip``; the obstacle channel is the cells with positive
+log-odds, so a spurious obstacle of one frame is cleared by the frames that see the floor there. The
+explored channel is merged by maximum either way. Each map cell near the agent takes the
 patch cell that contains the map cell's centre (nearest-neighbour sampling, computed in floating point
 for the cells of a window around the agent), so the result is exactly that of a per-cell loop.
 """
@@ -23,6 +28,7 @@ from .frames import GridSpec, Pose2D
 from .projection import EgoMap
 
 OBSTACLE, EXPLORED, CURRENT, VISITED = 0, 1, 2, 3
+FUSIONS = ("max", "logodds")
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,14 @@ class MapConfig:
     """...by this much on that side (metres)."""
     max_size_m: float = 200.0
     """It stops growing at this side length (metres)."""
+    fusion: str = "max"
+    """How patches merge into the obstacle channel: max (ANS) or logodds (module docstring)."""
+    hit: float = 1.0
+    """logodds: added to a seen cell's log-odds where the patch marks an obstacle."""
+    miss: float = 0.5
+    """logodds: subtracted where the patch marks a seen cell free."""
+    clip: float = 4.0
+    """logodds: the log-odds stay within +-clip (a cell can change its mind after a few frames)."""
 
 
 def _fit(a: int, b: int, n: int, cap: int) -> tuple[int, int]:
@@ -53,16 +67,20 @@ def _fit(a: int, b: int, n: int, cap: int) -> tuple[int, int]:
 class GlobalMap:
     """Obstacle / explored / current location / visited channels over ``spec`` (episode frame)."""
 
-    def __init__(self, spec: GridSpec):
+    def __init__(self, spec: GridSpec, config: MapConfig | None = None):
         self.spec = spec
         self.data = np.zeros((4, spec.rows, spec.cols), np.float32)
+        self.config = config or MapConfig()
+        if self.config.fusion not in FUSIONS:
+            raise ValueError(f"unknown map fusion '{self.config.fusion}'; choose one of {', '.join(FUSIONS)}")
+        self.logodds = np.zeros(spec.shape, np.float32) if self.config.fusion == "logodds" else None
 
     @classmethod
     def centred(cls, config: MapConfig) -> GlobalMap:
         """A ``config.size_m`` square map centred on the episode-frame origin (the start pose)."""
         n = int(round(config.size_m / config.resolution_m))
         half = n * config.resolution_m / 2
-        return cls(GridSpec(-half, -half, config.resolution_m, n, n))
+        return cls(GridSpec(-half, -half, config.resolution_m, n, n), config)
 
     def grow_to_hold(self, pose: Pose2D, config: MapConfig) -> tuple[int, int]:
         """Pad the map so that ``pose`` is at least ``config.grow_margin_m`` inside every edge (in steps of
@@ -85,6 +103,8 @@ class GlobalMap:
         if not (top or bottom or left or right):
             return (0, 0)
         self.data = np.pad(self.data, ((0, 0), (top, bottom), (left, right)))
+        if self.logodds is not None:
+            self.logodds = np.pad(self.logodds, ((top, bottom), (left, right)))
         self.spec = GridSpec(
             s.origin_x - left * res, s.origin_z - top * res, res, s.rows + top + bottom, s.cols + left + right
         )
@@ -99,13 +119,24 @@ class GlobalMap:
         return self.data[EXPLORED]
 
     def register(self, ego: EgoMap, pose: Pose2D, res_ego: float | None = None) -> None:
-        """Merge an egocentric patch observed at ``pose`` (episode frame) by per-channel maximum: every map
-        cell whose centre falls inside the patch takes the value of the patch cell containing that centre."""
+        """Merge an egocentric patch observed at ``pose`` (episode frame): every map cell whose centre falls
+        inside the patch takes the patch cell containing that centre, merged by per-channel maximum, or for
+        the obstacle channel under ``fusion = "logodds"`` by the log-odds update (module docstring)."""
         look = self._lookup(ego.obstacle.shape[0], pose, res_ego)
         if look is None:
             return
         (r0, r1, c0, c1), rr, cc, er, ec = look
-        for ch, patch in ((OBSTACLE, ego.obstacle), (EXPLORED, ego.explored)):
+        if self.logodds is None:
+            channels = ((OBSTACLE, ego.obstacle), (EXPLORED, ego.explored))
+        else:
+            c = self.config
+            obs, seen = ego.obstacle[er, ec] > 0.5, (ego.explored[er, ec] > 0.5) | (ego.obstacle[er, ec] > 0.5)
+            lo = self.logodds[r0:r1, c0:c1]
+            v = lo[rr, cc] + np.where(obs, c.hit, np.where(seen, -c.miss, 0.0)).astype(np.float32)
+            lo[rr, cc] = np.clip(v, -c.clip, c.clip)
+            self.data[OBSTACLE, r0:r1, c0:c1][rr, cc] = (lo[rr, cc] > 0).astype(np.float32)
+            channels = ((EXPLORED, ego.explored),)
+        for ch, patch in channels:
             win = self.data[ch, r0:r1, c0:c1]
             win[rr, cc] = np.maximum(win[rr, cc], patch[er, ec])
 

@@ -88,6 +88,8 @@ def test_bad_overrides_name_the_key(assignment, msg):
         ("episodes.task=objectnav", "not one of imagenav, instance_imagenav"),
         ("agent.planner.min_dilation_cells=5", "larger than 'agent.planner.dilation_cells'"),
         ("episodes.split=none", "no episodes"),
+        ("agent.map.fusion=mean", "'agent.map.fusion' = 'mean' is not one of max, logodds"),
+        ("agent.map.hit=0", "'agent.map.hit'"),
     ],
 )
 def test_check_refuses_out_of_range_values(assignment, msg):

@@ -106,3 +106,86 @@ def test_depth_to_points_skips_holes_and_negative_readings():
     depth = np.array([[1.0, 0.0, -1.0], [2.0, -0.5, 3.0]], np.float32)
     fwd, right, up = depth_to_points(depth, 90.0, 0.88)
     assert sorted(fwd.round(6).tolist()) == [1.0, 2.0, 3.0] and len(right) == len(up) == 3
+
+
+def _block_patches(V=64):
+    """A: the floor ahead seen, with a 6 x 6 obstacle block in it; B: the same floor, seen free."""
+    ex = np.zeros((V, V), np.float32)
+    ex[20:, :] = 1.0
+    ob = np.zeros((V, V), np.float32)
+    ob[30:36, 29:35] = 1.0
+    return EgoMap(ob, np.maximum(ex, ob)), EgoMap(np.zeros_like(ob), ex)
+
+
+def test_logodds_fusion_clears_a_spurious_obstacle_that_max_keeps():
+    a, b = _block_patches()
+    pose = Pose2D(0.3, -0.2, 0.4)
+    cfg = MapConfig(size_m=12.0)
+    where = GlobalMap.centred(cfg)
+    where.register(a, pose)
+    block = where.obstacle > 0  # the block's map cells (max fusion, tested above)
+    assert block.sum() >= 30
+
+    gmax, glo = GlobalMap.centred(cfg), GlobalMap.centred(MapConfig(size_m=12.0, fusion="logodds"))
+    for g in (gmax, glo):
+        g.register(a, pose)
+    assert (glo.obstacle == gmax.obstacle).all() and (glo.explored == gmax.explored).all()
+    for k in range(1, 4):  # hit 1, miss 0.5: log-odds 0.5 after one free view, 0 (free) after two
+        for g in (gmax, glo):
+            g.register(b, pose)
+        assert gmax.obstacle[block].all()
+        if k < 2:
+            assert glo.obstacle[block].all()
+        else:
+            assert not glo.obstacle[block].any()
+        assert np.allclose(glo.logodds[block], 1.0 - 0.5 * k)
+    assert (glo.explored == gmax.explored).all()  # explored merges by maximum either way
+    assert glo.obstacle[~block].sum() == 0
+
+
+def test_logodds_fusion_clips_and_leaves_unseen_cells_alone():
+    a, b = _block_patches()
+    pose = Pose2D(0.0, 0.0, 0.0)
+    g = GlobalMap.centred(MapConfig(size_m=12.0, fusion="logodds", hit=1.0, miss=0.5, clip=4.0))
+    for _ in range(10):
+        g.register(a, pose)
+    block = g.obstacle > 0
+    assert np.allclose(g.logodds[block], 4.0)  # clipped at 4, not 10
+    for _ in range(7):
+        g.register(b, pose)
+    assert g.obstacle[block].all()  # 4 - 3.5 = 0.5
+    g.register(b, pose)
+    assert not g.obstacle[block].any()
+    # a patch that sees nothing (empty explored channel) changes nothing
+    before = g.logodds.copy()
+    g.register(EgoMap(np.zeros((64, 64), np.float32), np.zeros((64, 64), np.float32)), pose)
+    assert (g.logodds == before).all()
+
+
+def test_logodds_survive_map_growth_and_bad_fusion_is_refused():
+    import pytest
+
+    cfg = MapConfig(size_m=6.0, grow_margin_m=1.0, grow_step_m=2.0, max_size_m=12.0, fusion="logodds")
+    a, b = _block_patches()
+    g = GlobalMap.centred(cfg)
+    g.register(a, Pose2D(0.0, 0.0, 0.0))
+    n = int(g.obstacle.sum())
+    top, left = g.grow_to_hold(Pose2D(-2.5, 0.0, 0.0), cfg)
+    assert left == 40 and g.logodds.shape == g.spec.shape and int(g.obstacle.sum()) == n
+    assert np.allclose(g.logodds[g.obstacle > 0], 1.0)
+    g.register(b, Pose2D(0.0, 0.0, 0.0))
+    g.register(b, Pose2D(0.0, 0.0, 0.0))
+    assert g.obstacle.sum() == 0  # the same world cells, at their shifted indices, cleared
+    with pytest.raises(ValueError, match="unknown map fusion 'mean'; choose one of max, logodds"):
+        GlobalMap.centred(MapConfig(fusion="mean"))
+
+
+def test_the_evaluators_true_map_merges_by_maximum_whatever_the_agents_fusion():
+    from ans_debit.config import RunConfig
+    from ans_debit.configtools import apply_override
+    from ans_debit.runner import Tracker
+
+    cfg = apply_override(RunConfig(), "agent.map.fusion=logodds")
+    assert cfg.agent.map.fusion == "logodds"
+    t = Tracker(cfg)
+    assert t.shadow.config.fusion == "max" and t.shadow.logodds is None
