@@ -19,6 +19,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from mapping.global_map import FUSIONS
+
 from .components import AGENT_KINDS, KINDS, AgentConfig, check_name
 from .configtools import ConfigError, get_value, leaves
 from .sim.camera import CameraConfig
@@ -216,7 +218,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 CHOICES: dict[str, tuple[str, ...]] = {
     "agent.kind": AGENT_KINDS,
     "agent.switch.rule": ("first", "evidence"),
-    "agent.map.fusion": ("max", "logodds"),
+    "agent.map.fusion": FUSIONS,
     "agent.matching.detector": ("sift", "orb"),
     "agent.matching.geometry": ("essential", "pnp"),
     "env.odometry.model": NOISE_MODELS,
