@@ -157,6 +157,10 @@ class LearnedMapperSettings:
     shipped with ans-debit (``mapping/weights/MODEL_CARD.md``)."""
     threads: int = 1
     """torch threads (0: torch's default; one keeps episodes bit-identical whatever ``--workers`` is)."""
+    obstacle_threshold: float = 0.5
+    """A patch cell is an obstacle where the predicted probability exceeds this (explored: 0.5). A mapper
+    trained with ``--obstacle-weight`` w over-calls obstacles at 0.5: w / (1 + w) is the level that undoes
+    the weight (0.75 for w = 3)."""
     checkpoint_sha256: str | None = None
     """Recorded by the runner: the content hash of the checkpoint (and of its JSON)."""
 
@@ -276,11 +280,12 @@ class LearnedMapper(DepthMapper):
                 "(train one for it: ans-debit train mapper)"
             )
         self.config, self.camera = mc.projection, camera
+        self.obstacle_threshold = config.obstacle_threshold
         self.seconds, self.calls = 0.0, 0
 
     def project(self, obs: dict) -> EgoMap:
         t0 = time.perf_counter()
-        ego = self.model.predict(obs["rgb"])
+        ego = self.model.predict(obs["rgb"], self.obstacle_threshold)
         self.seconds += time.perf_counter() - t0
         self.calls += 1
         return ego

@@ -109,6 +109,7 @@ ADDED_KEYS: dict[str, object] = {
     "agent.map.hit": 1.0,
     "agent.map.miss": 0.5,
     "agent.map.clip": 4.0,
+    "agent.learned.obstacle_threshold": 0.5,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one."""
@@ -157,6 +158,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.projection.obstacle_max_height_m": (0, 10, False, True),
     "agent.projection.max_depth_m": (0, 1000, False, True),
     "agent.learned.threads": (0, 256, True, True),
+    "agent.learned.obstacle_threshold": (0, 1, False, False),
     "agent.correction.search_m": (0, 1, True, True),
     "agent.correction.step_m": (0, 1, False, True),
     "agent.correction.search_deg": (0, 45, True, True),

@@ -258,15 +258,16 @@ class LearnedMapper(nn.Module):
         return d.exp().clamp(0.05, c.max_depth_m)
 
     @torch.no_grad()
-    def predict(self, rgb: np.ndarray) -> list[EgoMap]:
-        """Egocentric patches of uint8 frames (B, H, W, 3) (or one frame (H, W, 3))."""
+    def predict(self, rgb: np.ndarray, obstacle_threshold: float = 0.5) -> list[EgoMap]:
+        """Egocentric patches of uint8 frames (B, H, W, 3) (or one frame (H, W, 3)); a patch design's
+        obstacle cells are those whose probability exceeds ``obstacle_threshold`` (explored: 0.5)."""
         single = rgb.ndim == 3
         x = torch.from_numpy(np.ascontiguousarray(rgb[None] if single else rgb))
         out = self(self.preprocess(x))
         c = self.config
         if c.design in PATCH_DESIGNS:
             p = torch.sigmoid(out).numpy()
-            maps = [EgoMap((q[0] > 0.5).astype(np.float32), (q[1] > 0.5).astype(np.float32)) for q in p]
+            maps = [EgoMap((q[0] > obstacle_threshold).astype(np.float32), (q[1] > 0.5).astype(np.float32)) for q in p]
         else:
             depth = self.depth_from_output(out).numpy()
             pitch = math.radians(c.camera.pitch_deg)

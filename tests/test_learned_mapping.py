@@ -225,6 +225,38 @@ def test_the_component_refuses_another_camera(tmp_path):
         Component(settings, CameraConfig(hfov_deg=70.0))
 
 
+def test_the_component_calls_obstacles_above_its_threshold(tmp_path):
+    """agent.learned.obstacle_threshold: obstacle cells are those whose sigmoid exceeds it (counted here from
+    the raw logits), explored stays at 0.5; a stricter level marks a subset."""
+    from ans_debit.components import LearnedMapper as Component
+    from ans_debit.components import LearnedMapperSettings
+    from ans_debit.sim.camera import CameraConfig
+
+    torch.manual_seed(3)
+    m = LearnedMapper(LearnedMapperConfig(design="bev", width=8, input_px=64, fc_dim=64))
+    save_mapper(m, tmp_path / "m.safetensors")
+    rgb = np.random.default_rng(0).integers(0, 256, (112, 112, 3), dtype=np.uint8)
+    from mapping.checkpoints import load_mapper
+
+    loaded = load_mapper(tmp_path / "m.safetensors").eval()
+    with torch.no_grad():
+        logits = loaded(loaded.preprocess(torch.from_numpy(rgb[None])))[0].numpy()
+    prob = 1.0 / (1.0 + np.exp(-logits.astype(np.float64)))
+    levels = tuple(float(q) for q in np.quantile(prob[0], [0.2, 0.5, 0.8]))  # three levels that split the cells
+    got = {}
+    for level in levels:
+        comp = Component(LearnedMapperSettings(checkpoint=str(tmp_path / "m.safetensors"), obstacle_threshold=level), CameraConfig())
+        ego = comp.project({"rgb": rgb})
+        got[level] = ego.obstacle.astype(bool)
+        clear = np.abs(prob[0] - level) > 1e-6  # float32 inside the net: leave the cells right at the level
+        assert np.array_equal(got[level][clear], (prob[0] > level)[clear]) and clear.mean() > 0.9
+        clear = np.abs(prob[1] - 0.5) > 1e-6
+        assert np.array_equal(ego.explored.astype(bool)[clear], (prob[1] > 0.5)[clear])
+    lo, mid, hi = levels
+    assert got[hi].sum() < got[mid].sum() < got[lo].sum()
+    assert not (got[hi] & ~got[mid]).any()
+
+
 # ------------------------------------------------------------------------------------------ training
 @pytest.mark.trains
 def test_training_resumes_exactly(tmp_path, monkeypatch):
