@@ -793,6 +793,8 @@ def cmd_eval_mapper(args) -> int:
         model = load_mapper(path)
     except CheckpointError as e:
         raise UserError(str(e)) from None
+    if args.obstacle_threshold is not None:
+        model.obstacle_threshold = args.obstacle_threshold
     cam = model.config.camera
     camera = {"width_px": cam.width_px, "height_px": cam.height_px, "hfov_deg": cam.hfov_deg}
     camera.update(height_m=cam.height_m, pitch_deg=cam.pitch_deg)
@@ -803,6 +805,7 @@ def cmd_eval_mapper(args) -> int:
     frames = val_frames(data, 0, args.split, args.scenes, extra_labels=LABELS)
     pred = predict_frames(model, frames["rgb"])
     res: dict = {"checkpoint": str(path), "sha256": _file_sha(path), "design": model.config.design}
+    res["obstacle_threshold"] = model.obstacle_threshold
     res.update(split=args.split, scenes=args.scenes, label=args.label, **frame_metrics(pred, frames["ego"]))
     # the naive reference: every frame gets the per-cell majority patch of frames from two train apartments
     train = val_frames(MapperDataConfig(val_frames=10**9, camera=camera), 0, "train", 2, extra_labels=LABELS)
@@ -1520,6 +1523,12 @@ def _add_perception(sub) -> None:
     )
     em.add_argument("--scenes", type=_number(int, 1, 1000), default=14, help="apartments the frames come from")
     em.add_argument("--frames", type=_number(int, 1, 1_000_000), default=1000)
+    em.add_argument(
+        "--obstacle-threshold",
+        type=_number(float, 0, 1, True, True),
+        default=None,
+        help="obstacle level of the patches (default: the checkpoint's own, agent.learned.obstacle_threshold)",
+    )
     em.add_argument(
         "--episodes",
         type=_number(int, 0, 100_000),

@@ -157,10 +157,10 @@ class LearnedMapperSettings:
     shipped with ans-debit (``mapping/weights/MODEL_CARD.md``)."""
     threads: int = 1
     """torch threads (0: torch's default; one keeps episodes bit-identical whatever ``--workers`` is)."""
-    obstacle_threshold: float = 0.5
-    """A patch cell is an obstacle where the predicted probability exceeds this (explored: 0.5). A mapper
-    trained with ``--obstacle-weight`` w over-calls obstacles at 0.5: w / (1 + w) is the level that undoes
-    the weight (0.75 for w = 3)."""
+    obstacle_threshold: float | None = None
+    """A patch cell is an obstacle where the predicted probability exceeds this (explored: 0.5). None: the
+    checkpoint's own level (``mapping.checkpoints.obstacle_level``): a mapper trained with
+    ``--obstacle-weight`` w over-calls obstacles at 0.5, and w / (1 + w) undoes the weight (0.75 for w = 3)."""
     checkpoint_sha256: str | None = None
     """Recorded by the runner: the content hash of the checkpoint (and of its JSON)."""
 
@@ -280,7 +280,7 @@ class LearnedMapper(DepthMapper):
                 "(train one for it: ans-debit train mapper)"
             )
         self.config, self.camera = mc.projection, camera
-        self.obstacle_threshold = config.obstacle_threshold
+        self.obstacle_threshold = config.obstacle_threshold  # None: the model's own level
         self.seconds, self.calls = 0.0, 0
 
     def project(self, obs: dict) -> EgoMap:

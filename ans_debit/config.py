@@ -109,7 +109,7 @@ ADDED_KEYS: dict[str, object] = {
     "agent.map.hit": 1.0,
     "agent.map.miss": 0.5,
     "agent.map.clip": 4.0,
-    "agent.learned.obstacle_threshold": 0.5,
+    "agent.learned.obstacle_threshold": None,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one."""

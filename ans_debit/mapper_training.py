@@ -505,6 +505,10 @@ def export(run: Path, out: Path, half: bool = False) -> dict:
             "dtype": "float16" if half else "float32",
         }
     }
+    if task == "mapper":
+        from mapping.checkpoints import obstacle_level
+
+        meta["obstacle_threshold"] = obstacle_level(card, f"run '{run}'")
     out.parent.mkdir(parents=True, exist_ok=True)
     save_model(model, task, out, meta, half=half)
     back = _load_run_model(out, task)

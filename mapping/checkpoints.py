@@ -112,8 +112,28 @@ def save_mapper(model, path: str | Path, meta: dict | None = None, half: bool = 
     return save_model(model, "mapper", path, meta, half)
 
 
+def obstacle_level(doc: dict, where: str) -> float:
+    """The obstacle decision level a mapper's JSON gives: its ``obstacle_threshold`` (written by ``train
+    export``), else ``w / (1 + w)`` for a training run's JSON trained with ``obstacle_weight`` w (the level
+    that undoes the weight of the positive cells in the loss), else 0.5."""
+    if "obstacle_threshold" in doc:
+        level = doc["obstacle_threshold"]
+        if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0.0 < float(level) < 1.0:
+            raise CheckpointError(f"{where}: obstacle_threshold must be a number in (0, 1), not {level!r}")
+        return float(level)
+    train = doc.get("train")
+    w = train.get("obstacle_weight", 1.0) if isinstance(train, dict) else 1.0
+    if isinstance(w, bool) or not isinstance(w, (int, float)) or not float(w) > 0.0:
+        raise CheckpointError(f"{where}: train.obstacle_weight must be a positive number, not {w!r}")
+    return float(w) / (1.0 + float(w))
+
+
 def load_mapper(path: str | Path | None = None):
-    """A learned mapper (None: the shipped one), in eval mode."""
+    """A learned mapper (None: the shipped one), in eval mode, with ``obstacle_threshold`` set from its JSON
+    (``obstacle_level``)."""
     from .learned import LearnedMapper, LearnedMapperConfig
 
-    return load_model(resolve(path, WEIGHTS / "mapper.safetensors"), "mapper", LearnedMapperConfig, LearnedMapper)
+    p = resolve(path, WEIGHTS / "mapper.safetensors")
+    model = load_model(p, "mapper", LearnedMapperConfig, LearnedMapper)
+    model.obstacle_threshold = obstacle_level(json.loads(p.with_suffix(".json").read_text()), f"checkpoint '{p}'")
+    return model

@@ -158,6 +158,8 @@ class LearnedMapper(nn.Module):
     def __init__(self, config: LearnedMapperConfig):
         super().__init__()
         self.config = config.check()
+        self.obstacle_threshold = 0.5
+        """``predict``'s obstacle level by default (``mapping.checkpoints.load_mapper`` sets the checkpoint's)."""
         c = self.config
         self.encoder = Encoder(c.width)
         ch = self.encoder.channels
@@ -258,9 +260,12 @@ class LearnedMapper(nn.Module):
         return d.exp().clamp(0.05, c.max_depth_m)
 
     @torch.no_grad()
-    def predict(self, rgb: np.ndarray, obstacle_threshold: float = 0.5) -> list[EgoMap]:
+    def predict(self, rgb: np.ndarray, obstacle_threshold: float | None = None) -> list[EgoMap]:
         """Egocentric patches of uint8 frames (B, H, W, 3) (or one frame (H, W, 3)); a patch design's
-        obstacle cells are those whose probability exceeds ``obstacle_threshold`` (explored: 0.5)."""
+        obstacle cells are those whose probability exceeds ``obstacle_threshold`` (None: the model's own
+        ``self.obstacle_threshold``; explored: 0.5)."""
+        if obstacle_threshold is None:
+            obstacle_threshold = self.obstacle_threshold
         single = rgb.ndim == 3
         x = torch.from_numpy(np.ascontiguousarray(rgb[None] if single else rgb))
         out = self(self.preprocess(x))

@@ -156,7 +156,10 @@ def main(argv=None) -> int:
                 "label": label,
                 "sets": arms[row][1],
                 "episode_id": shots[0]["episode_id"] if shots else None,
-                "shots": [{k: s[k] for k in ("step", "map_obstacle_iou", "explored_area_m2", "true_explored_area_m2")} for s in shots],
+                "shots": [
+                    {k: s[k] for k in ("step", "map_obstacle_iou", "explored_area_m2", "true_explored_area_m2")}
+                    for s in shots
+                ],
             }
         )
         for k in range(len(steps)):
@@ -176,7 +179,11 @@ def main(argv=None) -> int:
             spec = s["spec"]
             ax_a.imshow(_rgb_agent(s["data"])[r0:r1, c0:c1], interpolation="nearest")
             ax_t.imshow(_rgb_truth(s["truth"], s["seen"])[r0:r1, c0:c1], interpolation="nearest")
-            for ax, path, colour in ((ax_t, s["true_path"], "red"), (ax_t, s["believed"], "blue"), (ax_a, s["believed"], "blue")):
+            for ax, path, colour in (
+                (ax_t, s["true_path"], "red"),
+                (ax_t, s["believed"], "blue"),
+                (ax_a, s["believed"], "blue"),
+            ):
                 p = np.asarray(path)
                 r, c = spec.world_to_cell(p[:, 0], p[:, 1])
                 ax.plot(np.asarray(c) - c0, np.asarray(r) - r0, color=colour, lw=0.8)

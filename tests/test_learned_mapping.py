@@ -245,7 +245,9 @@ def test_the_component_calls_obstacles_above_its_threshold(tmp_path):
     levels = tuple(float(q) for q in np.quantile(prob[0], [0.2, 0.5, 0.8]))  # three levels that split the cells
     got = {}
     for level in levels:
-        comp = Component(LearnedMapperSettings(checkpoint=str(tmp_path / "m.safetensors"), obstacle_threshold=level), CameraConfig())
+        comp = Component(
+            LearnedMapperSettings(checkpoint=str(tmp_path / "m.safetensors"), obstacle_threshold=level), CameraConfig()
+        )
         ego = comp.project({"rgb": rgb})
         got[level] = ego.obstacle.astype(bool)
         clear = np.abs(prob[0] - level) > 1e-6  # float32 inside the net: leave the cells right at the level
@@ -255,6 +257,37 @@ def test_the_component_calls_obstacles_above_its_threshold(tmp_path):
     lo, mid, hi = levels
     assert got[hi].sum() < got[mid].sum() < got[lo].sum()
     assert not (got[hi] & ~got[mid]).any()
+
+
+def test_a_checkpoint_carries_its_obstacle_level(tmp_path):
+    """None (the default) takes the checkpoint's level: its JSON's obstacle_threshold, else w / (1 + w) of a
+    run trained with obstacle weight w, else 0.5; a bad level is a one-line CheckpointError."""
+    import json
+
+    from ans_debit.components import LearnedMapper as Component
+    from ans_debit.components import LearnedMapperSettings
+    from ans_debit.sim.camera import CameraConfig
+    from mapping.checkpoints import load_mapper, obstacle_level
+    from perception.checkpoints import CheckpointError
+
+    assert obstacle_level({}, "x") == 0.5
+    assert obstacle_level({"train": {"obstacle_weight": 3.0}}, "x") == 0.75
+    assert obstacle_level({"train": {"obstacle_weight": 1.0}}, "x") == 0.5
+    assert obstacle_level({"obstacle_threshold": 0.6, "train": {"obstacle_weight": 3.0}}, "x") == 0.6
+    for bad in ({"obstacle_threshold": 1.0}, {"obstacle_threshold": "0.7"}, {"train": {"obstacle_weight": 0}}):
+        with pytest.raises(CheckpointError, match="x: "):
+            obstacle_level(bad, "x")
+    m = LearnedMapper(LearnedMapperConfig(design="bev", width=8, input_px=64, fc_dim=64))
+    save_mapper(m, tmp_path / "m.safetensors", {"train": {"obstacle_weight": 4.0}})
+    assert load_mapper(tmp_path / "m.safetensors").obstacle_threshold == pytest.approx(0.8)
+    comp = Component(LearnedMapperSettings(checkpoint=str(tmp_path / "m.safetensors")), CameraConfig())
+    rgb = np.random.default_rng(1).integers(0, 256, (112, 112, 3), dtype=np.uint8)
+    assert np.array_equal(comp.project({"rgb": rgb}).obstacle, comp.model.predict(rgb, 0.8).obstacle)
+    side = tmp_path / "m.json"
+    doc = json.loads(side.read_text())
+    side.write_text(json.dumps(dict(doc, obstacle_threshold=-1)))
+    with pytest.raises(CheckpointError, match="obstacle_threshold must be a number in \\(0, 1\\)"):
+        load_mapper(tmp_path / "m.safetensors")
 
 
 # ------------------------------------------------------------------------------------------ training
@@ -293,8 +326,15 @@ def test_training_resumes_exactly(tmp_path, monkeypatch):
         train(MapperTrainConfig(**{**cfg.__dict__, "lr": 5e-4}), data, short, resume=True, show_progress=False)
     # a different seed trains other weights
     other = tmp_path / "other"
-    train(MapperTrainConfig(**{**cfg.__dict__, "seed": 1}), data, other, show_progress=False)
+    train(MapperTrainConfig(**{**cfg.__dict__, "seed": 1, "obstacle_weight": 3.0}), data, other, show_progress=False)
     assert weights_sha256(load_mapper(other / "model.safetensors")) != weights_sha256(a)
+    # the obstacle weight's level travels with the run and with its export: 3 / (1 + 3)
+    from ans_debit.mapper_training import export
+
+    assert load_mapper(full).obstacle_threshold == 0.5 and load_mapper(other).obstacle_threshold == 0.75
+    export(other, tmp_path / "shipped.safetensors")
+    assert json.loads((tmp_path / "shipped.json").read_text())["obstacle_threshold"] == 0.75
+    assert load_mapper(tmp_path / "shipped.safetensors").obstacle_threshold == 0.75
 
 
 # ---------------------------------------------------------------------------------- pose correction
