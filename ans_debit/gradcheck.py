@@ -180,6 +180,12 @@ def cases() -> list[Case]:
     pooled = dict(rpev_head="pooled", covis_weight=1.0, corr_weight=1.0)
     return [
         Case("mapper-shipped", "mapper", _shipped_config("mapping", "mapper.json"), "mapping/weights/mapper.json"),
+        Case(
+            "mapper-ans-shipped",
+            "mapper",
+            _shipped_config("mapping", "mapper-ans.json"),
+            "mapping/weights/mapper-ans.json (the previous default)",
+        ),
         Case("mapper-train-default", "mapper", {"design": "depth"}, "ans-debit train mapper (defaults)"),
         Case(
             "mapper-ans-w4",
@@ -197,7 +203,7 @@ def cases() -> list[Case]:
             "mapper-bev-w32",
             "mapper",
             {"design": "bev", "width": 32},
-            "ans-debit train mapper --design bev (issue 22's candidate)",
+            "ans-debit train mapper --design bev (the shipped design)",
         ),
         Case(
             "mapper-bev-w8",

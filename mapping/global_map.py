@@ -7,8 +7,9 @@ The map lives in the *episode frame* (``mapping.frames``: the start pose is (0, 
 
 Registration (as ANS's rotate-then-translate of the egocentric patch, sampled exactly): the egocentric
 patch (``projection.EgoMap``: agent at the middle of the bottom edge, looking up the patch) is placed at
-the agent's pose and merged into the map by a per-channel maximum (``MapConfig.fusion = "max"``, ANS's
-rule: an obstacle once marked stays). ``fusion = "logodds"`` keeps an occupancy log-odds per cell instead:
+the agent's pose and merged into the map. ``MapConfig.fusion = "max"`` (ANS's rule) takes a per-channel
+maximum: an obstacle once marked stays. ``fusion = "logodds"`` (the default: a learned mapper's spurious
+obstacles would otherwise wall the agent in, ``docs/mapping.md``) keeps an occupancy log-odds per cell instead:
 every patch that sees a cell (its explored channel) adds ``hit`` where it marks an obstacle and subtracts
 ``miss`` where it marks free floor, clipped to +-``clip``; the obstacle channel is the cells with positive
 log-odds, so a spurious obstacle of one frame is cleared by the frames that see the floor there. The
@@ -45,8 +46,8 @@ class MapConfig:
     """...by this much on that side (metres)."""
     max_size_m: float = 200.0
     """It stops growing at this side length (metres)."""
-    fusion: str = "max"
-    """How patches merge into the obstacle channel: max (ANS) or logodds (module docstring)."""
+    fusion: str = "logodds"
+    """How patches merge into the obstacle channel: logodds or max (ANS) (module docstring)."""
     hit: float = 1.0
     """logodds: added to a seen cell's log-odds where the patch marks an obstacle."""
     miss: float = 0.5

@@ -186,7 +186,8 @@ def test_the_check_covers_every_model_kind_at_its_shipped_configuration():
     for kind in ("mapper", "pose", "debit"):
         assert any(c.kind == kind and "shipped" in c.name for c in names.values()), kind
     shipped = names["mapper-shipped"].config
-    assert shipped["width"] == 32 and shipped["design"] == "ans"  # read from the shipped card
+    assert shipped["width"] == 32 and shipped["design"] == "bev"  # read from the shipped card
+    assert names["mapper-ans-shipped"].config["design"] == "ans"  # the previous default, shipped beside it
     rng = np.random.default_rng(0)
     t = gradcheck.build(names["mapper-ans-w4"])
     b = t.batch(rng, 2)

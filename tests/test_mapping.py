@@ -120,7 +120,7 @@ def _block_patches(V=64):
 def test_logodds_fusion_clears_a_spurious_obstacle_that_max_keeps():
     a, b = _block_patches()
     pose = Pose2D(0.3, -0.2, 0.4)
-    cfg = MapConfig(size_m=12.0)
+    cfg = MapConfig(size_m=12.0, fusion="max")
     where = GlobalMap.centred(cfg)
     where.register(a, pose)
     block = where.obstacle > 0  # the block's map cells (max fusion, tested above)

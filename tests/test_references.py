@@ -273,7 +273,7 @@ def graded_ego(rng, V):
 def test_a_full_patch_reaches_its_far_corners(yaw_deg):
     """All-ones patches: every map cell whose centre is inside the 3.2 x 3.2 m patch, its far corners (3.6 m
     from the agent) included, must be set, at every heading."""
-    gm = GlobalMap.centred(MapConfig(size_m=10.0))
+    gm = GlobalMap.centred(MapConfig(size_m=10.0, fusion="max"))
     ones = EgoMap(np.ones((64, 64), np.float32), np.ones((64, 64), np.float32))
     pose = Pose2D(0.013, -0.021, math.radians(yaw_deg))
     gm.register(ones, pose, 0.05)
@@ -282,7 +282,7 @@ def test_a_full_patch_reaches_its_far_corners(yaw_deg):
 
 
 def test_the_current_cell_block_and_visited_cells():
-    gm = GlobalMap.centred(MapConfig(size_m=4.0))
+    gm = GlobalMap.centred(MapConfig(size_m=4.0, fusion="max"))
     for x, z in ((0.0, 0.0), (0.17, -0.33), (0.12, 0.12), (-1.97, 1.97)):
         gm.mark_agent(Pose2D(x, z, 0.0))
         r, c = gm.spec.world_to_cell(x, z)
@@ -320,11 +320,11 @@ def test_growth_on_each_side_at_the_exact_margin():
         }[side]
         assert (top, left, gm.spec.rows, gm.spec.cols) == grown, side
         assert gm.spec.origin_z == -12.0 - top * 0.05 and gm.spec.origin_x == -12.0 - left * 0.05
-    assert GlobalMap.centred(MapConfig(size_m=9.0)).spec.origin_x == -4.5  # centred on the start
+    assert GlobalMap.centred(MapConfig(size_m=9.0, fusion="max")).spec.origin_x == -4.5  # centred on the start
 
 
 def test_registration_defaults():
-    gm = GlobalMap.centred(MapConfig())
+    gm = GlobalMap.centred(MapConfig(fusion="max"))
     assert gm.spec.origin_x == gm.spec.origin_z == -12.0 and gm.spec.shape == (480, 480)
     ego = EgoMap(np.ones((64, 64), np.float32), np.ones((64, 64), np.float32))
     gm.register(ego, Pose2D(0.0, 0.0, 0.0))  # res_ego defaults to the map's 5 cm
@@ -343,7 +343,7 @@ def test_registration_defaults():
 )
 def test_registration_equals_the_per_cell_reference(map_res, ego_res, V):
     rng = np.random.default_rng(int(map_res * 1000 + V))
-    gm = GlobalMap.centred(MapConfig(resolution_m=map_res, size_m=9.0))
+    gm = GlobalMap.centred(MapConfig(resolution_m=map_res, size_m=9.0, fusion="max"))
     ref = gm.data.copy()
     for _ in range(3):  # several patches: max aggregation
         pose = Pose2D(rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(-math.pi, math.pi))
@@ -361,7 +361,7 @@ def test_registration_of_an_asymmetric_patch_at_axis_aligned_poses(yaw):
     V = 64
     ob = np.zeros((V, V), np.float32)
     ob[V - 1 - 20, V // 2 + 10] = 0.7  # 20 cells (1.0-1.05 m) ahead, 10 cells (0.5-0.55 m) right
-    gm = GlobalMap.centred(MapConfig(size_m=8.0))
+    gm = GlobalMap.centred(MapConfig(size_m=8.0, fusion="max"))
     pose = Pose2D(0.0, 0.0, yaw)
     gm.register(EgoMap(ob, ob), pose, 0.05)
     fwd = (-math.sin(yaw), -math.cos(yaw))
@@ -471,7 +471,7 @@ def test_projection_depth_range_and_defaults_on_synthetic_depth():
 def test_registration_over_the_map_edges_equals_the_per_cell_reference(pose):
     """A patch that runs over two edges of the map fills their outermost rows and columns, no more."""
     rng = np.random.default_rng(7)
-    gm = GlobalMap.centred(MapConfig(size_m=9.0))
+    gm = GlobalMap.centred(MapConfig(size_m=9.0, fusion="max"))
     ego = graded_ego(rng, 64)
     ref = register_reference(gm.spec, gm.data.copy(), ego, pose, 0.05)
     gm.register(ego, pose, 0.05)
@@ -501,7 +501,7 @@ def test_growth_in_steps_of_one_cell_adds_exactly_what_the_margin_needs():
 
 
 def test_the_current_cell_block_at_the_top_and_left_edges():
-    gm = GlobalMap.centred(MapConfig(size_m=4.0))
+    gm = GlobalMap.centred(MapConfig(size_m=4.0, fusion="max"))
     gm.mark_agent(Pose2D(-1.98, -1.98, 0.0))  # cell (0, 0)
     assert gm.data[2, 0:2, 0:2].all() and gm.data[2].sum() == 4 and gm.data[3, 0, 0] == 1.0
 
@@ -512,7 +512,7 @@ def test_registration_reaches_the_far_corners_of_the_patch(map_res, ego_res, V):
     sqrt(1.25) V' cells (V' = V ego_res / map_res) from the agent."""
     corner = math.atan2(0.5, 1.0)
     for yaw in (corner, -corner, math.pi / 2 + corner, math.pi - corner, -math.pi / 2 - corner):
-        gm = GlobalMap.centred(MapConfig(resolution_m=map_res, size_m=12.0))
+        gm = GlobalMap.centred(MapConfig(resolution_m=map_res, size_m=12.0, fusion="max"))
         ego = EgoMap(np.ones((V, V), np.float32), np.ones((V, V), np.float32))
         pose = Pose2D(0.013, -0.021, yaw)
         ref = register_reference(gm.spec, gm.data.copy(), ego, pose, ego_res)
@@ -521,7 +521,7 @@ def test_registration_reaches_the_far_corners_of_the_patch(map_res, ego_res, V):
 
 
 def test_the_obstacle_and_explored_channels_are_views_of_the_map_data():
-    gm = GlobalMap.centred(MapConfig(size_m=2.0))
+    gm = GlobalMap.centred(MapConfig(size_m=2.0, fusion="max"))
     gm.data[0, 3, 4] = 1.0
     gm.data[1, 5, 6] = 0.5
     assert gm.obstacle.shape == gm.explored.shape == gm.spec.shape
@@ -562,7 +562,7 @@ def test_growth_towards_the_bottom_and_right_from_any_cell():
     # rows - 1 - r for the distance to the bottom edge: row 420 (a bit pattern unlike 479's) is 59 cells
     # from it, inside the 80-cell margin
     for pose, grown in ((Pose2D(0.0, 9.03, 0.0), (640, 480)), (Pose2D(9.03, 0.0, 0.0), (480, 640))):
-        gm = GlobalMap.centred(MapConfig())
+        gm = GlobalMap.centred(MapConfig(fusion="max"))
         r, c = gm.spec.world_to_cell(pose.x, pose.z)
         assert 420 in (r, c)
         assert gm.grow_to_hold(pose, MapConfig()) == (0, 0) and gm.spec.shape == grown

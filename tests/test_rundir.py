@@ -154,13 +154,40 @@ def test_a_run_written_before_a_setting_existed_resumes_with_its_old_value(full_
         del cfg[sec][sub][name]
     (run / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")
     (run / "summary.json").unlink()
+    # a setting whose default has changed since (agent.map.fusion: max then, logodds now) must be given the
+    # old value; without it the resume is refused, in one line, and nothing is touched
+    from ans_debit.config import RunConfig
+    from ans_debit.configtools import get_value
+
+    changed = [k for k, v in ADDED_KEYS.items() if get_value(RunConfig(), k) != v]
+    assert "agent.map.fusion" in changed
+    before = snapshot(run)
     code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", run, "--resume")
+    assert_one_line_error(code, err, 'agent.map.fusion is "<missing>" there, "logodds" now')
+    assert snapshot(run) == before
+    old = [a for k in changed for a in ("--set", f"{k}={ADDED_KEYS[k]}")]
+    code, _, err = call(capsys, "run", "--episodes", "3", *BASE, *old, "--out", run, "--resume")
     assert code == 0, err
-    assert summary_of(run) == summary_of(full_run)
+    got, want = summary_of(run), summary_of(full_run)
+    assert got.pop("config")["agent"]["map"]["fusion"] == "max"  # the summary states the settings given
+    want.pop("config")
+    assert got == want
+    assert (run / "episodes.jsonl").read_text() == (full_run / "episodes.jsonl").read_text()
     cal = tmp_path / "cal.json"
     cal.write_text(json.dumps({"kind": "ans-debit range calibration", "version": 1, "knots": [[1, 1], [2, 2]]}))
     before = snapshot(run)
-    args = ["run", "--episodes", "3", *BASE, "--set", f"agent.debit.range_calibration={cal}", "--out", run, "--resume"]
+    args = [
+        "run",
+        "--episodes",
+        "3",
+        *BASE,
+        *old,
+        "--set",
+        f"agent.debit.range_calibration={cal}",
+        "--out",
+        run,
+        "--resume",
+    ]
     code, _, err = call(capsys, *args)
     assert_one_line_error(code, err, 'agent.debit.range_calibration is "<missing>" there')
     assert snapshot(run) == before
