@@ -295,6 +295,16 @@ class Tracker:
             dyaw = math.degrees(math.remainder(float(yaw) - t.yaw, 2 * math.pi))
             self.errors[f"{key}_error_deg"].append(round(abs(dyaw), 3))
 
+    def seen_on(self, spec) -> np.ndarray:
+        """(rows, cols) bool over ``spec``: the cells the agent truly saw (the shadow map's explored area)."""
+        rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
+        x, z = spec.cell_to_world(rows, cols)
+        r, c = self.shadow.spec.world_to_cell(x, z)
+        ok = self.shadow.spec.in_bounds(r, c)
+        seen = np.zeros(spec.shape, bool)
+        seen[ok] = self.shadow.explored[r[ok], c[ok]] > 0.5
+        return seen
+
     def record(self, env, agent) -> dict:
         import cv2
 
@@ -302,12 +312,7 @@ class Tracker:
 
         gmap = agent.map
         spec, res = gmap.spec, gmap.spec.resolution_m
-        rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
-        x, z = spec.cell_to_world(rows, cols)
-        r, c = self.shadow.spec.world_to_cell(x, z)
-        ok = self.shadow.spec.in_bounds(r, c)
-        seen = np.zeros(spec.shape, bool)
-        seen[ok] = self.shadow.explored[r[ok], c[ok]] > 0.5
+        seen = self.seen_on(spec)
         k = np.ones((3, 3), np.uint8)
         true_obst = (EnvPrivileged(env).obstacle_map(spec) > 0.5) & (cv2.dilate(seen.astype(np.uint8), k) > 0)
         explored = gmap.explored > 0.5

@@ -88,7 +88,7 @@ def run_arm(sets: list[str], split: str, index: int, steps: list[int]) -> list[d
                     "spec": gmap.spec,
                     "data": gmap.data.copy(),
                     "truth": EnvPrivileged(env).obstacle_map(gmap.spec),
-                    "seen": _resample(track.shadow, gmap.spec),
+                    "seen": track.seen_on(gmap.spec),
                     "true_path": list(true_path),
                     "believed": list(believed),
                     "map_obstacle_iou": rec["map_obstacle_iou"],
@@ -100,16 +100,6 @@ def run_arm(sets: list[str], split: str, index: int, steps: list[int]) -> list[d
         if terminated:
             break
     return [dict(s, episode_id=ep.episode_id, ended_at=step) for s in shots]
-
-
-def _resample(shadow, spec) -> np.ndarray:
-    rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
-    x, z = spec.cell_to_world(rows, cols)
-    r, c = shadow.spec.world_to_cell(x, z)
-    ok = shadow.spec.in_bounds(r, c)
-    seen = np.zeros(spec.shape, bool)
-    seen[ok] = shadow.explored[r[ok], c[ok]] > 0.5
-    return seen
 
 
 def _rgb_agent(data: np.ndarray) -> np.ndarray:
