@@ -67,6 +67,7 @@ from planning.fmm import FORWARD, LEFT, RIGHT, STOP, FMMPlanner, disk
 
 from .belief import GoalBelief
 from .components import AgentConfig, BuildContext, build, check_name, sensors_of
+from .goal_object import ObjectSighting, footprint_point, sighting_from_rpev
 from .sim.camera import CameraConfig
 
 
@@ -88,7 +89,11 @@ class ANSAgent:
     ``obs`` holds the keys in ``sensors`` and nothing else reaches the agent. ``privileged`` is the handle
     for oracle components (``ans_debit.privileged``); it may be None when none is configured."""
 
-    def __init__(self, config: AgentConfig = AgentConfig(), camera: CameraConfig = CameraConfig()):
+    def __init__(
+        self, config: AgentConfig = AgentConfig(), camera: CameraConfig = CameraConfig(), task: str = "imagenav"
+    ):
+        if task not in ("imagenav", "instance_imagenav"):
+            raise ValueError(f"task '{task}' is not imagenav or instance_imagenav")
         for kind in ("mapper", "pose", "perception", "policy"):
             check_name(kind, getattr(config, kind))
         if not 0.0 <= config.switch.threshold <= 1.0:
@@ -97,13 +102,21 @@ class ANSAgent:
             raise ValueError(f"turn_angle_deg {config.turn_angle_deg} is outside (0, 180]")
         self.config = config
         self.camera = camera
-        self.sensors = sensors_of(config)
+        self.task = task
+        # Instance-ImageNav seeks the object (``ans_debit.goal_object``); with object=camera it is ImageNav's agent
+        self.object_mode = config.instance.object if task == "instance_imagenav" else None
+        if self.object_mode == "camera":
+            self.object_mode = None
+        self.sensors = sensors_of(config) + (("imagegoal_camera",) if task == "instance_imagenav" else ())
 
     # ----------------------------------------------------------------------------------- episode
     def reset(self, seed: int, privileged=None) -> None:
         """Start an episode: an empty map of the configured size around the start pose, fresh components."""
         cfg = self.config
         ctx = BuildContext(self.camera, cfg.map.resolution_m, np.random.default_rng(seed), privileged)
+        if self.object_mode == "gt" and privileged is None:
+            raise ValueError("agent.instance.object=gt is an oracle: it needs the privileged handle")
+        self.privileged = privileged if self.object_mode == "gt" else None  # the object oracle's, nobody else's
         self.mapper = build("mapper", cfg, ctx)
         self.pose_source = build("pose", cfg, ctx)
         self.perception = build("perception", cfg, ctx)
@@ -134,6 +147,10 @@ class ANSAgent:
         self.confirm: dict | None = None
         self.rejections = 0
         self.refines = 0  # refinements in a row of the look before STOP (reset by a rejection)
+        self.object_sightings: list[tuple[ObjectSighting, float]] = []  # fused into the object estimate, weights
+        self.object_confirmed = False  # a close sighting agreed with the target (instance.confirm_range_m)
+        self.goal_camera_height_m: float | None = None
+        self._footprint: tuple | None = None  # (spec, mask): the oracle's true goal footprint on the map
         self._parallel = bool(
             cfg.parallel_perception
             and getattr(self.perception, "parallel_safe", False)
@@ -165,6 +182,8 @@ class ANSAgent:
         cfg = self.config
         if not self._goal_started:
             self.perception.reset(obs["imagegoal"])
+            if "imagegoal_camera" in obs:
+                self.goal_camera_height_m = float(obs["imagegoal_camera"][1])
             self._goal_started = True
         # the detector reads only the observation: it may run while the mapper and the pose work
         pending = self._pool.submit(self.perception, obs) if self._parallel else None
@@ -188,6 +207,8 @@ class ANSAgent:
             self._evidence(pose, rpev, self.map.seen(self.last_ego, pose, self.mapper.resolution_m))
         else:
             self._switch(pose, rpev)
+        if self.object_mode and self.mode == Mode.SEEK and self.confirm is None:
+            self._approach_check(pose, rpev)
         action = self._seek(pose, cell) if self.mode == Mode.SEEK else None
         if action is None and cfg.initial_spin and self.step_i < self.full_turn_steps:
             action = LEFT
@@ -218,6 +239,8 @@ class ANSAgent:
         sigma = cfg.evidence_sigma_m + cfg.evidence_sigma_per_m * rng
         sighted = rpev.v > T
         est = self._sighting(pose, rpev) if sighted else None
+        if sighted and self.object_mode:  # the belief holds the object, not the goal camera
+            est = np.array(self._object_point(self._object_sighting(pose, rpev)))
         factor = 1.0 - cfg.evidence_miss * (1.0 - min(rpev.v / T, 1.0)) if T > 0 else 1.0
         keep = (float(est[0]), float(est[1]), 2.0 * sigma) if sighted else None
         self.belief.look(seen, factor, keep)
@@ -247,13 +270,18 @@ class ANSAgent:
         if not rpev.v > (T if self.mode == Mode.EXPLORE else cfg.release_ratio * T) or self.confirm is not None:
             self.since_support += 1
             return
-        if self._rejected(goal_point_from_t(pose, rpev.t)):
+        sg = self._object_sighting(pose, rpev) if self.object_mode else None
+        if self._rejected(self._object_point(sg) if sg is not None else goal_point_from_t(pose, rpev.t)):
             self.since_support += 1
             return
         est = self._sighting(pose, rpev)
+        if sg is not None:
+            est = np.array(self._object_point(sg))
         w = max(rpev.v, 1e-3)
         if self.fused is not None and np.linalg.norm(est - self.fused) > cfg.gate_m:
             w *= 0.1
+        if sg is not None:
+            self.object_sightings.append((sg, w))
         self.fused = est if self.fused is None else (self.fused * self.fused_w + est * w) / (self.fused_w + w)
         self.fused_w += w
         self.since_support = 0
@@ -263,10 +291,55 @@ class ANSAgent:
                 self.switch_step = self.step_i
 
     def _goal_cells(self, xz) -> np.ndarray:
-        """Cells (N, 2) of a disk of ``goal_radius_cells`` around an episode-frame point."""
+        """Cells (N, 2) of a disk of ``goal_radius_cells`` around an episode-frame point. Instance-ImageNav:
+        the object point's disk of ``instance.goal_radius_m``, or (oracle) the true footprint, each grown
+        past the planner's obstacle dilation so that free space touches it."""
+        if self.object_mode == "gt":
+            m = cv2.dilate(self._true_footprint().astype(np.uint8), disk(self.planner.dilation + 2))
+            return np.argwhere(m > 0)
         r, c = self.map.spec.world_to_cell(float(xz[0]), float(xz[1]))
         k = self.config.planner.goal_radius_cells
+        if self.object_mode:
+            k = max(int(round(self.config.instance.goal_radius_m / self.map.spec.resolution_m)), self.planner.dilation + 2)
         return np.argwhere(disk(k) > 0) + [r - k, c - k]
+
+    # ---------------------------------------------------------------- Instance-ImageNav: the object
+    def _object_sighting(self, pose: Pose2D, rpev: RPEV) -> ObjectSighting:
+        return sighting_from_rpev(
+            pose, rpev.t, rpev.R, self.camera.height_m, self.goal_camera_height_m, self.config.instance.max_range_m
+        )
+
+    def _object_point(self, sg: ObjectSighting) -> tuple[float, float]:
+        """The object point of one sighting on the current map (``axis``), or the true footprint's point
+        nearest to the goal camera (``gt``)."""
+        if self.object_mode == "gt":
+            p = footprint_point(self._true_footprint(), self.map.spec, (sg.x, sg.z))
+            return p if p is not None else (sg.x, sg.z)
+        x, z, _ = sg.on_map(self.map.obstacle, self.map.spec)
+        return x, z
+
+    def _true_footprint(self) -> np.ndarray:
+        if self._footprint is None or self._footprint[0] != self.map.spec:
+            self._footprint = (self.map.spec, self.privileged.goal_footprint(self.map.spec))
+        return self._footprint[1]
+
+    def _approach_check(self, pose: Pose2D, rpev: RPEV) -> None:
+        """While seeking an object: a sighting from within ``confirm_range_m`` of it that places the object
+        at the target confirms the target (the look before STOP then passes on arrival)."""
+        if self.fused is None or not rpev.v > self.config.switch.threshold:
+            return
+        x, z = self._object_point(self._object_sighting(pose, rpev))
+        near = math.hypot(x - pose.x, z - pose.z) <= self.config.instance.confirm_range_m
+        if near and math.hypot(x - self.fused[0], z - self.fused[1]) <= self.config.switch.reject_radius_m:
+            self.object_confirmed = True
+
+    def _refresh_object(self) -> None:
+        """Re-cast the fused sightings on the map as it is now (it fills in as the agent explores)."""
+        if not self.object_sightings or self.fused is None:
+            return
+        pts = np.array([self._object_point(sg) for sg, _ in self.object_sightings])
+        w = np.array([w for _, w in self.object_sightings])
+        self.fused = (pts * w[:, None]).sum(0) / w.sum()
 
     def _goal_heading(self) -> float | None:
         """The goal camera's believed yaw: the v-weighted mean heading of the sightings near the target."""
@@ -280,6 +353,18 @@ class ANSAgent:
             return None
         return math.atan2(-hx, -hz)  # forward is (-sin yaw, -cos yaw)
 
+    @staticmethod
+    def _bearing(pose: Pose2D, xz) -> float:
+        """The yaw that faces an episode-frame point from ``pose`` (forward is (-sin yaw, -cos yaw))."""
+        return math.atan2(-(float(xz[0]) - pose.x), -(float(xz[1]) - pose.z))
+
+    def _view_distance(self, pose: Pose2D, r: RPEV) -> float:
+        """How far this view places the goal: the goal camera (ImageNav), the object (Instance-ImageNav)."""
+        if self.object_mode:
+            x, z = self._object_point(self._object_sighting(pose, r))
+            return math.hypot(x - pose.x, z - pose.z)
+        return math.hypot(float(r.t[0]), float(r.t[2]))
+
     def _look_before_stop(self, pose: Pose2D) -> int | None:
         """Turn to face the goal's believed heading; STOP as soon as a view gives v > T with the goal within
         ``confirm_distance_m``, or once facing it if the best such view on the way gave v >= ``confirm_ratio``
@@ -288,7 +373,7 @@ class ANSAgent:
         cfg = self.config.switch
         c = self.confirm
         r = self.last_rpev
-        near = r is not None and math.hypot(float(r.t[0]), float(r.t[2])) <= cfg.confirm_distance_m
+        near = r is not None and self._view_distance(pose, r) <= cfg.confirm_distance_m
         if near and r.v > cfg.threshold:
             self.mode = Mode.STOP
             return STOP
@@ -308,6 +393,7 @@ class ANSAgent:
         self.rejections += 1
         self.refines = 0
         self.confirm, self.mode, self.fused, self.fused_w = None, Mode.EXPLORE, None, 0.0
+        self.object_sightings, self.object_confirmed = [], False
         return None
 
     def _refine(self, pose: Pose2D, rpev: RPEV) -> int | None:
@@ -315,6 +401,10 @@ class ANSAgent:
         belief forgets the place it stood on: the goal is not there, the detector says, but near)."""
         c, cfg = self.confirm, self.config.switch
         est = goal_point_from_t(pose, rpev.t)
+        if self.object_mode:
+            sg = self._object_sighting(pose, rpev)
+            est = self._object_point(sg)
+            self.object_sightings = [(sg, max(float(rpev.v), 1e-3))]
         self.refines += 1
         self.confirm = None
         if cfg.rule == "evidence":
@@ -328,14 +418,18 @@ class ANSAgent:
         cfg = self.config.switch
         if self.confirm is not None:
             return self._look_before_stop(pose)
+        if self.object_mode and cfg.rule == "first":  # (the evidence rule's belief moves by itself)
+            self._refresh_object()
         out = self.planner.plan(self.map.obstacle, cell, pose.yaw, self._goal_cells(self.fused), self.map.data[3])
         self.last_plan = out
         dist_m = out.distance_cells * self.map.spec.resolution_m
         straight = math.hypot(pose.x - self.fused[0], pose.z - self.fused[1])
         # reached: by the planner's distance, or (goal inside mapped obstacles) by the straight-line one
         if dist_m < cfg.stop_distance_m or straight < (0.5 if out.reachable else 1.0) * cfg.stop_distance_m:
-            if cfg.confirm_stop:
-                self.confirm = {"target": self.fused.copy(), "yaw": self._goal_heading(), "turns": 0}
+            if cfg.confirm_stop and self.object_mode != "gt" and not self.object_confirmed:
+                # (the oracle's footprint needs no second look; a close sighting of the object was one)
+                yaw = self._goal_heading() if not self.object_mode else self._bearing(pose, self.fused)
+                self.confirm = {"target": self.fused.copy(), "yaw": yaw, "turns": 0}
                 return self._look_before_stop(pose)
             self.mode = Mode.STOP
             return STOP
@@ -345,6 +439,7 @@ class ANSAgent:
             if cfg.rule == "evidence":  # the belief forgets the place, or its peak would switch straight back
                 self.belief.clear(float(self.fused[0]), float(self.fused[1]), cfg.reject_radius_m)
             self.mode, self.fused, self.fused_w, self.unreachable = Mode.EXPLORE, None, 0.0, 0
+            self.object_sightings, self.object_confirmed = [], False
             return None
         return out.action
 

@@ -106,6 +106,27 @@ class SwitchConfig:
 
 
 @dataclass(frozen=True)
+class InstanceConfig:
+    """Instance-ImageNav (``episodes.task=instance_imagenav``): the navigator seeks the goal object, not the
+    goal camera (``ans_debit.goal_object``). ImageNav ignores this section."""
+
+    object: str = "axis"
+    """How a sighting places the object: axis (the first mapped obstacle along the goal camera's optical
+    axis), camera (the goal camera's position, the ImageNav target) or gt (oracle: the true footprint)."""
+    max_range_m: float = 3.0
+    """The farthest along the optical axis the object is looked for (metres)."""
+    goal_radius_m: float = 0.25
+    """The goal region is the object point's disk of this radius (metres; at least the planner's obstacle
+    dilation plus two cells, so that free space touches it); STOP is ``switch.stop_distance_m`` from it."""
+    confirm_range_m: float = 3.0
+    """The look before STOP (``switch.confirm_stop``) for an object: a sighting (v > T) made while seeking,
+    from within this distance of the object and placing it within ``switch.reject_radius_m`` of the target,
+    confirms the target, and the agent STOPs on arrival; otherwise it looks as for ImageNav, facing the
+    object. (Close up, an object rarely looks like a goal image taken from 1-2.5 m: the oracle's v* near the
+    object is often below the look's test.)"""
+
+
+@dataclass(frozen=True)
 class OraclePerceptionConfig:
     """The oracle goal detector (``--perception oracle``): the simulator's labels, optionally noisy."""
 
@@ -196,6 +217,7 @@ class AgentConfig:
     turns while its heading error exceeds about half of it. The environment's real turn is
     ``env.motion.turn_angle_deg``."""
     switch: SwitchConfig = field(default_factory=SwitchConfig)
+    instance: InstanceConfig = field(default_factory=InstanceConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
     projection: MapperConfig = field(default_factory=MapperConfig)
@@ -567,4 +589,8 @@ def build(kind: str, config: AgentConfig, ctx: BuildContext):
 
 def is_oracle_config(config: AgentConfig) -> bool:
     """Whether any configured component (or the agent itself) reads privileged state."""
-    return config.kind != "ans" or any(check_name(k, getattr(config, k)).oracle for k in KINDS)
+    return (
+        config.kind != "ans"
+        or config.instance.object == "gt"
+        or any(check_name(k, getattr(config, k)).oracle for k in KINDS)
+    )

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from mapping.global_map import FUSIONS
 
 from .components import AGENT_KINDS, KINDS, AgentConfig, check_name
+from .goal_object import OBJECT_ESTIMATORS
 from .configtools import ConfigError, get_value, leaves
 from .sim.camera import CameraConfig
 from .sim.motion import NOISE_MODELS, MotionConfig, OdometryConfig
@@ -110,9 +111,15 @@ ADDED_KEYS: dict[str, object] = {
     "agent.map.miss": 0.5,
     "agent.map.clip": 4.0,
     "agent.learned.obstacle_threshold": None,
+    "agent.instance.object": "axis",
+    "agent.instance.max_range_m": 3.0,
+    "agent.instance.goal_radius_m": 0.25,
+    "agent.instance.confirm_range_m": 3.0,
 }
 """Settings added to this config version after run directories were written without them, and the value
-those runs went with: ``--resume`` of such a run accepts their absence while the value is that one."""
+those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
+``agent.instance`` section acts only on Instance-ImageNav: an ImageNav run resumes under its defaults, and an
+Instance-ImageNav run written before it went to the goal camera, ``camera``, which ``runner`` checks.)"""
 
 INF = math.inf
 # dotted key -> (low, high, low inclusive, high inclusive); every numeric leaf of RunConfig is listed
@@ -125,6 +132,9 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.switch.release_ratio": (0, 1, False, True),
     "agent.switch.gate_m": (0, INF, False, False),
     "agent.switch.stop_distance_m": (0, 10, False, True),
+    "agent.instance.max_range_m": (0, 50, False, True),
+    "agent.instance.goal_radius_m": (0, 5, False, True),
+    "agent.instance.confirm_range_m": (0, 50, True, True),
     "agent.switch.unreachable_steps": (1, 100_000, True, True),
     "agent.switch.stale_steps": (1, 100_000, True, True),
     "agent.switch.stale_radius_m": (0, INF, True, False),
@@ -220,6 +230,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 CHOICES: dict[str, tuple[str, ...]] = {
     "agent.kind": AGENT_KINDS,
     "agent.switch.rule": ("first", "evidence"),
+    "agent.instance.object": OBJECT_ESTIMATORS,
     "agent.map.fusion": FUSIONS,
     "agent.matching.detector": ("sift", "orb"),
     "agent.matching.geometry": ("essential", "pnp"),

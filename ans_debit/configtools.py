@@ -194,6 +194,8 @@ def first_difference(
     them meant: such a key absent from ``old`` is no difference while ``new`` has that value."""
     for k in list(new) + [k for k in old if k not in new]:
         a, b = old.get(k, "<missing>"), new.get(k, "<missing>")
+        if a == "<missing>" and isinstance(b, dict) and added:  # a section added since: its leaves decide
+            a = {}
         if isinstance(a, dict) and isinstance(b, dict):
             d = first_difference(a, b, f"{prefix}{k}.", added)
             if d is not None:

@@ -354,28 +354,51 @@ class InstanceImageNavEnv(ImageNavEnv):
     ## Observation Space
     ``imagegoal`` is taken by a camera of another FOV (40-90 deg) and height (0.8-1.6 m), pitched to
     look at the goal object (from the episode's ``goals[0].camera``); it is resized to the agent's image
-    size.
+    size. ``imagegoal_camera`` (float32, 3): that camera's horizontal FOV (deg), height above the floor (m)
+    and pitch (deg, > 0 looks up), the goal image's metadata as the episode gives it (habitat's
+    Instance-ImageNav episodes carry the goal camera's parameters beside its image).
 
     ## Episode End
     Success: STOP within ``success_distance_m`` (1.0 m) geodesic distance of the goal object's
     footprint; d in the reward is that distance too.
 
     ## Version History
-    v0: first version.
+    v0: first version. v1: ``imagegoal_camera`` observed.
     """
 
     task = "instance_imagenav"
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        spaces_ = dict(self.observation_space.spaces)
+        spaces_["imagegoal_camera"] = spaces.Box(
+            np.array([1.0, 0.0, -90.0], np.float32), np.array([179.0, 10.0, 90.0], np.float32), dtype=np.float32
+        )
+        self.observation_space = spaces.Dict(spaces_)
+
     def _n_actions(self) -> int:
         return 6
+
+    def goal_object_footprint(self) -> np.ndarray:
+        """Privileged: the goal object's footprint on the navigable grid (bool mask)."""
+        return self._goal_footprint
+
+    def _obs(self) -> dict:
+        obs = super()._obs()
+        c = self.episode.goal_camera or {}
+        obs["imagegoal_camera"] = np.array(
+            [self._goal_cam.hfov_deg, self._goal_cam.height_m, float(c.get("pitch_deg", 0.0))], np.float32
+        )
+        return obs
 
     def _setup_goal(self):
         ep = self.episode
         if not ep.is_instance:
             raise ValueError(f"episode {ep.episode_id} has no goal object; Instance-ImageNav needs goals[0].object_id")
         obj = self.scene.objects[int(ep.goal_object_id)]
+        self._goal_footprint = object_footprint(self.grid, obj)
         self._goal_field = self.grid.geodesic_field_to_mask(
-            object_footprint(self.grid, obj), key=("obj", ep.scene_id, int(ep.goal_object_id))
+            self._goal_footprint, key=("obj", ep.scene_id, int(ep.goal_object_id))
         )
         cam = ep.goal_camera or {}
         self._goal_cam = CameraConfig(

@@ -11,7 +11,8 @@ What a handle answers, all in the episode frame (``mapping.frames``: the start p
   from the simulator's depth at the current step;
 - ``obstacle_map(spec)``: the scene's true obstacle map (everything that is not free floor) resampled on
   a grid ``spec`` of the episode frame;
-- ``scene_bounds()``: the scene's axis-aligned bounds in world coordinates.
+- ``scene_bounds()``: the scene's axis-aligned bounds in world coordinates;
+- ``goal_footprint(spec)``: the Instance-ImageNav goal object's true footprint on a grid ``spec``.
 
 The shortest-path oracle agent reads the world directly through ``world_pose()``, ``navgrid()``,
 ``goal_distance()``, ``goal_field()`` and ``motion()``.
@@ -67,6 +68,24 @@ class EnvPrivileged:
 
     def scene_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self._env.scene.bounds
+
+    def goal_footprint(self, spec: GridSpec) -> np.ndarray:
+        """(rows, cols) bool: the Instance-ImageNav goal object's true footprint on a grid ``spec`` of the
+        episode frame (all False for an ImageNav episode)."""
+        from .sim.motion import from_episode_frame
+
+        env = self._env
+        if not hasattr(env, "goal_object_footprint"):
+            return np.zeros(spec.shape, bool)
+        grid, fp = env.grid, env.goal_object_footprint()
+        rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
+        x, z = spec.cell_to_world(rows.ravel(), cols.ravel())
+        wx, wz, _ = from_episode_frame(env.start_pose, Pose2D(x, z, 0.0))
+        r, c = grid.spec.world_to_cell(wx, wz)
+        ok = grid.spec.in_bounds(r, c)
+        out = np.zeros(len(x), bool)
+        out[ok] = fp[r[ok], c[ok]]
+        return out.reshape(spec.shape)
 
     # the shortest-path oracle's view of the world
     def world_pose(self) -> Pose2D:

@@ -219,7 +219,7 @@ def make_agent(cfg: RunConfig):
 
     if cfg.agent.kind == "shortest-path":
         return ShortestPathAgent(cfg.agent.shortest_path)
-    return ANSAgent(cfg.agent, cfg.env.camera)
+    return ANSAgent(cfg.agent, cfg.env.camera, task=cfg.episodes.task)
 
 
 def _env_for(cfg: RunConfig, depth_sensor: bool):
@@ -376,12 +376,31 @@ def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
         "wrong_stop": bool(stopped and not m.success),
         "rejected_places": getattr(agent, "rejections", None),
         "final_mode": None if mode is None else str(mode.value if hasattr(mode, "value") else mode),
+        "object_error_m": _object_error(env, agent),
         **(track.record(env, agent) if track is not None else {}),
     }
     rec = finite_or_none(rec)
     if recorder is not None:
         recorder.end_episode(rec)
     return rec
+
+
+def _object_error(env, agent) -> float | None:
+    """Instance-ImageNav, the evaluator's view: how far the agent's goal estimate at the episode's end lies
+    from the goal object's true footprint (metres); None for ImageNav or without an estimate."""
+    from mapping.frames import Pose2D
+
+    from .sim.motion import from_episode_frame
+
+    fused = getattr(agent, "fused", None)
+    if fused is None or not hasattr(env, "goal_object_footprint"):
+        return None
+    wx, wz, _ = from_episode_frame(env.start_pose, Pose2D(float(fused[0]), float(fused[1]), 0.0))
+    cells = np.argwhere(env.goal_object_footprint())
+    if not len(cells):
+        return None
+    x, z = env.grid.spec.cell_to_world(cells[:, 0], cells[:, 1])
+    return float(np.sqrt((x - wx) ** 2 + (z - wz) ** 2).min())
 
 
 _WORKER_CFG: RunConfig | None = None
@@ -463,7 +482,15 @@ def _check_config_file(cfg_path: Path, cfg: RunConfig) -> None:
             f"'{cfg_path}' has config version {ver}, this ans-debit writes version {CONFIG_VERSION}; "
             f"continue it with the ans-debit that made it, or start a new --out"
         )
-    d = first_difference(old, to_dict(cfg), added=ADDED_KEYS)
+    added = dict(ADDED_KEYS)
+    if old.get("episodes", {}).get("task") == "instance_imagenav" and "instance" not in old.get("agent", {}):
+        if cfg.agent.instance.object != "camera":
+            raise UserError(
+                f"--resume: '{cfg_path}' is an Instance-ImageNav run made before agent.instance existed (it "
+                f"sought the goal camera); continue it with --set agent.instance.object=camera or choose another --out"
+            )
+        added["agent.instance.object"] = "camera"
+    d = first_difference(old, to_dict(cfg), added=added)
     if d is not None:
         key, a, b = d
         raise UserError(
