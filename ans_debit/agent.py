@@ -300,7 +300,8 @@ class ANSAgent:
         r, c = self.map.spec.world_to_cell(float(xz[0]), float(xz[1]))
         k = self.config.planner.goal_radius_cells
         if self.object_mode:
-            k = max(int(round(self.config.instance.goal_radius_m / self.map.spec.resolution_m)), self.planner.dilation + 2)
+            k = int(round(self.config.instance.goal_radius_m / self.map.spec.resolution_m))
+            k = max(k, self.planner.dilation + 2)
         return np.argwhere(disk(k) > 0) + [r - k, c - k]
 
     # ---------------------------------------------------------------- Instance-ImageNav: the object
