@@ -181,7 +181,7 @@ class ANSAgent:
     def act(self, obs: dict) -> int:
         cfg = self.config
         if not self._goal_started:
-            self.perception.reset(obs["imagegoal"])
+            self.perception.reset(obs["imagegoal"], obs.get("imagegoal_camera"))
             if "imagegoal_camera" in obs:
                 self.goal_camera_height_m = float(obs["imagegoal_camera"][1])
             self._goal_started = True
@@ -306,16 +306,21 @@ class ANSAgent:
 
     # ---------------------------------------------------------------- Instance-ImageNav: the object
     def _object_sighting(self, pose: Pose2D, rpev: RPEV) -> ObjectSighting:
+        ins = self.config.instance
+        obj = rpev.object_t if ins.object == "keypoints" else None
         return sighting_from_rpev(
-            pose, rpev.t, rpev.R, self.camera.height_m, self.goal_camera_height_m, self.config.instance.max_range_m
+            pose, rpev.t, rpev.R, self.camera.height_m, self.goal_camera_height_m, ins.max_range_m, obj
         )
 
     def _object_point(self, sg: ObjectSighting) -> tuple[float, float]:
-        """The object point of one sighting on the current map (``axis``), or the true footprint's point
-        nearest to the goal camera (``gt``)."""
+        """The object point of one sighting: measured (``keypoints``), on the current map (``axis``, and
+        ``keypoints`` without a measurement), or the true footprint's point nearest to the goal camera
+        (``gt``)."""
         if self.object_mode == "gt":
             p = footprint_point(self._true_footprint(), self.map.spec, (sg.x, sg.z))
             return p if p is not None else (sg.x, sg.z)
+        if sg.point is not None:  # measured by the detector (keypoints)
+            return sg.point
         x, z, _ = sg.on_map(self.map.obstacle, self.map.spec)
         return x, z
 

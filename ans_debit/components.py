@@ -112,7 +112,9 @@ class InstanceConfig:
 
     object: str = "axis"
     """How a sighting places the object: axis (the first mapped obstacle along the goal camera's optical
-    axis), camera (the goal camera's position, the ImageNav target) or gt (oracle: the true footprint)."""
+    axis), keypoints (the matches nearest the goal image's centre, back-projected with depth: detectors that
+    measure it, else axis), camera (the goal camera's position, the ImageNav target) or gt (oracle: the true
+    footprint)."""
     max_range_m: float = 3.0
     """The farthest along the optical axis the object is looked for (metres)."""
     goal_radius_m: float = 0.25
@@ -361,7 +363,7 @@ class OraclePerception:
         self.view_m, self.view_deg = config.profile_view_m, config.profile_view_deg
         self.view_seed = int(rng.integers(2**32))
 
-    def reset(self, goal_rgb: np.ndarray) -> None:
+    def reset(self, goal_rgb: np.ndarray, goal_camera: np.ndarray | None = None) -> None:
         pass
 
     def __call__(self, obs: dict) -> RPEV:
@@ -386,7 +388,7 @@ class NoPerception:
     """A goal detector that never sees the goal (v = 0): the agent only explores (a lower bound, and
     exploration runs)."""
 
-    def reset(self, goal_rgb: np.ndarray) -> None:
+    def reset(self, goal_rgb: np.ndarray, goal_camera: np.ndarray | None = None) -> None:
         pass
 
     def __call__(self, obs: dict) -> RPEV:
@@ -401,12 +403,13 @@ class MatchingPerception:
 
         self.matcher = FeatureMatcher(config, camera.hfov_deg)
 
-    def reset(self, goal_rgb: np.ndarray) -> None:
-        self.matcher.set_goal(goal_rgb)
+    def reset(self, goal_rgb: np.ndarray, goal_camera: np.ndarray | None = None) -> None:
+        """The goal image, and (Instance-ImageNav) its camera's spec: the goal's intrinsics use its FOV."""
+        self.matcher.set_goal(goal_rgb, None if goal_camera is None else float(goal_camera[0]))
 
     def __call__(self, obs: dict) -> RPEV:
         r = self.matcher(obs["rgb"], obs.get("depth"))
-        return RPEV(r.t, r.R, r.v)
+        return RPEV(r.t, r.R, r.v, r.object_t)
 
 
 _MODELS: dict = {}
@@ -453,7 +456,7 @@ class DebitPerception:
         self.seconds, self.calls = 0.0, 0
         """Time spent in the encoder at steps (``__call__``) and their number, for ``bench agent``."""
 
-    def reset(self, goal_rgb: np.ndarray) -> None:
+    def reset(self, goal_rgb: np.ndarray, goal_camera: np.ndarray | None = None) -> None:
         import torch
 
         from perception.model import Binocular

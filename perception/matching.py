@@ -55,6 +55,9 @@ class MatchingConfig:
     prior_distance_m: float = 2.0
     """|t| when no depth gives the scale (metres)."""
     patch_px: int = 16
+    centre_matches: int = 5
+    """The object point (``MatchResult.object_t``) is the median of this many verified matches nearest the
+    goal image's centre, among those within a quarter of its width of it."""
 
 
 class MatchResult(NamedTuple):
@@ -63,6 +66,9 @@ class MatchResult(NamedTuple):
     v: float
     inliers: int
     patch_fraction: float
+    object_t: np.ndarray | None = None
+    """With depth: the median 3-D point (observation camera) of the verified matches nearest the goal
+    image's centre (``centre_matches``), what an Instance-ImageNav goal camera was aimed at."""
 
 
 NOT_SEEN = (np.zeros(3), np.eye(3))
@@ -135,7 +141,23 @@ class FeatureMatcher:
         cells = {(int(y // p), int(x // p)) for x, y in pg[inl]}
         frac = len(cells) / max((gh // p) * (gw // p), 1)
         v = float(np.clip(cfg.v_scale * frac + cfg.v_offset, 0.0, 1.0))
-        return MatchResult(t, R, v, int(inl.sum()), frac)
+        obj = self._centre_point(po[inl], pg[inl], depth, Ko, (gw, gh)) if depth is not None else None
+        return MatchResult(t, R, v, int(inl.sum()), frac, obj)
+
+    def _centre_point(self, po, pg, depth, Ko, goal_wh) -> np.ndarray | None:
+        """The observation-camera 3-D point of what the goal image shows at its centre: the median of the
+        ``centre_matches`` verified matches nearest it (within a quarter of the image's width), back-projected
+        with the observation's depth; None when none is near or none has depth."""
+        gw, gh = goal_wh
+        r = np.hypot(pg[:, 0] - gw / 2.0, pg[:, 1] - gh / 2.0)
+        H, W = depth.shape
+        d = depth[np.clip(po[:, 1].astype(int), 0, H - 1), np.clip(po[:, 0].astype(int), 0, W - 1)].astype(float)
+        sel = np.nonzero((r <= gw / 4.0) & (d > 0))[0]
+        if not len(sel):
+            return None
+        sel = sel[np.argsort(r[sel], kind="stable")[: self.config.centre_matches]]
+        rays = np.linalg.inv(Ko) @ np.vstack([po[sel].T, np.ones(len(sel))])
+        return np.median(rays * d[sel], axis=1)
 
     def _essential(self, po, pg, depth, Ko, Kg):
         cfg = self.config

@@ -17,3 +17,6 @@ class RPEV(NamedTuple):
     t: np.ndarray
     R: np.ndarray
     v: float
+    object_t: np.ndarray | None = None
+    """Where a detector can tell (feature matching with depth): the 3-D point (current camera frame) of what
+    the goal image shows at its centre, the goal object of Instance-ImageNav; None otherwise."""

@@ -48,6 +48,14 @@ def test_a_level_or_upward_axis_reaches_the_cap_and_a_vertical_one_nowhere():
     assert sg.reach_m == 0.0 and (sg.x, sg.z) == pytest.approx((1.0, -1.0), abs=1e-9)
 
 
+def test_a_measured_object_point_is_kept_on_the_floor_plane():
+    agent = Pose2D(1.0, 2.0, math.radians(90.0))  # facing -x
+    t, R = rel(agent, (0.0, 2.0), math.radians(90.0), 1.2, -20.0)
+    sg = sighting_from_rpev(agent, t, R, AGENT_H, 1.2, object_t=np.array([0.5, 0.3, 2.0]))  # 2 m ahead, 0.5 right
+    assert sg.point == pytest.approx((-1.0, 1.5), abs=1e-9)
+    assert sighting_from_rpev(agent, t, R, AGENT_H, 1.2).point is None
+
+
 def grid_with_block(spec: GridSpec, x0, x1, z0, z1) -> np.ndarray:
     m = np.zeros(spec.shape, np.float32)
     rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]

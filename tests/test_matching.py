@@ -184,3 +184,23 @@ def test_a_missing_shipped_encoder_is_one_line_that_says_how_to_fix_it(tmp_path,
     assert "--checkpoint" in err and not (tmp_path / "r").exists()
     code, _, err = call(capsys, "eval", "rpev", "--scenes", "procedural:v1/10000", "--pairs", "5")
     assert_one_line_error(code, err, "missing from this installation")
+
+
+def test_the_object_point_is_what_the_goal_image_shows_at_its_centre(apartment_views):
+    """object_t (Instance-ImageNav's keypoints estimate): from 0.8 m behind the goal camera, the matches
+    nearest the goal image's centre back-projected with the observation's depth land on the surface the goal
+    camera's centre pixel sees (the reference: the goal view's own depth at its centre, in the world)."""
+    r, x, z, yaw = apartment_views
+    a = math.radians(yaw)
+    Tg, grgb, gdepth = view(r, x, z, yaw)
+    c = gdepth.shape[0] // 2
+    centre = np.median(gdepth[c - 8 : c + 8, c - 8 : c + 8])
+    P = Tg @ np.array([0.0, 0.0, float(centre), 1.0])  # (the central pixels' rays are within 4 deg of the axis)
+    To, orgb, odepth = view(r, x + 0.8 * math.sin(a), z + 0.8 * math.cos(a), yaw)
+    m = FeatureMatcher()
+    m.set_goal(grgb)
+    res = m(orgb, odepth)
+    assert res.object_t is not None
+    expect = (np.linalg.inv(To) @ P)[:3]
+    assert np.linalg.norm(res.object_t - expect) < 0.35 * max(1.0, float(centre)), (res.object_t, expect)
+    assert m(orgb, None).object_t is None  # no depth, no point
