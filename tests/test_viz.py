@@ -309,3 +309,32 @@ def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path)
     assert marks[-1]["Points2D:colors"][0] == int.from_bytes(bytes([*PALETTE["rejected"], 255]), "big")
     events = [r["TextLog:text"][0] for s, r in rows.get("/log/episode", []) if r.get("TextLog:text") is not None]
     assert sum("place rejected at" in e for e in events) == run["rejected_places"]
+
+
+def test_an_instance_imagenav_recording_shows_the_goal_object_and_the_object_estimate(tmp_path):
+    """Instance-ImageNav: the goal object's true footprint is a closed dark-green outline on both maps and a
+    box in the world, the goal camera keeps its own marker, and the estimate is labelled the object's."""
+    from ans_debit.envs import shipped_episodes
+    from ans_debit.episode_sets import stratified_order
+    from ans_debit.sim.episodes import write_episodes
+
+    ep = stratified_order(shipped_episodes("val", "instance_imagenav"))[13]  # the oracle sees it at once
+    f = tmp_path / "one.json.gz"
+    write_episodes([ep], f)
+    flags = ["--task", "instance_imagenav", "--episodes-file", str(f), "--max-steps", "30"]
+    rec = _record(tmp_path, *flags, "--mapper", "gt", "--pose", "gt", "--perception", "oracle")
+    rows = _rows(rec / "episode-000.rrd")
+    green = int.from_bytes(bytes([*PALETTE["goal_object"], 255]), "big")
+    for root in ("/map", "/true_map"):
+        lines = [r for s, r in rows.get(f"{root}/goal_object", []) if r.get("LineStrips2D:strips") is not None]
+        assert lines, root
+        strip = np.asarray(lines[-1]["LineStrips2D:strips"][0], float)
+        assert len(strip) == 5 and (strip[0] == strip[-1]).all() and np.ptp(strip, axis=0).min() > 2
+        assert lines[-1]["LineStrips2D:colors"] == [green]
+    box = [r for s, r in rows["/world/goal_object"] if r.get("Boxes3D:half_sizes") is not None][0]
+    assert box["Boxes3D:labels"] == [f"goal object (true): {ep.goal_object_category}"]
+    assert [r for s, r in rows["/world/goal"] if r.get("Points3D:labels")][0]["Points3D:labels"] == [
+        "goal camera (true)"
+    ]
+    est = [r for s, r in rows.get("/map/goal_estimate", []) if r.get("Points2D:labels") is not None]
+    assert est and est[-1]["Points2D:labels"] == ["object estimate"]

@@ -30,6 +30,7 @@ PALETTE: dict[str, tuple[int, int, int]] = {
     "goal_estimate": (250, 215, 0),
     "rejected": (140, 70, 20),
     "believed_path": (40, 90, 230),
+    "goal_object": (0, 120, 40),
 }
 """RGB of every map class and overlay. The agent's map and the true map use the same colours."""
 
@@ -37,7 +38,8 @@ LEGEND = (
     "**map colours**: unknown grey, free cream, obstacle black, visited blue, frontier magenta; "
     "trajectory light red, agent dark red, planned path cyan, long-term goal orange, goal estimate yellow (the "
     "evidence rule's goal belief yellow iso-lines at a quarter, half and three quarters of its peak, rejected "
-    "places brown), true goal green; on the true map the believed path is blue"
+    "places brown), true goal green (Instance-ImageNav: the goal camera; the goal object's true footprint a "
+    "dark green outline, the object estimate yellow); on the true map the believed path is blue"
 )
 """The palette in words, for the recording's episode panel."""
 

@@ -249,6 +249,7 @@ class RerunRecorder:
         self.true_traj: list = []
         self.traj_world: list = []
         self.true_goal = to_episode_frame(env.start_pose, ep.goal_pose)  # the evaluator's, for the maps
+        self.true_object = None  # Instance-ImageNav: the goal object's footprint corners, episode frame
         self.last_mode = None
         self.switch_logged = False
         self._episode_doc(ep, None)
@@ -267,13 +268,27 @@ class RerunRecorder:
             static=True,
         )
         g = ep.goal_pose
+        label = "goal camera (true)" if ep.is_instance else "goal (true)"
         rec.log(
             "world/goal",
-            rr.Points3D(
-                [[g.x, env.grid.floor_y + 0.05, g.z]], colors=[PALETTE["goal"]], radii=0.2, labels=["goal (true)"]
-            ),
+            rr.Points3D([[g.x, env.grid.floor_y + 0.05, g.z]], colors=[PALETTE["goal"]], radii=0.2, labels=[label]),
             static=True,
         )
+        if ep.is_instance:  # the goal object: its box in the world, its footprint on both maps
+            obj = sc.objects[int(ep.goal_object_id)]
+            lo, hi = np.asarray(obj.lo, float), np.asarray(obj.hi, float)
+            rec.log(
+                "world/goal_object",
+                rr.Boxes3D(
+                    centers=[(lo + hi) / 2],
+                    half_sizes=[(hi - lo) / 2],
+                    colors=[PALETTE["goal_object"]],
+                    labels=[f"goal object (true): {ep.goal_object_category}"],
+                ),
+                static=True,
+            )
+            corners = [(lo[0], lo[2]), (hi[0], lo[2]), (hi[0], hi[2]), (lo[0], hi[2]), (lo[0], lo[2])]
+            self.true_object = [to_episode_frame(env.start_pose, Pose2D(x, z, 0.0))[:2] for x, z in corners]
         cam = env.camera
         f = cam.width_px / 2 / math.tan(math.radians(cam.hfov_deg) / 2)
         rec.log(
@@ -456,9 +471,24 @@ class RerunRecorder:
             rec.log(
                 f"{root}/goal",
                 rr.Points2D(
-                    [g], colors=[PALETTE["goal"]], radii=rr.Radius.ui_points(7.0), labels=["goal"], draw_order=30
+                    [g],
+                    colors=[PALETTE["goal"]],
+                    radii=rr.Radius.ui_points(7.0),
+                    labels=["goal camera" if self.true_object else "goal"],
+                    draw_order=30,
                 ),
             )
+            if self.true_object:
+                rec.log(
+                    f"{root}/goal_object",
+                    rr.LineStrips2D(
+                        [[px(cell(x, z)) for x, z in self.true_object]],
+                        colors=[PALETTE["goal_object"]],
+                        radii=rr.Radius.ui_points(2.0),
+                        labels=["goal object (true)"],
+                        draw_order=31,
+                    ),
+                )
         if agent.ltg is not None:
             rec.log(
                 "map/long_term_goal",
@@ -504,7 +534,7 @@ class RerunRecorder:
                     [px(cell(gx, gz))],
                     colors=[PALETTE["goal_estimate"]],
                     radii=rr.Radius.ui_points(6.0),
-                    labels=["goal estimate"],
+                    labels=["object estimate" if getattr(agent, "object_mode", None) else "goal estimate"],
                     draw_order=29,
                 ),
             )
