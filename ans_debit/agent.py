@@ -181,9 +181,11 @@ class ANSAgent:
     def act(self, obs: dict) -> int:
         cfg = self.config
         if not self._goal_started:
-            self.perception.reset(obs["imagegoal"], obs.get("imagegoal_camera"))
-            if "imagegoal_camera" in obs:
+            if "imagegoal_camera" in obs:  # Instance-ImageNav: the goal image's own camera, to whom it may concern
+                self.perception.reset(obs["imagegoal"], obs["imagegoal_camera"])
                 self.goal_camera_height_m = float(obs["imagegoal_camera"][1])
+            else:
+                self.perception.reset(obs["imagegoal"])
             self._goal_started = True
         # the detector reads only the observation: it may run while the mapper and the pose work
         pending = self._pool.submit(self.perception, obs) if self._parallel else None

@@ -224,7 +224,7 @@ def _add_run_args(r, threshold: bool = True) -> None:
 
 
 def _base_config(path: str | None):
-    from .config import RunConfig
+    from .config import RunConfig, with_added_keys
     from .configtools import ConfigError, from_dict
 
     if path is None:
@@ -238,7 +238,7 @@ def _base_config(path: str | None):
     if isinstance(data, dict) and isinstance(data.get("config"), dict) and "agent" not in data:
         data = data["config"]  # a summary.json or sweep.json holds the config under "config"
     try:
-        return from_dict(RunConfig, data)
+        return from_dict(RunConfig, with_added_keys(data))
     except ConfigError as e:
         raise UserError(f"--config '{path}': {e}") from None
 

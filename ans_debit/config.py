@@ -115,11 +115,37 @@ ADDED_KEYS: dict[str, object] = {
     "agent.instance.max_range_m": 3.0,
     "agent.instance.goal_radius_m": 0.25,
     "agent.instance.confirm_range_m": 3.0,
+    "agent.matching.centre_matches": 5,
+    "agent.planner.approach_unreachable": False,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
 ``agent.instance`` section acts only on Instance-ImageNav: an ImageNav run resumes under its defaults, and an
 Instance-ImageNav run written before it went to the goal camera, ``camera``, which ``runner`` checks.)"""
+
+
+def with_added_keys(data: dict) -> dict:
+    """A config's JSON form (a run's config.json) with the settings added since it was written
+    (``ADDED_KEYS``) filled in with the values that run went with, so that ``--config`` of an older run
+    means what it meant; an Instance-ImageNav run written before ``agent.instance`` sought the goal camera."""
+    import copy
+
+    out = copy.deepcopy(data)
+    if not isinstance(out, dict):
+        return out
+    old_iin = out.get("episodes", {}).get("task") == "instance_imagenav" and "instance" not in out.get("agent", {})
+    for key, value in ADDED_KEYS.items():
+        *parents, leaf = key.split(".")
+        node = out
+        for p in parents:
+            if not isinstance(node.get(p, {}), dict):
+                break
+            node = node.setdefault(p, {})
+        else:
+            if leaf not in node:
+                node[leaf] = "camera" if old_iin and key == "agent.instance.object" else value
+    return out
+
 
 INF = math.inf
 # dotted key -> (low, high, low inclusive, high inclusive); every numeric leaf of RunConfig is listed
@@ -199,6 +225,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.matching.v_offset": (-100, 100, True, True),
     "agent.matching.prior_distance_m": (0, 100, False, True),
     "agent.matching.patch_px": (1, 1024, True, True),
+    "agent.matching.centre_matches": (1, 10_000, True, True),
     "agent.debit.threads": (0, 256, True, True),
     "agent.shortest_path.lookahead_m": (0, 100, False, True),
     "agent.shortest_path.stop_distance_m": (0, 100, False, True),

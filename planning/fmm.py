@@ -61,6 +61,10 @@ class PlannerConfig:
     """Plan in a window around agent and goal rather than on the whole map."""
     window_margin_cells: int = 60
     """Margin of the planning window around agent and goal (cells)."""
+    approach_unreachable: bool = True
+    """A goal the map cuts off: head for the reachable cell nearest to it (straight-line distance) instead of
+    turning in place, so that the agent looks at what closes the way (a spurious obstacle of a learned map
+    clears; a real one stays). The plan still says unreachable (``reachable`` False, distance inf)."""
 
 
 class PlannerOutput(NamedTuple):
@@ -172,16 +176,19 @@ class FMMPlanner:
         visited: np.ndarray | None,
         agent: tuple[int, int],
         collision: np.ndarray | None = None,
+        force_agent: bool = True,
     ) -> np.ndarray:
-        """Traversible cells of an obstacle (sub)map; ``agent`` is the agent's cell in that (sub)map."""
+        """Traversible cells of an obstacle (sub)map; ``agent`` is the agent's cell in that (sub)map, whose
+        3 x 3 block counts as traversible (``force_agent``) so that an agent inside the dilation can move."""
         ob = (obstacle > 0.5).astype(np.uint8)
         if self.dilation > 0:
             ob = cv2.dilate(ob, disk(self.dilation))
         trav = (ob == 0) & ~(self.collision if collision is None else collision)
         if visited is not None:
             trav |= visited > 0.5
-        r, c = agent
-        trav[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2] = True
+        if force_agent:
+            r, c = agent
+            trav[max(r - 1, 0) : r + 2, max(c - 1, 0) : c + 2] = True
         return trav
 
     def _window(self, agent: tuple[int, int], goal_cells: np.ndarray, margin: int) -> tuple[int, int, int, int]:
@@ -280,7 +287,46 @@ class FMMPlanner:
             if self.dilation > cfg.min_dilation_cells:
                 self.dilation -= 1
         if not math.isfinite(d_agent):
-            return PlannerOutput(LEFT, (ar, ac), math.inf, False, field, (r0, r1, c0, c1))
+            near = (
+                self._nearest_reachable(obstacle, visited, (ar, ac), goal_cells) if cfg.approach_unreachable else None
+            )
+            if near is None:
+                return PlannerOutput(LEFT, (ar, ac), math.inf, False, field, (r0, r1, c0, c1))
+            win, field, trav = self._solve_windowed(obstacle, visited, (ar, ac), np.array([near]))
+            action, stg = self._step(field, trav, win, agent_cell, yaw)
+            return PlannerOutput(action, stg, math.inf, False, field, win)
+        action, stg = self._step(field, trav, win, agent_cell, yaw)
+        return PlannerOutput(action, stg, d_agent, True, field, (r0, r1, c0, c1))
+
+    def _nearest_reachable(self, obstacle, visited, agent, goal_cells) -> tuple[int, int] | None:
+        """The cell the agent can reach that lies nearest (straight line) to the goal cells, ties to the
+        shorter path, among the cells traversible in their own right (not only by the agent's forced-free
+        block: the agent would creep into what blocks it); None when none is a cell nearer than the agent."""
+        if not len(goal_cells):
+            return None
+        ar, ac = agent
+        trav = self.traversible(obstacle, visited, agent)
+        here = np.zeros(self.shape, bool)
+        here[ar, ac] = True
+        reach = fmm_distance(trav, here)
+        self.solves += 1
+        goal = np.ones(self.shape, np.uint8)
+        goal[goal_cells[:, 0], goal_cells[:, 1]] = 0
+        to_goal = cv2.distanceTransform(goal, cv2.DIST_L2, 5)
+        ok = np.isfinite(reach) & self.traversible(obstacle, visited, agent, force_agent=False)
+        score = np.where(ok, to_goal, np.inf)
+        best = float(score.min())
+        if not math.isfinite(best) or best > to_goal[ar, ac] - 1.0:
+            return None
+        cand = np.argwhere(score <= best + 1e-6)
+        k = int(np.argmin(reach[cand[:, 0], cand[:, 1]]))
+        return int(cand[k, 0]), int(cand[k, 1])
+
+    def _step(self, field, trav, win, agent_cell, yaw) -> tuple[int, tuple[int, int]]:
+        """The action and the short-term goal (map cell) of a solved distance field over window ``win``."""
+        cfg = self.config
+        r0, r1, c0, c1 = win
+        la, lc = int(agent_cell[0]) - r0, int(agent_cell[1]) - c0
         # short-term goal: the farthest point, within step_size of the agent, of the descent path that the
         # agent can reach in a straight traversible line
         s = cfg.step_size_cells
@@ -301,7 +347,7 @@ class FMMPlanner:
             # a little over half a turn, so that an error of exactly half a turn cannot flip-flop
             half = 0.55 * math.radians(self.turn_angle_deg)
             action = LEFT if err > half else RIGHT if err < -half else FORWARD
-        return PlannerOutput(action, (stg[0] + r0, stg[1] + c0), d_agent, True, field, (r0, r1, c0, c1))
+        return action, (stg[0] + r0, stg[1] + c0)
 
     @staticmethod
     def _descend(f: np.ndarray, r: int, c: int, max_len: int) -> list[tuple[int, int]]:

@@ -200,3 +200,24 @@ def test_resume_of_an_instance_run_written_before_the_object_estimate(tmp_path):
         with pytest.raises(UserError, match="max_range_m"):  # the other new settings keep their old meaning
             cam = InstanceConfig(object="camera", max_range_m=2.0)
             _check_config_file(p, replace(cfg, agent=replace(cfg.agent, instance=cam)))
+
+
+def test_config_of_an_older_run_means_what_it_meant(tmp_path):
+    """--config of a run written before settings were added fills them with the values that run went with
+    (config.ADDED_KEYS): max fusion, and for an Instance-ImageNav run the goal camera as the target."""
+    from ans_debit.cli import _base_config
+    from ans_debit.config import RunConfig
+    from ans_debit.configtools import to_dict
+
+    d = to_dict(RunConfig())
+    del d["agent"]["instance"], d["agent"]["map"]["fusion"]
+    p = tmp_path / "config.json"
+    p.write_text(json.dumps(d))
+    cfg = _base_config(str(p))
+    assert cfg.agent.map.fusion == "max" and cfg.agent.instance.object == "axis"
+    d["episodes"]["task"] = "instance_imagenav"
+    p.write_text(json.dumps(d))
+    assert _base_config(str(p)).agent.instance.object == "camera"
+    d["agent"]["instance"] = {"object": "gt", "max_range_m": 2.0, "goal_radius_m": 0.3, "confirm_range_m": 1.0}
+    p.write_text(json.dumps(d))
+    assert _base_config(str(p)).agent.instance.max_range_m == 2.0  # present keys are kept

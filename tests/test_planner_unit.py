@@ -24,7 +24,7 @@ def test_defaults_are_the_documented_ones():
     c = PlannerConfig()
     assert (c.step_size_cells, c.dilation_cells, c.min_dilation_cells, c.goal_radius_cells) == (10, 3, 2, 2)
     assert (c.collision_threshold_m, c.collision_length_cells, c.stuck_steps) == (0.20, 3, 10)
-    assert c.use_window and c.window_margin_cells == 60
+    assert c.use_window and c.window_margin_cells == 60 and c.approach_unreachable
 
 
 def test_disk_and_line_free():
@@ -264,7 +264,8 @@ def test_the_window_is_re_solved_exactly_above_two_margins():
 def test_an_unreachable_goal_falls_back_to_the_whole_map_once():
     ob = wide()
     ob[:, 100] = 1  # a wall with no opening
-    pl = FMMPlanner(PlannerConfig(use_window=True, window_margin_cells=10), ob.shape, 0.05, 10.0)
+    cfg = PlannerConfig(use_window=True, window_margin_cells=10, approach_unreachable=False)
+    pl = FMMPlanner(cfg, ob.shape, 0.05, 10.0)
     out = pl.plan(ob, (30.5, 90.5), 0.0, np.array([[30, 110]]))
     assert not out.reachable and out.window == (0, 60, 0, 200) and pl.window_fallbacks == 1 and pl.solves == 2
 
@@ -650,3 +651,41 @@ def test_planner_config_is_frozen():
 
     with pytest.raises(dataclasses.FrozenInstanceError):
         PlannerConfig().dilation_cells = 1
+
+
+def _bfs_reachable(trav: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+    """4-connected flood fill (the reference for the planner's reachable set)."""
+    seen = np.zeros_like(trav)
+    stack = [start]
+    while stack:
+        r, c = stack.pop()
+        if not (0 <= r < trav.shape[0] and 0 <= c < trav.shape[1]) or seen[r, c] or not trav[r, c]:
+            continue
+        seen[r, c] = True
+        stack += [(r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)]
+    return seen
+
+
+def test_an_unreachable_goal_is_approached_to_the_nearest_reachable_cell():
+    """A goal sealed in a box: the plan says unreachable but heads for the reachable cell nearest to the
+    goal (a flood fill's reference); arrived there it turns in place; with the option off it only turns."""
+    ob = empty(60)
+    ob[33:48, 28:49] = 1
+    ob[36:45, 31:46] = 0  # a closed box with walls 3 cells thick (the agent's forced-free block cannot bridge it)
+    goal = np.array([[40, 38]])
+    pl = planner()
+    cell = (10.5, 10.5)
+    trav = pl.traversible(ob, None, (10, 10))
+    reach = _bfs_reachable(trav, (10, 10))
+    rr, cc = np.nonzero(reach)
+    best = np.hypot(rr - 40, cc - 38).min()
+    for _ in range(40):
+        out = pl.plan(ob, cell, 0.0, goal)
+        assert not out.reachable and math.isinf(out.distance_cells)
+        if out.short_term_goal == (int(cell[0]), int(cell[1])):
+            break
+        cell = (out.short_term_goal[0] + 0.5, out.short_term_goal[1] + 0.5)
+    assert math.hypot(int(cell[0]) - 40, int(cell[1]) - 38) <= best + 1.5
+    assert out.action == LEFT  # nothing nearer: turn in place
+    off = planner(approach_unreachable=False).plan(ob, (10.5, 10.5), 0.0, goal)
+    assert off.action == LEFT and off.short_term_goal == (10, 10) and not off.reachable
