@@ -221,3 +221,26 @@ def test_config_of_an_older_run_means_what_it_meant(tmp_path):
     d["agent"]["instance"] = {"object": "gt", "max_range_m": 2.0, "goal_radius_m": 0.3, "confirm_range_m": 1.0}
     p.write_text(json.dumps(d))
     assert _base_config(str(p)).agent.instance.max_range_m == 2.0  # present keys are kept
+
+
+def test_a_threshold_sweep_runs_on_instance_imagenav(tmp_path):
+    """`ans-debit sweep --task instance_imagenav`: every threshold's run records the task and the object
+    estimate's error where the agent switched (the oracle sees this episode's goal at once)."""
+    from ans_debit.cli import main
+    from ans_debit.envs import shipped_episodes
+    from ans_debit.episode_sets import stratified_order
+    from ans_debit.sim.episodes import write_episodes
+
+    f = tmp_path / "one.json.gz"
+    write_episodes([stratified_order(shipped_episodes("val", "instance_imagenav"))[13]], f)
+    out = tmp_path / "sw"
+    argv = ["sweep", "--task", "instance_imagenav", "--episodes-file", str(f), "--thresholds", "0.3,0.6"]
+    argv += ["--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--max-steps", "80", "--out", str(out)]
+    assert main(argv) == 0
+    doc = json.loads((out / "sweep.json").read_text())
+    assert doc["thresholds"] == [0.3, 0.6] and doc["config"]["episodes"]["task"] == "instance_imagenav"
+    for t in ("0.30", "0.60"):
+        cfg = json.loads((out / f"T_{t}" / "config.json").read_text())
+        assert cfg["episodes"]["task"] == "instance_imagenav" and cfg["agent"]["instance"]["object"] == "axis"
+        rec = json.loads((out / f"T_{t}" / "episodes.jsonl").read_text().splitlines()[0])
+        assert rec["switch_step"] is not None and rec["object_error_m"] < 0.5 and rec["success"] == 1.0
