@@ -1172,7 +1172,7 @@ def train_configs(args):
         workers=args.workers,
         val_scenes=args.val_scenes,
         val_pairs=args.val_pairs,
-        pool=PoolConfig(goals=args.goals),
+        pool=PoolConfig(goals=args.goals, goal_camera=args.goal_camera),
     )
     return cfg, data
 
@@ -1411,6 +1411,8 @@ def _add_episodes(sub) -> None:
 
 
 def _add_pair_source(p, default_pairs: int) -> None:
+    from .pairs import GOAL_CAMERAS
+
     p.add_argument(
         "--split",
         type=_choice("split", ("val", "test", "train")),
@@ -1429,9 +1431,10 @@ def _add_pair_source(p, default_pairs: int) -> None:
     )
     p.add_argument(
         "--goal-camera",
-        type=_choice("goal camera", ("agent", "instance")),
+        type=_choice("goal camera", GOAL_CAMERAS),
         default="agent",
-        help="agent, or instance (Instance-ImageNav goal cameras: other FOV and height)",
+        help="agent; instance (Instance-ImageNav goal cameras: other FOV and height, anywhere); object "
+        "(Instance-ImageNav goals: aimed at a piece of furniture); mixed (agent or object, equal odds)",
     )
     p.add_argument("--seed", type=SEED, default=0)
     p.add_argument("--workers", type=_number(int, 1, 64), default=1, help="rendering processes")
@@ -1561,6 +1564,8 @@ def _add_perception(sub) -> None:
 
 
 def _add_train(sub) -> None:
+    from .pairs import GOAL_CAMERAS
+
     tr = sub.add_parser("train", help="train the learned parts").add_subparsers(dest="train_command", required=True)
     # rpev's defaults are the recipe of the shipped encoder (docs/training.md); croco ignores the RPEV ones
     recipe = {
@@ -1651,6 +1656,13 @@ def _add_train(sub) -> None:
             "--mix-chunks", type=_number(int, 1, 1000), default=4, help="batches mix this many most recent chunks"
         )
         p.add_argument("--goals", type=_number(int, 1, 1000), default=6, help="goal views per training scene")
+        p.add_argument(
+            "--goal-camera",
+            type=_choice("goal camera", GOAL_CAMERAS),
+            default="agent",
+            help="the training pairs' goal views: agent (ImageNav), object (Instance-ImageNav goals, aimed at "
+            "furniture), mixed (either, equal odds: one model for both tasks) or instance (other FOV and height)",
+        )
         p.add_argument("--workers", type=_number(int, 0, 64), default=1, help="rendering processes (0: inline)")
         p.add_argument("--val-scenes", type=_number(int, 1, 14), default=4)
         p.add_argument("--val-pairs", type=_number(int, 1, 100_000), default=240)

@@ -16,8 +16,11 @@ stored views, and further pairs of any two views of a pool can be labelled combi
 (``ViewPool.label``). Pools are rendered in worker processes (``build_pools(..., workers=N)``).
 
 Instance-ImageNav goal cameras (``goal_camera="instance"``): the goal view gets a field of view of 40-90
-deg, a height of 0.8-1.6 m and a pitch of -20..+10 deg, rendered at the agent's image size, as the
-Instance-ImageNav goals are.
+deg, a height of 0.8-1.6 m and a pitch of -20..+10 deg, rendered at the agent's image size, at a navigable
+point looking anywhere. ``goal_camera="object"``: the goal view is an Instance-ImageNav goal as the episodes
+draw it (``sim.episodes.object_camera``): a piece of furniture seen from 1.0-2.5 m, aimed at its centre
+(yaw and pitch), at least 5% of the view on the object. ``goal_camera="mixed"``: each goal view is the
+agent's or an ``object`` one with equal odds (one set of pairs for both tasks).
 
 A pair set (``ans-debit pairs make``) is a folder: ``pairs.npz`` (views and pair indices with labels),
 ``pairs.json`` (config, scenes, counts, a content hash) and ``pairs.png`` (histograms of v* and of the
@@ -49,6 +52,10 @@ class PoolError(ValueError):
     """A scene or request that gives no pairs (the message says why)."""
 
 
+GOAL_CAMERAS = ("agent", "instance", "object", "mixed")
+"""What a pool's goal views are (``PoolConfig.goal_camera``; the module docstring)."""
+
+
 @dataclass(frozen=True)
 class PoolConfig:
     """How the views of a scene are drawn (module docstring)."""
@@ -64,7 +71,8 @@ class PoolConfig:
     toward_goal_prob: float = 0.5
     """Probability that a view looks towards the goal (within +-45 deg) rather than anywhere."""
     goal_camera: str = "agent"
-    """agent (the agent's camera) or instance (Instance-ImageNav goal cameras)."""
+    """agent (the agent's camera), instance (Instance-ImageNav goal cameras at any navigable point), object
+    (Instance-ImageNav goals: aimed at a piece of furniture) or mixed (agent or object, equal odds)."""
     camera: CameraConfig = field(default_factory=CameraConfig)
     """The agent's camera."""
 
@@ -107,10 +115,26 @@ def _goal_yaw(renderer, rng, x, z) -> float:
     return yaw
 
 
+def _object_goal(renderer, scene, rng):
+    """An ``object`` goal camera (``sim.episodes.object_camera``) whose view shows its object, or None."""
+    from .sim.episodes import INSTANCE_CATEGORIES, object_camera, object_coverage
+
+    objs = [o for o in scene.objects if o.category in INSTANCE_CATEGORIES]
+    if not objs:
+        raise PoolError(f"scene '{scene.scene_id}' has no furniture for Instance-ImageNav goal views")
+    obj = objs[rng.integers(len(objs))]
+    aimed = object_camera(rng, scene.navgrid, obj)
+    if aimed is None or object_coverage(renderer, scene, obj, aimed) < 0.05:
+        return None
+    return aimed
+
+
 def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
     """Draw and render the views of one scene (module docstring)."""
     from .sim.render import Renderer
 
+    if config.goal_camera not in GOAL_CAMERAS:
+        raise ValueError(f"goal_camera '{config.goal_camera}' is not one of {', '.join(GOAL_CAMERAS)}")
     grid = scene.navgrid
     r = Renderer(scene)
     rng = np.random.default_rng(np.random.SeedSequence([0x9A1, int(seed)]))
@@ -119,7 +143,16 @@ def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
     tries = 0
     while len({g for g in goal_of}) < config.goals and tries < 50 * config.goals:
         tries += 1
-        gx, gz = grid.sample_navigable(rng, 1)[0]
+        mode = config.goal_camera
+        if mode == "mixed":
+            mode = "object" if rng.random() < 0.5 else "agent"
+        if mode == "object":
+            aimed = _object_goal(r, scene, rng)
+            if aimed is None:
+                continue
+            gx, gz = aimed[0], aimed[1]
+        else:
+            gx, gz = grid.sample_navigable(rng, 1)[0]
         field_ = grid.geodesic_field(gx, gz)
         cand = np.argwhere((field_ >= config.min_path_m) & (field_ <= config.max_path_m) & grid.navigable)
         if len(cand) == 0:
@@ -130,8 +163,12 @@ def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
             continue
         d = np.array([grid.sample_field(field_, float(px), float(pz)) for px, pz in path])
         # the goal view
-        gyaw = _goal_yaw(r, rng, float(gx), float(gz))
-        if config.goal_camera == "instance":
+        if mode == "object":  # aimed at the object
+            _, _, ghfov, gh, gyaw, gpitch = aimed
+            gcam = CameraConfig(width_px=cam.width_px, height_px=cam.height_px, hfov_deg=ghfov, height_m=gh)
+        else:
+            gyaw = _goal_yaw(r, rng, float(gx), float(gz))
+        if mode == "instance":
             gcam = CameraConfig(
                 width_px=cam.width_px,
                 height_px=cam.height_px,
@@ -139,7 +176,7 @@ def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
                 height_m=float(rng.uniform(0.8, 1.6)),
             )
             gpitch = float(rng.uniform(-20, 10))
-        else:
+        elif mode == "agent":
             gcam, gpitch = cam, cam.pitch_deg
         g_index = len(Ts)
         Tg = camera_to_world(float(gx), float(gz), gyaw, gcam.height_m, math.radians(gpitch), grid.floor_y)

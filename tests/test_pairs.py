@@ -213,3 +213,32 @@ def test_pairs_make_and_eval_oracle_and_constant(tmp_path, capsys, cache):
     assert code == 0 and json.loads(so) == shipped
     code, _, err = call(capsys, "eval", "rpev", "--pairs-dir", out, "--checkpoint", SHIPPED, "--predictor", "oracle")
     assert code == 2 and "not both" in err
+
+
+def test_object_goal_views_are_instance_imagenav_goals(cache, apartment):
+    """goal_camera=object: each goal view is aimed at a piece of furniture from 1.0-2.5 m (its centre ray
+    meets the object, cast independently here), with an Instance-ImageNav FOV and height; mixed draws both
+    kinds; an unknown kind is refused."""
+    from ans_debit.pairs import render_pool
+    from ans_debit.sim.episodes import INSTANCE_CATEGORIES
+    from ans_debit.sim.render import Renderer
+
+    p = render_pool(apartment, PoolConfig(goals=4, goal_camera="object"), seed=1)
+    r = Renderer(apartment)
+    goals = np.nonzero(p.part < 0)[0]
+    assert len(goals) == 4
+    for g in goals:
+        T = p.T[g]
+        assert 40.0 <= p.hfov[g] <= 90.0 and 0.8 <= T[1, 3] - apartment.navgrid.floor_y <= 1.6
+        hit = r.cast(T[None, :3, 3], (T[:3, :3] @ np.array([0.0, 0.0, 1.0]))[None])
+        pid = int(hit["primitive_ids"][0])
+        assert apartment.tri_object[pid] >= 0  # the centre ray meets an object, not a wall
+        obj = apartment.objects[int(apartment.tri_object[pid])]
+        assert obj.category in INSTANCE_CATEGORIES
+        d = math.hypot(T[0, 3] - obj.center[0], T[2, 3] - obj.center[2])
+        assert 1.0 - 1e-6 <= d <= 2.5 + 1e-6
+    m = render_pool(apartment, PoolConfig(goals=6, goal_camera="mixed"), seed=0)
+    hf = m.hfov[m.part < 0]
+    assert (hf == 90.0).any() and (hf != 90.0).any()
+    with pytest.raises(ValueError, match="goal_camera"):
+        render_pool(apartment, PoolConfig(goals=1, goal_camera="fisheye"), seed=0)

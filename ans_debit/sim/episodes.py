@@ -368,6 +368,36 @@ def goal_camera_pose(ep: Episode, floor_y: float) -> np.ndarray:
     )
 
 
+def object_camera(rng: np.random.Generator, grid, obj) -> tuple[float, float, float, float, float, float] | None:
+    """An Instance-ImageNav goal camera for ``obj``: a point 1.0-2.5 m from its centre in a uniform direction
+    (None if not navigable), a FOV of 40-90 deg and a height of 0.8-1.6 m, aimed at the centre (yaw and
+    pitch, degrees). Returns (x, z, hfov_deg, height_m, yaw, pitch_deg), world frame."""
+    oc = obj.center
+    ang = rng.uniform(-math.pi, math.pi)
+    dist = rng.uniform(1.0, 2.5)
+    cx, cz = oc[0] + dist * math.sin(ang), oc[2] + dist * math.cos(ang)
+    if not grid.is_navigable(cx, cz):
+        return None
+    hfov = float(rng.uniform(40.0, 90.0))
+    h = float(rng.uniform(0.8, 1.6))
+    yaw = math.atan2(-(oc[0] - cx), -(oc[2] - cz))
+    pitch = math.degrees(math.atan2(oc[1] - (grid.floor_y + h), math.hypot(oc[0] - cx, oc[2] - cz)))
+    return float(cx), float(cz), hfov, h, float(yaw), float(pitch)
+
+
+def object_coverage(renderer, scene, obj, cam_draw) -> float:
+    """The fraction of a 48 x 48 view from ``object_camera``'s draw that shows the object."""
+    from .render import CameraConfig
+
+    cx, cz, hfov, h, yaw, pitch = cam_draw
+    T = camera_to_world(cx, cz, yaw, h, math.radians(pitch), scene.navgrid.floor_y)
+    cam = CameraConfig(width_px=48, height_px=48, hfov_deg=hfov)
+    res = renderer.cast(np.repeat(T[None, :3, 3], 48 * 48, 0), renderer._cam_rays(cam) @ T[:3, :3].T)
+    pid = res["primitive_ids"].reshape(-1)
+    ok = pid < len(scene.triangles)
+    return float(np.mean(ok & (scene.tri_object[np.where(ok, pid, 0)] == obj.object_id)))
+
+
 def generate_instance_episodes(
     scene,
     n: int,
@@ -378,7 +408,6 @@ def generate_instance_episodes(
     progress=None,
 ) -> list[Episode]:
     """``n`` Instance-ImageNav episodes: a goal object, a goal camera looking at it, a start in a bin."""
-    from .render import CameraConfig
 
     _check_bins(config.bins)
     grid = scene.navgrid
@@ -394,25 +423,12 @@ def generate_instance_episodes(
         for _ in range(config.max_tries_per_episode):
             obj = objs[rng.integers(len(objs))]
             oc = obj.center
-            # goal camera: a navigable point 1.0-2.5 m away, looking at the object's centre
-            ang = rng.uniform(-math.pi, math.pi)
-            dist = rng.uniform(1.0, 2.5)
-            cx, cz = oc[0] + dist * math.sin(ang), oc[2] + dist * math.cos(ang)
-            if not grid.is_navigable(cx, cz):
+            cam_draw = object_camera(rng, grid, obj)
+            if cam_draw is None:
                 continue
-            hfov = float(rng.uniform(40.0, 90.0))
-            h = float(rng.uniform(0.8, 1.6))
-            yaw = math.atan2(-(oc[0] - cx), -(oc[2] - cz))
-            pitch = math.degrees(math.atan2(oc[1] - (fy + h), math.hypot(oc[0] - cx, oc[2] - cz)))
-            if renderer is not None:
-                T = camera_to_world(cx, cz, yaw, h, math.radians(pitch), fy)
-                cam = CameraConfig(width_px=48, height_px=48, hfov_deg=hfov)
-                res = renderer.cast(np.repeat(T[None, :3, 3], 48 * 48, 0), renderer._cam_rays(cam) @ T[:3, :3].T)
-                pid = res["primitive_ids"].reshape(-1)
-                ok = pid < len(scene.triangles)
-                frac = float(np.mean(ok & (scene.tri_object[np.where(ok, pid, 0)] == obj.object_id)))
-                if frac < 0.05:
-                    continue
+            cx, cz, hfov, h, yaw, pitch = cam_draw
+            if renderer is not None and object_coverage(renderer, scene, obj, cam_draw) < 0.05:
+                continue
             fp = object_footprint(grid, obj)
             field = grid.geodesic_field_to_mask(fp)
             cand = np.argwhere((field >= lo) & (field < hi) & grid.navigable)
