@@ -60,10 +60,10 @@ from enum import Enum
 import cv2
 import numpy as np
 
-from mapping.frames import Pose2D, agent_to_frame
+from mapping.frames import Pose2D, agent_to_frame, camera_rotation
 from mapping.global_map import GlobalMap
 from perception.types import RPEV
-from planning.fmm import FORWARD, LEFT, RIGHT, STOP, FMMPlanner, disk
+from planning.fmm import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP, FMMPlanner, disk
 
 from .belief import GoalBelief
 from .components import AgentConfig, BuildContext, build, check_name, sensors_of
@@ -77,6 +77,13 @@ class Mode(str, Enum):
     EXPLORE = "explore"
     SEEK = "seek"
     STOP = "stop"
+
+
+def level_rpev(rpev: RPEV, pitch: float) -> RPEV:
+    """A prediction made by a camera pitched by ``pitch`` (radians, > 0 up), in the level camera's frame."""
+    L = camera_rotation(0.0, 0.0).T @ camera_rotation(0.0, pitch)  # pitched-camera vectors to level-camera ones
+    obj = None if rpev.object_t is None else L @ np.asarray(rpev.object_t, float)
+    return RPEV(L @ np.asarray(rpev.t, float), L @ np.asarray(rpev.R, float), rpev.v, obj)
 
 
 def goal_point_from_t(pose: Pose2D, t: np.ndarray) -> tuple[float, float]:
@@ -149,6 +156,8 @@ class ANSAgent:
         self.refines = 0  # refinements in a row of the look before STOP (reset by a rejection)
         self.object_sightings: list[tuple[ObjectSighting, float]] = []  # fused into the object estimate, weights
         self.object_confirmed = False  # a close sighting agreed with the target (instance.confirm_range_m)
+        self.pitch_deg = 0.0  # the agent's belief of its camera tilt (LOOK_UP / LOOK_DOWN)
+        self.glance_left = -1  # turns of the looking-down circle left; decided on the first observation
         self.goal_camera_height_m: float | None = None
         self._footprint: tuple | None = None  # (spec, mask): the oracle's true goal footprint on the map
         self._parallel = bool(
@@ -181,17 +190,24 @@ class ANSAgent:
     def act(self, obs: dict) -> int:
         cfg = self.config
         if not self._goal_started:
+            self.glance_left = 0
             if "imagegoal_camera" in obs:  # Instance-ImageNav: the goal image's own camera, to whom it may concern
                 self.perception.reset(obs["imagegoal"], obs["imagegoal_camera"])
                 self.goal_camera_height_m = float(obs["imagegoal_camera"][1])
+                if self.object_mode and float(obs["imagegoal_camera"][2]) < self.config.instance.look_down_below_deg:
+                    self.glance_left = self.full_turn_steps
             else:
                 self.perception.reset(obs["imagegoal"])
             self._goal_started = True
         # the detector reads only the observation: it may run while the mapper and the pose work
         pending = self._pool.submit(self.perception, obs) if self._parallel else None
         pose = self.pose_source(obs)
-        ego = self.mapper.project(obs)
-        if hasattr(self.pose_source, "correct"):  # refine the pose by matching the patch against the map
+        tilted = self.pitch_deg != 0.0  # looking down (Instance-ImageNav): the mappers read level views only
+        ego = None if tilted else self.mapper.project(obs)
+        if tilted:
+            if hasattr(self.pose_source, "hold"):  # no patch this step: the next one matches no previous patch
+                self.pose_source.hold()
+        elif hasattr(self.pose_source, "correct"):  # refine the pose by matching the patch against the map
             pose = self.pose_source.correct(pose, ego, self.map, self.mapper.resolution_m)
         self._grow(pose)
         cell = self._cell(pose)
@@ -199,26 +215,44 @@ class ANSAgent:
             moved = math.hypot(pose.x - self.last_pose.x, pose.z - self.last_pose.z)
             self.planner.note_motion(self._cell(self.last_pose), self.last_pose.yaw, self.last_action, moved)
         # map
-        self.last_ego = self.mapper.register(self.map, ego, pose)
+        if ego is not None:
+            self.last_ego = self.mapper.register(self.map, ego, pose)
         self.map.mark_agent(pose)
         self.trajectory.append((pose.x, pose.z))
         # perception and the switch
         rpev = pending.result() if pending is not None else self.perception(obs)
+        if tilted:  # the prediction in the level camera's frame, which every rule below reads
+            rpev = level_rpev(rpev, math.radians(self.pitch_deg))
         self.last_rpev = rpev
         if cfg.switch.rule == "evidence":
-            self._evidence(pose, rpev, self.map.seen(self.last_ego, pose, self.mapper.resolution_m))
+            seen = np.zeros(self.map.spec.shape, bool) if tilted else None
+            self._evidence(pose, rpev, seen if tilted else self.map.seen(self.last_ego, pose, self.mapper.resolution_m))
         else:
             self._switch(pose, rpev)
         if self.object_mode and self.mode == Mode.SEEK and self.confirm is None:
             self._approach_check(pose, rpev)
-        action = self._seek(pose, cell) if self.mode == Mode.SEEK else None
+        action = self._glance() if tilted else None
+        if action is None:
+            action = self._seek(pose, cell) if self.mode == Mode.SEEK else None
         if action is None and cfg.initial_spin and self.step_i < self.full_turn_steps:
             action = LEFT
+        if action is None and self.glance_left > 0 and self.mode == Mode.EXPLORE:
+            action = LOOK_DOWN  # a steep goal camera: a second circle, looking down
         if action is None:
             action = self._explore(pose, cell)
+        if action in (LOOK_UP, LOOK_DOWN):
+            self.pitch_deg += self.config.instance.look_step_deg * (1.0 if action == LOOK_UP else -1.0)
         self.last_pose, self.last_action = pose, action
         self.step_i += 1
         return int(action)
+
+    def _glance(self) -> int:
+        """Tilted: go on turning the circle while exploring, else (done, or the goal seen) look up again."""
+        if self.glance_left > 0 and self.mode == Mode.EXPLORE:
+            self.glance_left -= 1
+            return LEFT
+        self.glance_left = 0
+        return LOOK_UP
 
     def _sighting(self, pose: Pose2D, rpev: RPEV) -> np.ndarray:
         """The estimate's episode-frame point, recorded with the goal camera's heading (from R: the goal

@@ -115,6 +115,8 @@ ADDED_KEYS: dict[str, object] = {
     "agent.instance.max_range_m": 3.0,
     "agent.instance.goal_radius_m": 0.25,
     "agent.instance.confirm_range_m": 3.0,
+    "agent.instance.look_down_below_deg": -25.0,
+    "agent.instance.look_step_deg": 30.0,
     "agent.matching.centre_matches": 5,
     "agent.planner.approach_unreachable": False,
 }
@@ -161,6 +163,8 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.instance.max_range_m": (0, 50, False, True),
     "agent.instance.goal_radius_m": (0, 5, False, True),
     "agent.instance.confirm_range_m": (0, 50, True, True),
+    "agent.instance.look_down_below_deg": (-90, 90, True, True),
+    "agent.instance.look_step_deg": (0, 90, False, True),
     "agent.switch.unreachable_steps": (1, 100_000, True, True),
     "agent.switch.stale_steps": (1, 100_000, True, True),
     "agent.switch.stale_radius_m": (0, INF, True, False),

@@ -208,6 +208,11 @@ class CorrectedPose:
         self.reading, self.estimate = reading, prior
         return prior
 
+    def hold(self) -> None:
+        """A step without a patch (the camera tilted): the prior stands, and the next step's estimator has no
+        previous patch to compare with."""
+        self.prev_ego = None
+
     def correct(self, prior: Pose2D, ego: EgoMap, gmap: GlobalMap, res_ego: float) -> Pose2D:
         residual = (0.0, 0.0, 0.0)
         if self.model is not None and self.prev_ego is not None and self.sensed is not None:

@@ -37,6 +37,8 @@ import numpy as np
 import skfmm
 
 STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
+LOOK_UP, LOOK_DOWN = 4, 5
+"""Instance-ImageNav's camera tilt actions (habitat's ids; the planner never gives them)."""
 
 
 @dataclass(frozen=True)

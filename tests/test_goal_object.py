@@ -244,3 +244,50 @@ def test_a_threshold_sweep_runs_on_instance_imagenav(tmp_path):
         assert cfg["episodes"]["task"] == "instance_imagenav" and cfg["agent"]["instance"]["object"] == "axis"
         rec = json.loads((out / f"T_{t}" / "episodes.jsonl").read_text().splitlines()[0])
         assert rec["switch_step"] is not None and rec["object_error_m"] < 0.5 and rec["success"] == 1.0
+
+
+@pytest.mark.parametrize("pitch", [-60.0, -30.0, 30.0])
+def test_a_tilted_cameras_prediction_in_the_level_frame(pitch):
+    """level_rpev against two transforms: the goal camera seen from the pitched camera, turned into the
+    level camera's frame, is the goal camera seen from the level camera (t, R and the object point)."""
+    from ans_debit.agent import level_rpev
+    from perception.types import RPEV
+
+    agent = Pose2D(0.4, -0.3, 0.6)
+    Tg = camera_to_world(2.0, -1.5, 0.7, 1.4, math.radians(-20.0))
+    Tl = camera_to_world(agent.x, agent.z, agent.yaw, AGENT_H)
+    Tp = camera_to_world(agent.x, agent.z, agent.yaw, AGENT_H, math.radians(pitch))
+    lvl, tilt = relative_transform(Tl, Tg), relative_transform(Tp, Tg)
+    P = np.array([1.0, 0.2, -2.0, 1.0])  # a world point, seen by both cameras
+    r = level_rpev(RPEV(tilt[:3, 3], tilt[:3, :3], 0.7, (np.linalg.inv(Tp) @ P)[:3]), math.radians(pitch))
+    assert r.t == pytest.approx(lvl[:3, 3], abs=1e-9) and np.allclose(r.R, lvl[:3, :3], atol=1e-9)
+    assert r.object_t == pytest.approx((np.linalg.inv(Tl) @ P)[:3], abs=1e-9) and r.v == 0.7
+
+
+def test_a_steep_goal_camera_gets_a_second_circle_looking_down(iin_env):
+    """Instance-ImageNav, a goal camera pitched 39 deg down: the initial circle, LOOK_DOWN, a circle, LOOK_UP;
+    the map does not change while the camera is tilted (the mappers read level views); the env's pitch
+    follows. A level goal camera (or ImageNav) never tilts."""
+    from ans_debit.agent import ANSAgent
+    from ans_debit.components import AgentConfig
+    from ans_debit.privileged import EnvPrivileged
+
+    env, eps = iin_env
+    for k, steep in ((0, True), (5, False)):
+        assert (eps[k].goal_camera["pitch_deg"] < -25.0) == steep
+        agent = ANSAgent(AgentConfig(mapper="gt", pose="gt", perception="none"), env.camera, task="instance_imagenav")
+        obs, info = env.reset(seed=0, options={"episode": eps[k]})
+        agent.reset(0, EnvPrivileged(env))
+        acts, explored = [], []
+        for _ in range(80):
+            a = agent.act({s: obs[s] for s in agent.sensors})
+            acts.append(a)
+            explored.append(float(agent.map.explored.sum()))
+            obs, _, _, _, info = env.step(a)
+            assert info["pitch_deg"] == agent.pitch_deg
+        n = agent.full_turn_steps
+        if steep:
+            assert acts[:n] == [2] * n and acts[n] == 5 and acts[n + 1 : 2 * n + 1] == [2] * n and acts[2 * n + 1] == 4
+            assert explored[n + 1 : 2 * n + 1] == [explored[n]] * n  # tilted: nothing registered
+        else:
+            assert 4 not in acts and 5 not in acts
