@@ -120,11 +120,13 @@ class InstanceConfig:
     goal_radius_m: float = 0.25
     """The goal region is the object point's disk of this radius (metres; at least the planner's obstacle
     dilation plus two cells, so that free space touches it); STOP is ``switch.stop_distance_m`` from it."""
-    look_down_below_deg: float = -25.0
+    look_down_below_deg: float = -90.0
     """A goal camera pitched below this (degrees; the episode's ``imagegoal_camera``) looks at something low
     that a level camera sees little of: after its first circle the agent turns a second one looking down
     (LOOK_DOWN, a circle, LOOK_UP); the mapper skips the tilted views, the detector's predictions are
-    turned into the level frame. -90 never looks down."""
+    turned into the level frame. -90 (the default) never looks down: at -25 on 28 val episodes (oracle, true
+    map and pose) no goal was seen during the tilted circles and it only delayed the steep episodes
+    (docs/instance-imagenav.md)."""
     look_step_deg: float = 30.0
     """The agent's belief of one LOOK_UP / LOOK_DOWN step (degrees; the environment's is
     ``env.motion.tilt_angle_deg``)."""

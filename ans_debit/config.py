@@ -115,7 +115,7 @@ ADDED_KEYS: dict[str, object] = {
     "agent.instance.max_range_m": 3.0,
     "agent.instance.goal_radius_m": 0.25,
     "agent.instance.confirm_range_m": 3.0,
-    "agent.instance.look_down_below_deg": -25.0,
+    "agent.instance.look_down_below_deg": -90.0,
     "agent.instance.look_step_deg": 30.0,
     "agent.matching.centre_matches": 5,
     "agent.planner.approach_unreachable": False,

@@ -265,17 +265,19 @@ def test_a_tilted_cameras_prediction_in_the_level_frame(pitch):
 
 
 def test_a_steep_goal_camera_gets_a_second_circle_looking_down(iin_env):
-    """Instance-ImageNav, a goal camera pitched 39 deg down: the initial circle, LOOK_DOWN, a circle, LOOK_UP;
+    """Instance-ImageNav with look_down_below_deg = -25, a goal camera pitched 39 deg down: the initial circle,
+    LOOK_DOWN, a circle, LOOK_UP;
     the map does not change while the camera is tilted (the mappers read level views); the env's pitch
     follows. A level goal camera (or ImageNav) never tilts."""
     from ans_debit.agent import ANSAgent
-    from ans_debit.components import AgentConfig
+    from ans_debit.components import AgentConfig, InstanceConfig
     from ans_debit.privileged import EnvPrivileged
 
     env, eps = iin_env
     for k, steep in ((0, True), (5, False)):
         assert (eps[k].goal_camera["pitch_deg"] < -25.0) == steep
-        agent = ANSAgent(AgentConfig(mapper="gt", pose="gt", perception="none"), env.camera, task="instance_imagenav")
+        cfg = AgentConfig(mapper="gt", pose="gt", perception="none", instance=InstanceConfig(look_down_below_deg=-25.0))
+        agent = ANSAgent(cfg, env.camera, task="instance_imagenav")
         obs, info = env.reset(seed=0, options={"episode": eps[k]})
         agent.reset(0, EnvPrivileged(env))
         acts, explored = [], []
@@ -291,3 +293,19 @@ def test_a_steep_goal_camera_gets_a_second_circle_looking_down(iin_env):
             assert explored[n + 1 : 2 * n + 1] == [explored[n]] * n  # tilted: nothing registered
         else:
             assert 4 not in acts and 5 not in acts
+
+
+def test_by_default_the_agent_never_tilts(iin_env):
+    from ans_debit.agent import ANSAgent
+    from ans_debit.components import AgentConfig
+    from ans_debit.privileged import EnvPrivileged
+
+    env, eps = iin_env
+    agent = ANSAgent(AgentConfig(mapper="gt", pose="gt", perception="none"), env.camera, task="instance_imagenav")
+    obs, _ = env.reset(seed=0, options={"episode": eps[0]})  # pitched 39 deg down
+    agent.reset(0, EnvPrivileged(env))
+    acts = []
+    for _ in range(45):
+        acts.append(agent.act({s: obs[s] for s in agent.sensors}))
+        obs, *_ = env.step(acts[-1])
+    assert 4 not in acts and 5 not in acts
