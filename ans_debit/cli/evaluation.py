@@ -1,0 +1,463 @@
+"""``pairs make`` and ``eval rpev | scaling | mapper``: pair sets and the metrics of the learned parts."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..errors import UserError
+from .common import SEED, _choice, _number
+
+
+# ----------------------------------------------------------------------------------------------- pairs
+def _scene_list(args) -> list[str]:
+    from ..sim.scenes import split_scene_ids
+
+    if args.scenes:
+        return [s.strip() for s in args.scenes.split(",") if s.strip()]
+    ids = split_scene_ids(args.split)
+    return ids[: args.max_scenes] if args.split != "train" else ids[: args.max_scenes]
+
+
+def _pair_set(args, show_progress=True):
+    """The pair set of an eval command: a folder, or pairs made on the fly from scenes."""
+    from ..pairs import read_negatives, read_pair_set
+
+    if args.pairs_dir:
+        try:
+            ps, meta = read_pair_set(args.pairs_dir)
+            negatives = read_negatives(args.pairs_dir)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        return ps, {**meta, **({"negatives": negatives} if negatives is not None else {})}
+    return _make_pairs(args, show_progress)
+
+
+def _make_pairs(args, show_progress=True):
+    from dataclasses import asdict
+
+    from tqdm import tqdm
+
+    from ..pairs import PoolConfig, PoolError, build_pools, negatives_from_pools, pairs_from_pools
+    from ..sim.meshio import SceneLoadError
+
+    scenes = _scene_list(args)
+    cfg = PoolConfig(goals=args.goals, goal_camera=args.goal_camera)
+    try:
+        with tqdm(total=len(scenes), desc="view pools", unit="scene", disable=None if show_progress else True) as bar:
+            pools = build_pools(
+                scenes,
+                cfg,
+                args.seed,
+                workers=args.workers,
+                up=args.up,
+                scenes_dir=args.scenes_dir,
+                progress=bar.update,
+            )
+        ps, names = pairs_from_pools(pools, args.pairs, args.seed)
+        n_neg = args.pairs // 2 if args.negatives is None else args.negatives
+        negatives = negatives_from_pools(pools, n_neg, args.seed) if n_neg else None
+    except SceneLoadError as e:
+        raise UserError(str(e)) from None
+    except PoolError as e:
+        raise UserError(str(e)) from None
+    meta = {"pool_config": asdict(cfg), "seed": args.seed, "scenes": names, "pairs": len(ps.v)}
+    return ps, {**meta, **({"negatives": negatives} if negatives is not None else {})}
+
+
+def cmd_pairs_make(args) -> int:
+    from ..pairs import write_pair_set
+
+    out = Path(args.out)
+    if out.exists() and any(out.iterdir()):
+        raise UserError(f"'{out}' already exists and is not empty; choose another --out")
+    ps, meta = _make_pairs(args)
+    negatives = meta.pop("negatives", None)
+    try:
+        doc = write_pair_set(out, ps, meta.pop("scenes"), meta, negatives)
+    except OSError as e:
+        raise UserError(f"cannot write the pair set to '{out}': {e.strerror}") from None
+    keys = ("pairs", "per_part", "v_mean", "v_positive_fraction", "sha256", "same_apartment_negatives")
+    print(json.dumps({k: doc[k] for k in keys if k in doc}))
+    return 0
+
+
+def cmd_eval_mapper(args) -> int:
+    import time as _time
+    from dataclasses import replace
+
+    import numpy as np
+
+    from mapping.checkpoints import WEIGHTS, load_mapper, resolve
+    from perception.checkpoints import CheckpointError
+    from viz.figures import mapper_figure
+
+    from ..mapper_training import MapperDataConfig, frame_metrics, predict_frames, val_frames
+    from ..rundir import atomic_write_text, dumps
+    from ..training import _file_sha
+
+    try:
+        path = resolve(args.checkpoint, WEIGHTS / "mapper.safetensors")
+        model = load_mapper(path)
+    except CheckpointError as e:
+        raise UserError(str(e)) from None
+    if args.obstacle_threshold is not None:
+        model.obstacle_threshold = args.obstacle_threshold
+    cam = model.config.camera
+    camera = {"width_px": cam.width_px, "height_px": cam.height_px, "hfov_deg": cam.hfov_deg}
+    camera.update(height_m=cam.height_m, pitch_deg=cam.pitch_deg)
+    from ..sim.occupancy_labels import LABELS
+
+    data = MapperDataConfig(val_frames=args.frames, camera=camera, label=args.label)
+    t0 = _time.perf_counter()
+    frames = val_frames(data, 0, args.split, args.scenes, extra_labels=LABELS)
+    pred = predict_frames(model, frames["rgb"])
+    res: dict = {"checkpoint": str(path), "sha256": _file_sha(path), "design": model.config.design}
+    res["obstacle_threshold"] = model.obstacle_threshold
+    res.update(split=args.split, scenes=args.scenes, label=args.label, **frame_metrics(pred, frames["ego"]))
+    # the naive reference: every frame gets the per-cell majority patch of frames from two train apartments
+    train = val_frames(MapperDataConfig(val_frames=10**9, camera=camera), 0, "train", 2, extra_labels=LABELS)
+    const = {k: (train[f"ego_{k}"].mean(0) > 0.5).astype(np.uint8) for k in LABELS}
+    res["constant"] = frame_metrics(np.broadcast_to(const[args.label], pred.shape), frames["ego"])
+    res["by_label"] = {
+        k: {
+            **frame_metrics(pred, frames[f"ego_{k}"]),
+            "constant": frame_metrics(np.broadcast_to(const[k], pred.shape), frames[f"ego_{k}"]),
+        }
+        for k in LABELS
+    }
+    res["seconds"] = round(_time.perf_counter() - t0, 1)
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        k = np.linspace(0, len(pred) - 1, 8).astype(int)
+        names = {"depth": "depth projection", "visible": "true, visible", "anticipated": "true, anticipated"}
+        shown = {names[n]: frames[f"ego_{n}"][k] for n in ("depth", "visible")}
+        if args.label == "anticipated":
+            shown[names["anticipated"]] = frames["ego_anticipated"][k]
+        mapper_figure(out / "mapper-frames.png", frames["rgb"][k], pred[k], shown, f"{path.name}, {args.split}")
+    if args.episodes:
+        from ..config import RunConfig, check
+        from ..runner import run_episodes
+
+        base = RunConfig()
+        cfg = replace(
+            base,
+            agent=replace(
+                base.agent,
+                mapper="learned",
+                pose="gt",
+                perception="oracle",
+                learned=replace(base.agent.learned, checkpoint=str(path)),
+            ),
+            env=replace(base.env, max_steps=args.max_steps),
+            episodes=replace(base.episodes, split=args.split, num_episodes=args.episodes),
+        )
+        run_dir = (out or Path(_time.strftime("runs/eval-mapper-%Y%m%d-%H%M%S"))) / "episodes"
+        s = run_episodes(check(cfg), run_dir, show_progress=not args.json)
+        res["episodes"] = {
+            "run": str(run_dir),
+            "count": s.get("episodes"),
+            "map_obstacle_iou": s.get("map_obstacle_iou"),
+            "explored_area_error_m2": s.get("explored_area_error_m2"),
+            "explored_area_abs_error_m2": s.get("explored_area_abs_error_m2"),
+            "success_rate": s.get("success_rate"),
+        }
+    if out is not None:
+        atomic_write_text(out / "eval-mapper.json", dumps(res, indent=2) + "\n")
+    print(dumps(res, indent=None if args.json else 2))
+    return 0
+
+
+def cmd_eval_rpev(args) -> int:
+    import numpy as np
+    from tqdm import tqdm
+
+    from perception.rpev_metrics import evaluate, negative_scores, rotation_error_deg
+    from viz.figures import rpev_figure
+
+    from ..pairs import PART_NAMES
+    from ..rundir import dumps
+    from . import predictors as P
+
+    if args.checkpoint and args.predictor:
+        raise UserError("give --checkpoint FILE or --predictor NAME (constant, oracle, matching), not both")
+    checkpoint = args.checkpoint
+    if not args.predictor:
+        from perception.checkpoints import CheckpointError, resolve
+
+        try:  # no choice: the shipped encoder
+            checkpoint = str(resolve(args.checkpoint))
+        except CheckpointError as e:
+            raise UserError(str(e)) from None
+    cal = None
+    if args.range_calibration:
+        from perception.calibration import CalibrationError, load
+
+        if args.predictor:
+            raise UserError("--range-calibration applies to a DEBiT checkpoint, not to --predictor")
+        try:
+            cal = load(args.range_calibration)
+        except CalibrationError as e:
+            raise UserError(str(e)) from None
+    ps, meta = _pair_set(args, not args.json)
+    negatives = meta.pop("negatives", None)
+    name = args.predictor or "debit"
+    quiet = True if args.json else None
+
+    def predict(pairs, what: str) -> dict:
+        with tqdm(total=len(pairs.v), desc=f"{name} {what}", unit="pair", disable=quiet) as bar:
+            if name == "oracle":
+                return P.predict_oracle(pairs)
+            if name == "constant":
+                return P.predict_constant(pairs, P.train_pairs())
+            if name == "matching":
+                return P.predict_matching(pairs, P.calibrated_matching_config(P.train_pairs()), progress=bar.update)
+            from perception.checkpoints import CheckpointError
+
+            try:
+                return P.predict_checkpoint(pairs, checkpoint, progress=bar.update)
+            except CheckpointError as e:
+                raise UserError(str(e)) from None
+
+    raw = predict(ps, "predictions")
+    pred = raw
+    if cal is not None:
+        from perception.calibration import apply
+
+        pred = {**raw, "t": apply(raw["t"], cal)}
+    labels = {"t": ps.t, "R": ps.R, "v": ps.v}
+    res = evaluate(pred, labels, ps.part, PART_NAMES, tau=args.tau)
+    res.update(predictor=name, sees_depth=P.SEES_DEPTH[name], checkpoint=checkpoint, pairs_sha256=meta.get("sha256"))
+    if cal is not None:
+        res["range_calibration"] = str(args.range_calibration)
+    if args.calibration_out:
+        from perception.calibration import CalibrationError, fit
+
+        from ..rundir import atomic_write_text
+        from ..training import _file_sha
+
+        try:
+            doc = fit(
+                raw["t"],
+                ps.t,
+                ps.v,
+                np.asarray(raw["v"]),
+                tau=args.tau,
+                min_v=args.calibration_min_v,
+                per_knot=args.calibration_per_knot,
+            )
+        except CalibrationError as e:
+            raise UserError(str(e)) from None
+        doc.update(
+            predictor=name,
+            checkpoint=checkpoint,
+            checkpoint_sha256=_file_sha(Path(checkpoint)) if checkpoint else None,
+            pairs_sha256=meta.get("sha256"),
+        )
+        try:
+            atomic_write_text(Path(args.calibration_out), dumps(doc, indent=2) + "\n")
+        except OSError as e:
+            raise UserError(f"cannot write the calibration to '{args.calibration_out}': {e.strerror}") from None
+    neg = predict(negatives, "same-apartment negatives") if negatives is not None else None
+    neg_v = neg["v"] if neg is not None else None
+    if neg_v is not None:
+        res["same_apartment_negatives"] = negative_scores(neg_v)
+    if args.profile_out:
+        from ..noise_profile import make_profile
+        from ..rundir import atomic_write_text
+
+        prof = make_profile(
+            pred,
+            ps,
+            neg_v,
+            source=f"{name} {checkpoint or ''} on {meta.get('sha256', '')[:12]}",
+            negatives_t=None if neg is None else neg["t"],
+        )
+        try:
+            atomic_write_text(Path(args.profile_out), dumps(prof, indent=2) + "\n")
+        except OSError as e:
+            raise UserError(f"cannot write the profile to '{args.profile_out}': {e.strerror}") from None
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        t_err = np.linalg.norm(pred["t"] - ps.t, axis=1)
+        r_err = rotation_error_deg(np.asarray(pred["R"]), ps.R.astype(float))
+        rpev_figure(
+            out / f"rpev-{name}.png", name, np.asarray(pred["v"]), ps.v, t_err, r_err, ps.geodesic, ps.v > args.tau
+        )
+        (out / f"rpev-{name}.json").write_text(dumps(res, indent=2) + "\n")
+    print(
+        dumps(res)
+        if args.json
+        else dumps(
+            {k: res[k] for k in ("predictor", "pairs", "pose_acc_1m10deg", "pose_acc_2m20deg", "vis_acc", "vis_mae")}
+        )
+    )
+    return 0
+
+
+def cmd_eval_scaling(args) -> int:
+    from tqdm import tqdm
+
+    from ..pairs import read_pair_set
+    from ..rundir import dumps
+    from . import scaling
+
+    runs = {}
+    for spec in args.runs:
+        label, _, path = spec.rpartition("=")
+        run = Path(path)
+        if not (run / "config.json").is_file():
+            raise UserError(f"'{run}' is not a training run directory (no config.json)")
+        if not scaling.snapshots(run):
+            raise UserError(f"'{run}' has no snapshots yet; train it with --snapshot-every N")
+        runs[label or run.name] = run
+    try:
+        read_pair_set(args.pairs_dir)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    total = sum(len(scaling.thin(scaling.snapshots(r), args.points)) for r in runs.values())
+    curves, fits = {}, {}
+    with tqdm(total=total, desc="snapshots", unit="snapshot", disable=True if args.json else None) as bar:
+        for label, run in runs.items():
+            curves[label] = scaling.score_run(run, Path(args.pairs_dir), args.tau, bar.update, args.points)
+            fits[label] = scaling.trends(curves[label])
+    if args.out:
+        scaling.scaling_figure(Path(args.out), curves, fits)
+    print(dumps({"curves": curves, "trends": fits}, indent=None if args.json else 2))
+    return 0
+
+
+def _add_pair_source(p, default_pairs: int) -> None:
+    from ..pairs import GOAL_CAMERAS
+
+    p.add_argument(
+        "--split",
+        type=_choice("split", ("val", "test", "train")),
+        default="val",
+        help="scenes of a split (default val)",
+    )
+    p.add_argument("--scenes", default=None, help="comma list of scene ids or files instead of a split")
+    p.add_argument("--max-scenes", type=_number(int, 1, 10_000), default=14, help="scenes of the split to use")
+    p.add_argument("--pairs", type=_number(int, 1, 10_000_000), default=default_pairs, help="number of pairs")
+    p.add_argument("--goals", type=_number(int, 1, 10_000), default=8, help="goal views per scene")
+    p.add_argument(
+        "--negatives",
+        type=_number(int, 0, 10_000_000),
+        default=None,
+        help="same-apartment negatives besides the pairs (v* = 0, another path's goal; default half of --pairs)",
+    )
+    p.add_argument(
+        "--goal-camera",
+        type=_choice("goal camera", GOAL_CAMERAS),
+        default="agent",
+        help="agent; instance (Instance-ImageNav goal cameras: other FOV and height, anywhere); object "
+        "(Instance-ImageNav goals: aimed at a piece of furniture); mixed (agent or object, equal odds)",
+    )
+    p.add_argument("--seed", type=SEED, default=0)
+    p.add_argument("--workers", type=_number(int, 1, 64), default=1, help="rendering processes")
+    p.add_argument("--up", type=_choice("up axis", ("y", "z")), default="y", help="up axis of mesh scenes")
+    p.add_argument("--scale", type=_number(float, 0, 1e6, lo_open=True), default=1.0, help="scale of mesh scenes")
+    p.add_argument("--scenes-dir", default=None)
+
+
+def _add_pairs_and_eval(sub) -> None:
+    pr = sub.add_parser("pairs", help="pair sets for the goal detector").add_subparsers(
+        dest="pairs_command", required=True
+    )
+    mk = pr.add_parser("make", help="render a fixed, reproducible pair set (pairs.npz, pairs.json, pairs.png)")
+    _add_pair_source(mk, 1000)
+    mk.add_argument("--out", required=True, help="folder to write")
+    mk.set_defaults(func=cmd_pairs_make)
+    ev = sub.add_parser("eval", help="metrics of the learned parts").add_subparsers(dest="eval_command", required=True)
+    er = ev.add_parser("rpev", help="pose and visibility metrics of a goal detector on held-out pairs")
+    er.add_argument(
+        "--checkpoint",
+        default=None,
+        help="a DEBiT checkpoint (ours, a training run's directory, a CroCo or DEBiT release); default: shipped",
+    )
+    er.add_argument(
+        "--predictor",
+        type=_choice("predictor", ("constant", "oracle", "matching")),
+        default=None,
+        help="a baseline instead of a checkpoint",
+    )
+    er.add_argument("--pairs-dir", default=None, help="a pair set made by 'ans-debit pairs make'")
+    _add_pair_source(er, 300)
+    er.add_argument("--tau", type=_number(float, 0, 1), default=0.1, help="pose metrics over pairs with v* > tau")
+    er.add_argument("--out", default=None, help="folder for the figure and the JSON")
+    er.add_argument(
+        "--range-calibration",
+        default=None,
+        help="score the checkpoint's predictions mapped through this range calibration (perception.calibration)",
+    )
+    er.add_argument(
+        "--calibration-out",
+        default=None,
+        help="fit a range calibration of the predictions on these pairs and write it here (fit it on train pairs)",
+    )
+    er.add_argument(
+        "--calibration-min-v",
+        type=_number(float, 0, 1),
+        default=0.5,
+        help="--calibration-out: fit on the pairs whose predicted v is at least this (the navigator's T)",
+    )
+    er.add_argument(
+        "--calibration-per-knot",
+        type=_number(int, 5, 100_000),
+        default=30,
+        help="--calibration-out: pairs per knot (at most 12 knots)",
+    )
+    er.add_argument(
+        "--profile-out",
+        default=None,
+        help="write the detector's noise profile (JSON) for the oracle: --set agent.oracle.profile=FILE",
+    )
+    er.add_argument("--json", action="store_true")
+    er.set_defaults(func=cmd_eval_rpev)
+    es = ev.add_parser(
+        "scaling",
+        help="score the snapshots of training runs on a pair set: quality against compute, with fitted trends",
+    )
+    es.add_argument("runs", nargs="+", help="run directories (train rpev --snapshot-every), each LABEL=DIR or DIR")
+    es.add_argument("--pairs-dir", required=True, help="a pair set made by 'ans-debit pairs make'")
+    es.add_argument("--tau", type=_number(float, 0, 1), default=0.1)
+    es.add_argument(
+        "--points",
+        type=_number(int, 1, 10_000),
+        default=None,
+        help="score at most this many snapshots a run, spread in log steps (the last always); default all",
+    )
+    es.add_argument("--out", default=None, help="PNG of the curves (e.g. docs/figures/encoder-scaling.png)")
+    es.add_argument("--json", action="store_true")
+    es.set_defaults(func=cmd_eval_scaling)
+    em = ev.add_parser(
+        "mapper", help="per-frame IoU / F1 of a learned mapper on held-out frames, and whole-episode maps"
+    )
+    em.add_argument("--checkpoint", default=None, help="a learned mapper (file or train run); default: the shipped one")
+    em.add_argument("--split", type=_choice("split", ("val", "test")), default="val")
+    em.add_argument(
+        "--label",
+        type=_choice("label", ("depth", "visible", "anticipated")),
+        default="depth",
+        help="the label of the headline figures and the figure (by_label reports all three)",
+    )
+    em.add_argument("--scenes", type=_number(int, 1, 1000), default=14, help="apartments the frames come from")
+    em.add_argument("--frames", type=_number(int, 1, 1_000_000), default=1000)
+    em.add_argument(
+        "--obstacle-threshold",
+        type=_number(float, 0, 1, True, True),
+        default=None,
+        help="obstacle level of the patches (default: the checkpoint's own, agent.learned.obstacle_threshold)",
+    )
+    em.add_argument(
+        "--episodes",
+        type=_number(int, 0, 100_000),
+        default=0,
+        help="also run this many episodes (true pose, oracle perception) and score the aggregated maps",
+    )
+    em.add_argument("--max-steps", type=_number(int, 1, 1_000_000), default=1000, help="step cap of those episodes")
+    em.add_argument("--out", default=None, help="folder for the figure, the JSON and the episodes' run")
+    em.add_argument("--json", action="store_true")
+    em.set_defaults(func=cmd_eval_mapper)
