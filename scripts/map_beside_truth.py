@@ -59,6 +59,7 @@ def run_arm(sets: list[str], split: str, index: int, steps: list[int]) -> list[d
     from ans_debit.components import is_oracle_config
     from ans_debit.config import RunConfig, check
     from ans_debit.configtools import apply_override
+    from ans_debit.evaluation import Tracker
     from ans_debit.privileged import EnvPrivileged
 
     cfg = RunConfig()
@@ -71,7 +72,7 @@ def run_arm(sets: list[str], split: str, index: int, steps: list[int]) -> list[d
     seed = runner.episode_seed(cfg.seed, index)
     obs, info = env.reset(seed=seed, options={"episode": ep})
     agent.reset(seed, EnvPrivileged(env) if is_oracle_config(cfg.agent) else None)
-    track = runner.Tracker(cfg)
+    track = Tracker(cfg)
     true_path, believed, shots = [], [], []
     for step in range(max(steps) + 1):
         track.before_act(env, obs)

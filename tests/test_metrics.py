@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from ans_debit.config import RunConfig
+from ans_debit.evaluation import summarize_run
 from ans_debit.metrics import (
     bootstrap_interval,
     episode_metrics,
@@ -17,7 +18,6 @@ from ans_debit.metrics import (
     summarize,
     wilson_interval,
 )
-from ans_debit.runner import summarize_run
 
 INF = math.inf
 

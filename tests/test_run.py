@@ -8,7 +8,8 @@ import pytest
 
 from ans_debit.config import RunConfig
 from ans_debit.configtools import with_value
-from ans_debit.runner import parse_thresholds, run_episodes, run_sweep
+from ans_debit.runner import run_episodes
+from ans_debit.sweep import parse_thresholds, run_sweep
 
 KEYS = {
     "num_episodes": "episodes.num_episodes",

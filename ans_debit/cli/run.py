@@ -233,7 +233,7 @@ def cmd_run(args) -> int:
 
 def cmd_sweep(args) -> int:
     from ..rundir import dumps
-    from ..runner import parse_thresholds, run_sweep
+    from ..sweep import parse_thresholds, run_sweep
 
     ts = parse_thresholds(args.thresholds)
     cfg = _run_config(args)
@@ -273,7 +273,7 @@ def cmd_sweep(args) -> int:
 def _sweep_recording_index(rrd: Path, thresholds: list[float]) -> None:
     """``FOLDER/README.md`` of a sweep's recording: a folder per threshold, and how to compare them."""
     from ..rundir import atomic_write_text
-    from ..runner import threshold_name
+    from ..sweep import threshold_name
 
     lines = [
         "# Threshold sweep recording: a folder per threshold, a rerun recording per episode",
