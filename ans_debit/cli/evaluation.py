@@ -178,7 +178,7 @@ def cmd_eval_rpev(args) -> int:
 
     from ..pairs import PART_NAMES
     from ..rundir import dumps
-    from . import predictors as P
+    from .. import predictors as P
 
     if args.checkpoint and args.predictor:
         raise UserError("give --checkpoint FILE or --predictor NAME (constant, oracle, matching), not both")
@@ -302,7 +302,7 @@ def cmd_eval_scaling(args) -> int:
 
     from ..pairs import read_pair_set
     from ..rundir import dumps
-    from . import scaling
+    from .. import scaling
 
     runs = {}
     for spec in args.runs:
