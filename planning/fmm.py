@@ -63,10 +63,13 @@ class PlannerConfig:
     """Plan in a window around agent and goal rather than on the whole map."""
     window_margin_cells: int = 60
     """Margin of the planning window around agent and goal (cells)."""
-    approach_unreachable: bool = True
+    approach_unreachable: bool = False
     """A goal the map cuts off: head for the reachable cell nearest to it (straight-line distance) instead of
     turning in place, so that the agent looks at what closes the way (a spurious obstacle of a learned map
-    clears; a real one stays). The plan still says unreachable (``reachable`` False, distance inf)."""
+    clears; a real one stays). The plan still says unreachable (``reachable`` False, distance inf). Off by
+    default: on 56 val episodes (oracle perception, learned mapper, corrected pose) it gained 4 goals and
+    lost 4 (SR 0.839 either way, SPL 0.414 -> 0.422, DTG 1.09 -> 1.56 m): where the way around is long, the
+    agent keeps approaching the wall instead of exploring (docs/mapping.md)."""
 
 
 class PlannerOutput(NamedTuple):

@@ -24,7 +24,7 @@ def test_defaults_are_the_documented_ones():
     c = PlannerConfig()
     assert (c.step_size_cells, c.dilation_cells, c.min_dilation_cells, c.goal_radius_cells) == (10, 3, 2, 2)
     assert (c.collision_threshold_m, c.collision_length_cells, c.stuck_steps) == (0.20, 3, 10)
-    assert c.use_window and c.window_margin_cells == 60 and c.approach_unreachable
+    assert c.use_window and c.window_margin_cells == 60 and not c.approach_unreachable
 
 
 def test_disk_and_line_free():
@@ -673,7 +673,7 @@ def test_an_unreachable_goal_is_approached_to_the_nearest_reachable_cell():
     ob[33:48, 28:49] = 1
     ob[36:45, 31:46] = 0  # a closed box with walls 3 cells thick (the agent's forced-free block cannot bridge it)
     goal = np.array([[40, 38]])
-    pl = planner()
+    pl = planner(approach_unreachable=True)
     cell = (10.5, 10.5)
     trav = pl.traversible(ob, None, (10, 10))
     reach = _bfs_reachable(trav, (10, 10))
@@ -687,5 +687,5 @@ def test_an_unreachable_goal_is_approached_to_the_nearest_reachable_cell():
         cell = (out.short_term_goal[0] + 0.5, out.short_term_goal[1] + 0.5)
     assert math.hypot(int(cell[0]) - 40, int(cell[1]) - 38) <= best + 1.5
     assert out.action == LEFT  # nothing nearer: turn in place
-    off = planner(approach_unreachable=False).plan(ob, (10.5, 10.5), 0.0, goal)
+    off = planner().plan(ob, (10.5, 10.5), 0.0, goal)
     assert off.action == LEFT and off.short_term_goal == (10, 10) and not off.reachable

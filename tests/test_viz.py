@@ -300,7 +300,7 @@ def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path)
     last = lines[-1]
     assert last["LineStrips2D:colors"] == [int.from_bytes(bytes([*PALETTE["goal_estimate"], 255]), "big")]
     strips = [np.asarray(x, float) for x in last["LineStrips2D:strips"]]
-    assert all(len(x) >= 5 and (x[0] == x[-1]).all() for x in strips)  # closed outlines
+    assert all(len(x) >= 4 and (x[0] == x[-1]).all() for x in strips)  # closed outlines (a triangle has 4)
     # the highest level (three quarters of the peak) is drawn thickest (ui points are negative radii)
     assert min(last["LineStrips2D:radii"]) == pytest.approx(-(0.75 + 1.5 * 0.75))
     assert run["wrong_stop"] is False and run["rejected_places"] >= 1

@@ -30,7 +30,7 @@ PALETTE: dict[str, tuple[int, int, int]] = {
     "goal_estimate": (250, 215, 0),
     "rejected": (140, 70, 20),
     "believed_path": (40, 90, 230),
-    "goal_object": (0, 120, 40),
+    "goal_object": (0, 100, 0),
 }
 """RGB of every map class and overlay. The agent's map and the true map use the same colours."""
 

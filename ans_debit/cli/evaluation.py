@@ -176,9 +176,9 @@ def cmd_eval_rpev(args) -> int:
     from perception.rpev_metrics import evaluate, negative_scores, rotation_error_deg
     from viz.figures import rpev_figure
 
+    from .. import predictors as P
     from ..pairs import PART_NAMES
     from ..rundir import dumps
-    from .. import predictors as P
 
     if args.checkpoint and args.predictor:
         raise UserError("give --checkpoint FILE or --predictor NAME (constant, oracle, matching), not both")
@@ -300,9 +300,9 @@ def cmd_eval_rpev(args) -> int:
 def cmd_eval_scaling(args) -> int:
     from tqdm import tqdm
 
+    from .. import scaling
     from ..pairs import read_pair_set
     from ..rundir import dumps
-    from .. import scaling
 
     runs = {}
     for spec in args.runs:
