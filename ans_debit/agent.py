@@ -225,8 +225,13 @@ class ANSAgent:
             rpev = level_rpev(rpev, math.radians(self.pitch_deg))
         self.last_rpev = rpev
         if cfg.switch.rule == "evidence":
-            seen = np.zeros(self.map.spec.shape, bool) if tilted else None
-            self._evidence(pose, rpev, seen if tilted else self.map.seen(self.last_ego, pose, self.mapper.resolution_m))
+            # a tilted view registers nothing, so it sees no cell
+            seen = (
+                np.zeros(self.map.spec.shape, bool)
+                if tilted
+                else self.map.seen(self.last_ego, pose, self.mapper.resolution_m)
+            )
+            self._evidence(pose, rpev, seen)
         else:
             self._switch(pose, rpev)
         if self.object_mode and self.mode == Mode.SEEK and self.confirm is None:
@@ -307,12 +312,13 @@ class ANSAgent:
             self.since_support += 1
             return
         sg = self._object_sighting(pose, rpev) if self.object_mode else None
-        if self._rejected(self._object_point(sg) if sg is not None else goal_point_from_t(pose, rpev.t)):
+        obj = self._object_point(sg) if sg is not None else None
+        if self._rejected(obj if obj is not None else goal_point_from_t(pose, rpev.t)):
             self.since_support += 1
             return
         est = self._sighting(pose, rpev)
-        if sg is not None:
-            est = np.array(self._object_point(sg))
+        if obj is not None:
+            est = np.array(obj)
         w = max(rpev.v, 1e-3)
         if self.fused is not None and np.linalg.norm(est - self.fused) > cfg.gate_m:
             w *= 0.1

@@ -51,20 +51,24 @@ class EnvPrivileged:
         lab = self._env.goal_labels()
         return RPEV(np.asarray(lab["t"], float), np.asarray(lab["R"], float), float(lab["visibility"]))
 
-    def obstacle_map(self, spec: GridSpec) -> np.ndarray:
-        """(rows, cols) float32 in {0, 1}: 1 where the scene has no free floor (outside the scene too)."""
+    def _on_grid(self, mask: np.ndarray, spec: GridSpec) -> np.ndarray:
+        """(rows, cols) bool: a navigation-grid mask resampled on a grid ``spec`` of the episode frame (cell
+        centres; False outside the scene)."""
         from .sim.motion import from_episode_frame
 
         env = self._env
-        grid = env.grid
         rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
         x, z = spec.cell_to_world(rows.ravel(), cols.ravel())
         wx, wz, _ = from_episode_frame(env.start_pose, Pose2D(x, z, 0.0))
-        r, c = grid.spec.world_to_cell(wx, wz)
-        ok = grid.spec.in_bounds(r, c)
-        free = np.zeros(len(x), bool)
-        free[ok] = grid.free[r[ok], c[ok]]
-        return (~free).reshape(spec.shape).astype(np.float32)
+        r, c = env.grid.spec.world_to_cell(wx, wz)
+        ok = env.grid.spec.in_bounds(r, c)
+        out = np.zeros(len(x), bool)
+        out[ok] = mask[r[ok], c[ok]]
+        return out.reshape(spec.shape)
+
+    def obstacle_map(self, spec: GridSpec) -> np.ndarray:
+        """(rows, cols) float32 in {0, 1}: 1 where the scene has no free floor (outside the scene too)."""
+        return (~self._on_grid(self._env.grid.free, spec)).astype(np.float32)
 
     def scene_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         return self._env.scene.bounds
@@ -72,20 +76,9 @@ class EnvPrivileged:
     def goal_footprint(self, spec: GridSpec) -> np.ndarray:
         """(rows, cols) bool: the Instance-ImageNav goal object's true footprint on a grid ``spec`` of the
         episode frame (all False for an ImageNav episode)."""
-        from .sim.motion import from_episode_frame
-
-        env = self._env
-        if not hasattr(env, "goal_object_footprint"):
+        if not hasattr(self._env, "goal_object_footprint"):
             return np.zeros(spec.shape, bool)
-        grid, fp = env.grid, env.goal_object_footprint()
-        rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]
-        x, z = spec.cell_to_world(rows.ravel(), cols.ravel())
-        wx, wz, _ = from_episode_frame(env.start_pose, Pose2D(x, z, 0.0))
-        r, c = grid.spec.world_to_cell(wx, wz)
-        ok = grid.spec.in_bounds(r, c)
-        out = np.zeros(len(x), bool)
-        out[ok] = fp[r[ok], c[ok]]
-        return out.reshape(spec.shape)
+        return self._on_grid(self._env.goal_object_footprint(), spec)
 
     # the shortest-path oracle's view of the world
     def world_pose(self) -> Pose2D:

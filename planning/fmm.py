@@ -310,7 +310,9 @@ class FMMPlanner:
         if not len(goal_cells):
             return None
         ar, ac = agent
-        trav = self.traversible(obstacle, visited, agent)
+        own = self.traversible(obstacle, visited, agent, force_agent=False)
+        trav = own.copy()
+        trav[max(ar - 1, 0) : ar + 2, max(ac - 1, 0) : ac + 2] = True  # the agent's block, as traversible() does
         here = np.zeros(self.shape, bool)
         here[ar, ac] = True
         reach = fmm_distance(trav, here)
@@ -318,7 +320,7 @@ class FMMPlanner:
         goal = np.ones(self.shape, np.uint8)
         goal[goal_cells[:, 0], goal_cells[:, 1]] = 0
         to_goal = cv2.distanceTransform(goal, cv2.DIST_L2, 5)
-        ok = np.isfinite(reach) & self.traversible(obstacle, visited, agent, force_agent=False)
+        ok = np.isfinite(reach) & own
         score = np.where(ok, to_goal, np.inf)
         best = float(score.min())
         if not math.isfinite(best) or best > to_goal[ar, ac] - 1.0:
