@@ -86,6 +86,11 @@ def level_rpev(rpev: RPEV, pitch: float) -> RPEV:
     return RPEV(L @ np.asarray(rpev.t, float), L @ np.asarray(rpev.R, float), rpev.v, obj)
 
 
+def threshold_rhs(switch, factor: str | None = None) -> float:
+    """What ``ANSAgent._over`` compares with: T, or T times the switch setting ``factor``."""
+    return switch.threshold if factor is None else switch.threshold * getattr(switch, factor)
+
+
 def goal_point_from_t(pose: Pose2D, t: np.ndarray) -> tuple[float, float]:
     """Episode-frame (x, z) of a camera-frame point t seen by the agent at ``pose`` (camera level)."""
     return agent_to_frame(pose, float(t[2]), float(t[0]))
@@ -115,6 +120,8 @@ class ANSAgent:
         if self.object_mode == "camera":
             self.object_mode = None
         self.sensors = sensors_of(config) + (("imagegoal_camera",) if task == "instance_imagenav" else ())
+        self.threshold_tests: list | None = None
+        """When a list, every comparison with T appends ``(x, factor, strict)`` to it (``_over``)."""
 
     # ----------------------------------------------------------------------------------- episode
     def reset(self, seed: int, privileged=None) -> None:
@@ -171,6 +178,16 @@ class ANSAgent:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="perception")
 
     # -------------------------------------------------------------------------------------- step
+    def _over(self, x: float, factor: str | None = None, strict: bool = True) -> bool:
+        """``x > T`` (``strict``; else ``x >= T``), T times the switch setting ``factor`` where one is named.
+        Under the ``first`` rule every use of T is one of these comparisons, so an exact forking sweep
+        (``ans_debit.forking``) can tell from ``threshold_tests`` which thresholds would have decided alike."""
+        x = float(x)
+        if self.threshold_tests is not None:
+            self.threshold_tests.append((x, factor, strict))
+        rhs = threshold_rhs(self.config.switch, factor)
+        return x > rhs if strict else x >= rhs
+
     def _cell(self, pose: Pose2D) -> tuple[float, float]:
         s = self.map.spec
         return ((pose.z - s.origin_z) / s.resolution_m, (pose.x - s.origin_x) / s.resolution_m)
@@ -307,8 +324,7 @@ class ANSAgent:
     def _switch(self, pose: Pose2D, rpev: RPEV) -> None:
         """Fuse an estimate with v above the (hysteresis) threshold; latch into seek mode."""
         cfg = self.config.switch
-        T = cfg.threshold
-        if not rpev.v > (T if self.mode == Mode.EXPLORE else cfg.release_ratio * T) or self.confirm is not None:
+        if self.confirm is not None or not self._over(rpev.v, None if self.mode == Mode.EXPLORE else "release_ratio"):
             self.since_support += 1
             return
         sg = self._object_sighting(pose, rpev) if self.object_mode else None
@@ -374,7 +390,7 @@ class ANSAgent:
     def _approach_check(self, pose: Pose2D, rpev: RPEV) -> None:
         """While seeking an object: a sighting from within ``confirm_range_m`` of it that places the object
         at the target confirms the target (the look before STOP then passes on arrival)."""
-        if self.fused is None or not rpev.v > self.config.switch.threshold:
+        if self.fused is None or not self._over(rpev.v):
             return
         x, z = self._object_point(self._object_sighting(pose, rpev))
         near = math.hypot(x - pose.x, z - pose.z) <= self.config.instance.confirm_range_m
@@ -422,10 +438,10 @@ class ANSAgent:
         c = self.confirm
         r = self.last_rpev
         near = r is not None and self._view_distance(pose, r) <= cfg.confirm_distance_m
-        if near and r.v > cfg.threshold:
+        if near and self._over(r.v):
             self.mode = Mode.STOP
             return STOP
-        if r is not None and r.v > cfg.threshold and self.refines < cfg.confirm_max_refines:
+        if r is not None and self.refines < cfg.confirm_max_refines and self._over(r.v):
             return self._refine(pose, r)
         if near:
             c["best"] = max(c.get("best", 0.0), float(r.v))
@@ -434,7 +450,7 @@ class ANSAgent:
             if abs(math.degrees(err)) > self.config.turn_angle_deg / 2:
                 c["turns"] += 1
                 return LEFT if err > 0 else RIGHT
-        if c.get("best", 0.0) >= cfg.confirm_ratio * cfg.threshold:
+        if self._over(c.get("best", 0.0), "confirm_ratio", strict=False):
             self.mode = Mode.STOP
             return STOP
         self.belief.reject(float(c["target"][0]), float(c["target"][1]), cfg.reject_radius_m)

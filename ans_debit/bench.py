@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import re
@@ -308,6 +309,63 @@ def bench_recording(episodes: int = 2, max_steps: int = 500, split: str = "val")
         "same_metrics": {k: plain[k] for k in ("success_rate", "spl")} == {k: rec[k] for k in ("success_rate", "spl")},
         "machine": machine_info(),
     }
+
+
+def bench_sweep(
+    episodes: int = 6,
+    thresholds: str = "0.1:0.9:0.1",
+    max_steps: int = 1000,
+    split: str = "val",
+    perception: str = "debit",
+    independent: bool = False,
+) -> dict:
+    """A forked threshold sweep (``ans_debit.sweep``) against one run with the default T on the same
+    episodes, one process each: wall times, their ratio, the share of steps shared and the forks; with
+    ``independent`` also the sweep run one threshold after another, and whether its lines are the forked
+    sweep's, byte for byte."""
+    import tempfile
+    from pathlib import Path
+
+    from .config import RunConfig
+    from .configtools import with_value
+    from .runner import run_episodes
+    from .sweep import parse_thresholds, run_sweep, threshold_name
+
+    ts = parse_thresholds(thresholds)
+    cfg = with_value(RunConfig(), "episodes.num_episodes", episodes)
+    cfg = with_value(with_value(cfg, "episodes.split", split), "env.max_steps", max_steps)
+    cfg = with_value(cfg, "agent.perception", perception)
+    out: dict = {"episodes": episodes, "thresholds": ts, "perception": perception, "max_steps": max_steps}
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        warm = with_value(with_value(cfg, "episodes.num_episodes", 1), "env.max_steps", 3)
+        run_episodes(warm, tmp / "warm", show_progress=False)  # untimed: lazy imports, checkpoints
+        t = time.perf_counter()
+        one = run_episodes(cfg, tmp / "one", show_progress=False)
+        out["one_run_s"] = round(time.perf_counter() - t, 2)
+        lines = (tmp / "one" / "episodes.jsonl").read_text().splitlines()
+        out["one_run_steps"] = sum(json.loads(x)["steps"] for x in lines)
+        out["one_run_success_rate"] = one.get("success_rate")
+        t = time.perf_counter()
+        st: dict = {}
+        run_sweep(cfg, ts, tmp / "forked", show_progress=False, stats_out=st)
+        out["forked_sweep_s"] = round(time.perf_counter() - t, 2)
+        out["forked_over_one_run"] = round(out["forked_sweep_s"] / out["one_run_s"], 3)
+        out.update({k: st[k] for k in ("executed_steps", "independent_steps", "forks", "replayed_steps") if k in st})
+        if st.get("independent_steps"):
+            out["share_of_steps_shared"] = round(1 - st["executed_steps"] / st["independent_steps"], 4)
+        if independent:
+            t = time.perf_counter()
+            run_sweep(cfg, ts, tmp / "independent", show_progress=False, independent=True)
+            out["independent_sweep_s"] = round(time.perf_counter() - t, 2)
+            out["independent_over_forked"] = round(out["independent_sweep_s"] / out["forked_sweep_s"], 3)
+            out["identical_lines"] = all(
+                (tmp / "forked" / threshold_name(t) / "episodes.jsonl").read_bytes()
+                == (tmp / "independent" / threshold_name(t) / "episodes.jsonl").read_bytes()
+                for t in ts
+            )
+    out["machine"] = machine_info()
+    return out
 
 
 TRAIN_BENCH = {"mapper": ("mapper-shipped", 32), "pose": ("pose-shipped", 64), "debit": ("debit-n-shipped", 16)}

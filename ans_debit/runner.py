@@ -245,62 +245,89 @@ def episode_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
 
 
-def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
-    """Run episode ``index`` and return its record (the line written to episodes.jsonl). The agent sees
-    only its sensors; the privileged handle goes to it only when an oracle component is configured."""
-    from .components import is_oracle_config
-    from .privileged import EnvPrivileged
+class EpisodeRun:
+    """One episode in progress: the agent, the environment, the evaluator's tracker and the loop's state.
+    ``step()`` advances it by one action, ``record()`` gives its line once ``done``. The agent sees only its
+    sensors; the privileged handle goes to it only when an oracle component is configured. A forking sweep
+    (``ans_debit.sweep``) copies a run between steps (``ans_debit.forking``) and goes on with each copy."""
 
-    agent = make_agent(cfg)
-    env = _env_for(cfg, True)  # the evaluator's shadow map reads depth; the agent only its own sensors
-    s = episode_seed(cfg.seed, index)
-    obs, info = env.reset(seed=s, options={"episode": ep})
-    agent.reset(s, EnvPrivileged(env) if is_oracle_config(cfg.agent) else None)
-    if recorder is not None:
-        recorder.begin_episode(index, env, agent, cfg)
-    d0 = info["geodesic_distance"]
-    stopped, steps = False, 0
-    switch_vis = None
-    track = Tracker(cfg) if hasattr(agent, "map") else None
-    while steps < cfg.env.max_steps:
-        if track is not None:
-            track.before_act(env, obs)
-        a = agent.act({k: obs[k] for k in agent.sensors})
-        if track is not None:
-            track.after_act(agent, steps)
-        if getattr(agent, "switch_step", None) is not None and switch_vis is None:
-            switch_vis = float(env.goal_labels()["visibility"])  # the evaluator's view, not the agent's
+    def __init__(self, cfg: RunConfig, index: int, ep: Episode, recorder=None):
+        from .components import is_oracle_config
+        from .privileged import EnvPrivileged
+
+        self.cfg, self.index, self.ep, self.recorder = cfg, index, ep, recorder
+        self.agent = make_agent(cfg)
+        self.env = _env_for(cfg, True)  # the evaluator's shadow map reads depth; the agent only its own sensors
+        s = episode_seed(cfg.seed, index)
+        self.obs, self.info = self.env.reset(seed=s, options={"episode": ep})
+        self.agent.reset(s, EnvPrivileged(self.env) if is_oracle_config(cfg.agent) else None)
         if recorder is not None:
-            recorder.log_step(steps, obs, info, agent, a)
-        obs, reward, terminated, truncated, info = env.step(a)
-        steps += 1
-        if terminated:
-            stopped = True
-            break
-    m = episode_metrics(stopped, d0, info["geodesic_distance"], info["path_length"], steps, cfg.env.success_distance_m)
-    mode = getattr(agent, "mode", None)
-    rec = {
-        "index": index,
-        "episode_id": ep.episode_id,
-        "scene_id": ep.scene_id,
-        "difficulty": ep.difficulty,
-        "geodesic_distance": ep.geodesic_distance,
-        "start_geodesic_distance": d0,
-        "called_stop": stopped,
-        **m._asdict(),
-        "switch_step": getattr(agent, "switch_step", None),
-        "switch_true_visibility": switch_vis,
-        "false_switch": None if switch_vis is None else bool(switch_vis < FALSE_SWITCH_VISIBILITY),
-        "wrong_stop": bool(stopped and not m.success),
-        "rejected_places": getattr(agent, "rejections", None),
-        "final_mode": None if mode is None else str(mode.value if hasattr(mode, "value") else mode),
-        "object_error_m": _object_error(env, agent),
-        **(track.record(env, agent) if track is not None else {}),
-    }
-    rec = finite_or_none(rec)
-    if recorder is not None:
-        recorder.end_episode(rec)
-    return rec
+            recorder.begin_episode(index, self.env, self.agent, cfg)
+        self.d0 = self.info["geodesic_distance"]
+        self.stopped, self.steps, self.switch_vis = False, 0, None
+        self.track = Tracker(cfg) if hasattr(self.agent, "map") else None
+
+    @property
+    def done(self) -> bool:
+        return self.stopped or self.steps >= self.cfg.env.max_steps
+
+    def step(self) -> None:
+        agent, env, obs = self.agent, self.env, self.obs
+        if self.track is not None:
+            self.track.before_act(env, obs)
+        a = agent.act({k: obs[k] for k in agent.sensors})
+        if self.track is not None:
+            self.track.after_act(agent, self.steps)
+        if getattr(agent, "switch_step", None) is not None and self.switch_vis is None:
+            self.switch_vis = float(env.goal_labels()["visibility"])  # the evaluator's view, not the agent's
+        if self.recorder is not None:
+            self.recorder.log_step(self.steps, obs, self.info, agent, a)
+        self.obs, _, terminated, _, self.info = env.step(a)
+        self.steps += 1
+        self.stopped = bool(terminated)
+
+    def record(self) -> dict:
+        cfg, ep, agent, env, info = self.cfg, self.ep, self.agent, self.env, self.info
+        m = episode_metrics(
+            self.stopped,
+            self.d0,
+            info["geodesic_distance"],
+            info["path_length"],
+            self.steps,
+            cfg.env.success_distance_m,
+        )
+        mode = getattr(agent, "mode", None)
+        sv = self.switch_vis
+        rec = {
+            "index": self.index,
+            "episode_id": ep.episode_id,
+            "scene_id": ep.scene_id,
+            "difficulty": ep.difficulty,
+            "geodesic_distance": ep.geodesic_distance,
+            "start_geodesic_distance": self.d0,
+            "called_stop": self.stopped,
+            **m._asdict(),
+            "switch_step": getattr(agent, "switch_step", None),
+            "switch_true_visibility": sv,
+            "false_switch": None if sv is None else bool(sv < FALSE_SWITCH_VISIBILITY),
+            "wrong_stop": bool(self.stopped and not m.success),
+            "rejected_places": getattr(agent, "rejections", None),
+            "final_mode": None if mode is None else str(mode.value if hasattr(mode, "value") else mode),
+            "object_error_m": _object_error(env, agent),
+            **(self.track.record(env, agent) if self.track is not None else {}),
+        }
+        rec = finite_or_none(rec)
+        if self.recorder is not None:
+            self.recorder.end_episode(rec)
+        return rec
+
+
+def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
+    """Run episode ``index`` and return its record (the line written to episodes.jsonl)."""
+    run = EpisodeRun(cfg, index, ep, recorder)
+    while not run.done:
+        run.step()
+    return run.record()
 
 
 _WORKER_CFG: RunConfig | None = None

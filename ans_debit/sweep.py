@@ -1,5 +1,11 @@
 """Threshold-sensitivity sweeps (``ans-debit sweep``): one run directory per T under the sweep folder, and
-sweep.csv / sweep.json / sweep.md / sweep.png over them."""
+sweep.csv / sweep.json / sweep.md / sweep.png over them.
+
+Each episode runs once for all the thresholds up to each step where the switch's decision depends on T,
+and is forked there (``ans_debit.forking``): every T's directory gets the lines, summary and all that an
+independent ``ans-debit run`` with that T writes, byte for byte, for a share of the compute. Settings that
+cannot fork exactly (``forking.fork_problem``: the evidence rule, a recording) and ``--independent`` run
+one threshold after another, as independent runs; ``sweep.md`` says which way a sweep ran and why."""
 
 from __future__ import annotations
 
@@ -13,7 +19,7 @@ from .configtools import first_difference, to_dict
 from .errors import UserError
 from .evaluation import _num
 from .rundir import RunLock, atomic_write_text, dumps
-from .runner import _is_empty, resolve, run_episodes
+from .runner import _execution_order, _is_empty, _prepare, resolve, run_episodes
 
 # -------------------------------------------------------------------------------------- sweeps
 MAX_THRESHOLDS = 1000
@@ -133,23 +139,34 @@ def run_sweep(
     resume: bool = False,
     show_progress: bool = True,
     recorder_factory=None,
+    independent: bool = False,
+    stats_out: dict | None = None,
 ) -> list[dict]:
     """One run per threshold under ``out_dir/T_<t>`` (``threshold_name``); then sweep.csv, sweep.md and
     sweep.png. ``sweep.json`` records the base config and the thresholds; ``--resume`` refuses others.
-    ``recorder_factory(t, name)``, if given, makes each threshold's rerun recorder (``name`` = T_<t>)."""
+    ``recorder_factory(t, name)``, if given, makes each threshold's rerun recorder (``name`` = T_<t>).
+    Episodes fork across the thresholds (module docstring) unless ``independent`` or the settings cannot
+    fork exactly; the results are the same either way. ``stats_out``, if given, gets how it ran: ``forked``,
+    ``why`` (not forked), and the step counts of this call (``episodes_run``, ``executed_steps``,
+    ``independent_steps``, ``forks``, ``replayed_steps``)."""
     from viz.figures import sweep_plot
+
+    from .forking import fork_problem
 
     out_dir = Path(out_dir)
     if not resume and not _is_empty(out_dir):
         raise UserError(
             f"sweep directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
         )
-    base, _ = resolve(cfg)
+    base, episodes = resolve(cfg)
     meta = {"thresholds": thresholds, "config": to_dict(base)}
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise UserError(f"cannot write to sweep directory '{out_dir}': {e.strerror}") from None
+    why = "--independent" if independent else fork_problem(base, recording=recorder_factory is not None)
+    if len(thresholds) == 1 and why is None:
+        why = "one threshold"
     with RunLock(out_dir):
         meta_path = out_dir / "sweep.json"
         if meta_path.exists():
@@ -166,40 +183,157 @@ def run_sweep(
                 )
         else:
             atomic_write_text(meta_path, dumps(meta, indent=2) + "\n")
-        rows = []
-        for t in thresholds:
-            sub = out_dir / threshold_name(t)
+        if why is None:
             if show_progress:
-                print(f"threshold {t:g} -> {sub}")
-            tcfg = replace(cfg, agent=replace(cfg.agent, switch=replace(cfg.agent.switch, threshold=t)))
-            factory = None if recorder_factory is None else (lambda t=t: recorder_factory(t, threshold_name(t)))
-            s = run_episodes(
-                tcfg,
-                sub,
-                workers=workers,
-                resume=resume or sub.exists(),
-                recorder_factory=factory,
-                show_progress=show_progress,
-            )
-            rows.append(_sweep_row(t, s))
+                print(f"{len(thresholds)} thresholds, forking each episode where T decides -> {out_dir}")
+            summaries, stats = _run_forked_sweep(base, episodes, thresholds, out_dir, workers, show_progress)
+        else:
+            if show_progress:
+                print(f"{len(thresholds)} thresholds, one after another ({why}) -> {out_dir}")
+            summaries, stats = [], None
+            for t in thresholds:
+                sub = out_dir / threshold_name(t)
+                if show_progress:
+                    print(f"threshold {t:g} -> {sub}")
+                tcfg = replace(cfg, agent=replace(cfg.agent, switch=replace(cfg.agent.switch, threshold=t)))
+                factory = None if recorder_factory is None else (lambda t=t: recorder_factory(t, threshold_name(t)))
+                s = run_episodes(
+                    tcfg,
+                    sub,
+                    workers=workers,
+                    resume=resume or sub.exists(),
+                    recorder_factory=factory,
+                    show_progress=show_progress,
+                )
+                summaries.append(s)
+        if stats_out is not None:
+            stats_out.update(forked=why is None, why=why)
+            if stats is not None:
+                st, runs = stats
+                stats_out.update(
+                    episodes_run=runs,
+                    executed_steps=st.executed,
+                    independent_steps=st.total,
+                    forks=st.forks,
+                    replayed_steps=st.replayed,
+                )
+        rows = [_sweep_row(t, s) for t, s in zip(thresholds, summaries)]
         csv = (
             ",".join(SWEEP_COLUMNS)
             + "\n"
             + "".join(",".join(_csv_cell(r[c]) for c in SWEEP_COLUMNS) + "\n" for r in rows)
         )
         atomic_write_text(out_dir / "sweep.csv", csv)
-        atomic_write_text(out_dir / "sweep.md", sweep_markdown(base, rows))
+        atomic_write_text(out_dir / "sweep.md", sweep_markdown(base, rows, why, stats))
         sweep_plot(out_dir / "sweep.png", rows)
     return rows
 
 
-def sweep_markdown(cfg: RunConfig, rows: list[dict]) -> str:
+def _fork_job(job):
+    from . import runner
+    from .forking import run_forked
+    from .sim.episodes import Episode
+
+    index, ep_dict, ts = job
+    recs, st = run_forked(runner._WORKER_CFG, ts, index, Episode.from_habitat(ep_dict))
+    return index, recs, st
+
+
+def _run_forked_sweep(base: RunConfig, episodes, thresholds, out_dir: Path, workers: int, show_progress: bool):
+    """(Under the sweep's lock.) Every threshold's run directory, filled by forked episodes; returns the
+    summaries in threshold order and the sweep's step counts (``forking.ForkStats`` summed, and the number
+    of episodes run now)."""
+    from contextlib import ExitStack
+
+    from tqdm import tqdm
+
+    from .errors import Terminated, uninterrupted
+    from .evaluation import write_summary
+    from .forking import ForkStats, with_threshold
+    from .runner import _worker_init
+    from .sim.meshio import SceneLoadError
+    from .workers import OrderedPool
+
+    if workers < 1:
+        raise UserError(f"--workers must be at least 1, not {workers}")
+    subs = {t: out_dir / threshold_name(t) for t in thresholds}
+    cfgs = {t: with_threshold(base, t) for t in thresholds}
+    stats = ForkStats()
+    runs = 0
+    interrupted = None
+    with ExitStack() as stack:
+        records = {}
+        for t, sub in subs.items():
+            try:
+                sub.mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise UserError(f"cannot write to run directory '{sub}': {e.strerror}") from None
+            stack.enter_context(RunLock(sub))
+            records[t] = _prepare(sub, cfgs[t], episodes, resume=True)
+        done = {t: {r["index"] for r in recs} for t, recs in records.items()}
+        order = _execution_order(episodes, set.intersection(*done.values()))
+        jobs = [(i, e, [t for t in thresholds if i not in done[t]]) for i, e in order]
+        bar = tqdm(
+            total=len(episodes),
+            initial=len(episodes) - len(jobs),
+            desc="episodes",
+            unit="ep",
+            disable=None if show_progress else True,
+        )
+        files = {t: stack.enter_context(open(subs[t] / "episodes.jsonl", "a")) for t in thresholds}
+        pool = None
+        try:
+            with bar:
+                if workers == 1 or len(jobs) <= 1:
+                    from .forking import run_forked
+
+                    results = ((i, *run_forked(base, ts, i, e)) for i, e, ts in jobs)
+                else:
+                    pool = OrderedPool(workers, initializer=_worker_init, initargs=(to_dict(base),))
+                    results = pool.imap(_fork_job, [(i, e.to_habitat(), ts) for i, e, ts in jobs])
+                for _i, recs, st in results:
+                    for t, rec in recs.items():
+                        try:
+                            files[t].write(dumps(rec) + "\n")
+                            files[t].flush()
+                        except OSError as e:
+                            raise UserError(
+                                f"cannot write '{subs[t] / 'episodes.jsonl'}': {e.strerror}; the finished episodes "
+                                f"are kept, continue with --resume"
+                            ) from None
+                        records[t].append(rec)
+                    stats.executed += st.executed
+                    stats.total += st.total
+                    stats.forks += st.forks
+                    stats.replayed += st.replayed
+                    runs += 1
+                    bar.update(1)
+                    bar.set_postfix(shared=f"{stats.shared_share:.2f}")
+        except (KeyboardInterrupt, Terminated) as e:
+            interrupted = e
+        except SceneLoadError as e:
+            raise UserError(str(e)) from None
+        finally:
+            if pool is not None:
+                pool.close()
+        with uninterrupted():  # a signal now is raised once the summaries are written
+            summaries = [
+                write_summary(subs[t], records[t], cfgs[t]) if records[t] else {"episodes": 0} for t in thresholds
+            ]
+    if interrupted is not None:
+        raise interrupted
+    return summaries, (stats, runs)
+
+
+def sweep_markdown(cfg: RunConfig, rows: list[dict], independent_why: str | None = None, stats=None) -> str:
     a, e = cfg.agent, cfg.episodes
     md = [
         "# Threshold sweep",
         "",
         f"agent {a.kind}, mapper {a.mapper}, pose {a.pose}, perception {a.perception} (oracle noise "
         f"{a.oracle.noise}), {e.task} {e.file or 'split ' + str(e.split)}, {rows[0]['episodes']} episodes per T",
+        "",
+        _how_it_ran(independent_why, stats),
         "",
         "| T | SR | SPL | soft-SPL | DTG (m) | mean switch step | false-switch rate |",
         "|---|---|---|---|---|---|---|",
@@ -214,3 +348,16 @@ def sweep_markdown(cfg: RunConfig, rows: list[dict]) -> str:
             f"{_num(r['false_switch_rate'], '.3f')} |"
         )
     return "\n".join(md) + "\n"
+
+
+def _how_it_ran(why: str | None, stats) -> str:
+    if why is not None:
+        return f"Each threshold ran on its own, one after another ({why})."
+    st, runs = stats
+    if not runs:
+        return "Episodes forked across the thresholds where T decides (nothing was left to run in this call)."
+    return (
+        f"Episodes forked across the thresholds where T decides (exact: the same lines as independent runs); "
+        f"this call ran {runs} episodes in {st.executed} steps for the {st.total} of independent runs "
+        f"({st.shared_share:.1%} shared; {st.forks} forks, {st.replayed} steps replayed to reach them)."
+    )

@@ -88,6 +88,23 @@ def cmd_bench_agent(args) -> int:
     return 0
 
 
+def cmd_bench_sweep(args) -> int:
+    from ..bench import bench_sweep
+    from ..sweep import parse_thresholds
+
+    parse_thresholds(args.thresholds)  # a bad list is a one-line error before anything runs
+    res = bench_sweep(
+        episodes=args.episodes,
+        thresholds=args.thresholds,
+        max_steps=args.max_steps,
+        split=args.split,
+        perception=args.perception,
+        independent=args.independent,
+    )
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+    return 0
+
+
 def cmd_bench_recording(args) -> int:
     from ..bench import bench_recording
 
@@ -216,6 +233,17 @@ def _add_sim_and_bench(sub) -> None:
     cg.add_argument("--batch-size", type=_number(int, 1, 256), default=4)
     cg.add_argument("--json", action="store_true", help="one line of JSON")
     cg.set_defaults(func=cmd_check_gradients)
+    bw = b.add_parser("sweep", help="a forked threshold sweep's wall time against one run on the same episodes")
+    bw.add_argument("--episodes", type=_number(int, 1, 420), default=6)
+    bw.add_argument("--thresholds", default="0.1:0.9:0.1")
+    bw.add_argument("--max-steps", type=_number(int, 1, 100_000), default=1000)
+    bw.add_argument("--split", default="val", choices=("val", "test"))
+    bw.add_argument("--perception", default="debit", choices=("oracle", "matching", "debit"))
+    bw.add_argument(
+        "--independent", action="store_true", help="also time the sweep one threshold after another and compare lines"
+    )
+    bw.add_argument("--json", action="store_true", help="one line of JSON")
+    bw.set_defaults(func=cmd_bench_sweep)
     br = b.add_parser("recording", help="--rrd cost: MB per 100 steps on disk and decoded, s/step with and without")
     br.add_argument("--episodes", type=_number(int, 1, 420), default=2)
     br.add_argument("--max-steps", type=_number(int, 1, 100_000), default=500)

@@ -256,10 +256,11 @@ def cmd_sweep(args) -> int:
             resume=args.resume,
             show_progress=not args.json,
             recorder_factory=factory,
+            independent=args.independent,
         )
     except (KeyboardInterrupt, Terminated) as e:
         code = 143 if isinstance(e, Terminated) else 130
-        print(f"ans-debit: interrupted; finished thresholds are in {out} (continue with --resume)", file=sys.stderr)
+        print(f"ans-debit: interrupted; finished episodes are in {out} (continue with --resume)", file=sys.stderr)
         return code
     if rrd is not None:
         _sweep_recording_index(rrd, ts)
@@ -318,6 +319,11 @@ def _add_run_commands(sub) -> None:
 
     sw = sub.add_parser("sweep", help="threshold sensitivity: one run per T, sweep.csv/md/png")
     sw.add_argument("--thresholds", required=True, help="lo:hi:step (e.g. 0.1:0.9:0.1) or a list (0.2,0.5,0.8)")
+    sw.add_argument(
+        "--independent",
+        action="store_true",
+        help="run each threshold on its own instead of forking episodes where T decides (same results, slower)",
+    )
     _add_run_args(sw, threshold=False)
     _add_recording_args(sw)
     sw.set_defaults(func=cmd_sweep)

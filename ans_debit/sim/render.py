@@ -31,6 +31,9 @@ class Frame(tuple):
     def __new__(cls, rgb, depth):
         return super().__new__(cls, (rgb, depth))
 
+    def __getnewargs__(self):  # copy and pickle call __new__ with these
+        return (self[0], self[1])
+
     @property
     def rgb(self) -> np.ndarray:
         return self[0]

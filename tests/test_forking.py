@@ -1,0 +1,124 @@
+"""Exact shared-prefix forking of threshold sweeps (ans_debit.forking, ans_debit.sweep): every line of a
+forked sweep equals the line of an independent run with that T, resumes and workers included."""
+
+import json
+
+import pytest
+
+from ans_debit.agent import threshold_rhs
+from ans_debit.components import SwitchConfig
+from ans_debit.config import RunConfig
+from ans_debit.configtools import with_value
+from ans_debit.forking import fork_problem, split_by_answers
+from ans_debit.runner import run_episodes
+from ans_debit.sweep import run_sweep, threshold_name
+
+
+def make_cfg(**kw) -> RunConfig:
+    cfg = RunConfig()
+    for k, v in kw.items():
+        cfg = with_value(cfg, k, v)
+    return cfg
+
+
+def independent_lines(cfg, t, out):
+    run_episodes(with_value(cfg, "agent.switch.threshold", t), out, show_progress=False)
+    return (out / "episodes.jsonl").read_text()
+
+
+def test_split_by_answers_against_direct_comparisons():
+    sw = SwitchConfig(release_ratio=0.8, confirm_ratio=0.6)
+    group = [0.1, 0.3, 0.5, 0.55, 0.7, 0.9]
+    tests = [(0.52, None, True), (0.42, "release_ratio", True), (0.33, "confirm_ratio", False)]
+    classes = split_by_answers(tests, sw, group)
+    # the reference: each T's answers written out by hand from the rules (x > T, x > 0.8 T, x >= 0.6 T)
+    answers = {t: (0.52 > t, 0.42 > 0.8 * t, 0.33 >= 0.6 * t) for t in group}
+    expect: dict = {}
+    for t in group:
+        expect.setdefault(answers[t], []).append(t)
+    assert classes == list(expect.values())
+    assert classes[0][0] == 0.1  # the branch's own threshold's class comes first
+    assert sum(len(c) for c in classes) == len(group)
+    # >= against > at the boundary: 0.3 >= 0.6 * 0.5 holds, 0.3 > 0.6 * 0.5 does not
+    assert split_by_answers([(0.3, "confirm_ratio", False)], sw, [0.5]) == [[0.5]]
+    assert split_by_answers([(0.3, "confirm_ratio", False), (0.3, "confirm_ratio", True)], sw, [0.4, 0.5]) == [
+        [0.4],
+        [0.5],
+    ]
+    assert threshold_rhs(sw.__class__(threshold=0.5, release_ratio=0.8), "release_ratio") == pytest.approx(0.4)
+
+
+def test_forked_sweep_equals_independent_runs_default_pipeline(tmp_path):
+    """The default pipeline (learned mapper, corrected pose, DEBiT): three val episodes whose switch steps
+    differ across the thresholds within the step cap, so the sweep forks."""
+    cfg = make_cfg(**{"episodes.num_episodes": 3, "env.max_steps": 120})
+    ts = [0.1, 0.5, 0.9]
+    stats: dict = {}
+    run_sweep(cfg, ts, tmp_path / "sw", show_progress=False, stats_out=stats)
+    assert stats["forked"] and stats["forks"] >= 2, stats
+    assert 0 < stats["executed_steps"] < stats["independent_steps"]
+    per_t = {}
+    for t in ts:
+        forked = (tmp_path / "sw" / threshold_name(t) / "episodes.jsonl").read_text()
+        ind = independent_lines(cfg, t, tmp_path / f"ind-{t}")
+        assert forked == ind, f"T = {t}: the forked lines differ from an independent run's"
+        a = json.loads((tmp_path / "sw" / threshold_name(t) / "summary.json").read_text())
+        b = json.loads((tmp_path / f"ind-{t}" / "summary.json").read_text())
+        assert a == b
+        per_t[t] = [json.loads(x)["switch_step"] for x in forked.splitlines()]
+    assert len({tuple(v) for v in per_t.values()}) > 1, "the thresholds should behave differently here"
+
+
+def test_forked_sweep_resumes_a_threshold_missing_episodes_and_workers_agree(tmp_path):
+    cfg = make_cfg(
+        **{"episodes.num_episodes": 3, "env.max_steps": 150, "agent.perception": "oracle", "agent.mapper": "gt"}
+    )
+    ts = [0.2, 0.6]
+    run_sweep(cfg, ts, tmp_path / "full", show_progress=False)
+    run_sweep(cfg, ts, tmp_path / "two", workers=2, show_progress=False)
+    for t in ts:
+        sub = threshold_name(t)
+        assert (tmp_path / "two" / sub / "episodes.jsonl").read_text() == (
+            tmp_path / "full" / sub / "episodes.jsonl"
+        ).read_text()
+    # a sweep stopped early: T = 0.6 lost its last episode (and its summary), T = 0.2 kept all
+    part = tmp_path / "part"
+    import shutil
+
+    shutil.copytree(tmp_path / "full", part)
+    f = part / threshold_name(0.6) / "episodes.jsonl"
+    lines = f.read_text().splitlines()
+    f.write_text("\n".join(lines[:-1]) + "\n")
+    (part / threshold_name(0.6) / "summary.json").unlink()
+    stats: dict = {}
+    run_sweep(cfg, ts, part, resume=True, show_progress=False, stats_out=stats)
+    assert stats["episodes_run"] == 1
+    for t in ts:
+        sub = threshold_name(t)
+        for name in ("episodes.jsonl", "summary.json"):
+            assert (part / sub / name).read_text() == (tmp_path / "full" / sub / name).read_text()
+    assert "forked across the thresholds" in (tmp_path / "full" / "sweep.md").read_text()
+
+
+def test_settings_that_cannot_fork_run_independently_and_say_so(tmp_path):
+    cfg = make_cfg(
+        **{
+            "episodes.num_episodes": 2,
+            "env.max_steps": 80,
+            "agent.perception": "oracle",
+            "agent.mapper": "gt",
+            "agent.pose": "gt",
+            "agent.switch.rule": "evidence",
+        }
+    )
+    assert "evidence" in fork_problem(cfg)
+    assert fork_problem(with_value(cfg, "agent.switch.rule", "first")) is None
+    assert "recording" in fork_problem(with_value(cfg, "agent.switch.rule", "first"), recording=True)
+    stats: dict = {}
+    run_sweep(cfg, [0.3, 0.7], tmp_path / "sw", show_progress=False, stats_out=stats)
+    assert not stats["forked"] and "evidence" in stats["why"]
+    md = (tmp_path / "sw" / "sweep.md").read_text()
+    assert "one after another" in md and "evidence" in md
+    assert (tmp_path / "sw" / threshold_name(0.7) / "episodes.jsonl").read_text() == independent_lines(
+        cfg, 0.7, tmp_path / "ind"
+    )
