@@ -416,14 +416,21 @@ def run_episodes(
     resume: bool = False,
     recorder_factory=None,
     show_progress: bool = True,
+    ray_address: str | None = None,
 ) -> dict:
     """Run ``cfg`` into ``out_dir`` and return the summary (see the module docstring). ``recorder_factory``
     (called once the directory is checked and locked) makes the rerun recorder, if any. Ctrl-C and SIGTERM
-    (``Terminated``) write the summary of the finished episodes and are re-raised."""
+    (``Terminated``) write the summary of the finished episodes and are re-raised. ``ray_address`` runs the
+    episodes as Ray tasks (``workers.RayPool``; ``local``: a Ray instance of ``workers`` CPUs here), their
+    lines written here, in order, by this process alone."""
     if workers < 1:
         raise UserError(f"--workers must be at least 1, not {workers}")
-    if recorder_factory is not None and workers > 1:
+    if recorder_factory is not None and (workers > 1 or ray_address):
         raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
+    if ray_address:
+        from .workers import connect_ray
+
+        connect_ray(ray_address, workers)  # not installed, unreachable: one line, before anything is written
     cfg, episodes = resolve(cfg, show_progress)
     out_dir = Path(out_dir)
     if not resume and not _is_empty(out_dir):
@@ -438,7 +445,7 @@ def run_episodes(
         records = _prepare(out_dir, cfg, episodes, resume)
         recorder = recorder_factory() if recorder_factory is not None else None
         try:
-            interrupted = _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress)
+            interrupted = _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress, ray_address)
         finally:
             if recorder is not None:
                 recorder.close()
@@ -449,11 +456,19 @@ def run_episodes(
     return summary
 
 
-def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress):
+def make_pool(workers: int, ray_address: str | None, cfg: RunConfig):
+    """The executor of a run's episodes: worker processes here, or Ray tasks (``ray_address``)."""
+    from .workers import OrderedPool, RayPool
+
+    if ray_address:
+        return RayPool(ray_address, workers, initializer=_worker_init, initargs=(to_dict(cfg),))
+    return OrderedPool(workers, initializer=_worker_init, initargs=(to_dict(cfg),))
+
+
+def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress, ray_address=None):
     """Run the episodes not in ``records`` (appending to them and to episodes.jsonl); returns the
     interruption (KeyboardInterrupt / Terminated) if one stopped the run, else None."""
     from .sim.meshio import SceneLoadError
-    from .workers import OrderedPool
 
     jsonl = out_dir / "episodes.jsonl"
     todo = _execution_order(episodes, {r["index"] for r in records})
@@ -463,10 +478,10 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
     pool = None
     try:
         with bar, open(jsonl, "a") as f:
-            if workers == 1 or len(todo) <= 1:
+            if not ray_address and (workers == 1 or len(todo) <= 1):
                 results = (run_one(cfg, i, e, recorder) for i, e in todo)
             else:
-                pool = OrderedPool(workers, initializer=_worker_init, initargs=(to_dict(cfg),))
+                pool = make_pool(workers, ray_address, cfg)
                 results = pool.imap(_worker_run, [(i, e.to_habitat()) for i, e in todo])
             for rec in results:
                 try:

@@ -141,6 +141,7 @@ def run_sweep(
     recorder_factory=None,
     independent: bool = False,
     stats_out: dict | None = None,
+    ray_address: str | None = None,
 ) -> list[dict]:
     """One run per threshold under ``out_dir/T_<t>`` (``threshold_name``); then sweep.csv, sweep.md and
     sweep.png. ``sweep.json`` records the base config and the thresholds; ``--resume`` refuses others.
@@ -148,12 +149,17 @@ def run_sweep(
     Episodes fork across the thresholds (module docstring) unless ``independent`` or the settings cannot
     fork exactly; the results are the same either way. ``stats_out``, if given, gets how it ran: ``forked``,
     ``why`` (not forked), and the step counts of this call (``episodes_run``, ``executed_steps``,
-    ``independent_steps``, ``forks``, ``replayed_steps``)."""
+    ``independent_steps``, ``forks``, ``replayed_steps``). ``ray_address`` runs the episodes (a forked
+    sweep: each episode with all its branches) as Ray tasks (``runner.run_episodes``)."""
     from viz.figures import sweep_plot
 
     from .forking import fork_problem
 
     out_dir = Path(out_dir)
+    if ray_address:
+        from .workers import connect_ray
+
+        connect_ray(ray_address, workers)  # not installed, unreachable: one line, before anything is written
     if not resume and not _is_empty(out_dir):
         raise UserError(
             f"sweep directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
@@ -186,7 +192,9 @@ def run_sweep(
         if why is None:
             if show_progress:
                 print(f"{len(thresholds)} thresholds, forking each episode where T decides -> {out_dir}")
-            summaries, stats = _run_forked_sweep(base, episodes, thresholds, out_dir, workers, show_progress)
+            summaries, stats = _run_forked_sweep(
+                base, episodes, thresholds, out_dir, workers, show_progress, ray_address
+            )
         else:
             if show_progress:
                 print(f"{len(thresholds)} thresholds, one after another ({why}) -> {out_dir}")
@@ -204,6 +212,7 @@ def run_sweep(
                     resume=resume or sub.exists(),
                     recorder_factory=factory,
                     show_progress=show_progress,
+                    ray_address=ray_address,
                 )
                 summaries.append(s)
         if stats_out is not None:
@@ -239,7 +248,9 @@ def _fork_job(job):
     return index, recs, st
 
 
-def _run_forked_sweep(base: RunConfig, episodes, thresholds, out_dir: Path, workers: int, show_progress: bool):
+def _run_forked_sweep(
+    base: RunConfig, episodes, thresholds, out_dir: Path, workers: int, show_progress: bool, ray_address=None
+):
     """(Under the sweep's lock.) Every threshold's run directory, filled by forked episodes; returns the
     summaries in threshold order and the sweep's step counts (``forking.ForkStats`` summed, and the number
     of episodes run now)."""
@@ -250,9 +261,8 @@ def _run_forked_sweep(base: RunConfig, episodes, thresholds, out_dir: Path, work
     from .errors import Terminated, uninterrupted
     from .evaluation import write_summary
     from .forking import ForkStats, with_threshold
-    from .runner import _worker_init
+    from .runner import make_pool
     from .sim.meshio import SceneLoadError
-    from .workers import OrderedPool
 
     if workers < 1:
         raise UserError(f"--workers must be at least 1, not {workers}")
@@ -284,12 +294,12 @@ def _run_forked_sweep(base: RunConfig, episodes, thresholds, out_dir: Path, work
         pool = None
         try:
             with bar:
-                if workers == 1 or len(jobs) <= 1:
+                if not ray_address and (workers == 1 or len(jobs) <= 1):
                     from .forking import run_forked
 
                     results = ((i, *run_forked(base, ts, i, e)) for i, e, ts in jobs)
                 else:
-                    pool = OrderedPool(workers, initializer=_worker_init, initargs=(to_dict(base),))
+                    pool = make_pool(workers, ray_address, base)
                     results = pool.imap(_fork_job, [(i, e.to_habitat(), ts) for i, e, ts in jobs])
                 for _i, recs, st in results:
                     for t, rec in recs.items():

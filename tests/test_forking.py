@@ -122,3 +122,67 @@ def test_settings_that_cannot_fork_run_independently_and_say_so(tmp_path):
     assert (tmp_path / "sw" / threshold_name(0.7) / "episodes.jsonl").read_text() == independent_lines(
         cfg, 0.7, tmp_path / "ind"
     )
+
+
+# ------------------------------------------------------------------------------------------- Ray
+RAY_FAST = {
+    "episodes.num_episodes": 3,
+    "env.max_steps": 100,
+    "agent.perception": "oracle",
+    "agent.mapper": "gt",
+    "agent.pose": "gt",
+}
+
+
+def test_ray_address_without_ray_is_a_one_line_error(tmp_path, monkeypatch):
+    import sys
+
+    from ans_debit.errors import UserError
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
+    cfg = make_cfg(**RAY_FAST)
+    with pytest.raises(UserError, match=r"needs Ray.*pip install 'ans-debit\[ray\]'"):
+        run_episodes(cfg, tmp_path / "run", ray_address="local", show_progress=False)
+    with pytest.raises(UserError, match="needs Ray"):
+        run_sweep(cfg, [0.3, 0.6], tmp_path / "sw", ray_address="local", show_progress=False)
+    assert not (tmp_path / "run").exists() and not (tmp_path / "sw").exists()
+
+
+def test_a_bad_or_unreachable_ray_address_is_refused_before_anything_is_written(tmp_path):
+    pytest.importorskip("ray")
+    import socket
+
+    from ans_debit.errors import UserError
+
+    cfg = make_cfg(**RAY_FAST)
+    with pytest.raises(UserError, match="is not HOST:PORT"):
+        run_episodes(cfg, tmp_path / "a", ray_address="nonsense", show_progress=False)
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()  # a port nobody listens on
+    with pytest.raises(UserError, match="cannot reach the Ray cluster"):
+        run_episodes(cfg, tmp_path / "b", ray_address=f"127.0.0.1:{port}", show_progress=False)
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+@pytest.mark.ray
+def test_ray_tasks_give_the_lines_of_worker_processes_runs_and_forked_sweeps(tmp_path):
+    pytest.importorskip("ray")
+    cfg = make_cfg(**RAY_FAST)
+    run_episodes(cfg, tmp_path / "procs", workers=2, show_progress=False)
+    run_episodes(cfg, tmp_path / "ray", workers=2, ray_address="local", show_progress=False)
+    assert (tmp_path / "ray" / "episodes.jsonl").read_text() == (tmp_path / "procs" / "episodes.jsonl").read_text()
+    # resumable as today: a run that lost its last episode finishes on Ray with the same lines
+    lines = (tmp_path / "procs" / "episodes.jsonl").read_text().splitlines()
+    (tmp_path / "ray" / "episodes.jsonl").write_text("\n".join(lines[:1]) + "\n")
+    run_episodes(cfg, tmp_path / "ray", workers=2, ray_address="local", resume=True, show_progress=False)
+    assert (tmp_path / "ray" / "episodes.jsonl").read_text().splitlines() == lines
+    ts = [0.2, 0.6]
+    run_sweep(cfg, ts, tmp_path / "sw-procs", workers=2, show_progress=False)
+    run_sweep(cfg, ts, tmp_path / "sw-ray", workers=2, ray_address="local", show_progress=False)
+    for t in ts:
+        sub = threshold_name(t)
+        assert (tmp_path / "sw-ray" / sub / "episodes.jsonl").read_text() == (
+            tmp_path / "sw-procs" / sub / "episodes.jsonl"
+        ).read_text()

@@ -108,6 +108,13 @@ def _add_run_args(r, threshold: bool = True) -> None:
     r.add_argument(
         "--workers", type=_number(int, 1, 256), default=1, help="worker processes (results do not depend on it)"
     )
+    r.add_argument(
+        "--ray-address",
+        default=None,
+        metavar="ADDRESS|local",
+        help="run the episodes as Ray tasks on this cluster (local: a Ray instance of --workers CPUs here); the "
+        "lines are written here, the same as with --workers (needs pip install 'ans-debit[ray]')",
+    )
     r.add_argument("--resume", action="store_true", help="continue an existing run directory")
     r.add_argument("--json", action="store_true", help="print the summary as strict JSON on stdout")
 
@@ -210,7 +217,13 @@ def cmd_run(args) -> int:
 
     try:
         summary = run_episodes(
-            cfg, out, workers=args.workers, resume=args.resume, recorder_factory=factory, show_progress=not args.json
+            cfg,
+            out,
+            workers=args.workers,
+            resume=args.resume,
+            recorder_factory=factory,
+            show_progress=not args.json,
+            ray_address=args.ray_address,
         )
     except (KeyboardInterrupt, Terminated) as e:
         code = 143 if isinstance(e, Terminated) else 130
@@ -257,6 +270,7 @@ def cmd_sweep(args) -> int:
             show_progress=not args.json,
             recorder_factory=factory,
             independent=args.independent,
+            ray_address=args.ray_address,
         )
     except (KeyboardInterrupt, Terminated) as e:
         code = 143 if isinstance(e, Terminated) else 130
