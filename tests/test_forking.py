@@ -186,3 +186,24 @@ def test_ray_tasks_give_the_lines_of_worker_processes_runs_and_forked_sweeps(tmp
         assert (tmp_path / "sw-ray" / sub / "episodes.jsonl").read_text() == (
             tmp_path / "sw-procs" / sub / "episodes.jsonl"
         ).read_text()
+
+
+def test_forked_instance_imagenav_sweep_equals_independent_runs(tmp_path):
+    """Instance-ImageNav's object mode adds a comparison with T (a close sighting confirms the target)."""
+    cfg = make_cfg(
+        **{
+            "episodes.task": "instance_imagenav",
+            "episodes.num_episodes": 2,
+            "env.max_steps": 150,
+            "agent.perception": "oracle",
+            "agent.mapper": "gt",
+            "agent.pose": "gt",
+        }
+    )
+    ts = [0.3, 0.8]
+    stats: dict = {}
+    run_sweep(cfg, ts, tmp_path / "sw", show_progress=False, stats_out=stats)
+    assert stats["forked"] and stats["forks"] >= 1, stats
+    for t in ts:
+        forked = (tmp_path / "sw" / threshold_name(t) / "episodes.jsonl").read_text()
+        assert forked == independent_lines(cfg, t, tmp_path / f"ind-{t}"), f"T = {t}"
