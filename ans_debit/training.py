@@ -768,6 +768,7 @@ FLAGS = (
     ("steps-per-chunk", "data.steps_per_chunk"),
     ("mix-chunks", "data.mix_chunks"),
     ("goals", "data.pool.goals"),
+    ("goal-camera", "data.pool.goal_camera"),
     ("workers", "data.workers"),
     ("val-scenes", "data.val_scenes"),
     ("val-pairs", "data.val_pairs"),
@@ -793,6 +794,7 @@ LEGACY = {
     "train.bev_channels": 16,
     "data.patches": "depth",
     "data.mapper_checkpoint": "",
+    "data.pool.goal_camera": "agent",
 }
 """Settings added after runs were made with them absent, and the value those runs went with."""
 

@@ -662,3 +662,24 @@ def test_a_grouped_run_counts_every_ordered_pair_and_resumes_exactly(tmp_path, m
             _train_cmd(tmp_path / "bad", "--steps", "1", *extra), capture_output=True, text=True, cwd=ROOT, timeout=300
         )
         assert r.returncode == 2 and r.stderr.count("\n") == 1 and msg in r.stderr, r.stderr
+
+
+def test_the_remade_command_keeps_the_goal_camera_and_reads_older_configs():
+    """``command_from_config`` spells out every setting, the pair maker's goal camera included (without it
+    a stage trained on Instance-ImageNav pairs had no command on its card), and still reads configs made
+    before the setting existed (they ran with the agent's camera)."""
+    import json
+    from dataclasses import asdict
+
+    from ans_debit.cli import build_parser
+    from ans_debit.cli.train import command_from_config, train_configs
+    from ans_debit.rundir import dumps
+
+    argv = ["train", "rpev", "--variant", "debit-n", "--steps", "3", "--goal-camera", "mixed", "--out", "R"]
+    cfg, data = train_configs(build_parser().parse_args(argv))
+    doc = json.loads(dumps({"train": asdict(cfg), "data": asdict(data)}))
+    cmd = command_from_config(doc, "R")
+    assert cmd is not None and "--goal-camera mixed" in cmd
+    del doc["data"]["pool"]["goal_camera"]  # a config from before the setting
+    old = command_from_config(doc, "R")
+    assert old is not None and "--goal-camera agent" in old

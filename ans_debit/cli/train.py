@@ -112,9 +112,12 @@ def command_from_config(doc: dict, out: str) -> str | None:
     cfg, data = train_configs(build_parser().parse_args(argv))
     made = json.loads(dumps({"train": asdict(cfg), "data": asdict(data)}))
     for key, old in LEGACY.items():  # a setting added later: absent from older configs, which ran as `old`
-        sec, name = key.split(".")
-        if name not in doc[sec] and made[sec].get(name) == old:
-            del made[sec][name]
+        *path, name = key.split(".")
+        have, mine = doc, made
+        for part in path:
+            have, mine = have.get(part, {}), mine.get(part, {})
+        if name not in have and mine.get(name) == old:
+            del mine[name]
     if made != json.loads(dumps(doc)):
         return None
     return " ".join(["ans-debit", *(shlex.quote(a) for a in argv)])
