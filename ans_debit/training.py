@@ -727,12 +727,22 @@ def resume_difference(old: dict, now: dict) -> tuple[str, object, object] | None
     ``old`` is no difference when ``now`` has its old default: the run went that way."""
     from .configtools import first_difference
 
+    return first_difference(old, without_legacy(old, now))
+
+
+def without_legacy(old: dict, now: dict) -> dict:
+    """``now`` (a JSON form) less each ``LEGACY`` setting (dotted path, at any depth) that ``old`` lacks and
+    ``now`` has at the value the older runs went with."""
     now = json.loads(json.dumps(now))
     for key, value in LEGACY.items():
-        sec, name = key.split(".")
-        if name not in old.get(sec, {}) and now.get(sec, {}).get(name) == value:
-            del now[sec][name]
-    return first_difference(old, now)
+        *path, name = key.split(".")
+        have, mine = old, now
+        for part in path:
+            have = have.get(part, {}) if isinstance(have, dict) else {}
+            mine = mine.get(part, {}) if isinstance(mine, dict) else {}
+        if isinstance(mine, dict) and name not in have and name in mine and mine[name] == value:
+            del mine[name]
+    return now
 
 
 def default_out(task: str) -> Path:

@@ -93,7 +93,7 @@ def command_from_config(doc: dict, out: str) -> str | None:
     from dataclasses import asdict
 
     from ..rundir import dumps
-    from ..training import FLAGS, LEGACY, get_key
+    from ..training import FLAGS, LEGACY, get_key, without_legacy
 
     t = doc["train"]
     argv = ["train", t["task"]]
@@ -111,13 +111,7 @@ def command_from_config(doc: dict, out: str) -> str | None:
 
     cfg, data = train_configs(build_parser().parse_args(argv))
     made = json.loads(dumps({"train": asdict(cfg), "data": asdict(data)}))
-    for key, old in LEGACY.items():  # a setting added later: absent from older configs, which ran as `old`
-        *path, name = key.split(".")
-        have, mine = doc, made
-        for part in path:
-            have, mine = have.get(part, {}), mine.get(part, {})
-        if name not in have and mine.get(name) == old:
-            del mine[name]
+    made = without_legacy(doc, made)  # settings added later: absent from older configs, which ran as LEGACY says
     if made != json.loads(dumps(doc)):
         return None
     return " ".join(["ans-debit", *(shlex.quote(a) for a in argv)])
