@@ -683,3 +683,16 @@ def test_the_remade_command_keeps_the_goal_camera_and_reads_older_configs():
     del doc["data"]["pool"]["goal_camera"]  # a config from before the setting
     old = command_from_config(doc, "R")
     assert old is not None and "--goal-camera agent" in old
+
+
+def test_resume_check_reads_nested_settings_added_later():
+    """A training run's config.json from before ``data.pool.goal_camera`` existed resumes under the agent's
+    camera (the value it ran with), and is refused under another one."""
+    from ans_debit.training import resume_difference
+
+    old = {"train": {"steps": 3}, "data": {"pool": {"goals": 6}}}
+    same = {"train": {"steps": 3}, "data": {"pool": {"goals": 6, "goal_camera": "agent"}}}
+    other = {"train": {"steps": 3}, "data": {"pool": {"goals": 6, "goal_camera": "mixed"}}}
+    assert resume_difference(old, same) is None
+    d = resume_difference(old, other)
+    assert d is not None and d[0].endswith("goal_camera") and d[2] == "mixed"
