@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import replace
 from pathlib import Path
 
 from .config import ADDED_KEYS, RunConfig
@@ -153,7 +152,7 @@ def run_sweep(
     sweep: each episode with all its branches) as Ray tasks (``runner.run_episodes``)."""
     from viz.figures import sweep_plot
 
-    from .forking import fork_problem
+    from .forking import fork_problem, with_threshold
 
     out_dir = Path(out_dir)
     if ray_address:
@@ -203,7 +202,7 @@ def run_sweep(
                 sub = out_dir / threshold_name(t)
                 if show_progress:
                     print(f"threshold {t:g} -> {sub}")
-                tcfg = replace(cfg, agent=replace(cfg.agent, switch=replace(cfg.agent.switch, threshold=t)))
+                tcfg = with_threshold(cfg, t)
                 factory = None if recorder_factory is None else (lambda t=t: recorder_factory(t, threshold_name(t)))
                 s = run_episodes(
                     tcfg,
