@@ -120,6 +120,8 @@ class ANSAgent:
         if self.object_mode == "camera":
             self.object_mode = None
         self.sensors = sensors_of(config) + (("imagegoal_camera",) if task == "instance_imagenav" else ())
+        self.prefetched: dict | None = None
+        """This step's network outputs computed by a lockstep batch (``begin_goal`` first), used by ``act``."""
         self.threshold_tests: list | None = None
         """When a list, every comparison with T appends ``(x, factor, strict)`` to it (``_over``)."""
 
@@ -156,6 +158,7 @@ class ANSAgent:
         self.last_ego = None
         self.trajectory: list[tuple[float, float]] = []
         self._goal_started = False
+        self.prefetched = None
         self.belief = GoalBelief(self.map.spec)
         self.sightings: list[tuple[float, float, float, float, float]] = []  # x, z, heading dx, dz, v
         self.confirm: dict | None = None
@@ -204,8 +207,8 @@ class ANSAgent:
             self.ltg = (self.ltg[0] + top, self.ltg[1] + left)
         self.revisit_done = [(r + top, c + left) for r, c in self.revisit_done]
 
-    def act(self, obs: dict) -> int:
-        cfg = self.config
+    def begin_goal(self, obs: dict) -> None:
+        """At the episode's first observation: hand the goal image to the detector (once per episode)."""
         if not self._goal_started:
             self.glance_left = 0
             if "imagegoal_camera" in obs:  # Instance-ImageNav: the goal image's own camera, to whom it may concern
@@ -216,11 +219,20 @@ class ANSAgent:
             else:
                 self.perception.reset(obs["imagegoal"])
             self._goal_started = True
+
+    def act(self, obs: dict) -> int:
+        cfg = self.config
+        self.begin_goal(obs)
+        # what a lockstep batch (ans_debit.batching) computes for this observation: the detector's "rpev" (a
+        # future), the mapper's "ego"; the same numbers this step would compute
+        pre, self.prefetched = self.prefetched or {}, None
         # the detector reads only the observation: it may run while the mapper and the pose work
-        pending = self._pool.submit(self.perception, obs) if self._parallel else None
+        pending = pre.get("rpev")  # a lockstep batch's row (its future)
+        if pending is None and self._parallel:
+            pending = self._pool.submit(self.perception, obs)
         pose = self.pose_source(obs)
         tilted = self.pitch_deg != 0.0  # looking down (Instance-ImageNav): the mappers read level views only
-        ego = None if tilted else self.mapper.project(obs)
+        ego = None if tilted else (pre["ego"] if "ego" in pre else self.mapper.project(obs))
         if tilted:
             if hasattr(self.pose_source, "hold"):  # no patch this step: the next one matches no previous patch
                 self.pose_source.hold()

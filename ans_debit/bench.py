@@ -161,13 +161,17 @@ def bench_agent(
     max_steps: int = 200,
     perceptions: tuple[str, ...] = ("oracle", "debit"),
     variants: tuple[str, ...] = ("shipped",),
+    batch_episodes: tuple[int, ...] = (1, 4, 16),
+    batch_max_steps: int = 100,
 ) -> dict:
     """Agent steps/s (simulator step + mapping + perception + planning) on val episodes: the true map and
     pose, the depth mapper with odometry and the learned mapper with corrected pose under the oracle, the
     default pipeline (learned mapper, corrected pose, shipped DEBiT), and the depth mapper with odometry under each
     other perception. DEBiT is timed per variant (``shipped``: the shipped encoder; a variant name: random
     weights of that size, as the time does not depend on them), with and without the goal-token cache, and
-    its encoder's own ms per step is reported beside the navigator's steps/s."""
+    its encoder's own ms per step is reported beside the navigator's steps/s. ``batch_episodes``: the default
+    pipeline with that many episodes in lockstep (``bench_lockstep``, on max(K) episodes of at most
+    ``batch_max_steps`` steps; empty: not timed)."""
     import tempfile
     from dataclasses import replace
 
@@ -233,7 +237,56 @@ def bench_agent(
         b = res[f"depth_map_odometry_pose_{v}_uncached_goal"]["encoder_ms_per_step"]
         res[f"{v}_goal_cache_speedup_on_the_encoder"] = round(b / a, 2)
     tmp.cleanup()
-    return {"agent_steps_per_s": res, "machine": machine_info()}
+    out = {"agent_steps_per_s": res}
+    if batch_episodes:
+        out["lockstep_default_pipeline"] = bench_lockstep(batch_episodes, max(batch_episodes), batch_max_steps)
+    return {**out, "machine": machine_info()}
+
+
+def bench_lockstep(ks: tuple[int, ...] = (1, 4, 16), episodes: int = 16, max_steps: int = 100) -> dict:
+    """The default pipeline's steps/s with K episodes in lockstep (``ans_debit.batching``), the same val
+    episodes for every K (their scenes loaded before the clock starts); each K's records are compared with
+    K = 1's (they must be identical), and which batch sizes the networks ran batched is reported."""
+    from dataclasses import replace
+
+    from .batching import Batcher, run_lockstep
+    from .config import RunConfig
+    from .runner import resolve
+    from .sim.scenes import keep_at_least, load_scene
+
+    base = RunConfig()
+    cfg = replace(
+        base, episodes=replace(base.episodes, num_episodes=episodes), env=replace(base.env, max_steps=max_steps)
+    )
+    cfg, eps = resolve(cfg)
+    todo = list(enumerate(eps))
+    scene_ids = {e.scene_id for e in eps}
+    keep_at_least(len(scene_ids) + max(ks))
+    for sid in scene_ids:
+        load_scene(sid, up=cfg.episodes.up, scenes_dir=cfg.episodes.scenes_dir)
+    warm = replace(cfg, env=replace(cfg.env, max_steps=3))  # torch's lazy start-up, outside the clock
+    list(run_lockstep(warm, todo[:2], 2))
+    res, ref = {}, None
+    for k in ks:
+        b = Batcher()
+        t = time.perf_counter()
+        recs = list(run_lockstep(cfg, todo, k, b))
+        dt = time.perf_counter() - t
+        steps = sum(r["steps"] for r in recs)
+        ref = recs if ref is None else ref
+        res[str(k)] = {
+            "steps_per_s": round(steps / dt, 1),
+            "steps": steps,
+            "seconds": round(dt, 2),
+            "detector_ms_per_step": round(b.seconds["perception"] / steps * 1000, 2),
+            "mapper_ms_per_step": round(b.seconds["mapper"] / steps * 1000, 2),
+            "records_identical_to_first_k": recs == ref,
+            "batched_sizes": b.trusted(),
+        }
+    k0 = str(ks[0])
+    for k in ks[1:]:
+        res[str(k)]["speedup_over_k" + k0] = round(res[str(k)]["steps_per_s"] / res[k0]["steps_per_s"], 2)
+    return {"episodes": len(eps), "max_steps": max_steps, "by_k": res}
 
 
 def recording_sizes(folder) -> dict:

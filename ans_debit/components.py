@@ -483,9 +483,13 @@ class DebitPerception:
         t0 = time.perf_counter()
         with torch.no_grad():
             r = self.model.rpev(Binocular.preprocess(torch.from_numpy(obs["rgb"][None])), self.goal)
-        self.seconds += time.perf_counter() - t0
+        return self.result(r, self.model.attention_map(), time.perf_counter() - t0)
+
+    def result(self, r, att, seconds: float) -> RPEV:
+        """The step's prediction from the model's output ``r`` (one row) and attention ``att`` (or None), which
+        took ``seconds`` (a lockstep batch, ``ans_debit.batching``, hands each agent its row here)."""
+        self.seconds += seconds
         self.calls += 1
-        att = self.model.attention_map()
         self.attention = None if att is None else att[0].numpy()
         t = r.t[0].numpy().astype(float)
         if self.calibrate is not None:

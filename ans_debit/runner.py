@@ -219,25 +219,32 @@ def make_agent(cfg: RunConfig):
     return ANSAgent(cfg.agent, cfg.env.camera, task=cfg.episodes.task)
 
 
-def _env_for(cfg: RunConfig, depth_sensor: bool):
+def new_env(cfg: RunConfig, depth_sensor: bool = True):
+    """An environment for ``cfg``'s episodes (each ``reset`` is handed its episode). The evaluator's shadow
+    map reads depth; the agent only its own sensors."""
     from .envs import ImageNavEnv, InstanceImageNavEnv
 
+    e = cfg.episodes
+    cls = InstanceImageNavEnv if e.task == "instance_imagenav" else ImageNavEnv
+    return cls(
+        episodes=[],
+        split=None,
+        scenes_dir=e.scenes_dir,
+        up=e.up,
+        camera=cfg.env.camera,
+        motion=cfg.env.motion,
+        odometry=cfg.env.odometry,
+        success_distance_m=cfg.env.success_distance_m,
+        depth_sensor=depth_sensor,
+    )
+
+
+def _env_for(cfg: RunConfig, depth_sensor: bool):
     e = cfg.episodes
     key = (e.task, e.scenes_dir, e.up, cfg.env, depth_sensor)
     if key not in _ENV_CACHE:
         _ENV_CACHE.clear()
-        cls = InstanceImageNavEnv if e.task == "instance_imagenav" else ImageNavEnv
-        _ENV_CACHE[key] = cls(
-            episodes=[],
-            split=None,
-            scenes_dir=e.scenes_dir,
-            up=e.up,
-            camera=cfg.env.camera,
-            motion=cfg.env.motion,
-            odometry=cfg.env.odometry,
-            success_distance_m=cfg.env.success_distance_m,
-            depth_sensor=depth_sensor,
-        )
+        _ENV_CACHE[key] = new_env(cfg, depth_sensor)
     return _ENV_CACHE[key]
 
 
@@ -251,13 +258,13 @@ class EpisodeRun:
     sensors; the privileged handle goes to it only when an oracle component is configured. A forking sweep
     (``ans_debit.sweep``) copies a run between steps (``ans_debit.forking``) and goes on with each copy."""
 
-    def __init__(self, cfg: RunConfig, index: int, ep: Episode, recorder=None):
+    def __init__(self, cfg: RunConfig, index: int, ep: Episode, recorder=None, env=None):
         from .components import is_oracle_config
         from .privileged import EnvPrivileged
 
         self.cfg, self.index, self.ep, self.recorder = cfg, index, ep, recorder
         self.agent = make_agent(cfg)
-        self.env = _env_for(cfg, True)  # the evaluator's shadow map reads depth; the agent only its own sensors
+        self.env = env if env is not None else _env_for(cfg, True)  # episodes in lockstep bring their own
         s = episode_seed(cfg.seed, index)
         self.obs, self.info = self.env.reset(seed=s, options={"episode": ep})
         self.agent.reset(s, EnvPrivileged(self.env) if is_oracle_config(cfg.agent) else None)
@@ -346,6 +353,17 @@ def _worker_run(job):
     return run_one(_WORKER_CFG, index, Episode.from_habitat(ep_dict))
 
 
+def _worker_run_lockstep(job):
+    k, eps = job
+    from .batching import run_lockstep
+
+    return list(run_lockstep(_WORKER_CFG, [(i, Episode.from_habitat(d)) for i, d in eps], k))
+
+
+LOCKSTEP_CHUNK = 4
+"""--batch-episodes K with several workers: each worker task is 4 K consecutive episodes in lockstep."""
+
+
 def _is_empty(d: Path) -> bool:
     if d.exists() and not d.is_dir():
         raise UserError(f"'{d}' is a file, not a run directory; choose another --out")
@@ -417,16 +435,24 @@ def run_episodes(
     recorder_factory=None,
     show_progress: bool = True,
     ray_address: str | None = None,
+    batch_episodes: int = 1,
 ) -> dict:
     """Run ``cfg`` into ``out_dir`` and return the summary (see the module docstring). ``recorder_factory``
     (called once the directory is checked and locked) makes the rerun recorder, if any. Ctrl-C and SIGTERM
     (``Terminated``) write the summary of the finished episodes and are re-raised. ``ray_address`` runs the
     episodes as Ray tasks (``workers.RayPool``; ``local``: a Ray instance of ``workers`` CPUs here), their
-    lines written here, in order, by this process alone."""
+    lines written here, in order, by this process alone. ``batch_episodes`` K > 1 steps K episodes in lockstep
+    through batched networks (``ans_debit.batching``; per worker with ``workers`` > 1): the same records."""
     if workers < 1:
         raise UserError(f"--workers must be at least 1, not {workers}")
+    if batch_episodes < 1:
+        raise UserError(f"--batch-episodes must be at least 1, not {batch_episodes}")
     if recorder_factory is not None and (workers > 1 or ray_address):
         raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
+    if recorder_factory is not None and batch_episodes > 1:
+        raise UserError(
+            "a rerun recording (--rrd/--spawn) follows one episode at a time; use --batch-episodes 1 with it"
+        )
     if ray_address:
         from .workers import connect_ray
 
@@ -445,7 +471,9 @@ def run_episodes(
         records = _prepare(out_dir, cfg, episodes, resume)
         recorder = recorder_factory() if recorder_factory is not None else None
         try:
-            interrupted = _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress, ray_address)
+            interrupted = _run_missing(
+                cfg, out_dir, episodes, records, workers, recorder, show_progress, ray_address, batch_episodes
+            )
         finally:
             if recorder is not None:
                 recorder.close()
@@ -465,7 +493,24 @@ def make_pool(workers: int, ray_address: str | None, cfg: RunConfig):
     return OrderedPool(workers, initializer=_worker_init, initargs=(to_dict(cfg),))
 
 
-def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress, ray_address=None):
+def _results(cfg, todo, workers, recorder, ray_address, batch_episodes):
+    """The records of the episodes ``todo``, in its order, and the pool that makes them (or None)."""
+    if not ray_address and (workers == 1 or len(todo) <= 1):
+        if batch_episodes > 1:
+            from .batching import run_lockstep
+
+            return run_lockstep(cfg, todo, batch_episodes), None
+        return (run_one(cfg, i, e, recorder) for i, e in todo), None
+    pool = make_pool(workers, ray_address, cfg)
+    if batch_episodes == 1:
+        return pool.imap(_worker_run, [(i, e.to_habitat()) for i, e in todo]), pool
+    n = LOCKSTEP_CHUNK * batch_episodes
+    chunks = [todo[j : j + n] for j in range(0, len(todo), n)]
+    jobs = [(batch_episodes, [(i, e.to_habitat()) for i, e in c]) for c in chunks]
+    return (rec for recs in pool.imap(_worker_run_lockstep, jobs) for rec in recs), pool
+
+
+def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress, ray_address=None, batch_episodes=1):
     """Run the episodes not in ``records`` (appending to them and to episodes.jsonl); returns the
     interruption (KeyboardInterrupt / Terminated) if one stopped the run, else None."""
     from .sim.meshio import SceneLoadError
@@ -478,11 +523,7 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
     pool = None
     try:
         with bar, open(jsonl, "a") as f:
-            if not ray_address and (workers == 1 or len(todo) <= 1):
-                results = (run_one(cfg, i, e, recorder) for i, e in todo)
-            else:
-                pool = make_pool(workers, ray_address, cfg)
-                results = pool.imap(_worker_run, [(i, e.to_habitat()) for i, e in todo])
+            results, pool = _results(cfg, todo, workers, recorder, ray_address, batch_episodes)
             for rec in results:
                 try:
                     f.write(dumps(rec) + "\n")

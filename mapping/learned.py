@@ -55,6 +55,8 @@ NCHW_FROM_STAGE = 2
 """At inference (no gradients) the encoder's stages from this one on (stride 16 and 32) run in NCHW: on one
 CPU core their 3 x 3 convolutions of 8 x 8 and 4 x 4 maps take about half the time they take channels-last,
 and the mapper's step about 12% less CPU time (a micro-benchmark). Training keeps channels-last throughout."""
+ROWS_FROM_STAGE = 1
+"""``forward_rows``: the encoder's stages from this one on run image by image."""
 MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
 STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
 
@@ -139,14 +141,18 @@ class Encoder(nn.Module):
         )
         self.channels = chans
 
-    def forward(self, x):
+    def forward(self, x, rows_from: int | None = None):
+        """``rows_from``: the stages from this one on run image by image (``LearnedMapper.forward_rows``)."""
         s = self.stem(x)
         feats = [s]
         y = self.pool(s)
         for i, st in enumerate(self.stages):
             if i == NCHW_FROM_STAGE and not torch.is_grad_enabled():
                 y = y.contiguous()  # inference: the small deep maps convolve faster in NCHW than channels-last
-            y = st(y)
+            if rows_from is not None and i >= rows_from and y.shape[0] > 1:
+                y = torch.cat([st(y[j : j + 1]) for j in range(y.shape[0])])
+            else:
+                y = st(y)
             feats.append(y)
         return feats
 
@@ -237,6 +243,17 @@ class LearnedMapper(nn.Module):
             y = up(torch.cat([y, skip], 1))
         return self.head(y)[:, 0]  # log-depth at half the input resolution
 
+    def forward_rows(self, x: torch.Tensor) -> torch.Tensor:
+        """``forward`` of a batch of frames (inference), each row as ``forward(x[i:i+1])`` computes it where the
+        batched kernels are batch-invariant: the bev design runs its stem, first stage, lifting and patch
+        head on the batch, and the encoder's deeper stages (``ROWS_FROM_STAGE`` on) image by image, as their
+        small-map 3 x 3 convolutions take other kernels for a batch (measured: they differ by ~1e-5 on an
+        AMD EPYC); the other designs run image by image. ``ans_debit.batching`` checks the result on the
+        machine before trusting it."""
+        if self.config.design != "bev" or x.shape[0] == 1:
+            return torch.cat([self(x[i : i + 1]) for i in range(x.shape[0])])
+        return self.bev_forward(self.encoder(x, rows_from=ROWS_FROM_STAGE))
+
     def bev_forward(self, feats) -> torch.Tensor:
         """bev: patch logits (B, 2, V, V) from the encoder's features (module docstring)."""
         f4 = feats[1]
@@ -260,15 +277,15 @@ class LearnedMapper(nn.Module):
         return d.exp().clamp(0.05, c.max_depth_m)
 
     @torch.no_grad()
-    def predict(self, rgb: np.ndarray, obstacle_threshold: float | None = None) -> list[EgoMap]:
+    def predict(self, rgb: np.ndarray, obstacle_threshold: float | None = None, rows: bool = False) -> list[EgoMap]:
         """Egocentric patches of uint8 frames (B, H, W, 3) (or one frame (H, W, 3)); a patch design's
         obstacle cells are those whose probability exceeds ``obstacle_threshold`` (None: the model's own
-        ``self.obstacle_threshold``; explored: 0.5)."""
+        ``self.obstacle_threshold``; explored: 0.5). ``rows``: through ``forward_rows``."""
         if obstacle_threshold is None:
             obstacle_threshold = self.obstacle_threshold
         single = rgb.ndim == 3
         x = torch.from_numpy(np.ascontiguousarray(rgb[None] if single else rgb))
-        out = self(self.preprocess(x))
+        out = (self.forward_rows if rows else self)(self.preprocess(x))
         c = self.config
         if c.design in PATCH_DESIGNS:
             p = torch.sigmoid(out).numpy()

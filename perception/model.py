@@ -64,6 +64,16 @@ class GoalMemory(NamedTuple):
     kv: tuple
 
 
+def stack_memories(memories: list[GoalMemory]) -> GoalMemory:
+    """Goal memories of one image each -> one of B images, in order (for ``Binocular.rpev_rows``)."""
+    tokens = Tokens(torch.cat([m.tokens.x for m in memories]), torch.cat([m.tokens.pos for m in memories]))
+    kv = tuple(
+        (torch.cat([m.kv[b][0] for m in memories]), torch.cat([m.kv[b][1] for m in memories]))
+        for b in range(len(memories[0].kv))
+    )
+    return GoalMemory(tokens, kv)
+
+
 class RPEVOut(NamedTuple):
     """Batched RPEV prediction: ``t`` (B, 3) metres in the observation camera (x right, y down, z forward),
     ``R`` (B, 3, 3) in SO(3) (goal camera to observation camera), ``v`` (B,) visibility, ``R_raw`` (B, 3, 3)
@@ -277,6 +287,16 @@ class Binocular(nn.Module):
 
     def rpev(self, obs_img: torch.Tensor, goal: torch.Tensor | Tokens | GoalMemory) -> RPEVOut:
         return self.rpev_head(self.binocular(obs_img, goal))
+
+    def rpev_rows(self, obs_img: torch.Tensor, goal: GoalMemory) -> list[RPEVOut]:
+        """One RPEV per row of a batch of observations (B, 3, S, S) and their own goals (``stack_memories``
+        of B goal memories), each as ``rpev(obs_img[i:i+1], goal_i)`` computes it: the encoder, the decoder
+        and g run on the batch, where every linear sees B * N token rows; the RPEV head runs row by row,
+        because its linears see one row a pair and a matrix-vector product rounds differently from a
+        matrix product. Whether the batched part rounds as one-by-one calls is the kernels' business
+        (``ans_debit.batching`` checks it on the machine before trusting it)."""
+        rep = self.head(self.decode(self.encode(obs_img), goal))
+        return [self.rpev_head(rep[i : i + 1]) for i in range(rep.shape[0])]
 
     def rpev_pairs(self, images: torch.Tensor, obs_idx: torch.Tensor, goal_idx: torch.Tensor) -> RPEVOut:
         """In-batch pair reuse: normalised views (V, 3, S, S), each encoded once, and P pairs of them (indices

@@ -171,9 +171,18 @@ def test_bench_sim_json():
 
 
 def test_bench_agent_times_the_shipped_encoder_with_and_without_the_goal_cache(capsys):
-    code = main(["bench", "agent", "--episodes", "1", "--max-steps", "6", "--perception", "debit", "--json"])
+    code = main(
+        [
+            "bench", "agent", "--episodes", "1", "--max-steps", "6", "--perception", "debit", "--json",
+            "--batch-episodes", "1,2", "--batch-max-steps", "5",
+        ]
+    )  # fmt: skip
     out = json.loads(capsys.readouterr().out)
     assert code == 0
+    lock = out["lockstep_default_pipeline"]
+    assert lock["episodes"] == 2 and set(lock["by_k"]) == {"1", "2"}
+    assert lock["by_k"]["2"]["records_identical_to_first_k"] is True
+    assert lock["by_k"]["1"]["steps"] == lock["by_k"]["2"]["steps"] == 10
     res = out["agent_steps_per_s"]
     cached, uncached = (
         res["depth_map_odometry_pose_shipped_cached_goal"],

@@ -75,6 +75,19 @@ def cmd_bench_planner(args) -> int:
     return 0
 
 
+def _batch_sizes(text: str) -> tuple[int, ...]:
+    """``--batch-episodes``: a comma list of K >= 1 ("1,4,16"), or "none"."""
+    if text.strip().lower() in ("", "none"):
+        return ()
+    try:
+        ks = tuple(int(k) for k in text.split(",") if k.strip())
+    except ValueError:
+        ks = ()
+    if not ks or min(ks) < 1 or max(ks) > 256:
+        raise UserError(f"--batch-episodes '{text}' is not a comma list of sizes 1-256 (e.g. 1,4,16) or none")
+    return ks
+
+
 def cmd_bench_agent(args) -> int:
     from ..bench import bench_agent
 
@@ -83,6 +96,8 @@ def cmd_bench_agent(args) -> int:
         max_steps=args.max_steps,
         perceptions=tuple(p.strip() for p in args.perception.split(",") if p.strip()),
         variants=tuple(v.strip() for v in args.variants.split(",") if v.strip()),
+        batch_episodes=_batch_sizes(args.batch_episodes),
+        batch_max_steps=args.batch_max_steps,
     )
     print(json.dumps(res) if args.json else json.dumps(res, indent=2))
     return 0
@@ -212,6 +227,13 @@ def _add_sim_and_bench(sub) -> None:
         default="shipped",
         help="DEBiT encoders to time with --perception debit: shipped, or variant names (random weights)",
     )
+    ba.add_argument(
+        "--batch-episodes",
+        default="1,4,16",
+        metavar="K,K,...",
+        help="the default pipeline with K episodes in lockstep, on max(K) val episodes (none: not timed)",
+    )
+    ba.add_argument("--batch-max-steps", type=_number(int, 1, 100_000), default=100)
     ba.add_argument("--json", action="store_true", help="one line of JSON")
     ba.set_defaults(func=cmd_bench_agent)
     bt = b.add_parser("train", help="training steps/s of the mapper, pose estimator and DEBiT (model compute)")

@@ -169,6 +169,10 @@ def _recording_target(args) -> Path | None:
     where there is no screen."""
     if (args.rrd or args.spawn) and args.workers > 1:
         raise UserError("a rerun recording (--rrd/--spawn) is made by one process; use --workers 1 with it")
+    if (args.rrd or args.spawn) and getattr(args, "batch_episodes", 1) > 1:
+        raise UserError(
+            "a rerun recording (--rrd/--spawn) follows one episode at a time; use --batch-episodes 1 with it"
+        )
     if args.spawn and sys.platform.startswith("linux"):
         if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             raise UserError(
@@ -224,6 +228,7 @@ def cmd_run(args) -> int:
             recorder_factory=factory,
             show_progress=not args.json,
             ray_address=args.ray_address,
+            batch_episodes=args.batch_episodes,
         )
     except (KeyboardInterrupt, Terminated) as e:
         code = 143 if isinstance(e, Terminated) else 130
@@ -328,6 +333,14 @@ def cmd_config(args) -> int:
 def _add_run_commands(sub) -> None:
     r = sub.add_parser("run", help="run the navigator over an episode set and write a run directory")
     _add_run_args(r)
+    r.add_argument(
+        "--batch-episodes",
+        type=_number(int, 1, 256),
+        default=1,
+        metavar="K",
+        help="step K episodes in lockstep in each process, their observations through the detector and the "
+        "mapper as one batch (results do not depend on it)",
+    )
     _add_recording_args(r)
     r.set_defaults(func=cmd_run)
 

@@ -75,6 +75,12 @@ _CACHE: OrderedDict = OrderedDict()
 _CACHE_SIZE = 4
 
 
+def keep_at_least(n: int) -> None:
+    """Keep at least the last ``n`` scenes in memory (episodes in lockstep use several at once)."""
+    global _CACHE_SIZE
+    _CACHE_SIZE = max(_CACHE_SIZE, int(n))
+
+
 def load_scene(
     spec: str,
     up: str = "y",
