@@ -31,7 +31,7 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
 
     from mapping.frames import Pose2D
 
-    from .sim.render import CameraConfig, Renderer
+    from .sim.render import SHADINGS, CameraConfig, Renderer, default_shading
     from .sim.scenes import load_scene
 
     t0 = time.perf_counter()
@@ -57,21 +57,41 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
 
     single = timed(lambda i: r.render(poses[i % len(poses)], cam), 1)
     batched = timed(lambda i: r.render_batch([poses[(i * batch + k) % len(poses)] for k in range(batch)], cam), batch)
-    # time split: the bare ray cast of the same rays
+    by_shading = {}
+    for sh in SHADINGS:
+        if sh == r.shading:
+            by_shading[sh] = round(single, 1)
+        elif sh == "numpy" or default_shading() == "compiled":
+            other = Renderer(scene, shading=sh)
+            by_shading[sh] = round(timed(lambda i: other.render(poses[i % len(poses)], cam), 1), 1)
+    # time split: the bare ray cast of the same rays, and each shading pass on its result
     T = r.camera_pose(poses[0], cam)
     dirs = r._cam_rays(cam) @ T[:3, :3].T.astype(np.float32)
     rays = np.concatenate([np.repeat(T[None, :3, 3], len(dirs), 0), dirs], 1).astype(np.float32)
     rt = o3d.core.Tensor(rays)
     cast_fps = timed(lambda i: r._rc.cast_rays(rt), 1)
+    res = r._rc.cast_rays(rt)
+    prim = res["primitive_ids"].numpy().reshape(-1).astype(np.int64)
+    hit = np.isfinite(res["t_hit"].numpy().reshape(-1))
+    prim[~hit] = r._miss
+    bary = res["primitive_uvs"].numpy().reshape(-1, 2)
+    back = (T[None, :3, 3].astype(np.float64) @ r._plane_n.T - r._plane_c) < 0
+    shade_ms = {}
+    for sh in by_shading:
+        fn = r._shade_compiled if sh == "compiled" else r._shade_numpy
+        shade_ms[sh] = round(1000 / timed(lambda i: fn(prim, bary, hit, back), 1), 3)
     return {
         "frames_per_s": round(single, 1),
         "frames_per_s_batched": round(batched, 1),
+        "shading": r.shading,
+        "frames_per_s_by_shading": by_shading,
         "batch": batch,
         "resolution": [width, width],
         "outputs": ["rgb uint8", "depth float32"],
         "time_split_ms_per_frame": {
             "embree_cast": round(1000 / cast_fps, 3),
-            "shading_and_rest": round(1000 / single - 1000 / cast_fps, 3),
+            **{f"shading_{k}": v for k, v in shade_ms.items()},
+            "rest": round(1000 / single - 1000 / cast_fps - shade_ms[r.shading], 3),
         },
         "scene": scene_spec,
         "triangles": int(len(scene.triangles)),

@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+import pytest
 
 from ans_debit.sim.render import CameraConfig, Renderer
 from mapping.frames import Pose2D, camera_to_world
@@ -64,3 +65,47 @@ def test_apartment_views_are_textured_and_lit(apartment):
         # detail at the patch scale: most 16x16 patches have texture
         patches = f.rgb.reshape(7, 16, 7, 16, 3).std(axis=(1, 3)).mean(-1)
         assert (patches > 2).mean() > 0.6
+
+
+def _views(scene, n, seed):
+    rng = np.random.default_rng(seed)
+    pts = scene.navgrid.sample_navigable(rng, n)
+    return [(Pose2D(float(p[0]), float(p[1]), float(rng.uniform(-np.pi, np.pi))), float(rng.uniform(-35, 35))) for p in pts]
+
+
+@pytest.mark.parametrize("kind", ["apartment", "corner colours", "glb"])
+def test_compiled_shading_equals_numpy_shading_bit_for_bit(kind, apartment, empty_room):
+    """The numba pass (ans_debit.sim._shading) against the numpy one, the reference that the models were
+    trained on: every pixel of every view, pitched and level, single and batched, two cameras."""
+    pytest.importorskip("numba")
+    import dataclasses
+
+    if kind == "apartment":
+        scene = apartment
+    elif kind == "corner colours":  # meshes with vertex colours take the corner-colour factor
+        rng = np.random.default_rng(3)
+        cc = rng.uniform(0.2, 1.0, (len(empty_room.triangles), 3, 3)).astype(np.float32)
+        scene = dataclasses.replace(empty_room, corner_color=cc)
+    else:
+        from ans_debit.sim.scenes import load_scene
+
+        scene = load_scene("tests/data/simple_room.glb")
+    rc, rn = Renderer(scene, shading="compiled"), Renderer(scene, shading="numpy")
+    views = _views(scene, 24, 1)
+    for cam in (CameraConfig(), CameraConfig(hfov_deg=60, width_px=96, height_px=72)):
+        for pose, pitch in views:
+            a, b = rc.render(pose, cam, pitch), rn.render(pose, cam, pitch)
+            assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth), (kind, pose, pitch)
+        poses = [p for p, _ in views[:5]]
+        for a, b in zip(rc.render_batch(poses, cam), rn.render_batch(poses, cam)):
+            assert np.array_equal(a.rgb, b.rgb)
+    assert rc.render(views[0][0]).rgb.std() > 5  # views with texture and light, not black frames
+
+
+def test_shading_choice(monkeypatch, empty_room):
+    from ans_debit.sim.render import default_shading
+
+    monkeypatch.setenv("ANS_DEBIT_SHADING", "numpy")
+    assert default_shading() == "numpy" and Renderer(empty_room).shading == "numpy"
+    with pytest.raises(ValueError, match="shading 'gpu' is not one of compiled, numpy"):
+        Renderer(empty_room, shading="gpu")

@@ -8,8 +8,11 @@ is evaluated once per triangle corner at set-up: ambient + Lambertian from the t
 sees the side its centre is on). The procedural builder tessellates faces to <= 1 m so this per-vertex
 lighting stays smooth.
 
-Where the time goes (112 x 112, see ``ans-debit bench sim``): about 55% the Embree cast, the rest a
-dozen gathers (``np.take`` on contiguous per-triangle tables) and element-wise numpy passes.
+Shading runs as one compiled pass over the pixels where numba is installed (``pip install
+'ans-debit[fast]'``, in the dev set-up; ``ans_debit.sim._shading``), else as a dozen gathers (``np.take``
+on contiguous per-triangle tables) and element-wise numpy passes: the same colours, bit for bit (test).
+Where the time goes (``ans-debit bench sim``): on the 2-core AMD EPYC here, 112 x 112, the Embree cast
+about 1.8 ms a frame, the shading 0.55 ms in numpy and 0.28 ms compiled.
 """
 
 from __future__ import annotations
@@ -21,6 +24,25 @@ from mapping.frames import Pose2D, camera_to_world, pixel_rays
 
 from .camera import CameraConfig  # noqa: F401 (re-exported: the renderer's camera)
 from .scene import Scene, triangle_normals
+
+
+SHADINGS = ("compiled", "numpy")
+
+
+def default_shading() -> str:
+    """``compiled`` where numba imports, else ``numpy``; ``ANS_DEBIT_SHADING=numpy`` chooses numpy."""
+    import os
+
+    want = os.environ.get("ANS_DEBIT_SHADING", "").strip().lower()
+    if want == "numpy":
+        return "numpy"
+    try:
+        import numba  # noqa: F401
+    except ImportError:
+        if want == "compiled":
+            raise ValueError("ANS_DEBIT_SHADING=compiled needs numba: pip install numba") from None
+        return "numpy"
+    return "compiled"
 
 
 class Frame(tuple):
@@ -46,9 +68,14 @@ class Frame(tuple):
 class Renderer:
     """Renders one scene; create once per scene (it builds the BVH and packs the textures)."""
 
-    def __init__(self, scene: Scene, nthreads: int = 0):
+    def __init__(self, scene: Scene, nthreads: int = 0, shading: str | None = None):
         self.scene = scene
         self.nthreads = nthreads
+        self.shading = shading or default_shading()
+        """compiled (numba, one pass over the pixels) or numpy: the same colours, bit for bit."""
+        if self.shading not in SHADINGS:
+            raise ValueError(f"shading '{self.shading}' is not one of {', '.join(SHADINGS)}")
+        self._tables = None
         self._rc = o3d.t.geometry.RaycastingScene()
         self._rc.add_triangles(
             o3d.core.Tensor(np.ascontiguousarray(scene.vertices, np.float32)),
@@ -175,6 +202,63 @@ class Renderer:
         miss = ~hit
         prim[miss] = self._miss
         t.reshape(-1)[miss] = 0.0
+        # the side of each triangle that each camera sees (per view, per triangle: one small matmul)
+        back = (o.astype(np.float64) @ self._plane_n.T - self._plane_c) < 0  # (B, T + 1)
+        if self.shading == "compiled":
+            rgb = self._shade_compiled(prim, bary, hit, back)
+        else:
+            rgb = self._shade_numpy(prim, bary, hit, back)
+        rgb = rgb.reshape(B, H, W, 3)
+        depth = t.reshape(B, H, W)
+        return [Frame(rgb[i], depth[i]) for i in range(B)]
+
+    def _shade_compiled(self, prim, bary, hit, back) -> np.ndarray:
+        """``_shade_numpy``'s colours, bit for bit, in one compiled pass over the pixels (``_shading``)."""
+        try:
+            from ._shading import shade
+        except Exception as e:  # numba present but unusable here (e.g. no writable cache): the same colours
+            import warnings
+
+            warnings.warn(f"compiled shading unavailable ({e}); using numpy shading", RuntimeWarning, stacklevel=2)
+            self.shading = "numpy"
+            return self._shade_numpy(prim, bary, hit, back)
+
+        if self._tables is None:
+            cc = self._corner_color
+            self._tables = (
+                np.ascontiguousarray(np.stack(self._uvt)),
+                np.ascontiguousarray(np.stack(self._shade)),
+                np.ascontiguousarray(cc if cc is not None else np.zeros((1, 9), np.float32)),
+            )
+        uvt, shade_tab, cc = self._tables
+        out = np.empty((len(prim), 3), np.uint8)
+        shade(
+            prim,
+            np.ascontiguousarray(bary, np.float32),
+            hit,
+            back.reshape(-1),
+            len(prim) // len(back),
+            self._miss + 1,
+            uvt,
+            self._mh,
+            self._mw,
+            self._mh1,
+            self._mw1,
+            self._mwi,
+            self._moff,
+            self._atlas,
+            shade_tab,
+            self._lcol,
+            cc,
+            self._corner_color is not None,
+            out,
+        )
+        return out
+
+    def _shade_numpy(self, prim, bary, hit, back) -> np.ndarray:
+        """(N, 3) uint8 colours of the pixels' hits (``prim``, barycentric ``bary``; misses black), from the
+        per-triangle tables: a dozen gathers and element-wise passes."""
+        B = len(back)
         T = self._miss
         take = np.take
         a, b = np.ascontiguousarray(bary[:, 0]), np.ascontiguousarray(bary[:, 1])
@@ -188,9 +272,8 @@ class Renderer:
         ty = np.minimum((1.0 - v) * mh, take(self._mh1, prim)).astype(np.int64)
         texel = take(self._atlas, take(self._moff, prim) + ty * take(self._mwi, prim) + tx)
         albedo = texel.view(np.uint8).reshape(-1, 4)[:, :3]
-        # the side of each triangle that each camera sees (per view, per triangle: one small matmul)
-        back = (o.astype(np.float64) @ self._plane_n.T - self._plane_c) < 0  # (B, T + 1)
-        side = take(back.reshape(-1), prim + np.repeat(np.arange(B) * (T + 1), H * W)) if B > 1 else take(back[0], prim)
+        n = len(prim) // B
+        side = take(back.reshape(-1), prim + np.repeat(np.arange(B) * (T + 1), n)) if B > 1 else take(back[0], prim)
         sidx = prim + side * (T + 1)
         s0, ds1, ds2 = (take(x, sidx) for x in self._shade)
         sh = s0 + a * ds1 + b * ds2
@@ -200,6 +283,4 @@ class Renderer:
             shade *= cc[:, 0:3] * (1.0 - a - b)[:, None] + cc[:, 3:6] * a[:, None] + cc[:, 6:9] * b[:, None]
         rgb = np.minimum(albedo * shade, 255.0).astype(np.uint8)
         rgb[~hit] = 0
-        rgb = rgb.reshape(B, H, W, 3)
-        depth = t.reshape(B, H, W)
-        return [Frame(rgb[i], depth[i]) for i in range(B)]
+        return rgb
