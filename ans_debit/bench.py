@@ -63,7 +63,7 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
             by_shading[sh] = round(single, 1)
         elif sh == "numpy" or default_shading() == "compiled":
             other = Renderer(scene, shading=sh)
-            by_shading[sh] = round(timed(lambda i: other.render(poses[i % len(poses)], cam), 1), 1)
+            by_shading[sh] = round(timed(lambda i, o=other: o.render(poses[i % len(poses)], cam), 1), 1)
     # time split: the bare ray cast of the same rays, and each shading pass on its result
     T = r.camera_pose(poses[0], cam)
     dirs = r._cam_rays(cam) @ T[:3, :3].T.astype(np.float32)
@@ -79,7 +79,7 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
     shade_ms = {}
     for sh in by_shading:
         fn = r._shade_compiled if sh == "compiled" else r._shade_numpy
-        shade_ms[sh] = round(1000 / timed(lambda i: fn(prim, bary, hit, back), 1), 3)
+        shade_ms[sh] = round(1000 / timed(lambda i, f=fn: f(prim, bary, hit, back), 1), 3)
     return {
         "frames_per_s": round(single, 1),
         "frames_per_s_batched": round(batched, 1),

@@ -70,7 +70,10 @@ def test_apartment_views_are_textured_and_lit(apartment):
 def _views(scene, n, seed):
     rng = np.random.default_rng(seed)
     pts = scene.navgrid.sample_navigable(rng, n)
-    return [(Pose2D(float(p[0]), float(p[1]), float(rng.uniform(-np.pi, np.pi))), float(rng.uniform(-35, 35))) for p in pts]
+    out = []
+    for p in pts:
+        out.append((Pose2D(float(p[0]), float(p[1]), float(rng.uniform(-np.pi, np.pi))), float(rng.uniform(-35, 35))))
+    return out
 
 
 @pytest.mark.parametrize("kind", ["apartment", "corner colours", "glb"])

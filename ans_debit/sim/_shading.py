@@ -14,7 +14,7 @@ import numpy as np
 
 
 @nb.njit(cache=True, nogil=True)
-def shade(prim, bary, hit, side_tab, per_view, n_tab, uvt, mh, mw, mh1, mw1, mwi, moff, atlas, shade_tab, lcol, cc, has_cc, out):  # fmt: skip
+def shade(prim, bary, hit, side_tab, per_view, n_tab, uvt, mh, mw, mh1, mw1, mwi, moff, atlas, shade_tab, lcol, cc, has_cc, out):  # noqa: E501  # fmt: skip
     one = np.float32(1.0)
     top = np.float32(255.0)
     for i in range(prim.shape[0]):

@@ -25,7 +25,6 @@ from mapping.frames import Pose2D, camera_to_world, pixel_rays
 from .camera import CameraConfig  # noqa: F401 (re-exported: the renderer's camera)
 from .scene import Scene, triangle_normals
 
-
 SHADINGS = ("compiled", "numpy")
 
 
