@@ -25,13 +25,15 @@ def machine_info() -> dict:
 
 
 def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, width: int = 112, batch: int = 8) -> dict:
-    """Frames/s of RGB + depth rendering at ``width`` x ``width`` on one process, single views and batched,
-    plus the split between the Embree cast and the numpy shading."""
+    """Frames/s of RGB + depth rendering at ``width`` x ``width`` on one process: random views of the scene
+    (each frame's texels cold in the caches), an agent turning in place 10 deg a frame (its texels warm),
+    batched views, and with mipmaps; plus the split of a view's time between the Embree cast, the shading
+    (timed on a repeated view: warm caches) and the rest of a random view (its shading's cache misses)."""
     import open3d as o3d
 
     from mapping.frames import Pose2D
 
-    from .sim.render import SHADINGS, CameraConfig, Renderer, default_shading
+    from .sim.render import CameraConfig, Renderer
     from .sim.scenes import load_scene
 
     t0 = time.perf_counter()
@@ -56,15 +58,14 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
         return n / (time.perf_counter() - t)
 
     single = timed(lambda i: r.render(poses[i % len(poses)], cam), 1)
+    # an agent's frames follow each other (its textures stay in the caches): turning in place, 10 deg a frame
+    spins = [Pose2D(p.x, p.z, p.yaw + np.radians(10.0) * k) for p in poses[:8] for k in range(36)]
+    turning = timed(lambda i: r.render(spins[i % len(spins)], cam), 1)
+    mip = Renderer(scene, mipmaps=True)
+    mip_random = timed(lambda i: mip.render(poses[i % len(poses)], cam), 1)
+    mip_turning = timed(lambda i: mip.render(spins[i % len(spins)], cam), 1)
     batched = timed(lambda i: r.render_batch([poses[(i * batch + k) % len(poses)] for k in range(batch)], cam), batch)
-    by_shading = {}
-    for sh in SHADINGS:
-        if sh == r.shading:
-            by_shading[sh] = round(single, 1)
-        elif sh == "numpy" or default_shading() == "compiled":
-            other = Renderer(scene, shading=sh)
-            by_shading[sh] = round(timed(lambda i, o=other: o.render(poses[i % len(poses)], cam), 1), 1)
-    # time split: the bare ray cast of the same rays, and each shading pass on its result
+    # time split: the bare ray cast of the same rays, and the shading of its hits
     T = r.camera_pose(poses[0], cam)
     dirs = r._cam_rays(cam) @ T[:3, :3].T.astype(np.float32)
     rays = np.concatenate([np.repeat(T[None, :3, 3], len(dirs), 0), dirs], 1).astype(np.float32)
@@ -76,22 +77,19 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
     prim[~hit] = r._miss
     bary = res["primitive_uvs"].numpy().reshape(-1, 2)
     back = (T[None, :3, 3].astype(np.float64) @ r._plane_n.T - r._plane_c) < 0
-    shade_ms = {}
-    for sh in by_shading:
-        fn = r._shade_compiled if sh == "compiled" else r._shade_numpy
-        shade_ms[sh] = round(1000 / timed(lambda i, f=fn: f(prim, bary, hit, back), 1), 3)
+    shade_ms = round(1000 / timed(lambda i: r._colours(prim, bary, hit, back), 1), 3)
     return {
         "frames_per_s": round(single, 1),
+        "frames_per_s_turning_in_place": round(turning, 1),
         "frames_per_s_batched": round(batched, 1),
-        "shading": r.shading,
-        "frames_per_s_by_shading": by_shading,
+        "frames_per_s_mipmaps": {"random_views": round(mip_random, 1), "turning_in_place": round(mip_turning, 1)},
         "batch": batch,
         "resolution": [width, width],
         "outputs": ["rgb uint8", "depth float32"],
         "time_split_ms_per_frame": {
             "embree_cast": round(1000 / cast_fps, 3),
-            **{f"shading_{k}": v for k, v in shade_ms.items()},
-            "rest": round(1000 / single - 1000 / cast_fps - shade_ms[r.shading], 3),
+            "shading_repeated_view": shade_ms,
+            "rest_of_a_random_view": round(1000 / single - 1000 / cast_fps - shade_ms, 3),
         },
         "scene": scene_spec,
         "triangles": int(len(scene.triangles)),

@@ -43,6 +43,10 @@ class EnvConfig:
     """STOP within this geodesic distance of the goal is a success (metres)."""
     max_steps: int = 1000
     """Episode step cap."""
+    mipmaps: bool = False
+    """Render minified textures from box-filtered mip levels (``ans_debit.sim.render``; docs/sweeps.md "A
+    faster renderer"): distant walls and floors without the nearest-texel shimmer. Off: the images the
+    shipped mapper and encoder were trained on (mipmaps change about half the pixels of a view)."""
 
 
 @dataclass(frozen=True)
@@ -104,6 +108,7 @@ RESOLVED_KEYS = (
 """Recorded by the runner, refused by ``--set``."""
 
 ADDED_KEYS: dict[str, object] = {
+    "env.mipmaps": False,
     "agent.debit.range_calibration": None,
     "agent.debit.range_calibration_sha256": None,
     "agent.map.fusion": "max",

@@ -106,6 +106,7 @@ class ImageNavEnv(gym.Env):
         info_labels: bool = False,
         render_mode: str | None = None,
         num_train_scenes: int = 1000,
+        mipmaps: bool = False,
     ):
         super().__init__()
         if episodes is not None:
@@ -125,6 +126,7 @@ class ImageNavEnv(gym.Env):
         self.depth_sensor, self.info_labels = depth_sensor, info_labels
         self.render_mode = render_mode
         self.num_train_scenes = num_train_scenes
+        self.mipmaps = bool(mipmaps)
         H, W = camera.height_px, camera.width_px
         self.action_space = spaces.Discrete(self._n_actions())
         obs_spaces = {
@@ -151,7 +153,7 @@ class ImageNavEnv(gym.Env):
         key = id(scene)
         if key not in self._renderers:
             self._renderers.clear()
-            self._renderers[key] = Renderer(scene)
+            self._renderers[key] = Renderer(scene, mipmaps=self.mipmaps)
         return self._renderers[key]
 
     def _train_episode(self) -> Episode:

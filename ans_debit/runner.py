@@ -236,6 +236,7 @@ def new_env(cfg: RunConfig, depth_sensor: bool = True):
         odometry=cfg.env.odometry,
         success_distance_m=cfg.env.success_distance_m,
         depth_sensor=depth_sensor,
+        mipmaps=cfg.env.mipmaps,
     )
 
 

@@ -1,7 +1,6 @@
 import math
 
 import numpy as np
-import pytest
 
 from ans_debit.sim.render import CameraConfig, Renderer
 from mapping.frames import Pose2D, camera_to_world
@@ -76,39 +75,60 @@ def _views(scene, n, seed):
     return out
 
 
-@pytest.mark.parametrize("kind", ["apartment", "corner colours", "glb"])
-def test_compiled_shading_equals_numpy_shading_bit_for_bit(kind, apartment, empty_room):
-    """The numba pass (ans_debit.sim._shading) against the numpy one, the reference that the models were
-    trained on: every pixel of every view, pitched and level, single and batched, two cameras."""
-    pytest.importorskip("numba")
-    import dataclasses
-
-    if kind == "apartment":
-        scene = apartment
-    elif kind == "corner colours":  # meshes with vertex colours take the corner-colour factor
-        rng = np.random.default_rng(3)
-        cc = rng.uniform(0.2, 1.0, (len(empty_room.triangles), 3, 3)).astype(np.float32)
-        scene = dataclasses.replace(empty_room, corner_color=cc)
-    else:
-        from ans_debit.sim.scenes import load_scene
-
-        scene = load_scene("tests/data/simple_room.glb")
-    rc, rn = Renderer(scene, shading="compiled"), Renderer(scene, shading="numpy")
-    views = _views(scene, 24, 1)
-    for cam in (CameraConfig(), CameraConfig(hfov_deg=60, width_px=96, height_px=72)):
-        for pose, pitch in views:
-            a, b = rc.render(pose, cam, pitch), rn.render(pose, cam, pitch)
-            assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth), (kind, pose, pitch)
-        poses = [p for p, _ in views[:5]]
-        for a, b in zip(rc.render_batch(poses, cam), rn.render_batch(poses, cam)):
-            assert np.array_equal(a.rgb, b.rgb)
-    assert rc.render(views[0][0]).rgb.std() > 5  # views with texture and light, not black frames
+def test_mip_levels_are_box_filtered_halves_of_each_texture(apartment):
+    r = Renderer(apartment, mipmaps=True)
+    m = apartment.materials[0]
+    tex = m.texture.astype(np.float64)
+    h, w = tex.shape[:2]
+    tri = int(np.nonzero(apartment.tri_material == 0)[0][0])
+    L = r._n_levels
+    for j in (1, 2):
+        q = tri * L + j
+        assert (r._mh[q], r._mw[q]) == (h // 2**j, w // 2**j)
+        lvl = (
+            r._atlas[r._moff[q] : r._moff[q] + (h // 2**j) * (w // 2**j)]
+            .view(np.uint8)
+            .reshape(h // 2**j, w // 2**j, 4)
+        )
+        k = 2**j  # the reference: the mean of each k x k block of level 0
+        ref = tex[: h // k * k, : w // k * k].reshape(h // k, k, w // k, k, 3).mean((1, 3))
+        assert np.abs(lvl[..., :3] - ref).max() <= 1.0
+    q0 = tri * L
+    assert r._moff[q0] == Renderer(apartment)._moff[tri]  # level 0 is the texture itself, where it was
 
 
-def test_shading_choice(monkeypatch, empty_room):
-    from ans_debit.sim.render import default_shading
+def test_mip_level_follows_the_pixel_footprint_on_a_wall(empty_room):
+    """Facing a wall d metres away: the centre pixel's footprint is d / f metres, so its level is
+    round(log2(d / f x texels per metre)); near walls keep level 0 and render exactly as without mipmaps."""
+    import math
 
-    monkeypatch.setenv("ANS_DEBIT_SHADING", "numpy")
-    assert default_shading() == "numpy" and Renderer(empty_room).shading == "numpy"
-    with pytest.raises(ValueError, match="shading 'gpu' is not one of compiled, numpy"):
-        Renderer(empty_room, shading="gpu")
+    r = Renderer(empty_room, mipmaps=True)
+    f = 56.0 / math.tan(math.radians(79.0 / 2))  # the default camera: 112 px, HFOV 79 deg
+    for d in (0.3, 1.0, 1.74, 3.47, 5.5):  # levels 0, 0, 1 (log2 = 0.7), 2 (1.7), 2
+        T = camera_to_world(d, 2.0, math.pi / 2, 1.25, 0.0)  # looking along -X at the wall x = 0
+        res = r.cast(T[None, :3, 3], (T[:3, :3] @ np.array([0.0, 0.0, 1.0]))[None])
+        prim = res["primitive_ids"].astype(np.int64)
+        lvl = r._texture_level(prim, res["t_hit"], (T[:3, :3] @ np.array([0.0, 0.0, 1.0]))[None], np.array([True]), f)
+        density = r._texel_density[prim[0]]
+        want = min(max(int(math.floor(math.log2(d / f * density) + 0.5)), 0), r._tri_levels[prim[0]] - 1)
+        assert int(lvl[0]) == want, (d, density)
+    close = Pose2D(0.25, 2.0, math.pi / 2)  # 0.25 m from the wall: magnified, level 0 everywhere on it
+    a, b = Renderer(empty_room).render(close), r.render(close)
+    assert np.array_equal(a.depth, b.depth)
+    centre = (slice(40, 72), slice(40, 72))
+    assert np.array_equal(a.rgb[centre], b.rgb[centre])
+
+
+def test_mipmaps_reduce_the_shimmer_of_distant_textures(apartment):
+    """A 1 cm step changes a nearest-texel view of distant texture a lot (aliasing) and a mipmapped one less:
+    over 12 views, the mean frame-to-frame change is lower with mipmaps in most views and on average."""
+    r0, rm = Renderer(apartment), Renderer(apartment, mipmaps=True)
+    rng = np.random.default_rng(0)
+    ch0, chm = [], []
+    for p in apartment.navgrid.sample_navigable(rng, 12):
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        a, b = Pose2D(float(p[0]), float(p[1]), yaw), Pose2D(float(p[0]) + 0.01, float(p[1]) + 0.01, yaw + 0.003)
+        for r, acc in ((r0, ch0), (rm, chm)):
+            acc.append(np.abs(r.render(a).rgb.astype(float) - r.render(b).rgb).mean())
+    ch0, chm = np.array(ch0), np.array(chm)
+    assert chm.mean() < 0.9 * ch0.mean() and (chm < ch0).mean() >= 0.75, (ch0, chm)

@@ -21,7 +21,7 @@ def cmd_sim_view(args) -> int:
     scene = _scene_arg(args)
     grid = scene.navgrid
     rng = np.random.default_rng(args.seed)
-    r = Renderer(scene)
+    r = Renderer(scene, mipmaps=args.mipmaps)
     cam = CameraConfig(width_px=args.size, height_px=args.size)
     # spread the views over rooms when the scene has them
     pts = []
@@ -201,6 +201,7 @@ def _add_sim_and_bench(sub) -> None:
     v.add_argument("--views", type=_number(int, 1, 64), default=8, help="number of views, 1-64")
     v.add_argument("--size", type=_number(int, 16, 2048), default=224, help="view size in pixels, 16-2048")
     v.add_argument("--depth", action="store_true", help="also show the depth of each view")
+    v.add_argument("--mipmaps", action="store_true", help="sample minified textures from mip levels (env.mipmaps)")
     v.add_argument("--seed", type=SEED, default=0)
     v.set_defaults(func=cmd_sim_view)
 

@@ -8,11 +8,16 @@ is evaluated once per triangle corner at set-up: ambient + Lambertian from the t
 sees the side its centre is on). The procedural builder tessellates faces to <= 1 m so this per-vertex
 lighting stays smooth.
 
-Shading runs as one compiled pass over the pixels where numba is installed (``pip install
-'ans-debit[fast]'``, in the dev set-up; ``ans_debit.sim._shading``), else as a dozen gathers (``np.take``
-on contiguous per-triangle tables) and element-wise numpy passes: the same colours, bit for bit (test).
-Where the time goes (``ans-debit bench sim``): on the 2-core AMD EPYC here, 112 x 112, the Embree cast
-about 1.8 ms a frame, the shading 0.55 ms in numpy and 0.28 ms compiled.
+Where the time goes (``ans-debit bench sim``; 112 x 112 on the 2-core AMD EPYC here, random views): the
+Embree cast about 1.1-1.3 ms a frame, the shading (a dozen gathers, ``np.take`` on contiguous per-triangle
+tables, and element-wise numpy passes) 0.5 ms on a repeated view and about 0.75 ms on a new one, where its
+texel fetches miss the caches (the atlas of the procedural scenes is 37 MB). A compiled one-pass shading
+(numba) measured 0.28 ms on a repeated view but the same frames/s end to end (497 against 492 on 256
+random views), so it is not kept (docs/sweeps.md, "The renderer").
+
+Mipmaps (``mipmaps=True``, ``env.mipmaps``): each material's box-filtered halves, and per pixel the level
+whose texels match the pixel's footprint (``_texture_level``); magnified pixels keep level 0, the texture
+itself. Off by default: the shipped models were trained on nearest-texel images.
 """
 
 from __future__ import annotations
@@ -24,24 +29,6 @@ from mapping.frames import Pose2D, camera_to_world, pixel_rays
 
 from .camera import CameraConfig  # noqa: F401 (re-exported: the renderer's camera)
 from .scene import Scene, triangle_normals
-
-SHADINGS = ("compiled", "numpy")
-
-
-def default_shading() -> str:
-    """``compiled`` where numba imports, else ``numpy``; ``ANS_DEBIT_SHADING=numpy`` chooses numpy."""
-    import os
-
-    want = os.environ.get("ANS_DEBIT_SHADING", "").strip().lower()
-    if want == "numpy":
-        return "numpy"
-    try:
-        import numba  # noqa: F401
-    except ImportError:
-        if want == "compiled":
-            raise ValueError("ANS_DEBIT_SHADING=compiled needs numba: pip install numba") from None
-        return "numpy"
-    return "compiled"
 
 
 class Frame(tuple):
@@ -67,14 +54,11 @@ class Frame(tuple):
 class Renderer:
     """Renders one scene; create once per scene (it builds the BVH and packs the textures)."""
 
-    def __init__(self, scene: Scene, nthreads: int = 0, shading: str | None = None):
+    def __init__(self, scene: Scene, nthreads: int = 0, mipmaps: bool = False):
         self.scene = scene
         self.nthreads = nthreads
-        self.shading = shading or default_shading()
-        """compiled (numba, one pass over the pixels) or numpy: the same colours, bit for bit."""
-        if self.shading not in SHADINGS:
-            raise ValueError(f"shading '{self.shading}' is not one of {', '.join(SHADINGS)}")
-        self._tables = None
+        self.mipmaps = bool(mipmaps)
+        """Sample minified textures from box-filtered mip levels (``_texture_level``); False: level 0 only."""
         self._rc = o3d.t.geometry.RaycastingScene()
         self._rc.add_triangles(
             o3d.core.Tensor(np.ascontiguousarray(scene.vertices, np.float32)),
@@ -109,6 +93,11 @@ class Renderer:
         self._mh1, self._mw1 = self._mh - 1, self._mw - 1
         self._mwi = self._mw.astype(np.int64)
         self._moff = offs[mat].astype(np.int64)
+        # the texture tables above are indexed per pixel by "tq": the triangle (level 0), or with mipmaps
+        # triangle * n_levels + level, into tables of every triangle's material at every level
+        self._n_levels = 1
+        if self.mipmaps:
+            self._mip_tables(scene, mat, sizes)
         # Lighting is static, so it is evaluated once per triangle corner, for both sides of each triangle
         # (two-sided Lambert), and interpolated per pixel like the texture coordinates.
         V = scene.vertices.astype(np.float64)
@@ -146,6 +135,71 @@ class Renderer:
         if scene.corner_color is not None:
             self._corner_color = np.concatenate([scene.corner_color.reshape(T, 9), np.zeros((1, 9))]).astype(np.float32)
         self._rays_cache: dict = {}
+
+    def _mip_tables(self, scene: Scene, mat: np.ndarray, sizes: list) -> None:
+        """Mip levels of every material (each half the last, area-averaged: ``cv2.INTER_AREA``) appended to the
+        atlas after level 0, the (triangle, level) texture tables, and each triangle's texel density."""
+        import cv2
+
+        levels = []
+        for m in scene.materials:
+            lv = [m.texture]
+            while min(lv[-1].shape[:2]) > 1:
+                h, w = lv[-1].shape[:2]
+                lv.append(cv2.resize(lv[-1], (max(1, w // 2), max(1, h // 2)), interpolation=cv2.INTER_AREA))
+            levels.append(lv)
+        L = max(len(lv) for lv in levels)
+        n_mat = len(levels)
+        lh, lw, loff = (
+            np.zeros((n_mat, L), np.float32),
+            np.zeros((n_mat, L), np.float32),
+            np.zeros((n_mat, L), np.int64),
+        )
+        chunks, at = [self._atlas], len(self._atlas)
+        for k, lv in enumerate(levels):
+            for j in range(L):
+                img = lv[min(j, len(lv) - 1)]
+                lh[k, j], lw[k, j] = img.shape[:2]
+                if j == 0:
+                    continue  # level 0 stays where it is (offsets below)
+                if j < len(lv):
+                    rgba = np.concatenate([img.reshape(-1, 3), np.zeros((img.shape[0] * img.shape[1], 1), np.uint8)], 1)
+                    chunks.append(np.ascontiguousarray(rgba).view(np.uint32).reshape(-1))
+                    loff[k, j] = at
+                    at += len(chunks[-1])
+                else:
+                    loff[k, j] = loff[k, len(lv) - 1]
+        loff[:, 0] = np.cumsum([0] + [h * w for h, w in sizes])[:-1]
+        self._atlas = np.ascontiguousarray(np.concatenate(chunks))
+        self._mh, self._mw = lh[mat].reshape(-1), lw[mat].reshape(-1)
+        self._mh1, self._mw1 = self._mh - 1, self._mw - 1
+        self._mwi = self._mw.astype(np.int64)
+        self._moff = loff[mat].reshape(-1)
+        self._n_levels = L
+        self._tri_levels = np.array([len(levels[k]) for k in mat], np.int64)
+        # texels per metre of each triangle at level 0: sqrt(texel area / world area)
+        V = scene.vertices.astype(np.float64)[scene.triangles]
+        world = 0.5 * np.linalg.norm(np.cross(V[:, 1] - V[:, 0], V[:, 2] - V[:, 0]), axis=1)
+        hw = np.array(sizes, np.float64)[scene.tri_material]  # (T, 2): rows, columns of level 0
+        uv = scene.corner_uv.astype(np.float64) * hw[:, None, ::-1]
+        e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
+        texel = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+        self._texel_density = np.concatenate([np.sqrt(texel / np.maximum(world, 1e-12)), [0.0]])
+
+    def _texture_level(self, prim, t, dirs, hit, f_px: float) -> np.ndarray:
+        """Per pixel, the mip level whose texels match the pixel's footprint on the surface: the footprint is
+        depth / focal length (a pixel's width on the plane at that depth), widened by the surface's
+        obliquity to the ray as sqrt(1 / |cos|) (isotropic: the geometric mean of the stretched and the
+        unstretched axis, cos clamped at 0.05); level round(log2(footprint x texel density)), clipped to the
+        material's levels. Level 0 (every magnified pixel) is the texture itself."""
+        d = dirs.reshape(-1, 3).astype(np.float64)
+        cos = np.abs(np.einsum("ij,ij->i", self._plane_n[prim], d)) / np.linalg.norm(d, axis=1)
+        foot = t.reshape(-1) / f_px / np.sqrt(np.maximum(cos, 0.05))
+        with np.errstate(divide="ignore"):
+            lam = np.log2(foot * self._texel_density[prim])
+        lvl = np.clip(np.floor(lam + 0.5), 0, self._tri_levels[prim] - 1)
+        lvl[~hit] = 0
+        return lvl.astype(np.int64)
 
     def _cam_rays(self, camera: CameraConfig) -> np.ndarray:
         key = (camera.width_px, camera.height_px, camera.hfov_deg)
@@ -203,60 +257,20 @@ class Renderer:
         t.reshape(-1)[miss] = 0.0
         # the side of each triangle that each camera sees (per view, per triangle: one small matmul)
         back = (o.astype(np.float64) @ self._plane_n.T - self._plane_c) < 0  # (B, T + 1)
-        if self.shading == "compiled":
-            rgb = self._shade_compiled(prim, bary, hit, back)
-        else:
-            rgb = self._shade_numpy(prim, bary, hit, back)
+        tq = prim
+        if self.mipmaps:
+            f_px = camera.width_px / 2.0 / np.tan(np.radians(camera.hfov_deg) / 2.0)
+            tq = prim * self._n_levels + self._texture_level(prim, t, rays[..., 3:], hit, f_px)
+        rgb = self._colours(prim, bary, hit, back, tq)
         rgb = rgb.reshape(B, H, W, 3)
         depth = t.reshape(B, H, W)
         return [Frame(rgb[i], depth[i]) for i in range(B)]
 
-    def _shade_compiled(self, prim, bary, hit, back) -> np.ndarray:
-        """``_shade_numpy``'s colours, bit for bit, in one compiled pass over the pixels (``_shading``)."""
-        try:
-            from ._shading import shade
-        except Exception as e:  # numba present but unusable here (e.g. no writable cache): the same colours
-            import warnings
-
-            warnings.warn(f"compiled shading unavailable ({e}); using numpy shading", RuntimeWarning, stacklevel=2)
-            self.shading = "numpy"
-            return self._shade_numpy(prim, bary, hit, back)
-
-        if self._tables is None:
-            cc = self._corner_color
-            self._tables = (
-                np.ascontiguousarray(np.stack(self._uvt)),
-                np.ascontiguousarray(np.stack(self._shade)),
-                np.ascontiguousarray(cc if cc is not None else np.zeros((1, 9), np.float32)),
-            )
-        uvt, shade_tab, cc = self._tables
-        out = np.empty((len(prim), 3), np.uint8)
-        shade(
-            prim,
-            np.ascontiguousarray(bary, np.float32),
-            hit,
-            back.reshape(-1),
-            len(prim) // len(back),
-            self._miss + 1,
-            uvt,
-            self._mh,
-            self._mw,
-            self._mh1,
-            self._mw1,
-            self._mwi,
-            self._moff,
-            self._atlas,
-            shade_tab,
-            self._lcol,
-            cc,
-            self._corner_color is not None,
-            out,
-        )
-        return out
-
-    def _shade_numpy(self, prim, bary, hit, back) -> np.ndarray:
+    def _colours(self, prim, bary, hit, back, tq=None) -> np.ndarray:
         """(N, 3) uint8 colours of the pixels' hits (``prim``, barycentric ``bary``; misses black), from the
-        per-triangle tables: a dozen gathers and element-wise passes."""
+        per-triangle tables (the texture's by ``tq``, the triangle or its mip level's row; default ``prim``):
+        a dozen gathers and element-wise passes."""
+        tq = prim if tq is None else tq
         B = len(back)
         T = self._miss
         take = np.take
@@ -266,10 +280,10 @@ class Renderer:
         v = v0 + a * v1 + b * v2
         u -= np.floor(u)
         v -= np.floor(v)
-        mh, mw = take(self._mh, prim), take(self._mw, prim)
-        tx = np.minimum(u * mw, take(self._mw1, prim)).astype(np.int64)
-        ty = np.minimum((1.0 - v) * mh, take(self._mh1, prim)).astype(np.int64)
-        texel = take(self._atlas, take(self._moff, prim) + ty * take(self._mwi, prim) + tx)
+        mh, mw = take(self._mh, tq), take(self._mw, tq)
+        tx = np.minimum(u * mw, take(self._mw1, tq)).astype(np.int64)
+        ty = np.minimum((1.0 - v) * mh, take(self._mh1, tq)).astype(np.int64)
+        texel = take(self._atlas, take(self._moff, tq) + ty * take(self._mwi, tq) + tx)
         albedo = texel.view(np.uint8).reshape(-1, 4)[:, :3]
         n = len(prim) // B
         side = take(back.reshape(-1), prim + np.repeat(np.arange(B) * (T + 1), n)) if B > 1 else take(back[0], prim)
