@@ -96,8 +96,6 @@ class Renderer:
         # the texture tables above are indexed per pixel by "tq": the triangle (level 0), or with mipmaps
         # triangle * n_levels + level, into tables of every triangle's material at every level
         self._n_levels = 1
-        if self.mipmaps:
-            self._mip_tables(scene, mat, sizes)
         # Lighting is static, so it is evaluated once per triangle corner, for both sides of each triangle
         # (two-sided Lambert), and interpolated per pixel like the texture coordinates.
         V = scene.vertices.astype(np.float64)
@@ -135,6 +133,8 @@ class Renderer:
         if scene.corner_color is not None:
             self._corner_color = np.concatenate([scene.corner_color.reshape(T, 9), np.zeros((1, 9))]).astype(np.float32)
         self._rays_cache: dict = {}
+        if self.mipmaps:
+            self._mip_tables(scene, mat, sizes)
 
     def _mip_tables(self, scene: Scene, mat: np.ndarray, sizes: list) -> None:
         """Mip levels of every material (each half the last, area-averaged: ``cv2.INTER_AREA``) appended to the
@@ -184,7 +184,8 @@ class Renderer:
         uv = scene.corner_uv.astype(np.float64) * hw[:, None, ::-1]
         e1, e2 = uv[:, 1] - uv[:, 0], uv[:, 2] - uv[:, 0]
         texel = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-        self._texel_density = np.concatenate([np.sqrt(texel / np.maximum(world, 1e-12)), [0.0]])
+        self._texel_density = np.concatenate([np.sqrt(texel / np.maximum(world, 1e-12)), [0.0]]).astype(np.float32)
+        self._plane_n32 = self._plane_n.astype(np.float32)
 
     def _texture_level(self, prim, t, dirs, hit, f_px: float) -> np.ndarray:
         """Per pixel, the mip level whose texels match the pixel's footprint on the surface: the footprint is
@@ -192,14 +193,17 @@ class Renderer:
         obliquity to the ray as sqrt(1 / |cos|) (isotropic: the geometric mean of the stretched and the
         unstretched axis, cos clamped at 0.05); level round(log2(footprint x texel density)), clipped to the
         material's levels. Level 0 (every magnified pixel) is the texture itself."""
-        d = dirs.reshape(-1, 3).astype(np.float64)
-        cos = np.abs(np.einsum("ij,ij->i", self._plane_n[prim], d)) / np.linalg.norm(d, axis=1)
-        foot = t.reshape(-1) / f_px / np.sqrt(np.maximum(cos, 0.05))
+        d = dirs.reshape(-1, 3)
+        n = np.take(self._plane_n32, prim, axis=0)
+        cos = np.abs(n[:, 0] * d[:, 0] + n[:, 1] * d[:, 1] + n[:, 2] * d[:, 2])
+        cos /= np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+        # log2(footprint x density) = log2(t x density / f) - log2(max(cos, 0.05)) / 2, in float32
+        x = t.reshape(-1).astype(np.float32) * np.take(self._texel_density, prim) * np.float32(1.0 / f_px)
         with np.errstate(divide="ignore"):
-            lam = np.log2(foot * self._texel_density[prim])
-        lvl = np.clip(np.floor(lam + 0.5), 0, self._tri_levels[prim] - 1)
+            lam = np.log2(x) - np.float32(0.5) * np.log2(np.maximum(cos, np.float32(0.05)))
+        lvl = np.clip(np.floor(lam + np.float32(0.5)), 0, np.take(self._tri_levels, prim) - 1).astype(np.int64)
         lvl[~hit] = 0
-        return lvl.astype(np.int64)
+        return lvl
 
     def _cam_rays(self, camera: CameraConfig) -> np.ndarray:
         key = (camera.width_px, camera.height_px, camera.hfov_deg)
