@@ -37,6 +37,7 @@ def main(out: str = "docs/figures/mipmaps-112.png") -> None:
             ax[2 * row, k].set_title(f"{name}\nview {k}", fontsize=9)
             ax[2 * row + 1, k].imshow(change, cmap="magma", vmin=0, vmax=60, interpolation="nearest")
             ax[2 * row + 1, k].set_title(f"change under a 1 cm step: mean {change.mean():.2f}", fontsize=9)
+            print(f"{name}, view {k}: mean change {change.mean():.2f}")
     for a in ax.flat:
         a.set_axis_off()
     fig.suptitle("procedural:v1/10000, 112 x 112 (the agent's camera): without and with mipmaps", fontsize=11)
