@@ -178,6 +178,9 @@ def test_ray_tasks_give_the_lines_of_worker_processes_runs_and_forked_sweeps(tmp
     (tmp_path / "ray" / "episodes.jsonl").write_text("\n".join(lines[:1]) + "\n")
     run_episodes(cfg, tmp_path / "ray", workers=2, ray_address="local", resume=True, show_progress=False)
     assert (tmp_path / "ray" / "episodes.jsonl").read_text().splitlines() == lines
+    # episodes in lockstep inside each Ray task (--batch-episodes): the same lines
+    run_episodes(cfg, tmp_path / "ray-k2", workers=2, ray_address="local", batch_episodes=2, show_progress=False)
+    assert (tmp_path / "ray-k2" / "episodes.jsonl").read_text().splitlines() == lines
     ts = [0.2, 0.6]
     run_sweep(cfg, ts, tmp_path / "sw-procs", workers=2, show_progress=False)
     run_sweep(cfg, ts, tmp_path / "sw-ray", workers=2, ray_address="local", show_progress=False)
