@@ -211,6 +211,8 @@ def run_lockstep(
 
     if k < 1:
         raise ValueError(f"batch size {k} is below 1")
+    todo = list(todo)
+    k = max(1, min(k, len(todo)))
     scenes.keep_at_least(k + 1)  # every slot's scene stays loaded (a reload costs seconds)
     batcher = batcher or Batcher()
     pending = iter(todo)
