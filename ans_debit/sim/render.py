@@ -10,10 +10,9 @@ lighting stays smooth.
 
 Where the time goes (``ans-debit bench sim``; 112 x 112 on the 2-core AMD EPYC here, random views): the
 Embree cast about 1.1-1.3 ms a frame, the shading (a dozen gathers, ``np.take`` on contiguous per-triangle
-tables, and element-wise numpy passes) 0.5 ms on a repeated view and about 0.75 ms on a new one, where its
-texel fetches miss the caches (the atlas of the procedural scenes is 37 MB). A compiled one-pass shading
-(numba) measured 0.28 ms on a repeated view but the same frames/s end to end (497 against 492 on 256
-random views), so it is not kept (docs/sweeps.md, "The renderer").
+tables, and element-wise numpy passes) 0.5 ms on a repeated view and about 0.75 ms inside a render of a
+new view. A compiled one-pass shading (numba) measured 0.28 ms on a repeated view but the same frames/s end
+to end (497 against 492 on 256 random views), so it is not kept (docs/sweeps.md, "The renderer").
 
 Mipmaps (``mipmaps=True``, ``env.mipmaps``): each material's box-filtered halves, and per pixel the level
 whose texels match the pixel's footprint (``_texture_level``); magnified pixels keep level 0, the texture
