@@ -96,7 +96,7 @@ class Batcher:
 
     def __init__(self):
         self._debit: dict[int, ExactBatch] = {}
-        self._mapper: dict[int, ExactBatch] = {}
+        self._mapper: dict[tuple, ExactBatch] = {}
         self.seconds = {"perception": 0.0, "mapper": 0.0}
         self._pool = None
 
@@ -122,7 +122,7 @@ class Batcher:
         return self._debit[key]
 
     def _mapper_batch(self, model, level) -> ExactBatch:
-        key = id(model)
+        key = (id(model), level)
         if key not in self._mapper:
             self._mapper[key] = ExactBatch(
                 lambda frames: model.predict(np.stack(frames), level, rows=True),
