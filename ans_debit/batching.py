@@ -1,5 +1,6 @@
-"""Episodes in lockstep (``ans-debit run --batch-episodes K``): K episodes step together in one process, and
-each step's observations go through the goal detector and the learned mapper as one batch.
+"""Episodes in lockstep (``ans-debit run --batch-episodes K``; the loop is ``runner.run_lockstep``): K
+episodes step together in one process, and each step's observations go through the goal detector and the
+learned mapper as one batch (``Batcher``).
 
 Results are those of running the episodes one by one, bit for bit. Three things make that so:
 
@@ -20,11 +21,9 @@ Results are those of running the episodes one by one, bit for bit. Three things 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable
 
 import numpy as np
-
-from .config import RunConfig
 
 CHECKS = 3
 """Batches of a size computed both ways before that size runs batched."""
@@ -197,52 +196,3 @@ class Batcher:
                 sizes.update(eb.trusted)
             out[kind] = {str(k): v for k, v in sorted(sizes.items())}
         return out
-
-
-# ------------------------------------------------------------------------------------------ the lockstep loop
-def run_lockstep(
-    cfg: RunConfig, todo: Iterable[tuple[int, object]], k: int, batcher: Batcher | None = None
-) -> Iterator[dict]:
-    """Run the episodes ``todo`` ((index, Episode), in order) K at a time in lockstep; yield their records in
-    the order of ``todo`` (a finished episode's slot takes the next one at once; a record waits for those
-    before it). Each episode has its own environment (``runner.new_env``)."""
-    from .runner import EpisodeRun, new_env
-    from .sim import scenes
-
-    if k < 1:
-        raise ValueError(f"batch size {k} is below 1")
-    todo = list(todo)
-    k = max(1, min(k, len(todo)))
-    scenes.keep_at_least(k + 1)  # every slot's scene stays loaded (a reload costs seconds)
-    batcher = batcher or Batcher()
-    pending = iter(todo)
-    envs = [new_env(cfg) for _ in range(k)]
-    slots: list = [None] * k
-    order: list[int] = []
-    done: dict[int, dict] = {}
-
-    def fill(s: int) -> None:
-        nxt = next(pending, None)
-        if nxt is None:
-            slots[s] = None
-            return
-        i, ep = nxt
-        order.append(i)
-        slots[s] = EpisodeRun(cfg, i, ep, env=envs[s])
-
-    for s in range(k):
-        fill(s)
-    emitted = 0
-    while any(r is not None for r in slots):
-        active = [r for r in slots if r is not None]
-        batcher.prefetch(active)
-        for s, run in enumerate(slots):
-            if run is None:
-                continue
-            run.step()
-            if run.done:
-                done[run.index] = run.record()
-                fill(s)
-        while emitted < len(order) and order[emitted] in done:
-            yield done.pop(order[emitted])
-            emitted += 1

@@ -267,9 +267,9 @@ def bench_lockstep(ks: tuple[int, ...] = (1, 4, 16), episodes: int = 16, max_ste
     K = 1's (they must be identical), and which batch sizes the networks ran batched is reported."""
     from dataclasses import replace
 
-    from .batching import Batcher, run_lockstep
+    from .batching import Batcher
     from .config import RunConfig
-    from .runner import resolve
+    from .runner import resolve, run_lockstep
     from .sim.scenes import keep_at_least, load_scene
 
     base = RunConfig()

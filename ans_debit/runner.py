@@ -24,6 +24,7 @@ file itself, then every selected episode on its scene. The shipped sets are chec
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -338,6 +339,52 @@ def run_one(cfg: RunConfig, index: int, ep: Episode, recorder=None) -> dict:
     return run.record()
 
 
+def run_lockstep(cfg: RunConfig, todo, k: int, batcher=None) -> Iterator[dict]:
+    """Run the episodes ``todo`` ((index, Episode), in order) K at a time in lockstep; yield their records in
+    the order of ``todo`` (a finished episode's slot takes the next one at once; a record waits for those
+    before it). Each episode has its own environment (``new_env``); ``batcher``: a ``batching.Batcher``."""
+    from .batching import Batcher
+    from .sim import scenes
+
+    if k < 1:
+        raise ValueError(f"batch size {k} is below 1")
+    todo = list(todo)
+    k = max(1, min(k, len(todo)))
+    scenes.keep_at_least(k + 1)  # every slot's scene stays loaded (a reload costs seconds)
+    batcher = batcher or Batcher()
+    pending = iter(todo)
+    envs = [new_env(cfg) for _ in range(k)]
+    slots: list = [None] * k
+    order: list[int] = []
+    done: dict[int, dict] = {}
+
+    def fill(s: int) -> None:
+        nxt = next(pending, None)
+        if nxt is None:
+            slots[s] = None
+            return
+        i, ep = nxt
+        order.append(i)
+        slots[s] = EpisodeRun(cfg, i, ep, env=envs[s])
+
+    for s in range(k):
+        fill(s)
+    emitted = 0
+    while any(r is not None for r in slots):
+        active = [r for r in slots if r is not None]
+        batcher.prefetch(active)
+        for s, run in enumerate(slots):
+            if run is None:
+                continue
+            run.step()
+            if run.done:
+                done[run.index] = run.record()
+                fill(s)
+        while emitted < len(order) and order[emitted] in done:
+            yield done.pop(order[emitted])
+            emitted += 1
+
+
 _WORKER_CFG: RunConfig | None = None
 
 
@@ -356,8 +403,6 @@ def _worker_run(job):
 
 def _worker_run_lockstep(job):
     k, eps = job
-    from .batching import run_lockstep
-
     return list(run_lockstep(_WORKER_CFG, [(i, Episode.from_habitat(d)) for i, d in eps], k))
 
 
@@ -498,8 +543,6 @@ def _results(cfg, todo, workers, recorder, ray_address, batch_episodes):
     """The records of the episodes ``todo``, in its order, and the pool that makes them (or None)."""
     if not ray_address and (workers == 1 or len(todo) <= 1):
         if batch_episodes > 1:
-            from .batching import run_lockstep
-
             return run_lockstep(cfg, todo, batch_episodes), None
         return (run_one(cfg, i, e, recorder) for i, e in todo), None
     pool = make_pool(workers, ray_address, cfg)

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from ans_debit.batching import Batcher, ExactBatch, run_lockstep
+from ans_debit.batching import Batcher, ExactBatch
 from ans_debit.config import RunConfig
 from ans_debit.configtools import with_value
-from ans_debit.runner import resolve, run_episodes, run_one
+from ans_debit.runner import resolve, run_episodes, run_lockstep, run_one
 
 
 def make_cfg(**kw) -> RunConfig:
