@@ -149,9 +149,12 @@ def test_a_run_written_before_a_setting_existed_resumes_with_its_old_value(full_
     run = tmp_path / "run"
     shutil.copytree(full_run, run)
     cfg = json.loads((run / "config.json").read_text())
-    for key in ADDED_KEYS:
-        sec, sub, name = key.split(".")
-        del cfg[sec][sub][name]
+    for key in ADDED_KEYS:  # keys of any depth (env.mipmaps, agent.debit.range_calibration, ...)
+        *parents, name = key.split(".")
+        node = cfg
+        for p in parents:
+            node = node[p]
+        del node[name]
     (run / "config.json").write_text(json.dumps(cfg, indent=2) + "\n")
     (run / "summary.json").unlink()
     # a setting whose default has changed since (agent.map.fusion: max then, logodds now) must be given the
@@ -471,11 +474,13 @@ def test_ctrl_c_works_even_when_started_with_sigint_ignored(tmp_path):
 def test_sigterm_to_the_whole_process_group_with_workers_stops_cleanly_and_resumes(tmp_path, capsys):
     """`kill -TERM -PGID` (a service manager, a batch scheduler) reaches the worker processes too: the
     run still stops with its summary (multiprocessing.Pool hung here) and --resume finishes it."""
-    # three workers for three episodes: the first to finish waits for work, holding Pool's shared lock
+    # three workers for four episodes: the first to finish takes the fourth, the next to finish waits for work,
+    # holding Pool's shared lock; the fourth episode keeps the run going well past the first line (with three
+    # episodes on three workers, all three could end within the poll's 0.1 s and the run exit before the kill)
     args = [
         "run",
         "--episodes",
-        "3",
+        "4",
         "--mapper",
         "gt",
         "--pose",
@@ -493,7 +498,7 @@ def test_sigterm_to_the_whole_process_group_with_workers_stops_cleanly_and_resum
     os.killpg(p.pid, signal.SIGTERM)
     _, err = p.communicate(timeout=60)
     assert p.returncode == 143 and "interrupted" in err and "Traceback" not in err, err
-    assert 1 <= summary_of(run)["episodes"] < 3
+    assert 1 <= summary_of(run)["episodes"] < 4
     assert call(capsys, *args, "--out", run, "--resume")[0] == 0
     assert call(capsys, *args, "--out", tmp_path / "full")[0] == 0
     assert summary_of(run) == summary_of(tmp_path / "full")
