@@ -71,12 +71,7 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
     rays = np.concatenate([np.repeat(T[None, :3, 3], len(dirs), 0), dirs], 1).astype(np.float32)
     rt = o3d.core.Tensor(rays)
     cast_fps = timed(lambda i: r._rc.cast_rays(rt), 1)
-    res = r._rc.cast_rays(rt)
-    prim = res["primitive_ids"].numpy().reshape(-1).astype(np.int64)
-    hit = np.isfinite(res["t_hit"].numpy().reshape(-1))
-    prim[~hit] = r._miss
-    bary = res["primitive_uvs"].numpy().reshape(-1, 2)
-    back = (T[None, :3, 3].astype(np.float64) @ r._plane_n.T - r._plane_c) < 0
+    _, _, prim, bary, hit, back = r._hits(T[None], cam)
     shade_ms = round(1000 / timed(lambda i: r._colours(prim, bary, hit, back), 1), 3)
     return {
         "frames_per_s": round(single, 1),

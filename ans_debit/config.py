@@ -44,8 +44,8 @@ class EnvConfig:
     max_steps: int = 1000
     """Episode step cap."""
     mipmaps: bool = False
-    """Render minified textures from box-filtered mip levels (``ans_debit.sim.render``; docs/sweeps.md "A
-    faster renderer"): distant walls and floors without the nearest-texel shimmer. Off: the images the
+    """Render minified textures from box-filtered mip levels (``ans_debit.sim.render``; docs/sweeps.md, "The
+    renderer"): distant walls and floors without the nearest-texel shimmer. Off: the images the
     shipped mapper and encoder were trained on (mipmaps change about half the pixels of a view)."""
 
 

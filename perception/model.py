@@ -295,7 +295,7 @@ class Binocular(nn.Module):
         because its linears see one row a pair and a matrix-vector product rounds differently from a
         matrix product. Whether the batched part rounds as one-by-one calls is the kernels' business
         (``ans_debit.batching`` checks it on the machine before trusting it)."""
-        rep = self.head(self.decode(self.encode(obs_img), goal))
+        rep = self.binocular(obs_img, goal)
         return [self.rpev_head(rep[i : i + 1]) for i in range(rep.shape[0])]
 
     def rpev_pairs(self, images: torch.Tensor, obs_idx: torch.Tensor, goal_idx: torch.Tensor) -> RPEVOut:

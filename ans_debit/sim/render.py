@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
-from mapping.frames import Pose2D, camera_to_world, pixel_rays
+from mapping.frames import Pose2D, camera_to_world, focal_length_px, pixel_rays
 
 from .camera import CameraConfig  # noqa: F401 (re-exported: the renderer's camera)
 from .scene import Scene, triangle_normals
@@ -50,6 +50,12 @@ class Frame(tuple):
         return self[1]
 
 
+def _texels(rgb: np.ndarray) -> np.ndarray:
+    """(N, 3) uint8 colours -> (N,) uint32 atlas entries (RGB and a zero byte: one 4-byte texel each)."""
+    rgba = np.concatenate([rgb, np.zeros((len(rgb), 1), np.uint8)], 1)
+    return np.ascontiguousarray(rgba).view(np.uint32).reshape(-1)
+
+
 class Renderer:
     """Renders one scene; create once per scene (it builds the BVH and packs the textures)."""
 
@@ -66,9 +72,7 @@ class Renderer:
         # texture atlas: all materials flattened back to back
         sizes = [m.texture.shape[:2] for m in scene.materials]
         offs = np.cumsum([0] + [h * w for h, w in sizes])[:-1]
-        rgb = np.concatenate([m.texture.reshape(-1, 3) for m in scene.materials])
-        rgba = np.concatenate([rgb, np.zeros((len(rgb), 1), np.uint8)], 1)
-        self._atlas = np.ascontiguousarray(rgba).view(np.uint32).reshape(-1)  # one 4-byte texel per entry
+        self._atlas = _texels(np.concatenate([m.texture.reshape(-1, 3) for m in scene.materials]))
         T = len(scene.triangles)
         lt = scene.lighting
         # per-triangle tables, one row per triangle plus a last row for misses; contiguous so np.take is fast
@@ -162,8 +166,7 @@ class Renderer:
                 if j == 0:
                     continue  # level 0 stays where it is (offsets below)
                 if j < len(lv):
-                    rgba = np.concatenate([img.reshape(-1, 3), np.zeros((img.shape[0] * img.shape[1], 1), np.uint8)], 1)
-                    chunks.append(np.ascontiguousarray(rgba).view(np.uint32).reshape(-1))
+                    chunks.append(_texels(img.reshape(-1, 3)))
                     loff[k, j] = at
                     at += len(chunks[-1])
                 else:
@@ -175,7 +178,7 @@ class Renderer:
         self._mwi = self._mw.astype(np.int64)
         self._moff = loff[mat].reshape(-1)
         self._n_levels = L
-        self._tri_levels = np.array([len(levels[k]) for k in mat], np.int64)
+        self._tri_levels = np.array([len(lv) for lv in levels], np.int64)[mat]
         # texels per metre of each triangle at level 0: sqrt(texel area / world area)
         V = scene.vertices.astype(np.float64)[scene.triangles]
         world = 0.5 * np.linalg.norm(np.cross(V[:, 1] - V[:, 0], V[:, 2] - V[:, 0]), axis=1)
@@ -243,6 +246,21 @@ class Renderer:
         """Render B views: ``T_wc`` (B, 4, 4) -> B frames."""
         B = len(T_wc)
         H, W = camera.height_px, camera.width_px
+        rays, t, prim, bary, hit, back = self._hits(T_wc, camera)
+        tq = prim
+        if self.mipmaps:
+            f_px = focal_length_px(camera.width_px, camera.hfov_deg)
+            tq = prim * self._n_levels + self._texture_level(prim, t, rays[..., 3:], hit, f_px)
+        rgb = self._colours(prim, bary, hit, back, tq)
+        rgb = rgb.reshape(B, H, W, 3)
+        depth = t.reshape(B, H, W)
+        return [Frame(rgb[i], depth[i]) for i in range(B)]
+
+    def _hits(self, T_wc: np.ndarray, camera: CameraConfig) -> tuple:
+        """The cast of B views' pixel rays: (rays (B, N, 6), depth t (B, N), 0 where nothing is hit; the
+        triangle hit per pixel (misses: the extra last row); barycentrics (B N, 2); hit mask (B N,); per view
+        and triangle, whether the camera sees its back (B, T + 1))."""
+        B = len(T_wc)
         o = T_wc[:, :3, 3].astype(np.float32)  # (B, 3)
         # rays = [o, R @ d] for every pixel direction d, as one matmul: [d, 1] @ [[R^T, 0], [0, o]]
         M = np.zeros((B, 4, 6), np.float32)
@@ -260,14 +278,7 @@ class Renderer:
         t.reshape(-1)[miss] = 0.0
         # the side of each triangle that each camera sees (per view, per triangle: one small matmul)
         back = (o.astype(np.float64) @ self._plane_n.T - self._plane_c) < 0  # (B, T + 1)
-        tq = prim
-        if self.mipmaps:
-            f_px = camera.width_px / 2.0 / np.tan(np.radians(camera.hfov_deg) / 2.0)
-            tq = prim * self._n_levels + self._texture_level(prim, t, rays[..., 3:], hit, f_px)
-        rgb = self._colours(prim, bary, hit, back, tq)
-        rgb = rgb.reshape(B, H, W, 3)
-        depth = t.reshape(B, H, W)
-        return [Frame(rgb[i], depth[i]) for i in range(B)]
+        return rays, t, prim, bary, hit, back
 
     def _colours(self, prim, bary, hit, back, tq=None) -> np.ndarray:
         """(N, 3) uint8 colours of the pixels' hits (``prim``, barycentric ``bary``; misses black), from the
