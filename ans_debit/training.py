@@ -23,7 +23,8 @@ loss and its parts, learning rate, pairs/s, the share of time spent waiting for 
 masked reconstruction loss on fixed val pairs for CroCo), ``state.safetensors`` (+ ``.json``: the train
 state, every ``ckpt_every`` steps), ``model.safetensors`` + ``model.json`` (the final model and its card
 data: steps, pairs seen, training seconds summed over every start and resume, the hardware, the final
-evaluation), ``commands.txt`` (every command line that started or resumed the run), ``loss.png``.
+evaluation), ``commands.txt`` (every command line that started or resumed the run), ``loss.png``, and with
+``--init`` ``init.json`` (the checkpoint it started from as it was then: path, sha256, the stages on its card).
 ``--resume`` continues from the train state and refuses another config. ``ans-debit train export`` turns a
 finished run (and the runs it started from) into a shipped checkpoint with its card (``export``).
 
@@ -602,6 +603,10 @@ def train(
                 )
         elif rank == 0:
             atomic_write_text(cfg_path, dumps(doc, indent=2) + "\n")
+            if cfg.init:
+                # what the run started from, as it was then: the file at that path may be replaced later
+                # (a shipped checkpoint overwritten by this run's own export), its card with it
+                atomic_write_text(out / "init.json", dumps(init_record(cfg.init), indent=2) + "\n")
         if rank == 0 and command:
             with open(out / "commands.txt", "a") as fh:
                 fh.write(command + "\n")
@@ -845,12 +850,24 @@ def _stage(run: Path, command_of=None) -> dict:
         "final_eval": card.get("final_eval"),
     }
     if t["init"]:
-        try:
-            init = resolve(t["init"])
-        except CheckpointError:
-            init = Path(t["init"])
-        stage["init_sha256"] = _file_sha(init) if init.is_file() else None
+        rec = _init_json(run)
+        if rec is not None:
+            stage["init_sha256"] = rec.get("sha256")
+        else:  # a run from before init.json: the file's hash now
+            try:
+                init = resolve(t["init"])
+            except CheckpointError:
+                init = Path(t["init"])
+            stage["init_sha256"] = _file_sha(init) if init.is_file() else None
     return stage
+
+
+def _init_json(run: Path) -> dict | None:
+    try:
+        doc = json.loads((Path(run) / "init.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return doc if isinstance(doc, dict) else None
 
 
 def _file_sha(path: Path) -> str:
@@ -859,6 +876,23 @@ def _file_sha(path: Path) -> str:
         for chunk in iter(lambda: fh.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def init_record(init: str) -> dict:
+    """The checkpoint a run starts from (``--init``), recorded when it starts: its path, sha256 and the
+    stages on its card (None for a file without a card: a training run's own model, a foreign release)."""
+    from perception.checkpoints import CheckpointError, resolve
+
+    try:
+        path = resolve(init)
+    except CheckpointError:
+        path = Path(init)
+    rec = {"init": init, "path": str(path), "sha256": _file_sha(path) if path.is_file() else None, "card_stages": None}
+    if path.is_file() and not ((path.parent / "config.json").is_file() and (path.parent / "model.json").is_file()):
+        stages = (_sidecar(path).get("card") or {}).get("stages")
+        if isinstance(stages, list):
+            rec["card_stages"] = [e for e in stages if isinstance(e, dict)]
+    return rec
 
 
 def lineage(run: Path, command_of=None) -> list[dict]:
@@ -886,8 +920,22 @@ def lineage(run: Path, command_of=None) -> list[dict]:
             return stages
         if not (init.parent / "config.json").is_file() or not (init.parent / "model.json").is_file():
             # a shipped checkpoint carries its own stages on its card (a session that continues from the last
-            # committed checkpoint: its run directory is gone); a foreign one is recorded by its hash only
-            earlier = (_sidecar(init).get("card") or {}).get("stages") if init.is_file() else None
+            # committed checkpoint: its run directory is gone); a foreign one is recorded by its hash only.
+            # The card is the one recorded when the run started (init.json); a run from before that record
+            # reads the file now, and refuses it when it is this run's own export.
+            rec = _init_json(run)
+            if rec is not None:
+                earlier = rec.get("card_stages")
+            else:
+                earlier = (_sidecar(init).get("card") or {}).get("stages") if init.is_file() else None
+                if isinstance(earlier, list) and any(
+                    isinstance(e, dict) and e.get("run") == stage["run"] for e in earlier
+                ):
+                    raise UserError(
+                        f"'{init}', which run '{run}' started from, is now that run's own export (its card lists "
+                        "the run): restore the checkpoint it started from (for example with git checkout) and "
+                        "export again"
+                    )
             if isinstance(earlier, list):
                 stages[0]["init_card"] = str(init)
                 stages[:0] = [{**e, "from_card_of": str(init)} for e in earlier if isinstance(e, dict)]

@@ -339,6 +339,8 @@ def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path):
     assert [s["task"] for s in card2["stages"]] == ["croco", "rpev", "rpev"]
     assert [s.get("from_card_of") for s in card2["stages"]] == [str(out), str(out), None]
     assert card2["stages"][2]["init_card"] == str(out) and card2["total_pairs_seen"] == 3 * 2 * 4
+    rec = json.loads((tmp_path / "more" / "init.json").read_text())
+    assert rec["card_stages"] == card["stages"] and card2["stages"][2]["init_sha256"] == rec["sha256"]
     # user mistakes: one line each
     for args, msg in (
         ([str(tmp_path / "again"), "--out", str(out)], "already exists"),
@@ -696,3 +698,44 @@ def test_resume_check_reads_nested_settings_added_later():
     assert resume_difference(old, same) is None
     d = resume_difference(old, other)
     assert d is not None and d[0].endswith("goal_camera") and d[2] == "mixed"
+
+
+def test_lineage_keeps_the_card_the_run_started_from_when_that_file_is_replaced(tmp_path):
+    """A run continues a shipped checkpoint, whose file is later overwritten by the run's own export (the
+    ship step): exporting again must list the run once, with the hash of the file it started from."""
+    from ans_debit.errors import UserError
+    from ans_debit.training import _file_sha, init_record, lineage
+
+    ship = tmp_path / "ship" / "enc.safetensors"
+    ship.parent.mkdir()
+    ship.write_bytes(b"stage one weights")
+    earlier = {"run": "/gone/stage1", "task": "rpev", "steps": 5, "pairs_seen": 80, "train_seconds": 1.0}
+    ship.with_suffix(".json").write_text(json.dumps({"card": {"stages": [earlier]}}))
+    started_sha = _file_sha(ship)
+
+    def make_run(name, record):
+        run = tmp_path / name
+        run.mkdir()
+        train = {"task": "rpev", "seed": 3, "init": str(ship), "batch_size": 16}
+        (run / "config.json").write_text(json.dumps({"train": train, "data": {"group_views": 8}}))
+        (run / "model.json").write_text(json.dumps({"config": {"variant": "debit-n"}, "steps": 7, "train_seconds": 2.0}))
+        (run / "model.safetensors").write_bytes(b"x")
+        if record:
+            (run / "init.json").write_text(json.dumps(init_record(str(ship))))
+        return run
+
+    run, old = make_run("seg", True), make_run("old", False)
+    assert [s["run"] for s in lineage(run)] == ["/gone/stage1", str(run.resolve())]
+    assert [s["run"] for s in lineage(old)] == ["/gone/stage1", str(old.resolve())]
+    # the ship step: the run's export replaces the file it started from
+    own = lineage(run)
+    ship.write_bytes(b"stage two weights")
+    ship.with_suffix(".json").write_text(json.dumps({"card": {"stages": own}}))
+    again = lineage(run)
+    assert [s["run"] for s in again] == ["/gone/stage1", str(run.resolve())]
+    assert again[-1]["init_sha256"] == started_sha != _file_sha(ship)
+    assert sum(s["pairs_seen"] for s in again) == 80 + 7 * 16
+    # a run from before init.json cannot know what it started from: a one-line refusal, not a doubled stage
+    ship.with_suffix(".json").write_text(json.dumps({"card": {"stages": lineage(old)}}))
+    with pytest.raises(UserError, match="own export"):
+        lineage(old)
