@@ -151,3 +151,23 @@ def test_shipped_set_is_reproduced_by_its_committed_command(tmp_path):
     made = [e.to_habitat() for e in read_episodes(out)]
     shipped = [e.to_habitat() for e in shipped_episodes("val")][: len(made)]
     assert made == shipped
+
+
+def test_a_set_of_scenes_outside_the_splits_is_each_scene_generated_with_seed_plus_k(tmp_path):
+    """make-split --scene-ids A-B: scene k's episodes are those of generate on that scene with seed + k."""
+    from ans_debit.cli import main
+    from ans_debit.sim.episodes import EpisodeGenConfig, generate_episodes
+    from ans_debit.sim.render import Renderer
+    from ans_debit.sim.scenes import load_scene
+
+    out = tmp_path / "other.json.gz"
+    args = ["episodes", "make-split", "--scene-ids", "procedural:v1/50001-50002", "--per-bin", "1", "--seed", "7"]
+    assert main([*args, "--bins", "easy,medium", "--out", str(out)]) == 0
+    made = read_episodes(out)
+    assert [e.scene_id for e in made] == ["procedural:v1/50001"] * 2 + ["procedural:v1/50002"] * 2
+    assert all(e.episode_id.startswith(f"other-{e.scene_id.rsplit('/', 1)[1]}-") for e in made)
+    for k, sid in enumerate(("procedural:v1/50001", "procedural:v1/50002")):
+        scene = load_scene(sid)
+        want = generate_episodes(scene, 2, 7 + k, EpisodeGenConfig(bins=("easy", "medium")), renderer=Renderer(scene))
+        got = made[2 * k : 2 * k + 2]
+        assert [(e.start_pose, e.goal_pose) for e in got] == [(e.start_pose, e.goal_pose) for e in want]

@@ -66,14 +66,20 @@ def cmd_episodes_make_split(args) -> int:
     from ..sim.render import Renderer
     from ..sim.scenes import load_scene, split_scene_ids
 
+    if (args.split is None) == (args.scene_ids is None):
+        raise UserError("give either --split val|test or --scene-ids LIST (procedural scenes outside the splits)")
     out = _check_out(args.out)
-    ids = split_scene_ids(args.split)
-    if args.scenes > len(ids):
-        raise UserError(f"--scenes {args.scenes}: the {args.split} split has {len(ids)} scenes")
-    ids = ids[: args.scenes]
+    if args.scene_ids is not None:
+        ids = _procedural_ids(args.scene_ids)
+        name = "other"
+    else:
+        ids, name = split_scene_ids(args.split), args.split
+        if args.scenes > len(ids):
+            raise UserError(f"--scenes {args.scenes}: the {args.split} split has {len(ids)} scenes")
+        ids = ids[: args.scenes]
     gen = generate_instance_episodes if args.task == "instance_imagenav" else generate_episodes
     eps = []
-    for k, sid in enumerate(tqdm(ids, desc=f"{args.split} scenes", disable=None)):
+    for k, sid in enumerate(tqdm(ids, desc=f"{name} scenes", disable=None)):
         scene = load_scene(sid)
         eps += gen(
             scene,
@@ -81,11 +87,34 @@ def cmd_episodes_make_split(args) -> int:
             args.seed + k,
             EpisodeGenConfig(bins=args.bins),
             renderer=Renderer(scene),
-            id_prefix=f"{args.split}-{scene.meta['seed']}-",
+            id_prefix=f"{name}-{scene.meta['seed']}-",
         )
     _write_episodes(eps, out, write_episodes)
     print(f"wrote {len(eps)} episodes from {len(ids)} scenes to {out}")
     return 0
+
+
+def _procedural_ids(text: str) -> list[str]:
+    """``--scene-ids``: procedural scene ids, comma-separated (a range A-B of seeds stands for each seed)."""
+    from ..sim.procedural import SCENE_PREFIX as PROCEDURAL_PREFIX
+
+    ids = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        seeds = part[len(PROCEDURAL_PREFIX) :] if part.startswith(PROCEDURAL_PREFIX) else None
+        lo, _, hi = (seeds or "").partition("-")
+        if not (lo.isdigit() and (not hi or hi.isdigit())) or (hi and int(hi) < int(lo)):
+            raise UserError(
+                f"--scene-ids: '{part}' is not a procedural scene id; write {PROCEDURAL_PREFIX}<seed> or "
+                f"{PROCEDURAL_PREFIX}<first>-<last>, comma-separated"
+            )
+        ids += [f"{PROCEDURAL_PREFIX}{k}" for k in range(int(lo), int(hi or lo) + 1)]
+    if not ids:
+        raise UserError(f"--scene-ids names no scene; write {PROCEDURAL_PREFIX}<seed>, comma-separated")
+    if len(set(ids)) != len(ids):
+        raise UserError("--scene-ids names a scene twice")
+    return ids
 
 
 def cmd_episodes_info(args) -> int:
@@ -152,7 +181,13 @@ def _add_episodes(sub) -> None:
     g.add_argument("--task", type=task, default="imagenav")
     g.set_defaults(func=cmd_episodes_generate)
     ms = e.add_parser("make-split", help="the shipped episode set of a split (scenes of the split, per-bin counts)")
-    ms.add_argument("--split", type=_choice("split", ("val", "test")), required=True)
+    ms.add_argument("--split", type=_choice("split", ("val", "test")), default=None)
+    ms.add_argument(
+        "--scene-ids",
+        default=None,
+        help="instead of a split: procedural scenes, comma-separated, e.g. procedural:v1/50000-50013 "
+        "(scene k draws with seed + k, as a split's scenes do)",
+    )
     ms.add_argument("--task", type=task, default="imagenav")
     ms.add_argument("--scenes", type=_number(int, 1, 100), default=len(VAL_SEEDS))
     ms.add_argument("--per-bin", type=_number(int, 1, 100_000), default=10)
