@@ -583,6 +583,14 @@ def test_eval_mapper_reports_frames_and_whole_episode_maps(tmp_path, capsys):
     lab = res["by_label"]
     assert lab["visible"]["constant"]["explored_iou"] != lab["anticipated"]["constant"]["explored_iou"]
     assert res["by_label"]["visible"]["constant"]["frames"] == 12
+    # the labels against each other, and the bound that agreement puts on any one mapper
+    agree = res["label_agreement"]
+    assert set(agree) == {"depth_vs_visible", "depth_vs_anticipated", "visible_vs_anticipated"}
+    assert 0 < agree["depth_vs_visible"]["explored_iou"] < 1
+    assert agree["visible_vs_anticipated"]["explored_iou"] > agree["depth_vs_anticipated"]["explored_iou"]
+    for a, b in (("depth", "visible"), ("depth", "anticipated"), ("visible", "anticipated")):
+        for k in ("obstacle_iou", "explored_iou"):
+            assert lab[a][k] + lab[b][k] <= 1 + agree[f"{a}_vs_{b}"][k] + 0.05
     ep = res["episodes"]
     assert ep["count"] == 1 and ep["explored_area_error_m2"] is not None
     assert (tmp_path / "ev" / "mapper-frames.png").read_bytes()[:4] == b"\x89PNG"

@@ -126,6 +126,13 @@ def cmd_eval_mapper(args) -> int:
         }
         for k in LABELS
     }
+    # how far the labels agree with each other: one patch cannot score high against two labels that disagree
+    # (Jaccard distance is a metric: per frame IoU(P, A) + IoU(P, B) <= 1 + IoU(A, B))
+    res["label_agreement"] = {
+        f"{a}_vs_{b}": frame_metrics(frames[f"ego_{a}"], frames[f"ego_{b}"])
+        for i, a in enumerate(LABELS)
+        for b in LABELS[i + 1 :]
+    }
     res["seconds"] = round(_time.perf_counter() - t0, 1)
     out = Path(args.out) if args.out else None
     if out is not None:
