@@ -45,11 +45,12 @@ again when it falls below ``evidence_release`` times that level.
 
 Look before STOP (``agent.switch.confirm_stop``, either rule). Arrived at the target, the agent turns to
 face the goal camera's believed heading (the v-weighted mean of the sightings' goal orientations near the
-target) and STOPs once a view gives v > T with the goal within ``confirm_distance_m``, or, facing it, if the
-best such view gave ``confirm_ratio * T``. A view that sees the goal (v > T) but farther away refines the
-target: the agent seeks that view's estimate and looks again there (at most ``confirm_max_refines`` times
-in a row: most wrong STOPs are a metre or two off, not at the wrong place). Otherwise the place is rejected
-(no estimate within ``reject_radius_m`` of it counts again) and exploration resumes.
+target) and STOPs once a view gives v > T with the goal within ``confirm_distance_m`` (or, facing it, if the
+best such view gave ``confirm_ratio * T``: by default the oracle's 0.6, a detector's 1, which leaves only the
+first). A view that sees the goal (v > T) but farther away refines the target: the agent seeks that view's
+estimate and looks again there (at most ``confirm_max_refines`` times in a row: most wrong STOPs are a metre
+or two off, not at the wrong place). Otherwise the place is rejected (no estimate within
+``reject_radius_m`` of it counts again) and exploration resumes.
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ from perception.types import RPEV
 from planning.fmm import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP, FMMPlanner, disk
 
 from .belief import GoalBelief
-from .components import AgentConfig, BuildContext, build, check_name, sensors_of
+from .components import AgentConfig, BuildContext, build, check_name, sensors_of, with_confirm_ratio
 from .goal_object import ObjectSighting, footprint_point, sighting_from_rpev
 from .sim.camera import CameraConfig
 
@@ -112,7 +113,7 @@ class ANSAgent:
             raise ValueError(f"threshold {config.switch.threshold} is outside [0, 1]")
         if not 0.0 < config.turn_angle_deg <= 180.0:
             raise ValueError(f"turn_angle_deg {config.turn_angle_deg} is outside (0, 180]")
-        self.config = config
+        self.config = config = with_confirm_ratio(config)
         self.camera = camera
         self.task = task
         # Instance-ImageNav seeks the object (``ans_debit.goal_object``); with object=camera it is ImageNav's agent

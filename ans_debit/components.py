@@ -93,8 +93,12 @@ class SwitchConfig:
     false is the paper's agent."""
     confirm_distance_m: float = 1.0
     """The predicted distance to the goal camera that confirms a STOP (metres)."""
-    confirm_ratio: float = 0.6
-    """...or, once facing the goal's heading, the best view of the look gave v >= confirm_ratio * T."""
+    confirm_ratio: float | None = None
+    """...or, once facing the goal's heading, the best view of the look within ``confirm_distance_m`` gave
+    v >= confirm_ratio * T. None (the default): the perception's own (``CONFIRM_RATIOS``): 0.6 for the
+    oracle, whose v is the true v* and falls a little under T a step off the goal camera's spot; 1 for a
+    detector, where only a view with v > T confirms (DEBiT's weaker views made 3 of its 12 wrong STOPs on 56
+    val episodes and found no goal: docs/switch-and-stop.md). The run's config.json records the value used."""
     confirm_max_turns: int = 18
     """At most this many turns to face the goal's heading before judging the view."""
     reject_radius_m: float = 1.0
@@ -240,6 +244,20 @@ class AgentConfig:
     matching: MatchingConfig = field(default_factory=MatchingConfig)
     debit: DebitPerceptionConfig = field(default_factory=DebitPerceptionConfig)
     shortest_path: ShortestPathConfig = field(default_factory=ShortestPathConfig)
+
+
+CONFIRM_RATIOS = {"oracle": 0.6}
+"""``agent.switch.confirm_ratio`` when it is None, by perception (any other: 1, a view with v > T only)."""
+
+
+def with_confirm_ratio(cfg: AgentConfig) -> AgentConfig:
+    """``cfg`` with ``switch.confirm_ratio`` filled in from its perception where it is None."""
+    from dataclasses import replace
+
+    if cfg.switch.confirm_ratio is not None:
+        return cfg
+    ratio = CONFIRM_RATIOS.get(cfg.perception, 1.0)
+    return replace(cfg, switch=replace(cfg.switch, confirm_ratio=ratio))
 
 
 # --------------------------------------------------------------------------------------- components

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from .components import with_confirm_ratio
 from .config import ADDED_KEYS, CONFIG_VERSION, RunConfig, check
 from .configtools import ConfigError, first_difference, from_dict, to_dict
 from .episode_sets import content_sha256, stratified_order, train_episodes
@@ -118,6 +119,7 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
         selected_sha256=content_sha256(selected),
     )
     cfg = replace(cfg, episodes=resolved)
+    cfg = replace(cfg, agent=with_confirm_ratio(cfg.agent))  # recorded: the value the run used
     if cfg.agent.perception == "debit":
         cfg = replace(
             cfg,

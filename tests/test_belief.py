@@ -8,6 +8,7 @@ import pytest
 
 from ans_debit.agent import Mode
 from ans_debit.belief import GoalBelief
+from ans_debit.components import SwitchConfig
 from mapping.frames import GridSpec, Pose2D
 from perception.types import RPEV
 from planning.fmm import LEFT, RIGHT, STOP
@@ -129,6 +130,41 @@ def test_look_before_stop_turns_to_the_goal_heading_and_stops_only_on_confirmati
     c._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), right, 0.9))
     c.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), right, 0.1)
     assert _seek_at(c, P0) == RIGHT
+
+
+@pytest.mark.parametrize("ratio, stops", [(None, False), (0.6, True)])
+def test_a_weak_near_view_stops_only_with_a_confirm_ratio_below_one(ratio, stops):
+    """Facing the goal's heading, the best view of the look within the confirm distance gave v = 0.45 < T:
+    by default (ratio 1) that is no confirmation (the place is rejected); with ratio 0.6 it is (0.45 >= 0.3)."""
+    left = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    extra = {} if ratio is None else {"confirm_ratio": ratio}
+    a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_max_turns=2, **extra)
+    a._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
+    a.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), left, 0.45)
+    assert _seek_at(a, P0) == LEFT and _seek_at(a, Pose2D(0.0, 0.0, 0.17)) == LEFT
+    out = _seek_at(a, Pose2D(0.0, 0.0, 0.35))  # two turns spent
+    if stops:
+        assert out == STOP and a.mode == Mode.STOP and a.rejections == 0
+    else:
+        assert out is None and a.mode == Mode.EXPLORE and a.rejections == 1
+
+
+def test_the_confirm_ratio_left_unset_is_the_perceptions_own_and_the_run_records_it():
+    from dataclasses import replace
+
+    from ans_debit.components import AgentConfig, with_confirm_ratio
+    from ans_debit.config import RunConfig
+    from ans_debit.runner import resolve
+
+    ratio = {p: with_confirm_ratio(AgentConfig(perception=p)).switch.confirm_ratio for p in ("oracle", "debit", "none")}
+    assert ratio == {"oracle": 0.6, "debit": 1.0, "none": 1.0}
+    mine = AgentConfig(perception="oracle", switch=SwitchConfig(confirm_ratio=0.8))
+    assert with_confirm_ratio(mine) is mine
+    assert make().config.switch.confirm_ratio == 1.0  # the agent fills it in itself
+    base = RunConfig()
+    cfg = replace(base, agent=replace(base.agent, perception="oracle", mapper="gt", pose="gt"))
+    cfg = replace(cfg, episodes=replace(cfg.episodes, num_episodes=1))
+    assert resolve(cfg)[0].agent.switch.confirm_ratio == 0.6
 
 
 @pytest.mark.parametrize("rule", ["first", "evidence"])

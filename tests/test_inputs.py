@@ -293,7 +293,10 @@ NUMERIC = [
     (["episodes", "make-split", "--split", "val", "--per-bin", "-1", "--out", "x.json.gz"], "--per-bin"),
     (["episodes", "make-split", "--out", "x.json.gz"], "give either --split val|test or --scene-ids LIST"),
     (["episodes", "make-split", "--split", "val", "--scene-ids", "procedural:v1/1", "--out", "x.json.gz"], "either"),
-    (["episodes", "make-split", "--scene-ids", "procedural:v1/9-3", "--out", "x.json.gz"], "'procedural:v1/9-3' is not"),
+    (
+        ["episodes", "make-split", "--scene-ids", "procedural:v1/9-3", "--out", "x.json.gz"],
+        "'procedural:v1/9-3' is not",
+    ),
     (["episodes", "make-split", "--scene-ids", "room.glb", "--out", "x.json.gz"], "'room.glb' is not a procedural"),
     (["episodes", "make-split", "--scene-ids", "procedural:v1/4,procedural:v1/3-5", "--out", "x.json.gz"], "twice"),
     (["bench", "planner", "--repeats", "0"], "--repeats: 0 is outside"),

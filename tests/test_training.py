@@ -718,7 +718,9 @@ def test_lineage_keeps_the_card_the_run_started_from_when_that_file_is_replaced(
         run.mkdir()
         train = {"task": "rpev", "seed": 3, "init": str(ship), "batch_size": 16}
         (run / "config.json").write_text(json.dumps({"train": train, "data": {"group_views": 8}}))
-        (run / "model.json").write_text(json.dumps({"config": {"variant": "debit-n"}, "steps": 7, "train_seconds": 2.0}))
+        (run / "model.json").write_text(
+            json.dumps({"config": {"variant": "debit-n"}, "steps": 7, "train_seconds": 2.0})
+        )
         (run / "model.safetensors").write_bytes(b"x")
         if record:
             (run / "init.json").write_text(json.dumps(init_record(str(ship))))
