@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -252,8 +252,6 @@ CONFIRM_RATIOS = {"oracle": 0.6}
 
 def with_confirm_ratio(cfg: AgentConfig) -> AgentConfig:
     """``cfg`` with ``switch.confirm_ratio`` filled in from its perception where it is None."""
-    from dataclasses import replace
-
     if cfg.switch.confirm_ratio is not None:
         return cfg
     ratio = CONFIRM_RATIOS.get(cfg.perception, 1.0)

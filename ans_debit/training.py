@@ -822,8 +822,6 @@ def get_key(doc: dict, key: str):
 
 def _stage(run: Path, command_of=None) -> dict:
     """The card data of one finished training run."""
-    from perception.checkpoints import CheckpointError, resolve
-
     doc = json.loads((run / "config.json").read_text())
     card = json.loads((run / "model.json").read_text())
     t = doc["train"]
@@ -854,12 +852,24 @@ def _stage(run: Path, command_of=None) -> dict:
         if rec is not None:
             stage["init_sha256"] = rec.get("sha256")
         else:  # a run from before init.json: the file's hash now
-            try:
-                init = resolve(t["init"])
-            except CheckpointError:
-                init = Path(t["init"])
+            init = _init_path(t["init"])
             stage["init_sha256"] = _file_sha(init) if init.is_file() else None
     return stage
+
+
+def _init_path(init: str) -> Path:
+    """The file a run's ``--init`` names (as given where it does not resolve)."""
+    from perception.checkpoints import CheckpointError, resolve
+
+    try:
+        return resolve(init)
+    except CheckpointError:
+        return Path(init)
+
+
+def _is_run_model(path: Path) -> bool:
+    """Whether ``path`` is a training run's own model (its run directory beside it), not a shipped file."""
+    return (path.parent / "config.json").is_file() and (path.parent / "model.json").is_file()
 
 
 def _init_json(run: Path) -> dict | None:
@@ -881,14 +891,9 @@ def _file_sha(path: Path) -> str:
 def init_record(init: str) -> dict:
     """The checkpoint a run starts from (``--init``), recorded when it starts: its path, sha256 and the
     stages on its card (None for a file without a card: a training run's own model, a foreign release)."""
-    from perception.checkpoints import CheckpointError, resolve
-
-    try:
-        path = resolve(init)
-    except CheckpointError:
-        path = Path(init)
+    path = _init_path(init)
     rec = {"init": init, "path": str(path), "sha256": _file_sha(path) if path.is_file() else None, "card_stages": None}
-    if path.is_file() and not ((path.parent / "config.json").is_file() and (path.parent / "model.json").is_file()):
+    if path.is_file() and not _is_run_model(path):
         stages = (_sidecar(path).get("card") or {}).get("stages")
         if isinstance(stages, list):
             rec["card_stages"] = [e for e in stages if isinstance(e, dict)]
@@ -918,7 +923,7 @@ def lineage(run: Path, command_of=None) -> list[dict]:
             init = resolve(stage["init"])
         except CheckpointError:
             return stages
-        if not (init.parent / "config.json").is_file() or not (init.parent / "model.json").is_file():
+        if not _is_run_model(init):
             # a shipped checkpoint carries its own stages on its card (a session that continues from the last
             # committed checkpoint: its run directory is gone); a foreign one is recorded by its hash only.
             # The card is the one recorded when the run started (init.json); a run from before that record

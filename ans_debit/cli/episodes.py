@@ -96,22 +96,22 @@ def cmd_episodes_make_split(args) -> int:
 
 def _procedural_ids(text: str) -> list[str]:
     """``--scene-ids``: procedural scene ids, comma-separated (a range A-B of seeds stands for each seed)."""
-    from ..sim.procedural import SCENE_PREFIX as PROCEDURAL_PREFIX
+    from ..sim.procedural import SCENE_PREFIX, scene_id_for
 
     ids = []
     for part in (p.strip() for p in text.split(",")):
         if not part:
             continue
-        seeds = part[len(PROCEDURAL_PREFIX) :] if part.startswith(PROCEDURAL_PREFIX) else None
+        seeds = part[len(SCENE_PREFIX) :] if part.startswith(SCENE_PREFIX) else None
         lo, _, hi = (seeds or "").partition("-")
         if not (lo.isdigit() and (not hi or hi.isdigit())) or (hi and int(hi) < int(lo)):
             raise UserError(
-                f"--scene-ids: '{part}' is not a procedural scene id; write {PROCEDURAL_PREFIX}<seed> or "
-                f"{PROCEDURAL_PREFIX}<first>-<last>, comma-separated"
+                f"--scene-ids: '{part}' is not a procedural scene id; write {SCENE_PREFIX}<seed> or "
+                f"{SCENE_PREFIX}<first>-<last>, comma-separated"
             )
-        ids += [f"{PROCEDURAL_PREFIX}{k}" for k in range(int(lo), int(hi or lo) + 1)]
+        ids += [scene_id_for(k) for k in range(int(lo), int(hi or lo) + 1)]
     if not ids:
-        raise UserError(f"--scene-ids names no scene; write {PROCEDURAL_PREFIX}<seed>, comma-separated")
+        raise UserError(f"--scene-ids names no scene; write {SCENE_PREFIX}<seed>, comma-separated")
     if len(set(ids)) != len(ids):
         raise UserError("--scene-ids names a scene twice")
     return ids
