@@ -446,11 +446,18 @@ class ANSAgent:
         """Turn to face the goal's believed heading; STOP as soon as a view gives v > T with the goal within
         ``confirm_distance_m``, or once facing it if the best such view on the way gave v >= ``confirm_ratio``
         * T (standing a little off the goal camera's spot, the truth itself is often below T); otherwise
-        reject the place (``reject_radius_m``) and go back to exploring (None)."""
+        reject the place (``reject_radius_m``) and go back to exploring (None). With ``confirm_facing`` only
+        the views facing the heading (within half a turn) confirm; the views on the way may still refine."""
         cfg = self.config.switch
         c = self.confirm
         r = self.last_rpev
-        near = r is not None and self._view_distance(pose, r) <= cfg.confirm_distance_m
+        turn = None  # the turn that faces the goal's believed heading, None once facing it (or given up)
+        if c["yaw"] is not None and c["turns"] < cfg.confirm_max_turns:
+            err = (c["yaw"] - pose.yaw + math.pi) % (2 * math.pi) - math.pi
+            if abs(math.degrees(err)) > self.config.turn_angle_deg / 2:
+                turn = LEFT if err > 0 else RIGHT
+        judged = turn is None or not cfg.confirm_facing  # a view that may confirm
+        near = r is not None and judged and self._view_distance(pose, r) <= cfg.confirm_distance_m
         if near and self._over(r.v):
             self.mode = Mode.STOP
             return STOP
@@ -458,11 +465,9 @@ class ANSAgent:
             return self._refine(pose, r)
         if near:
             c["best"] = max(c.get("best", 0.0), float(r.v))
-        if c["yaw"] is not None and c["turns"] < cfg.confirm_max_turns:
-            err = (c["yaw"] - pose.yaw + math.pi) % (2 * math.pi) - math.pi
-            if abs(math.degrees(err)) > self.config.turn_angle_deg / 2:
-                c["turns"] += 1
-                return LEFT if err > 0 else RIGHT
+        if turn is not None:
+            c["turns"] += 1
+            return turn
         if self._over(c.get("best", 0.0), "confirm_ratio", strict=False):
             self.mode = Mode.STOP
             return STOP

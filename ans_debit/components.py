@@ -99,6 +99,10 @@ class SwitchConfig:
     oracle, whose v is the true v* and falls a little under T a step off the goal camera's spot; 1 for a
     detector, where only a view with v > T confirms (DEBiT's weaker views made 3 of its 12 wrong STOPs on 56
     val episodes and found no goal: docs/switch-and-stop.md). The run's config.json records the value used."""
+    confirm_facing: bool = False
+    """Look before STOP: only a view facing the goal's believed heading (within half a turn; any view once
+    ``confirm_max_turns`` are spent, or where no heading is known) confirms a STOP or counts toward
+    ``confirm_ratio``. False: any view of the look, the first one on arrival included."""
     confirm_max_turns: int = 18
     """At most this many turns to face the goal's heading before judging the view."""
     reject_radius_m: float = 1.0

@@ -149,6 +149,29 @@ def test_a_weak_near_view_stops_only_with_a_confirm_ratio_below_one(ratio, stops
         assert out is None and a.mode == Mode.EXPLORE and a.rejections == 1
 
 
+@pytest.mark.parametrize("facing", [False, True])
+def test_with_confirm_facing_only_a_view_facing_the_goal_heading_confirms(facing):
+    """Arriving facing away from the goal's believed heading (90 deg to the left), the first view gives
+    v = 0.9, 0.3 m away: it STOPs at once by default; with ``confirm_facing`` it turns instead, and facing
+    the heading the view decides (v 0.4 < T: rejected; and 0.9 there: STOP)."""
+    left = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    for facing_v, stops in ((0.4, False), (0.9, True)):
+        a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_facing=facing)
+        a._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
+        a.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9)  # on arrival: v > T, near, facing away
+        out = _seek_at(a, P0)
+        if not facing:
+            assert out == STOP and a.mode == Mode.STOP
+            return
+        assert out == LEFT and a.mode == Mode.SEEK
+        for k in range(8):  # turning: the views on the way (v 0.9, near) confirm nothing
+            assert _seek_at(a, Pose2D(0.0, 0.0, math.radians(10 * (k + 1)))) == LEFT
+        a.last_rpev = RPEV(np.array([0.0, 0.0, 0.2]), np.eye(3), facing_v)
+        out = _seek_at(a, Pose2D(0.0, 0.0, math.pi / 2))
+        assert (out == STOP) is stops and a.rejections == (0 if stops else 1)
+        assert a.mode == (Mode.STOP if stops else Mode.EXPLORE)
+
+
 def test_the_confirm_ratio_left_unset_is_the_perceptions_own_and_the_run_records_it():
     from dataclasses import replace
 
