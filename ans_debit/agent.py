@@ -71,6 +71,8 @@ from .components import AgentConfig, BuildContext, build, check_name, sensors_of
 from .goal_object import ObjectSighting, footprint_point, sighting_from_rpev
 from .sim.camera import CameraConfig
 
+APPROACH_MAX_STEPS = 20  # confirm_approach: the most steps of the walk to a confirmed estimate before STOP
+
 
 class Mode(str, Enum):
     """The navigator's mode (a str, so it compares equal to and serialises as its value)."""
@@ -165,6 +167,7 @@ class ANSAgent:
         self.confirm: dict | None = None
         self.rejections = 0
         self.refines = 0  # refinements in a row of the look before STOP (reset by a rejection)
+        self.approaching = 0  # confirmed: steps walked so far to the confirming view's estimate (confirm_approach)
         self.object_sightings: list[tuple[ObjectSighting, float]] = []  # fused into the object estimate, weights
         self.object_confirmed = False  # a close sighting agreed with the target (instance.confirm_range_m)
         self.pitch_deg = 0.0  # the agent's belief of its camera tilt (LOOK_UP / LOOK_DOWN)
@@ -320,8 +323,8 @@ class ANSAgent:
             self.since_support = 0
         else:
             self.since_support += 1
-        if self.confirm is not None:
-            return  # judging a place: the look before STOP decides
+        if self.confirm is not None or self.approaching:
+            return  # judging a place (the look before STOP decides), or walking to a confirmed one
         peak, xz = self.belief.peak()
         level = cfg.evidence_level * max(T, 1e-3)
         if self.mode == Mode.EXPLORE and xz is not None and peak >= level:
@@ -459,6 +462,8 @@ class ANSAgent:
         judged = turn is None or not cfg.confirm_facing  # a view that may confirm
         near = r is not None and judged and self._view_distance(pose, r) <= cfg.confirm_distance_m
         if near and self._over(r.v):
+            if cfg.confirm_approach and not self.object_mode and self._view_distance(pose, r) > cfg.stop_distance_m:
+                return self._approach(pose, r)
             self.mode = Mode.STOP
             return STOP
         if r is not None and self.refines < cfg.confirm_max_refines and self._over(r.v):
@@ -477,6 +482,14 @@ class ANSAgent:
         self.confirm, self.mode, self.fused, self.fused_w = None, Mode.EXPLORE, None, 0.0
         self.object_sightings, self.object_confirmed = [], False
         return None
+
+    def _approach(self, pose: Pose2D, rpev: RPEV) -> int | None:
+        """Confirmed, the goal placed farther than ``stop_distance_m``: walk to this view's estimate and STOP
+        there without another look (``confirm_approach``; at once where the planner finds no way to it, or
+        after ``APPROACH_MAX_STEPS``). Later sightings go on refining the estimate on the way."""
+        self.confirm, self.approaching, self.mode = None, 1, Mode.SEEK
+        self.fused, self.fused_w = np.array(goal_point_from_t(pose, rpev.t)), max(float(rpev.v), 1e-3)
+        return self._seek(pose, self._cell(pose))
 
     def _refine(self, pose: Pose2D, rpev: RPEV) -> int | None:
         """The look saw the goal, farther than the confirm distance: seek this view's estimate instead (the
@@ -507,7 +520,13 @@ class ANSAgent:
         dist_m = out.distance_cells * self.map.spec.resolution_m
         straight = math.hypot(pose.x - self.fused[0], pose.z - self.fused[1])
         # reached: by the planner's distance, or (goal inside mapped obstacles) by the straight-line one
-        if dist_m < cfg.stop_distance_m or straight < (0.5 if out.reachable else 1.0) * cfg.stop_distance_m:
+        reached = dist_m < cfg.stop_distance_m or straight < (0.5 if out.reachable else 1.0) * cfg.stop_distance_m
+        if self.approaching:  # (a bounded walk: a confirmed goal is not given up)
+            if reached or not out.reachable or self.approaching > APPROACH_MAX_STEPS:
+                self.mode = Mode.STOP
+                return STOP
+            self.approaching += 1
+        if reached:
             if cfg.confirm_stop and self.object_mode != "gt" and not self.object_confirmed:
                 # (the oracle's footprint needs no second look; a close sighting of the object was one)
                 yaw = self._goal_heading() if not self.object_mode else self._bearing(pose, self.fused)

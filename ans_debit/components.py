@@ -103,6 +103,10 @@ class SwitchConfig:
     """Look before STOP: only a view facing the goal's believed heading (within half a turn; any view once
     ``confirm_max_turns`` are spent, or where no heading is known) confirms a STOP or counts toward
     ``confirm_ratio``. False: any view of the look, the first one on arrival included."""
+    confirm_approach: bool = False
+    """Look before STOP: a confirming view that places the goal farther than ``stop_distance_m`` sends the
+    agent to that view's estimate first, where it STOPs without another look (at once if the planner finds
+    no way there). False: STOP where the confirming view was seen."""
     confirm_max_turns: int = 18
     """At most this many turns to face the goal's heading before judging the view."""
     reject_radius_m: float = 1.0

@@ -11,7 +11,7 @@ from ans_debit.belief import GoalBelief
 from ans_debit.components import SwitchConfig
 from mapping.frames import GridSpec, Pose2D
 from perception.types import RPEV
-from planning.fmm import LEFT, RIGHT, STOP
+from planning.fmm import FORWARD, LEFT, RIGHT, STOP
 from tests.test_switch import P0, T, _seek_at, est, make
 
 SPEC = GridSpec(-5.0, -5.0, 0.1, 100, 100)
@@ -170,6 +170,25 @@ def test_with_confirm_facing_only_a_view_facing_the_goal_heading_confirms(facing
         out = _seek_at(a, Pose2D(0.0, 0.0, math.pi / 2))
         assert (out == STOP) is stops and a.rejections == (0 if stops else 1)
         assert a.mode == (Mode.STOP if stops else Mode.EXPLORE)
+
+
+@pytest.mark.parametrize("approach", [False, True])
+def test_with_confirm_approach_a_confirmed_goal_farther_on_is_walked_to_before_stop(approach):
+    """Arrived at the target, the view confirms (v 0.9) but places the goal 0.8 m ahead: by default the agent
+    STOPs where it stands; with ``confirm_approach`` it walks forward to that estimate (no second look: the
+    views on the way are ignored) and STOPs there."""
+    a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_approach=approach)
+    a._switch(P0, est(0.3))
+    a.last_rpev = est(0.8)  # facing the goal's heading (R = I): no turn needed
+    out = _seek_at(a, P0)
+    if not approach:
+        assert out == STOP and a.mode == Mode.STOP
+        return
+    assert out == FORWARD and a.mode == Mode.SEEK and a.confirm is None
+    assert a.fused == pytest.approx([0.0, -0.8])  # forward is -z at yaw 0
+    a.last_rpev = est(0.1, v=0.05)  # the goal out of sight on the way: no look, no rejection
+    assert _seek_at(a, Pose2D(0.0, -0.25, 0.0)) == FORWARD
+    assert _seek_at(a, Pose2D(0.0, -0.55, 0.0)) == STOP and a.mode == Mode.STOP and a.rejections == 0
 
 
 def test_the_confirm_ratio_left_unset_is_the_perceptions_own_and_the_run_records_it():
