@@ -99,10 +99,13 @@ class SwitchConfig:
     oracle, whose v is the true v* and falls a little under T a step off the goal camera's spot; 1 for a
     detector, where only a view with v > T confirms (DEBiT's weaker views made 3 of its 12 wrong STOPs on 56
     val episodes and found no goal: docs/switch-and-stop.md). The run's config.json records the value used."""
-    confirm_facing: bool = False
+    confirm_facing: bool = True
     """Look before STOP: only a view facing the goal's believed heading (within half a turn; any view once
     ``confirm_max_turns`` are spent, or where no heading is known) confirms a STOP or counts toward
-    ``confirm_ratio``. False: any view of the look, the first one on arrival included."""
+    ``confirm_ratio``; the views on the way may still refine the target. False (the default before
+    2026-12-22): any view of the look, the first one on arrival included. On 56 val episodes it took the
+    shipped encoder's wrong STOPs from 9 to 4 and its goals from 35 to 38, on the other seeds 16 -> 9 and
+    26 -> 29; the oracle on the true map kept 0.964 (docs/switch-and-stop.md)."""
     confirm_approach: bool = False
     """Look before STOP: a confirming view that places the goal farther than ``stop_distance_m`` sends the
     agent to that view's estimate first, where it STOPs without another look (at once if the planner finds
