@@ -23,8 +23,10 @@ def make_cfg(**kw) -> RunConfig:
 def test_lockstep_records_equal_one_by_one_default_pipeline():
     """The default pipeline (learned mapper, corrected pose, DEBiT), five val episodes three at a time: the
     slots refill as episodes end at different steps, and the records come back in order, equal. (A low T
-    makes the agent go for the first faint sighting and STOP early, so that the episodes end apart.)"""
-    cfg, eps = resolve(make_cfg(**{"episodes.num_episodes": 5, "env.max_steps": 90, "agent.switch.threshold": 0.05}))
+    makes the agent go for the first faint sighting and STOP early, so that the episodes end apart; the look
+    judging every view, not only the one facing the goal's heading, lets those STOPs come within 90 steps.)"""
+    over = {"episodes.num_episodes": 5, "env.max_steps": 90, "agent.switch.threshold": 0.05}
+    cfg, eps = resolve(make_cfg(**over, **{"agent.switch.confirm_facing": False}))
     todo = list(enumerate(eps))
     single = [run_one(cfg, i, e) for i, e in todo]
     b = Batcher()
