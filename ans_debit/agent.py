@@ -48,10 +48,11 @@ face the goal camera's believed heading (the v-weighted mean of the sightings' g
 target) and STOPs once a view facing it (``confirm_facing``; else any view of the look) gives v > T with the
 goal within ``confirm_distance_m`` (or, facing it, if the best such view gave ``confirm_ratio * T``: by default
 the oracle's 0.6, a detector's 1, which leaves only the first; with ``confirm_approach`` a confirmed goal
-placed beyond ``stop_distance_m`` is walked to first). A view that sees the goal (v > T) but farther away refines the target: the agent seeks that view's
-estimate and looks again there (at most ``confirm_max_refines`` times in a row: most wrong STOPs are a metre
-or two off, not at the wrong place). Otherwise the place is rejected (no estimate within
-``reject_radius_m`` of it counts again) and exploration resumes.
+placed beyond ``stop_distance_m`` is walked to first). A view that sees the goal (v > T) but farther away
+refines the target: the agent seeks that view's estimate and looks again there (at most
+``confirm_max_refines`` times in a row: most wrong STOPs are a metre or two off, not at the wrong place).
+Otherwise the place is rejected (no estimate within ``reject_radius_m`` of it counts again) and exploration
+resumes.
 """
 
 from __future__ import annotations
@@ -461,9 +462,10 @@ class ANSAgent:
             if abs(math.degrees(err)) > self.config.turn_angle_deg / 2:
                 turn = LEFT if err > 0 else RIGHT
         judged = turn is None or not cfg.confirm_facing  # a view that may confirm
-        near = r is not None and judged and self._view_distance(pose, r) <= cfg.confirm_distance_m
+        dist = self._view_distance(pose, r) if r is not None and judged else math.inf
+        near = dist <= cfg.confirm_distance_m
         if near and self._over(r.v):
-            if cfg.confirm_approach and not self.object_mode and self._view_distance(pose, r) > cfg.stop_distance_m:
+            if cfg.confirm_approach and not self.object_mode and dist > cfg.stop_distance_m:
                 return self._approach(pose, r)
             self.mode = Mode.STOP
             return STOP
