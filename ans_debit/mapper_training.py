@@ -45,6 +45,13 @@ class MapperTrainConfig:
     """ans, bev: bce or focal (``mapping.learned.patch_loss``)."""
     obstacle_weight: float = 1.0
     """ans, bev: the weight of the obstacle channel's positive cells in the patch loss (walls are thin)."""
+    aux_weight: float = 0.0
+    """ans, bev: the weight of the second label's obstacle channel (``MapperDataConfig.aux_label``) beside
+    the first one's in the obstacle loss: (first + aux_weight * second) / (1 + aux_weight); the explored
+    channel learns the first label only."""
+    init: str = ""
+    """A mapper checkpoint (``mapping.checkpoints.load_mapper``) whose weights the run starts from; its
+    design and sizes must be this run's."""
     steps: int = 3000
     batch_size: int = 32
     lr: float = 1e-3
@@ -67,6 +74,10 @@ class MapperTrainConfig:
             raise ValueError(f"--loss '{self.loss}' is not one of {', '.join(LOSSES)}")
         if not self.obstacle_weight > 0:
             raise ValueError("--obstacle-weight must be positive")
+        if not self.aux_weight >= 0:
+            raise ValueError("--aux-weight must be at least 0")
+        if self.aux_weight > 0 and self.design not in ("ans", "bev"):
+            raise ValueError(f"--aux-weight: the {self.design} design learns depth, not a patch label")
         for name in ("steps", "batch_size", "eval_every", "ckpt_every", "width"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be at least 1")
@@ -92,6 +103,9 @@ class MapperDataConfig:
     """The patch the ans and bev designs learn (``ans_debit.sim.occupancy_labels.LABELS``): depth (the depth
     projection), visible (the true occupancy of what the camera sees) or anticipated (the true occupancy of
     the field of view, hidden cells too). The depth design learns depth whatever this says."""
+    aux_label: str = ""
+    """A second label (one of ``LABELS``) whose obstacle channel the loss also learns
+    (``MapperTrainConfig.aux_weight``); the held-out figures are given against it too (``aux_*``)."""
     camera: dict = field(default_factory=lambda: asdict(PoolConfig().camera))
 
     def check(self) -> MapperDataConfig:
@@ -99,7 +113,15 @@ class MapperDataConfig:
 
         if self.label not in LABELS:
             raise ValueError(f"--label '{self.label}' is not one of {', '.join(LABELS)}")
+        if self.aux_label and self.aux_label not in LABELS:
+            raise ValueError(f"--aux-label '{self.aux_label}' is not one of {', '.join(LABELS)}")
+        if self.aux_label == self.label:
+            raise ValueError(f"--aux-label '{self.aux_label}' is --label already; choose another or leave it out")
         return self
+
+    @property
+    def extra_labels(self) -> tuple[str, ...]:
+        return (self.aux_label,) if self.aux_label else ()
 
 
 def _pool_config(data: MapperDataConfig) -> PoolConfig:
@@ -151,7 +173,7 @@ def _chunk_job(args) -> dict:
     _, seed, c, data_dict = args  # training.ChunkStream's arguments: (task, seed, chunk, data)
     data = MapperDataConfig(**data_dict)
     parts = [
-        frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]))
+        frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]), data.extra_labels)
         for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk))
     ]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -234,16 +256,19 @@ def model_config(cfg: MapperTrainConfig, data: MapperDataConfig):
     )
 
 
-def make_batch(chunk: dict, step: int, seed: int, batch_size: int) -> dict:
+def make_batch(chunk: dict, step: int, seed: int, batch_size: int, aux_label: str = "") -> dict:
     import torch
 
     rng = np.random.default_rng(np.random.SeedSequence([0xBA8, seed, step]))
     idx = rng.integers(0, len(chunk["rgb"]), batch_size)
-    return {
+    batch = {
         "rgb": torch.from_numpy(chunk["rgb"][idx]),
         "depth": torch.from_numpy(chunk["depth"][idx].astype(np.float32)),
         "ego": torch.from_numpy(chunk["ego"][idx]),
     }
+    if aux_label:
+        batch["ego_aux"] = torch.from_numpy(chunk[f"ego_{aux_label}"][idx])
+    return batch
 
 
 def supervised_run(
@@ -406,14 +431,24 @@ def train(
         mcfg = model_config(cfg, data).check()
     except ValueError as e:
         raise UserError(str(e)) from None
+    if cfg.aux_weight > 0 and not data.aux_label:
+        raise UserError("--aux-weight needs --aux-label (the second label the obstacle channel learns)")
+
+    start = initial_weights(cfg.init, mcfg) if cfg.init else None
 
     def build():
         model = LearnedMapper(mcfg).to(cfg.device)
+        if start is not None:
+            model.load_state_dict(start)
         return model, torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
 
     def evaluate(model, val) -> dict:
-        m = frame_metrics(predict_frames(model, val["rgb"]), val["ego"])
-        return {k: v for k, v in m.items() if k != "frames"}
+        pred = predict_frames(model, val["rgb"])
+        m = {k: v for k, v in frame_metrics(pred, val["ego"]).items() if k != "frames"}
+        if data.aux_label:
+            aux = frame_metrics(pred, val[f"ego_{data.aux_label}"])
+            m.update({f"aux_{k}": v for k, v in aux.items() if k != "frames"})
+        return m
 
     return supervised_run(
         cfg,
@@ -421,11 +456,11 @@ def train(
         out,
         "mapper",
         build,
-        lambda: val_frames(data, cfg.seed),
+        lambda: val_frames(data, cfg.seed, extra_labels=data.extra_labels),
         _chunk_job,
-        lambda chunk, step: make_batch(chunk, step, cfg.seed, cfg.batch_size),
+        lambda chunk, step: make_batch(chunk, step, cfg.seed, cfg.batch_size, data.aux_label),
         lambda model, batch: mapper_loss(
-            model, model(model.preprocess(batch["rgb"])), batch, cfg.loss, cfg.obstacle_weight
+            model, model(model.preprocess(batch["rgb"])), batch, cfg.loss, cfg.obstacle_weight, cfg.aux_weight
         ),
         evaluate,
         0xD0,
@@ -435,6 +470,31 @@ def train(
         show_progress,
         command,
     )
+
+
+def initial_weights(path: str, mcfg) -> dict:
+    """The state dict of the mapper checkpoint ``path`` (``--init``), checked to be of the run's model
+    config ``mcfg`` (design, sizes, camera); float32 whatever the checkpoint stores."""
+    from dataclasses import asdict as as_dict
+
+    from mapping.checkpoints import load_mapper
+    from perception.checkpoints import CheckpointError
+
+    if not Path(path).is_file():
+        raise UserError(f"--init '{path}' is not a file; give a mapper checkpoint (.safetensors)")
+    try:
+        model = load_mapper(path)
+    except CheckpointError as e:
+        raise UserError(f"--init: {e}") from None
+    from .configtools import first_difference
+
+    d = first_difference(as_dict(model.config), as_dict(mcfg))
+    if d is not None:
+        raise UserError(
+            f"--init '{path}' is a mapper with {d[0]} {json.dumps(d[1])}, this run's is {json.dumps(d[2])}; "
+            "give the run the checkpoint's design and sizes"
+        )
+    return {k: v.float() for k, v in model.state_dict().items()}
 
 
 def default_out() -> Path:
@@ -448,10 +508,10 @@ def command_of(doc: dict, out: str) -> str:
     t, d = doc["train"], doc["data"]
     argv = ["ans-debit", "train", t["task"]]
     for k, v in t.items():
-        if k != "task":
+        if k != "task" and v != "":
             argv += [f"--{k.replace('_', '-')}", str(v)]
     for k, v in d.items():
-        if k not in ("camera", "prefetch"):
+        if k not in ("camera", "prefetch") and v != "":
             argv += ["--noise" if k == "noise_model" else f"--{k.replace('_', '-')}", str(v)]
     return " ".join(argv + ["--out", out])
 

@@ -810,6 +810,9 @@ LEGACY = {
     "data.patches": "depth",
     "data.mapper_checkpoint": "",
     "data.pool.goal_camera": "agent",
+    "train.aux_weight": 0.0,
+    "train.init": "",
+    "data.aux_label": "",
 }
 """Settings added after runs were made with them absent, and the value those runs went with."""
 

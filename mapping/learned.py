@@ -322,9 +322,12 @@ def bev_sampling_grid(c: LearnedMapperConfig) -> torch.Tensor:
     return torch.from_numpy(out.reshape(V, V * len(BEV_HEIGHTS_M), 2))
 
 
-def patch_loss(logits: torch.Tensor, target: torch.Tensor, loss: str = "bce", obstacle_weight: float = 1.0):
+def patch_loss(
+    logits: torch.Tensor, target: torch.Tensor, loss: str = "bce", obstacle_weight: float = 1.0, per_channel=False
+):
     """Mean per-cell loss of patch logits (B, 2, V, V) against {0, 1} targets: binary cross-entropy, or focal
-    (gamma 2: (1 - p_t)^2 times it); the obstacle channel's positive cells count ``obstacle_weight`` times."""
+    (gamma 2: (1 - p_t)^2 times it); the obstacle channel's positive cells count ``obstacle_weight`` times.
+    ``per_channel``: the (2,) means of the obstacle and explored channels instead of their mean."""
     if loss not in LOSSES:
         raise ValueError(f"unknown patch loss '{loss}'; choose one of {', '.join(LOSSES)}")
     t = target.float()
@@ -337,15 +340,28 @@ def patch_loss(logits: torch.Tensor, target: torch.Tensor, loss: str = "bce", ob
         w = torch.ones_like(t)
         w[:, 0] = 1.0 + (obstacle_weight - 1.0) * t[:, 0]
         ce = ce * w
-    return ce.mean()
+    return ce.mean((0, 2, 3)) if per_channel else ce.mean()
 
 
 def mapper_loss(
-    model: LearnedMapper, out: torch.Tensor, batch: dict, loss: str = "bce", obstacle_weight: float = 1.0
+    model: LearnedMapper,
+    out: torch.Tensor,
+    batch: dict,
+    loss: str = "bce",
+    obstacle_weight: float = 1.0,
+    aux_weight: float = 0.0,
 ) -> tuple[torch.Tensor, dict]:
     """The patch loss (ans, bev; ``patch_loss``) or L1 on log-depth (depth); the batch holds ``ego`` (B, 2, V,
-    V) {0, 1} and ``depth`` (B, H, W) metres."""
+    V) {0, 1} and ``depth`` (B, H, W) metres. With ``aux_weight`` a > 0 the batch's ``ego_aux`` (a second
+    label) joins the obstacle channel: its loss is (first + a * second) / (1 + a), the explored channel's
+    the first label's, and the value the mean of the two channels (``patch_loss`` when a = 0)."""
     if model.config.design in PATCH_DESIGNS:
+        if aux_weight > 0:
+            first = patch_loss(out, batch["ego"], loss, obstacle_weight, per_channel=True)
+            second = patch_loss(out, batch["ego_aux"], loss, obstacle_weight, per_channel=True)
+            obstacle = (first[0] + aux_weight * second[0]) / (1.0 + aux_weight)
+            value = (obstacle + first[1]) / 2
+            return value, {loss: float(value.detach()), "aux_obstacle": float(second[0].detach())}
         value = patch_loss(out, batch["ego"], loss, obstacle_weight)
         return value, {loss: float(value.detach())}
     depth = batch["depth"].float()

@@ -163,6 +163,27 @@ def test_patch_loss_against_a_hand_count():
         patch_loss(logits, target, "dice")
 
 
+def test_a_second_label_joins_the_obstacle_channel_only():
+    """(first + a * second) / (1 + a) on the obstacle channel, the first label alone on explored, the value
+    the mean of the two channels; a = 0 is the one-label loss."""
+    m = LearnedMapper(LearnedMapperConfig(design="bev", width=8, input_px=64))
+    logits = torch.tensor([[[[2.0, -1.0]], [[0.5, 0.0]]]])  # (1, 2, 1, 2)
+    first = torch.tensor([[[[1, 0]], [[1, 1]]]])
+    second = torch.tensor([[[[0, 0]], [[0, 1]]]])
+    q = torch.sigmoid(logits).numpy().astype(np.float64)[0, :, 0]
+
+    def ce(t, c):  # mean binary cross-entropy of channel c, by hand
+        return float(np.mean([-np.log(q[c, j]) if t[0, c, 0, j] else -np.log(1 - q[c, j]) for j in range(2)]))
+
+    batch = {"ego": first, "ego_aux": second}
+    value, parts = mapper_loss(m, logits, batch, aux_weight=3.0)
+    want = ((ce(first, 0) + 3.0 * ce(second, 0)) / 4.0 + ce(first, 1)) / 2
+    assert float(value) == pytest.approx(want, rel=1e-6)
+    assert parts["aux_obstacle"] == pytest.approx(ce(second, 0), rel=1e-6)
+    one, _ = mapper_loss(m, logits, {"ego": first})
+    assert float(mapper_loss(m, logits, batch, aux_weight=0.0)[0]) == pytest.approx(float(one), rel=1e-7)
+
+
 def test_config_errors():
     with pytest.raises(ValueError, match="unknown mapper design"):
         LearnedMapperConfig(design="lidar").check()
@@ -335,6 +356,67 @@ def test_training_resumes_exactly(tmp_path, monkeypatch):
     export(other, tmp_path / "shipped.safetensors")
     assert json.loads((tmp_path / "shipped.json").read_text())["obstacle_threshold"] == 0.75
     assert load_mapper(tmp_path / "shipped.safetensors").obstacle_threshold == 0.75
+
+
+@pytest.mark.trains
+def test_a_run_starts_from_its_init_checkpoint_and_scores_its_second_label(tmp_path):
+    """--init: the run's first weights are the checkpoint's (a run at a vanishing learning rate ends where it
+    began; without --init it starts elsewhere); a checkpoint of other sizes, a missing file and a weight
+    without a second label are one-line errors; the held-out figures come against the second label too."""
+    from ans_debit.errors import UserError
+    from ans_debit.training import weights_sha256
+
+    start = LearnedMapper(LearnedMapperConfig(design="ans", width=4, input_px=64, fc_dim=16))
+    torch.manual_seed(5)
+    with torch.no_grad():  # weights no seeded build of the run makes
+        for p in start.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    save_mapper(start, tmp_path / "start.safetensors", {})
+    cfg = MapperTrainConfig(
+        design="ans",
+        width=4,
+        input_px=64,
+        fc_dim=16,
+        steps=1,
+        batch_size=2,
+        eval_every=1,
+        lr=1e-12,
+        min_lr=0,
+        warmup_steps=0,
+        init=str(tmp_path / "start.safetensors"),
+        aux_weight=1.0,
+    )
+    data = MapperDataConfig(
+        scenes_per_chunk=1,
+        steps_per_chunk=1,
+        goals=1,
+        mix_chunks=1,
+        workers=0,
+        val_scenes=1,
+        val_frames=6,
+        label="depth",
+        aux_label="visible",
+    )
+    train(cfg, data, tmp_path / "a", show_progress=False)
+    got = load_mapper(tmp_path / "a" / "model.safetensors")
+    for (k, a), b in zip(got.named_parameters(), start.parameters()):  # (batch norm's statistics move)
+        assert torch.allclose(a, b, atol=1e-6), k
+    plain = MapperTrainConfig(**{**cfg.__dict__, "init": ""})
+    train(plain, data, tmp_path / "b", show_progress=False)
+    assert weights_sha256(load_mapper(tmp_path / "b" / "model.safetensors")) != weights_sha256(got)
+    head = (tmp_path / "a" / "eval.csv").read_text().splitlines()[0].split(",")
+    assert "obstacle_iou" in head and "aux_obstacle_iou" in head and "aux_explored_iou" in head
+    wide = LearnedMapper(LearnedMapperConfig(design="ans", width=8, input_px=64, fc_dim=16))
+    save_mapper(wide, tmp_path / "wide.safetensors", {})
+    with pytest.raises(UserError, match="--init .* a mapper with width 8, this run's is 4"):
+        train(MapperTrainConfig(**{**cfg.__dict__, "init": str(tmp_path / "wide.safetensors")}), data, tmp_path / "c")
+    with pytest.raises(UserError, match="is not a file"):
+        train(MapperTrainConfig(**{**cfg.__dict__, "init": str(tmp_path / "none.safetensors")}), data, tmp_path / "d")
+    alone = MapperDataConfig(**{**data.__dict__, "aux_label": ""})
+    with pytest.raises(UserError, match="--aux-weight needs --aux-label"):
+        train(cfg, alone, tmp_path / "e", show_progress=False)
+    with pytest.raises(ValueError, match="is --label already"):
+        MapperDataConfig(label="visible", aux_label="visible").check()
 
 
 # ---------------------------------------------------------------------------------- pose correction

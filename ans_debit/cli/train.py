@@ -253,6 +253,16 @@ def _add_train(sub) -> None:
     ex.set_defaults(func=cmd_train_export)
 
 
+def _optional(parse):
+    """``parse``, letting the empty default (none) through: argparse parses a string default too."""
+
+    def parse_or_empty(text: str):
+        return text if text == "" else parse(text)
+
+    parse_or_empty.__name__ = parse.__name__
+    return parse_or_empty
+
+
 def _add_train_mapper(tr) -> None:
     from ..mapper_training import MapperDataConfig, MapperTrainConfig
 
@@ -279,6 +289,20 @@ def _add_train_mapper(tr) -> None:
         default=t.obstacle_weight,
         help="ans / bev: weight of the obstacle cells in the patch loss",
     )
+    p.add_argument(
+        "--aux-label",
+        type=_optional(_choice("aux-label", ("depth", "visible", "anticipated"))),
+        default=d.aux_label,
+        help="ans / bev: a second label whose obstacle channel the loss also learns (weight --aux-weight); "
+        "the held-out figures are given against it too",
+    )
+    p.add_argument(
+        "--aux-weight",
+        type=_number(float, 0, 1000),
+        default=t.aux_weight,
+        help="ans / bev: the obstacle loss is (label + W * aux label) / (1 + W); explored learns --label only",
+    )
+    p.add_argument("--init", default=t.init, help="start from this mapper checkpoint (same design and sizes)")
     p.add_argument("--bev-channels", type=_number(int, 1, 512), default=t.bev_channels, help="bev: channels per height")
     p.add_argument("--width", type=_number(int, 4, 512), default=t.width, help="channels of the first encoder stage")
     p.add_argument("--input-px", type=_number(int, 64, 1024), default=t.input_px, help="frames are resized to this")
