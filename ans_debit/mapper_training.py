@@ -525,9 +525,10 @@ def _load_run_model(path: Path, task: str):
     return load_mapper(path)
 
 
-def export(run: Path, out: Path, half: bool = False) -> dict:
+def export(run: Path, out: Path, half: bool = False, obstacle_threshold: float | None = None) -> dict:
     """A finished mapper or pose-estimator run's model as a checkpoint to ship (``out`` .safetensors + .json)
-    with its card data; the stored model is checked against the trained one on random inputs."""
+    with its card data; the stored model is checked against the trained one on random inputs. A mapper
+    carries ``obstacle_threshold`` (None: ``obstacle_level`` of its run, w / (1 + w))."""
     import torch
 
     from mapping.checkpoints import save_model
@@ -568,7 +569,11 @@ def export(run: Path, out: Path, half: bool = False) -> dict:
     if task == "mapper":
         from mapping.checkpoints import obstacle_level
 
-        meta["obstacle_threshold"] = obstacle_level(card, f"run '{run}'")
+        level = obstacle_level(card, f"run '{run}'") if obstacle_threshold is None else float(obstacle_threshold)
+        if not 0.0 < level < 1.0:
+            raise UserError(f"--obstacle-threshold {level} must be in (0, 1)")
+        meta["obstacle_threshold"] = level
+        meta["card"]["obstacle_threshold_from"] = "run" if obstacle_threshold is None else "export"
     out.parent.mkdir(parents=True, exist_ok=True)
     save_model(model, task, out, meta, half=half)
     back = _load_run_model(out, task)

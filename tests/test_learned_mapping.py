@@ -356,6 +356,9 @@ def test_training_resumes_exactly(tmp_path, monkeypatch):
     export(other, tmp_path / "shipped.safetensors")
     assert json.loads((tmp_path / "shipped.json").read_text())["obstacle_threshold"] == 0.75
     assert load_mapper(tmp_path / "shipped.safetensors").obstacle_threshold == 0.75
+    # a level chosen at export travels instead
+    export(other, tmp_path / "chosen.safetensors", obstacle_threshold=0.6)
+    assert load_mapper(tmp_path / "chosen.safetensors").obstacle_threshold == 0.6
 
 
 @pytest.mark.trains

@@ -346,6 +346,7 @@ def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path):
         ([str(tmp_path / "again"), "--out", str(out)], "already exists"),
         ([str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.safetensors")], "not a finished training run"),
         ([str(tmp_path / "again"), "--out", str(tmp_path / "x.pt")], "must end in .safetensors"),
+        ([str(tmp_path / "more"), "--out", str(tmp_path / "y.safetensors"), "--obstacle-threshold", "0.6"], "mapper's"),
     ):
         r = run([*cli, "train", "export", *args])
         assert r.returncode == 2 and r.stderr.count("\n") == 1 and msg in r.stderr, r.stderr

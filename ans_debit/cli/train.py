@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import Terminated
+from ..errors import Terminated, UserError
 from .common import SEED, _choice, _command_line, _number
 
 
@@ -128,8 +128,12 @@ def cmd_train_export(args) -> int:
     if task in ("mapper", "pose"):
         from ..mapper_training import export as export_mapper
 
-        print(dumps(export_mapper(Path(args.run), Path(args.out), half=args.half)))
+        if args.obstacle_threshold is not None and task != "mapper":
+            raise UserError("--obstacle-threshold is a mapper's setting; leave it out for a pose estimator")
+        print(dumps(export_mapper(Path(args.run), Path(args.out), args.half, args.obstacle_threshold)))
         return 0
+    if args.obstacle_threshold is not None:
+        raise UserError("--obstacle-threshold is a mapper's setting; leave it out for an encoder run")
 
     print(dumps(export(Path(args.run), Path(args.out), half=args.half, command_of=command_from_config)))
     return 0
@@ -250,6 +254,13 @@ def _add_train(sub) -> None:
     ex.add_argument("run", help="the run directory (the runs its --init came from are recorded too)")
     ex.add_argument("--out", required=True, help="FILE.safetensors (FILE.json is written beside it)")
     ex.add_argument("--half", action="store_true", help="store float16 weights (half the size)")
+    ex.add_argument(
+        "--obstacle-threshold",
+        type=_number(float, 0, 1, lo_open=True, hi_open=True),
+        default=None,
+        help="mapper: the obstacle level the checkpoint carries (default w / (1 + w) of its obstacle weight w); "
+        "choose it on val frames (ans-debit eval mapper --obstacle-threshold)",
+    )
     ex.set_defaults(func=cmd_train_export)
 
 
