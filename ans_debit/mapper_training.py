@@ -288,6 +288,7 @@ def supervised_run(
     resume: bool = False,
     show_progress: bool = True,
     command: str | None = None,
+    init: dict | None = None,
 ) -> dict:
     """The loop that ``train mapper`` and ``train pose`` share (checked ``cfg``, the data config ``data``):
     the run directory (config.json checked against the stored one on ``--resume``, commands.txt), the
@@ -295,7 +296,9 @@ def supervised_run(
     rendered by worker processes (``training.ChunkStream``) and mixed over ``data.mix_chunks``, batch k
     from ``make_batch(chunk, k)`` with its dropout seeded by (``salt``, seed, k), ``loss_fn(model, batch) ->
     (loss, parts)``, the log, ``evaluate(model, val)`` every ``eval_every`` steps on ``make_val()``,
-    checkpoints, and the final model (``mapping.checkpoints.save_model`` with kind ``task``) and curves."""
+    checkpoints, and the final model (``mapping.checkpoints.save_model`` with kind ``task``) and curves.
+    ``init``: the record of the checkpoint the run starts from (``init_record``), written to ``init.json``
+    when the run begins."""
     import torch
     from tqdm import tqdm
 
@@ -324,6 +327,8 @@ def supervised_run(
                 )
         else:
             atomic_write_text(cfg_path, dumps(doc, indent=2) + "\n")
+            if init is not None:
+                atomic_write_text(out / "init.json", dumps(init, indent=2) + "\n")
         if command:
             with open(out / "commands.txt", "a") as fh:
                 fh.write(command + "\n")
@@ -469,7 +474,21 @@ def train(
         resume,
         show_progress,
         command,
+        init_record(cfg.init) if cfg.init else None,
     )
+
+
+def init_record(init: str) -> dict:
+    """The mapper checkpoint a run starts from, as it was when the run began (the file may be replaced
+    later, by this run's own export among others): its path, sha256 and the card it carried."""
+    from .training import _file_sha
+
+    path = Path(init)
+    try:
+        card = json.loads(path.with_suffix(".json").read_text()).get("card")
+    except (OSError, ValueError, AttributeError):
+        card = None
+    return {"init": init, "path": str(path.resolve()), "sha256": _file_sha(path), "card": card}
 
 
 def initial_weights(path: str, mcfg) -> dict:
@@ -566,6 +585,19 @@ def export(run: Path, out: Path, half: bool = False, obstacle_threshold: float |
             "dtype": "float16" if half else "float32",
         }
     }
+    try:
+        started = json.loads((run / "init.json").read_text())
+    except (OSError, ValueError):
+        started = None
+    if isinstance(started, dict):
+        before = started.get("card") or {}
+        meta["card"]["init"] = {
+            "path": started.get("path"),
+            "sha256": started.get("sha256"),
+            "command": before.get("command"),
+            "steps": before.get("steps"),
+            "train_seconds": before.get("train_seconds"),
+        }
     if task == "mapper":
         from mapping.checkpoints import obstacle_level
 

@@ -404,6 +404,13 @@ def test_a_run_starts_from_its_init_checkpoint_and_scores_its_second_label(tmp_p
     got = load_mapper(tmp_path / "a" / "model.safetensors")
     for (k, a), b in zip(got.named_parameters(), start.parameters()):  # (batch norm's statistics move)
         assert torch.allclose(a, b, atol=1e-6), k
+    from ans_debit.mapper_training import export
+    from ans_debit.training import _file_sha
+
+    started = json.loads((tmp_path / "a" / "init.json").read_text())
+    assert started["sha256"] == _file_sha(tmp_path / "start.safetensors")
+    export(tmp_path / "a", tmp_path / "out.safetensors")
+    assert json.loads((tmp_path / "out.json").read_text())["card"]["init"]["sha256"] == started["sha256"]
     plain = MapperTrainConfig(**{**cfg.__dict__, "init": ""})
     train(plain, data, tmp_path / "b", show_progress=False)
     assert weights_sha256(load_mapper(tmp_path / "b" / "model.safetensors")) != weights_sha256(got)
