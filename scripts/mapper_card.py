@@ -84,6 +84,8 @@ def main() -> None:
     ck = Path(a.checkpoint)
     doc = json.loads(ck.with_suffix(".json").read_text())
     card, cfg = doc["card"], doc["config"]
+    init = card.get("init")
+    chosen = card.get("obstacle_threshold_from") == "export"
     h = card["hardware"]
     lines = [
         "# The shipped depth-free mapper",
@@ -96,12 +98,24 @@ def main() -> None:
         "## How it was made",
         "",
         "```bash",
+        *([f"# the checkpoint it started from (--init), {init['steps']} steps", init["command"]] if init else []),
         card["command"],
-        f"ans-debit train export {card['exported_from']} --out {ck} {'--half' if card['dtype'] == 'float16' else ''}",
+        f"ans-debit train export {card['exported_from']} --out {ck} {'--half' if card['dtype'] == 'float16' else ''}"
+        + (f" --obstacle-threshold {doc['obstacle_threshold']}" if chosen else ""),
         "```",
         "",
+        *(
+            [
+                f"- started from `{init['path']}` (sha256 {init['sha256'][:16]}...), the checkpoint made by the first "
+                f"command ({init['steps']} steps, {init['train_seconds'] / 60:.1f} min of training)"
+            ]
+            if init
+            else []
+        ),
         f"- seed {card['seed']}; {card['steps']} steps, {card['examples_seen']:,} training frames (rendered from "
-        f"training apartments while it trained); training time {card['train_seconds'] / 60:.1f} min",
+        f"training apartments while it trained); training time {card['train_seconds'] / 60:.1f} min"
+        + (f" ({(card['train_seconds'] + init['train_seconds']) / 60:.1f} min with its start's)" if init else ""),
+        f"- obstacle level {doc['obstacle_threshold']}" + (" (chosen on val frames at export)" if chosen else ""),
         f"- hardware: {h['cpu']}, {h['cores']} cores, torch {h['torch']}, device {h['device']}",
         f"- stored minus trained output, max abs: {card['stored_vs_trained_max_abs_diff']:.2e}",
         "",
