@@ -79,6 +79,7 @@ def main() -> None:
     ap.add_argument("--test", nargs="+", default=[])
     ap.add_argument("--pose", default=None, help="the shipped pose estimator (its exported .safetensors)")
     ap.add_argument("--notes", default=None, help="markdown appended after the tables")
+    ap.add_argument("--title", default="The shipped depth-free mapper", help="the card's heading")
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
     ck = Path(a.checkpoint)
@@ -88,7 +89,7 @@ def main() -> None:
     chosen = card.get("obstacle_threshold_from") == "export"
     h = card["hardware"]
     lines = [
-        "# The shipped depth-free mapper",
+        f"# {a.title}",
         "",
         f"`{ck.name}` ({ck.stat().st_size / 1e6:.1f} MB, {card['dtype']}) with `{ck.with_suffix('.json').name}`: "
         f"design `{cfg['design']}`, encoder width {cfg['width']}, input {cfg['input_px']} px, for a "
