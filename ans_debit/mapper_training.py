@@ -481,14 +481,11 @@ def train(
 def init_record(init: str) -> dict:
     """The mapper checkpoint a run starts from, as it was when the run began (the file may be replaced
     later, by this run's own export among others): its path, sha256 and the card it carried."""
-    from .training import _file_sha
+    from . import training
 
-    path = Path(init)
-    try:
-        card = json.loads(path.with_suffix(".json").read_text()).get("card")
-    except (OSError, ValueError, AttributeError):
-        card = None
-    return {"init": init, "path": str(path.resolve()), "sha256": _file_sha(path), "card": card}
+    rec = training.init_record(init)
+    card = training._sidecar(init).get("card")
+    return {**rec, "card": card if isinstance(card, dict) else None}
 
 
 def initial_weights(path: str, mcfg) -> dict:
@@ -499,14 +496,14 @@ def initial_weights(path: str, mcfg) -> dict:
     from mapping.checkpoints import load_mapper
     from perception.checkpoints import CheckpointError
 
+    from .configtools import first_difference
+
     if not Path(path).is_file():
         raise UserError(f"--init '{path}' is not a file; give a mapper checkpoint (.safetensors)")
     try:
         model = load_mapper(path)
     except CheckpointError as e:
         raise UserError(f"--init: {e}") from None
-    from .configtools import first_difference
-
     d = first_difference(as_dict(model.config), as_dict(mcfg))
     if d is not None:
         raise UserError(

@@ -125,15 +125,13 @@ def cmd_train_export(args) -> int:
         task = json.loads((Path(args.run) / "config.json").read_text())["train"]["task"]
     except (OSError, ValueError, KeyError, TypeError):
         task = None
+    if args.obstacle_threshold is not None and task not in (None, "mapper"):
+        raise UserError(f"--obstacle-threshold is a mapper's setting; leave it out for this {task} run")
     if task in ("mapper", "pose"):
         from ..mapper_training import export as export_mapper
 
-        if args.obstacle_threshold is not None and task != "mapper":
-            raise UserError("--obstacle-threshold is a mapper's setting; leave it out for a pose estimator")
         print(dumps(export_mapper(Path(args.run), Path(args.out), args.half, args.obstacle_threshold)))
         return 0
-    if args.obstacle_threshold is not None:
-        raise UserError("--obstacle-threshold is a mapper's setting; leave it out for an encoder run")
 
     print(dumps(export(Path(args.run), Path(args.out), half=args.half, command_of=command_from_config)))
     return 0
