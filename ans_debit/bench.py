@@ -28,7 +28,9 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
     """Frames/s of RGB + depth rendering at ``width`` x ``width`` on one process: random views of the scene
     (each frame's texels cold in the caches), an agent turning in place 10 deg a frame (its texels warm),
     batched views, and with mipmaps; plus the split of a view's time between the Embree cast, the shading
-    (timed on a repeated view: warm caches) and the rest of a random view (its shading's cache misses)."""
+    (timed on a repeated view: warm caches) and the rest of a random view (its shading's cache misses); and
+    the cast on one thread, with the frames/s that a view's whole work spread perfectly over all cores would
+    reach (the bound for this cast and this shading)."""
     import open3d as o3d
 
     from mapping.frames import Pose2D
@@ -71,6 +73,7 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
     rays = np.concatenate([np.repeat(T[None, :3, 3], len(dirs), 0), dirs], 1).astype(np.float32)
     rt = o3d.core.Tensor(rays)
     cast_fps = timed(lambda i: r._rc.cast_rays(rt), 1)
+    cast1_fps = timed(lambda i: r._rc.cast_rays(rt, nthreads=1), 1)
     _, _, prim, bary, hit, back = r._hits(T[None], cam)
     shade_ms = round(1000 / timed(lambda i: r._colours(prim, bary, hit, back), 1), 3)
     return {
@@ -85,7 +88,13 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
             "embree_cast": round(1000 / cast_fps, 3),
             "shading_repeated_view": shade_ms,
             "rest_of_a_random_view": round(1000 / single - 1000 / cast_fps - shade_ms, 3),
+            "embree_cast_one_thread": round(1000 / cast1_fps, 3),
         },
+        # a view's work in core-milliseconds (the one-thread cast plus the rest of a render) spread perfectly
+        # over the machine's cores: what no scheduling of this cast and this shading can beat
+        "frames_per_s_bound_all_cores": round(
+            (os.cpu_count() or 1) * 1000 / (1000 / cast1_fps + 1000 / single - 1000 / cast_fps), 1
+        ),
         "scene": scene_spec,
         "triangles": int(len(scene.triangles)),
         "scene_load_s": round(load_s, 3),

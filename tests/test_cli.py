@@ -168,6 +168,7 @@ def test_bench_sim_json():
     assert p.returncode == 0, p.stderr
     res = json.loads(p.stdout)
     assert res["frames_per_s"] > 0 and res["resolution"] == [112, 112] and "machine" in res
+    assert res["time_split_ms_per_frame"]["embree_cast_one_thread"] > 0 and res["frames_per_s_bound_all_cores"] > 0
 
 
 def test_bench_agent_times_the_shipped_encoder_with_and_without_the_goal_cache(capsys):
