@@ -26,8 +26,11 @@ recording is its own, from the first step).
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import copy
 import dataclasses
+import functools
+import sys
 from dataclasses import dataclass, field, replace
 
 from .agent import threshold_rhs
@@ -55,6 +58,8 @@ def _is_shared(o) -> bool:
     if isinstance(o, (torch.nn.Module, concurrent.futures.Executor)):
         return True
     if dataclasses.is_dataclass(o) and not isinstance(o, type) and o.__dataclass_params__.frozen:
+        if _holds_tracked(o):
+            return False  # the swept setting lives here: each branch copies it (``fork_with_value``)
         if type(o).__name__.endswith(("Config", "Settings")) or type(o).__name__ == "Episode":
             return True  # configs and episodes: immutable, all the way down
     t = type(o)
@@ -125,6 +130,20 @@ class ForkStats:
     forks: int = 0
     replayed: int = 0
     lengths: dict = field(default_factory=dict)
+    value_forks: int = 0
+    """Branches split off because the swept setting (``run_forked_grid``'s ``key``) was read."""
+    first_reads: list = field(default_factory=list)
+    """The steps at which branches holding several values of the swept setting read it (0: while starting)."""
+    never_read: int = 0
+    """Branches that held several values of the swept setting to their end (it was never read)."""
+    restarted: int = 0
+    """Values run again from the episode's start because their setting could not be swapped in a copy."""
+
+    def add(self, other: ForkStats) -> None:
+        """Sum ``other``'s counts into these (``lengths`` are per episode and not summed)."""
+        for k in ("executed", "total", "forks", "replayed", "value_forks", "never_read", "restarted"):
+            setattr(self, k, getattr(self, k) + getattr(other, k))
+        self.first_reads.extend(other.first_reads)
 
     @property
     def shared_share(self) -> float:
@@ -142,51 +161,262 @@ def run_forked(
     """Episode ``index`` under every threshold of ``thresholds`` (``cfg``'s own T is ignored): the record
     of each (what ``runner.run_one`` gives with that T) and the step counts. ``cfg`` must fork exactly
     (``fork_problem``)."""
+    recs, stats = run_forked_grid(cfg, thresholds, index, ep, snapshot_every=snapshot_every)
+    stats.lengths = {t: n for (_, t), n in stats.lengths.items()}
+    return {t: rec for (_, t), rec in recs.items()}, stats
+
+
+# ------------------------------------------------------------------- sweeping a setting beside T
+# A setting swept beside T (``ans-debit sweep --vary KEY=V1,V2``) forks where it is first read. Its section of
+# the config is replaced by an instance of a subclass that counts every read of the key (``tracked_config``);
+# while a branch holds several values, a step during which the key was read is where they part: the branch
+# goes on with its first value and the others start again from the state before the step, each a copy with
+# its own value swapped in (``fork_with_value``). A value that was never read cannot have changed anything, so
+# the steps before the first read are every value's steps, bit for bit. Reads that only copy the section
+# (``dataclasses.replace``, which builds another instance of the counting class) do not count; every other
+# read does, the comparisons and hashes of the section included. A read while an episode starts (building
+# the agent, the environment, a cache key) parts the values at once: each runs from the start on its own.
+
+
+class _Reads:
+    """The reads of the swept setting in this process (every thread), while ``on``."""
+
+    n = 0
+    on = False
+
+
+_COPY_CODES = frozenset(
+    f.__code__ for f in (getattr(dataclasses, "replace", None), getattr(dataclasses, "_replace", None)) if f
+)
+
+
+@functools.cache
+def _tracked_class(cls: type, name: str) -> type:
+    """A subclass of the frozen dataclass ``cls`` that counts the reads of its field ``name`` (same name and
+    module, so its repr and the sharing rules see the same config)."""
+
+    def __getattribute__(self, attr, _get=object.__getattribute__):
+        if attr == name and _Reads.on and sys._getframe(1).f_code not in _COPY_CODES:
+            _Reads.n += 1
+        return _get(self, attr)
+
+    return type(
+        cls.__name__, (cls,), {"__getattribute__": __getattribute__, "__module__": cls.__module__, "_tracks": name}
+    )
+
+
+def _is_tracked(o) -> bool:
+    return getattr(type(o), "_tracks", None) is not None
+
+
+def _holds_tracked(o, depth: int = 0) -> bool:
+    """Whether the frozen config ``o`` is or holds (in its sections) a counting section."""
+    if _is_tracked(o):
+        return True
+    if depth > 4 or not dataclasses.is_dataclass(o) or isinstance(o, type):
+        return False
+    return any(_holds_tracked(v, depth + 1) for v in vars(o).values() if dataclasses.is_dataclass(v))
+
+
+def tracked_config(cfg: RunConfig, key: str, value) -> RunConfig:
+    """``cfg`` with ``key`` set to ``value`` in a section that counts the key's reads (``_Reads``)."""
+    from .configtools import get_value, with_value
+
+    path, _, name = key.rpartition(".")
+    owner = get_value(cfg, path) if path else cfg
+    cls = _tracked_class(type(owner), name)
+    new = cls(**{f.name: (value if f.name == name else getattr(owner, f.name)) for f in dataclasses.fields(owner)})
+    return with_value(cfg, path, new) if path else new
+
+
+@contextlib.contextmanager
+def _counting(on: bool):
+    was, _Reads.on = _Reads.on, on
+    try:
+        yield
+    finally:
+        _Reads.on = was
+
+
+class CannotSwap(Exception):
+    """The swept setting is held where a copy of a branch does not reach (an object shared between branches)."""
+
+
+def _tracked_reachable(root, max_depth: int = 12) -> list:
+    """The counting sections reachable from ``root`` through attributes, containers and dataclass fields,
+    into shared objects too (arrays, tensors and modules' parameters excepted)."""
+    import numpy as np
+    import torch
+
+    found, seen = [], set()
+
+    def walk(o, depth):
+        if id(o) in seen or depth > max_depth or isinstance(o, (np.ndarray, torch.Tensor, str, bytes, int, float)):
+            return
+        seen.add(id(o))
+        if _is_tracked(o):
+            found.append(o)
+        if isinstance(o, dict):
+            for v in list(o.values()):
+                walk(v, depth + 1)
+        elif isinstance(o, (list, tuple, set, frozenset)):
+            for v in list(o):
+                walk(v, depth + 1)
+        else:
+            d = getattr(o, "__dict__", None)
+            if isinstance(d, dict) and not isinstance(o, type):
+                for k, v in list(d.items()):
+                    if k not in ("_parameters", "_buffers"):
+                        walk(v, depth + 1)
+
+    walk(root, 0)
+    return found
+
+
+def fork_with_value(run, shared: list, key: str, value):
+    """A copy of the branch ``run`` with the swept setting ``key`` at ``value`` wherever the branch holds it;
+    ``CannotSwap`` where some holder is shared with other branches (the copy would keep the old value)."""
+    name = key.rpartition(".")[2]
+    with _counting(False):
+        memo = {id(o): o for o in shared}
+        memo[id(shared)] = shared
+        new = copy.deepcopy(run, memo)
+        for o in list(memo.values()):
+            if _is_tracked(o) and type(o)._tracks == name and not any(o is x for x in shared):
+                object.__setattr__(o, name, value)
+        for o in _tracked_reachable(new):
+            v = object.__getattribute__(o, type(o)._tracks)
+            if type(v) is not type(value) or v != value:
+                raise CannotSwap(f"{key} is held by an object shared between branches")
+    return new
+
+
+def run_forked_grid(
+    cfg: RunConfig,
+    thresholds: list[float],
+    index: int,
+    ep,
+    key: str | None = None,
+    values: list | None = None,
+    snapshot_every: int = SNAPSHOT_EVERY,
+) -> tuple[dict[tuple[int, float], dict], ForkStats]:
+    """Episode ``index`` under every threshold of ``thresholds`` and, with ``key``, every value of ``values``
+    for that setting (``cfg``'s own T and value are ignored): the record of each (value index, T), what
+    ``runner.run_one`` gives with those settings, and the step counts (``lengths`` by (value index, T)). The
+    branches part where T decides (``split_by_answers``) and where the setting is read (the section above).
+    ``cfg`` must fork exactly over T (``fork_problem``)."""
     from .runner import EpisodeRun
 
     problem = fork_problem(cfg)
     if problem is not None:
         raise ValueError(f"these runs cannot fork exactly: {problem}")
     group = list(dict.fromkeys(float(t) for t in thresholds))
-    root = EpisodeRun(with_threshold(cfg, group[0]), index, ep)
-    shared = shared_objects(root)
+    vals = list(values) if key is not None else [None]
     stats = ForkStats()
-    out: dict[float, dict] = {}
-    stack = [(root, group)]
+    out: dict[tuple[int, float], dict] = {}
+
+    def cfg_of(vi: int, t: float) -> RunConfig:
+        c = with_threshold(cfg, t)
+        return tracked_config(c, key, vals[vi]) if key is not None else c
+
+    def start(vi: int, tg: list[float], first: bool = False):
+        """A branch from the episode's start, and whether starting read the setting. Only the first has the
+        process's cached environment (``runner._env_for``); the others, which run beside it, their own."""
+        from .runner import new_env
+
+        n0 = _Reads.n
+        with _counting(key is not None):
+            c = cfg_of(vi, tg[0])
+            run = EpisodeRun(c, index, ep) if first else EpisodeRun(c, index, ep, env=new_env(c, True))
+        return run, _Reads.n != n0
+
+    def swapped(run, shared, vi: int, tg: list[float]):
+        """A copy of ``run`` with value ``vi`` (or, where it cannot be swapped, that value from the start)."""
+        try:
+            return fork_with_value(run, shared, key, vals[vi]), shared
+        except CannotSwap:
+            stats.restarted += 1
+            b = start(vi, tg)[0]
+            return b, shared_objects(b)
+
+    root, read = start(0, group, first=True)
+    stack = []
+    if read and len(vals) > 1:  # the setting decides from the first step: every value on its own
+        stats.value_forks += len(vals) - 1
+        stats.first_reads.append(0)
+        stack.append((root, [0], group, shared_objects(root)))
+        for vi in range(1, len(vals)):
+            b = start(vi, group)[0]
+            stack.append((b, [vi], group, shared_objects(b)))
+    else:
+        stack.append((root, list(range(len(vals))), group, shared_objects(root)))
     while stack:
-        run, group = stack.pop()
+        run, vg, tg, shared = stack.pop()
+        tracking = len(vg) > 1
         snap = None  # a copy of this branch at most ``snapshot_every`` steps back
-        while not run.done:
-            if len(group) == 1:
-                run.agent.threshold_tests = None
+        last = _Reads.n
+        with _counting(tracking):
+            while not run.done:  # ``done`` may read the setting too: it counts toward the step that follows
+                if len(tg) == 1 and not tracking:
+                    run.agent.threshold_tests = None
+                    run.step()
+                    stats.executed += 1
+                    continue
+                if snap is None or run.steps - snap.steps >= snapshot_every:
+                    with _counting(False):
+                        snap = fork(run, shared)
+                    snap.agent.threshold_tests = None
+                run.agent.threshold_tests = tests = [] if len(tg) > 1 else None
                 run.step()
                 stats.executed += 1
-                continue
-            if snap is None or run.steps - snap.steps >= snapshot_every:
-                snap = fork(run, shared)
-                snap.agent.threshold_tests = None
-            run.agent.threshold_tests = tests = []
-            run.step()
-            stats.executed += 1
-            classes = split_by_answers(tests, run.cfg.agent.switch, group)
-            if len(classes) == 1:
-                continue
-            stats.forks += len(classes) - 1
-            group = classes[0]  # the branch's own threshold answers as it did: it goes on
-            before = fork(snap, shared)  # the state before this step: the snapshot, run on to here
-            while before.steps < run.steps - 1:
-                before.step()
-                stats.executed += 1
-                stats.replayed += 1
-            for k, cls in enumerate(classes[1:]):
-                b = before if k == len(classes) - 2 else fork(before, shared)
-                b.cfg = with_threshold(b.cfg, cls[0])
-                b.agent.config = b.cfg.agent
-                stack.append((b, cls))
-        run.agent.threshold_tests = None
-        rec = run.record()
-        for t in group:
-            out[t] = rec
-            stats.lengths[t] = run.steps
+                read = tracking and _Reads.n != last
+                with _counting(False):  # the sweep's own look at the ratios is not the agent's
+                    classes = split_by_answers(tests, run.cfg.agent.switch, tg) if len(tg) > 1 else [tg]
+                last = _Reads.n
+                if len(classes) == 1 and not read:
+                    continue
+                with _counting(False):
+                    before = fork(snap, shared)  # the state before this step: the snapshot, run on to here
+                    while before.steps < run.steps - 1:
+                        before.step()
+                        stats.executed += 1
+                        stats.replayed += 1
+                    if read:  # the other values run this step again, each with its own value
+                        stats.value_forks += len(vg) - 1
+                        stats.first_reads.append(run.steps)
+                        for vi in vg[1:]:
+                            b, sh = swapped(before, shared, vi, tg)
+                            stack.append((b, [vi], tg, sh))
+                        vg, tracking = vg[:1], False
+                    stats.forks += len(classes) - 1
+                    for k, cls in enumerate(classes[1:]):
+                        b = before if k == len(classes) - 2 else fork(before, shared)
+                        b.cfg = with_threshold(b.cfg, cls[0])
+                        b.agent.config = b.cfg.agent
+                        stack.append((b, vg, cls, shared))
+                tg = classes[0]  # the branch's own threshold answers as it did: it goes on
+            run.agent.threshold_tests = None
+            if tracking and _Reads.n != last:  # the last ``done`` read it: the others go on from here
+                with _counting(False):
+                    stats.value_forks += len(vg) - 1
+                    stats.first_reads.append(run.steps)
+                    for vi in vg[1:]:
+                        b, sh = swapped(run, shared, vi, tg)
+                        stack.append((b, [vi], tg, sh))
+                vg, tracking = vg[:1], False
+            last = _Reads.n
+            rec = run.record()
+            if tracking and _Reads.n != last:  # never read while running, but the record reads it
+                with _counting(False):
+                    for vi in vg[1:]:
+                        b, sh = swapped(run, shared, vi, tg)
+                        stack.append((b, [vi], tg, sh))  # done already: it only makes its record
+                vg = vg[:1]
+            elif tracking:
+                stats.never_read += 1
+        for vi in vg:
+            for t in tg:
+                out[(vi, t)] = rec
+                stats.lengths[(vi, t)] = run.steps
     stats.total = sum(stats.lengths.values())
     return out, stats

@@ -75,6 +75,53 @@ def threshold_name(t: float) -> str:
     return f"T_{s}"
 
 
+def parse_vary(spec: str, cfg: RunConfig | None = None) -> tuple[str, list]:
+    """``KEY=V1,V2,...`` (``--vary``): a config key swept beside T and its values, typed as ``--set`` types
+    them; at least one value, none twice."""
+    from .configtools import ConfigError, apply_override, get_value
+
+    cfg = RunConfig() if cfg is None else cfg
+    if "=" not in spec:
+        raise UserError(f"--vary takes KEY=V1,V2,... (e.g. agent.switch.stop_distance_m=0.25,0.5), not '{spec}'")
+    key, _, text = spec.partition("=")
+    key = key.strip()
+    if key == "agent.switch.threshold":
+        raise UserError("--vary agent.switch.threshold: T is swept by --thresholds; vary another key beside it")
+    items = [x.strip() for x in text.split(",")]
+    if not text.strip() or any(not x for x in items):
+        raise UserError(f"--vary '{spec}': give the values as V1,V2,... with none empty")
+    values = []
+    for x in items:
+        try:
+            values.append(get_value(apply_override(cfg, f"{key}={x}"), key))
+        except ConfigError as e:
+            raise UserError(f"--vary: {e}") from None
+    names: dict[str, str] = {}
+    for x, v in zip(items, values):
+        n = variant_name(key, v)
+        if n in names:
+            raise UserError(f"--vary '{spec}': '{names[n]}' and '{x}' are the same value of {key}")
+        names[n] = x
+    return key, values
+
+
+def _value_text(v) -> str:
+    if v is None or isinstance(v, bool):
+        return json.dumps(v)
+    return repr(v) if isinstance(v, float) else str(v)
+
+
+def variant_name(key: str, value) -> str:
+    """The folder of one value of the swept key: ``agent.switch.stop_distance_m=0.25`` (``T_<t>`` folders
+    inside)."""
+    text = _value_text(value)
+    if any(c in text for c in '/\\:*?"<>|\0') or text in (".", "..") or len(text) > 100:
+        raise UserError(
+            f"--vary {key}: the value '{text}' cannot name a folder; choose values without / \\ : * ? \" < > |"
+        )
+    return f"{key}={text}"
+
+
 SWEEP_COLUMNS = [
     "threshold",
     "episodes",
@@ -141,6 +188,7 @@ def run_sweep(
     independent: bool = False,
     stats_out: dict | None = None,
     ray_address: str | None = None,
+    vary: tuple[str, list] | None = None,
 ) -> list[dict]:
     """One run per threshold under ``out_dir/T_<t>`` (``threshold_name``); then sweep.csv, sweep.md and
     sweep.png. ``sweep.json`` records the base config and the thresholds; ``--resume`` refuses others.
@@ -149,11 +197,16 @@ def run_sweep(
     fork exactly; the results are the same either way. ``stats_out``, if given, gets how it ran: ``forked``,
     ``why`` (not forked), and the step counts of this call (``episodes_run``, ``executed_steps``,
     ``independent_steps``, ``forks``, ``replayed_steps``). ``ray_address`` runs the episodes (a forked
-    sweep: each episode with all its branches) as Ray tasks (``runner.run_episodes``)."""
-    from viz.figures import sweep_plot
-
+    sweep: each episode with all its branches) as Ray tasks (``runner.run_episodes``). ``vary`` (key, values):
+    a setting swept beside T, one folder per value (``variant_name``) holding its thresholds' run directories
+    (``_run_varied_sweep``)."""
     from .forking import fork_problem, with_threshold
 
+    if vary is not None:
+        return _run_varied_sweep(
+            cfg, thresholds, Path(out_dir), vary, workers, resume, show_progress, recorder_factory, independent,
+            stats_out, ray_address,
+        )  # fmt: skip
     out_dir = Path(out_dir)
     if ray_address:
         from .workers import connect_ray
@@ -173,21 +226,7 @@ def run_sweep(
     if len(thresholds) == 1 and why is None:
         why = "one threshold"
     with RunLock(out_dir):
-        meta_path = out_dir / "sweep.json"
-        if meta_path.exists():
-            try:
-                old = json.loads(meta_path.read_text())
-            except (OSError, ValueError) as e:
-                raise UserError(f"'{meta_path}' is not readable ({e}); choose another --out") from None
-            added = {f"config.{k}": v for k, v in ADDED_KEYS.items()}
-            d = first_difference({k: old.get(k) for k in ("config", "thresholds")}, meta, added=added)
-            if d is not None:
-                raise UserError(
-                    f"--resume: '{meta_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} there, "
-                    f"{json.dumps(d[2])} now; rerun with the same options or choose another --out"
-                )
-        else:
-            atomic_write_text(meta_path, dumps(meta, indent=2) + "\n")
+        _check_meta(out_dir, meta)
         if why is None:
             if show_progress:
                 print(f"{len(thresholds)} thresholds, forking each episode where T decides -> {out_dir}")
@@ -226,62 +265,239 @@ def run_sweep(
                     replayed_steps=st.replayed,
                 )
         rows = [_sweep_row(t, s) for t, s in zip(thresholds, summaries)]
-        csv = (
-            ",".join(SWEEP_COLUMNS)
-            + "\n"
-            + "".join(",".join(_csv_cell(r[c]) for c in SWEEP_COLUMNS) + "\n" for r in rows)
-        )
-        atomic_write_text(out_dir / "sweep.csv", csv)
-        atomic_write_text(out_dir / "sweep.md", sweep_markdown(base, rows, why, stats))
-        sweep_plot(out_dir / "sweep.png", rows)
+        _write_tables(out_dir, base, rows, _how_it_ran(why, stats))
     return rows
+
+
+def _vary_problem(cfg: RunConfig, key: str, bases: list[RunConfig], episodes: list, recording: bool) -> str | None:
+    """Why the values of ``key`` cannot share their episodes' prefixes exactly (``forking.run_forked_grid``),
+    or None: they must differ in that key alone, on the same episodes, each forking over T."""
+    from .configtools import with_value
+    from .forking import fork_problem
+
+    if recording:
+        return "each run's rerun recording starts at the first step"
+    if key.startswith("episodes."):
+        return f"{key} chooses the episodes"
+    for b in bases:
+        p = fork_problem(b)
+        if p is not None:
+            return f"{key}={_value_text(_get(b, key))}: {p}"
+    for b in bases[1:]:
+        if to_dict(b) != to_dict(with_value(bases[0], key, _get(b, key))):
+            return f"{key} changes other settings the runner fills in"
+    return None
+
+
+def _get(cfg, key):
+    from .configtools import get_value
+
+    return get_value(cfg, key)
+
+
+def _run_varied_sweep(
+    cfg, thresholds, out_dir: Path, vary, workers, resume, show_progress, recorder_factory, independent,
+    stats_out, ray_address,
+) -> list[dict]:  # fmt: skip
+    """``run_sweep`` with a setting swept beside T: ``out_dir/<key>=<value>/T_<t>/`` for every value and T, each
+    value's folder a threshold sweep of its own (its sweep.csv / sweep.md / sweep.png / sweep.json), and the
+    sweep's files over all of them in ``out_dir``. Where the values can share prefixes exactly
+    (``_vary_problem``) each episode runs once for all values and thresholds and forks where the setting is
+    read or T decides; otherwise the values run one after another, each a forked (or not) threshold sweep."""
+    from viz.figures import sweep_plot
+
+    from .configtools import with_value
+    from .forking import fork_problem
+
+    key, values = vary
+    names = [variant_name(key, v) for v in values]
+    if len(set(names)) != len(names):
+        raise UserError(f"--vary {key}: a value is given twice")
+    if ray_address:
+        from .workers import connect_ray
+
+        connect_ray(ray_address, workers)
+    if not resume and not _is_empty(out_dir):
+        raise UserError(
+            f"sweep directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
+        )
+    base, episodes = resolve(cfg)
+    resolved = [resolve(with_value(cfg, key, v)) for v in values]  # each value checked before anything is written
+    bases = [r[0] for r in resolved]
+    meta = {"thresholds": thresholds, "vary": {"key": key, "values": values}, "config": to_dict(base)}
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"cannot write to sweep directory '{out_dir}': {e.strerror}") from None
+    why_t = "--independent" if independent else fork_problem(base, recording=recorder_factory is not None)
+    why_v = "--independent" if independent else _vary_problem(cfg, key, bases, episodes, recorder_factory is not None)
+    if why_v is None and any([e.episode_id for e in r[1]] != [e.episode_id for e in episodes] for r in resolved):
+        why_v = f"{key} changes the episodes"
+    if why_v is None and why_t is not None:
+        why_v = why_t
+    if why_v is None and len(values) == 1:
+        why_v = "one value"
+    rows: list[dict] = []
+    with RunLock(out_dir):
+        _check_meta(out_dir, meta)
+        if why_v is None:
+            if show_progress:
+                print(f"{len(values)} values of {key} x {len(thresholds)} thresholds, forking each episode where "
+                      f"{key} is read or T decides -> {out_dir}")  # fmt: skip
+            summaries, stats = _run_forked_sweep(
+                bases[0], episodes, thresholds, out_dir, workers, show_progress, ray_address, (key, values, names)
+            )
+            k = 0
+            for vi, v in enumerate(values):
+                vrows = [_sweep_row(t, summaries[k + j]) for j, t in enumerate(thresholds)]
+                k += len(thresholds)
+                vdir = out_dir / names[vi]
+                _check_meta(vdir, {"thresholds": thresholds, "config": to_dict(bases[vi])})
+                _write_tables(
+                    vdir, bases[vi], vrows,
+                    f"This folder is the part with {names[vi]} of a sweep of {key} beside T ('{out_dir}/sweep.md' says "
+                    f"how it ran: forked across the values and the thresholds, the same lines as independent runs).",
+                )  # fmt: skip
+                rows.extend({key: v, **r} for r in vrows)
+        else:
+            if show_progress:
+                print(f"{len(values)} values of {key}, one after another ({why_v}) -> {out_dir}")
+            stats = None
+            sub_stats: dict = {}
+            for v, name in zip(values, names):
+                factory = None
+                if recorder_factory is not None:
+                    factory = lambda t, tname, name=name: recorder_factory(t, f"{name}/{tname}")  # noqa: E731
+                one: dict = {}
+                vrows = run_sweep(
+                    with_value(cfg, key, v), thresholds, out_dir / name, workers=workers,
+                    resume=resume or (out_dir / name).exists(), show_progress=show_progress,
+                    recorder_factory=factory, independent=independent, stats_out=one, ray_address=ray_address,
+                )  # fmt: skip
+                for k2 in ("episodes_run", "executed_steps", "independent_steps", "forks", "replayed_steps"):
+                    if k2 in one:
+                        sub_stats[k2] = sub_stats.get(k2, 0) + one[k2]
+                sub_stats["forked"] = one.get("forked")
+                sub_stats["why"] = one.get("why")
+                rows.extend({key: v, **r} for r in vrows)
+        if stats_out is not None:
+            stats_out.update(values_forked=why_v is None, values_why=why_v)
+            if stats is not None:
+                st, runs = stats
+                stats_out.update(
+                    forked=True, why=None, episodes_run=runs, executed_steps=st.executed,
+                    independent_steps=st.total, forks=st.forks, replayed_steps=st.replayed,
+                    value_forks=st.value_forks, first_read_steps=list(st.first_reads), never_read=st.never_read,
+                    restarted=st.restarted,
+                )  # fmt: skip
+            else:
+                stats_out.update(sub_stats)
+        cols = [key] + SWEEP_COLUMNS
+        csv = ",".join(cols) + "\n" + "".join(",".join(_csv_cell(_csv_value(r[c])) for c in cols) + "\n" for r in rows)
+        atomic_write_text(out_dir / "sweep.csv", csv)
+        how = _how_it_ran_varied(key, why_v, stats, sub_stats if stats is None else None)
+        atomic_write_text(out_dir / "sweep.md", sweep_markdown(base, rows, how, vary_key=key))
+        sweep_plot(out_dir / "sweep.png", rows, series=key)
+    return rows
+
+
+def _csv_value(v):
+    return _value_text(v) if v is None or isinstance(v, bool) else v
+
+
+def _write_tables(out_dir: Path, cfg: RunConfig, rows: list[dict], how: str) -> None:
+    """sweep.csv, sweep.md (``how``: how it ran) and sweep.png of one threshold sweep (``rows``: ``_sweep_row``
+    by T)."""
+    from viz.figures import sweep_plot
+
+    csv = (
+        ",".join(SWEEP_COLUMNS) + "\n" + "".join(",".join(_csv_cell(r[c]) for c in SWEEP_COLUMNS) + "\n" for r in rows)
+    )
+    atomic_write_text(out_dir / "sweep.csv", csv)
+    atomic_write_text(out_dir / "sweep.md", sweep_markdown(cfg, rows, how))
+    sweep_plot(out_dir / "sweep.png", rows)
+
+
+def _check_meta(out_dir: Path, meta: dict) -> None:
+    """(Under the sweep's lock.) Write ``sweep.json``, or check that the one there was made with ``meta``."""
+    meta_path = out_dir / "sweep.json"
+    if meta_path.exists():
+        try:
+            old = json.loads(meta_path.read_text())
+        except (OSError, ValueError) as e:
+            raise UserError(f"'{meta_path}' is not readable ({e}); choose another --out") from None
+        added = {f"config.{k}": v for k, v in ADDED_KEYS.items()}
+        keys = ("config", "thresholds", "vary")  # "vary" only in a sweep of a setting beside T
+        d = first_difference({k: old.get(k) for k in keys}, {k: meta.get(k) for k in keys}, added=added)
+        if d is not None:
+            raise UserError(
+                f"--resume: '{meta_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} there, "
+                f"{json.dumps(d[2])} now; rerun with the same options or choose another --out"
+            )
+    else:
+        atomic_write_text(meta_path, dumps(meta, indent=2) + "\n")
 
 
 def _fork_job(job):
     from . import runner
-    from .forking import run_forked
+    from .forking import run_forked_grid
     from .sim.episodes import Episode
 
-    index, ep_dict, ts = job
-    recs, st = run_forked(runner._WORKER_CFG, ts, index, Episode.from_habitat(ep_dict))
+    index, ep_dict, ts, key, values = job
+    recs, st = run_forked_grid(runner._WORKER_CFG, ts, index, Episode.from_habitat(ep_dict), key, values)
     return index, recs, st
 
 
 def _run_forked_sweep(
-    base: RunConfig, episodes, thresholds, out_dir: Path, workers: int, show_progress: bool, ray_address=None
+    base: RunConfig,
+    episodes,
+    thresholds,
+    out_dir: Path,
+    workers: int,
+    show_progress: bool,
+    ray_address=None,
+    vary: tuple[str, list, list[str]] | None = None,
 ):
-    """(Under the sweep's lock.) Every threshold's run directory, filled by forked episodes; returns the
-    summaries in threshold order and the sweep's step counts (``forking.ForkStats`` summed, and the number
-    of episodes run now)."""
+    """(Under the sweep's lock.) Every threshold's run directory (with ``vary`` = (key, values, folder names):
+    every value's and threshold's, ``out_dir/<folder>/T_<t>``), filled by forked episodes; returns the
+    summaries (threshold by threshold, value by value) and the sweep's step counts (``forking.ForkStats``
+    summed, and the number of episodes run now)."""
     from contextlib import ExitStack
 
     from tqdm import tqdm
 
+    from .configtools import with_value
     from .errors import Terminated, uninterrupted
     from .evaluation import write_summary
-    from .forking import ForkStats, with_threshold
+    from .forking import ForkStats, run_forked_grid, with_threshold
     from .runner import make_pool
     from .sim.meshio import SceneLoadError
 
     if workers < 1:
         raise UserError(f"--workers must be at least 1, not {workers}")
-    subs = {t: out_dir / threshold_name(t) for t in thresholds}
-    cfgs = {t: with_threshold(base, t) for t in thresholds}
+    key, values, names = vary if vary is not None else (None, [None], None)
+    cells = [(vi, t) for vi in range(len(values)) for t in thresholds]
+    subs = {(vi, t): (out_dir / names[vi] if names else out_dir) / threshold_name(t) for vi, t in cells}
+    vcfg = [base if key is None else with_value(base, key, v) for v in values]
+    cfgs = {(vi, t): with_threshold(vcfg[vi], t) for vi, t in cells}
     stats = ForkStats()
     runs = 0
     interrupted = None
     with ExitStack() as stack:
         records = {}
-        for t, sub in subs.items():
+        for c, sub in subs.items():
             try:
                 sub.mkdir(parents=True, exist_ok=True)
             except OSError as e:
                 raise UserError(f"cannot write to run directory '{sub}': {e.strerror}") from None
             stack.enter_context(RunLock(sub))
-            records[t] = _prepare(sub, cfgs[t], episodes, resume=True)
-        done = {t: {r["index"] for r in recs} for t, recs in records.items()}
+            records[c] = _prepare(sub, cfgs[c], episodes, resume=True)
+        done = {c: {r["index"] for r in recs} for c, recs in records.items()}
         order = _execution_order(episodes, set.intersection(*done.values()))
-        jobs = [(i, e, [t for t in thresholds if i not in done[t]]) for i, e in order]
+        jobs = []  # (index, episode, thresholds, value indices): what the episode still needs, as a grid
+        for i, e in order:
+            todo = [c for c in cells if i not in done[c]]
+            jobs.append((i, e, sorted({t for _, t in todo}, key=thresholds.index), sorted({vi for vi, _ in todo})))
         bar = tqdm(
             total=len(episodes),
             initial=len(episodes) - len(jobs),
@@ -289,32 +505,36 @@ def _run_forked_sweep(
             unit="ep",
             disable=None if show_progress else True,
         )
-        files = {t: stack.enter_context(open(subs[t] / "episodes.jsonl", "a")) for t in thresholds}
+        files = {c: stack.enter_context(open(subs[c] / "episodes.jsonl", "a")) for c in cells}
         pool = None
         try:
             with bar:
                 if not ray_address and (workers == 1 or len(jobs) <= 1):
-                    from .forking import run_forked
-
-                    results = ((i, *run_forked(base, ts, i, e)) for i, e, ts in jobs)
+                    results = (
+                        (i, vis, *run_forked_grid(base, ts, i, e, key, [values[v] for v in vis]))
+                        for i, e, ts, vis in jobs
+                    )
                 else:
                     pool = make_pool(workers, ray_address, base)
-                    results = pool.imap(_fork_job, [(i, e.to_habitat(), ts) for i, e, ts in jobs])
-                for _i, recs, st in results:
-                    for t, rec in recs.items():
+                    args = [(i, e.to_habitat(), ts, key, [values[v] for v in vis]) for i, e, ts, vis in jobs]
+                    results = (
+                        (i, vis, recs, st) for (i, recs, st), (_, _, _, vis) in zip(pool.imap(_fork_job, args), jobs)
+                    )
+                for i, vis, recs, st in results:
+                    for (k, t), rec in recs.items():
+                        c = (vis[k], t)
+                        if i in done[c]:
+                            continue  # run again only because the grid is rectangular
                         try:
-                            files[t].write(dumps(rec) + "\n")
-                            files[t].flush()
+                            files[c].write(dumps(rec) + "\n")
+                            files[c].flush()
                         except OSError as e:
                             raise UserError(
-                                f"cannot write '{subs[t] / 'episodes.jsonl'}': {e.strerror}; the finished episodes "
+                                f"cannot write '{subs[c] / 'episodes.jsonl'}': {e.strerror}; the finished episodes "
                                 f"are kept, continue with --resume"
                             ) from None
-                        records[t].append(rec)
-                    stats.executed += st.executed
-                    stats.total += st.total
-                    stats.forks += st.forks
-                    stats.replayed += st.replayed
+                        records[c].append(rec)
+                    stats.add(st)
                     runs += 1
                     bar.update(1)
                     bar.set_postfix(shared=f"{stats.shared_share:.2f}")
@@ -326,37 +546,74 @@ def _run_forked_sweep(
             if pool is not None:
                 pool.close()
         with uninterrupted():  # a signal now is raised once the summaries are written
-            summaries = [
-                write_summary(subs[t], records[t], cfgs[t]) if records[t] else {"episodes": 0} for t in thresholds
-            ]
+            summaries = [write_summary(subs[c], records[c], cfgs[c]) if records[c] else {"episodes": 0} for c in cells]
     if interrupted is not None:
         raise interrupted
     return summaries, (stats, runs)
 
 
-def sweep_markdown(cfg: RunConfig, rows: list[dict], independent_why: str | None = None, stats=None) -> str:
+def sweep_markdown(cfg: RunConfig, rows: list[dict], how: str, vary_key: str | None = None) -> str:
+    """sweep.md: the settings, ``how`` the sweep ran, and a row per T (per value of ``vary_key`` and T)."""
     a, e = cfg.agent, cfg.episodes
+    title = "# Threshold sweep" if vary_key is None else f"# Sweep of {vary_key} beside the threshold T"
+    head = "| T | SR | SPL | soft-SPL | DTG (m) | mean switch step | false-switch rate |"
+    rule = "|---|---|---|---|---|---|---|"
+    if vary_key is not None:
+        head, rule = f"| {vary_key} " + head, "|---" + rule
     md = [
-        "# Threshold sweep",
+        title,
         "",
         f"agent {a.kind}, mapper {a.mapper}, pose {a.pose}, perception {a.perception} (oracle noise "
         f"{a.oracle.noise}), {e.task} {e.file or 'split ' + str(e.split)}, {rows[0]['episodes']} episodes per T",
         "",
-        _how_it_ran(independent_why, stats),
+        how,
         "",
-        "| T | SR | SPL | soft-SPL | DTG (m) | mean switch step | false-switch rate |",
-        "|---|---|---|---|---|---|---|",
+        head,
+        rule,
     ]
     for r in rows:
+        lead = "" if vary_key is None else f"| {_value_text(r[vary_key])} "
         md.append(
-            f"| {threshold_name(r['threshold'])[2:]} | {_num(r['success_rate'], '.3f')} [{_num(r['sr_lo'], '.3f')}, "
-            f"{_num(r['sr_hi'], '.3f')}] | {_num(r['spl'], '.3f')} [{_num(r['spl_lo'], '.3f')}, "
+            f"{lead}| {threshold_name(r['threshold'])[2:]} | {_num(r['success_rate'], '.3f')} "
+            f"[{_num(r['sr_lo'], '.3f')}, {_num(r['sr_hi'], '.3f')}] | {_num(r['spl'], '.3f')} [{_num(r['spl_lo'], '.3f')}, "
             f"{_num(r['spl_hi'], '.3f')}] | {_num(r['soft_spl'], '.3f')} [{_num(r['soft_spl_lo'], '.3f')}, "
             f"{_num(r['soft_spl_hi'], '.3f')}] | {_num(r['dtg'], '.2f')} [{_num(r['dtg_lo'], '.2f')}, "
             f"{_num(r['dtg_hi'], '.2f')}] | {_num(r['mean_switch_step'], '.1f')} | "
             f"{_num(r['false_switch_rate'], '.3f')} |"
         )
     return "\n".join(md) + "\n"
+
+
+def _how_it_ran_varied(key: str, why: str | None, stats, sub_stats: dict | None) -> str:
+    if why is not None:
+        inner = ""
+        if sub_stats and sub_stats.get("why") is None and sub_stats.get("forked"):
+            inner = " (each value's thresholds forked where T decides)"
+        elif sub_stats and sub_stats.get("why"):
+            inner = f" (each value's thresholds one after another: {sub_stats['why']})"
+        return f"Each value of {key} ran on its own, one after another ({why}){inner}."
+    st, runs = stats
+    if not runs:
+        return f"Episodes forked across the values of {key} and the thresholds (nothing was left to run in this call)."
+    reads = st.first_reads
+    at_start = sum(1 for r in reads if r == 0)
+    later = [r for r in reads if r > 0]
+    parts = [f"{at_start} at the start"] if at_start else []
+    if later:
+        parts.append(f"{len(later)} later (mean step {sum(later) / len(later):.1f})")
+    read_txt = ", ".join(parts) if parts else "none"
+    restarted = (
+        f"; {st.restarted} values run again from the start, their setting held where a copy cannot swap it"
+        if st.restarted
+        else ""
+    )
+    return (
+        f"Episodes forked across the values of {key} where it is read, and across the thresholds where T decides "
+        f"(exact: the same lines as independent runs); this call ran {runs} episodes in {st.executed} steps for the "
+        f"{st.total} of independent runs ({st.shared_share:.1%} shared; {st.forks} threshold forks, "
+        f"{st.value_forks} value forks: reads of {key} that parted values {read_txt}; {st.never_read} branches "
+        f"never read it; {st.replayed} steps replayed{restarted})."
+    )
 
 
 def _how_it_ran(why: str | None, stats) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -77,26 +78,42 @@ def scene_overview(
     save_png(fig, out)
 
 
-def sweep_plot(out: str | Path, rows: list[dict]) -> None:
-    """SR and SPL against the visibility threshold T, with 95% intervals (a PNG)."""
-    t = np.array([r["threshold"] for r in rows])
+def sweep_plot(out: str | Path, rows: list[dict], series: str | None = None) -> None:
+    """SR and SPL against the visibility threshold T, with 95% intervals (a PNG). ``series``: a key of the
+    rows swept beside T (``ans-debit sweep --vary``): SR (solid) and SPL (dashed) per value, one colour each."""
 
-    def col(key):  # None (a value that does not exist) plots as a gap
-        return np.array([np.nan if r[key] is None else r[key] for r in rows], float)
+    def col(rs, key):  # None (a value that does not exist) plots as a gap
+        return np.array([np.nan if r[key] is None else r[key] for r in rs], float)
 
     fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
-    for key, lo, hi, label, color in (
-        ("success_rate", "sr_lo", "sr_hi", "SR", "tab:blue"),
-        ("spl", "spl_lo", "spl_hi", "SPL", "tab:orange"),
-    ):
-        ax.plot(t, col(key), "o-", color=color, label=label)
-        ax.fill_between(t, col(lo), col(hi), color=color, alpha=0.2)
+    if series is None:
+        t = np.array([r["threshold"] for r in rows])
+        for key, lo, hi, label, color in (
+            ("success_rate", "sr_lo", "sr_hi", "SR", "tab:blue"),
+            ("spl", "spl_lo", "spl_hi", "SPL", "tab:orange"),
+        ):
+            ax.plot(t, col(rows, key), "o-", color=color, label=label)
+            ax.fill_between(t, col(rows, lo), col(rows, hi), color=color, alpha=0.2)
+        ax.set_title(f"threshold sensitivity ({rows[0]['episodes']} episodes per T)")
+    else:
+        groups: dict = {}
+        for r in rows:
+            groups.setdefault(json.dumps(r[series]), []).append(r)
+        cmap = plt.get_cmap("viridis")
+        for k, (label, rs) in enumerate(groups.items()):
+            color = cmap(k / max(1, len(groups) - 1) * 0.9)
+            t = np.array([r["threshold"] for r in rs])
+            ax.plot(t, col(rs, "success_rate"), "o-", color=color, label=f"SR, {label}")
+            ax.fill_between(t, col(rs, "sr_lo"), col(rs, "sr_hi"), color=color, alpha=0.12)
+            ax.plot(t, col(rs, "spl"), "s--", color=color, label=f"SPL, {label}", alpha=0.8)
+        ax.set_title(f"{series} beside T ({rows[0]['episodes']} episodes each)", fontsize=9)
+        ax.legend(fontsize=7, ncol=2)
     ax.set_xlabel("visibility threshold T")
     ax.set_ylabel("metric (95% interval shaded)")
     ax.set_ylim(0, 1)
     ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title(f"threshold sensitivity ({rows[0]['episodes']} episodes per T)")
+    if series is None:
+        ax.legend()
     save_png(fig, out)
 
 
