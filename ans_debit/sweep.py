@@ -573,12 +573,14 @@ def sweep_markdown(cfg: RunConfig, rows: list[dict], how: str, vary_key: str | N
     ]
     for r in rows:
         lead = "" if vary_key is None else f"| {_value_text(r[vary_key])} "
+
+        def ci(k, lo, hi, fmt, r=r):
+            return f"{_num(r[k], fmt)} [{_num(r[lo], fmt)}, {_num(r[hi], fmt)}]"
+
         md.append(
-            f"{lead}| {threshold_name(r['threshold'])[2:]} | {_num(r['success_rate'], '.3f')} "
-            f"[{_num(r['sr_lo'], '.3f')}, {_num(r['sr_hi'], '.3f')}] | {_num(r['spl'], '.3f')} [{_num(r['spl_lo'], '.3f')}, "
-            f"{_num(r['spl_hi'], '.3f')}] | {_num(r['soft_spl'], '.3f')} [{_num(r['soft_spl_lo'], '.3f')}, "
-            f"{_num(r['soft_spl_hi'], '.3f')}] | {_num(r['dtg'], '.2f')} [{_num(r['dtg_lo'], '.2f')}, "
-            f"{_num(r['dtg_hi'], '.2f')}] | {_num(r['mean_switch_step'], '.1f')} | "
+            f"{lead}| {threshold_name(r['threshold'])[2:]} | {ci('success_rate', 'sr_lo', 'sr_hi', '.3f')} | "
+            f"{ci('spl', 'spl_lo', 'spl_hi', '.3f')} | {ci('soft_spl', 'soft_spl_lo', 'soft_spl_hi', '.3f')} | "
+            f"{ci('dtg', 'dtg_lo', 'dtg_hi', '.2f')} | {_num(r['mean_switch_step'], '.1f')} | "
             f"{_num(r['false_switch_rate'], '.3f')} |"
         )
     return "\n".join(md) + "\n"
