@@ -210,3 +210,161 @@ def test_forked_instance_imagenav_sweep_equals_independent_runs(tmp_path):
     for t in ts:
         forked = (tmp_path / "sw" / threshold_name(t) / "episodes.jsonl").read_text()
         assert forked == independent_lines(cfg, t, tmp_path / f"ind-{t}"), f"T = {t}"
+
+
+# ------------------------------------------------------------------- a setting swept beside T (--vary)
+def _varied_lines_equal_independent(cfg, key, values, ts, sw, tmp_path):
+    from ans_debit.sweep import variant_name
+
+    for v in values:
+        for t in ts:
+            cell = sw / variant_name(key, v) / threshold_name(t)
+            ind = tmp_path / f"ind-{v}-{t}"
+            lines = independent_lines(with_value(cfg, key, v), t, ind)
+            assert (cell / "episodes.jsonl").read_text() == lines, f"{key}={v}, T = {t}: the lines differ"
+            assert json.loads((cell / "summary.json").read_text()) == json.loads((ind / "summary.json").read_text())
+
+
+def test_a_setting_read_after_the_switch_forks_there_and_equals_independent_runs(tmp_path):
+    """The STOP distance is read only once the agent seeks the goal: every value shares the exploring
+    prefix, and each (value, T) directory holds an independent run's lines."""
+    cfg = make_cfg(**{**RAY_FAST, "env.max_steps": 200})
+    key, values, ts = "agent.switch.stop_distance_m", [0.25, 0.5], [0.3, 0.7]
+    stats: dict = {}
+    rows = run_sweep(cfg, ts, tmp_path / "sw", show_progress=False, stats_out=stats, vary=(key, values))
+    assert stats["values_forked"] and stats["value_forks"] >= 1, stats
+    assert stats["first_read_steps"] and min(stats["first_read_steps"]) > 0, stats  # not while starting
+    assert stats["executed_steps"] < stats["independent_steps"]
+    assert [(r[key], r["threshold"]) for r in rows] == [(v, t) for v in values for t in ts]
+    _varied_lines_equal_independent(cfg, key, values, ts, tmp_path / "sw", tmp_path)
+    csv = (tmp_path / "sw" / "sweep.csv").read_text().splitlines()
+    assert csv[0].startswith(f"{key},threshold,") and len(csv) == 1 + len(values) * len(ts)
+    assert "forked across the values" in (tmp_path / "sw" / "sweep.md").read_text()
+
+
+def test_a_setting_swept_beside_T_under_the_default_pipeline_equals_independent_runs(tmp_path):
+    """The long-term goal period is first read after the initial spin: the learned mapper's, the corrected
+    pose's and DEBiT's states are copied with the new value swapped in."""
+    cfg = make_cfg(**{"episodes.num_episodes": 2, "env.max_steps": 70})
+    key, values, ts = "agent.global_every_steps", [15, 25], [0.1, 0.9]
+    stats: dict = {}
+    run_sweep(cfg, ts, tmp_path / "sw", show_progress=False, stats_out=stats, vary=(key, values))
+    assert stats["values_forked"] and min(stats["first_read_steps"]) > 30, stats
+    _varied_lines_equal_independent(cfg, key, values, ts, tmp_path / "sw", tmp_path)
+
+
+def test_a_setting_read_while_starting_runs_each_value_from_the_start(tmp_path):
+    cfg = make_cfg(**{**RAY_FAST, "episodes.num_episodes": 2, "env.max_steps": 60})
+    key, values, ts = "seed", [0, 7], [0.4]
+    stats: dict = {}
+    run_sweep(cfg, ts, tmp_path / "sw", show_progress=False, stats_out=stats, vary=(key, values))
+    assert stats["values_forked"] and stats["first_read_steps"] == [0, 0], stats
+    _varied_lines_equal_independent(cfg, key, values, ts, tmp_path / "sw", tmp_path)
+
+
+def test_a_varied_sweep_resumes_and_workers_agree(tmp_path):
+    import shutil
+
+    from ans_debit.sweep import variant_name
+
+    cfg = make_cfg(**{**RAY_FAST, "env.max_steps": 120})
+    vary = ("agent.switch.gate_m", [1.0, 2.0])
+    ts = [0.2, 0.6]
+    run_sweep(cfg, ts, tmp_path / "full", show_progress=False, vary=vary)
+    run_sweep(cfg, ts, tmp_path / "two", workers=2, show_progress=False, vary=vary)
+    cells = [tmp_path.joinpath(variant_name(vary[0], v), threshold_name(t)) for v in vary[1] for t in ts]
+    rel = [c.relative_to(tmp_path) for c in cells]
+    for r in rel:
+        assert (tmp_path / "two" / r / "episodes.jsonl").read_text() == (tmp_path / "full" / r / "episodes.jsonl").read_text()
+    shutil.copytree(tmp_path / "full", tmp_path / "part")
+    f = tmp_path / "part" / rel[-1] / "episodes.jsonl"
+    f.write_text("\n".join(f.read_text().splitlines()[:-1]) + "\n")  # one cell lost its last episode
+    (tmp_path / "part" / rel[-1] / "summary.json").unlink()
+    stats: dict = {}
+    run_sweep(cfg, ts, tmp_path / "part", resume=True, show_progress=False, stats_out=stats, vary=vary)
+    assert stats["episodes_run"] == 1
+    for r in rel:
+        for name in ("episodes.jsonl", "summary.json"):
+            assert (tmp_path / "part" / r / name).read_text() == (tmp_path / "full" / r / name).read_text()
+    from ans_debit.errors import UserError
+
+    with pytest.raises(UserError, match="made with other settings: vary"):
+        run_sweep(cfg, ts, tmp_path / "part", resume=True, show_progress=False, vary=(vary[0], [1.0, 3.0]))
+    with pytest.raises(UserError, match="made with other settings: vary"):
+        run_sweep(cfg, ts, tmp_path / "part", resume=True, show_progress=False)
+
+
+def test_values_that_cannot_fork_run_one_after_another_and_say_so(tmp_path):
+    cfg = make_cfg(**{**RAY_FAST, "episodes.num_episodes": 2, "env.max_steps": 60})
+    stats: dict = {}
+    key, values = "agent.switch.rule", ["first", "evidence"]
+    run_sweep(cfg, [0.5], tmp_path / "sw", show_progress=False, stats_out=stats, vary=(key, values))
+    assert not stats["values_forked"] and "evidence" in stats["values_why"], stats
+    assert "one after another" in (tmp_path / "sw" / "sweep.md").read_text()
+    _varied_lines_equal_independent(cfg, key, values, [0.5], tmp_path / "sw", tmp_path)
+    stats = {}
+    run_sweep(cfg, [0.5], tmp_path / "n", show_progress=False, stats_out=stats, vary=("episodes.num_episodes", [1, 2]))
+    assert "chooses the episodes" in stats["values_why"]
+    assert len((tmp_path / "n" / "episodes.num_episodes=1" / "T_0.50" / "episodes.jsonl").read_text().splitlines()) == 1
+
+
+def test_the_counting_section_counts_uses_not_copies_and_a_shared_holder_cannot_swap():
+    import dataclasses
+
+    import torch
+
+    from ans_debit import forking
+
+    cfg = forking.tracked_config(RunConfig(), "agent.switch.gate_m", 2.5)
+    sw = cfg.agent.switch
+    assert isinstance(sw, SwitchConfig) and repr(sw) == repr(SwitchConfig(gate_m=2.5))
+    n0 = forking._Reads.n
+    with forking._counting(True):
+        sw2 = dataclasses.replace(sw, threshold=0.3)  # a copy: not a use
+        _ = sw.stop_distance_m  # another field
+    assert forking._Reads.n == n0
+    assert sw2.gate_m == 2.5 and forking._is_tracked(sw2)  # (not counting here)
+    with forking._counting(True):
+        doubled = sw.gate_m * 2
+    assert doubled == 5.0 and forking._Reads.n == n0 + 1
+    with forking._counting(True):
+        hash(sw2)  # hashing reads every field
+    assert forking._Reads.n == n0 + 2
+
+    class Holder:
+        def __init__(self):
+            self.mine = {"switch": sw}  # copied with the branch: swapped
+
+    class Model(torch.nn.Module):
+        def __init__(self, s):
+            super().__init__()
+            self.s = s
+
+    h = Holder()
+    new = forking.fork_with_value(h, [], "agent.switch.gate_m", 1.0)
+    assert new.mine["switch"].gate_m == 1.0 and h.mine["switch"].gate_m == 2.5
+    h.model = Model(sw)  # shared between branches: a copy would keep 2.5
+    with pytest.raises(forking.CannotSwap):
+        forking.fork_with_value(h, [h.model], "agent.switch.gate_m", 1.0)
+
+
+def test_parse_vary_types_the_values_and_refuses_what_it_cannot_sweep():
+    from ans_debit.errors import UserError
+    from ans_debit.sweep import parse_vary, variant_name
+
+    assert parse_vary("agent.switch.stop_distance_m=0.25,0.5") == ("agent.switch.stop_distance_m", [0.25, 0.5])
+    assert parse_vary("agent.switch.confirm_ratio=none,0.8")[1] == [None, 0.8]
+    assert parse_vary("agent.initial_spin=false,true")[1] == [False, True]
+    assert variant_name("agent.switch.confirm_ratio", None) == "agent.switch.confirm_ratio=null"
+    for spec, msg in (
+        ("agent.switch.threshold=0.3", "--thresholds"),
+        ("agent.switch.gate=1", "unknown config key"),
+        ("agent.switch=1", "is a section"),
+        ("agent.switch.gate_m=1,,2", "none empty"),
+        ("agent.switch.gate_m=1,1.0", "the same value"),
+        ("agent.global_every_steps=1.5", "takes an integer"),
+        ("gate", "KEY=V1,V2"),
+        ("agent.debit.checkpoint=a/b.safetensors", "cannot name a folder"),
+    ):
+        with pytest.raises(UserError, match=msg):
+            parse_vary(spec)

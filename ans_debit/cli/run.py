@@ -251,10 +251,15 @@ def cmd_run(args) -> int:
 
 def cmd_sweep(args) -> int:
     from ..rundir import dumps
-    from ..sweep import parse_thresholds, run_sweep
+    from ..sweep import parse_thresholds, parse_vary, run_sweep, variant_name
 
     ts = parse_thresholds(args.thresholds)
     cfg = _run_config(args)
+    vary = None
+    if args.vary:
+        if len(args.vary) > 1:
+            raise UserError("one --vary per sweep (a grid of two settings: one sweep per value of the second)")
+        vary = parse_vary(args.vary[0], cfg)
     out = Path(args.out) if args.out else Path("runs") / time.strftime("sweep-%Y%m%d-%H%M%S")
     rrd = _recording_target(args)
     factory = None
@@ -263,7 +268,8 @@ def cmd_sweep(args) -> int:
         def factory(t, name):
             from viz.recorder import RerunRecorder
 
-            return RerunRecorder(rrd / name if rrd is not None else None, spawn=args.spawn, name=f"T={t:g}")
+            label = f"T={t:g}" if "/" not in name else f"{name.rpartition('/')[0]} T={t:g}"  # --vary: its value too
+            return RerunRecorder(rrd / name if rrd is not None else None, spawn=args.spawn, name=label)
 
     try:
         rows = run_sweep(
@@ -276,13 +282,14 @@ def cmd_sweep(args) -> int:
             recorder_factory=factory,
             independent=args.independent,
             ray_address=args.ray_address,
+            vary=vary,
         )
     except (KeyboardInterrupt, Terminated) as e:
         code = 143 if isinstance(e, Terminated) else 130
         print(f"ans-debit: interrupted; finished episodes are in {out} (continue with --resume)", file=sys.stderr)
         return code
     if rrd is not None:
-        _sweep_recording_index(rrd, ts)
+        _sweep_recording_index(rrd, ts, None if vary is None else [variant_name(vary[0], v) for v in vary[1]])
     if args.json:
         print(dumps(rows))
     else:
@@ -290,21 +297,24 @@ def cmd_sweep(args) -> int:
     return 0
 
 
-def _sweep_recording_index(rrd: Path, thresholds: list[float]) -> None:
-    """``FOLDER/README.md`` of a sweep's recording: a folder per threshold, and how to compare them."""
+def _sweep_recording_index(rrd: Path, thresholds: list[float], variants: list[str] | None = None) -> None:
+    """``FOLDER/README.md`` of a sweep's recording: a folder per threshold (per value of a setting swept
+    beside T, and threshold), and how to compare them."""
     from ..rundir import atomic_write_text
     from ..sweep import threshold_name
 
+    prefixes = [""] if variants is None else [f"{v}/" for v in variants]
+    first = f"{prefixes[0]}{threshold_name(thresholds[0])}"
     lines = [
         "# Threshold sweep recording: a folder per threshold, a rerun recording per episode",
         "",
-        f"Compare one episode across thresholds in one viewer: `rerun {rrd}/T_*/episode-000.rrd`",
+        f"Compare one episode across thresholds in one viewer: `rerun {rrd}/{prefixes[0]}T_*/episode-000.rrd`",
         "(the recordings list on the left names each by its threshold). All of one threshold:",
-        f"`rerun {rrd}/{threshold_name(thresholds[0])}/*.rrd`.",
+        f"`rerun {rrd}/{first}/*.rrd`.",
         "",
         "| T | folder |",
         "|---|---|",
-        *[f"| {t:g} | {threshold_name(t)}/ |" for t in thresholds],
+        *[f"| {t:g} | {p}{threshold_name(t)}/ |" for p in prefixes for t in thresholds],
     ]
     atomic_write_text(rrd / "README.md", "\n".join(lines) + "\n")
 
@@ -350,6 +360,13 @@ def _add_run_commands(sub) -> None:
         "--independent",
         action="store_true",
         help="run each threshold on its own instead of forking episodes where T decides (same results, slower)",
+    )
+    sw.add_argument(
+        "--vary",
+        action="append",
+        metavar="KEY=V1,V2,...",
+        help="a config key swept beside T (e.g. agent.switch.stop_distance_m=0.25,0.35,0.5): a folder per value "
+        "with its thresholds' runs; episodes fork where the key is first read (docs/sweeps.md)",
     )
     _add_run_args(sw, threshold=False)
     _add_recording_args(sw)
