@@ -234,7 +234,7 @@ def test_a_setting_read_after_the_switch_forks_there_and_equals_independent_runs
     rows = run_sweep(cfg, ts, tmp_path / "sw", show_progress=False, stats_out=stats, vary=(key, values))
     assert stats["values_forked"] and stats["value_forks"] >= 1, stats
     assert stats["first_read_steps"] and min(stats["first_read_steps"]) > 0, stats  # not while starting
-    assert stats["executed_steps"] < stats["independent_steps"]
+    assert stats["executed_steps"] < stats["independent_steps"] and stats["restarted"] == 0
     assert [(r[key], r["threshold"]) for r in rows] == [(v, t) for v in values for t in ts]
     _varied_lines_equal_independent(cfg, key, values, ts, tmp_path / "sw", tmp_path)
     csv = (tmp_path / "sw" / "sweep.csv").read_text().splitlines()
@@ -245,11 +245,11 @@ def test_a_setting_read_after_the_switch_forks_there_and_equals_independent_runs
 def test_a_setting_swept_beside_T_under_the_default_pipeline_equals_independent_runs(tmp_path):
     """The long-term goal period is first read after the initial spin: the learned mapper's, the corrected
     pose's and DEBiT's states are copied with the new value swapped in."""
-    cfg = make_cfg(**{"episodes.num_episodes": 2, "env.max_steps": 70})
+    cfg = make_cfg(**{"episodes.num_episodes": 2, "env.max_steps": 50})
     key, values, ts = "agent.global_every_steps", [15, 25], [0.1, 0.9]
     stats: dict = {}
     run_sweep(cfg, ts, tmp_path / "sw", show_progress=False, stats_out=stats, vary=(key, values))
-    assert stats["values_forked"] and min(stats["first_read_steps"]) > 30, stats
+    assert stats["values_forked"] and min(stats["first_read_steps"]) > 30 and stats["restarted"] == 0, stats
     _varied_lines_equal_independent(cfg, key, values, ts, tmp_path / "sw", tmp_path)
 
 
