@@ -21,6 +21,9 @@ maps, planner, belief, pose filter, random generators and the simulator's state 
 Not exact, so a sweep runs such settings one threshold at a time (``fork_problem`` says why): the
 ``evidence`` rule (T scales the belief's updates, not only comparisons), and a rerun recording (each T's
 recording is its own, from the first step).
+
+A setting swept beside T (``ans-debit sweep --vary``, ``run_forked_grid``) forks where it is first read: the
+section "sweeping a setting beside T" below.
 """
 
 from __future__ import annotations
