@@ -151,6 +151,9 @@ def test_run_writes_run_directory(tmp_path):
             "neither a procedural id",
         ),
         (["sim", "view", "--scene", "tests/data/PROVENANCE.md", "--out", "/tmp/x.png"], "suffix"),
+        (["sweep", "--thresholds", "0.5", "--vary", "agent.switch.threshold=0.2,0.4"], "swept by --thresholds"),
+        (["sweep", "--thresholds", "0.5", "--vary", "agent.switch.gate_m=1", "--vary", "seed=1,2"], "one --vary"),
+        (["sweep", "--thresholds", "0.5", "--vary", "agent.global_every_steps=10,ten"], "takes an integer"),
     ],
 )
 def test_user_errors_are_one_line(args, msg, tmp_path):
