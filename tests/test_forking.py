@@ -275,7 +275,8 @@ def test_a_varied_sweep_resumes_and_workers_agree(tmp_path):
     cells = [tmp_path.joinpath(variant_name(vary[0], v), threshold_name(t)) for v in vary[1] for t in ts]
     rel = [c.relative_to(tmp_path) for c in cells]
     for r in rel:
-        assert (tmp_path / "two" / r / "episodes.jsonl").read_text() == (tmp_path / "full" / r / "episodes.jsonl").read_text()
+        two, full = (tmp_path / d / r / "episodes.jsonl" for d in ("two", "full"))
+        assert two.read_text() == full.read_text()
     shutil.copytree(tmp_path / "full", tmp_path / "part")
     f = tmp_path / "part" / rel[-1] / "episodes.jsonl"
     f.write_text("\n".join(f.read_text().splitlines()[:-1]) + "\n")  # one cell lost its last episode
