@@ -2,6 +2,7 @@
 the same as running the episodes one by one, the batched networks checked against single calls."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -60,7 +61,8 @@ def test_lockstep_resume_runs_only_the_missing_episodes(tmp_path):
     run_episodes(cfg, tmp_path / "a", show_progress=False)
     full = (tmp_path / "a" / "episodes.jsonl").read_text().splitlines()
     part = tmp_path / "b"
-    run_episodes(with_value(cfg, "episodes.num_episodes", 4), part, show_progress=False)
+    shutil.copytree(tmp_path / "a", part)  # a run that lost its last two lines (and its summary)
+    (part / "summary.json").unlink()
     (part / "episodes.jsonl").write_text("\n".join(full[:2]) + "\n")
     run_episodes(cfg, part, resume=True, show_progress=False, batch_episodes=3)
     assert sorted((part / "episodes.jsonl").read_text().splitlines()) == sorted(full)

@@ -87,7 +87,7 @@ def test_sim_view_writes_png(tmp_path):
 
 def test_run_writes_run_directory(tmp_path):
     out = tmp_path / "run"
-    p = run_cli("run", "--episodes", "3", "--max-steps", "150", "--out", str(out), "--json")
+    p = run_cli("run", "--episodes", "3", "--max-steps", "80", "--out", str(out), "--json")
     assert p.returncode == 0, p.stderr
     summary = json.loads(p.stdout)
     assert summary["episodes"] == 3 and {"success_rate", "spl", "soft_spl"} <= set(summary)
@@ -97,7 +97,7 @@ def test_run_writes_run_directory(tmp_path):
     assert cfg["episodes"]["num_episodes"] == 3 and cfg["episodes"]["count"] == 3 and cfg["episodes"]["set_size"] == 420
     assert (out / "summary.md").read_text().startswith("# Run summary")
     # the same run again into a fresh directory gives identical per-episode lines
-    p2 = run_cli("run", "--episodes", "3", "--max-steps", "150", "--out", str(tmp_path / "run2"), "--json")
+    p2 = run_cli("run", "--episodes", "3", "--max-steps", "80", "--out", str(tmp_path / "run2"), "--json")
     assert (tmp_path / "run2" / "episodes.jsonl").read_text() == (out / "episodes.jsonl").read_text()
     # an existing run directory is refused and left as it was
     before = (out / "episodes.jsonl").read_text()

@@ -189,6 +189,16 @@ def test_ray_tasks_give_the_lines_of_worker_processes_runs_and_forked_sweeps(tmp
         assert (tmp_path / "sw-ray" / sub / "episodes.jsonl").read_text() == (
             tmp_path / "sw-procs" / sub / "episodes.jsonl"
         ).read_text()
+    # a setting swept beside T (--vary) on Ray: every (value, T) cell as with worker processes
+    from ans_debit.sweep import variant_name
+
+    vary = ("agent.switch.gate_m", [1.0, 2.0])
+    run_sweep(cfg, ts, tmp_path / "v-procs", workers=2, show_progress=False, vary=vary)
+    run_sweep(cfg, ts, tmp_path / "v-ray", workers=2, ray_address="local", show_progress=False, vary=vary)
+    for v in vary[1]:
+        for t in ts:
+            cell = f"{variant_name(vary[0], v)}/{threshold_name(t)}/episodes.jsonl"
+            assert (tmp_path / "v-ray" / cell).read_text() == (tmp_path / "v-procs" / cell).read_text()
 
 
 def test_forked_instance_imagenav_sweep_equals_independent_runs(tmp_path):
