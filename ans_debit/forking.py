@@ -342,6 +342,16 @@ def run_forked_grid(
             b = start(vi, tg)[0]
             return b, shared_objects(b)
 
+    def part(src, vg: list[int], tg: list[float], shared, at: int | None) -> None:
+        """The values ``vg[1:]`` go on as copies of ``src``, each with its own value swapped in; ``at``: the
+        step the setting was first read (counted in the stats), None where only the record read it."""
+        if at is not None:
+            stats.value_forks += len(vg) - 1
+            stats.first_reads.append(at)
+        for vi in vg[1:]:
+            b, sh = swapped(src, shared, vi, tg)
+            stack.append((b, [vi], tg, sh))
+
     root, read = start(0, group, first=True)
     stack = []
     if read and len(vals) > 1:  # the setting decides from the first step: every value on its own
@@ -385,11 +395,7 @@ def run_forked_grid(
                         stats.executed += 1
                         stats.replayed += 1
                     if read:  # the other values run this step again, each with its own value
-                        stats.value_forks += len(vg) - 1
-                        stats.first_reads.append(run.steps)
-                        for vi in vg[1:]:
-                            b, sh = swapped(before, shared, vi, tg)
-                            stack.append((b, [vi], tg, sh))
+                        part(before, vg, tg, shared, run.steps)
                         vg, tracking = vg[:1], False
                     stats.forks += len(classes) - 1
                     for k, cls in enumerate(classes[1:]):
@@ -401,19 +407,13 @@ def run_forked_grid(
             run.agent.threshold_tests = None
             if tracking and _Reads.n != last:  # the last ``done`` read it: the others go on from here
                 with _counting(False):
-                    stats.value_forks += len(vg) - 1
-                    stats.first_reads.append(run.steps)
-                    for vi in vg[1:]:
-                        b, sh = swapped(run, shared, vi, tg)
-                        stack.append((b, [vi], tg, sh))
+                    part(run, vg, tg, shared, run.steps)
                 vg, tracking = vg[:1], False
             last = _Reads.n
             rec = run.record()
             if tracking and _Reads.n != last:  # never read while running, but the record reads it
                 with _counting(False):
-                    for vi in vg[1:]:
-                        b, sh = swapped(run, shared, vi, tg)
-                        stack.append((b, [vi], tg, sh))  # done already: it only makes its record
+                    part(run, vg, tg, shared, None)  # done already: each copy only makes its record
                 vg = vg[:1]
             elif tracking:
                 stats.never_read += 1
