@@ -269,10 +269,10 @@ def run_sweep(
     return rows
 
 
-def _vary_problem(cfg: RunConfig, key: str, bases: list[RunConfig], episodes: list, recording: bool) -> str | None:
+def _vary_problem(key: str, bases: list[RunConfig], recording: bool) -> str | None:
     """Why the values of ``key`` cannot share their episodes' prefixes exactly (``forking.run_forked_grid``),
     or None: they must differ in that key alone, on the same episodes, each forking over T."""
-    from .configtools import with_value
+    from .configtools import get_value, with_value
     from .forking import fork_problem
 
     if recording:
@@ -282,17 +282,11 @@ def _vary_problem(cfg: RunConfig, key: str, bases: list[RunConfig], episodes: li
     for b in bases:
         p = fork_problem(b)
         if p is not None:
-            return f"{key}={_value_text(_get(b, key))}: {p}"
+            return f"{key}={_value_text(get_value(b, key))}: {p}"
     for b in bases[1:]:
-        if to_dict(b) != to_dict(with_value(bases[0], key, _get(b, key))):
+        if to_dict(b) != to_dict(with_value(bases[0], key, get_value(b, key))):
             return f"{key} changes other settings the runner fills in"
     return None
-
-
-def _get(cfg, key):
-    from .configtools import get_value
-
-    return get_value(cfg, key)
 
 
 def _run_varied_sweep(
@@ -304,8 +298,6 @@ def _run_varied_sweep(
     sweep's files over all of them in ``out_dir``. Where the values can share prefixes exactly
     (``_vary_problem``) each episode runs once for all values and thresholds and forks where the setting is
     read or T decides; otherwise the values run one after another, each a forked (or not) threshold sweep."""
-    from viz.figures import sweep_plot
-
     from .configtools import with_value
     from .forking import fork_problem
 
@@ -330,7 +322,7 @@ def _run_varied_sweep(
     except OSError as e:
         raise UserError(f"cannot write to sweep directory '{out_dir}': {e.strerror}") from None
     why_t = "--independent" if independent else fork_problem(base, recording=recorder_factory is not None)
-    why_v = "--independent" if independent else _vary_problem(cfg, key, bases, episodes, recorder_factory is not None)
+    why_v = "--independent" if independent else _vary_problem(key, bases, recorder_factory is not None)
     if why_v is None and any([e.episode_id for e in r[1]] != [e.episode_id for e in episodes] for r in resolved):
         why_v = f"{key} changes the episodes"
     if why_v is None and why_t is not None:
@@ -392,30 +384,25 @@ def _run_varied_sweep(
                 )  # fmt: skip
             else:
                 stats_out.update(sub_stats)
-        cols = [key] + SWEEP_COLUMNS
-        csv = ",".join(cols) + "\n" + "".join(",".join(_csv_cell(_csv_value(r[c])) for c in cols) + "\n" for r in rows)
-        atomic_write_text(out_dir / "sweep.csv", csv)
         how = _how_it_ran_varied(key, why_v, stats, sub_stats if stats is None else None)
-        atomic_write_text(out_dir / "sweep.md", sweep_markdown(base, rows, how, vary_key=key))
-        sweep_plot(out_dir / "sweep.png", rows, series=key)
+        _write_tables(out_dir, base, rows, how, vary_key=key)
     return rows
 
 
-def _csv_value(v):
-    return _value_text(v) if v is None or isinstance(v, bool) else v
-
-
-def _write_tables(out_dir: Path, cfg: RunConfig, rows: list[dict], how: str) -> None:
+def _write_tables(out_dir: Path, cfg: RunConfig, rows: list[dict], how: str, vary_key: str | None = None) -> None:
     """sweep.csv, sweep.md (``how``: how it ran) and sweep.png of one threshold sweep (``rows``: ``_sweep_row``
-    by T)."""
+    by T), or of a sweep of ``vary_key`` beside T (its value the first column, a colour per value)."""
     from viz.figures import sweep_plot
 
-    csv = (
-        ",".join(SWEEP_COLUMNS) + "\n" + "".join(",".join(_csv_cell(r[c]) for c in SWEEP_COLUMNS) + "\n" for r in rows)
-    )
+    def cell(r, c):
+        v = r[c]
+        return _value_text(v) if c == vary_key and (v is None or isinstance(v, bool)) else _csv_cell(v)
+
+    cols = ([vary_key] if vary_key is not None else []) + SWEEP_COLUMNS
+    csv = ",".join(cols) + "\n" + "".join(",".join(cell(r, c) for c in cols) + "\n" for r in rows)
     atomic_write_text(out_dir / "sweep.csv", csv)
-    atomic_write_text(out_dir / "sweep.md", sweep_markdown(cfg, rows, how))
-    sweep_plot(out_dir / "sweep.png", rows)
+    atomic_write_text(out_dir / "sweep.md", sweep_markdown(cfg, rows, how, vary_key=vary_key))
+    sweep_plot(out_dir / "sweep.png", rows, series=vary_key)
 
 
 def _check_meta(out_dir: Path, meta: dict) -> None:
