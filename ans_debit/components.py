@@ -524,6 +524,15 @@ class DebitPerception:
         return RPEV(t, r.R[0].numpy().astype(float), float(r.v[0]))
 
 
+def _with_threads(threads: int, factory, *args):
+    """``factory(*args)`` after setting torch's thread count (0: leave it) for the networks it runs."""
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
+    return factory(*args)
+
+
 @dataclass(frozen=True)
 class Component:
     """A registered component: ``factory(section, ctx)`` builds it for one episode; ``section`` is the
@@ -559,7 +568,7 @@ REGISTRY: dict[str, dict[str, Component]] = {
     },
     "pose": {
         "corrected": Component(
-            lambda c, ctx: CorrectedPose(c),
+            lambda c, ctx: _with_threads(c.threads, CorrectedPose, c),
             "odometry corrected by matching each patch against the map (mapping.pose_correction)",
             "correction",
         ),

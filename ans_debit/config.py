@@ -124,6 +124,7 @@ ADDED_KEYS: dict[str, object] = {
     "agent.instance.look_step_deg": 30.0,
     "agent.matching.centre_matches": 5,
     "agent.planner.approach_unreachable": False,
+    "agent.correction.threads": 1,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -204,6 +205,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.projection.max_depth_m": (0, 1000, False, True),
     "agent.learned.threads": (0, 256, True, True),
     "agent.learned.obstacle_threshold": (0, 1, False, False),
+    "agent.correction.threads": (0, 256, True, True),
     "agent.correction.search_m": (0, 1, True, True),
     "agent.correction.step_m": (0, 1, False, True),
     "agent.correction.search_deg": (0, 45, True, True),

@@ -60,3 +60,8 @@ class uninterrupted:
             if exc[0] is None:
                 raise pending
         return False
+
+
+class WorkerError(RuntimeError):
+    """A worker process died or stopped answering (``ans_debit.workers``). The command line prints it as one
+    line and exits 1: not the user's mistake, but no traceback either; what was finished is kept."""

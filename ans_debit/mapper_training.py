@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import Terminated, UserError
+from .errors import Terminated, UserError, WorkerError
 from .pairs import PoolConfig
 
 
@@ -307,7 +307,7 @@ def supervised_run(
     from viz.figures import training_curves
 
     from .rundir import RunLock, atomic_write_text, dumps
-    from .training import ChunkStream, _append_csv, _truncate_csv, hardware, resume_difference
+    from .training import ChunkStream, _append_csv, _truncate_csv, hardware, lost_renderer, resume_difference
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -400,6 +400,9 @@ def supervised_run(
         except (KeyboardInterrupt, Terminated):
             save_state(state_path, model, opt, step, extra())
             raise
+        except WorkerError as e:
+            save_state(state_path, model, opt, step, extra())
+            raise lost_renderer(e, step, out) from None
         finally:
             stream.close()
             bar.close()

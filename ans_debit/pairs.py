@@ -290,7 +290,7 @@ def build_pools(
         return out
     from .workers import OrderedPool
 
-    with OrderedPool(workers, initializer=worker_signals) as pool:
+    with OrderedPool(workers, initializer=worker_signals, describe=lambda j: f"the view pool of '{j[0]}'") as pool:
         for spec, p in pool.imap(_pool_job, jobs):
             out[spec] = p
             if progress:

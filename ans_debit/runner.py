@@ -35,11 +35,12 @@ from .components import with_confirm_ratio
 from .config import ADDED_KEYS, CONFIG_VERSION, RunConfig, check
 from .configtools import ConfigError, first_difference, from_dict, to_dict
 from .episode_sets import content_sha256, stratified_order, train_episodes
-from .errors import Terminated, UserError, uninterrupted
+from .errors import Terminated, UserError, WorkerError, uninterrupted
 from .evaluation import FALSE_SWITCH_VISIBILITY, Tracker, _object_error, write_summary
 from .metrics import episode_metrics
 from .rundir import RunLock, atomic_write_text, dumps, finite_or_none, read_records
 from .sim.episodes import Episode
+from .workers import beat
 
 __all__ = ["RunConfig", "UserError", "resolve", "run_episodes", "run_one"]
 
@@ -283,6 +284,7 @@ class EpisodeRun:
         return self.stopped or self.steps >= self.cfg.env.max_steps
 
     def step(self) -> None:
+        beat()  # the worker watchdog's heartbeat (a no-op outside a worker)
         agent, env, obs = self.agent, self.env, self.obs
         if self.track is not None:
             self.track.before_act(env, obs)
@@ -532,13 +534,34 @@ def run_episodes(
     return summary
 
 
+def describe_job(job) -> str:
+    """A run's or sweep's worker job in words, for the watchdog's errors: its episode(s) by index, id and
+    scene. Jobs are (index, episode dict, ...) or, in lockstep, (K, [(index, episode dict), ...])."""
+
+    def one(i, d):
+        return f"episode {i} (id '{d.get('episode_id')}', scene '{d.get('scene_id')}')"
+
+    if isinstance(job[1], list):
+        eps = job[1]
+        return one(*eps[0]) if len(eps) == 1 else f"episodes {', '.join(str(i) for i, _ in eps)} (in lockstep)"
+    return one(job[0], job[1])
+
+
 def make_pool(workers: int, ray_address: str | None, cfg: RunConfig):
     """The executor of a run's episodes: worker processes here, or Ray tasks (``ray_address``)."""
     from .workers import OrderedPool, RayPool
 
     if ray_address:
         return RayPool(ray_address, workers, initializer=_worker_init, initargs=(to_dict(cfg),))
-    return OrderedPool(workers, initializer=_worker_init, initargs=(to_dict(cfg),))
+    return OrderedPool(workers, initializer=_worker_init, initargs=(to_dict(cfg),), describe=describe_job)
+
+
+def lost_worker(e: WorkerError, done: int, total: int, where: Path) -> WorkerError:
+    """The one-line error of a run that lost a worker: what happened, what is kept, how to go on."""
+    return WorkerError(
+        f"{e}; {done} of {total} episodes are finished and kept in '{where}': continue with the same command "
+        f"and --resume (with --workers 1 if it happens again)"
+    )
 
 
 def _results(cfg, todo, workers, recorder, ray_address, batch_episodes):
@@ -558,7 +581,8 @@ def _results(cfg, todo, workers, recorder, ray_address, batch_episodes):
 
 def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progress, ray_address=None, batch_episodes=1):
     """Run the episodes not in ``records`` (appending to them and to episodes.jsonl); returns the
-    interruption (KeyboardInterrupt / Terminated) if one stopped the run, else None."""
+    interruption (KeyboardInterrupt / Terminated) or the lost worker (``WorkerError``) that stopped the run,
+    else None."""
     from .sim.meshio import SceneLoadError
 
     jsonl = out_dir / "episodes.jsonl"
@@ -583,6 +607,8 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
                 bar.set_postfix(SR=f"{sum(r['success'] for r in records) / len(records):.2f}")
     except (KeyboardInterrupt, Terminated) as e:
         return e
+    except WorkerError as e:  # the summary of the finished episodes is written, then this is raised
+        return lost_worker(e, len(records), len(episodes), out_dir)
     except SceneLoadError as e:
         raise UserError(str(e)) from None
     finally:

@@ -454,10 +454,10 @@ def _run_forked_sweep(
     from tqdm import tqdm
 
     from .configtools import with_value
-    from .errors import Terminated, uninterrupted
+    from .errors import Terminated, WorkerError, uninterrupted
     from .evaluation import write_summary
     from .forking import ForkStats, run_forked_grid, with_threshold
-    from .runner import make_pool
+    from .runner import lost_worker, make_pool
     from .sim.meshio import SceneLoadError
 
     if workers < 1:
@@ -527,6 +527,8 @@ def _run_forked_sweep(
                     bar.set_postfix(shared=f"{stats.shared_share:.2f}")
         except (KeyboardInterrupt, Terminated) as e:
             interrupted = e
+        except WorkerError as e:  # the summaries of the finished episodes are written, then this is raised
+            interrupted = lost_worker(e, len(episodes) - len(jobs) + runs, len(episodes), out_dir)
         except SceneLoadError as e:
             raise UserError(str(e)) from None
         finally:

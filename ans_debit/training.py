@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import Terminated, UserError
+from .errors import Terminated, UserError, WorkerError
 from .pairs import PoolConfig
 
 
@@ -204,7 +204,11 @@ class ChunkStream:
         self.task, self.seed, self.data = task, seed, data
         self.job = job or _chunk_job
         self.next_chunk = first_chunk
-        self.pool = OrderedPool(data.workers, initializer=worker_signals) if data.workers > 0 else None
+        self.pool = (
+            OrderedPool(data.workers, initializer=worker_signals, describe=lambda a: f"training chunk {a[2]}")
+            if data.workers > 0
+            else None
+        )
         self.ready: deque = deque()
         self.waited_s = 0.0
         for _ in range(data.prefetch):
@@ -228,6 +232,11 @@ class ChunkStream:
     def close(self):
         if self.pool is not None:
             self.pool.close()
+
+
+def lost_renderer(e: WorkerError, step: int, out: Path) -> WorkerError:
+    """The one-line error of a training run that lost a rendering worker: the state is saved, go on."""
+    return WorkerError(f"{e}; the train state at step {step} is saved in '{out}': continue with --resume")
 
 
 def to_tensor(rgb: np.ndarray):
@@ -702,6 +711,10 @@ def train(
             if rank == 0:
                 save_state(state_path, model, opt, step, extra())
             raise
+        except WorkerError as e:
+            if rank == 0:
+                save_state(state_path, model, opt, step, extra())
+            raise lost_renderer(e, step, out) from None
         finally:
             stream.close()
             bar.close()

@@ -1,29 +1,125 @@
-"""Worker processes that return results in submission order and survive their workers being killed.
+"""Worker processes that return results in submission order, start safely after torch has run, and are
+watched: a worker that dies or stops making progress ends the wait with an error naming its job.
 
-``multiprocessing.Pool`` shares one lock among its workers for reading jobs; an idle worker holds it while
-it waits, so a worker killed by a signal (``kill -TERM -PGID``, a service manager stopping the process
-group, the OOM killer) leaves the lock held and ``Pool.terminate()`` blocks forever, with the parent unable
-to save its state. Here each worker has a pipe of its own and shares no lock: job k goes to worker
-k mod n, every worker answers in order, so the parent reads result k from worker k mod n. A dead worker is
-seen as end of file on its pipe: killed by SIGINT or SIGTERM it is reported as that interruption
-(``Terminated``), so the parent saves and exits as if it had received the signal itself; dead otherwise,
-it is a ``WorkerDied`` error. ``close()`` kills the workers (their jobs are pure: nothing is lost).
+**Start method.** Workers are forked from a *fork server* (``multiprocessing``'s ``forkserver``), a clean
+process started once per parent (fork + exec of a fresh Python) that imports the heavy libraries
+(``PRELOAD``) and never runs a torch operation. Forking the parent itself is not safe: GNU OpenMP's thread
+pool does not survive ``fork``, so once the parent has run one parallel torch op (loading a checkpoint with
+``Tensor.to``, a training step), a forked child hangs in its first parallel op (a futex in libgomp; the
+hang of ``run --workers 2 --mapper depth`` with the corrected pose). ``spawn`` is safe too but imports torch,
+open3d and the project in every worker (seconds each); a fork from the fork server costs milliseconds
+(``docs/sweeps.md``, "Worker processes", has the measurements). Since a fork-server child inherits nothing
+from the parent at run time, each worker takes the parent's environment variables (``os.environ`` as it is
+when the pool starts) and sets torch's thread count itself (``threads``: default the cores shared among the
+workers), before the pool's initializer runs.
+
+**Order.** ``multiprocessing.Pool`` shares one lock among its workers for reading jobs; an idle worker holds
+it while it waits, so a worker killed by a signal (``kill -TERM -PGID``, a service manager stopping the
+process group, the OOM killer) leaves the lock held and ``Pool.terminate()`` blocks forever. Here each
+worker has a pipe of its own and shares no lock: job k goes to worker k mod n, every worker answers in
+order, so the parent reads result k from worker k mod n.
+
+**Watchdog.** While the parent waits for a result it polls the worker's pipe every ``POLL_S`` and looks at
+the worker: a dead worker (end of file on its pipe, or no longer alive) killed by SIGINT or SIGTERM is
+reported as that interruption (``Terminated``), so the parent saves and exits as if it had received the
+signal itself; dead otherwise, it is a ``WorkerDied``. A worker that has made no progress for
+``stall_limit_s()`` seconds (default ``DEFAULT_STALL_S``, environment variable ``ANS_DEBIT_WORKER_STALL_S``)
+is killed and reported as ``WorkerHung``: deadlocked, stopped (SIGSTOP) or waiting on something that never
+comes. Progress is the worker's CPU time (``/proc/PID/stat`` on Linux: a worker at work always uses CPU, a
+hung one none) or its heartbeat counter (``beat()``, which the episode loop calls every step; the only
+measure where there is no ``/proc``, and then only for jobs that beat). Both errors name the job
+(``describe``), so the caller can say which episode or chunk was lost and how to continue. ``close()``
+kills the workers (their jobs are pure: nothing is lost).
 """
 
 from __future__ import annotations
 
+import os
 import signal
+import threading
+import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 
-from .errors import Terminated, begin_stop
+from .errors import Terminated, UserError, WorkerError, begin_stop
+
+START_METHOD = "forkserver"
+"""How workers start (module docstring): ``forkserver``; ``fork`` hangs after a parallel torch op."""
+
+PRELOAD = (
+    "numpy",
+    "torch",
+    "open3d",
+    "cv2",
+    "skfmm",
+    "ans_debit.runner",
+    "ans_debit.agent",
+    "ans_debit.sweep",
+    "ans_debit.training",
+    "ans_debit.mapper_training",
+    "ans_debit.pose_training",
+    "ans_debit.pairs",
+)
+"""Modules the fork server imports once, so that a worker starts in milliseconds. Importing them runs no
+torch operation (nothing happens at import in this project), so the server never starts an OpenMP pool."""
+
+STALL_ENV = "ANS_DEBIT_WORKER_STALL_S"
+DEFAULT_STALL_S = 120.0
+"""Seconds without progress (CPU time or heartbeat) after which a worker counts as hung."""
+START_TIMEOUT_S = 120.0
+"""Seconds the start of the workers may take (the fork server's first start imports ``PRELOAD``)."""
+POLL_S = 0.5
+"""How often the parent looks at the worker it waits for."""
 
 
-class WorkerDied(RuntimeError):
+class WorkerDied(WorkerError):
     """A worker process ended without answering."""
 
 
-def _loop(conn, initializer, initargs) -> None:
+class WorkerHung(WorkerError):
+    """A worker process made no progress for the stall limit; it was killed."""
+
+
+def stall_limit_s() -> float:
+    """The watchdog's limit: ``ANS_DEBIT_WORKER_STALL_S`` if set (seconds > 0), else ``DEFAULT_STALL_S``."""
+    raw = os.environ.get(STALL_ENV)
+    if raw is None or raw.strip() == "":
+        return DEFAULT_STALL_S
+    try:
+        v = float(raw)
+    except ValueError:
+        v = float("nan")
+    if not v > 0 or v == float("inf"):
+        raise UserError(f"{STALL_ENV}={raw!r} is not a number of seconds above 0; unset it or set it to e.g. 300")
+    return v
+
+
+# --------------------------------------------------------------------------------- in the worker
+_BEATS = None
+_SLOT = 0
+
+
+def beat() -> None:
+    """Count one unit of progress of this worker's job (a no-op outside a worker): the watchdog's measure
+    where the CPU time cannot be read. Cheap enough to call every step."""
+    if _BEATS is not None:
+        _BEATS[_SLOT] += 1
+
+
+def default_threads(workers: int) -> int:
+    """torch threads per worker: the cores shared among ``workers`` (at least one)."""
+    return max(1, (os.cpu_count() or 1) // max(1, workers))
+
+
+def _loop(conn, slot, beats, env, threads, initializer, initargs) -> None:
+    global _BEATS, _SLOT
+    os.environ.clear()
+    os.environ.update(env)  # the parent's, as if forked from it
+    _BEATS, _SLOT = beats, slot
+    if threads:
+        import torch
+
+        torch.set_num_threads(threads)
     if initializer is not None:
         initializer(*initargs)
     while True:
@@ -44,58 +140,180 @@ def _loop(conn, initializer, initargs) -> None:
             conn.send(("err", RuntimeError(f"a worker's answer could not be sent back: {e!r}")))
 
 
+# --------------------------------------------------------------------------------- in the parent
+def process_state(pid: int) -> tuple[int, str] | None:
+    """(CPU ticks used so far, state letter) of process ``pid`` from ``/proc/PID/stat``; None where there
+    is no such file (not Linux, or the process is gone)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            raw = fh.read().decode("ascii", "replace")
+    except OSError:
+        return None
+    fields = raw[raw.rindex(")") + 2 :].split()  # after "pid (comm) ": state, ppid, ..., utime, stime
+    return int(fields[11]) + int(fields[12]), fields[0]
+
+
+_STATES = {
+    "T": "stopped by a signal",
+    "t": "stopped by a debugger",
+    "D": "in an uninterruptible wait",
+    "S": "waiting",
+    "Z": "a zombie",
+    "R": "running",
+}
+
+
+def _context(method: str):
+    import multiprocessing as mp
+
+    ctx = mp.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(list(PRELOAD))
+    return ctx
+
+
+def _start_all(procs, timeout_s: float, method: str) -> None:
+    """Start ``procs`` within ``timeout_s`` (a fork server that never answers must not hang the parent). The
+    starts run in a helper thread, except with ``fork``, which forks the calling thread as the old code did
+    (GNU OpenMP's pool belongs to the thread that ran it: a fork from another thread would hide the hang)."""
+    if method == "fork":
+        for p in procs:
+            p.start()
+        return
+    errors: list[BaseException] = []
+
+    def start():
+        try:
+            for p in procs:
+                p.start()
+        except BaseException as e:  # noqa: BLE001 - re-raised below
+            errors.append(e)
+
+    t = threading.Thread(target=start, daemon=True)
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        raise WorkerError(
+            f"the worker processes did not start within {timeout_s:.0f} s; run with --workers 1, or check "
+            f"that python can start ('{method}' start method)"
+        )
+    if errors:
+        raise WorkerError(f"the worker processes could not be started: {errors[0]!r}")
+
+
 class OrderedPool:
-    """``workers`` processes (fork); ``submit`` jobs, ``get`` their results in submission order."""
+    """``workers`` processes (module docstring); ``submit`` jobs, ``get`` their results in submission order.
+    ``threads``: torch threads per worker (None: ``default_threads``, 0: leave torch's default).
+    ``describe(arg)`` names a job in the watchdog's errors (default: its position). ``start_method``: only
+    for measuring the alternatives (``bench workers``); ``fork`` is unsafe once torch has run here."""
 
-    def __init__(self, workers: int, initializer: Callable | None = None, initargs: tuple = ()):
-        import multiprocessing as mp
-
+    def __init__(
+        self,
+        workers: int,
+        initializer: Callable | None = None,
+        initargs: tuple = (),
+        threads: int | None = None,
+        describe: Callable[[object], str] | None = None,
+        start_method: str = START_METHOD,
+    ):
         if workers < 1:
             raise ValueError(f"workers must be at least 1, not {workers}")
-        ctx = mp.get_context("fork")
-        self._procs, self._conns = [], []
-        for _ in range(workers):
-            parent, child = ctx.Pipe()
-            p = ctx.Process(target=_loop, args=(child, initializer, initargs), daemon=True)
-            p.start()
-            child.close()
-            self._procs.append(p)
-            self._conns.append(parent)
-        self._pending: deque[int] = deque()
+        self.stall_s = stall_limit_s()
+        ctx = _context(start_method)
+        self.start_method = start_method
+        threads = default_threads(workers) if threads is None else threads
+        self._describe = describe
+        self._pending: deque[tuple[int, object, int]] = deque()  # (worker, job's arg, job number)
         self._next = 0
+        self._beats = ctx.RawArray("Q", workers)
+        env = dict(os.environ)
+        self._procs, self._conns, children = [], [], []
+        for slot in range(workers):
+            parent, child = ctx.Pipe()
+            args = (child, slot, self._beats, env, threads, initializer, initargs)
+            self._procs.append(ctx.Process(target=_loop, args=args, daemon=True))
+            self._conns.append(parent)
+            children.append(child)
+        try:
+            _start_all(self._procs, START_TIMEOUT_S, start_method)
+        except BaseException:
+            self.close()
+            raise
+        finally:
+            for c in children:
+                c.close()
 
     @property
     def pending(self) -> int:
         return len(self._pending)
 
+    def pids(self) -> list[int | None]:
+        return [p.pid for p in self._procs]
+
     def submit(self, fn: Callable, arg) -> None:
         w = self._next % len(self._procs)
-        self._next += 1
         try:
             self._conns[w].send((fn, arg))
         except (BrokenPipeError, OSError):
             pass  # a dead worker: its get() reports it, in order
-        self._pending.append(w)
+        self._pending.append((w, arg, self._next))
+        self._next += 1
 
     def get(self):
-        """The result of the oldest pending job (its exception, re-raised)."""
-        w = self._pending.popleft()
+        """The result of the oldest pending job (its exception, re-raised); ``WorkerDied``, ``WorkerHung``
+        or ``Terminated`` if its worker went away or stopped making progress."""
+        w, arg, number = self._pending.popleft()
+        conn, proc = self._conns[w], self._procs[w]
+        token, since = self._progress(w), time.monotonic()
         try:
-            status, value = self._conns[w].recv()
+            while not conn.poll(POLL_S):
+                if not proc.is_alive():
+                    self._died(w, arg, number)
+                now, t = time.monotonic(), self._progress(w)
+                if t != token:
+                    token, since = t, now
+                elif now - since > self.stall_s and self._judged(t):
+                    self._hung(w, arg, number, now - since)
+            status, value = conn.recv()
         except (EOFError, OSError):
-            self._died(w)
+            self._died(w, arg, number)
         if status == "err":
             raise value
         return value
 
-    def _died(self, w: int):
+    def _progress(self, w: int):
+        st = process_state(self._procs[w].pid)
+        return (None if st is None else st[0], int(self._beats[w]))
+
+    @staticmethod
+    def _judged(token) -> bool:
+        """Whether no progress can be seen: always where the CPU time is read; else only once the job has
+        beaten (a job that never calls ``beat()`` cannot be judged without ``/proc``)."""
+        return token[0] is not None or token[1] > 0
+
+    def _what(self, w: int, arg, number: int) -> str:
+        job = self._describe(arg) if self._describe is not None else f"job {number}"
+        return f"the worker process (pid {self._procs[w].pid}) running {job}"
+
+    def _died(self, w: int, arg, number: int):
         p = self._procs[w]
         p.join(timeout=5)
         code = p.exitcode
         if code is not None and -code in (signal.SIGINT, signal.SIGTERM):
             begin_stop()
             raise Terminated(-code)
-        raise WorkerDied(f"a worker process died (exit code {code}); its job was not done")
+        how = f"was killed by signal {-code}" if code is not None and code < 0 else f"exited with code {code}"
+        raise WorkerDied(f"{self._what(w, arg, number)} {how} without answering")
+
+    def _hung(self, w: int, arg, number: int, idle_s: float):
+        st = process_state(self._procs[w].pid)
+        state = f" ({_STATES.get(st[1], 'state ' + st[1])})" if st is not None else ""
+        what = self._what(w, arg, number)
+        self._procs[w].kill()
+        raise WorkerHung(
+            f"{what} made no progress for {idle_s:.0f} s{state} and was stopped (the limit is "
+            f"{STALL_ENV}={self.stall_s:g} s)"
+        )
 
     def imap(self, fn: Callable, items: Iterable, ahead: int = 2) -> Iterator:
         """``fn(item)`` for every item, in order, with up to ``ahead`` jobs per worker in flight."""
@@ -112,13 +330,14 @@ class OrderedPool:
         for c in self._conns:
             try:
                 c.send(None)
-            except (BrokenPipeError, OSError):
+            except (BrokenPipeError, OSError, ValueError):
                 pass
         for p in self._procs:
-            if p.is_alive():
+            if p.pid is not None and p.is_alive():
                 p.kill()
         for p, c in zip(self._procs, self._conns):
-            p.join(timeout=10)
+            if p.pid is not None:
+                p.join(timeout=10)
             c.close()
         self._pending.clear()
 

@@ -43,6 +43,9 @@ class CorrectionConfig:
     """...of this checkpoint (a .safetensors with its .json, or a ``train pose`` run); None: the shipped one."""
     estimator_sha256: str | None = None
     """Recorded by the runner: the content hash of the estimator's checkpoint (and of its JSON)."""
+    threads: int = 1
+    """torch threads of the estimator (0: torch's default; one keeps episodes bit-identical whatever
+    ``--workers`` is, as for the mapper and the encoder)."""
     matching: bool = True
     """Refine the result by correlative matching against the map."""
 

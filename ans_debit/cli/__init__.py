@@ -1,6 +1,7 @@
 """The ``ans-debit`` command line.
 
-User mistakes print one line (``ans-debit: error: ...``) on stderr and exit 2, parser errors included.
+User mistakes print one line (``ans-debit: error: ...``) on stderr and exit 2, parser errors included; a
+worker process that died or hung (``errors.WorkerError``) prints one line too and exits 1.
 Ctrl-C exits 130 and SIGTERM 143, after writing the summary of what is finished. Every numeric option is
 range-checked where it is parsed; run options come from the config dataclasses (``ans_debit.config``):
 the shortcut flags (``run.SHORTCUTS``) and ``--set dotted.key=value`` are overrides of ``RunConfig()`` (or of a
@@ -16,7 +17,7 @@ import argparse
 import signal
 import sys
 
-from ..errors import Terminated, UserError, begin_stop, defer, reset_stop
+from ..errors import Terminated, UserError, WorkerError, begin_stop, defer, reset_stop
 from .bench import ISA_CAPS, _add_sim_and_bench
 from .common import Parser, UsageError
 from .episodes import _add_episodes
@@ -74,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     except UserError as e:
         print(f"ans-debit: error: {e}", file=sys.stderr)
         return 2
+    except WorkerError as e:  # a worker process died or hung; what was finished is kept
+        print(f"ans-debit: error: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("ans-debit: interrupted", file=sys.stderr)
         return 130

@@ -120,6 +120,28 @@ def cmd_bench_sweep(args) -> int:
     return 0
 
 
+def cmd_bench_workers(args) -> int:
+    from ..bench import bench_workers
+
+    methods = _names(args.methods)
+    bad = [m for m in methods if m not in ("forkserver", "spawn", "fork")]
+    if bad or not methods:
+        raise UserError(f"--methods: '{args.methods}' is not a comma list of forkserver, spawn, fork")
+    res = bench_workers(
+        workers=args.workers,
+        methods=methods,
+        episodes=args.episodes,
+        max_steps=args.max_steps,
+        mapper=args.mapper,
+        pose=args.pose,
+        perception=args.perception,
+        stall_s=args.stall_s,
+        threads=args.threads,
+    )
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+    return 0
+
+
 def cmd_bench_recording(args) -> int:
     from ..bench import bench_recording
 
@@ -267,6 +289,24 @@ def _add_sim_and_bench(sub) -> None:
     )
     bw.add_argument("--json", action="store_true", help="one line of JSON")
     bw.set_defaults(func=cmd_bench_sweep)
+    bk = b.add_parser(
+        "workers", help="worker start-up per start method (after a parallel torch op), episodes on them, records"
+    )
+    bk.add_argument("--workers", type=_number(int, 1, 64), default=2)
+    bk.add_argument("--methods", default="forkserver,spawn,fork", help="comma list of forkserver, spawn, fork")
+    bk.add_argument("--episodes", type=_number(int, 1, 420), default=2)
+    bk.add_argument("--max-steps", type=_number(int, 1, 100_000), default=40)
+    bk.add_argument("--mapper", default="depth", choices=("learned", "depth", "gt"))
+    bk.add_argument("--pose", default="corrected", choices=("corrected", "odometry", "gt"))
+    bk.add_argument("--perception", default="oracle", choices=("oracle", "matching", "debit", "none"))
+    bk.add_argument(
+        "--stall-s", type=_number(float, 1, 3600), default=30.0, help="the watchdog's limit (a hung start method)"
+    )
+    bk.add_argument(
+        "--threads", type=_number(int, 1, 256), default=2, help="torch threads per worker (forked workers hang above 1)"
+    )
+    bk.add_argument("--json", action="store_true", help="one line of JSON")
+    bk.set_defaults(func=cmd_bench_workers)
     br = b.add_parser("recording", help="--rrd cost: MB per 100 steps on disk and decoded, s/step with and without")
     br.add_argument("--episodes", type=_number(int, 1, 420), default=2)
     br.add_argument("--max-steps", type=_number(int, 1, 100_000), default=500)
