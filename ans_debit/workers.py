@@ -38,6 +38,7 @@ import os
 import signal
 import threading
 import time
+import weakref
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 
@@ -201,6 +202,15 @@ def _start_all(procs, timeout_s: float, method: str) -> None:
         raise WorkerError(f"the worker processes could not be started: {errors[0]!r}")
 
 
+def _kill_all(procs) -> None:
+    for p in procs:
+        if p.pid is not None and p.exitcode is None:
+            try:
+                p.kill()
+            except (OSError, ValueError):
+                pass
+
+
 class OrderedPool:
     """``workers`` processes (module docstring); ``submit`` jobs, ``get`` their results in submission order.
     ``threads``: torch threads per worker (None: ``default_threads``, 0: leave torch's default).
@@ -234,6 +244,9 @@ class OrderedPool:
             self._procs.append(ctx.Process(target=_loop, args=args, daemon=True))
             self._conns.append(parent)
             children.append(child)
+        # a pool left unclosed (an error before its owner's cleanup) must not hold the interpreter's exit:
+        # multiprocessing joins its children there, and a stopped one never ends on the SIGTERM it is sent
+        self._finalizer = weakref.finalize(self, _kill_all, self._procs)
         try:
             _start_all(self._procs, START_TIMEOUT_S, start_method)
         except BaseException:

@@ -254,7 +254,7 @@ def test_a_second_writer_is_refused_and_a_killed_one_leaves_no_stale_lock(full_r
     assert code == 0, err
 
 
-def _start(args, cwd=ROOT, new_session=False):
+def _start(args, cwd=ROOT, new_session=False, env=None):
     return subprocess.Popen(
         [sys.executable, "-m", "ans_debit.cli", *map(str, args)],
         stdout=subprocess.PIPE,
@@ -262,6 +262,7 @@ def _start(args, cwd=ROOT, new_session=False):
         text=True,
         cwd=cwd,
         start_new_session=new_session,
+        env=env,
     )
 
 
@@ -501,4 +502,51 @@ def test_sigterm_to_the_whole_process_group_with_workers_stops_cleanly_and_resum
     assert 1 <= summary_of(run)["episodes"] < 4
     assert call(capsys, *args, "--out", run, "--resume")[0] == 0
     assert call(capsys, *args, "--out", tmp_path / "full")[0] == 0
+    assert summary_of(run) == summary_of(tmp_path / "full")
+
+
+def _worker_pids(run_pid: int) -> list[int]:
+    """The episode workers of the run process ``run_pid``: the children of its fork server."""
+    parent = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                raw = (d / "stat").read_text()
+            except OSError:
+                continue
+            parent[int(d.name)] = int(raw[raw.rindex(")") + 2 :].split()[1])
+    servers = [
+        p for p, pp in parent.items() if pp == run_pid and b"forkserver" in Path(f"/proc/{p}/cmdline").read_bytes()
+    ]
+    return sorted(p for p, pp in parent.items() if pp in servers)
+
+
+def test_a_worker_killed_or_stopped_mid_run_ends_it_in_one_line_and_resume_finishes(tmp_path, capsys):
+    """The watchdog: a worker that dies (SIGKILL) or stops answering (SIGSTOP) mid-episode ends the run within
+    the limit with one line naming the episode and the way on; the finished episodes stay, and --resume (itself
+    stopped once) finishes the run to the summary of an uninterrupted one."""
+    args = ["run", "--episodes", "8", "--mapper", "depth", "--pose", "gt", "--max-steps", "120"]
+    args += ["--perception", "oracle", "--workers", "2"]
+    run, env = tmp_path / "run", {**os.environ, "ANS_DEBIT_WORKER_STALL_S": "4"}
+    before = 0
+    for sig, says, resume in (
+        (signal.SIGKILL, "was killed by signal 9", []),
+        (signal.SIGSTOP, "made no progress", ["--resume"]),
+    ):
+        p = _start([*args, "--out", run, *resume], env=env)
+        _wait_lines(run / "episodes.jsonl", before + 1, p)
+        workers = _worker_pids(p.pid)
+        assert len(workers) == 2, workers
+        os.kill(workers[0], sig)  # slot 0 (started first): it wrote the first new line and has episodes ahead
+        t = time.time()
+        _, err = p.communicate(timeout=60)
+        waited = time.time() - t
+        assert_one_line_error(p.returncode, err, says, status=1)
+        assert "running episode" in err and "--resume" in err and str(run) in err
+        assert waited < (15 if sig == signal.SIGKILL else 4 + 30), waited
+        done = summary_of(run)["episodes"]
+        assert before < done < 8 and len((run / "episodes.jsonl").read_text().splitlines()) == done
+        before = done
+    assert call(capsys, *args, "--out", run, "--resume")[0] == 0
+    assert call(capsys, *args[:-2], "--out", tmp_path / "full")[0] == 0
     assert summary_of(run) == summary_of(tmp_path / "full")
