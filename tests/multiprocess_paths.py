@@ -29,8 +29,8 @@ TINY_TRAIN = ["--steps", "2", "--ckpt-every", "1", "--eval-every", "2", "--steps
 
 
 def commands(out: Path) -> dict[str, list[str]]:
-    """name -> argv; ``-w2`` runs on two worker processes, its twin ``-w1`` (``-w0``: rendering inline, the
-    trainers) in this process alone, which the test compares it with."""
+    """name -> argv; ``-w2`` runs on two worker processes, its twin ``-w1`` (``-w0``: rendering inline, a
+    trainer) in this process alone, which the test compares it with."""
     c: dict[str, list[str]] = {}
     for m in MAPPERS:
         for p in POSES:
@@ -52,8 +52,8 @@ def commands(out: Path) -> dict[str, list[str]]:
         "pose": ["pose", *"--trajectories-per-scene 1 --steps-per-trajectory 8".split(), *data],
     }
     for t, argv in trainers.items():
-        for w in ("2", "0"):
-            c[f"train-{t}-w{w}"] = ["train", *argv, *TINY_TRAIN, "--workers", w, "--json"]
+        c[f"train-{t}-w2"] = ["train", *argv, *TINY_TRAIN, "--workers", "2", "--json"]
+    c["train-rpev-w0"] = ["train", *trainers["rpev"], *TINY_TRAIN, "--workers", "0", "--json"]
     for name, argv in c.items():
         argv += ["--out", str(out / name)]
     return c

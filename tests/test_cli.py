@@ -96,15 +96,12 @@ def test_run_writes_run_directory(tmp_path):
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["episodes"]["num_episodes"] == 3 and cfg["episodes"]["count"] == 3 and cfg["episodes"]["set_size"] == 420
     assert (out / "summary.md").read_text().startswith("# Run summary")
-    # the same run again into a fresh directory gives identical per-episode lines
-    p2 = run_cli("run", "--episodes", "3", "--max-steps", "80", "--out", str(tmp_path / "run2"), "--json")
-    assert (tmp_path / "run2" / "episodes.jsonl").read_text() == (out / "episodes.jsonl").read_text()
+    # (the same run again gives identical lines: test_rundir's default-config determinism test)
     # an existing run directory is refused and left as it was
     before = (out / "episodes.jsonl").read_text()
     p3 = run_cli("run", "--episodes", "3", "--out", str(out))
     assert p3.returncode == 2 and "already exists" in p3.stderr and "Traceback" not in p3.stderr
     assert (out / "episodes.jsonl").read_text() == before
-    assert p2.returncode == 0
 
 
 @pytest.mark.parametrize(

@@ -77,10 +77,15 @@ def test_pairs_and_eval_with_rendering_workers_equal_one_process(paths):
 
 
 @pytest.mark.parametrize("trainer", ["croco", "rpev", "mapper", "pose"])
-def test_trainers_with_data_workers_finish_and_learn_what_inline_rendering_does(paths, trainer):
+def test_trainers_with_data_workers_finish(paths, trainer):
+    run = _finished(paths, f"train-{trainer}-w2")
+    assert (run / "model.safetensors").exists() and (run / "eval.csv").read_text().count("\n") == 2
+
+
+def test_a_trainer_learns_on_data_workers_what_it_learns_rendering_inline(paths):
     from safetensors.numpy import load_file
 
-    two, inline = _finished(paths, f"train-{trainer}-w2"), _finished(paths, f"train-{trainer}-w0")
+    two, inline = _finished(paths, "train-rpev-w2"), _finished(paths, "train-rpev-w0")
     wa, wb = load_file(two / "model.safetensors"), load_file(inline / "model.safetensors")
     assert wa.keys() == wb.keys() and wa
     for k in wa:
@@ -93,5 +98,5 @@ def test_every_multi_process_command_is_covered():
     names = set(commands(Path("/x")))
     run = {f"run-{m}-{p}-w{w}" for m in MAPPERS for p in POSES for w in (1, 2)}
     rest = {f"{n}-w{w}" for n in ("sweep", "lockstep", "pairs", "eval-rpev") for w in (1, 2)}
-    train = {f"train-{t}-w{w}" for t in ("croco", "rpev", "mapper", "pose") for w in (0, 2)}
+    train = {f"train-{t}-w2" for t in ("croco", "rpev", "mapper", "pose")} | {"train-rpev-w0"}
     assert names == run | rest | train

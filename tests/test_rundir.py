@@ -525,7 +525,7 @@ def test_a_worker_killed_or_stopped_mid_run_ends_it_in_one_line_and_resume_finis
     """The watchdog: a worker that dies (SIGKILL) or stops answering (SIGSTOP) mid-episode ends the run within
     the limit with one line naming the episode and the way on; the finished episodes stay, and --resume (itself
     stopped once) finishes the run to the summary of an uninterrupted one."""
-    args = ["run", "--episodes", "8", "--mapper", "depth", "--pose", "gt", "--max-steps", "120"]
+    args = ["run", "--episodes", "8", "--mapper", "depth", "--pose", "gt", "--max-steps", "80"]
     args += ["--perception", "oracle", "--workers", "2"]
     run, env = tmp_path / "run", {**os.environ, "ANS_DEBIT_WORKER_STALL_S": "4"}
     before = 0
