@@ -66,6 +66,11 @@ class EpisodesConfig:
     """Where the mesh files named by an episode file live."""
     up: str = "y"
     """Up axis of those meshes (y or z)."""
+    scale: float = 1.0
+    """Scale of those meshes: their units times this are metres."""
+    ids: str | None = None
+    """Only these episodes of the selection (comma-separated episode ids, ``--episode-ids``), each with the
+    index, and so the seed, it has in the whole selection: a chosen episode re-runs as in the full run."""
     geodesic_tolerance_m: float = 0.3
     """An episode file's geodesic_distance may differ from the one recomputed on the scene by this much
     (metres)..."""
@@ -125,6 +130,8 @@ ADDED_KEYS: dict[str, object] = {
     "agent.matching.centre_matches": 5,
     "agent.planner.approach_unreachable": False,
     "agent.correction.threads": 1,
+    "episodes.scale": 1.0,
+    "episodes.ids": None,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -259,6 +266,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "env.success_distance_m": (0, 100, False, True),
     "env.max_steps": (1, 1_000_000, True, True),
     "episodes.num_episodes": (1, 10_000_000, True, True),
+    "episodes.scale": (0, 1e6, False, True),
     "episodes.geodesic_tolerance_m": (0, INF, True, False),
     "episodes.geodesic_tolerance_rel": (0, INF, True, False),
     "episodes.set_size": (0, INF, True, False),

@@ -75,7 +75,8 @@ class ImageNavEnv(gym.Env):
 
     ## Arguments
     ``split`` (val | test | train) or ``episodes`` (a list) or ``episodes_file``; ``scenes_dir`` for
-    episode files that name mesh files; ``up`` their up axis; ``camera``, ``motion``, ``odometry``;
+    episode files that name mesh files; ``up`` their up axis and ``scale`` their units in metres; ``camera``,
+    ``motion``, ``odometry``;
     ``depth_sensor`` adds depth to the observation; ``info_labels`` adds the privileged labels (goal
     relative pose and visibility v*) to ``info``; ``render_mode="rgb_array"``. ``reset(options=...)``
     takes ``episode`` (an ``Episode``) or ``episode_index`` (an int into the episode set).
@@ -98,6 +99,7 @@ class ImageNavEnv(gym.Env):
         episodes_file: str | None = None,
         scenes_dir: str | None = None,
         up: str = "y",
+        scale: float = 1.0,
         camera: CameraConfig = CameraConfig(),
         motion: MotionConfig = MotionConfig(),
         odometry: OdometryConfig = OdometryConfig(),
@@ -120,7 +122,7 @@ class ImageNavEnv(gym.Env):
         if episodes is None and split != "train" and not self.episodes:
             raise ValueError("the episode set is empty")
         self.split = split
-        self.scenes_dir, self.up = scenes_dir, up
+        self.scenes_dir, self.up, self.scale = scenes_dir, up, float(scale)
         self.camera, self.motion, self.odometry_config = camera, motion, odometry
         self.success_distance_m = success_distance_m
         self.depth_sensor, self.info_labels = depth_sensor, info_labels
@@ -212,6 +214,10 @@ class ImageNavEnv(gym.Env):
     def _cam_T(self):
         return self.renderer.camera_pose(self.pose, self.camera, pitch_deg=self.pitch_deg)
 
+    def camera_to_world(self) -> np.ndarray:
+        """Privileged: the current camera-to-world transform (4 x 4, world frame; the evaluator's)."""
+        return self._cam_T()
+
     def _info(self) -> dict:
         info = {
             "agent_pose": np.array(self.pose, np.float64),
@@ -243,7 +249,7 @@ class ImageNavEnv(gym.Env):
             raise ValueError("this env has no episode set: pass options={'episode': Episode} to reset()")
         else:
             self.episode = self.episodes[int(self.np_random.integers(len(self.episodes)))]
-        self.scene = load_scene(self.episode.scene_id, up=self.up, scenes_dir=self.scenes_dir)
+        self.scene = load_scene(self.episode.scene_id, up=self.up, scenes_dir=self.scenes_dir, scale=self.scale)
         self.grid = self.scene.navgrid
         self.renderer = self._renderer(self.scene)
         start = self.episode.start_pose

@@ -23,6 +23,9 @@ DEBiT's 49 patches visible): the goal was not actually in view."""
 DRIFT_EVERY = 100
 """Pose errors are recorded every this many steps (``Tracker``)."""
 
+FRAME_EVERY = 5
+"""The agent's egocentric patch is scored against the true occupancy every this many steps (``Tracker``)."""
+
 
 class Tracker:
     """The evaluator's view of an episode's localisation and mapping (nothing of it reaches the agent):
@@ -33,7 +36,11 @@ class Tracker:
     - a shadow map: the depth projection registered at the true pose (what the agent truly saw); at the end
       ``map_obstacle_iou`` = IoU of the agent's obstacle cells (within its explored area, dilated by a cell)
       and the scene's true obstacles within the shadow's explored area (dilated by a cell), and the
-      explored areas of the agent's map and of the shadow (m^2) and their difference."""
+      explored areas of the agent's map and of the shadow (m^2) and their difference;
+    - every ``FRAME_EVERY`` steps with the camera level, the agent's egocentric patch (what its mapper made of
+      that frame) against the ``visible`` label of the frame (``sim.occupancy_labels``: the true occupancy
+      of what the camera sees): ``frame_obstacle_iou`` and ``frame_explored_iou``, means over the scored
+      frames whose union is not empty (``frames_scored``), as ``eval mapper`` scores frames."""
 
     def __init__(self, cfg: RunConfig):
         from mapping.global_map import GlobalMap
@@ -46,10 +53,21 @@ class Tracker:
         self.errors: dict[str, list] = {
             k: [] for k in ("pose_error_m", "pose_error_deg", "odometry_error_m", "odometry_error_deg")
         }
+        self.steps, self.label = 0, None
+        self.frame_iou: dict[str, list] = {"obstacle": [], "explored": []}
 
     def before_act(self, env, obs) -> None:
         from mapping.projection import project_depth
 
+        from .sim.occupancy_labels import occupancy_label
+
+        self.label = None
+        if self.steps % FRAME_EVERY == 0 and getattr(env, "pitch_deg", 0.0) == 0.0:
+            cam = self.cfg.env.camera
+            self.label = occupancy_label(
+                env.grid, obs["depth"], env.camera_to_world(), cam.hfov_deg, "visible", self.cfg.agent.projection
+            )
+        self.steps += 1
         self.truth = env.episode_frame_pose()
         self.reading = obs["pose"]
         cam = self.cfg.env.camera
@@ -59,6 +77,15 @@ class Tracker:
         self.shadow.register(ego, self.truth, self.cfg.agent.projection.resolution_m)
 
     def after_act(self, agent, step: int) -> None:
+        ego = getattr(agent, "last_ego", None)
+        if self.label is not None and ego is not None and getattr(agent, "pitch_deg", 0.0) == 0.0:
+            for name, pred, true in (
+                ("obstacle", ego.obstacle > 0.5, self.label.obstacle > 0.5),
+                ("explored", ego.explored > 0.5, self.label.explored > 0.5),
+            ):
+                union = int((pred | true).sum())
+                if union:
+                    self.frame_iou[name].append(float((pred & true).sum() / union))
         if (step + 1) % DRIFT_EVERY or agent.last_pose is None:
             return
         t = self.truth
@@ -91,8 +118,12 @@ class Tracker:
         pred = (gmap.obstacle > 0.5) & (cv2.dilate(explored.astype(np.uint8), k) > 0)
         union = int((pred | true_obst).sum())
         area = res * res
+        fo, fe = self.frame_iou["obstacle"], self.frame_iou["explored"]
         return {
             **self.errors,
+            "frames_scored": len(fe),
+            "frame_obstacle_iou": round(float(np.mean(fo)), 4) if fo else None,
+            "frame_explored_iou": round(float(np.mean(fe)), 4) if fe else None,
             "map_obstacle_iou": float((pred & true_obst).sum() / union) if union else None,
             "explored_area_m2": round(float(explored.sum() * area), 3),
             "true_explored_area_m2": round(float((self.shadow.explored > 0.5).sum() * area), 3),
@@ -150,6 +181,10 @@ def localisation_summary(records: list[dict]) -> dict:
         for r in records
         if r.get("explored_area_m2") is not None and r.get("true_explored_area_m2") is not None
     ]
+    for ch in ("obstacle", "explored"):  # per frame, over every scored frame of the run
+        pairs = [(r[f"frame_{ch}_iou"], r["frames_scored"]) for r in records if r.get(f"frame_{ch}_iou") is not None]
+        n = sum(k for _, k in pairs)
+        out[f"frame_{ch}_iou"] = float(sum(v * k for v, k in pairs) / n) if n else None
     out["explored_area_error_m2"] = float(np.mean(err)) if err else None
     out["explored_area_abs_error_m2"] = float(np.mean(np.abs(err))) if err else None
     return out

@@ -73,7 +73,7 @@ def _check_on_scenes(cfg: RunConfig, episodes: list[Episode], show_progress: boo
         probs = scene_problems(
             episodes,
             e.file,
-            lambda sid: load_scene(sid, up=e.up, scenes_dir=e.scenes_dir),
+            lambda sid: load_scene(sid, up=e.up, scenes_dir=e.scenes_dir, scale=e.scale),
             e.geodesic_tolerance_m,
             e.geodesic_tolerance_rel,
             progress=bar.update,
@@ -105,6 +105,7 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
             f"{len(full)}, or leave --episodes out to run them all"
         )
     selected = stratified_order(full)[:n]
+    chosen_ids(e.ids, selected)  # unknown ids: a one-line error before anything runs
     for spec in sorted({ep.scene_id for ep in selected}):  # cheap: names only
         try:
             resolve_scene_path(spec, e.scenes_dir)
@@ -156,6 +157,26 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
         sha = _mapping_checkpoint_sha(a.correction.estimator_checkpoint, "pose-estimator.safetensors", "pose", cfg)
         a = replace(a, correction=replace(a.correction, estimator_sha256=sha))
     return replace(cfg, agent=a), selected
+
+
+def chosen_ids(ids: str | None, episodes: list[Episode]) -> set[int] | None:
+    """The indices of the episodes named by ``episodes.ids`` (``--episode-ids``, comma-separated ids) in the
+    selection ``episodes``; None: all of them. An id that is not there is a one-line error."""
+    if ids is None:
+        return None
+    want = [x.strip() for x in ids.split(",") if x.strip()]
+    if not want:
+        raise UserError("--episode-ids names no episode; give comma-separated episode ids (see episodes.jsonl)")
+    if len(set(want)) != len(want):
+        raise UserError("--episode-ids names an episode twice")
+    index = {ep.episode_id: i for i, ep in enumerate(episodes)}
+    missing = [x for x in want if x not in index]
+    if missing:
+        raise UserError(
+            f"--episode-ids: '{missing[0]}' is not among the {len(episodes)} selected episodes (the same --episodes "
+            f"and episode set as the full run, whose episodes.jsonl lists the ids)"
+        )
+    return {index[x] for x in want}
 
 
 def _mapping_checkpoint_sha(path: str | None, default: str, kind: str, cfg: RunConfig) -> str:
@@ -235,6 +256,7 @@ def new_env(cfg: RunConfig, depth_sensor: bool = True):
         split=None,
         scenes_dir=e.scenes_dir,
         up=e.up,
+        scale=e.scale,
         camera=cfg.env.camera,
         motion=cfg.env.motion,
         odometry=cfg.env.odometry,
@@ -246,7 +268,7 @@ def new_env(cfg: RunConfig, depth_sensor: bool = True):
 
 def _env_for(cfg: RunConfig, depth_sensor: bool):
     e = cfg.episodes
-    key = (e.task, e.scenes_dir, e.up, cfg.env, depth_sensor)
+    key = (e.task, e.scenes_dir, e.up, e.scale, cfg.env, depth_sensor)
     if key not in _ENV_CACHE:
         _ENV_CACHE.clear()
         _ENV_CACHE[key] = new_env(cfg, depth_sensor)
@@ -468,12 +490,15 @@ def _prepare(out_dir: Path, cfg: RunConfig, episodes: list[Episode], resume: boo
     return records
 
 
-def _execution_order(episodes: list[Episode], done: set[int]) -> list[tuple[int, Episode]]:
-    """The missing episodes, scene by scene (scenes are generated once per process), in a fixed order."""
+def _execution_order(
+    episodes: list[Episode], done: set[int], chosen: set[int] | None = None
+) -> list[tuple[int, Episode]]:
+    """The missing episodes (of ``chosen``, if given: ``chosen_ids``), scene by scene (scenes are generated
+    once per process), in a fixed order."""
     first: dict[str, int] = {}
     for i, e in enumerate(episodes):
         first.setdefault(e.scene_id, i)
-    todo = [(i, e) for i, e in enumerate(episodes) if i not in done]
+    todo = [(i, e) for i, e in enumerate(episodes) if i not in done and (chosen is None or i in chosen)]
     return sorted(todo, key=lambda ie: (first[ie[1].scene_id], ie[0]))
 
 
@@ -586,10 +611,10 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
     from .sim.meshio import SceneLoadError
 
     jsonl = out_dir / "episodes.jsonl"
-    todo = _execution_order(episodes, {r["index"] for r in records})
-    bar = tqdm(
-        total=len(episodes), initial=len(records), desc="episodes", unit="ep", disable=None if show_progress else True
-    )
+    chosen = chosen_ids(cfg.episodes.ids, episodes)
+    todo = _execution_order(episodes, {r["index"] for r in records}, chosen)
+    total = len(episodes) if chosen is None else len(chosen)
+    bar = tqdm(total=total, initial=len(records), desc="episodes", unit="ep", disable=None if show_progress else True)
     pool = None
     try:
         with bar, open(jsonl, "a") as f:
@@ -608,7 +633,7 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
     except (KeyboardInterrupt, Terminated) as e:
         return e
     except WorkerError as e:  # the summary of the finished episodes is written, then this is raised
-        return lost_worker(e, len(records), len(episodes), out_dir)
+        return lost_worker(e, len(records), total, out_dir)
     except SceneLoadError as e:
         raise UserError(str(e)) from None
     finally:

@@ -18,7 +18,7 @@ from .configtools import first_difference, to_dict
 from .errors import UserError
 from .evaluation import _num
 from .rundir import RunLock, atomic_write_text, dumps
-from .runner import _execution_order, _is_empty, _prepare, resolve, run_episodes
+from .runner import _execution_order, _is_empty, _prepare, chosen_ids, resolve, run_episodes
 
 # -------------------------------------------------------------------------------------- sweeps
 MAX_THRESHOLDS = 1000
@@ -480,14 +480,16 @@ def _run_forked_sweep(
             stack.enter_context(RunLock(sub))
             records[c] = _prepare(sub, cfgs[c], episodes, resume=True)
         done = {c: {r["index"] for r in recs} for c, recs in records.items()}
-        order = _execution_order(episodes, set.intersection(*done.values()))
+        chosen = chosen_ids(base.episodes.ids, episodes)
+        order = _execution_order(episodes, set.intersection(*done.values()), chosen)
+        wanted = len(episodes) if chosen is None else len(chosen)
         jobs = []  # (index, episode, thresholds, value indices): what the episode still needs, as a grid
         for i, e in order:
             todo = [c for c in cells if i not in done[c]]
             jobs.append((i, e, sorted({t for _, t in todo}, key=thresholds.index), sorted({vi for vi, _ in todo})))
         bar = tqdm(
-            total=len(episodes),
-            initial=len(episodes) - len(jobs),
+            total=wanted,
+            initial=wanted - len(jobs),
             desc="episodes",
             unit="ep",
             disable=None if show_progress else True,
@@ -528,7 +530,7 @@ def _run_forked_sweep(
         except (KeyboardInterrupt, Terminated) as e:
             interrupted = e
         except WorkerError as e:  # the summaries of the finished episodes are written, then this is raised
-            interrupted = lost_worker(e, len(episodes) - len(jobs) + runs, len(episodes), out_dir)
+            interrupted = lost_worker(e, wanted - len(jobs) + runs, wanted, out_dir)
         except SceneLoadError as e:
             raise UserError(str(e)) from None
         finally:

@@ -219,3 +219,41 @@ def mapper_figure(out: str | Path, rgb: np.ndarray, pred: np.ndarray, true, titl
     if title:
         fig.suptitle(title, fontsize=9)
     save_png(fig, out)
+
+
+def generalization_figure(out: str | Path, rows: list[dict], sets: list[str], arms: list[str]) -> None:
+    """The out-of-distribution report (``ans_debit.generalization``) as a PNG: per scene set, the success rate of
+    every arm with its 95% interval (top), and the mapper's per-frame obstacle IoU and the episode map's obstacle
+    IoU (bottom)."""
+    got = {(r["set"], r["arm"]): r for r in rows}
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(max(6.4, 1.6 * len(sets) + 2), 6.4), dpi=120, sharex=True)
+    width = 0.8 / max(1, len(arms))
+    cmap = plt.get_cmap("tab10")
+    x = np.arange(len(sets))
+    for k, arm in enumerate(arms):
+        rs = [got.get((s, arm)) for s in sets]
+        off = x - 0.4 + width * (k + 0.5)
+        sr = np.array([np.nan if r is None or r["success_rate"] is None else r["success_rate"] for r in rs])
+        lo = np.array(
+            [np.nan if r is None or not r.get("success_rate_ci95") else r["success_rate_ci95"][0] for r in rs]
+        )
+        hi = np.array(
+            [np.nan if r is None or not r.get("success_rate_ci95") else r["success_rate_ci95"][1] for r in rs]
+        )
+        top.bar(off, sr, width, color=cmap(k), label=arm)
+        top.errorbar(off, sr, yerr=[np.nan_to_num(sr - lo), np.nan_to_num(hi - sr)], fmt="none", ecolor="k", lw=0.8)
+        for key, hatch in (("frame_obstacle_iou", None), ("map_obstacle_iou", "//")):
+            v = np.array([np.nan if r is None or r.get(key) is None else r[key] for r in rs])
+            shift = -width / 4 if hatch is None else width / 4
+            bottom.bar(off + shift, v, width / 2, color=cmap(k), alpha=0.9 if hatch is None else 0.5, hatch=hatch)
+    top.set_ylabel("success rate (95% interval)")
+    top.set_ylim(0, 1)
+    top.legend(fontsize=7, ncol=min(5, len(arms)), loc="upper right")
+    top.grid(axis="y", alpha=0.3)
+    top.set_title("out-of-distribution report: every arm on the same episodes", fontsize=9)
+    bottom.set_ylabel("obstacle IoU: per frame (solid), episode map (hatched)", fontsize=8)
+    bottom.set_ylim(0, 1)
+    bottom.grid(axis="y", alpha=0.3)
+    bottom.set_xticks(x)
+    bottom.set_xticklabels(sets, rotation=15, fontsize=8)
+    save_png(fig, out)

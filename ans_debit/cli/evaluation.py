@@ -1,11 +1,13 @@
-"""``pairs make`` and ``eval rpev | scaling | mapper``: pair sets and the metrics of the learned parts."""
+"""``pairs make`` and ``eval rpev | scaling | mapper | generalization``: pair sets, the metrics of the learned
+parts, and the out-of-distribution report."""
 
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
-from ..errors import UserError
+from ..errors import Terminated, UserError
 from .common import SEED, _choice, _number
 
 
@@ -468,3 +470,75 @@ def _add_pairs_and_eval(sub) -> None:
     em.add_argument("--out", default=None, help="folder for the figure, the JSON and the episodes' run")
     em.add_argument("--json", action="store_true")
     em.set_defaults(func=cmd_eval_mapper)
+    _add_generalization(ev)
+
+
+def cmd_eval_generalization(args) -> int:
+    from ..generalization import parse_arms, parse_scene_sets, run_report
+    from ..rundir import dumps
+    from .run import _run_config
+
+    sets = parse_scene_sets(args.scenes, up=args.up, scale=args.scale)
+    arms = parse_arms(args.arms)
+    cfg = _run_config(args)
+    out = Path(args.out)
+    try:
+        report = run_report(
+            cfg,
+            sets,
+            arms,
+            out,
+            episodes=args.episodes,
+            per_bin=args.per_bin,
+            per_scene=args.episodes_per_scene,
+            seed=args.draw_seed,
+            workers=args.workers,
+            show_progress=not args.json,
+        )
+    except (KeyboardInterrupt, Terminated):
+        print(f"ans-debit: interrupted; the finished runs are in {out} (the same command continues)", file=sys.stderr)
+        raise
+    if args.json:
+        print(dumps(report))
+    else:
+        print(f"report: {out / 'report.md'} ({len(report['rows'])} rows), {out / 'report.png'}")
+    return 0
+
+
+def _add_generalization(ev) -> None:
+    from ..generalization import ARMS, OOD_SEEDS
+
+    eg = ev.add_parser(
+        "generalization",
+        help="the default pipeline and its oracle twins side by side on scene sets outside training: one table",
+    )
+    eg.add_argument(
+        "--scenes",
+        required=True,
+        help=f"comma-separated scene sets: procedural:v1/A-B (ood: {OOD_SEEDS[0]}-{OOD_SEEDS[1]}, in no split), "
+        "mesh files (.glb/.gltf/.obj/.ply) and ROS floor plans (.yaml), each file a set",
+    )
+    eg.add_argument("--out", required=True, help="report folder (the same command again continues it)")
+    eg.add_argument(
+        "--arms", default=",".join(ARMS), help=f"comma list of {', '.join(ARMS)} (default: all; see report.md)"
+    )
+    eg.add_argument(
+        "--episodes", type=_number(int, 1, 100_000), default=56, help="episodes per set (stratified; at most drawn)"
+    )
+    eg.add_argument(
+        "--per-bin",
+        type=_number(int, 1, 1000),
+        default=2,
+        help="procedural sets: episodes drawn per apartment and difficulty bin",
+    )
+    eg.add_argument("--episodes-per-scene", type=_number(int, 1, 10_000), default=8, help="mesh / floor plan sets")
+    eg.add_argument("--seed", type=SEED, default=None, help="run seed: every episode's randomness (default 0)")
+    eg.add_argument("--draw-seed", type=SEED, default=0, help="seed of the episodes' drawing")
+    eg.add_argument("--up", type=_choice("up axis", ("y", "z")), default="y", help="up axis of the mesh files")
+    eg.add_argument("--scale", type=_number(float, 0, 1e6, lo_open=True), default=1.0, help="mesh units in metres")
+    eg.add_argument("--max-steps", type=_number(int, 1, 1_000_000), default=None, help="episode step cap")
+    eg.add_argument("--workers", type=_number(int, 1, 256), default=1)
+    eg.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config field")
+    eg.add_argument("--config", default=None, metavar="FILE", help="start from this config")
+    eg.add_argument("--json", action="store_true", help="print the report as JSON")
+    eg.set_defaults(func=cmd_eval_generalization)

@@ -64,6 +64,17 @@ SHORTCUTS = {
     "--seed": ("seed", lambda: SEED, "run seed: every episode's randomness comes from (seed, index)"),
     "--scenes-dir": ("episodes.scenes_dir", lambda: str, "where mesh files named by an episode file live"),
     "--up": ("episodes.up", lambda: _choice("up axis", ("y", "z")), "up axis of mesh scenes named by episodes"),
+    "--scale": (
+        "episodes.scale",
+        lambda: _config_number("episodes.scale"),
+        "scale of mesh scenes named by episodes (their units times this are metres)",
+    ),
+    "--episode-ids": (
+        "episodes.ids",
+        lambda: str,
+        "run only these episodes (comma-separated ids) of the selection, each with the seed it has in the full "
+        "run: a chosen episode re-runs as there (add --rrd to watch it)",
+    ),
 }
 
 
