@@ -161,6 +161,8 @@ class ANSAgent:
         self.last_plan = None
         self.last_rpev: RPEV | None = None
         self.last_ego = None
+        self.bumps_forgotten = 0
+        """Times the bumped cells were forgotten because they alone closed every way (``_plan``)."""
         self.trajectory: list[tuple[float, float]] = []
         self._goal_started = False
         self.prefetched = None
@@ -248,7 +250,10 @@ class ANSAgent:
         cell = self._cell(pose)
         if self.last_pose is not None and self.last_action is not None:
             moved = math.hypot(pose.x - self.last_pose.x, pose.z - self.last_pose.z)
-            self.planner.note_motion(self._cell(self.last_pose), self.last_pose.yaw, self.last_action, moved)
+            bump = self.planner.note_motion(self._cell(self.last_pose), self.last_pose.yaw, self.last_action, moved)
+            if bump is not None:  # a wall the map missed: kept for good, and nothing is seen through it
+                reach = 1.12 * self.config.projection.vision_range_cells * self.config.projection.resolution_m
+                self.map.mark_bump(bump, pose, reach)
         # map
         if ego is not None:
             self.last_ego = self.mapper.register(self.map, ego, pose)
@@ -512,13 +517,25 @@ class ANSAgent:
         self.mode = Mode.SEEK
         return self._seek(pose, self._cell(pose))
 
+    def _plan(self, cell, yaw: float, goal_cells: np.ndarray):
+        """The planner's step around the map's obstacles and bumped cells; when the bumped cells alone close
+        every way (after the planner cleared its collision strips), they were misplaced: forgotten."""
+        out = self.planner.plan(self.map.blocked, cell, yaw, goal_cells, self.map.data[3])
+        if not out.reachable and self.map.bumped.any():
+            again = self.planner.plan(self.map.obstacle, cell, yaw, goal_cells, self.map.data[3])
+            if again.reachable:
+                self.map.bumped[:] = False
+                self.bumps_forgotten += 1
+                return again
+        return out
+
     def _seek(self, pose: Pose2D, cell) -> int | None:
         cfg = self.config.switch
         if self.confirm is not None:
             return self._look_before_stop(pose)
         if self.object_mode and cfg.rule == "first":  # (the evidence rule's belief moves by itself)
             self._refresh_object()
-        out = self.planner.plan(self.map.obstacle, cell, pose.yaw, self._goal_cells(self.fused), self.map.data[3])
+        out = self._plan(cell, pose.yaw, self._goal_cells(self.fused))
         self.last_plan = out
         dist_m = out.distance_cells * self.map.spec.resolution_m
         straight = math.hypot(pose.x - self.fused[0], pose.z - self.fused[1])
@@ -588,7 +605,7 @@ class ANSAgent:
         if self.ltg is None:
             self.last_plan = None
             return LEFT
-        out = self.planner.plan(self.map.obstacle, cell, pose.yaw, np.array([self.ltg]), self.map.data[3])
+        out = self._plan(cell, pose.yaw, np.array([self.ltg]))
         self.last_plan = out
         if not out.reachable:
             if self.revisiting:

@@ -132,6 +132,7 @@ ADDED_KEYS: dict[str, object] = {
     "agent.correction.threads": 1,
     "episodes.scale": 1.0,
     "episodes.ids": None,
+    "agent.map.bump_memory": False,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The

@@ -347,6 +347,8 @@ class EpisodeRun:
             "false_switch": None if sv is None else bool(sv < FALSE_SWITCH_VISIBILITY),
             "wrong_stop": bool(self.stopped and not m.success),
             "rejected_places": getattr(agent, "rejections", None),
+            "bumped_cells": int(agent.map.bumped.sum()) if hasattr(agent, "map") else None,
+            "bumps_forgotten": getattr(agent, "bumps_forgotten", None),
             "final_mode": None if mode is None else str(mode.value if hasattr(mode, "value") else mode),
             "object_error_m": _object_error(env, agent),
             **(self.track.record(env, agent) if self.track is not None else {}),

@@ -16,6 +16,14 @@ log-odds, so a spurious obstacle of one frame is cleared by the frames that see 
 explored channel is merged by maximum either way. Each map cell near the agent takes the
 patch cell that contains the map cell's centre (nearest-neighbour sampling, computed in floating point
 for the cells of a window around the agent), so the result is exactly that of a per-cell loop.
+
+Bumps (``MapConfig.bump_memory``). A forward step that hits something the map does not show (a wall the
+mapper missed) is the surest obstacle evidence the agent gets: ``mark_bump`` keeps that cell in a layer of its
+own, ``bumped``, which no view clears (the planner treats it as an obstacle: ``blocked``), and forgets what
+earlier views marked behind it, as seen from where the agent stands (the cells a mapper saw "through" the
+wall). A patch registered later leaves the cells behind a bumped cell alone (``occluded``): the agent cannot
+have seen them through it. A cell lies behind a bumped cell b when its bearing from the camera is within b's
+angular half-width (half a cell's diagonal at b's range) and it is farther than b by more than half a cell.
 """
 
 from __future__ import annotations
@@ -54,6 +62,9 @@ class MapConfig:
     """logodds: subtracted where the patch marks a seen cell free."""
     clip: float = 4.0
     """logodds: the log-odds stay within +-clip (a cell can change its mind after a few frames)."""
+    bump_memory: bool = True
+    """Keep the cells the agent bumped into (``mark_bump``) as obstacles that no later view clears, and let no
+    view mark a cell behind them (module docstring, "Bumps")."""
 
 
 def _fit(a: int, b: int, n: int, cap: int) -> tuple[int, int]:
@@ -75,6 +86,8 @@ class GlobalMap:
         if self.config.fusion not in FUSIONS:
             raise ValueError(f"unknown map fusion '{self.config.fusion}'; choose one of {', '.join(FUSIONS)}")
         self.logodds = np.zeros(spec.shape, np.float32) if self.config.fusion == "logodds" else None
+        self.bumped = np.zeros(spec.shape, bool)
+        """Cells the agent bumped into (``mark_bump``)."""
 
     @classmethod
     def centred(cls, config: MapConfig) -> GlobalMap:
@@ -106,6 +119,7 @@ class GlobalMap:
         self.data = np.pad(self.data, ((0, 0), (top, bottom), (left, right)))
         if self.logodds is not None:
             self.logodds = np.pad(self.logodds, ((top, bottom), (left, right)))
+        self.bumped = np.pad(self.bumped, ((top, bottom), (left, right)))
         self.spec = GridSpec(
             s.origin_x - left * res, s.origin_z - top * res, res, s.rows + top + bottom, s.cols + left + right
         )
@@ -119,6 +133,59 @@ class GlobalMap:
     def explored(self) -> np.ndarray:
         return self.data[EXPLORED]
 
+    @property
+    def blocked(self) -> np.ndarray:
+        """What the planner must go around: the obstacle channel and the bumped cells (float, in {0, 1})."""
+        if not self.bumped.any():
+            return self.data[OBSTACLE]
+        return np.maximum(self.data[OBSTACLE], self.bumped.astype(np.float32))
+
+    def mark_bump(self, cell: tuple[int, int], pose: Pose2D, reach_m: float) -> None:
+        """The agent at ``pose`` bumped into map cell ``cell`` (row, col): keep it as an obstacle for good and
+        forget what views marked behind it within ``reach_m`` (module docstring). A no-op without
+        ``bump_memory`` or outside the map."""
+        r, c = cell
+        if not self.config.bump_memory or not self.spec.in_bounds(r, c):
+            return
+        self.bumped[r, c] = True
+        res = self.spec.resolution_m
+        n = int(math.ceil(reach_m / res)) + 1
+        pr, pc = self.spec.world_to_cell(pose.x, pose.z)
+        r0, r1 = max(pr - n, 0), min(pr + n + 1, self.spec.rows)
+        c0, c1 = max(pc - n, 0), min(pc + n + 1, self.spec.cols)
+        rr, cc = np.mgrid[r0:r1, c0:c1]
+        behind = self.occluded(pose, rr.ravel(), cc.ravel(), only=(r, c)).reshape(rr.shape)
+        for ch in (OBSTACLE, EXPLORED):
+            self.data[ch, r0:r1, c0:c1][behind] = 0.0
+        if self.logodds is not None:
+            self.logodds[r0:r1, c0:c1][behind] = 0.0
+
+    def occluded(self, pose: Pose2D, rows: np.ndarray, cols: np.ndarray, only: tuple[int, int] | None = None):
+        """(N,) bool: whether map cells (``rows``, ``cols``) lie behind a bumped cell (or behind cell ``only``)
+        as seen from ``pose`` (module docstring)."""
+        res = self.spec.resolution_m
+        if only is not None:
+            br, bc = np.array([only[0]]), np.array([only[1]])
+        else:
+            br, bc = np.nonzero(self.bumped)
+        out = np.zeros(len(rows), bool)
+        if not len(br) or not len(rows):
+            return out
+
+        def polar(r, c):
+            x = self.spec.origin_x + (np.asarray(c) + 0.5) * res - pose.x
+            z = self.spec.origin_z + (np.asarray(r) + 0.5) * res - pose.z
+            return np.arctan2(x, z), np.hypot(x, z)  # any fixed bearing convention: only differences count
+
+        ta, tr = polar(rows, cols)
+        ba, brng = polar(br, bc)
+        near = brng <= tr.max() + res
+        for a, rg in zip(ba[near], brng[near]):
+            half = math.atan2(0.71 * res, max(rg, 1e-6))
+            d = np.abs((ta - a + math.pi) % (2 * math.pi) - math.pi)
+            out |= (d <= half) & (tr > rg + 0.5 * res)
+        return out
+
     def register(self, ego: EgoMap, pose: Pose2D, res_ego: float | None = None) -> None:
         """Merge an egocentric patch observed at ``pose`` (episode frame): every map cell whose centre falls
         inside the patch takes the patch cell containing that centre, merged by per-channel maximum, or for
@@ -127,6 +194,9 @@ class GlobalMap:
         if look is None:
             return
         (r0, r1, c0, c1), rr, cc, er, ec = look
+        if self.bumped[r0:r1, c0:c1].any():  # nothing is seen through a wall the agent bumped into
+            keep = ~self.occluded(pose, r0 + rr, c0 + cc)
+            rr, cc, er, ec = rr[keep], cc[keep], er[keep], ec[keep]
         if self.logodds is None:
             channels = ((OBSTACLE, ego.obstacle), (EXPLORED, ego.explored))
         else:

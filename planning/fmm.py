@@ -155,14 +155,15 @@ class FMMPlanner:
             n, (r, c) = self._goal_key
             self._goal_key = (n, (r + top, c + left))
 
-    def note_motion(self, cell: tuple[float, float], yaw: float, action: int, moved_m: float) -> None:
-        """After an action: a short forward step marks the cells ahead as blocked."""
+    def note_motion(self, cell: tuple[float, float], yaw: float, action: int, moved_m: float) -> tuple[int, int] | None:
+        """After an action: a short forward step marks the cells ahead as blocked. Returns the cell straight
+        ahead that the agent bumped into (row, col; for the map's bump memory), or None without a collision."""
         if action != FORWARD:
-            return
+            return None
         self._tried_forward = True
         if moved_m >= self.config.collision_threshold_m:
             self._stuck_width = 1
-            return
+            return None
         w = self._stuck_width
         # forward (x, z) = (-sin, -cos) and right (x, z) = (cos, -sin), as (d_row, d_col) = (dz, dx)
         fr, fc = -math.cos(yaw), -math.sin(yaw)
@@ -174,6 +175,7 @@ class FMMPlanner:
                 if 0 <= r < self.shape[0] and 0 <= c < self.shape[1]:
                     self.collision[r, c] = True
         self._stuck_width = min(w + 1, 3)
+        return int(round(cell[0] + fr * 2)), int(round(cell[1] + fc * 2))
 
     def traversible(
         self,

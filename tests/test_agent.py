@@ -119,3 +119,28 @@ def test_the_detector_in_its_own_thread_changes_nothing(eps):
     par, a1 = run(True)
     assert a0._parallel is False and a1._parallel is True  # the thread really ran the detector
     assert len(seq) == len(par) and seq == par
+
+
+def test_bumps_are_kept_and_forgotten_only_when_they_alone_close_every_way(eps):
+    """A forward step into something the map does not show marks that cell for good (the planner goes around
+    it); bumped cells that close every way were misplaced, and the agent forgets them instead of turning for
+    ever."""
+    env = ImageNavEnv(episodes=eps, depth_sensor=True)
+    agent = ANSAgent(AgentConfig(mapper="depth", pose="gt", perception="none"))
+    obs, _ = env.reset(seed=0, options={"episode_index": 0})
+    agent.reset(0, EnvPrivileged(env))
+    agent.act({k: obs[k] for k in agent.sensors})
+    pose = agent.last_pose
+    r, c = (int(v) for v in agent._cell(pose))
+    bump = agent.planner.note_motion((r, c), pose.yaw, 1, 0.0)
+    agent.map.mark_bump(bump, pose, 3.6)
+    assert agent.map.bumped.sum() == 1 and agent.map.blocked[bump] == 1
+    goal = np.array([[r - 30, c]])  # 1.5 m ahead
+    out = agent._plan((r, c), pose.yaw, goal)
+    assert out.reachable and agent.map.bumped.sum() == 1 and agent.bumps_forgotten == 0
+    ring = np.zeros_like(agent.map.bumped)  # bumped cells all around the agent: no way out
+    ring[r - 8 : r + 9, c - 8 : c + 9] = True
+    ring[r - 7 : r + 8, c - 7 : c + 8] = False
+    agent.map.bumped |= ring
+    out = agent._plan((r, c), pose.yaw, goal)
+    assert out.reachable and not agent.map.bumped.any() and agent.bumps_forgotten == 1

@@ -189,3 +189,62 @@ def test_the_evaluators_true_map_merges_by_maximum_whatever_the_agents_fusion():
     assert cfg.agent.map.fusion == "logodds"
     t = Tracker(cfg)
     assert t.shadow.config.fusion == "max" and t.shadow.logodds is None
+
+
+# ------------------------------------------------------------------------------------------ bumps
+def _ray_reference(gm, pose, bump, rows, cols):
+    """A naive ray march from the camera to each cell's centre (1 mm steps): (surely behind, surely not) the
+    bumped cell: the ray crosses the cell's inscribed disc before reaching a cell more than half a cell beyond,
+    or it never comes within 0.75 of a cell of the bump's centre."""
+    res = gm.spec.resolution_m
+    bx = gm.spec.origin_x + (bump[1] + 0.5) * res
+    bz = gm.spec.origin_z + (bump[0] + 0.5) * res
+    b_range = math.hypot(bx - pose.x, bz - pose.z)
+    sure, never = [], []
+    for r, c in zip(rows, cols):
+        tx = gm.spec.origin_x + (c + 0.5) * res
+        tz = gm.spec.origin_z + (r + 0.5) * res
+        n = max(2, int(math.hypot(tx - pose.x, tz - pose.z) / 0.001))
+        closest = min(
+            math.hypot(pose.x + (tx - pose.x) * k / n - bx, pose.z + (tz - pose.z) * k / n - bz) for k in range(n + 1)
+        )
+        far = math.hypot(tx - pose.x, tz - pose.z) > b_range + 0.5 * res
+        sure.append(closest < 0.5 * res and far)
+        never.append(closest > 0.75 * res or not far)
+    return np.array(sure), np.array(never)
+
+
+def test_cells_behind_a_bumped_cell_against_a_ray_march():
+    gm = GlobalMap.centred(MapConfig(size_m=4.0))
+    pose = Pose2D(0.013, -0.021, 0.4)
+    bump = (30, 45)  # about 0.3 m ahead and to the side
+    rr, cc = np.mgrid[20:50:1, 35:75:1]
+    rows, cols = rr.ravel(), cc.ravel()
+    got = gm.occluded(pose, rows, cols, only=bump)
+    sure, never = _ray_reference(gm, pose, bump, rows, cols)
+    assert sure.sum() >= 10 and never.sum() > 500
+    assert got[sure].all() and not got[never].any()
+    gm.bumped[bump] = True  # the same through the bumped layer
+    assert np.array_equal(gm.occluded(pose, rows, cols), got)
+
+
+def test_a_bump_stays_an_obstacle_and_nothing_is_seen_through_it():
+    V = 64
+    gm = GlobalMap.centred(MapConfig(size_m=12.0))
+    pose = Pose2D(0.0, 0.0, 0.0)  # looking along -Z: up the rows
+    free = EgoMap(np.zeros((V, V), np.float32), np.ones((V, V), np.float32))
+    gm.register(free, pose)
+    r0, c0 = gm.spec.world_to_cell(0.0, 0.0)
+    ahead = lambda k: (r0 - k, c0)  # noqa: E731 - k cells straight ahead
+    assert gm.explored[ahead(20)] == 1 and not gm.blocked.any()
+    gm.mark_bump(ahead(3), pose, reach_m=3.6)  # what the floor "behind the wall" showed is forgotten
+    assert gm.bumped[ahead(3)] and gm.blocked[ahead(3)] == 1
+    assert gm.explored[ahead(20)] == 0 and gm.explored[ahead(2)] == 1 and gm.explored[r0 - 20, c0 + 30] == 1
+    for _ in range(6):  # free views neither clear the bump nor reach past it
+        gm.register(free, pose)
+    assert gm.blocked[ahead(3)] == 1 and gm.explored[ahead(20)] == 0 and gm.explored[r0 - 20, c0 + 30] == 1
+    off = GlobalMap.centred(MapConfig(size_m=12.0, bump_memory=False))
+    off.mark_bump(ahead(3), pose, reach_m=3.6)
+    assert not off.bumped.any()
+    top, left = gm.grow_to_hold(Pose2D(0.0, -5.5, 0.0), MapConfig(size_m=12.0))
+    assert top > 0 and gm.bumped[r0 - 3 + top, c0 + left]  # the layer follows the map's growth

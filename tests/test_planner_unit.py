@@ -689,3 +689,11 @@ def test_an_unreachable_goal_is_approached_to_the_nearest_reachable_cell():
     assert out.action == LEFT  # nothing nearer: turn in place
     off = planner().plan(ob, (10.5, 10.5), 0.0, goal)
     assert off.action == LEFT and off.short_term_goal == (10, 10) and not off.reachable
+
+
+def test_a_collision_names_the_cell_straight_ahead():
+    pl = planner()
+    assert pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.05) == (28, 30)  # two cells up the rows
+    assert pl.note_motion((30.0, 30.0), math.pi / 2, FORWARD, 0.05) == (30, 28)  # facing -X
+    assert pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.25) is None
+    assert pl.note_motion((30.0, 30.0), 0.0, LEFT, 0.0) is None
