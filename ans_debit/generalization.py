@@ -78,7 +78,7 @@ class SceneSet:
 
 def parse_scene_sets(text: str, up: str = "y", scale: float = 1.0) -> list[SceneSet]:
     """``--scenes``: comma-separated items, each a set (module docstring); a one-line error for anything else."""
-    from .sim.procedural import SCENE_PREFIX, scene_id_for
+    from .sim.procedural import SCENE_PREFIX, parse_seed_range, scene_id_for
 
     sets: list[SceneSet] = []
     for item in (p.strip() for p in text.split(",")):
@@ -86,16 +86,14 @@ def parse_scene_sets(text: str, up: str = "y", scale: float = 1.0) -> list[Scene
             continue
         if item == "ood":
             item = f"{SCENE_PREFIX}{OOD_SEEDS[0]}-{OOD_SEEDS[1]}"
-        if item.startswith(SCENE_PREFIX):
-            lo, _, hi = item[len(SCENE_PREFIX) :].partition("-")
-            if not (lo.isdigit() and (not hi or hi.isdigit())) or (hi and int(hi) < int(lo)):
-                raise UserError(
-                    f"--scenes: '{item}' is not a procedural set; write {SCENE_PREFIX}<first>-<last> or "
-                    f"{SCENE_PREFIX}<seed> (or ood)"
-                )
-            seeds = range(int(lo), int(hi or lo) + 1)
-            name = f"procedural-{SCENE_PREFIX.split(':')[1].rstrip('/')}-{lo}" + (f"-{hi}" if hi else "")
-            sets.append(SceneSet(name, "procedural", tuple(scene_id_for(s) for s in seeds)))
+        try:
+            rng = parse_seed_range(item)
+        except ValueError as e:
+            raise UserError(f"--scenes: {e} (or ood)") from None
+        if rng is not None:
+            version, lo, hi = rng
+            name = f"procedural-{version}-{lo}" + (f"-{hi}" if hi != lo else "")
+            sets.append(SceneSet(name, "procedural", tuple(scene_id_for(s, version) for s in range(lo, hi + 1))))
             continue
         path = Path(item)
         if path.suffix.lower() not in MESH_SUFFIXES:
@@ -141,7 +139,7 @@ def draw_episodes(s: SceneSet, per_bin: int, per_scene: int, seed: int, progress
         except SceneLoadError as e:
             raise UserError(str(e)) from None
         n = per_bin * len(DEFAULT_BINS) if s.kind == "procedural" else per_scene
-        prefix = f"v1-{scene.meta['seed']}-" if s.kind == "procedural" else f"{s.name}-"
+        prefix = f"{scene.meta['generator']}-{scene.meta['seed']}-" if s.kind == "procedural" else f"{s.name}-"
         try:
             eps += generate_episodes(
                 scene, n, seed + k, EpisodeGenConfig(bins=DEFAULT_BINS), renderer=Renderer(scene), id_prefix=prefix

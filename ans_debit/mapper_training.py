@@ -107,10 +107,34 @@ class MapperDataConfig:
     """A second label (one of ``LABELS``) whose obstacle channel the loss also learns
     (``MapperTrainConfig.aux_weight``); the held-out figures are given against it too (``aux_*``)."""
     camera: dict = field(default_factory=lambda: asdict(PoolConfig().camera))
+    v2_share: float = 0.0
+    """The share of training scenes from generator v2 (``sim.procedural_v2``: more layouts, surfaces, clutter
+    and light), the rest from v1; its val frames then come from both generators' val scenes, half each."""
+    scenes: str = ""
+    """Train on these meshes instead (comma-separated files: a user's own scans; labels from their geometry),
+    with ``scenes_up`` and ``scenes_scale``."""
+    scenes_up: str = "y"
+    scenes_scale: float = 1.0
+    height_jitter_m: float = 0.0
+    """Training views from a camera up to this much higher or lower than the mapper's (``PoolConfig``)..."""
+    pitch_jitter_deg: float = 0.0
+    """...and tilted up to this much (degrees)."""
+    image_noise: float = 0.0
+    """The probability of each camera degradation (``sim.augment``: blur, exposure, white balance, sensor noise,
+    compression) on a training frame (held-out frames stay clean); 0: the renders as they are."""
 
     def check(self) -> MapperDataConfig:
         from .sim.occupancy_labels import LABELS
 
+        if not 0.0 <= self.v2_share <= 1.0:
+            raise ValueError(f"--v2-share {self.v2_share} is outside [0, 1]")
+        if not 0.0 <= self.image_noise <= 1.0:
+            raise ValueError(f"--image-noise {self.image_noise} is outside [0, 1]")
+        if self.height_jitter_m < 0 or self.pitch_jitter_deg < 0:
+            raise ValueError("--height-jitter-m and --pitch-jitter-deg must be at least 0")
+        for f in self.scene_files:
+            if not Path(f).is_file():
+                raise ValueError(f"--scenes: '{f}' does not exist")
         if self.label not in LABELS:
             raise ValueError(f"--label '{self.label}' is not one of {', '.join(LABELS)}")
         if self.aux_label and self.aux_label not in LABELS:
@@ -123,11 +147,19 @@ class MapperDataConfig:
     def extra_labels(self) -> tuple[str, ...]:
         return (self.aux_label,) if self.aux_label else ()
 
+    @property
+    def scene_files(self) -> tuple[str, ...]:
+        return tuple(x.strip() for x in self.scenes.split(",") if x.strip())
 
-def _pool_config(data: MapperDataConfig) -> PoolConfig:
+
+def _pool_config(data: MapperDataConfig, held_out: bool = False) -> PoolConfig:
+    """The views of a training scene (with the camera's jitter; none for ``held_out`` frames); a user's meshes
+    take paths from 2 m on (a room may hold no pair 4.5 m apart)."""
     from .sim.camera import CameraConfig
 
-    return PoolConfig(goals=data.goals, camera=CameraConfig(**data.camera))
+    jitter = {} if held_out else {"height_jitter_m": data.height_jitter_m, "pitch_jitter_deg": data.pitch_jitter_deg}
+    near = {"min_path_m": 2.0} if data.scene_files else {}
+    return PoolConfig(goals=data.goals, camera=CameraConfig(**data.camera), **jitter, **near)
 
 
 def ego_labels(scene, pool, camera, name: str) -> np.ndarray:
@@ -137,9 +169,14 @@ def ego_labels(scene, pool, camera, name: str) -> np.ndarray:
     from .sim.occupancy_labels import occupancy_label
 
     if name == "depth":
-        pitch = math.radians(camera.pitch_deg)
+        pitch, height = math.radians(camera.pitch_deg), camera.height_m
+        each = [(height, pitch)] * len(pool.depth)
+        if not np.allclose(pool.T[:, 1, 3] - scene.floor_y, height) or not np.allclose(
+            pool.T[:, 1, 2], math.sin(pitch)
+        ):
+            each = [(float(T[1, 3] - scene.floor_y), math.asin(float(T[1, 2]))) for T in pool.T]  # jittered views
         maps = [
-            project_depth(d, float(h), camera.height_m, MapperConfig(), pitch) for d, h in zip(pool.depth, pool.hfov)
+            project_depth(d, float(h), hm, MapperConfig(), pm) for d, h, (hm, pm) in zip(pool.depth, pool.hfov, each)
         ]
     else:
         grid = scene.navgrid
@@ -147,26 +184,40 @@ def ego_labels(scene, pool, camera, name: str) -> np.ndarray:
     return np.stack([np.stack(m) for m in maps]).astype(np.uint8)
 
 
-def frames_of_scene(scene_id: str, data: MapperDataConfig, seed: int, extra_labels: tuple[str, ...] = ()) -> dict:
+def frames_of_scene(
+    scene_id: str, data: MapperDataConfig, seed: int, extra_labels: tuple[str, ...] = (), held_out: bool = False
+) -> dict:
     """rgb (N, H, W, 3) uint8, depth (N, H, W) float16 and ego (N, 2, V, V) uint8 (the ``data.label`` patch)
-    of one scene, and ``ego_<name>`` for each of ``extra_labels``."""
+    of one scene, and ``ego_<name>`` for each of ``extra_labels``. Training frames (not ``held_out``) come from
+    the jittered camera and are degraded (``data.image_noise``); labels are those of the true views."""
     from .pairs import render_pool
+    from .sim.augment import degrade
     from .sim.scenes import load_scene
 
-    scene = load_scene(scene_id)
-    pool = render_pool(scene, _pool_config(data), seed)
+    scene = load_scene(scene_id, up=data.scenes_up, scale=data.scenes_scale)
+    pool = render_pool(scene, _pool_config(data, held_out), seed)
     cam = _pool_config(data).camera
-    out = {"rgb": pool.rgb, "depth": pool.depth.astype(np.float16), "ego": ego_labels(scene, pool, cam, data.label)}
+    rgb = pool.rgb
+    if data.image_noise > 0 and not held_out:
+        rng = np.random.default_rng(np.random.SeedSequence([0xA06, int(seed)]))
+        rgb = np.stack([degrade(f, rng, data.image_noise) for f in rgb])
+    out = {"rgb": rgb, "depth": pool.depth.astype(np.float16), "ego": ego_labels(scene, pool, cam, data.label)}
     for name in extra_labels:
         out[f"ego_{name}"] = out["ego"] if name == data.label else ego_labels(scene, pool, cam, name)
     return out
 
 
-def chunk_scenes(seed: int, c: int, n: int) -> list[str]:
+def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0, files: tuple[str, ...] = ()) -> list[str]:
+    """The ``n`` scenes of chunk ``c``: training apartments of v1, a ``v2_share`` of them of v2 (drawn only
+    then: a v1 run's scenes stay what they were), or the user's ``files``."""
     from .sim.scenes import TRAIN_SEED_RANGE
 
     rng = np.random.default_rng(np.random.SeedSequence([0x3A9, seed, c]))
-    return [f"procedural:v1/{int(s)}" for s in rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)]
+    if files:
+        return [files[int(k)] for k in rng.integers(0, len(files), n)]
+    seeds = rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)
+    versions = np.where(rng.random(n) < v2_share, "v2", "v1") if v2_share > 0 else ["v1"] * n
+    return [f"procedural:{v}/{int(s)}" for v, s in zip(versions, seeds)]
 
 
 def _chunk_job(args) -> dict:
@@ -174,7 +225,7 @@ def _chunk_job(args) -> dict:
     data = MapperDataConfig(**data_dict)
     parts = [
         frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]), data.extra_labels)
-        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk))
+        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.scene_files))
     ]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
@@ -185,13 +236,22 @@ def val_frames(
     split: str = "val",
     scenes: int | None = None,
     extra_labels: tuple[str, ...] = (),
+    scene_ids: list[str] | None = None,
 ) -> dict:
-    """Fixed held-out frames: ``val_frames`` drawn evenly from the first ``scenes`` apartments of ``split``
-    (the same frames whatever the label)."""
+    """Fixed held-out frames: ``val_frames`` drawn evenly from the first ``scenes`` apartments of ``split`` (of
+    v1, and of v2 too when the run trains on it: half each), or from ``scene_ids`` (ids or files, with
+    ``data.scenes_up`` and ``data.scenes_scale``); the same frames whatever the label."""
     from .sim.scenes import split_scene_ids
 
-    ids = split_scene_ids(split)[: scenes or data.val_scenes]
-    parts = [frames_of_scene(sid, data, 7000 + seed + k, extra_labels) for k, sid in enumerate(ids)]
+    n = scenes or data.val_scenes
+    if scene_ids:
+        ids = list(scene_ids)
+    elif data.v2_share > 0:
+        v1, v2 = split_scene_ids(split), split_scene_ids(split, "v2")
+        ids = [x for pair in zip(v1, v2) for x in pair][:n]
+    else:
+        ids = split_scene_ids(split)[:n]
+    parts = [frames_of_scene(sid, data, 7000 + seed + k, extra_labels, held_out=True) for k, sid in enumerate(ids)]
     allf = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
     n = len(allf["rgb"])
     idx = np.sort(np.random.default_rng(np.random.SeedSequence([0xEA2, seed])).permutation(n)[: data.val_frames])

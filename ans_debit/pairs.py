@@ -75,9 +75,17 @@ class PoolConfig:
     (Instance-ImageNav goals: aimed at a piece of furniture) or mixed (agent or object, equal odds)."""
     camera: CameraConfig = field(default_factory=CameraConfig)
     """The agent's camera."""
+    height_jitter_m: float = 0.0
+    """Views along the paths are taken with the camera up to this much higher or lower (a robot's range)..."""
+    pitch_jitter_deg: float = 0.0
+    """...and tilted up to this much up or down (degrees). 0 (both): every view from ``camera`` exactly."""
 
     def key(self) -> str:
-        return hashlib.sha256(json.dumps({"v": POOL_VERSION, **asdict(self)}, sort_keys=True).encode()).hexdigest()[:12]
+        d = asdict(self)
+        for k in ("height_jitter_m", "pitch_jitter_deg"):  # added later: pools made without them keep their key
+            if d[k] == 0.0:
+                del d[k]
+        return hashlib.sha256(json.dumps({"v": POOL_VERSION, **d}, sort_keys=True).encode()).hexdigest()[:12]
 
 
 class ViewPool(NamedTuple):
@@ -195,13 +203,11 @@ def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
                     yaw = math.atan2(-(gx - px), -(gz - pz)) + float(rng.uniform(-math.pi / 4, math.pi / 4))
                 else:
                     yaw = float(rng.uniform(-math.pi, math.pi))
-                views.append(
-                    (
-                        camera_to_world(px, pz, yaw, cam.height_m, math.radians(cam.pitch_deg), grid.floor_y),
-                        float(d[i]),
-                        k,
-                    )
-                )
+                h, pitch = cam.height_m, cam.pitch_deg
+                if config.height_jitter_m or config.pitch_jitter_deg:  # (drawn only then: old pools stay the same)
+                    h += float(rng.uniform(-config.height_jitter_m, config.height_jitter_m))
+                    pitch += float(rng.uniform(-config.pitch_jitter_deg, config.pitch_jitter_deg))
+                views.append((camera_to_world(px, pz, yaw, h, math.radians(pitch), grid.floor_y), float(d[i]), k))
         frames = r.render_batch_T(np.stack([v[0] for v in views]), cam) if views else []
         for (T, dist, k), fr in zip(views, frames):
             rgb.append(fr.rgb), depth.append(fr.depth), Ts.append(T), hfov.append(cam.hfov_deg)

@@ -68,8 +68,12 @@ class PoseDataConfig:
     """depth (the depth projection) or learned (the learned mapper's patches from RGB)."""
     mapper_checkpoint: str = ""
     """patches learned: the mapper (a file or a train run); empty: the shipped one."""
+    v2_share: float = 0.0
+    """The share of training scenes from generator v2 (as ``train mapper --v2-share``; val stays v1's)."""
 
     def check(self) -> PoseDataConfig:
+        if not 0.0 <= self.v2_share <= 1.0:
+            raise ValueError(f"--v2-share {self.v2_share} is outside [0, 1]")
         if self.patches not in ("depth", "learned"):
             raise ValueError(f"--patches '{self.patches}' is not one of depth, learned")
         if self.patches == "depth" and self.mapper_checkpoint:
@@ -145,11 +149,14 @@ def trajectories(scene_id: str, data: PoseDataConfig, n: int, seed: int) -> dict
     }
 
 
-def chunk_scenes(seed: int, c: int, n: int) -> list[str]:
+def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0) -> list[str]:
+    """The training apartments of chunk ``c``; a ``v2_share`` of them of generator v2 (drawn only then)."""
     from .sim.scenes import TRAIN_SEED_RANGE
 
     rng = np.random.default_rng(np.random.SeedSequence([0x5E5, seed, c]))
-    return [f"procedural:v1/{int(s)}" for s in rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)]
+    seeds = rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)
+    versions = np.where(rng.random(n) < v2_share, "v2", "v1") if v2_share > 0 else ["v1"] * n
+    return [f"procedural:{v}/{int(s)}" for v, s in zip(versions, seeds)]
 
 
 def _chunk_job(args) -> dict:
@@ -159,7 +166,7 @@ def _chunk_job(args) -> dict:
         trajectories(
             sid, data, data.trajectories_per_scene, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0])
         )
-        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk))
+        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share))
     ]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 

@@ -826,6 +826,15 @@ LEGACY = {
     "train.aux_weight": 0.0,
     "train.init": "",
     "data.aux_label": "",
+    "data.v2_share": 0.0,
+    "data.scenes": "",
+    "data.scenes_up": "y",
+    "data.scenes_scale": 1.0,
+    "data.height_jitter_m": 0.0,
+    "data.pitch_jitter_deg": 0.0,
+    "data.image_noise": 0.0,
+    "data.pool.height_jitter_m": 0.0,
+    "data.pool.pitch_jitter_deg": 0.0,
 }
 """Settings added after runs were made with them absent, and the value those runs went with."""
 

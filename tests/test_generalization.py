@@ -32,7 +32,8 @@ def test_scene_sets_from_the_command_line(tmp_path):
     a, b = parse_scene_sets(f"{tmp_path}/a/map.yaml,{tmp_path}/b/map.yaml")
     assert a.kind == b.kind == "floorplan" and {a.name, b.name} == {"map-1", "map-2"}
     for text, msg in (
-        ("procedural:v1/9-3", "not a procedural set"),
+        ("procedural:v1/9-3", "not a procedural scene or range"),
+        ("procedural:v7/3", "not a procedural scene or range"),
         ("scene.txt", "neither a procedural set"),
         (str(tmp_path / "none.glb"), "does not exist"),
         (" , ", "names no scene set"),

@@ -87,7 +87,9 @@ def cmd_episodes_make_split(args) -> int:
             args.seed + k,
             EpisodeGenConfig(bins=args.bins),
             renderer=Renderer(scene),
-            id_prefix=f"{name}-{scene.meta['seed']}-",
+            id_prefix=f"{name}-{scene.meta['seed']}-"
+            if scene.meta["generator"] == "v1"
+            else f"{name}-v2-{scene.meta['seed']}-",
         )
     _write_episodes(eps, out, write_episodes)
     print(f"wrote {len(eps)} episodes from {len(ids)} scenes to {out}")
@@ -96,20 +98,23 @@ def cmd_episodes_make_split(args) -> int:
 
 def _procedural_ids(text: str) -> list[str]:
     """``--scene-ids``: procedural scene ids, comma-separated (a range A-B of seeds stands for each seed)."""
-    from ..sim.procedural import SCENE_PREFIX, scene_id_for
+    from ..sim.procedural import SCENE_PREFIX, parse_seed_range, scene_id_for
 
     ids = []
     for part in (p.strip() for p in text.split(",")):
         if not part:
             continue
-        seeds = part[len(SCENE_PREFIX) :] if part.startswith(SCENE_PREFIX) else None
-        lo, _, hi = (seeds or "").partition("-")
-        if not (lo.isdigit() and (not hi or hi.isdigit())) or (hi and int(hi) < int(lo)):
+        try:
+            rng = parse_seed_range(part)
+        except ValueError as e:
+            raise UserError(f"--scene-ids: {e}, comma-separated") from None
+        if rng is None:
             raise UserError(
                 f"--scene-ids: '{part}' is not a procedural scene id; write {SCENE_PREFIX}<seed> or "
                 f"{SCENE_PREFIX}<first>-<last>, comma-separated"
             )
-        ids += [scene_id_for(k) for k in range(int(lo), int(hi or lo) + 1)]
+        version, lo, hi = rng
+        ids += [scene_id_for(k, version) for k in range(lo, hi + 1)]
     if not ids:
         raise UserError(f"--scene-ids names no scene; write {SCENE_PREFIX}<seed>, comma-separated")
     if len(set(ids)) != len(ids):

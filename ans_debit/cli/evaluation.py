@@ -84,6 +84,29 @@ def cmd_pairs_make(args) -> int:
     return 0
 
 
+def _mapper_scene_ids(text: str) -> list[str]:
+    """``eval mapper --scene-ids``: procedural ids and ranges (procedural:v2/50000-50003) and mesh files."""
+    from ..sim.procedural import parse_seed_range, scene_id_for
+
+    ids: list[str] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        try:
+            rng = parse_seed_range(part)
+        except ValueError as e:
+            raise UserError(f"--scene-ids: {e}") from None
+        if rng is None:
+            if not Path(part).is_file():
+                raise UserError(f"--scene-ids: '{part}' is neither a procedural id or range nor an existing file")
+            ids.append(part)
+        else:
+            ids += [scene_id_for(k, rng[0]) for k in range(rng[1], rng[2] + 1)]
+    if not ids:
+        raise UserError("--scene-ids names no scene")
+    return ids
+
+
 def cmd_eval_mapper(args) -> int:
     import time as _time
     from dataclasses import replace
@@ -95,7 +118,9 @@ def cmd_eval_mapper(args) -> int:
     from viz.figures import mapper_figure
 
     from ..mapper_training import MapperDataConfig, frame_metrics, predict_frames, val_frames
+    from ..pairs import PoolError
     from ..rundir import atomic_write_text, dumps
+    from ..sim.meshio import SceneLoadError
     from ..training import _file_sha
 
     try:
@@ -110,13 +135,20 @@ def cmd_eval_mapper(args) -> int:
     camera.update(height_m=cam.height_m, pitch_deg=cam.pitch_deg)
     from ..sim.occupancy_labels import LABELS
 
-    data = MapperDataConfig(val_frames=args.frames, camera=camera, label=args.label)
+    data = MapperDataConfig(
+        val_frames=args.frames, camera=camera, label=args.label, scenes_up=args.up, scenes_scale=args.scale
+    )
+    ids = _mapper_scene_ids(args.scene_ids) if args.scene_ids else None
     t0 = _time.perf_counter()
-    frames = val_frames(data, 0, args.split, args.scenes, extra_labels=LABELS)
+    try:
+        frames = val_frames(data, 0, args.split, args.scenes, extra_labels=LABELS, scene_ids=ids)
+    except (SceneLoadError, PoolError) as e:
+        raise UserError(str(e)) from None
     pred = predict_frames(model, frames["rgb"])
     res: dict = {"checkpoint": str(path), "sha256": _file_sha(path), "design": model.config.design}
     res["obstacle_threshold"] = model.obstacle_threshold
-    res.update(split=args.split, scenes=args.scenes, label=args.label, **frame_metrics(pred, frames["ego"]))
+    where = {"scene_ids": ids} if ids else {"split": args.split, "scenes": args.scenes}
+    res.update(**where, label=args.label, **frame_metrics(pred, frames["ego"]))
     # the naive reference: every frame gets the per-cell majority patch of frames from two train apartments
     train = val_frames(MapperDataConfig(val_frames=10**9, camera=camera), 0, "train", 2, extra_labels=LABELS)
     const = {k: (train[f"ego_{k}"].mean(0) > 0.5).astype(np.uint8) for k in LABELS}
@@ -144,7 +176,8 @@ def cmd_eval_mapper(args) -> int:
         shown = {names[n]: frames[f"ego_{n}"][k] for n in ("depth", "visible")}
         if args.label == "anticipated":
             shown[names["anticipated"]] = frames["ego_anticipated"][k]
-        mapper_figure(out / "mapper-frames.png", frames["rgb"][k], pred[k], shown, f"{path.name}, {args.split}")
+        title = f"{path.name}, {args.split if not ids else ', '.join(ids[:3]) + ('...' if len(ids) > 3 else '')}"
+        mapper_figure(out / "mapper-frames.png", frames["rgb"][k], pred[k], shown, title)
     if args.episodes:
         from ..config import RunConfig, check
         from ..runner import run_episodes
@@ -453,6 +486,14 @@ def _add_pairs_and_eval(sub) -> None:
         help="the label of the headline figures and the figure (by_label reports all three)",
     )
     em.add_argument("--scenes", type=_number(int, 1, 1000), default=14, help="apartments the frames come from")
+    em.add_argument(
+        "--scene-ids",
+        default=None,
+        help="frames from these scenes instead of --split (comma-separated: procedural:v1/50000-50013, "
+        "procedural:v2/..., mesh files with --up and --scale)",
+    )
+    em.add_argument("--up", type=_choice("up axis", ("y", "z")), default="y", help="up axis of --scene-ids meshes")
+    em.add_argument("--scale", type=_number(float, 0, 1e6, lo_open=True), default=1.0, help="their units in metres")
     em.add_argument("--frames", type=_number(int, 1, 1_000_000), default=1000)
     em.add_argument(
         "--obstacle-threshold",

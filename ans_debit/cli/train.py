@@ -333,6 +333,35 @@ def _add_train_mapper(tr) -> None:
     p.add_argument("--workers", type=_number(int, 0, 64), default=d.workers, help="rendering processes (0: inline)")
     p.add_argument("--val-scenes", type=_number(int, 1, 14), default=d.val_scenes)
     p.add_argument("--val-frames", type=_number(int, 1, 100_000), default=d.val_frames)
+    p.add_argument(
+        "--v2-share",
+        type=_number(float, 0, 1),
+        default=d.v2_share,
+        help="share of training scenes from generator v2 (more layouts, surfaces, clutter, light); the rest v1",
+    )
+    p.add_argument(
+        "--scenes",
+        default=d.scenes,
+        help="train on these meshes instead (comma-separated files, --scenes-up, --scenes-scale): labels from "
+        "their geometry",
+    )
+    p.add_argument("--scenes-up", type=_choice("up axis", ("y", "z")), default=d.scenes_up)
+    p.add_argument("--scenes-scale", type=_number(float, 0, 1e6, lo_open=True), default=d.scenes_scale)
+    p.add_argument(
+        "--height-jitter-m",
+        type=_number(float, 0, 0.5),
+        default=d.height_jitter_m,
+        help="training views from a camera up to this much higher or lower",
+    )
+    p.add_argument(
+        "--pitch-jitter-deg", type=_number(float, 0, 30), default=d.pitch_jitter_deg, help="... and tilted this much"
+    )
+    p.add_argument(
+        "--image-noise",
+        type=_number(float, 0, 1),
+        default=d.image_noise,
+        help="probability of each camera degradation (blur, exposure, white balance, noise, JPEG) on training frames",
+    )
     p.add_argument("--device", default=t.device)
     p.add_argument("--threads", type=_number(int, 0, 256), default=t.threads)
     p.add_argument("--out", default=None, help="run directory (default runs/train-mapper-<time>)")
@@ -376,6 +405,9 @@ def _add_train_pose(tr) -> None:
         "--mapper-checkpoint",
         default=d.mapper_checkpoint,
         help="--patches learned: a mapper (default: the shipped one)",
+    )
+    p.add_argument(
+        "--v2-share", type=_number(float, 0, 1), default=d.v2_share, help="share of training scenes from generator v2"
     )
     p.add_argument("--device", default=t.device)
     p.add_argument("--threads", type=_number(int, 0, 256), default=t.threads)

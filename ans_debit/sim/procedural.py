@@ -37,24 +37,50 @@ DOOR_H = 2.05
 MAX_ATTEMPTS = 12
 
 
-def scene_id_for(seed: int) -> str:
-    return f"{SCENE_PREFIX}{int(seed)}"
+VERSIONS = ("v1", "v2")
+"""The generators of this build: ``v1`` (this module) and ``v2`` (``procedural_v2``); ``GENERATORS`` below."""
 
 
-def parse_scene_id(scene_id: str) -> int | None:
-    """The seed of a procedural scene id, or None if ``scene_id`` is not one. Raises on a bad version."""
+def scene_id_for(seed: int, version: str = GENERATOR_VERSION) -> str:
+    return f"procedural:{version}/{int(seed)}"
+
+
+def parse_scene_ref(scene_id: str) -> tuple[str, int] | None:
+    """(generator version, seed) of a procedural scene id, or None if ``scene_id`` is not one. Raises on an
+    unknown version or a bad seed."""
     if not scene_id.startswith("procedural:"):
         return None
     rest = scene_id[len("procedural:") :]
     version, _, seed = rest.partition("/")
-    if version != GENERATOR_VERSION:
+    if version not in VERSIONS:
         raise ValueError(
             f"scene '{scene_id}': unknown procedural generator version '{version}'; "
-            f"this build has '{GENERATOR_VERSION}' (ids look like '{SCENE_PREFIX}123')"
+            f"this build has {', '.join(VERSIONS)} (ids look like '{SCENE_PREFIX}123')"
         )
     if not seed.isdigit():
         raise ValueError(f"scene '{scene_id}': the seed must be a non-negative integer, e.g. '{SCENE_PREFIX}123'")
-    return int(seed)
+    return version, int(seed)
+
+
+def parse_scene_id(scene_id: str) -> int | None:
+    """The seed of a procedural scene id (any version), or None if ``scene_id`` is not one."""
+    ref = parse_scene_ref(scene_id)
+    return None if ref is None else ref[1]
+
+
+def parse_seed_range(text: str) -> tuple[str, int, int] | None:
+    """``procedural:vN/A-B`` or ``procedural:vN/S`` -> (version, first seed, last seed); None if ``text`` is not
+    procedural; ``ValueError`` naming the fix for a malformed one."""
+    if not text.startswith("procedural:"):
+        return None
+    version, _, seeds = text[len("procedural:") :].partition("/")
+    lo, _, hi = seeds.partition("-")
+    if version not in VERSIONS or not (lo.isdigit() and (not hi or hi.isdigit())) or (hi and int(hi) < int(lo)):
+        raise ValueError(
+            f"'{text}' is not a procedural scene or range; write procedural:<version>/<seed> or "
+            f"procedural:<version>/<first>-<last> with a version of {', '.join(VERSIONS)}"
+        )
+    return version, int(lo), int(hi or lo)
 
 
 @dataclass
@@ -654,3 +680,20 @@ def rooms_reachable(scene: Scene, grid, min_area_m2: float = 1.0) -> bool:
         if n * cell_area < min_area_m2:
             return False
     return True
+
+
+class GeneratorInfo:
+    """A procedural generator: its scene-id ``prefix`` and ``generate(seed) -> Scene``."""
+
+    def __init__(self, version: str, generate):
+        self.version, self.prefix, self.generate = version, f"procedural:{version}/", generate
+
+
+def _generate_v2(seed: int) -> Scene:
+    from .procedural_v2 import generate as generate_v2
+
+    return generate_v2(seed)
+
+
+GENERATORS = {"v1": GeneratorInfo("v1", generate), "v2": GeneratorInfo("v2", _generate_v2)}
+"""Version -> generator (``VERSIONS``); ``sim.scenes.load_scene`` dispatches on a scene id's version."""

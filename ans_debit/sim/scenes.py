@@ -2,6 +2,7 @@
 
 Scene specs
     ``procedural:v1/<seed>``   an embedded apartment (``procedural.generate``);
+    ``procedural:v2/<seed>``   an interior of the richer generator v2 (``procedural_v2.generate``);
     a file path                a mesh (.glb/.gltf/.obj/.ply) or a ROS map (.yaml), see ``meshio``.
 Relative paths are tried as given, then under ``scenes_dir``.
 
@@ -38,8 +39,8 @@ def split_of(seed: int) -> str:
     return "unassigned"
 
 
-def split_scene_ids(split: str) -> list[str]:
-    """Scene ids of a split (train: its first 10,000 seeds)."""
+def split_scene_ids(split: str, version: str = "v1") -> list[str]:
+    """Scene ids of a split of generator ``version`` (train: its first 10,000 seeds)."""
     if split == "val":
         seeds = VAL_SEEDS
     elif split == "test":
@@ -48,7 +49,7 @@ def split_scene_ids(split: str) -> list[str]:
         seeds = range(*TRAIN_SEED_RANGE)
     else:
         raise ValueError(f"unknown split '{split}'; choose one of {', '.join(SPLITS)}")
-    return [procedural.scene_id_for(s) for s in seeds]
+    return [procedural.scene_id_for(s, version) for s in seeds]
 
 
 def resolve_scene_path(spec: str, scenes_dir: str | Path | None = None) -> Path | None:
@@ -97,7 +98,8 @@ def load_scene(
         return _CACHE[key]
     found = resolve_scene_path(spec, scenes_dir)
     if found is None:
-        scene = procedural.generate(procedural.parse_scene_id(spec))
+        version, seed = procedural.parse_scene_ref(spec)
+        scene = procedural.GENERATORS[version].generate(seed)
     else:
         scene = load_scene_file(found, up=up, scale=scale, start=start)
         scene.scene_id = spec

@@ -250,3 +250,161 @@ def books(rng: np.random.Generator, size: int = 256) -> Texture:
             x += bw + 1
         img[(r + 1) * rh - 3 : (r + 1) * rh] = 0.25
     return _to_uint8(img)
+
+
+# ------------------------------------------------------------------- generator v2: more families
+# (new functions only: the v1 textures above draw exactly what they drew, so v1 scenes stay byte-identical)
+def jitter(rng: np.random.Generator, tex: Texture, gain=(0.7, 1.25), tint: float = 0.08) -> Texture:
+    """A texture's brightness scaled by a random gain and its channels tinted by up to ``tint`` each."""
+    g = rng.uniform(*gain) * (1.0 + rng.uniform(-tint, tint, 3))
+    return np.clip(tex.astype(np.float32) * g[None, None, :], 0, 255).astype(np.uint8)
+
+
+def paint(rng: np.random.Generator, size: int = 256) -> Texture:
+    """Painted wall: one flat colour with a faint mottle and, sometimes, roller streaks (most real walls)."""
+    base = random_color(rng, sat=(0.0, 0.35), val=(0.45, 0.97))
+    img = _shade(base, fbm(rng, size, base_cells=3, octaves=5), rng.uniform(0.03, 0.1))
+    if rng.random() < 0.4:
+        streak = fbm(rng, size, base_cells=2, octaves=2)[:, :1] * np.ones((1, size), np.float32)
+        img *= (0.97 + 0.06 * streak)[..., None]
+    return _to_uint8(img)
+
+
+def concrete(rng: np.random.Generator, size: int = 512) -> Texture:
+    """Bare concrete: grey mottle, dark pores and, sometimes, formwork joints."""
+    base = random_color(rng, sat=(0.0, 0.08), val=(0.35, 0.75))
+    img = _shade(base, 0.6 * fbm(rng, size, base_cells=4, octaves=6) + 0.4 * fbm(rng, size, 48, 2), 0.35)
+    pores = fbm(rng, size, base_cells=96, octaves=1) > rng.uniform(0.9, 0.97)
+    img[pores] *= 0.55
+    if rng.random() < 0.5:
+        p = size // int(rng.choice([2, 4]))
+        img[::p, :] *= 0.7
+        img[:, ::p] *= 0.75
+    return _to_uint8(img)
+
+
+def brick(rng: np.random.Generator, size: int = 512) -> Texture:
+    """Brick courses in running bond: per-brick colour, mortar joints, surface noise."""
+    base = random_color(rng, hue=(0.0, 0.08), sat=(0.3, 0.7), val=(0.3, 0.7))
+    if rng.random() < 0.25:
+        base = random_color(rng, sat=(0.0, 0.15), val=(0.6, 0.95))  # painted brick
+    rows = int(rng.choice([8, 12, 16]))
+    bh = size // rows
+    bw = bh * 2
+    img = np.zeros((size, size, 3), np.float32)
+    noise = fbm(rng, size, base_cells=32, octaves=3)
+    for r in range(rows):
+        off = (bw // 2) * (r % 2)
+        for x0 in range(-off, size, bw):
+            img[r * bh : (r + 1) * bh, max(x0, 0) : x0 + bw] = base * rng.uniform(0.75, 1.2)
+    img *= (0.8 + 0.4 * noise)[..., None]
+    mortar = random_color(rng, sat=(0.0, 0.1), val=(0.55, 0.85))
+    g = max(2, bh // 8)
+    for r in range(rows):
+        img[r * bh : r * bh + g] = mortar
+        off = (bw // 2) * (r % 2)
+        for x0 in range(-off, size, bw):
+            if x0 >= 0:
+                img[r * bh : (r + 1) * bh, x0 : x0 + g] = mortar
+    return _to_uint8(img)
+
+
+def marble(rng: np.random.Generator, size: int = 512) -> Texture:
+    """Polished stone: a pale or dark base with a few thin, gently warped veins."""
+    base = random_color(rng, sat=(0.0, 0.2), val=(0.2, 0.95))
+    vein = base * rng.uniform(0.45, 0.75) if base.mean() > 0.5 else np.minimum(base * 1.8 + 0.15, 1.0)
+    y, x = np.mgrid[0:size, 0:size].astype(np.float32)
+    a = rng.uniform(0, np.pi)
+    warp = fbm(rng, size, base_cells=3, octaves=5) * rng.uniform(1.5, 3.0)
+    phase = (x * np.cos(a) + y * np.sin(a)) * 2 * np.pi / size * int(rng.integers(1, 3)) + warp
+    v = np.exp(-(np.sin(phase) ** 2) / 0.015) * rng.uniform(0.4, 0.8)
+    img = base[None, None] * (1 - v[..., None]) + vein[None, None] * v[..., None]
+    img *= (0.93 + 0.14 * fbm(rng, size, base_cells=8, octaves=3))[..., None]
+    return _to_uint8(img)
+
+
+def photo_noise(rng: np.random.Generator, size: int = 512) -> Texture:
+    """Photographic-looking surface (a scan's baked texture): a muted colour whose brightness wanders over
+    several scales, with a slight drift of hue across the tile, fine grain and a few smudges."""
+    base = random_color(rng, sat=(0.0, 0.25), val=(0.35, 0.9))
+    lum = fbm(rng, size, base_cells=int(rng.choice([2, 4, 8])), octaves=7)
+    chroma = [0.96 + 0.08 * fbm(rng, size, base_cells=2, octaves=3) for _ in range(3)]
+    grain = fbm(rng, size, base_cells=128, octaves=2)
+    img = np.stack([base[k] * chroma[k] for k in range(3)], -1)
+    img *= (0.78 + 0.34 * lum + 0.08 * (grain - 0.5))[..., None]
+    smudge = fbm(rng, size, base_cells=6, octaves=3) > 0.85
+    img[smudge] *= rng.uniform(0.85, 0.95)
+    return _to_uint8(img)
+
+
+def parquet(rng: np.random.Generator, size: int = 512) -> Texture:
+    """Parquet: small planks in a herringbone-like checker of alternating directions."""
+    base = random_color(rng, hue=(0.04, 0.12), sat=(0.3, 0.7), val=(0.3, 0.85))
+    n = int(rng.choice([4, 8]))
+    cell = size // n
+    img = np.zeros((size, size, 3), np.float32)
+    y, x = np.mgrid[0:cell, 0:cell].astype(np.float32)
+    for i in range(n):
+        for j in range(n):
+            grain = 0.5 + 0.5 * np.sin(((x if (i + j) % 2 else y) + rng.uniform(0, 9)) * rng.uniform(0.6, 1.4))
+            tone = base * rng.uniform(0.8, 1.2)
+            block = _shade(tone, grain, 0.25)
+            k = max(2, cell // 4)
+            if (i + j) % 2:
+                block[::k] *= 0.6
+            else:
+                block[:, ::k] *= 0.6
+            img[i * cell : (i + 1) * cell, j * cell : (j + 1) * cell] = block
+    return _to_uint8(img)
+
+
+def linoleum(rng: np.random.Generator, size: int = 256) -> Texture:
+    """Vinyl or linoleum flooring: a flat colour with fine speckle."""
+    base = random_color(rng, sat=(0.0, 0.5), val=(0.3, 0.9))
+    img = _shade(base, fbm(rng, size, base_cells=64, octaves=2), rng.uniform(0.1, 0.3))
+    return _to_uint8(img)
+
+
+def window_view(rng: np.random.Generator, h: int = 192, w: int = 256) -> Texture:
+    """The outside through a window: a bright sky gradient over blurred silhouettes of buildings or trees."""
+    top, bottom = random_color(rng, hue=(0.5, 0.65), sat=(0.1, 0.6), val=(0.75, 1.0)), np.array([0.95, 0.95, 0.9])
+    t = np.linspace(0, 1, h, dtype=np.float32)[:, None, None]
+    img = (top * (1 - t) + bottom * t) * np.ones((h, w, 3), np.float32)
+    horizon = int(h * rng.uniform(0.45, 0.8))
+    x = 0
+    while x < w:
+        bw = int(rng.integers(w // 12, w // 3))
+        bh = int(rng.integers(h // 10, horizon))
+        col = random_color(rng, sat=(0.0, 0.5), val=(0.25, 0.7))
+        if rng.random() < 0.5:  # a tree
+            cv2.circle(img, (x + bw // 2, horizon - bh // 2), max(3, bw // 2), tuple(map(float, col)), -1)
+        else:
+            img[horizon - bh : h, x : x + bw] = col
+        x += bw
+    img = cv2.GaussianBlur(img, (0, 0), rng.uniform(1.0, 3.0))
+    return _to_uint8(np.minimum(img * rng.uniform(1.0, 1.3), 1.0))
+
+
+def door_panel(rng: np.random.Generator, h: int = 256, w: int = 128) -> Texture:
+    """A door leaf: painted or wooden, with two or four recessed panels."""
+    base = random_color(rng, sat=(0.0, 0.4), val=(0.3, 0.95))
+    if rng.random() < 0.4:
+        base = random_color(rng, hue=(0.05, 0.11), sat=(0.35, 0.7), val=(0.3, 0.7))
+    img = _shade(base, fbm(rng, max(h, w), base_cells=4, octaves=4)[:h, :w], 0.1)
+    panels = [(0.1, 0.08, 0.45, 0.92), (0.55, 0.08, 0.92, 0.92)] if rng.random() < 0.5 else [(0.1, 0.1, 0.9, 0.9)]
+    for y0, x0, y1, x1 in panels:
+        a, b = (int(y0 * h), int(x0 * w)), (int(y1 * h), int(x1 * w))
+        img[a[0] : b[0], a[1] : b[1]] *= 0.88
+        img[a[0] : a[0] + 2, a[1] : b[1]] *= 0.7
+        img[a[0] : b[0], a[1] : a[1] + 2] *= 0.7
+    return _to_uint8(img)
+
+
+def whiteboard(rng: np.random.Generator, h: int = 128, w: int = 256) -> Texture:
+    """A whiteboard with faint marker strokes."""
+    img = np.full((h, w, 3), 0.93, np.float32)
+    for _ in range(int(rng.integers(0, 9))):
+        col = tuple(float(v) for v in random_color(rng, sat=(0.5, 1.0), val=(0.2, 0.7)))
+        pts = rng.integers(0, [w, h], size=(int(rng.integers(2, 6)), 2)).astype(np.int32)
+        cv2.polylines(img, [pts], False, col, 2, cv2.LINE_AA)
+    return _to_uint8(img)
