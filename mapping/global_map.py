@@ -62,9 +62,10 @@ class MapConfig:
     """logodds: subtracted where the patch marks a seen cell free."""
     clip: float = 4.0
     """logodds: the log-odds stay within +-clip (a cell can change its mind after a few frames)."""
-    bump_memory: bool = True
+    bump_memory: bool = False
     """Keep the cells the agent bumped into (``mark_bump``) as obstacles that no later view clears, and let no
-    view mark a cell behind them (module docstring, "Bumps")."""
+    view mark a cell behind them (module docstring, "Bumps"). Off by default until measured
+    (docs/generalization.md)."""
 
 
 def _fit(a: int, b: int, n: int, cap: int) -> tuple[int, int]:

@@ -126,7 +126,9 @@ def test_bumps_are_kept_and_forgotten_only_when_they_alone_close_every_way(eps):
     it); bumped cells that close every way were misplaced, and the agent forgets them instead of turning for
     ever."""
     env = ImageNavEnv(episodes=eps, depth_sensor=True)
-    agent = ANSAgent(AgentConfig(mapper="depth", pose="gt", perception="none"))
+    from mapping.global_map import MapConfig
+
+    agent = ANSAgent(AgentConfig(mapper="depth", pose="gt", perception="none", map=MapConfig(bump_memory=True)))
     obs, _ = env.reset(seed=0, options={"episode_index": 0})
     agent.reset(0, EnvPrivileged(env))
     agent.act({k: obs[k] for k in agent.sensors})

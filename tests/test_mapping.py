@@ -230,7 +230,7 @@ def test_cells_behind_a_bumped_cell_against_a_ray_march():
 
 def test_a_bump_stays_an_obstacle_and_nothing_is_seen_through_it():
     V = 64
-    gm = GlobalMap.centred(MapConfig(size_m=12.0))
+    gm = GlobalMap.centred(MapConfig(size_m=12.0, bump_memory=True))
     pose = Pose2D(0.0, 0.0, 0.0)  # looking along -Z: up the rows
     free = EgoMap(np.zeros((V, V), np.float32), np.ones((V, V), np.float32))
     gm.register(free, pose)
@@ -246,5 +246,5 @@ def test_a_bump_stays_an_obstacle_and_nothing_is_seen_through_it():
     off = GlobalMap.centred(MapConfig(size_m=12.0, bump_memory=False))
     off.mark_bump(ahead(3), pose, reach_m=3.6)
     assert not off.bumped.any()
-    top, left = gm.grow_to_hold(Pose2D(0.0, -5.5, 0.0), MapConfig(size_m=12.0))
+    top, left = gm.grow_to_hold(Pose2D(0.0, -5.5, 0.0), MapConfig(size_m=12.0, bump_memory=True))
     assert top > 0 and gm.bumped[r0 - 3 + top, c0 + left]  # the layer follows the map's growth
