@@ -208,16 +208,9 @@ def frames_of_scene(
 
 
 def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0, files: tuple[str, ...] = ()) -> list[str]:
-    """The ``n`` scenes of chunk ``c``: training apartments of v1, a ``v2_share`` of them of v2 (drawn only
-    then: a v1 run's scenes stay what they were), or the user's ``files``."""
-    from .sim.scenes import TRAIN_SEED_RANGE
+    from .sim.scenes import training_scenes
 
-    rng = np.random.default_rng(np.random.SeedSequence([0x3A9, seed, c]))
-    if files:
-        return [files[int(k)] for k in rng.integers(0, len(files), n)]
-    seeds = rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)
-    versions = np.where(rng.random(n) < v2_share, "v2", "v1") if v2_share > 0 else ["v1"] * n
-    return [f"procedural:{v}/{int(s)}" for v, s in zip(versions, seeds)]
+    return training_scenes(0x3A9, seed, c, n, v2_share, files)
 
 
 def _chunk_job(args) -> dict:

@@ -150,13 +150,9 @@ def trajectories(scene_id: str, data: PoseDataConfig, n: int, seed: int) -> dict
 
 
 def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0) -> list[str]:
-    """The training apartments of chunk ``c``; a ``v2_share`` of them of generator v2 (drawn only then)."""
-    from .sim.scenes import TRAIN_SEED_RANGE
+    from .sim.scenes import training_scenes
 
-    rng = np.random.default_rng(np.random.SeedSequence([0x5E5, seed, c]))
-    seeds = rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)
-    versions = np.where(rng.random(n) < v2_share, "v2", "v1") if v2_share > 0 else ["v1"] * n
-    return [f"procedural:{v}/{int(s)}" for v, s in zip(versions, seeds)]
+    return training_scenes(0x5E5, seed, c, n, v2_share)
 
 
 def _chunk_job(args) -> dict:

@@ -77,14 +77,15 @@ class DataConfig:
     """Held-out val apartments for the periodic evaluation..."""
     val_pairs: int = 240
     """...and the number of fixed pairs drawn from them."""
+    v2_share: float = 0.0
+    """The share of training scenes from generator v2 (``sim.procedural_v2``); val stays v1's."""
 
 
 # ------------------------------------------------------------------------------------------ data
-def chunk_scenes(seed: int, c: int, n: int) -> list[str]:
-    from .sim.scenes import TRAIN_SEED_RANGE
+def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0) -> list[str]:
+    from .sim.scenes import training_scenes
 
-    rng = np.random.default_rng(np.random.SeedSequence([0x7C0, seed, c]))
-    return [f"procedural:v1/{int(s)}" for s in rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)]
+    return training_scenes(0x7C0, seed, c, n, v2_share)
 
 
 def _chunk_job(args) -> dict:
@@ -103,7 +104,7 @@ def _chunk_job(args) -> dict:
     )
     rgbs, a_idx, b_idx, labels, groups, group_labels = [], [], [], [], [], []
     offset = 0
-    for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk)):
+    for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share)):
         pool = render_pool(load_scene(sid), data.pool, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]))
         rgbs.append(pool.rgb)
         if task == "rpev" and data.group_views:

@@ -54,6 +54,7 @@ def train_configs(args):
         mix_chunks=args.mix_chunks,
         balance_v=args.balance_v,
         group_views=args.group_views,
+        v2_share=args.v2_share,
         workers=args.workers,
         val_scenes=args.val_scenes,
         val_pairs=args.val_pairs,
@@ -240,6 +241,12 @@ def _add_train(sub) -> None:
         p.add_argument("--workers", type=_number(int, 0, 64), default=1, help="rendering processes (0: inline)")
         p.add_argument("--val-scenes", type=_number(int, 1, 14), default=4)
         p.add_argument("--val-pairs", type=_number(int, 1, 100_000), default=240)
+        p.add_argument(
+            "--v2-share",
+            type=_number(float, 0, 1),
+            default=0.0,
+            help="share of training scenes from generator v2 (more layouts, surfaces, clutter, light)",
+        )
         p.add_argument("--device", default="cpu")
         p.add_argument("--threads", type=_number(int, 0, 256), default=0)
         p.add_argument("--out", default=None, help="run directory (default runs/train-<task>-<time>)")

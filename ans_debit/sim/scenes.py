@@ -52,6 +52,20 @@ def split_scene_ids(split: str, version: str = "v1") -> list[str]:
     return [procedural.scene_id_for(s, version) for s in seeds]
 
 
+def training_scenes(salt: int, seed: int, chunk: int, n: int, v2_share: float = 0.0, files: tuple[str, ...] = ()):
+    """The ``n`` scenes of a trainer's chunk ``chunk`` (each trainer its own ``salt``): distinct training
+    apartments of generator v1, a ``v2_share`` of them of v2 (that draw is made only then, so a v1 run's scenes
+    stay what they were), or, given ``files``, the user's meshes."""
+    import numpy as np
+
+    rng = np.random.default_rng(np.random.SeedSequence([salt, seed, chunk]))
+    if files:
+        return [files[int(k)] for k in rng.integers(0, len(files), n)]
+    seeds = rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)
+    versions = np.where(rng.random(n) < v2_share, "v2", "v1") if v2_share > 0 else ["v1"] * n
+    return [f"procedural:{v}/{int(s)}" for v, s in zip(versions, seeds)]
+
+
 def resolve_scene_path(spec: str, scenes_dir: str | Path | None = None) -> Path | None:
     """The file a non-procedural scene spec names (None for procedural ids); raises ``SceneLoadError``
     if it names neither (cheap: nothing is loaded)."""
