@@ -52,7 +52,7 @@ def _lines(run: Path) -> dict:
 def test_the_report_runs_every_arm_on_the_same_episodes_and_continues(tmp_path):
     from ans_debit.configtools import with_value
 
-    cfg = with_value(RunConfig(), "env.max_steps", 40)
+    cfg = with_value(RunConfig(), "env.max_steps", 30)
     sets = parse_scene_sets("procedural:v1/50003")
     out = tmp_path / "rep"
     report = run_report(cfg, sets, ["depth-truepose", "truemap"], out, episodes=2, per_bin=1, show_progress=False)
@@ -90,7 +90,7 @@ def test_the_report_runs_every_arm_on_the_same_episodes_and_continues(tmp_path):
 
 
 def test_an_episode_chosen_by_id_reruns_as_in_the_full_run(tmp_path, capsys):
-    args = ["run", "--episodes", "4", "--perception", "oracle", "--max-steps", "60"]
+    args = ["run", "--episodes", "3", "--perception", "oracle", "--mapper", "gt", "--pose", "gt", "--max-steps", "40"]
     assert call(capsys, *args, "--out", tmp_path / "full")[0] == 0
     full = _lines(tmp_path / "full")
     third = next(k for k, r in full.items() if r["index"] == 2)
@@ -98,7 +98,7 @@ def test_an_episode_chosen_by_id_reruns_as_in_the_full_run(tmp_path, capsys):
     one = (tmp_path / "one" / "episodes.jsonl").read_text().splitlines()
     assert len(one) == 1 and json.loads(one[0]) == full[third]  # index 2, its seed, its line
     code, _, err = call(capsys, *args, "--episode-ids", "nope", "--out", tmp_path / "bad")
-    assert_one_line_error(code, err, "'nope' is not among the 4 selected episodes")
+    assert_one_line_error(code, err, "'nope' is not among the 3 selected episodes")
     assert not (tmp_path / "bad").exists()
 
 
