@@ -21,7 +21,9 @@ from pathlib import Path
 LIMIT_S = int(os.environ.get("MP_PATHS_LIMIT_S", "120"))
 """Seconds each command may take (the suite's machine takes well under a third of it)."""
 
-RUN = ["--episodes", "2", "--max-steps", "12", "--perception", "oracle"]
+ROOM = Path(__file__).resolve().parent / "data" / "simple_room.glb"
+"""The runs' scene: a mesh loads in a fraction of the time a procedural apartment takes to generate."""
+RUN = ["--episodes", "2", "--max-steps", "12", "--perception", "oracle", "--up", "z"]
 RUN += ["--set", "agent.learned.threads=2", "--set", "agent.correction.threads=2"]
 """The networks on two threads in every process (as on a larger machine): a forked worker hangs in them."""
 MAPPERS, POSES = ("learned", "depth", "gt"), ("corrected", "odometry", "gt")
@@ -32,13 +34,14 @@ def commands(out: Path) -> dict[str, list[str]]:
     """name -> argv; ``-w2`` runs on two worker processes, its twin ``-w1`` (``-w0``: rendering inline, a
     trainer) in this process alone, which the test compares it with."""
     c: dict[str, list[str]] = {}
+    run = [*RUN, "--episodes-file", str(out / "room-episodes.json.gz")]
     for m in MAPPERS:
         for p in POSES:
             for w in ("2", "1"):
-                c[f"run-{m}-{p}-w{w}"] = ["run", *RUN, "--mapper", m, "--pose", p, "--workers", w]
+                c[f"run-{m}-{p}-w{w}"] = ["run", *run, "--mapper", m, "--pose", p, "--workers", w]
     for w in ("2", "1"):
-        c[f"sweep-w{w}"] = ["sweep", "--thresholds", "0.3,0.7", *RUN, "--pose", "corrected", "--workers", w]
-    lockstep = ["run", *RUN, "--mapper", "depth", "--pose", "corrected", "--batch-episodes", "2"]
+        c[f"sweep-w{w}"] = ["sweep", "--thresholds", "0.3,0.7", *run, "--pose", "corrected", "--workers", w]
+    lockstep = ["run", *run, "--mapper", "depth", "--pose", "corrected", "--batch-episodes", "2"]
     c["lockstep-w2"], c["lockstep-w1"] = [*lockstep, "--workers", "2"], lockstep
     for w in ("2", "1"):
         pairs = ["--scenes", "procedural:v1/10000,procedural:v1/10001", "--goals", "2", "--seed", "0", "--workers", w]
@@ -75,6 +78,9 @@ def main(out: Path, names: list[str]) -> None:
     torch.set_num_threads(max(2, os.cpu_count() or 1))
     float(torch.randn(1 << 22).to(torch.float64).sum())  # the parallel op that poisons a forked child
     out.mkdir(parents=True, exist_ok=True)
+    room = out / "room-episodes.json.gz"
+    if not room.exists():
+        cli(["episodes", "generate", "--scene", str(ROOM), "--up", "z", "--n", "4", "--seed", "0", "--out", str(room)])
     todo = commands(out)
     for name in names or list(todo):
         err, std = io.StringIO(), io.StringIO()
