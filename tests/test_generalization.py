@@ -146,3 +146,27 @@ def test_the_tracker_scores_the_agents_patch_against_the_visible_label():
             t.after_act(_Agent(ego), step)
         assert len(t.frame_iou["explored"]) == 2
         assert (np.mean(t.frame_iou["obstacle"]), np.mean(t.frame_iou["explored"])) == pytest.approx(want)
+
+
+def test_a_sweep_of_chosen_episodes_runs_only_them_with_their_seeds(tmp_path):
+    from ans_debit.configtools import with_value
+    from ans_debit.runner import run_episodes
+    from ans_debit.sweep import run_sweep
+
+    cfg = RunConfig()
+    for k, v in (
+        ("episodes.num_episodes", 3),
+        ("env.max_steps", 25),
+        ("agent.perception", "oracle"),
+        ("agent.mapper", "gt"),
+        ("agent.pose", "gt"),
+        ("agent.switch.threshold", 0.7),
+    ):
+        cfg = with_value(cfg, k, v)
+    run_episodes(cfg, tmp_path / "full", show_progress=False)
+    full = _lines(tmp_path / "full")
+    second = next(k for k, r in full.items() if r["index"] == 1)
+    run_sweep(with_value(cfg, "episodes.ids", second), [0.3, 0.7], tmp_path / "sw", show_progress=False)
+    lines = (tmp_path / "sw" / "T_0.70" / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 1 and json.loads(lines[0]) == full[second]
+    assert len((tmp_path / "sw" / "T_0.30" / "episodes.jsonl").read_text().splitlines()) == 1
