@@ -38,7 +38,8 @@ MAX_ATTEMPTS = 12
 
 
 VERSIONS = ("v1", "v2")
-"""The generators of this build: ``v1`` (this module) and ``v2`` (``procedural_v2``); ``GENERATORS`` below."""
+"""The generators of this build: ``v1`` (this module) and ``v2`` (``procedural_v2``); ``scenes.GENERATORS``
+dispatches on a scene id's version."""
 
 
 def scene_id_for(seed: int, version: str = GENERATOR_VERSION) -> str:
@@ -680,20 +681,3 @@ def rooms_reachable(scene: Scene, grid, min_area_m2: float = 1.0) -> bool:
         if n * cell_area < min_area_m2:
             return False
     return True
-
-
-class GeneratorInfo:
-    """A procedural generator: its scene-id ``prefix`` and ``generate(seed) -> Scene``."""
-
-    def __init__(self, version: str, generate):
-        self.version, self.prefix, self.generate = version, f"procedural:{version}/", generate
-
-
-def _generate_v2(seed: int) -> Scene:
-    from .procedural_v2 import generate as generate_v2
-
-    return generate_v2(seed)
-
-
-GENERATORS = {"v1": GeneratorInfo("v1", generate), "v2": GeneratorInfo("v2", _generate_v2)}
-"""Version -> generator (``VERSIONS``); ``sim.scenes.load_scene`` dispatches on a scene id's version."""

@@ -45,6 +45,7 @@ from .procedural import (
     _split_row,
     _walls,
     rooms_reachable,
+    scene_id_for,
 )
 from .scene import Lighting, MeshBuilder, Room, Scene, SceneObject, assign_room_lights
 
@@ -471,8 +472,6 @@ def _furnish(b, rng, rooms, room_mats, doors, objects, wall_h, exterior) -> None
 
 def build_apartment(seed: int, attempt: int = 0) -> Scene:
     """One generation attempt (no validity check): see ``generate``."""
-    from .procedural import GENERATORS
-
     rng = np.random.default_rng(np.random.SeedSequence([GENERATOR_SALT, int(seed), int(attempt)]))
     style = str(list(STYLES)[int(rng.choice(len(STYLES), p=list(STYLES.values())))])
     rects, corridor = layout(rng, style)
@@ -497,7 +496,7 @@ def build_apartment(seed: int, attempt: int = 0) -> Scene:
     objects: list[SceneObject] = []
     _furnish(b, rng, rooms, room_mats, doors, objects, wall_h, exterior)
     scene = b.build(
-        GENERATORS[GENERATOR_VERSION].prefix + str(int(seed)),
+        scene_id_for(seed, GENERATOR_VERSION),
         _lighting(rng, rooms, wall_h),
         rooms=rooms,
         objects=objects,

@@ -17,10 +17,14 @@ from __future__ import annotations
 from collections import OrderedDict
 from pathlib import Path
 
-from . import procedural
+from . import procedural, procedural_v2
 from .meshio import SceneLoadError, load_scene_file
 from .navgrid import NavGridConfig, navgrid_from_scene
 from .scene import Scene
+
+GENERATORS = {"v1": procedural.generate, "v2": procedural_v2.generate}
+"""Procedural generator version (``procedural.VERSIONS``) -> ``generate(seed) -> Scene``."""
+assert tuple(GENERATORS) == procedural.VERSIONS
 
 VAL_SEEDS = tuple(range(10_000, 10_014))
 TEST_SEEDS = tuple(range(20_000, 20_100))
@@ -113,7 +117,7 @@ def load_scene(
     found = resolve_scene_path(spec, scenes_dir)
     if found is None:
         version, seed = procedural.parse_scene_ref(spec)
-        scene = procedural.GENERATORS[version].generate(seed)
+        scene = GENERATORS[version](seed)
     else:
         scene = load_scene_file(found, up=up, scale=scale, start=start)
         scene.scene_id = spec
