@@ -281,8 +281,9 @@ def test_a_signal_writes_the_summary_closes_the_recording_and_resume_finishes(fu
     p = _start(["run", "--episodes", "3", *BASE, "--out", run, "--rrd", rrd])
     _wait_lines(run / "episodes.jsonl", 1, p)
     p.send_signal(sig)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == status and "interrupted" in err and "Traceback" not in err, err
+    out, err = p.communicate(timeout=120)
+    lines = (run / "episodes.jsonl").read_text().count("\n")
+    assert p.returncode == status and "interrupted" in err and "Traceback" not in err, (p.returncode, lines, out, err)
     s = summary_of(run)
     n = len((run / "episodes.jsonl").read_text().splitlines())
     assert 1 <= s["episodes"] == n < 3
