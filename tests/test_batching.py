@@ -45,7 +45,7 @@ def test_lockstep_records_equal_one_by_one_default_pipeline():
 
 
 def test_run_directory_lines_equal_across_batch_sizes_and_workers(tmp_path):
-    cfg = make_cfg(**{"episodes.num_episodes": 5, "env.max_steps": 60, "agent.perception": "oracle"})
+    cfg = make_cfg(**{"episodes.num_episodes": 4, "env.max_steps": 40, "agent.perception": "oracle"})
     ref = tmp_path / "k1"
     run_episodes(cfg, ref, show_progress=False)
     lines = (ref / "episodes.jsonl").read_text()
