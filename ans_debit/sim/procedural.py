@@ -652,20 +652,26 @@ def build_apartment(seed: int, attempt: int = 0) -> Scene:
 
 def generate(seed: int) -> Scene:
     """The apartment for ``seed``: the first attempt whose rooms are all reachable (see module docstring)."""
+    return first_valid(build_apartment, seed, GENERATOR_VERSION)
+
+
+def first_valid(build, seed: int, version: str) -> Scene:
+    """``build(seed, attempt)`` for attempt 0, 1, ... until every room is reachable (``rooms_reachable``): the
+    rule of every generator version; its navigable grid is attached."""
     from .navgrid import NavGridConfig, navgrid_from_scene
 
     if int(seed) < 0:
         raise ValueError(f"procedural seed {seed} is negative; use a non-negative integer")
     last = None
     for attempt in range(MAX_ATTEMPTS):
-        scene = build_apartment(seed, attempt)
+        scene = build(seed, attempt)
         grid = navgrid_from_scene(scene, NavGridConfig())
         if rooms_reachable(scene, grid):
             scene.attach_navgrid(grid)
             return scene
         last = scene
     raise RuntimeError(
-        f"procedural:{GENERATOR_VERSION}/{seed}: no valid layout in {MAX_ATTEMPTS} attempts "
+        f"procedural:{version}/{seed}: no valid layout in {MAX_ATTEMPTS} attempts "
         f"(last attempt {last.meta['attempt']}); this is a generator bug, please report the seed"
     )
 

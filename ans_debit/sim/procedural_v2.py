@@ -33,7 +33,6 @@ from . import textures as tx
 from .procedural import (
     DOOR_H,
     FURNITURE,
-    MAX_ATTEMPTS,
     ROOM_KINDS,
     WALL_T,
     Door,
@@ -44,7 +43,7 @@ from .procedural import (
     _shared_edge,
     _split_row,
     _walls,
-    rooms_reachable,
+    first_valid,
     scene_id_for,
 )
 from .scene import Lighting, MeshBuilder, Room, Scene, SceneObject, assign_room_lights
@@ -517,19 +516,4 @@ def build_apartment(seed: int, attempt: int = 0) -> Scene:
 
 def generate(seed: int) -> Scene:
     """The interior for ``seed``: the first attempt whose rooms are all reachable (v1's rule)."""
-    from .navgrid import NavGridConfig, navgrid_from_scene
-
-    if int(seed) < 0:
-        raise ValueError(f"procedural seed {seed} is negative; use a non-negative integer")
-    last = None
-    for attempt in range(MAX_ATTEMPTS):
-        scene = build_apartment(seed, attempt)
-        grid = navgrid_from_scene(scene, NavGridConfig())
-        if rooms_reachable(scene, grid):
-            scene.attach_navgrid(grid)
-            return scene
-        last = scene
-    raise RuntimeError(
-        f"procedural:{GENERATOR_VERSION}/{seed}: no valid layout in {MAX_ATTEMPTS} attempts "
-        f"(last attempt {last.meta['attempt']}); this is a generator bug, please report the seed"
-    )
+    return first_valid(build_apartment, seed, GENERATOR_VERSION)
