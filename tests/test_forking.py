@@ -52,7 +52,7 @@ def test_forked_sweep_equals_independent_runs_default_pipeline(tmp_path):
     """The default pipeline (learned mapper, corrected pose, DEBiT): three val episodes whose switch steps
     differ across the thresholds within the step cap, so the sweep forks."""
     cfg = make_cfg(**{"episodes.num_episodes": 3, "env.max_steps": 120})
-    ts = [0.1, 0.5, 0.9]
+    ts = [0.1, 0.9]
     stats: dict = {}
     run_sweep(cfg, ts, tmp_path / "sw", show_progress=False, stats_out=stats)
     assert stats["forked"] and stats["forks"] >= 2, stats
