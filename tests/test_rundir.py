@@ -280,7 +280,11 @@ def test_a_signal_writes_the_summary_closes_the_recording_and_resume_finishes(fu
     run, rrd = tmp_path / "run", tmp_path / "rec"
     p = _start(["run", "--episodes", "3", *BASE, "--out", run, "--rrd", rrd])
     _wait_lines(run / "episodes.jsonl", 1, p)
+    p.send_signal(signal.SIGSTOP)  # held still, so that the signal surely lands before the last episode ends
+    before = (run / "episodes.jsonl").read_text().count("\n")
+    assert before < 3, "the run finished before it could be stopped"
     p.send_signal(sig)
+    p.send_signal(signal.SIGCONT)
     out, err = p.communicate(timeout=120)
     lines = (run / "episodes.jsonl").read_text().count("\n")
     assert p.returncode == status and "interrupted" in err and "Traceback" not in err, (p.returncode, lines, out, err)
