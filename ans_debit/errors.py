@@ -16,6 +16,7 @@ class Terminated(BaseException):
 
 
 _stopping = False
+_requested: BaseException | None = None
 
 
 def begin_stop() -> bool:
@@ -28,8 +29,22 @@ def begin_stop() -> bool:
 
 
 def reset_stop() -> None:
-    global _stopping, _deferred, _defer_depth
-    _stopping, _deferred, _defer_depth = False, None, 0
+    global _stopping, _deferred, _defer_depth, _requested
+    _stopping, _deferred, _defer_depth, _requested = False, None, 0, None
+
+
+def request_stop(exc: BaseException) -> None:
+    """Remember the interruption a signal handler raises (the first one), for ``raise_if_stop_requested``."""
+    global _requested
+    _requested = _requested or exc
+
+
+def raise_if_stop_requested() -> None:
+    """Raise the interruption a signal asked for, if any. Loops call this between episodes (or training
+    steps): a handler's exception raised inside a library's callback can be swallowed there, and since a
+    second signal is ignored while stopping (``begin_stop``), the loop would otherwise run to its end."""
+    if _requested is not None and not _defer_depth:
+        raise _requested
 
 
 _defer_depth = 0

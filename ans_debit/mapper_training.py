@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import Terminated, UserError, WorkerError
+from .errors import Terminated, UserError, WorkerError, raise_if_stop_requested
 from .pairs import PoolConfig
 
 
@@ -450,6 +450,7 @@ def supervised_run(
                     _append_csv(out / "eval.csv", result)
                 if step % cfg.ckpt_every == 0 or step == cfg.steps:
                     save_state(state_path, model, opt, step, extra())
+                raise_if_stop_requested()
         except (KeyboardInterrupt, Terminated):
             save_state(state_path, model, opt, step, extra())
             raise

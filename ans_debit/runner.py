@@ -35,7 +35,7 @@ from .components import with_confirm_ratio
 from .config import ADDED_KEYS, CONFIG_VERSION, RunConfig, check
 from .configtools import ConfigError, first_difference, from_dict, to_dict
 from .episode_sets import content_sha256, stratified_order, train_episodes
-from .errors import Terminated, UserError, WorkerError, uninterrupted
+from .errors import Terminated, UserError, WorkerError, raise_if_stop_requested, uninterrupted
 from .evaluation import FALSE_SWITCH_VISIBILITY, Tracker, _object_error, write_summary
 from .metrics import episode_metrics
 from .rundir import RunLock, atomic_write_text, dumps, finite_or_none, read_records
@@ -632,6 +632,7 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
                 records.append(rec)
                 bar.update(1)
                 bar.set_postfix(SR=f"{sum(r['success'] for r in records) / len(records):.2f}")
+                raise_if_stop_requested()
     except (KeyboardInterrupt, Terminated) as e:
         return e
     except WorkerError as e:  # the summary of the finished episodes is written, then this is raised

@@ -454,7 +454,7 @@ def _run_forked_sweep(
     from tqdm import tqdm
 
     from .configtools import with_value
-    from .errors import Terminated, WorkerError, uninterrupted
+    from .errors import Terminated, WorkerError, raise_if_stop_requested, uninterrupted
     from .evaluation import write_summary
     from .forking import ForkStats, run_forked_grid, with_threshold
     from .runner import lost_worker, make_pool
@@ -527,6 +527,7 @@ def _run_forked_sweep(
                     runs += 1
                     bar.update(1)
                     bar.set_postfix(shared=f"{stats.shared_share:.2f}")
+                    raise_if_stop_requested()
         except (KeyboardInterrupt, Terminated) as e:
             interrupted = e
         except WorkerError as e:  # the summaries of the finished episodes are written, then this is raised

@@ -46,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import Terminated, UserError, WorkerError
+from .errors import Terminated, UserError, WorkerError, raise_if_stop_requested
 from .pairs import PoolConfig
 
 
@@ -708,6 +708,7 @@ def train(
                     snap = out / "snapshots" / f"step-{step:07d}.safetensors"
                     snap.parent.mkdir(exist_ok=True)
                     save(model, snap, {"train": asdict(cfg), "steps": step, "pairs_seen": step * per_step, **extra()})
+                raise_if_stop_requested()
         except (KeyboardInterrupt, Terminated):
             if rank == 0:
                 save_state(state_path, model, opt, step, extra())

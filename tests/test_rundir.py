@@ -254,7 +254,11 @@ def test_a_second_writer_is_refused_and_a_killed_one_leaves_no_stale_lock(full_r
     assert code == 0, err
 
 
-def _start(args, cwd=ROOT, new_session=False, env=None):
+def _block_stop_signals():
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+def _start(args, cwd=ROOT, new_session=False, env=None, blocked=False):
     return subprocess.Popen(
         [sys.executable, "-m", "ans_debit.cli", *map(str, args)],
         stdout=subprocess.PIPE,
@@ -263,6 +267,8 @@ def _start(args, cwd=ROOT, new_session=False, env=None):
         cwd=cwd,
         start_new_session=new_session,
         env=env,
+        # started as a parent that forked from a thread blocking them would start it (the mask is inherited)
+        preexec_fn=_block_stop_signals if blocked else None,
     )
 
 
@@ -275,10 +281,10 @@ def _wait_lines(path: Path, n: int, proc, timeout=300):
     raise AssertionError(f"{path} did not reach {n} lines")
 
 
-@pytest.mark.parametrize("sig,status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
-def test_a_signal_writes_the_summary_closes_the_recording_and_resume_finishes(full_run, tmp_path, sig, status):
+@pytest.mark.parametrize("sig,status,blocked", [(signal.SIGTERM, 143, False), (signal.SIGINT, 130, True)])
+def test_a_signal_writes_the_summary_closes_the_recording_and_resume_finishes(full_run, tmp_path, sig, status, blocked):
     run, rrd = tmp_path / "run", tmp_path / "rec"
-    p = _start(["run", "--episodes", "3", *BASE, "--out", run, "--rrd", rrd])
+    p = _start(["run", "--episodes", "3", *BASE, "--out", run, "--rrd", rrd], blocked=blocked)
     _wait_lines(run / "episodes.jsonl", 1, p)
     p.send_signal(signal.SIGSTOP)  # held still, so that the signal surely lands before the last episode ends
     before = (run / "episodes.jsonl").read_text().count("\n")
@@ -307,6 +313,30 @@ def test_a_signal_writes_the_summary_closes_the_recording_and_resume_finishes(fu
     assert v.returncode == 0, v.stdout + v.stderr
     rows = [json.loads(line) for line in (rrd / "index.jsonl").read_text().splitlines()]
     assert sorted(r["index"] for r in rows) == [0, 1, 2]  # one index line per finished episode, none twice
+
+
+@pytest.mark.parametrize("sig,status", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_whose_exception_a_library_swallows_still_stops_the_run(tmp_path, capsys, monkeypatch, sig, status):
+    """The handler's exception can surface inside a library callback that eats it; a second signal is
+    ignored while stopping, so the run itself must notice at the next episode boundary."""
+    from ans_debit import runner
+
+    real = runner.run_one
+
+    def swallowing(cfg, index, ep, recorder=None):
+        rec = real(cfg, index, ep, recorder)
+        if index == 0:
+            try:
+                os.kill(os.getpid(), sig)
+                time.sleep(1.0)  # the handler runs here and its exception is swallowed
+            except BaseException:  # noqa: BLE001 - what a careless callback does
+                pass
+        return rec
+
+    monkeypatch.setattr(runner, "run_one", swallowing)
+    code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", tmp_path / "run")
+    assert code == status and "Traceback" not in err, err
+    assert summary_of(tmp_path / "run")["episodes"] == 1
 
 
 def test_json_output_is_strict_with_null_for_missing_values(tmp_path, capsys):

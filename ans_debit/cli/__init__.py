@@ -17,7 +17,7 @@ import argparse
 import signal
 import sys
 
-from ..errors import Terminated, UserError, WorkerError, begin_stop, defer, reset_stop
+from ..errors import Terminated, UserError, WorkerError, begin_stop, defer, request_stop, reset_stop
 from .bench import ISA_CAPS, _add_sim_and_bench
 from .common import Parser, UsageError
 from .episodes import _add_episodes
@@ -53,13 +53,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _on_sigterm(signum, frame):
-    if begin_stop() and not defer(Terminated(signum)):  # a second signal while stopping is ignored
-        raise Terminated(signum)
+    if begin_stop():  # a second signal while stopping is ignored
+        exc = Terminated(signum)
+        request_stop(exc)
+        if not defer(exc):
+            raise exc
 
 
 def _on_sigint(signum, frame):
-    if begin_stop() and not defer(KeyboardInterrupt()):
-        raise KeyboardInterrupt
+    if begin_stop():
+        exc = KeyboardInterrupt()
+        request_stop(exc)
+        if not defer(exc):
+            raise exc
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,6 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     # Ctrl-C is KeyboardInterrupt even where the shell started us with SIGINT ignored (a background job of
     # a script): the summary of the finished episodes is written either way
     previous_int = signal.signal(signal.SIGINT, _on_sigint)
+    # ... and where it started us with them blocked (a mask is inherited through fork and exec: a parent that
+    # forked from a thread that blocks them, as multiprocessing's resource tracker does while it starts)
+    blocked = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     reset_stop()
     try:
         args = build_parser().parse_args(argv)
@@ -91,3 +100,4 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         signal.signal(signal.SIGTERM, previous)
         signal.signal(signal.SIGINT, previous_int)
+        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
