@@ -35,10 +35,7 @@ agent off. The agent switches to seek the first time ``v > T`` and then latches:
 estimates with ``v > release_ratio * T`` (hysteresis) and stays in seek mode. It falls back to
 exploration (dropping the estimate) when the estimate is unreachable on the map for ``unreachable_steps``
 consecutive plans, or stale: no supporting estimate for ``stale_steps`` steps while the agent already
-stands within ``stale_radius_m`` of the fused point without having stopped. With ``retry_after_steps`` a place given up as
-unreachable cannot switch the agent back for that many steps (sightings within ``reject_radius_m`` of it are
-ignored while exploring): otherwise the goal still in view switches straight back and the agent turns in
-place until the episode ends.
+stands within ``stale_radius_m`` of the fused point without having stopped.
 
 The evidence rule (``agent.switch.rule=evidence``; the rule above is ``first``, the paper's). Every step
 updates a goal belief on the map (``ans_debit.belief``): a sighting (v > T) adds v times a Gaussian where
@@ -155,7 +152,6 @@ class ANSAgent:
         self.fused_w = 0.0
         self.since_support = 0
         self.unreachable = 0
-        self.given_up: list[tuple[float, float, int]] = []  # x, z, step until which it cannot switch back
         self.ltg: tuple[int, int] | None = None
         self.revisiting = False
         self.revisit_done: list[tuple[int, int]] = []
@@ -316,11 +312,6 @@ class ANSAgent:
         r = self.config.switch.reject_radius_m
         return any(math.hypot(xz[0] - x, xz[1] - z) <= r for x, z in self.belief.rejected_points)
 
-    def _given_up(self, xz) -> bool:
-        """A place the seek gave up as unreachable less than ``retry_after_steps`` steps ago."""
-        r = self.config.switch.reject_radius_m
-        return any(self.step_i < until and math.hypot(xz[0] - x, xz[1] - z) <= r for x, z, until in self.given_up)
-
     def _evidence(self, pose: Pose2D, rpev: RPEV, seen: np.ndarray) -> None:
         """The evidence rule (``ans_debit.belief``): update the goal belief, switch on its peak."""
         cfg = self.config.switch
@@ -361,8 +352,7 @@ class ANSAgent:
             return
         sg = self._object_sighting(pose, rpev) if self.object_mode else None
         obj = self._object_point(sg) if sg is not None else None
-        point = obj if obj is not None else goal_point_from_t(pose, rpev.t)
-        if self._rejected(point) or (self.mode == Mode.EXPLORE and self._given_up(point)):
+        if self._rejected(obj if obj is not None else goal_point_from_t(pose, rpev.t)):
             self.since_support += 1
             return
         est = self._sighting(pose, rpev)
@@ -569,8 +559,6 @@ class ANSAgent:
         if self.unreachable >= cfg.unreachable_steps or stale:
             if cfg.rule == "evidence":  # the belief forgets the place, or its peak would switch straight back
                 self.belief.clear(float(self.fused[0]), float(self.fused[1]), cfg.reject_radius_m)
-            elif cfg.retry_after_steps and not stale:  # (else the next sighting would switch straight back)
-                self.given_up.append((float(self.fused[0]), float(self.fused[1]), self.step_i + cfg.retry_after_steps))
             self.mode, self.fused, self.fused_w, self.unreachable = Mode.EXPLORE, None, 0.0, 0
             self.object_sightings, self.object_confirmed = [], False
             return None

@@ -68,9 +68,6 @@ class SwitchConfig:
     """STOP when the planner's distance to the fused goal is below this (metres)."""
     unreachable_steps: int = 20
     """Fall back to exploring after this many consecutive plans with the goal unreachable."""
-    retry_after_steps: int = 0
-    """...and (when > 0) let no sighting within ``reject_radius_m`` of the place given up switch back for
-    this many steps, so that exploring can open a way to it first (0: a sighting switches back at once)."""
     stale_steps: int = 60
     """...or after this many steps without a supporting estimate..."""
     stale_radius_m: float = 1.0

@@ -133,7 +133,6 @@ ADDED_KEYS: dict[str, object] = {
     "episodes.scale": 1.0,
     "episodes.ids": None,
     "agent.map.bump_memory": False,
-    "agent.switch.retry_after_steps": 0,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -181,7 +180,6 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.instance.look_down_below_deg": (-90, 90, True, True),
     "agent.instance.look_step_deg": (0, 90, False, True),
     "agent.switch.unreachable_steps": (1, 100_000, True, True),
-    "agent.switch.retry_after_steps": (0, 100_000, True, True),
     "agent.switch.stale_steps": (1, 100_000, True, True),
     "agent.switch.stale_radius_m": (0, INF, True, False),
     "agent.switch.evidence_level": (0, INF, False, False),

@@ -116,33 +116,6 @@ def test_an_unreachable_goal_falls_back_to_exploring_after_n_plans():
     assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE and a.fused is None and a.unreachable == 0
 
 
-@pytest.mark.parametrize("retry", [0, 30])
-def test_a_goal_given_up_as_unreachable_switches_back_only_after_retry_after_steps(retry):
-    a = make(unreachable_steps=2, retry_after_steps=retry, reject_radius_m=1.0)
-    a._switch(P0, est(2.0))
-    gr, gc = a.map.spec.world_to_cell(0.0, -2.0)
-    a.map.data[0, gr - 8 : gr + 9, gc - 8 : gc + 9] = 1.0  # a box of obstacles around the goal
-    a.map.data[0, gr - 3 : gr + 4, gc - 3 : gc + 4] = 0.0
-    a.step_i = 100
-    _seek_at(a, P0)
-    assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE
-    a.step_i = 101
-    a._switch(P0, est(2.0, right=0.5))  # the goal still in view, 0.5 m from the place given up
-    if not retry:  # the old behaviour: straight back to the goal that cannot be reached
-        assert a.mode == Mode.SEEK
-        return
-    assert a.mode == Mode.EXPLORE and a.fused is None
-    a._switch(P0, est(2.0, right=1.5))  # 1.5 m away: another place, it switches
-    assert a.mode == Mode.SEEK
-    a.mode, a.fused, a.fused_w = Mode.EXPLORE, None, 0.0
-    a.step_i = 100 + retry - 1
-    a._switch(P0, est(2.0))
-    assert a.mode == Mode.EXPLORE
-    a.step_i = 100 + retry  # the wait is over: exploring may have opened a way
-    a._switch(P0, est(2.0))
-    assert a.mode == Mode.SEEK and np.allclose(a.fused, [0.0, -2.0])
-
-
 def test_a_stale_estimate_near_the_agent_falls_back():
     a = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
     a._switch(P0, est(0.8))
