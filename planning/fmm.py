@@ -63,13 +63,15 @@ class PlannerConfig:
     """Plan in a window around agent and goal rather than on the whole map."""
     window_margin_cells: int = 60
     """Margin of the planning window around agent and goal (cells)."""
-    approach_unreachable: bool = False
+    approach_unreachable: bool = True
     """A goal the map cuts off: head for the reachable cell nearest to it (straight-line distance) instead of
     turning in place, so that the agent looks at what closes the way (a spurious obstacle of a learned map
-    clears; a real one stays). The plan still says unreachable (``reachable`` False, distance inf). Off by
-    default: on 56 val episodes (oracle perception, learned mapper, corrected pose) it gained 4 goals and
-    lost 4 (SR 0.839 either way, SPL 0.414 -> 0.422, DTG 1.09 -> 1.56 m): where the way around is long, the
-    agent keeps approaching the wall instead of exploring (docs/mapping.md)."""
+    clears; a real one stays). The plan still says unreachable (``reachable`` False, distance inf). On by
+    default since its out-of-distribution A/B (docs/generalization.md): never fewer goals, more SPL (56 ood
+    episodes, oracle perception 49 -> 50 goals, the default pipeline 29 -> 29, SPL 0.205 -> 0.217; the Willow
+    floor plan 3 -> 4 of 8 with the learned mapper; 28 val episodes, default pipeline, 18 -> 20). Off, the
+    agent turns in place, gives up after ``unreachable_steps`` plans and switches straight back at the next
+    sighting: where the learned map cuts the goal off, it never leaves its start."""
 
 
 class PlannerOutput(NamedTuple):

@@ -24,7 +24,7 @@ def test_defaults_are_the_documented_ones():
     c = PlannerConfig()
     assert (c.step_size_cells, c.dilation_cells, c.min_dilation_cells, c.goal_radius_cells) == (10, 3, 2, 2)
     assert (c.collision_threshold_m, c.collision_length_cells, c.stuck_steps) == (0.20, 3, 10)
-    assert c.use_window and c.window_margin_cells == 60 and not c.approach_unreachable
+    assert c.use_window and c.window_margin_cells == 60 and c.approach_unreachable
 
 
 def test_disk_and_line_free():
