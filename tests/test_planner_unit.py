@@ -687,7 +687,7 @@ def test_an_unreachable_goal_is_approached_to_the_nearest_reachable_cell():
         cell = (out.short_term_goal[0] + 0.5, out.short_term_goal[1] + 0.5)
     assert math.hypot(int(cell[0]) - 40, int(cell[1]) - 38) <= best + 1.5
     assert out.action == LEFT  # nothing nearer: turn in place
-    off = planner().plan(ob, (10.5, 10.5), 0.0, goal)
+    off = planner(approach_unreachable=False).plan(ob, (10.5, 10.5), 0.0, goal)
     assert off.action == LEFT and off.short_term_goal == (10, 10) and not off.reachable
 
 

@@ -163,9 +163,24 @@ def test_a_run_written_before_a_setting_existed_resumes_with_its_old_value(full_
     from ans_debit.configtools import get_value
 
     changed = [k for k, v in ADDED_KEYS.items() if get_value(RunConfig(), k) != v]
-    assert "agent.map.fusion" in changed
+    assert {"agent.map.fusion", "agent.planner.approach_unreachable"} <= set(changed)
     before = snapshot(run)
     code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", run, "--resume")
+    assert_one_line_error(code, err, 'is "<missing>" there')
+    assert any(f'{k} is "<missing>" there' in err for k in changed), err
+    # given the old value of one, it names the other
+    code, _, err = call(
+        capsys,
+        "run",
+        "--episodes",
+        "3",
+        *BASE,
+        "--set",
+        "agent.planner.approach_unreachable=false",
+        "--out",
+        run,
+        "--resume",
+    )
     assert_one_line_error(code, err, 'agent.map.fusion is "<missing>" there, "logodds" now')
     assert snapshot(run) == before
     old = [a for k in changed for a in ("--set", f"{k}={ADDED_KEYS[k]}")]

@@ -305,7 +305,7 @@ def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path)
     assert min(last["LineStrips2D:radii"]) == pytest.approx(-(0.75 + 1.5 * 0.75))
     assert run["wrong_stop"] is False and run["rejected_places"] >= 1
     marks = [r for s, r in rows.get("/map/rejected", []) if r.get("Points2D:positions") is not None]
-    assert marks and len(marks[-1]["Points2D:positions"][0]) == run["rejected_places"]
+    assert marks and len(marks[-1]["Points2D:positions"]) == run["rejected_places"]
     assert marks[-1]["Points2D:colors"][0] == int.from_bytes(bytes([*PALETTE["rejected"], 255]), "big")
     events = [r["TextLog:text"][0] for s, r in rows.get("/log/episode", []) if r.get("TextLog:text") is not None]
     assert sum("place rejected at" in e for e in events) == run["rejected_places"]
