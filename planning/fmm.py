@@ -67,9 +67,10 @@ class PlannerConfig:
     """A goal the map cuts off: head for the reachable cell nearest to it (straight-line distance) instead of
     turning in place, so that the agent looks at what closes the way (a spurious obstacle of a learned map
     clears; a real one stays). The plan still says unreachable (``reachable`` False, distance inf). On by
-    default since its out-of-distribution A/B (docs/generalization.md): never fewer goals, more SPL (56 ood
-    episodes, oracle perception 49 -> 50 goals, the default pipeline 29 -> 29, SPL 0.205 -> 0.217; the Willow
-    floor plan 3 -> 4 of 8 with the learned mapper; 28 val episodes, default pipeline, 18 -> 20). Off, the
+    default since its out-of-distribution A/B (docs/generalization.md): 56 ood episodes, oracle perception
+    49 -> 50 goals, the default pipeline 29 -> 29 (SPL 0.205 -> 0.217); the Willow floor plan with oracle
+    perception 3 -> 4 of 8, the default pipeline 1 -> 0 (a wrong STOP); 28 val episodes, default pipeline,
+    18 -> 20; 6 more goals won than lost over all of them. Off, the
     agent turns in place, gives up after ``unreachable_steps`` plans and switches straight back at the next
     sighting: where the learned map cuts the goal off, it never leaves its start."""
 
