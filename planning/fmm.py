@@ -70,7 +70,7 @@ class PlannerConfig:
     default since its out-of-distribution A/B (docs/generalization.md): 56 ood episodes, oracle perception
     49 -> 50 goals, the default pipeline 29 -> 29 (SPL 0.205 -> 0.217); the Willow floor plan with oracle
     perception 3 -> 4 of 8, the default pipeline 1 -> 0 (a wrong STOP); 28 val episodes, default pipeline,
-    18 -> 20; 6 more goals won than lost over all of them. Off, the
+    18 -> 20: out of distribution 5 episodes won and 3 lost, on val 2 goals more. Off, the
     agent turns in place, gives up after ``unreachable_steps`` plans and switches straight back at the next
     sighting: where the learned map cuts the goal off, it never leaves its start."""
 
