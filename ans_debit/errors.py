@@ -33,12 +33,6 @@ def reset_stop() -> None:
     _stopping, _deferred, _defer_depth, _requested = False, None, 0, None
 
 
-def request_stop(exc: BaseException) -> None:
-    """Remember the interruption a signal handler raises (the first one), for ``raise_if_stop_requested``."""
-    global _requested
-    _requested = _requested or exc
-
-
 def raise_if_stop_requested() -> None:
     """Raise the interruption a signal asked for, if any. Loops call this between episodes (or training
     steps): a handler's exception raised inside a library's callback can be swallowed there, and since a
@@ -52,8 +46,10 @@ _deferred: BaseException | None = None
 
 
 def defer(exc: BaseException) -> bool:
-    """Called by a signal handler: inside ``uninterrupted()`` keep ``exc`` for its end (True), else False."""
-    global _deferred
+    """Called by a signal handler: inside ``uninterrupted()`` keep ``exc`` for its end (True), else False.
+    Either way ``exc`` is remembered for ``raise_if_stop_requested``."""
+    global _deferred, _requested
+    _requested = _requested or exc
     if _defer_depth:
         _deferred = _deferred or exc
         return True

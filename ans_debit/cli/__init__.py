@@ -17,7 +17,7 @@ import argparse
 import signal
 import sys
 
-from ..errors import Terminated, UserError, WorkerError, begin_stop, defer, request_stop, reset_stop
+from ..errors import Terminated, UserError, WorkerError, begin_stop, defer, reset_stop
 from .bench import ISA_CAPS, _add_sim_and_bench
 from .common import Parser, UsageError
 from .episodes import _add_episodes
@@ -52,27 +52,17 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _on_sigterm(signum, frame):
-    if begin_stop():  # a second signal while stopping is ignored
-        exc = Terminated(signum)
-        request_stop(exc)
-        if not defer(exc):
-            raise exc
-
-
-def _on_sigint(signum, frame):
-    if begin_stop():
-        exc = KeyboardInterrupt()
-        request_stop(exc)
-        if not defer(exc):
-            raise exc
+def _on_signal(signum, frame):
+    exc = Terminated(signum) if signum == signal.SIGTERM else KeyboardInterrupt()
+    if begin_stop() and not defer(exc):  # a second signal while stopping is ignored
+        raise exc
 
 
 def main(argv: list[str] | None = None) -> int:
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    previous = signal.signal(signal.SIGTERM, _on_signal)
     # Ctrl-C is KeyboardInterrupt even where the shell started us with SIGINT ignored (a background job of
     # a script): the summary of the finished episodes is written either way
-    previous_int = signal.signal(signal.SIGINT, _on_sigint)
+    previous_int = signal.signal(signal.SIGINT, _on_signal)
     # ... and where it started us with them blocked (a mask is inherited through fork and exec: a parent that
     # forked from a thread that blocks them, as multiprocessing's resource tracker does while it starts)
     blocked = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
