@@ -9,8 +9,8 @@ def _register() -> None:
     import gymnasium as gym
 
     for env_id, entry in (
-        ("ans_debit/ImageNav-v0", "ans_debit.envs:ImageNavEnv"),
-        ("ans_debit/InstanceImageNav-v0", "ans_debit.envs:InstanceImageNavEnv"),
+        ("ans_debit/ImageNav-v0", "ans_debit.sim.envs:ImageNavEnv"),
+        ("ans_debit/InstanceImageNav-v0", "ans_debit.sim.envs:InstanceImageNavEnv"),
     ):
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point=entry, max_episode_steps=1000)

@@ -248,7 +248,7 @@ class LearnedMapper(nn.Module):
         batched kernels are batch-invariant: the bev design runs its stem, first stage, lifting and patch
         head on the batch, and the encoder's deeper stages (``ROWS_FROM_STAGE`` on) image by image, as their
         small-map 3 x 3 convolutions take other kernels for a batch (measured: they differ by ~1e-5 on an
-        AMD EPYC); the other designs run image by image. ``ans_debit.batching`` checks the result on the
+        AMD EPYC); the other designs run image by image. ``ans_debit.runs.batching`` checks the result on the
         machine before trusting it."""
         if self.config.design != "bev" or x.shape[0] == 1:
             return torch.cat([self(x[i : i + 1]) for i in range(x.shape[0])])

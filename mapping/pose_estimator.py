@@ -8,7 +8,7 @@ previous frame. Architecture as ANS: convolutions 4 -> 64 (k 4, s 2), 64 -> 32 (
 (k 3, s 1), a fully connected layer (``fc_dim``, dropout 0.5) and three heads 1024 -> 128 -> 1. Targets are
 scaled by ``target_scale`` (cm, cm, 0.1 deg by default) so the three heads see numbers of order one.
 
-``ans-debit train pose`` (``ans_debit.pose_training``) trains it on trajectories of the simulated robot
+``ans-debit train pose`` (``ans_debit.training.pose``) trains it on trajectories of the simulated robot
 in training apartments under the actuation and sensor noise of the run (``env.odometry``).
 """
 

@@ -36,7 +36,7 @@ class PointwiseConv2d(nn.Conv2d):
     aborts the process, for a strided 1 x 1 convolution of a channels-last input with fewer input channels
     than its 8-channel block. Channels-last inputs are what a permuted (B, H, W, 3) frame gives, and they are
     a third faster to train on here, so the layout stays; the stride-1 kernel is right at every channel
-    count. ``ans-debit check gradients`` and the test suite's convolution audit (``ans_debit.gradcheck``) flag
+    count. ``ans-debit check gradients`` and the test suite's convolution audit (``ans_debit.training.gradcheck``) flag
     a plain strided 1 x 1 convolution of such an input."""
 
     def __init__(self, cin: int, cout: int, stride: int = 1, bias: bool = True):

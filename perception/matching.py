@@ -49,7 +49,7 @@ class MatchingConfig:
     """Fewer verified matches than this: the goal is not seen (v = 0)."""
     v_scale: float = 3.112
     """a in v = clip(a * patch_fraction + b, 0, 1): fitted by ``calibrate`` on the 300 train pairs of
-    ``ans_debit.predictors.train_pairs()`` (6 training apartments, seed 0) for the default detector."""
+    ``ans_debit.training.predictors.train_pairs()`` (6 training apartments, seed 0) for the default detector."""
     v_offset: float = 0.170
     """b, likewise."""
     prior_distance_m: float = 2.0

@@ -294,7 +294,7 @@ class Binocular(nn.Module):
         and g run on the batch, where every linear sees B * N token rows; the RPEV head runs row by row,
         because its linears see one row a pair and a matrix-vector product rounds differently from a
         matrix product. Whether the batched part rounds as one-by-one calls is the kernels' business
-        (``ans_debit.batching`` checks it on the machine before trusting it)."""
+        (``ans_debit.runs.batching`` checks it on the machine before trusting it)."""
         rep = self.binocular(obs_img, goal)
         return [self.rpev_head(rep[i : i + 1]) for i in range(rep.shape[0])]
 

@@ -2,7 +2,7 @@
 config, losses, learning rate, one step, the train state that makes a run resume exactly.
 
 The loops take plain iterators of batches (``perception`` never depends on the simulator; the samplers
-that render pairs live in ``ans_debit.training``). A batch is a dict of tensors:
+that render pairs live in ``ans_debit.training.encoder``). A batch is a dict of tensors:
 
 - CroCo: ``img1``, ``img2`` (B, 3, S, S) ImageNet-normalised, two views of a scene with a large overlap;
   ``keep`` (B, N) bool, the patches of ``img1`` left visible (``mask_ratio`` of them are masked).
@@ -268,7 +268,7 @@ def train_step(model, opt, batch: dict, step: int, cfg: TrainConfig, patch_size:
         inner = getattr(model, "module", model)  # DistributedDataParallel wraps the model
         if cfg.corr_weight > 0:
             inner.last_cross_attention(True)
-        if "views" in batch:  # in-batch pair reuse (ans_debit.training.group_batch)
+        if "views" in batch:  # in-batch pair reuse (ans_debit.training.encoder.group_batch)
             out = model(batch["views"], pairs=(batch["obs_idx"], batch["goal_idx"]))
         else:
             out = model(batch["obs"], batch["goal"])

@@ -10,7 +10,7 @@ Each ``--arm`` starts a configuration; the ``--set`` options after it are its ov
 (the same keys as ``ans-debit run --set``; ``agent.mapper``, ``agent.pose`` ... included). The episode is
 entry ``--episode`` of the split's stratified order (as ``ans-debit run --episodes N`` takes them), with the
 runner's seed for that index, so a panel shows what that run did. The truth panel is the evaluator's: the
-scene's obstacles (``ans_debit.privileged``), what the agent truly saw (the depth projection at the true pose,
+scene's obstacles (``ans_debit.sim.privileged``), what the agent truly saw (the depth projection at the true pose,
 lighter), the true path (red) and the path the agent believes it took (blue); nothing of it reaches the agent.
 Writes FIG.png and FIG.json (per arm and step: map obstacle IoU as the runner scores it, explored areas).
 """
@@ -55,12 +55,12 @@ def parse_arms(argv: list[str]) -> tuple[list[str], list[tuple[str, list[str]]]]
 
 
 def run_arm(sets: list[str], split: str, index: int, steps: list[int]) -> list[dict]:
-    from ans_debit import runner
-    from ans_debit.components import is_oracle_config
-    from ans_debit.config import RunConfig, check
-    from ans_debit.configtools import apply_override
-    from ans_debit.evaluation import Tracker
-    from ans_debit.privileged import EnvPrivileged
+    from ans_debit.agent.components import is_oracle_config
+    from ans_debit.base.configtools import apply_override
+    from ans_debit.runs import runner
+    from ans_debit.runs.config import RunConfig, check
+    from ans_debit.runs.evaluation import Tracker
+    from ans_debit.sim.privileged import EnvPrivileged
 
     cfg = RunConfig()
     for s in [f"episodes.split={split}", f"episodes.num_episodes={index + 1}", *sets]:

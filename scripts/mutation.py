@@ -15,7 +15,7 @@ The report (Markdown, ``--out``) gives the kill rate per target and every surviv
 diff, marked with the explanation from ``scripts/mutation_equivalent.toml`` when it is a known
 equivalent mutant (one no test can tell apart from the original), or UNEXPLAINED.
 
-cosmic-ray was chosen over mutmut after trying both on ``ans_debit/metrics.py`` (2026-12): cosmic-ray
+cosmic-ray was chosen over mutmut after trying both on ``ans_debit/runs/metrics.py`` (2026-12): cosmic-ray
 ran its 471 mutants in 4 min 46 s with a per-module test command; mutmut 3.8 first runs the whole suite
 to map tests to functions (7 min 22 s here, failing on the lint test that reads its ``mutants/`` copy),
 then stalled generating mutants for the package.
@@ -47,7 +47,7 @@ class Target:
 
 
 TARGETS = {
-    "metrics": Target("ans_debit/metrics.py", ("tests/test_metrics.py",)),
+    "metrics": Target("ans_debit/runs/metrics.py", ("tests/test_metrics.py",)),
     "labels": Target("ans_debit/sim/labels.py", ("tests/test_references.py", "tests/test_labels.py")),
     "frames": Target(
         "mapping/frames.py",
@@ -61,17 +61,17 @@ TARGETS = {
         "planning/fmm.py", ("tests/test_planner_unit.py", "tests/test_planning.py", "tests/test_switch.py")
     ),
     "switch": Target(
-        "ans_debit/agent.py",
+        "ans_debit/agent/navigator.py",
         ("tests/test_switch.py", "tests/test_agent.py"),
         functions=("goal_point_from_t", "_switch", "_seek", "_goal_cells"),
     ),
     "seeding_resume": Target(
-        "ans_debit/runner.py",
+        "ans_debit/runs/runner.py",
         ("tests/test_resume_unit.py", "tests/test_rundir.py"),
         functions=("episode_seed", "_execution_order", "_check_config_file", "_prepare", "_is_empty"),
         k="resume or seed or deterministic or order or prepare or config",
     ),
-    "records": Target("ans_debit/rundir.py", ("tests/test_resume_unit.py",), functions=("read_records",)),
+    "records": Target("ans_debit/base/rundir.py", ("tests/test_resume_unit.py",), functions=("read_records",)),
 }
 
 

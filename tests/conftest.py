@@ -61,13 +61,13 @@ def small_episode_file(tmp_path_factory, apartment):
 
 def refuse_unsafe(call):
     """The suite's convolution guard: a differentiated call of the pattern that oneDNN's AVX2 kernels get
-    wrong (``ans_debit.gradcheck.unsafe``) fails the test."""
-    from ans_debit.gradcheck import unsafe
+    wrong (``ans_debit.training.gradcheck.unsafe``) fails the test."""
+    from ans_debit.training.gradcheck import unsafe
 
     if unsafe(call):
         raise AssertionError(
             f"a {call.describe()} is differentiated: oneDNN's AVX2 kernels get its weight gradients wrong; "
-            "use perception.blocks.PointwiseConv2d or an NCHW input (ans_debit/gradcheck.py)"
+            "use perception.blocks.PointwiseConv2d or an NCHW input (ans_debit/training/gradcheck.py)"
         )
 
 
@@ -78,7 +78,7 @@ def _no_unsafe_convolution(request):
     if request.node.get_closest_marker("unsafe_conv"):
         yield
         return
-    from ans_debit.gradcheck import conv_audit
+    from ans_debit.training.gradcheck import conv_audit
 
     with conv_audit(refuse_unsafe):
         yield

@@ -3,11 +3,11 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.agent import ANSAgent, Mode, goal_point_from_t
-from ans_debit.components import AgentConfig, SwitchConfig
-from ans_debit.envs import ImageNavEnv, shipped_episodes
-from ans_debit.episode_sets import stratified_order
-from ans_debit.privileged import EnvPrivileged
+from ans_debit.agent.components import AgentConfig, SwitchConfig
+from ans_debit.agent.navigator import ANSAgent, Mode, goal_point_from_t
+from ans_debit.runs.episode_sets import stratified_order
+from ans_debit.sim.envs import ImageNavEnv, shipped_episodes
+from ans_debit.sim.privileged import EnvPrivileged
 from mapping.frames import Pose2D
 
 

@@ -1,4 +1,4 @@
-"""Episodes in lockstep through batched networks (ans_debit.batching, ``run --batch-episodes K``): every line
+"""Episodes in lockstep through batched networks (ans_debit.runs.batching, ``run --batch-episodes K``): every line
 the same as running the episodes one by one, the batched networks checked against single calls."""
 
 import json
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from ans_debit.batching import Batcher, ExactBatch
-from ans_debit.config import RunConfig
-from ans_debit.configtools import with_value
-from ans_debit.runner import resolve, run_episodes, run_lockstep, run_one
+from ans_debit.base.configtools import with_value
+from ans_debit.runs.batching import Batcher, ExactBatch
+from ans_debit.runs.config import RunConfig
+from ans_debit.runs.runner import resolve, run_episodes, run_lockstep, run_one
 
 
 def make_cfg(**kw) -> RunConfig:
@@ -154,8 +154,8 @@ def test_bad_batch_episodes_is_a_one_line_error(tmp_path, capsys, argv, msg):
 
 
 def test_bench_batch_sizes_are_checked():
+    from ans_debit.base.errors import UserError
     from ans_debit.cli.bench import _batch_sizes
-    from ans_debit.errors import UserError
 
     assert _batch_sizes("1,4,16") == (1, 4, 16) and _batch_sizes("none") == ()
     for bad in ("0,4", "a", "1,300"):

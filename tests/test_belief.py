@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.agent import Mode
-from ans_debit.belief import GoalBelief
-from ans_debit.components import SwitchConfig
+from ans_debit.agent.belief import GoalBelief
+from ans_debit.agent.components import SwitchConfig
+from ans_debit.agent.navigator import Mode
 from mapping.frames import GridSpec, Pose2D
 from perception.types import RPEV
 from planning.fmm import FORWARD, LEFT, RIGHT, STOP
@@ -194,9 +194,9 @@ def test_with_confirm_approach_a_confirmed_goal_farther_on_is_walked_to_before_s
 def test_the_confirm_ratio_left_unset_is_the_perceptions_own_and_the_run_records_it():
     from dataclasses import replace
 
-    from ans_debit.components import AgentConfig, with_confirm_ratio
-    from ans_debit.config import RunConfig
-    from ans_debit.runner import resolve
+    from ans_debit.agent.components import AgentConfig, with_confirm_ratio
+    from ans_debit.runs.config import RunConfig
+    from ans_debit.runs.runner import resolve
 
     ratio = {p: with_confirm_ratio(AgentConfig(perception=p)).switch.confirm_ratio for p in ("oracle", "debit", "none")}
     assert ratio == {"oracle": 0.6, "debit": 1.0, "none": 1.0}

@@ -1,7 +1,6 @@
 """The plug-in components and the agent contract: an agent sees only its sensors; privileged state reaches
 only the oracles, through the handle."""
 
-import ast
 import subprocess
 import sys
 from pathlib import Path
@@ -9,13 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ans_debit.agent import ANSAgent
+from ans_debit.agent.components import KINDS, REGISTRY, AgentConfig, is_oracle_config, sensors_of
+from ans_debit.agent.navigator import ANSAgent
 from ans_debit.cli import main
-from ans_debit.components import KINDS, REGISTRY, AgentConfig, is_oracle_config, sensors_of
-from ans_debit.envs import ImageNavEnv, shipped_episodes
-from ans_debit.episode_sets import stratified_order
-from ans_debit.privileged import EnvPrivileged
+from ans_debit.runs.episode_sets import stratified_order
+from ans_debit.sim.envs import ImageNavEnv, shipped_episodes
 from ans_debit.sim.motion import OdometryConfig
+from ans_debit.sim.privileged import EnvPrivileged
+from ans_debit.tools.layout import imports_of, modules_of, wing_of, wrong_way_imports
 from tests.conftest import box_room
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -171,40 +171,9 @@ def test_mapping_imports_without_torch():
     assert p.returncode == 0 and p.stdout.strip() == "False", p.stderr
 
 
-def _imports(path: Path, module: str) -> set[str]:
-    """Project modules imported by a file (module level and inside functions; not under TYPE_CHECKING)."""
-    tree = ast.parse(path.read_text())
-    out = set()
-    pkg = module.rsplit(".", 1)[0] if not path.name == "__init__.py" else module
-
-    def visit(node, in_type_checking=False):
-        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
-            return
-        if isinstance(node, ast.Import):
-            out.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            base = node.module or ""
-            if node.level:
-                parts = pkg.split(".")
-                parts = parts[: len(parts) - node.level + 1]
-                base = ".".join(parts + ([base] if base else []))
-            out.add(base)
-            out.update(f"{base}.{a.name}" for a in node.names)
-        for child in ast.iter_child_nodes(node):
-            visit(child)
-
-    visit(tree)
-    return out
-
-
 def test_no_import_cycles():
-    mods = {}
-    for pkg in ("ans_debit", "mapping", "planning", "perception", "viz"):
-        for f in (ROOT / pkg).rglob("*.py"):
-            rel = f.relative_to(ROOT).with_suffix("")
-            name = ".".join(rel.parts[:-1] if rel.name == "__init__" else rel.parts)
-            mods[name] = f
-    graph = {m: {i for i in _imports(f, m) if i in mods and i != m} for m, f in mods.items()}
+    mods = modules_of(ROOT)
+    graph = {m: {i for i in imports_of(f, m) if i in mods and i != m} for m, f in mods.items()}
     # packages' __init__ importing their own modules is not a cycle worth reporting
     state: dict[str, int] = {}
     stack: list[str] = []
@@ -225,4 +194,35 @@ def test_no_import_cycles():
     for m in sorted(graph):
         if m not in state:
             dfs(m)
-    assert "ans_debit.sim.scene" not in graph["ans_debit.sim.navgrid"]
+
+
+def test_every_module_belongs_to_a_wing_and_imports_only_the_wings_below_it():
+    mods = modules_of(ROOT)
+    assert [m for m in mods if wing_of(m) is None and m != "ans_debit"] == []
+    assert wrong_way_imports(ROOT) == []
+
+
+@pytest.mark.parametrize(
+    "where, line",
+    [
+        ("ans_debit/agent/oracle.py", "from ..runs.runner import run"),
+        ("ans_debit/sim/motion.py", "from ..agent import components"),
+        ("ans_debit/training/pairs.py", "from ..runs.config import RunConfig"),
+        ("ans_debit/base/rundir.py", "import ans_debit.sim.scenes"),
+        ("viz/recorder.py", "from ans_debit.runs import runner"),
+        ("perception/blocks.py", "from mapping.frames import Pose2D"),
+        ("ans_debit/runs/metrics.py", "from ..training.pairs import PoolConfig"),
+        ("ans_debit/sim/navgrid.py", "if TYPE_CHECKING:\n    from .scene import Scene"),
+    ],
+)
+def test_the_import_order_check_catches_a_planted_wrong_way_import(tmp_path, where, line):
+    import shutil
+
+    for pkg in ("ans_debit", "mapping", "planning", "perception", "viz"):
+        shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("*.pyc", "weights", "data"))
+    assert wrong_way_imports(tmp_path) == []
+    f = tmp_path / where
+    f.write_text(f.read_text() + "\n\n" + line.replace("\\n", "\n") + "\n")
+    found = wrong_way_imports(tmp_path)
+    module = where.removesuffix(".py").replace("/", ".")
+    assert found and all(x.startswith(module + " ") for x in found), found

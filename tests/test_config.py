@@ -5,9 +5,7 @@ import math
 
 import pytest
 
-from ans_debit.cli import main
-from ans_debit.config import CHOICES, RANGES, RESOLVED_KEYS, RunConfig, check
-from ans_debit.configtools import (
+from ans_debit.base.configtools import (
     ConfigError,
     apply_override,
     first_difference,
@@ -16,6 +14,8 @@ from ans_debit.configtools import (
     leaves,
     to_dict,
 )
+from ans_debit.cli import main
+from ans_debit.runs.config import CHOICES, RANGES, RESOLVED_KEYS, RunConfig, check
 
 
 def test_round_trip_through_json():

@@ -6,10 +6,10 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import ans_debit  # noqa: F401  (registers the environments)
-from ans_debit.envs import ImageNavEnv, InstanceImageNavEnv, shipped_episodes
-from ans_debit.oracle import ShortestPathAgent
-from ans_debit.privileged import EnvPrivileged
+from ans_debit.agent.oracle import ShortestPathAgent
+from ans_debit.sim.envs import ImageNavEnv, InstanceImageNavEnv, shipped_episodes
 from ans_debit.sim.motion import OdometryConfig
+from ans_debit.sim.privileged import EnvPrivileged
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.envs import shipped_episodes
+from ans_debit.sim.envs import shipped_episodes
 from ans_debit.sim.episodes import (
     DIFFICULTY_BINS,
     EpisodeFileError,

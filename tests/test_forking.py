@@ -1,17 +1,17 @@
-"""Exact shared-prefix forking of threshold sweeps (ans_debit.forking, ans_debit.sweep): every line of a
+"""Exact shared-prefix forking of threshold sweeps (ans_debit.runs.forking, ans_debit.runs.sweep): every line of a
 forked sweep equals the line of an independent run with that T, resumes and workers included."""
 
 import json
 
 import pytest
 
-from ans_debit.agent import threshold_rhs
-from ans_debit.components import SwitchConfig
-from ans_debit.config import RunConfig
-from ans_debit.configtools import with_value
-from ans_debit.forking import fork_problem, split_by_answers
-from ans_debit.runner import run_episodes
-from ans_debit.sweep import run_sweep, threshold_name
+from ans_debit.agent.components import SwitchConfig
+from ans_debit.agent.navigator import threshold_rhs
+from ans_debit.base.configtools import with_value
+from ans_debit.runs.config import RunConfig
+from ans_debit.runs.forking import fork_problem, split_by_answers
+from ans_debit.runs.runner import run_episodes
+from ans_debit.runs.sweep import run_sweep, threshold_name
 
 
 def make_cfg(**kw) -> RunConfig:
@@ -137,7 +137,7 @@ RAY_FAST = {
 def test_ray_address_without_ray_is_a_one_line_error(tmp_path, monkeypatch):
     import sys
 
-    from ans_debit.errors import UserError
+    from ans_debit.base.errors import UserError
 
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray now raises ImportError
     cfg = make_cfg(**RAY_FAST)
@@ -152,7 +152,7 @@ def test_a_bad_or_unreachable_ray_address_is_refused_before_anything_is_written(
     pytest.importorskip("ray")
     import socket
 
-    from ans_debit.errors import UserError
+    from ans_debit.base.errors import UserError
 
     cfg = make_cfg(**RAY_FAST)
     with pytest.raises(UserError, match="is not HOST:PORT"):
@@ -190,7 +190,7 @@ def test_ray_tasks_give_the_lines_of_worker_processes_runs_and_forked_sweeps(tmp
             tmp_path / "sw-procs" / sub / "episodes.jsonl"
         ).read_text()
     # a setting swept beside T (--vary) on Ray: every (value, T) cell as with worker processes
-    from ans_debit.sweep import variant_name
+    from ans_debit.runs.sweep import variant_name
 
     vary = ("agent.switch.gate_m", [1.0, 2.0])
     run_sweep(cfg, ts, tmp_path / "v-procs", workers=2, show_progress=False, vary=vary)
@@ -224,7 +224,7 @@ def test_forked_instance_imagenav_sweep_equals_independent_runs(tmp_path):
 
 # ------------------------------------------------------------------- a setting swept beside T (--vary)
 def _varied_lines_equal_independent(cfg, key, values, ts, sw, tmp_path):
-    from ans_debit.sweep import variant_name
+    from ans_debit.runs.sweep import variant_name
 
     for v in values:
         for t in ts:
@@ -275,7 +275,7 @@ def test_a_setting_read_while_starting_runs_each_value_from_the_start(tmp_path):
 def test_a_varied_sweep_resumes_and_workers_agree(tmp_path):
     import shutil
 
-    from ans_debit.sweep import variant_name
+    from ans_debit.runs.sweep import variant_name
 
     cfg = make_cfg(**{**RAY_FAST, "env.max_steps": 120})
     vary = ("agent.switch.gate_m", [1.0, 2.0])
@@ -297,7 +297,7 @@ def test_a_varied_sweep_resumes_and_workers_agree(tmp_path):
     for r in rel:
         for name in ("episodes.jsonl", "summary.json"):
             assert (tmp_path / "part" / r / name).read_text() == (tmp_path / "full" / r / name).read_text()
-    from ans_debit.errors import UserError
+    from ans_debit.base.errors import UserError
 
     with pytest.raises(UserError, match="made with other settings: vary"):
         run_sweep(cfg, ts, tmp_path / "part", resume=True, show_progress=False, vary=(vary[0], [1.0, 3.0]))
@@ -324,7 +324,7 @@ def test_the_counting_section_counts_uses_not_copies_and_a_shared_holder_cannot_
 
     import torch
 
-    from ans_debit import forking
+    from ans_debit.runs import forking
 
     cfg = forking.tracked_config(RunConfig(), "agent.switch.gate_m", 2.5)
     sw = cfg.agent.switch
@@ -360,8 +360,8 @@ def test_the_counting_section_counts_uses_not_copies_and_a_shared_holder_cannot_
 
 
 def test_parse_vary_types_the_values_and_refuses_what_it_cannot_sweep():
-    from ans_debit.errors import UserError
-    from ans_debit.sweep import parse_vary, variant_name
+    from ans_debit.base.errors import UserError
+    from ans_debit.runs.sweep import parse_vary, variant_name
 
     assert parse_vary("agent.switch.stop_distance_m=0.25,0.5") == ("agent.switch.stop_distance_m", [0.25, 0.5])
     assert parse_vary("agent.switch.confirm_ratio=none,0.8")[1] == [None, 0.8]

@@ -1,4 +1,4 @@
-"""The out-of-distribution report (ans_debit.generalization, ``eval generalization``): scene sets, one drawing of
+"""The out-of-distribution report (ans_debit.runs.generalization, ``eval generalization``): scene sets, one drawing of
 episodes per set, every arm on the same episodes and seeds, the report's rows against the runs' own lines, the
 re-run of one chosen episode (``--episode-ids``) as in the full run, and the evaluator's per-frame patch IoU."""
 
@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ans_debit.base.errors import UserError
 from ans_debit.cli import main
-from ans_debit.config import RunConfig
-from ans_debit.errors import UserError
-from ans_debit.generalization import OOD_SEEDS, parse_arms, parse_scene_sets, run_report
+from ans_debit.runs.config import RunConfig
+from ans_debit.runs.generalization import OOD_SEEDS, parse_arms, parse_scene_sets, run_report
 from ans_debit.sim.scenes import split_of
 from tests.test_rundir import assert_one_line_error, call
 
@@ -50,7 +50,7 @@ def _lines(run: Path) -> dict:
 
 
 def test_the_report_runs_every_arm_on_the_same_episodes_and_continues(tmp_path):
-    from ans_debit.configtools import with_value
+    from ans_debit.base.configtools import with_value
 
     cfg = with_value(RunConfig(), "env.max_steps", 30)
     sets = parse_scene_sets("procedural:v1/50003")
@@ -103,8 +103,8 @@ def test_an_episode_chosen_by_id_reruns_as_in_the_full_run(tmp_path, capsys):
 
 
 def test_a_mesh_scale_reaches_the_scene():
-    from ans_debit.configtools import with_value
-    from ans_debit.runner import new_env
+    from ans_debit.base.configtools import with_value
+    from ans_debit.runs.runner import new_env
 
     cfg = with_value(RunConfig(), "episodes.scale", 2.5)
     assert new_env(cfg).scale == 2.5
@@ -119,14 +119,14 @@ class _Agent:
 
 def test_the_tracker_scores_the_agents_patch_against_the_visible_label():
     """Against a hand count: the label itself scores 1, an empty patch 0, half the label's obstacles 0.5."""
-    from ans_debit.evaluation import FRAME_EVERY, Tracker
-    from ans_debit.runner import new_env
+    from ans_debit.runs.evaluation import FRAME_EVERY, Tracker
+    from ans_debit.runs.runner import new_env
     from ans_debit.sim.occupancy_labels import occupancy_label
     from mapping.projection import EgoMap
 
     cfg = RunConfig()
     env = new_env(cfg)
-    from ans_debit.envs import shipped_episodes
+    from ans_debit.sim.envs import shipped_episodes
 
     obs, _ = env.reset(seed=0, options={"episode": shipped_episodes("val")[0]})
     label = occupancy_label(env.grid, obs["depth"], env.camera_to_world(), cfg.env.camera.hfov_deg, "visible")
@@ -149,9 +149,9 @@ def test_the_tracker_scores_the_agents_patch_against_the_visible_label():
 
 
 def test_a_sweep_of_chosen_episodes_runs_only_them_with_their_seeds(tmp_path):
-    from ans_debit.configtools import with_value
-    from ans_debit.runner import run_episodes
-    from ans_debit.sweep import run_sweep
+    from ans_debit.base.configtools import with_value
+    from ans_debit.runs.runner import run_episodes
+    from ans_debit.runs.sweep import run_sweep
 
     cfg = RunConfig()
     for k, v in (

@@ -1,4 +1,4 @@
-"""Instance-ImageNav's object estimate (ans_debit.goal_object) and the navigator that seeks the object.
+"""Instance-ImageNav's object estimate (ans_debit.agent.goal_object) and the navigator that seeks the object.
 
 References are built independently: goal cameras are placed in the world with ``camera_to_world`` and
 their (t, R) seen from an agent come from ``relative_transform`` of the two transforms; the object point
@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.goal_object import ObjectSighting, footprint_point, sighting_from_rpev
+from ans_debit.agent.goal_object import ObjectSighting, footprint_point, sighting_from_rpev
 from mapping.frames import GridSpec, Pose2D, camera_to_world, relative_transform
 
 AGENT_H = 1.25
@@ -94,8 +94,8 @@ def test_footprint_point_is_the_nearest_cell():
 # ------------------------------------------------------------------------ the navigator on the task
 @pytest.fixture(scope="module")
 def iin_env():
-    from ans_debit.envs import InstanceImageNavEnv, shipped_episodes
-    from ans_debit.episode_sets import stratified_order
+    from ans_debit.runs.episode_sets import stratified_order
+    from ans_debit.sim.envs import InstanceImageNavEnv, shipped_episodes
 
     eps = stratified_order(shipped_episodes("val", "instance_imagenav"))
     return InstanceImageNavEnv(episodes=eps[:14], depth_sensor=True), eps
@@ -110,7 +110,7 @@ def test_the_env_observes_the_goal_cameras_spec(iin_env):
 
 
 def test_the_privileged_footprint_is_the_objects_box(iin_env):
-    from ans_debit.privileged import EnvPrivileged
+    from ans_debit.sim.privileged import EnvPrivileged
     from mapping.frames import from_episode_frame
 
     env, eps = iin_env
@@ -134,9 +134,9 @@ def test_the_agent_seeks_the_object_and_stops_beside_it(iin_env):
     """Oracle perception on the true map and pose, two short val episodes: with the object estimate the
     agent STOPs within the success distance of the object; seeking the goal camera (the ImageNav target,
     object=camera) it STOPs at the camera, farther away."""
-    from ans_debit.agent import ANSAgent
-    from ans_debit.components import AgentConfig, InstanceConfig
-    from ans_debit.privileged import EnvPrivileged
+    from ans_debit.agent.components import AgentConfig, InstanceConfig
+    from ans_debit.agent.navigator import ANSAgent
+    from ans_debit.sim.privileged import EnvPrivileged
 
     env, eps = iin_env
     for k in (9, 13):
@@ -158,8 +158,8 @@ def test_the_agent_seeks_the_object_and_stops_beside_it(iin_env):
 
 
 def test_only_the_object_oracle_gets_the_privileged_handle():
-    from ans_debit.agent import ANSAgent
-    from ans_debit.components import AgentConfig, InstanceConfig, is_oracle_config
+    from ans_debit.agent.components import AgentConfig, InstanceConfig, is_oracle_config
+    from ans_debit.agent.navigator import ANSAgent
 
     cfg = AgentConfig(mapper="depth", pose="odometry", perception="matching", instance=InstanceConfig(object="gt"))
     assert is_oracle_config(cfg)
@@ -178,11 +178,11 @@ def test_resume_of_an_instance_run_written_before_the_object_estimate(tmp_path):
     object=camera (said in one line); an ImageNav run without the section resumes under the defaults."""
     from dataclasses import replace
 
-    from ans_debit.components import InstanceConfig
-    from ans_debit.config import RunConfig
-    from ans_debit.configtools import to_dict
-    from ans_debit.errors import UserError
-    from ans_debit.runner import _check_config_file
+    from ans_debit.agent.components import InstanceConfig
+    from ans_debit.base.configtools import to_dict
+    from ans_debit.base.errors import UserError
+    from ans_debit.runs.config import RunConfig
+    from ans_debit.runs.runner import _check_config_file
 
     base = RunConfig()
     iin = replace(base, episodes=replace(base.episodes, task="instance_imagenav"))
@@ -205,9 +205,9 @@ def test_resume_of_an_instance_run_written_before_the_object_estimate(tmp_path):
 def test_config_of_an_older_run_means_what_it_meant(tmp_path):
     """--config of a run written before settings were added fills them with the values that run went with
     (config.ADDED_KEYS): max fusion, and for an Instance-ImageNav run the goal camera as the target."""
+    from ans_debit.base.configtools import to_dict
     from ans_debit.cli import _base_config
-    from ans_debit.config import RunConfig
-    from ans_debit.configtools import to_dict
+    from ans_debit.runs.config import RunConfig
 
     d = to_dict(RunConfig())
     del d["agent"]["instance"], d["agent"]["map"]["fusion"]
@@ -227,8 +227,8 @@ def test_a_threshold_sweep_runs_on_instance_imagenav(tmp_path):
     """`ans-debit sweep --task instance_imagenav`: every threshold's run records the task and the object
     estimate's error where the agent switched (the oracle sees this episode's goal at once)."""
     from ans_debit.cli import main
-    from ans_debit.envs import shipped_episodes
-    from ans_debit.episode_sets import stratified_order
+    from ans_debit.runs.episode_sets import stratified_order
+    from ans_debit.sim.envs import shipped_episodes
     from ans_debit.sim.episodes import write_episodes
 
     f = tmp_path / "one.json.gz"
@@ -250,7 +250,7 @@ def test_a_threshold_sweep_runs_on_instance_imagenav(tmp_path):
 def test_a_tilted_cameras_prediction_in_the_level_frame(pitch):
     """level_rpev against two transforms: the goal camera seen from the pitched camera, turned into the
     level camera's frame, is the goal camera seen from the level camera (t, R and the object point)."""
-    from ans_debit.agent import level_rpev
+    from ans_debit.agent.navigator import level_rpev
     from perception.types import RPEV
 
     agent = Pose2D(0.4, -0.3, 0.6)
@@ -269,9 +269,9 @@ def test_a_steep_goal_camera_gets_a_second_circle_looking_down(iin_env):
     LOOK_DOWN, a circle, LOOK_UP;
     the map does not change while the camera is tilted (the mappers read level views); the env's pitch
     follows. A level goal camera (or ImageNav) never tilts."""
-    from ans_debit.agent import ANSAgent
-    from ans_debit.components import AgentConfig, InstanceConfig
-    from ans_debit.privileged import EnvPrivileged
+    from ans_debit.agent.components import AgentConfig, InstanceConfig
+    from ans_debit.agent.navigator import ANSAgent
+    from ans_debit.sim.privileged import EnvPrivileged
 
     env, eps = iin_env
     for k, steep in ((0, True), (5, False)):
@@ -296,9 +296,9 @@ def test_a_steep_goal_camera_gets_a_second_circle_looking_down(iin_env):
 
 
 def test_by_default_the_agent_never_tilts(iin_env):
-    from ans_debit.agent import ANSAgent
-    from ans_debit.components import AgentConfig
-    from ans_debit.privileged import EnvPrivileged
+    from ans_debit.agent.components import AgentConfig
+    from ans_debit.agent.navigator import ANSAgent
+    from ans_debit.sim.privileged import EnvPrivileged
 
     env, eps = iin_env
     agent = ANSAgent(AgentConfig(mapper="gt", pose="gt", perception="none"), env.camera, task="instance_imagenav")

@@ -1,4 +1,4 @@
-"""Right gradients on every x86 CPU (ans_debit.gradcheck): oneDNN's AVX2 kernels get a strided 1 x 1
+"""Right gradients on every x86 CPU (ans_debit.training.gradcheck): oneDNN's AVX2 kernels get a strided 1 x 1
 convolution of a channels-last input with few channels wrong (weight gradients off, or an abort), which is
 the path of every CPU without AVX-512. These tests check the fix, the check itself against a planted
 revert of the fix, the audit, and run the suite's training tests again on the AVX2 kernel path."""
@@ -15,8 +15,8 @@ import pytest
 import torch
 from torch import nn
 
-from ans_debit import gradcheck
 from ans_debit.cli import ISA_CAPS, main
+from ans_debit.training import gradcheck
 from perception.blocks import PointwiseConv2d
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -100,7 +100,7 @@ PLANT = textwrap.dedent(
     from perception import blocks
     if sys.argv[2] == "revert":
         blocks.PointwiseConv2d.forward = nn.Conv2d.forward  # the fix reverted: oneDNN gets the strided call
-    from ans_debit.gradcheck import check_in_process
+    from ans_debit.training.gradcheck import check_in_process
     (r,) = check_in_process(["mapper-ans-w4"], int(sys.argv[1]))
     print("RESULT " + json.dumps(r))
     """

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import pytest
 
-from ans_debit.envs import ImageNavEnv, shipped_episodes
+from ans_debit.sim.envs import ImageNavEnv, shipped_episodes
 from ans_debit.sim.episode_checks import file_problems
 from tests.test_rundir import assert_one_line_error, call, snapshot
 

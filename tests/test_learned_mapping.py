@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from ans_debit.mapper_training import MapperDataConfig, MapperTrainConfig, frame_metrics, train
+from ans_debit.training.mapper import MapperDataConfig, MapperTrainConfig, frame_metrics, train
 from mapping.checkpoints import load_mapper, save_mapper
 from mapping.frames import GridSpec, Pose2D
 from mapping.global_map import GlobalMap, MapConfig
@@ -234,8 +234,8 @@ def test_checkpoint_round_trip_and_clear_errors(tmp_path):
 
 
 def test_the_component_refuses_another_camera(tmp_path):
-    from ans_debit.components import LearnedMapper as Component
-    from ans_debit.components import LearnedMapperSettings
+    from ans_debit.agent.components import LearnedMapper as Component
+    from ans_debit.agent.components import LearnedMapperSettings
     from ans_debit.sim.camera import CameraConfig
 
     m = LearnedMapper(LearnedMapperConfig(width=8, input_px=64))
@@ -249,8 +249,8 @@ def test_the_component_refuses_another_camera(tmp_path):
 def test_the_component_calls_obstacles_above_its_threshold(tmp_path):
     """agent.learned.obstacle_threshold: obstacle cells are those whose sigmoid exceeds it (counted here from
     the raw logits), explored stays at 0.5; a stricter level marks a subset."""
-    from ans_debit.components import LearnedMapper as Component
-    from ans_debit.components import LearnedMapperSettings
+    from ans_debit.agent.components import LearnedMapper as Component
+    from ans_debit.agent.components import LearnedMapperSettings
     from ans_debit.sim.camera import CameraConfig
 
     torch.manual_seed(3)
@@ -285,8 +285,8 @@ def test_a_checkpoint_carries_its_obstacle_level(tmp_path):
     run trained with obstacle weight w, else 0.5; a bad level is a one-line CheckpointError."""
     import json
 
-    from ans_debit.components import LearnedMapper as Component
-    from ans_debit.components import LearnedMapperSettings
+    from ans_debit.agent.components import LearnedMapper as Component
+    from ans_debit.agent.components import LearnedMapperSettings
     from ans_debit.sim.camera import CameraConfig
     from mapping.checkpoints import load_mapper, obstacle_level
     from perception.checkpoints import CheckpointError
@@ -314,7 +314,7 @@ def test_a_checkpoint_carries_its_obstacle_level(tmp_path):
 # ------------------------------------------------------------------------------------------ training
 @pytest.mark.trains
 def test_training_resumes_exactly(tmp_path, monkeypatch):
-    from ans_debit.training import weights_sha256
+    from ans_debit.training.encoder import weights_sha256
     from perception import train as ptrain
 
     cfg = MapperTrainConfig(
@@ -350,7 +350,7 @@ def test_training_resumes_exactly(tmp_path, monkeypatch):
     train(MapperTrainConfig(**{**cfg.__dict__, "seed": 1, "obstacle_weight": 3.0}), data, other, show_progress=False)
     assert weights_sha256(load_mapper(other / "model.safetensors")) != weights_sha256(a)
     # the obstacle weight's level travels with the run and with its export: 3 / (1 + 3)
-    from ans_debit.mapper_training import export
+    from ans_debit.training.mapper import export
 
     assert load_mapper(full).obstacle_threshold == 0.5 and load_mapper(other).obstacle_threshold == 0.75
     export(other, tmp_path / "shipped.safetensors")
@@ -366,8 +366,8 @@ def test_a_run_starts_from_its_init_checkpoint_and_scores_its_second_label(tmp_p
     """--init: the run's first weights are the checkpoint's (a run at a vanishing learning rate ends where it
     began; without --init it starts elsewhere); a checkpoint of other sizes, a missing file and a weight
     without a second label are one-line errors; the held-out figures come against the second label too."""
-    from ans_debit.errors import UserError
-    from ans_debit.training import weights_sha256
+    from ans_debit.base.errors import UserError
+    from ans_debit.training.encoder import weights_sha256
 
     start = LearnedMapper(LearnedMapperConfig(design="ans", width=4, input_px=64, fc_dim=16))
     torch.manual_seed(5)
@@ -404,8 +404,8 @@ def test_a_run_starts_from_its_init_checkpoint_and_scores_its_second_label(tmp_p
     got = load_mapper(tmp_path / "a" / "model.safetensors")
     for (k, a), b in zip(got.named_parameters(), start.parameters()):  # (batch norm's statistics move)
         assert torch.allclose(a, b, atol=1e-6), k
-    from ans_debit.mapper_training import export
-    from ans_debit.training import _file_sha
+    from ans_debit.base.rundir import file_sha as _file_sha
+    from ans_debit.training.mapper import export
 
     started = json.loads((tmp_path / "a" / "init.json").read_text())
     assert started["sha256"] == _file_sha(tmp_path / "start.safetensors")
@@ -496,8 +496,8 @@ def test_corrected_pose_integrates_odometry_motion_from_its_own_estimate():
 
 
 def test_default_navigator_uses_no_depth_and_no_ground_truth():
-    from ans_debit.components import BASE_SENSORS, AgentConfig, is_oracle_config, sensors_of
-    from ans_debit.config import RunConfig
+    from ans_debit.agent.components import BASE_SENSORS, AgentConfig, is_oracle_config, sensors_of
+    from ans_debit.runs.config import RunConfig
 
     a = RunConfig().agent
     assert (a.mapper, a.pose, a.perception) == ("learned", "corrected", "debit")
@@ -529,7 +529,7 @@ def test_warp_previous_moves_cells_the_way_the_agent_moved():
 def test_pose_estimator_fits_residuals_of_trajectories():
     """Trajectories under LoCoBot noise carry learnable residuals (the turns' sideways and yaw biases): the
     estimator fits them, measured in eval mode (no dropout) before and after."""
-    from ans_debit.pose_training import PoseDataConfig, inputs, trajectories
+    from ans_debit.training.pose import PoseDataConfig, inputs, trajectories
     from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
 
     torch.manual_seed(0)
@@ -559,7 +559,7 @@ def test_pose_estimator_fits_residuals_of_trajectories():
 def test_pose_samples_from_the_learned_mappers_patches(tmp_path, capsys):
     """--patches learned: the same trajectories (motions and targets) with the given mapper's patches; a mapper
     whose output biases say "obstacle everywhere, nothing explored" shows in every sample."""
-    from ans_debit.pose_training import PoseDataConfig, trajectories
+    from ans_debit.training.pose import PoseDataConfig, trajectories
     from tests.test_rundir import call
 
     m = LearnedMapper(LearnedMapperConfig(design="ans", width=4, input_px=64, fc_dim=16)).eval()
@@ -694,10 +694,10 @@ def test_eval_mapper_reports_frames_and_whole_episode_maps(tmp_path, capsys):
 def test_runs_record_the_drift_of_the_pose_and_of_raw_odometry():
     from dataclasses import replace
 
-    from ans_debit.config import RunConfig
-    from ans_debit.envs import shipped_episodes
-    from ans_debit.episode_sets import stratified_order
-    from ans_debit.runner import run_one
+    from ans_debit.runs.config import RunConfig
+    from ans_debit.runs.episode_sets import stratified_order
+    from ans_debit.runs.runner import run_one
+    from ans_debit.sim.envs import shipped_episodes
     from ans_debit.sim.motion import OdometryConfig
 
     ep = stratified_order(shipped_episodes("val"))[2]  # a hard one: it does not end before step 100

@@ -181,9 +181,9 @@ def test_logodds_survive_map_growth_and_bad_fusion_is_refused():
 
 
 def test_the_evaluators_true_map_merges_by_maximum_whatever_the_agents_fusion():
-    from ans_debit.config import RunConfig
-    from ans_debit.configtools import apply_override
-    from ans_debit.evaluation import Tracker
+    from ans_debit.base.configtools import apply_override
+    from ans_debit.runs.config import RunConfig
+    from ans_debit.runs.evaluation import Tracker
 
     cfg = apply_override(RunConfig(), "agent.map.fusion=logodds")
     assert cfg.agent.map.fusion == "logodds"

@@ -6,9 +6,9 @@ from statistics import NormalDist
 import numpy as np
 import pytest
 
-from ans_debit.config import RunConfig
-from ans_debit.evaluation import summarize_run
-from ans_debit.metrics import (
+from ans_debit.runs.config import RunConfig
+from ans_debit.runs.evaluation import summarize_run
+from ans_debit.runs.metrics import (
     bootstrap_interval,
     episode_metrics,
     path_efficiency,

@@ -7,7 +7,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from ans_debit.noise_profile import ProfileError, ProfileNoise, make_profile, read_profile
+from ans_debit.agent.noise_profile import ProfileError, ProfileNoise, make_profile, read_profile
 from tests.test_rundir import assert_one_line_error, call
 
 
@@ -143,8 +143,8 @@ def test_the_oracle_draws_once_per_view_so_errors_do_not_average_away(monkeypatc
     """The profile's errors are a function of the view (``profile_view_m`` / ``profile_view_deg``): looking
     again from the same cell and heading gives the same reading, another view a fresh draw; 0 draws every
     step."""
-    import ans_debit.noise_profile as N
-    from ans_debit.components import OraclePerception, OraclePerceptionConfig
+    import ans_debit.agent.noise_profile as N
+    from ans_debit.agent.components import OraclePerception, OraclePerceptionConfig
     from mapping.frames import Pose2D
 
     ps, pred, neg = _measured(n=600)

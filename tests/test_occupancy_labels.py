@@ -124,8 +124,8 @@ def test_the_label_ignores_what_lies_outside_the_grid_and_refuses_bad_modes():
 def test_the_labels_agree_with_the_depth_projection_on_a_rendered_apartment():
     """On rendered views of a procedural apartment, nearly every cell the depth projection marks explored is
     seen in the visible label, and the two mostly agree on which are free."""
-    from ans_debit.pairs import PoolConfig, render_pool
     from ans_debit.sim.scenes import load_scene, split_scene_ids
+    from ans_debit.training.pairs import PoolConfig, render_pool
     from mapping.projection import project_depth
 
     scene = load_scene(split_scene_ids("val")[0])

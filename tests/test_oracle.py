@@ -1,10 +1,10 @@
 import numpy as np
 
-from ans_debit.envs import ImageNavEnv, shipped_episodes
-from ans_debit.episode_sets import stratified_order
-from ans_debit.metrics import episode_metrics
-from ans_debit.oracle import ShortestPathAgent
-from ans_debit.privileged import EnvPrivileged
+from ans_debit.agent.oracle import ShortestPathAgent
+from ans_debit.runs.episode_sets import stratified_order
+from ans_debit.runs.metrics import episode_metrics
+from ans_debit.sim.envs import ImageNavEnv, shipped_episodes
+from ans_debit.sim.privileged import EnvPrivileged
 
 
 def test_shortest_path_agent_succeeds_on_val_episodes():

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.pairs import PARTS, PoolConfig, build_pools, load_pool, pairs_from_pools, read_pair_set
+from ans_debit.training.pairs import PARTS, PoolConfig, build_pools, load_pool, pairs_from_pools, read_pair_set
 from perception.rpev_metrics import evaluate, rotation_error_deg, rpev_scores, switch_scores
 from tests.test_rundir import call
 
@@ -95,7 +95,7 @@ def _rot_y(deg):
 
 
 def test_same_apartment_negatives_see_nothing_of_each_other(pools):
-    from ans_debit.pairs import negatives_from_pools
+    from ans_debit.training.pairs import negatives_from_pools
 
     neg = negatives_from_pools(pools, 20, seed=0)
     assert len(neg.v) == 20 and (neg.v == 0).all() and (neg.part == -1).all()
@@ -219,9 +219,9 @@ def test_object_goal_views_are_instance_imagenav_goals(cache, apartment):
     """goal_camera=object: each goal view is aimed at a piece of furniture from 1.0-2.5 m (its centre ray
     meets the object, cast independently here), with an Instance-ImageNav FOV and height; mixed draws both
     kinds; an unknown kind is refused."""
-    from ans_debit.pairs import render_pool
     from ans_debit.sim.episodes import INSTANCE_CATEGORIES
     from ans_debit.sim.render import Renderer
+    from ans_debit.training.pairs import render_pool
 
     p = render_pool(apartment, PoolConfig(goals=4, goal_camera="object"), seed=1)
     r = Renderer(apartment)

@@ -6,11 +6,11 @@ import json
 import numpy as np
 import pytest
 
-from ans_debit.config import RunConfig
-from ans_debit.configtools import apply_override, to_dict
-from ans_debit.errors import UserError
-from ans_debit.rundir import RECORD_KEYS, dumps, read_records
-from ans_debit.runner import _check_config_file, _execution_order, _is_empty, _prepare, episode_seed
+from ans_debit.base.configtools import apply_override, to_dict
+from ans_debit.base.errors import UserError
+from ans_debit.base.rundir import RECORD_KEYS, dumps, read_records
+from ans_debit.runs.config import RunConfig
+from ans_debit.runs.runner import _check_config_file, _execution_order, _is_empty, _prepare, episode_seed
 from ans_debit.sim.episodes import Episode
 
 

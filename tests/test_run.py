@@ -6,10 +6,10 @@ import sys
 
 import pytest
 
-from ans_debit.config import RunConfig
-from ans_debit.configtools import with_value
-from ans_debit.runner import run_episodes
-from ans_debit.sweep import parse_thresholds, run_sweep
+from ans_debit.base.configtools import with_value
+from ans_debit.runs.config import RunConfig
+from ans_debit.runs.runner import run_episodes
+from ans_debit.runs.sweep import parse_thresholds, run_sweep
 
 KEYS = {
     "num_episodes": "episodes.num_episodes",

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from ans_debit.base.rundir import RunLock
 from ans_debit.cli import main
-from ans_debit.rundir import RunLock
 
 ROOT = Path(__file__).resolve().parents[1]
 RERUN = str(Path(sys.executable).with_name("rerun"))
@@ -144,7 +144,7 @@ def test_resume_refuses_another_config_naming_the_first_key(full_run, tmp_path, 
 def test_a_run_written_before_a_setting_existed_resumes_with_its_old_value(full_run, tmp_path, capsys):
     """config.ADDED_KEYS: a run directory from before ``agent.debit.range_calibration`` existed continues
     while the setting keeps the value those runs went with, and is refused when it is changed."""
-    from ans_debit.config import ADDED_KEYS
+    from ans_debit.runs.config import ADDED_KEYS
 
     run = tmp_path / "run"
     shutil.copytree(full_run, run)
@@ -159,8 +159,8 @@ def test_a_run_written_before_a_setting_existed_resumes_with_its_old_value(full_
     (run / "summary.json").unlink()
     # a setting whose default has changed since (agent.map.fusion: max then, logodds now) must be given the
     # old value; without it the resume is refused, in one line, and nothing is touched
-    from ans_debit.config import RunConfig
-    from ans_debit.configtools import get_value
+    from ans_debit.base.configtools import get_value
+    from ans_debit.runs.config import RunConfig
 
     changed = [k for k, v in ADDED_KEYS.items() if get_value(RunConfig(), k) != v]
     assert {"agent.map.fusion", "agent.planner.approach_unreachable"} <= set(changed)
@@ -254,7 +254,7 @@ def test_a_second_writer_is_refused_and_a_killed_one_leaves_no_stale_lock(full_r
         [
             sys.executable,
             "-c",
-            f"from ans_debit.rundir import RunLock; import time\nwith RunLock({str(run)!r}):\n"
+            f"from ans_debit.base.rundir import RunLock; import time\nwith RunLock({str(run)!r}):\n"
             "    print('locked', flush=True); time.sleep(60)",
         ],
         stdout=subprocess.PIPE,
@@ -334,7 +334,7 @@ def test_a_signal_writes_the_summary_closes_the_recording_and_resume_finishes(fu
 def test_a_signal_whose_exception_a_library_swallows_still_stops_the_run(tmp_path, capsys, monkeypatch, sig, status):
     """The handler's exception can surface inside a library callback that eats it; a second signal is
     ignored while stopping, so the run itself must notice at the next episode boundary."""
-    from ans_debit import runner
+    from ans_debit.runs import runner
 
     real = runner.run_one
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from ans_debit import scaling
+from ans_debit.training import scaling
 from tests.test_rundir import assert_one_line_error, call
 
 
@@ -31,7 +31,7 @@ def scored(tmp_path_factory):
     """A run directory with three snapshots of a tiny model and a small pair set with negatives."""
     import os
 
-    from ans_debit.pairs import PoolConfig, build_pools, negatives_from_pools, pairs_from_pools, write_pair_set
+    from ans_debit.training.pairs import PoolConfig, build_pools, negatives_from_pools, pairs_from_pools, write_pair_set
     from perception.checkpoints import save
     from perception.config import variant
     from perception.model import Binocular
@@ -60,8 +60,8 @@ def scored(tmp_path_factory):
 
 
 def test_snapshots_are_scored_once_each_in_step_order(scored, monkeypatch):
-    from ans_debit import predictors
-    from ans_debit.pairs import read_pair_set
+    from ans_debit.training import predictors
+    from ans_debit.training.pairs import read_pair_set
 
     root, run = scored
     rows = scaling.score_run(run, root / "pairs")

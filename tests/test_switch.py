@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.agent import ANSAgent, Mode, goal_point_from_t
-from ans_debit.components import AgentConfig, SwitchConfig
+from ans_debit.agent.components import AgentConfig, SwitchConfig
+from ans_debit.agent.navigator import ANSAgent, Mode, goal_point_from_t
 from mapping.frames import Pose2D
 from perception.types import RPEV
 from planning.fmm import STOP

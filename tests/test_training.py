@@ -102,7 +102,7 @@ def test_range_weights_against_counting_by_hand():
 def test_a_run_from_before_a_setting_existed_resumes_with_its_old_default_only():
     from dataclasses import asdict
 
-    from ans_debit.training import DataConfig, resume_difference
+    from ans_debit.training.encoder import DataConfig, resume_difference
 
     now = json.loads(json.dumps({"train": asdict(TrainConfig(task="rpev")), "data": asdict(DataConfig())}))
     old = json.loads(json.dumps(now))
@@ -353,7 +353,7 @@ def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path):
 
 
 def test_merged_chunks_keep_every_pair_on_its_own_images():
-    from ans_debit.training import merge_chunks
+    from ans_debit.training.encoder import merge_chunks
 
     rng = np.random.default_rng(0)
     chunks = []
@@ -394,7 +394,7 @@ def test_rpev_loss_adds_the_co_visibility_cross_entropy_by_hand():
 
 
 def test_balanced_batches_draw_the_bins_of_v_evenly():
-    from ans_debit.training import balanced, make_batch
+    from ans_debit.training.encoder import balanced, make_batch
 
     rng = np.random.default_rng(0)
     v = np.concatenate([np.zeros(800), rng.uniform(0.01, 0.25, 150), rng.uniform(0.8, 1.0, 50)]).astype(np.float32)
@@ -425,8 +425,8 @@ def test_balanced_batches_draw_the_bins_of_v_evenly():
 def test_rpev_chunks_label_which_observation_patches_the_goal_image_sees():
     from dataclasses import asdict, replace
 
-    from ans_debit.pairs import PoolConfig
-    from ans_debit.training import DataConfig, _chunk_job
+    from ans_debit.training.encoder import DataConfig, _chunk_job
+    from ans_debit.training.pairs import PoolConfig
 
     data = replace(DataConfig(), scenes_per_chunk=1, pool=PoolConfig(goals=3))
     c = _chunk_job(("rpev", 0, 0, asdict(data)))
@@ -473,17 +473,17 @@ def test_the_correspondence_loss_by_hand():
 def _group_chunk(goals=3, g=6):
     from dataclasses import asdict, replace
 
-    from ans_debit.pairs import PoolConfig
-    from ans_debit.training import DataConfig, _chunk_job
+    from ans_debit.training.encoder import DataConfig, _chunk_job
+    from ans_debit.training.pairs import PoolConfig
 
     data = replace(DataConfig(), scenes_per_chunk=1, group_views=g, pool=PoolConfig(goals=goals))
     return data, _chunk_job(("rpev", 0, 0, asdict(data)))
 
 
 def test_view_groups_take_two_paths_of_one_apartment_with_their_goal_views():
-    from ans_debit.pairs import PoolConfig, render_pool
     from ans_debit.sim.scenes import load_scene
-    from ans_debit.training import view_groups
+    from ans_debit.training.encoder import view_groups
+    from ans_debit.training.pairs import PoolConfig, render_pool
 
     pool = render_pool(load_scene("procedural:v1/5"), PoolConfig(goals=3), 0)
     groups = view_groups(pool, 6, np.random.default_rng(0))
@@ -508,10 +508,10 @@ def test_view_groups_take_two_paths_of_one_apartment_with_their_goal_views():
 def test_group_labels_are_the_separate_pairs_labels_of_every_ordered_pair():
     """The reference: each ordered pair labelled on its own with the label functions, as the separate-pair
     chunks do (``ViewPool.label``, visibility of the observation in the goal, correspondence)."""
-    from ans_debit.pairs import PoolConfig, render_pool
     from ans_debit.sim.labels import correspondence, visibility
     from ans_debit.sim.scenes import load_scene
-    from ans_debit.training import label_group, ordered_pairs, view_groups
+    from ans_debit.training.encoder import label_group, ordered_pairs, view_groups
+    from ans_debit.training.pairs import PoolConfig, render_pool
 
     pool = render_pool(load_scene("procedural:v1/5"), PoolConfig(goals=2), 0)
     members = view_groups(pool, 4, np.random.default_rng(1))[0]
@@ -534,7 +534,7 @@ def test_group_labels_are_the_separate_pairs_labels_of_every_ordered_pair():
 
 
 def test_group_batches_index_their_views_and_carry_their_labels():
-    from ans_debit.training import make_batch, merge_chunks, ordered_pairs, to_tensor
+    from ans_debit.training.encoder import make_batch, merge_chunks, ordered_pairs, to_tensor
 
     data, c = _group_chunk(goals=3, g=6)
     both = merge_chunks([c, c])  # group indices shifted with the images
@@ -564,7 +564,7 @@ def test_group_batches_index_their_views_and_carry_their_labels():
 
 def test_pair_weights_give_each_bin_the_share_balanced_draws_would():
     """Reference: the share of bin b among ``balanced`` draws is (1 - s) p_b + s / (non-empty bins)."""
-    from ans_debit.training import pair_weights, v_bin
+    from ans_debit.training.encoder import pair_weights, v_bin
 
     rng = np.random.default_rng(0)
     v = np.concatenate([np.zeros(70), rng.uniform(0.3, 0.5, 20), rng.uniform(0.8, 1.0, 10)])
@@ -623,7 +623,7 @@ def test_weighted_rpev_loss_counts_each_pair_by_its_weight():
 def test_a_grouped_run_counts_every_ordered_pair_and_resumes_exactly(tmp_path, monkeypatch):
     import perception.train as pt
     from ans_debit.cli import build_parser, train_configs
-    from ans_debit.training import train
+    from ans_debit.training.encoder import train
 
     monkeypatch.setenv("ANS_DEBIT_CACHE", str(tmp_path / "cache"))
     grouped = ("--group-views", "4", "--batch-size", "8", "--snapshot-every", "2", "--steps", "4")
@@ -674,9 +674,9 @@ def test_the_remade_command_keeps_the_goal_camera_and_reads_older_configs():
     import json
     from dataclasses import asdict
 
+    from ans_debit.base.rundir import dumps
     from ans_debit.cli import build_parser
     from ans_debit.cli.train import command_from_config, train_configs
-    from ans_debit.rundir import dumps
 
     argv = ["train", "rpev", "--variant", "debit-n", "--steps", "3", "--goal-camera", "mixed", "--out", "R"]
     cfg, data = train_configs(build_parser().parse_args(argv))
@@ -691,7 +691,7 @@ def test_the_remade_command_keeps_the_goal_camera_and_reads_older_configs():
 def test_resume_check_reads_nested_settings_added_later():
     """A training run's config.json from before ``data.pool.goal_camera`` existed resumes under the agent's
     camera (the value it ran with), and is refused under another one."""
-    from ans_debit.training import resume_difference
+    from ans_debit.training.encoder import resume_difference
 
     old = {"train": {"steps": 3}, "data": {"pool": {"goals": 6}}}
     same = {"train": {"steps": 3}, "data": {"pool": {"goals": 6, "goal_camera": "agent"}}}
@@ -704,8 +704,9 @@ def test_resume_check_reads_nested_settings_added_later():
 def test_lineage_keeps_the_card_the_run_started_from_when_that_file_is_replaced(tmp_path):
     """A run continues a shipped checkpoint, whose file is later overwritten by the run's own export (the
     ship step): exporting again must list the run once, with the hash of the file it started from."""
-    from ans_debit.errors import UserError
-    from ans_debit.training import _file_sha, init_record, lineage
+    from ans_debit.base.errors import UserError
+    from ans_debit.base.rundir import file_sha as _file_sha
+    from ans_debit.training.encoder import init_record, lineage
 
     ship = tmp_path / "ship" / "enc.safetensors"
     ship.parent.mkdir()

@@ -264,7 +264,7 @@ def test_spawn_without_a_screen_is_a_one_line_error_and_writes_nothing(tmp_path)
 
 
 def test_recording_sizes_add_up(two_episodes):
-    from ans_debit.bench import recording_sizes
+    from ans_debit.tools.bench import recording_sizes
 
     sizes = recording_sizes(two_episodes)
     assert sorted(sizes) == ["episode-000.rrd", "episode-001.rrd"]
@@ -278,7 +278,8 @@ def test_recording_sizes_add_up(two_episodes):
 
 def test_only_viz_imports_rerun_at_runtime():
     code = (
-        "import sys; import ans_debit.runner, ans_debit.agent, ans_debit.envs, mapping.global_map, planning.fmm;"
+        "import sys; import ans_debit.runs.runner, ans_debit.agent.navigator, ans_debit.sim.envs;"
+        "import mapping.global_map, planning.fmm;"
         "print('rerun' in sys.modules)"
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -314,8 +315,8 @@ def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path)
 def test_an_instance_imagenav_recording_shows_the_goal_object_and_the_object_estimate(tmp_path):
     """Instance-ImageNav: the goal object's true footprint is a closed dark-green outline on both maps and a
     box in the world, the goal camera keeps its own marker, and the estimate is labelled the object's."""
-    from ans_debit.envs import shipped_episodes
-    from ans_debit.episode_sets import stratified_order
+    from ans_debit.runs.episode_sets import stratified_order
+    from ans_debit.sim.envs import shipped_episodes
     from ans_debit.sim.episodes import write_episodes
 
     ep = stratified_order(shipped_episodes("val", "instance_imagenav"))[13]  # the oracle sees it at once

@@ -10,8 +10,8 @@ import time
 
 import pytest
 
-from ans_debit.errors import Terminated, UserError
-from ans_debit.workers import STALL_ENV, OrderedPool, WorkerDied, WorkerHung, default_threads
+from ans_debit.base.errors import Terminated, UserError
+from ans_debit.base.workers import STALL_ENV, OrderedPool, WorkerDied, WorkerHung, default_threads
 
 
 def _slow_square(x):
@@ -183,7 +183,7 @@ def _spin(s):
 
 
 def _beat_then_stop(_):
-    from ans_debit.workers import beat
+    from ans_debit.base.workers import beat
 
     beat()
     os.kill(os.getpid(), signal.SIGSTOP)
@@ -216,7 +216,7 @@ def test_a_waiting_worker_is_hung_and_a_busy_one_is_not(monkeypatch):
 
 
 def test_without_proc_only_a_job_that_beats_is_judged(monkeypatch):
-    import ans_debit.workers as w
+    import ans_debit.base.workers as w
 
     monkeypatch.setenv(STALL_ENV, "1")
     monkeypatch.setattr(w, "process_state", lambda pid: None)

@@ -222,7 +222,7 @@ def mapper_figure(out: str | Path, rgb: np.ndarray, pred: np.ndarray, true, titl
 
 
 def generalization_figure(out: str | Path, rows: list[dict], sets: list[str], arms: list[str]) -> None:
-    """The out-of-distribution report (``ans_debit.generalization``) as a PNG: per scene set, the success rate of
+    """The out-of-distribution report (``ans_debit.runs.generalization``) as a PNG: per scene set, the success rate of
     every arm with its 95% interval (top), and the mapper's per-frame obstacle IoU and the episode map's obstacle
     IoU (bottom)."""
     got = {(r["set"], r["arm"]): r for r in rows}

@@ -438,7 +438,7 @@ class RerunRecorder:
             self.map_logged_at = step
         # the evaluator's view on the same crop: the scene's true obstacles on the agent's map grid
         if self.true_grid is None or self.true_grid[0] != spec:
-            from ans_debit.privileged import EnvPrivileged
+            from ans_debit.sim.privileged import EnvPrivileged
 
             self.true_grid = (spec, EnvPrivileged(env).obstacle_map(spec))
         tkey = (spec, (r0, r1, c0, c1))
@@ -701,7 +701,7 @@ class RerunRecorder:
             self._index(record)
 
     def _index(self, record) -> None:
-        from ans_debit.rundir import atomic_write_text
+        from ans_debit.base.rundir import atomic_write_text
 
         f = self.folder / episode_file(self.index)
         row = {

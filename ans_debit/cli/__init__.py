@@ -3,7 +3,7 @@
 User mistakes print one line (``ans-debit: error: ...``) on stderr and exit 2, parser errors included; a
 worker process that died or hung (``errors.WorkerError``) prints one line too and exits 1.
 Ctrl-C exits 130 and SIGTERM 143, after writing the summary of what is finished. Every numeric option is
-range-checked where it is parsed; run options come from the config dataclasses (``ans_debit.config``):
+range-checked where it is parsed; run options come from the config dataclasses (``ans_debit.runs.config``):
 the shortcut flags (``run.SHORTCUTS``) and ``--set dotted.key=value`` are overrides of ``RunConfig()`` (or of a
 ``--config FILE``), with the defaults, types and ranges declared there.
 
@@ -17,7 +17,7 @@ import argparse
 import signal
 import sys
 
-from ..errors import Terminated, UserError, WorkerError, begin_stop, defer, reset_stop
+from ..base.errors import Terminated, UserError, WorkerError, begin_stop, defer, reset_stop
 from .bench import ISA_CAPS, _add_sim_and_bench
 from .common import Parser, UsageError
 from .episodes import _add_episodes

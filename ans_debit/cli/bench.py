@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from ..errors import UserError
+from ..base.errors import UserError
 from .common import SEED, _add_scene_args, _check_out, _names, _number, _scene_arg
 
 
@@ -68,7 +68,7 @@ def cmd_sim_view(args) -> int:
 
 
 def cmd_bench_planner(args) -> int:
-    from ..bench import bench_planner
+    from ..tools.bench import bench_planner
 
     res = bench_planner(repeats=args.repeats)
     print(json.dumps(res) if args.json else json.dumps(res, indent=2))
@@ -89,7 +89,7 @@ def _batch_sizes(text: str) -> tuple[int, ...]:
 
 
 def cmd_bench_agent(args) -> int:
-    from ..bench import bench_agent
+    from ..tools.bench import bench_agent
 
     res = bench_agent(
         episodes=args.episodes,
@@ -104,8 +104,8 @@ def cmd_bench_agent(args) -> int:
 
 
 def cmd_bench_sweep(args) -> int:
-    from ..bench import bench_sweep
-    from ..sweep import parse_thresholds
+    from ..runs.sweep import parse_thresholds
+    from ..tools.bench import bench_sweep
 
     parse_thresholds(args.thresholds)  # a bad list is a one-line error before anything runs
     res = bench_sweep(
@@ -121,7 +121,7 @@ def cmd_bench_sweep(args) -> int:
 
 
 def cmd_bench_workers(args) -> int:
-    from ..bench import bench_workers
+    from ..tools.bench import bench_workers
 
     methods = _names(args.methods)
     bad = [m for m in methods if m not in ("forkserver", "spawn", "fork")]
@@ -143,7 +143,7 @@ def cmd_bench_workers(args) -> int:
 
 
 def cmd_bench_recording(args) -> int:
-    from ..bench import bench_recording
+    from ..tools.bench import bench_recording
 
     res = bench_recording(episodes=args.episodes, max_steps=args.max_steps, split=args.split)
     print(json.dumps(res) if args.json else json.dumps(res, indent=2))
@@ -151,7 +151,7 @@ def cmd_bench_recording(args) -> int:
 
 
 def cmd_bench_train(args) -> int:
-    from ..bench import bench_train
+    from ..tools.bench import bench_train
 
     try:
         res = bench_train(models=_names(args.models), steps=args.steps, threads=args.threads)
@@ -171,7 +171,7 @@ ISA_CAPS = {
 
 
 def cmd_check_gradients(args) -> int:
-    from ..gradcheck import check_isolated
+    from ..training.gradcheck import check_isolated
 
     isas = _names(args.isa)
     bad = [i for i in isas if i not in ISA_CAPS]
@@ -208,7 +208,7 @@ def cmd_check_gradients(args) -> int:
 
 
 def cmd_bench_sim(args) -> int:
-    from ..bench import bench_sim
+    from ..tools.bench import bench_sim
 
     res = bench_sim(args.scene, seconds=args.seconds, width=args.size, batch=args.batch)
     print(json.dumps(res) if args.json else json.dumps(res, indent=2))
@@ -270,7 +270,7 @@ def _add_sim_and_bench(sub) -> None:
     )
     cg = c.add_parser(
         "gradients",
-        help="every trainable model's gradients with oneDNN against torch's own kernels (ans_debit.gradcheck)",
+        help="every trainable model's gradients with oneDNN against torch's own kernels (ans_debit.training.gradcheck)",
     )
     cg.add_argument("--isa", default="native", help=f"comma list of kernel caps: {', '.join(ISA_CAPS)}")
     cg.add_argument("--cases", default="", help="comma list of cases (default: all)")

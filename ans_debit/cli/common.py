@@ -8,7 +8,7 @@ import math
 import sys
 from pathlib import Path
 
-from ..errors import UserError
+from ..base.errors import UserError
 
 
 class UsageError(UserError):
@@ -52,9 +52,9 @@ def _number(kind, lo=None, hi=None, lo_open=False, hi_open=False):
 
 
 def _config_number(key: str):
-    """An argparse type with the type and range that ``ans_debit.config`` declares for ``key``."""
-    from ..config import RANGES, RunConfig
-    from ..configtools import _split_optional, leaves
+    """An argparse type with the type and range that ``ans_debit.runs.config`` declares for ``key``."""
+    from ..base.configtools import _split_optional, leaves
+    from ..runs.config import RANGES, RunConfig
 
     lo, hi, lo_in, hi_in = RANGES[key]
     kind = _split_optional(leaves(RunConfig)[key])[0]

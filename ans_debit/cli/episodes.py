@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from ..errors import UserError
+from ..base.errors import UserError
 from .common import SEED, _add_scene_args, _check_out, _choice, _number, _scene_arg
 
 

@@ -7,7 +7,7 @@ import json
 import sys
 from pathlib import Path
 
-from ..errors import Terminated, UserError
+from ..base.errors import Terminated, UserError
 from .common import SEED, _choice, _number
 
 
@@ -23,7 +23,7 @@ def _scene_list(args) -> list[str]:
 
 def _pair_set(args, show_progress=True):
     """The pair set of an eval command: a folder, or pairs made on the fly from scenes."""
-    from ..pairs import read_negatives, read_pair_set
+    from ..training.pairs import read_negatives, read_pair_set
 
     if args.pairs_dir:
         try:
@@ -40,8 +40,8 @@ def _make_pairs(args, show_progress=True):
 
     from tqdm import tqdm
 
-    from ..pairs import PoolConfig, PoolError, build_pools, negatives_from_pools, pairs_from_pools
     from ..sim.meshio import SceneLoadError
+    from ..training.pairs import PoolConfig, PoolError, build_pools, negatives_from_pools, pairs_from_pools
 
     scenes = _scene_list(args)
     cfg = PoolConfig(goals=args.goals, goal_camera=args.goal_camera)
@@ -68,7 +68,7 @@ def _make_pairs(args, show_progress=True):
 
 
 def cmd_pairs_make(args) -> int:
-    from ..pairs import write_pair_set
+    from ..training.pairs import write_pair_set
 
     out = Path(args.out)
     if out.exists() and any(out.iterdir()):
@@ -117,11 +117,10 @@ def cmd_eval_mapper(args) -> int:
     from perception.checkpoints import CheckpointError
     from viz.figures import mapper_figure
 
-    from ..mapper_training import MapperDataConfig, frame_metrics, predict_frames, val_frames
-    from ..pairs import PoolError
-    from ..rundir import atomic_write_text, dumps
+    from ..base.rundir import atomic_write_text, dumps, file_sha
     from ..sim.meshio import SceneLoadError
-    from ..training import _file_sha
+    from ..training.mapper import MapperDataConfig, frame_metrics, predict_frames, val_frames
+    from ..training.pairs import PoolError
 
     try:
         path = resolve(args.checkpoint, WEIGHTS / "mapper.safetensors")
@@ -145,7 +144,7 @@ def cmd_eval_mapper(args) -> int:
     except (SceneLoadError, PoolError) as e:
         raise UserError(str(e)) from None
     pred = predict_frames(model, frames["rgb"])
-    res: dict = {"checkpoint": str(path), "sha256": _file_sha(path), "design": model.config.design}
+    res: dict = {"checkpoint": str(path), "sha256": file_sha(path), "design": model.config.design}
     res["obstacle_threshold"] = model.obstacle_threshold
     where = {"scene_ids": ids} if ids else {"split": args.split, "scenes": args.scenes}
     res.update(**where, label=args.label, **frame_metrics(pred, frames["ego"]))
@@ -179,8 +178,8 @@ def cmd_eval_mapper(args) -> int:
         title = f"{path.name}, {args.split if not ids else ', '.join(ids[:3]) + ('...' if len(ids) > 3 else '')}"
         mapper_figure(out / "mapper-frames.png", frames["rgb"][k], pred[k], shown, title)
     if args.episodes:
-        from ..config import RunConfig, check
-        from ..runner import run_episodes
+        from ..runs.config import RunConfig, check
+        from ..runs.runner import run_episodes
 
         base = RunConfig()
         cfg = replace(
@@ -218,9 +217,9 @@ def cmd_eval_rpev(args) -> int:
     from perception.rpev_metrics import evaluate, negative_scores, rotation_error_deg
     from viz.figures import rpev_figure
 
-    from .. import predictors as P
-    from ..pairs import PART_NAMES
-    from ..rundir import dumps
+    from ..base.rundir import dumps
+    from ..training import predictors as P
+    from ..training.pairs import PART_NAMES
 
     if args.checkpoint and args.predictor:
         raise UserError("give --checkpoint FILE or --predictor NAME (constant, oracle, matching), not both")
@@ -276,8 +275,7 @@ def cmd_eval_rpev(args) -> int:
     if args.calibration_out:
         from perception.calibration import CalibrationError, fit
 
-        from ..rundir import atomic_write_text
-        from ..training import _file_sha
+        from ..base.rundir import atomic_write_text, file_sha
 
         try:
             doc = fit(
@@ -294,7 +292,7 @@ def cmd_eval_rpev(args) -> int:
         doc.update(
             predictor=name,
             checkpoint=checkpoint,
-            checkpoint_sha256=_file_sha(Path(checkpoint)) if checkpoint else None,
+            checkpoint_sha256=file_sha(Path(checkpoint)) if checkpoint else None,
             pairs_sha256=meta.get("sha256"),
         )
         try:
@@ -306,8 +304,8 @@ def cmd_eval_rpev(args) -> int:
     if neg_v is not None:
         res["same_apartment_negatives"] = negative_scores(neg_v)
     if args.profile_out:
-        from ..noise_profile import make_profile
-        from ..rundir import atomic_write_text
+        from ..agent.noise_profile import make_profile
+        from ..base.rundir import atomic_write_text
 
         prof = make_profile(
             pred,
@@ -342,9 +340,9 @@ def cmd_eval_rpev(args) -> int:
 def cmd_eval_scaling(args) -> int:
     from tqdm import tqdm
 
-    from .. import scaling
-    from ..pairs import read_pair_set
-    from ..rundir import dumps
+    from ..base.rundir import dumps
+    from ..training import scaling
+    from ..training.pairs import read_pair_set
 
     runs = {}
     for spec in args.runs:
@@ -372,7 +370,7 @@ def cmd_eval_scaling(args) -> int:
 
 
 def _add_pair_source(p, default_pairs: int) -> None:
-    from ..pairs import GOAL_CAMERAS
+    from ..training.pairs import GOAL_CAMERAS
 
     p.add_argument(
         "--split",
@@ -515,8 +513,8 @@ def _add_pairs_and_eval(sub) -> None:
 
 
 def cmd_eval_generalization(args) -> int:
-    from ..generalization import parse_arms, parse_scene_sets, run_report
-    from ..rundir import dumps
+    from ..base.rundir import dumps
+    from ..runs.generalization import parse_arms, parse_scene_sets, run_report
     from .run import _run_config
 
     sets = parse_scene_sets(args.scenes, up=args.up, scale=args.scale)
@@ -547,7 +545,7 @@ def cmd_eval_generalization(args) -> int:
 
 
 def _add_generalization(ev) -> None:
-    from ..generalization import ARMS, OOD_SEEDS
+    from ..runs.generalization import ARMS, OOD_SEEDS
 
     eg = ev.add_parser(
         "generalization",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from ..errors import UserError
+from ..base.errors import UserError
 from .common import _check_out, _number
 
 

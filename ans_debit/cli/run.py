@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import Terminated, UserError
+from ..base.errors import Terminated, UserError
 from .common import SEED, _add_recording_args, _choice, _config_number, _number
 
 # ------------------------------------------------------------------------------------ run config
@@ -79,9 +79,9 @@ SHORTCUTS = {
 
 
 def _add_run_args(r, threshold: bool = True) -> None:
-    from ..components import REGISTRY, choices_help
-    from ..config import RunConfig
-    from ..configtools import get_value
+    from ..agent.components import REGISTRY, choices_help
+    from ..base.configtools import get_value
+    from ..runs.config import RunConfig
 
     default = RunConfig()
     for flag, (key, typ, help_) in SHORTCUTS.items():
@@ -131,8 +131,8 @@ def _add_run_args(r, threshold: bool = True) -> None:
 
 
 def _base_config(path: str | None):
-    from ..config import RunConfig, with_added_keys
-    from ..configtools import ConfigError, from_dict
+    from ..base.configtools import ConfigError, from_dict
+    from ..runs.config import RunConfig, with_added_keys
 
     if path is None:
         return RunConfig()
@@ -152,8 +152,8 @@ def _base_config(path: str | None):
 
 def _run_config(args):
     """The run config of a ``run``/``sweep``/``config`` command line: the base, shortcuts, then --set."""
-    from ..config import RESOLVED_KEYS
-    from ..configtools import ConfigError, apply_override, with_value
+    from ..base.configtools import ConfigError, apply_override, with_value
+    from ..runs.config import RESOLVED_KEYS
 
     cfg = _base_config(getattr(args, "config", None))
     for flag, (key, _t, _h) in SHORTCUTS.items():
@@ -216,8 +216,8 @@ def _recording_target(args) -> Path | None:
 
 
 def cmd_run(args) -> int:
-    from ..rundir import dumps
-    from ..runner import run_episodes
+    from ..base.rundir import dumps
+    from ..runs.runner import run_episodes
 
     cfg = _run_config(args)
     out = Path(args.out) if args.out else Path("runs") / time.strftime("run-%Y%m%d-%H%M%S")
@@ -261,8 +261,8 @@ def cmd_run(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    from ..rundir import dumps
-    from ..sweep import parse_thresholds, parse_vary, run_sweep, variant_name
+    from ..base.rundir import dumps
+    from ..runs.sweep import parse_thresholds, parse_vary, run_sweep, variant_name
 
     ts = parse_thresholds(args.thresholds)
     cfg = _run_config(args)
@@ -311,8 +311,8 @@ def cmd_sweep(args) -> int:
 def _sweep_recording_index(rrd: Path, thresholds: list[float], variants: list[str] | None = None) -> None:
     """``FOLDER/README.md`` of a sweep's recording: a folder per threshold (per value of a setting swept
     beside T, and threshold), and how to compare them."""
-    from ..rundir import atomic_write_text
-    from ..sweep import threshold_name
+    from ..base.rundir import atomic_write_text
+    from ..runs.sweep import threshold_name
 
     prefixes = [""] if variants is None else [f"{v}/" for v in variants]
     first = f"{prefixes[0]}{threshold_name(thresholds[0])}"
@@ -331,8 +331,8 @@ def _sweep_recording_index(rrd: Path, thresholds: list[float], variants: list[st
 
 
 def cmd_config(args) -> int:
-    from ..config import RANGES, RESOLVED_KEYS, RunConfig, check
-    from ..configtools import ConfigError, get_value, leaves, to_dict
+    from ..base.configtools import ConfigError, get_value, leaves, to_dict
+    from ..runs.config import RANGES, RESOLVED_KEYS, RunConfig, check
 
     cfg = _run_config(args)
     if args.list:

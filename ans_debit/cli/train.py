@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..errors import Terminated, UserError
+from ..base.errors import Terminated, UserError
 from .common import SEED, _choice, _command_line, _number
 
 
@@ -17,8 +17,8 @@ def train_configs(args):
 
     from perception.train import TrainConfig
 
-    from ..pairs import PoolConfig
-    from ..training import DataConfig
+    from ..training.encoder import DataConfig
+    from ..training.pairs import PoolConfig
 
     cfg = TrainConfig(
         task=args.train_command,
@@ -65,7 +65,7 @@ def train_configs(args):
 
 def _run_trainer(train, cfg, data, out: Path, args) -> int:
     """Run a ``train`` command's trainer; Ctrl-C or SIGTERM says where the train state is."""
-    from ..rundir import dumps
+    from ..base.rundir import dumps
 
     try:
         res = train(cfg, data, out, resume=args.resume, show_progress=not args.json, command=_command_line(args))
@@ -77,7 +77,7 @@ def _run_trainer(train, cfg, data, out: Path, args) -> int:
 
 
 def cmd_train(args) -> int:
-    from ..training import default_out, train
+    from ..training.encoder import default_out, train
 
     cfg, data = train_configs(args)
     out = Path(args.out) if args.out else default_out(cfg.task)
@@ -93,8 +93,8 @@ def command_from_config(doc: dict, out: str) -> str | None:
     import shlex
     from dataclasses import asdict
 
-    from ..rundir import dumps
-    from ..training import FLAGS, LEGACY, get_key, without_legacy
+    from ..base.rundir import dumps
+    from ..training.encoder import FLAGS, LEGACY, get_key, without_legacy
 
     t = doc["train"]
     argv = ["train", t["task"]]
@@ -119,8 +119,8 @@ def command_from_config(doc: dict, out: str) -> str | None:
 
 
 def cmd_train_export(args) -> int:
-    from ..rundir import dumps
-    from ..training import export
+    from ..base.rundir import dumps
+    from ..training.encoder import export
 
     try:
         task = json.loads((Path(args.run) / "config.json").read_text())["train"]["task"]
@@ -129,7 +129,7 @@ def cmd_train_export(args) -> int:
     if args.obstacle_threshold is not None and task not in (None, "mapper"):
         raise UserError(f"--obstacle-threshold is a mapper's setting; leave it out for this {task} run")
     if task in ("mapper", "pose"):
-        from ..mapper_training import export as export_mapper
+        from ..training.mapper import export as export_mapper
 
         print(dumps(export_mapper(Path(args.run), Path(args.out), args.half, args.obstacle_threshold)))
         return 0
@@ -139,7 +139,7 @@ def cmd_train_export(args) -> int:
 
 
 def _add_train(sub) -> None:
-    from ..pairs import GOAL_CAMERAS
+    from ..training.pairs import GOAL_CAMERAS
 
     tr = sub.add_parser("train", help="train the learned parts").add_subparsers(dest="train_command", required=True)
     # rpev's defaults are the recipe of the shipped encoder (docs/training.md); croco ignores the RPEV ones
@@ -280,7 +280,7 @@ def _optional(parse):
 
 
 def _add_train_mapper(tr) -> None:
-    from ..mapper_training import MapperDataConfig, MapperTrainConfig
+    from ..training.mapper import MapperDataConfig, MapperTrainConfig
 
     t, d = MapperTrainConfig(), MapperDataConfig()
     p = tr.add_parser("mapper", help="the depth-free mapper: RGB to the egocentric patch (mapping.learned)")
@@ -378,7 +378,7 @@ def _add_train_mapper(tr) -> None:
 
 
 def _add_train_pose(tr) -> None:
-    from ..pose_training import PoseDataConfig, PoseTrainConfig
+    from ..training.pose import PoseDataConfig, PoseTrainConfig
 
     t, d = PoseTrainConfig(), PoseDataConfig()
     p = tr.add_parser("pose", help="the odometry-error estimator of --pose corrected (mapping.pose_estimator)")
@@ -427,7 +427,7 @@ def _add_train_pose(tr) -> None:
 def cmd_train_pose(args) -> int:
     from dataclasses import fields
 
-    from ..pose_training import PoseDataConfig, PoseTrainConfig, train
+    from ..training.pose import PoseDataConfig, PoseTrainConfig, train
 
     cfg = PoseTrainConfig(**{f.name: getattr(args, f.name) for f in fields(PoseTrainConfig)})
     data = PoseDataConfig(**{f.name: getattr(args, f.name) for f in fields(PoseDataConfig) if f.name != "prefetch"})
@@ -438,7 +438,7 @@ def cmd_train_pose(args) -> int:
 def cmd_train_mapper(args) -> int:
     from dataclasses import fields
 
-    from ..mapper_training import MapperDataConfig, MapperTrainConfig, default_out, train
+    from ..training.mapper import MapperDataConfig, MapperTrainConfig, default_out, train
 
     cfg = MapperTrainConfig(**{f.name: getattr(args, f.name) for f in fields(MapperTrainConfig)})
     data = MapperDataConfig(

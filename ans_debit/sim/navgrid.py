@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import cv2
 import numpy as np
@@ -34,8 +34,18 @@ import skfmm
 
 from mapping.frames import GridSpec
 
-if TYPE_CHECKING:  # the scene module builds grids lazily; importing it here would make a cycle
-    from .scene import Scene
+
+class Geometry(Protocol):
+    """What a grid is derived from: a triangle mesh, its bounds and its floor height (``scene.Scene`` is one;
+    this module knows no scene, so the scene module may build its grid from here without a cycle)."""
+
+    scene_id: str
+    floor_y: float
+    vertices: np.ndarray
+    triangles: np.ndarray
+
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 @dataclass(frozen=True)
@@ -273,7 +283,7 @@ def _band_points(V: np.ndarray, lo: float, hi: float, spacing: float, chunk: int
     return np.concatenate(out) if out else np.zeros((0, 3))
 
 
-def grid_spec_for(scene: Scene, resolution_m: float, margin_m: float) -> GridSpec:
+def grid_spec_for(scene: Geometry, resolution_m: float, margin_m: float) -> GridSpec:
     lo, hi = scene.bounds
     ox, oz = float(lo[0]) - margin_m, float(lo[2]) - margin_m
     cols = int(math.ceil((float(hi[0]) + margin_m - ox) / resolution_m))
@@ -282,7 +292,7 @@ def grid_spec_for(scene: Scene, resolution_m: float, margin_m: float) -> GridSpe
 
 
 def navgrid_from_scene(
-    scene: Scene, config: NavGridConfig = NavGridConfig(), start: tuple[float, float] | None = None
+    scene: Geometry, config: NavGridConfig = NavGridConfig(), start: tuple[float, float] | None = None
 ) -> NavGrid:
     """Derive the navigable grid of ``scene`` (see the module docstring). ``start`` = world (x, z)."""
     res = config.resolution_m

@@ -18,7 +18,7 @@ Estimators (``agent.instance.object``):
 - ``keypoints`` (Mod-IIN's way; detectors that see depth, ``--perception matching``): the 3-D point of
   the verified matches nearest the goal image's centre (``perception.types.RPEV.object_t``), on the floor
   plane; a sighting without it falls back to ``axis``;
-- ``gt`` (oracle): the true footprint of the goal object (``ans_debit.privileged``); the upper bound of the
+- ``gt`` (oracle): the true footprint of the goal object (``ans_debit.sim.privileged``); the upper bound of the
   ablation. It replaces only the estimate: the switch still waits for the detector.
 
 All points are in the episode frame (``mapping.frames``); t and R follow ``perception.types.RPEV`` (the

@@ -41,7 +41,7 @@ import numpy as np
 
 from mapping.frames import Pose2D, camera_to_world
 
-from .sim.camera import CameraConfig
+from ..sim.camera import CameraConfig
 
 PARTS = ((0.0, 1.0), (1.0, 1.5), (1.5, 2.0), (2.0, 4.0), (4.0, math.inf))
 PART_NAMES = ("<=1m", "1-1.5m", "1.5-2m", "2-4m", ">4m")
@@ -104,7 +104,7 @@ class ViewPool(NamedTuple):
 
     def label(self, obs: int, goal: int) -> tuple[np.ndarray, np.ndarray, float]:
         """(t, R, v*) of goal view ``goal`` seen from view ``obs`` (from the stored depth)."""
-        from .sim.labels import relative_pose, visibility
+        from ..sim.labels import relative_pose, visibility
 
         rp = relative_pose(self.T[obs], self.T[goal])
         vis = visibility(
@@ -125,7 +125,7 @@ def _goal_yaw(renderer, rng, x, z) -> float:
 
 def _object_goal(renderer, scene, rng):
     """An ``object`` goal camera (``sim.episodes.object_camera``) whose view shows its object, or None."""
-    from .sim.episodes import INSTANCE_CATEGORIES, object_camera, object_coverage
+    from ..sim.episodes import INSTANCE_CATEGORIES, object_camera, object_coverage
 
     objs = [o for o in scene.objects if o.category in INSTANCE_CATEGORIES]
     if not objs:
@@ -139,7 +139,7 @@ def _object_goal(renderer, scene, rng):
 
 def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
     """Draw and render the views of one scene (module docstring)."""
-    from .sim.render import Renderer
+    from ..sim.render import Renderer
 
     if config.goal_camera not in GOAL_CAMERAS:
         raise ValueError(f"goal_camera '{config.goal_camera}' is not one of {', '.join(GOAL_CAMERAS)}")
@@ -255,19 +255,11 @@ def load_pool(scene, config: PoolConfig, seed: int, use_cache: bool = True) -> V
 
 def _pool_job(args):
     spec, config_dict, seed, up, scenes_dir, scale = args
-    from .sim.scenes import load_scene
+    from ..sim.scenes import load_scene
 
     cfg = PoolConfig(**{**config_dict, "camera": CameraConfig(**config_dict["camera"])})
     scene = load_scene(spec, up=up, scale=scale, scenes_dir=scenes_dir)
     return spec, load_pool(scene, cfg, seed)
-
-
-def worker_signals() -> None:
-    """In a worker process: the parent handles Ctrl-C; SIGTERM ends it (the parent sees that and stops too)."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def build_pools(
@@ -294,7 +286,7 @@ def build_pools(
             if progress:
                 progress(1)
         return out
-    from .workers import OrderedPool
+    from ..base.workers import OrderedPool, worker_signals
 
     with OrderedPool(workers, initializer=worker_signals, describe=lambda j: f"the view pool of '{j[0]}'") as pool:
         for spec, p in pool.imap(_pool_job, jobs):
@@ -373,7 +365,7 @@ def negatives_from_pools(pools: dict[str, ViewPool], n: int, seed: int) -> PairS
     another path of the same apartment, kept when neither sees the other (v* = 0 both ways), so that the
     pair shares the apartment's wallpapers, floors and furniture and nothing else. ``part`` is -1 and
     ``geodesic`` NaN (the goal is not on the view's path); t, R are the true relative pose."""
-    from .sim.labels import visibility
+    from ..sim.labels import visibility
 
     rng = np.random.default_rng(np.random.SeedSequence([0x9A3, int(seed)]))
     scenes = list(pools)

@@ -20,7 +20,7 @@ from collections import Counter
 
 import numpy as np
 
-from .sim.episodes import DIFFICULTY_BINS, Episode
+from ..sim.episodes import DIFFICULTY_BINS, Episode
 
 
 def content_sha256(episodes: list[Episode]) -> str:
@@ -60,9 +60,9 @@ def stratified_order(episodes: list[Episode]) -> list[Episode]:
 
 def train_episodes(n: int, seed: int, task: str = "imagenav", per_scene: int = 10) -> list[Episode]:
     """``n`` episodes drawn on the fly in training apartments (seeded: scene seeds and episodes)."""
-    from .sim.episodes import generate_episodes, generate_instance_episodes
-    from .sim.render import Renderer
-    from .sim.scenes import TRAIN_SEED_RANGE, load_scene
+    from ..sim.episodes import generate_episodes, generate_instance_episodes
+    from ..sim.render import Renderer
+    from ..sim.scenes import TRAIN_SEED_RANGE, load_scene
 
     rng = np.random.default_rng(np.random.SeedSequence([0x7A1, int(seed)]))
     gen = generate_instance_episodes if task == "instance_imagenav" else generate_episodes

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 
 from .config import RunConfig
-from .configtools import to_dict
+from ..base.configtools import to_dict
 from .metrics import summarize
-from .rundir import atomic_write_text, dumps, finite_or_none
+from ..base.rundir import atomic_write_text, dumps, finite_or_none
 
 FALSE_SWITCH_VISIBILITY = 0.02
 """A switch is false when the true visibility v* at the switch step is below this (less than one of
@@ -59,7 +59,7 @@ class Tracker:
     def before_act(self, env, obs) -> None:
         from mapping.projection import project_depth
 
-        from .sim.occupancy_labels import occupancy_label
+        from ..sim.occupancy_labels import occupancy_label
 
         self.label = None
         if self.steps % FRAME_EVERY == 0 and getattr(env, "pitch_deg", 0.0) == 0.0:
@@ -107,7 +107,7 @@ class Tracker:
     def record(self, env, agent) -> dict:
         import cv2
 
-        from .privileged import EnvPrivileged
+        from ..sim.privileged import EnvPrivileged
 
         gmap = agent.map
         spec, res = gmap.spec, gmap.spec.resolution_m
@@ -135,7 +135,7 @@ def _object_error(env, agent) -> float | None:
     from the goal object's true footprint (metres); None for ImageNav or without an estimate."""
     from mapping.frames import Pose2D
 
-    from .sim.motion import from_episode_frame
+    from ..sim.motion import from_episode_frame
 
     fused = getattr(agent, "fused", None)
     if fused is None or not hasattr(env, "goal_object_footprint"):

@@ -74,5 +74,5 @@ class uninterrupted:
 
 
 class WorkerError(RuntimeError):
-    """A worker process died or stopped answering (``ans_debit.workers``). The command line prints it as one
+    """A worker process died or stopped answering (``ans_debit.base.workers``). The command line prints it as one
     line and exits 1: not the user's mistake, but no traceback either; what was finished is kept."""

@@ -1,9 +1,9 @@
 """Running agents over episode sets: run directories, resume, worker processes (the evaluator's tracker
-and the summaries are ``ans_debit.evaluation``, sweeps ``ans_debit.sweep``).
+and the summaries are ``ans_debit.runs.evaluation``, sweeps ``ans_debit.runs.sweep``).
 
 A run directory holds
 
-- ``config.json``: the complete resolved ``RunConfig`` (``ans_debit.config``), including the episode
+- ``config.json``: the complete resolved ``RunConfig`` (``ans_debit.runs.config``), including the episode
   set's content hashes and the number of episodes actually run;
 - ``episodes.jsonl``: one line per finished episode, appended and flushed (episodes run scene by scene);
 - ``summary.json`` / ``summary.md``: written atomically, also on Ctrl-C and SIGTERM with what is done;
@@ -31,24 +31,24 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from .components import with_confirm_ratio
+from ..agent.components import with_confirm_ratio
 from .config import ADDED_KEYS, CONFIG_VERSION, RunConfig, check
-from .configtools import ConfigError, first_difference, from_dict, to_dict
+from ..base.configtools import ConfigError, first_difference, from_dict, to_dict
 from .episode_sets import content_sha256, stratified_order, train_episodes
-from .errors import Terminated, UserError, WorkerError, raise_if_stop_requested, uninterrupted
+from ..base.errors import Terminated, UserError, WorkerError, raise_if_stop_requested, uninterrupted
 from .evaluation import FALSE_SWITCH_VISIBILITY, Tracker, _object_error, write_summary
 from .metrics import episode_metrics
-from .rundir import RunLock, atomic_write_text, dumps, finite_or_none, read_records
-from .sim.episodes import Episode
-from .workers import beat
+from ..base.rundir import RunLock, atomic_write_text, dumps, finite_or_none, read_records
+from ..sim.episodes import Episode
+from ..base.workers import beat
 
 __all__ = ["RunConfig", "UserError", "resolve", "run_episodes", "run_one"]
 
 
 # ---------------------------------------------------------------------------------- episodes
 def _load_set(cfg: RunConfig) -> list[Episode]:
-    from .envs import shipped_episodes
-    from .sim.episode_checks import file_problems, summarize_problems
+    from ..sim.envs import shipped_episodes
+    from ..sim.episode_checks import file_problems, summarize_problems
 
     e = cfg.episodes
     if e.file is not None:
@@ -65,8 +65,8 @@ def _load_set(cfg: RunConfig) -> list[Episode]:
 
 
 def _check_on_scenes(cfg: RunConfig, episodes: list[Episode], show_progress: bool) -> None:
-    from .sim.episode_checks import scene_problems, summarize_problems
-    from .sim.scenes import load_scene
+    from ..sim.episode_checks import scene_problems, summarize_problems
+    from ..sim.scenes import load_scene
 
     e = cfg.episodes
     with tqdm(total=len(episodes), desc="checking episodes", unit="ep", disable=None if show_progress else True) as bar:
@@ -85,8 +85,8 @@ def _check_on_scenes(cfg: RunConfig, episodes: list[Episode], show_progress: boo
 def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, list[Episode]]:
     """Check ``cfg``, select its episodes (stratified order, ``episode_sets``) and record the resolved
     fields (set size, count, hashes). Nothing is written."""
-    from .sim.meshio import SceneLoadError
-    from .sim.scenes import resolve_scene_path
+    from ..sim.meshio import SceneLoadError
+    from ..sim.scenes import resolve_scene_path
 
     try:
         check(cfg)
@@ -137,19 +137,19 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
             load(a.debit.range_calibration)
         except CalibrationError as err:
             raise UserError(str(err)) from None
-        from .training import _file_sha
+        from ..base.rundir import file_sha
 
-        a = replace(a, debit=replace(a.debit, range_calibration_sha256=_file_sha(Path(a.debit.range_calibration))))
+        a = replace(a, debit=replace(a.debit, range_calibration_sha256=file_sha(Path(a.debit.range_calibration))))
     if a.kind == "ans" and a.perception == "oracle" and a.oracle.profile:
-        from .noise_profile import ProfileError, read_profile
+        from ..agent.noise_profile import ProfileError, read_profile
 
         try:
             read_profile(a.oracle.profile)
         except ProfileError as err:
             raise UserError(str(err)) from None
-        from .training import _file_sha
+        from ..base.rundir import file_sha
 
-        a = replace(a, oracle=replace(a.oracle, profile_sha256=_file_sha(Path(a.oracle.profile))))
+        a = replace(a, oracle=replace(a.oracle, profile_sha256=file_sha(Path(a.oracle.profile))))
     if a.kind == "ans" and a.mapper == "learned":
         sha = _mapping_checkpoint_sha(a.learned.checkpoint, "mapper.safetensors", "mapper", cfg)
         a = replace(a, learned=replace(a.learned, checkpoint_sha256=sha))
@@ -186,12 +186,12 @@ def _mapping_checkpoint_sha(path: str | None, default: str, kind: str, cfg: RunC
     from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
     from perception.checkpoints import CheckpointError
 
-    from .training import _file_sha
+    from ..base.rundir import file_sha
 
     try:
         p = resolve(path, WEIGHTS / default)
         if kind == "mapper":
-            from .components import LearnedMapper, LearnedMapperSettings
+            from ..agent.components import LearnedMapper, LearnedMapperSettings
 
             # loads it (once per process: the episodes reuse it) and checks it against the camera
             LearnedMapper(LearnedMapperSettings(checkpoint=str(p), threads=0), cfg.env.camera)
@@ -200,7 +200,7 @@ def _mapping_checkpoint_sha(path: str | None, default: str, kind: str, cfg: RunC
     except (CheckpointError, ValueError) as e:
         key = "agent.learned.checkpoint" if kind == "mapper" else "agent.correction.estimator_checkpoint"
         raise UserError(f"{e} (another one: --set {key}=FILE)") from None
-    return _file_sha(p) + _file_sha(p.with_suffix(".json"))[:16]
+    return file_sha(p) + file_sha(p.with_suffix(".json"))[:16]
 
 
 def _checkpoint_sha(path: str | None) -> str:
@@ -236,8 +236,8 @@ _ENV_CACHE: dict = {}
 
 
 def make_agent(cfg: RunConfig):
-    from .agent import ANSAgent
-    from .oracle import ShortestPathAgent
+    from ..agent.navigator import ANSAgent
+    from ..agent.oracle import ShortestPathAgent
 
     if cfg.agent.kind == "shortest-path":
         return ShortestPathAgent(cfg.agent.shortest_path)
@@ -247,7 +247,7 @@ def make_agent(cfg: RunConfig):
 def new_env(cfg: RunConfig, depth_sensor: bool = True):
     """An environment for ``cfg``'s episodes (each ``reset`` is handed its episode). The evaluator's shadow
     map reads depth; the agent only its own sensors."""
-    from .envs import ImageNavEnv, InstanceImageNavEnv
+    from ..sim.envs import ImageNavEnv, InstanceImageNavEnv
 
     e = cfg.episodes
     cls = InstanceImageNavEnv if e.task == "instance_imagenav" else ImageNavEnv
@@ -283,11 +283,11 @@ class EpisodeRun:
     """One episode in progress: the agent, the environment, the evaluator's tracker and the loop's state.
     ``step()`` advances it by one action, ``record()`` gives its line once ``done``. The agent sees only its
     sensors; the privileged handle goes to it only when an oracle component is configured. A forking sweep
-    (``ans_debit.sweep``) copies a run between steps (``ans_debit.forking``) and goes on with each copy."""
+    (``ans_debit.runs.sweep``) copies a run between steps (``ans_debit.runs.forking``) and goes on with each copy."""
 
     def __init__(self, cfg: RunConfig, index: int, ep: Episode, recorder=None, env=None):
-        from .components import is_oracle_config
-        from .privileged import EnvPrivileged
+        from ..agent.components import is_oracle_config
+        from ..sim.privileged import EnvPrivileged
 
         self.cfg, self.index, self.ep, self.recorder = cfg, index, ep, recorder
         self.agent = make_agent(cfg)
@@ -372,7 +372,7 @@ def run_lockstep(cfg: RunConfig, todo, k: int, batcher=None) -> Iterator[dict]:
     the order of ``todo`` (a finished episode's slot takes the next one at once; a record waits for those
     before it). Each episode has its own environment (``new_env``); ``batcher``: a ``batching.Batcher``."""
     from .batching import Batcher
-    from .sim import scenes
+    from ..sim import scenes
 
     if k < 1:
         raise ValueError(f"batch size {k} is below 1")
@@ -417,7 +417,7 @@ _WORKER_CFG: RunConfig | None = None
 
 
 def _worker_init(cfg_dict: dict) -> None:
-    from .pairs import worker_signals
+    from ..base.workers import worker_signals
 
     global _WORKER_CFG
     worker_signals()  # the parent handles Ctrl-C and terminates the pool
@@ -519,7 +519,7 @@ def run_episodes(
     (``Terminated``) write the summary of the finished episodes and are re-raised. ``ray_address`` runs the
     episodes as Ray tasks (``workers.RayPool``; ``local``: a Ray instance of ``workers`` CPUs here), their
     lines written here, in order, by this process alone. ``batch_episodes`` K > 1 steps K episodes in lockstep
-    through batched networks (``ans_debit.batching``; per worker with ``workers`` > 1): the same records."""
+    through batched networks (``ans_debit.runs.batching``; per worker with ``workers`` > 1): the same records."""
     if workers < 1:
         raise UserError(f"--workers must be at least 1, not {workers}")
     if batch_episodes < 1:
@@ -531,7 +531,7 @@ def run_episodes(
             "a rerun recording (--rrd/--spawn) follows one episode at a time; use --batch-episodes 1 with it"
         )
     if ray_address:
-        from .workers import connect_ray
+        from ..base.workers import connect_ray
 
         connect_ray(ray_address, workers)  # not installed, unreachable: one line, before anything is written
     cfg, episodes = resolve(cfg, show_progress)
@@ -576,7 +576,7 @@ def describe_job(job) -> str:
 
 def make_pool(workers: int, ray_address: str | None, cfg: RunConfig):
     """The executor of a run's episodes: worker processes here, or Ray tasks (``ray_address``)."""
-    from .workers import OrderedPool, RayPool
+    from ..base.workers import OrderedPool, RayPool
 
     if ray_address:
         return RayPool(ray_address, workers, initializer=_worker_init, initargs=(to_dict(cfg),))
@@ -610,7 +610,7 @@ def _run_missing(cfg, out_dir, episodes, records, workers, recorder, show_progre
     """Run the episodes not in ``records`` (appending to them and to episodes.jsonl); returns the
     interruption (KeyboardInterrupt / Terminated) or the lost worker (``WorkerError``) that stopped the run,
     else None."""
-    from .sim.meshio import SceneLoadError
+    from ..sim.meshio import SceneLoadError
 
     jsonl = out_dir / "episodes.jsonl"
     chosen = chosen_ids(cfg.episodes.ids, episodes)

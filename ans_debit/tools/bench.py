@@ -35,8 +35,8 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
 
     from mapping.frames import Pose2D
 
-    from .sim.render import CameraConfig, Renderer
-    from .sim.scenes import load_scene
+    from ..sim.render import CameraConfig, Renderer
+    from ..sim.scenes import load_scene
 
     t0 = time.perf_counter()
     scene = load_scene(scene_spec)
@@ -106,8 +106,8 @@ def bench_sim(scene_spec: str = "procedural:v1/10000", seconds: float = 3.0, wid
 
 def _start(env, agent, seed: int) -> dict:
     """Reset ``env`` (episode ``seed`` mod its size) and ``agent``; the first observation."""
-    from .components import is_oracle_config
-    from .privileged import EnvPrivileged
+    from ..agent.components import is_oracle_config
+    from ..sim.privileged import EnvPrivileged
 
     obs, _ = env.reset(seed=seed, options={"episode_index": seed % len(env.episodes)})
     agent.reset(seed, EnvPrivileged(env) if is_oracle_config(agent.config) else None)
@@ -125,10 +125,10 @@ def _rollout(env, agent, obs: dict, max_steps: int) -> int:
 
 def _episode_state(n_steps: int = 150, mapper: str = "depth", pose: str = "gt"):
     """An ANS agent after ``n_steps`` steps of a val episode (a realistic map to plan on)."""
-    from .agent import ANSAgent
-    from .components import AgentConfig
-    from .envs import ImageNavEnv, shipped_episodes
-    from .episode_sets import stratified_order
+    from ..agent.components import AgentConfig
+    from ..agent.navigator import ANSAgent
+    from ..runs.episode_sets import stratified_order
+    from ..sim.envs import ImageNavEnv, shipped_episodes
 
     ep = stratified_order(shipped_episodes("val"))[3]
     env = ImageNavEnv(episodes=[ep], depth_sensor=True)
@@ -197,10 +197,10 @@ def bench_agent(
     import tempfile
     from dataclasses import replace
 
-    from .agent import ANSAgent
-    from .components import AgentConfig, DebitPerception, DebitPerceptionConfig, LearnedMapper
-    from .envs import ImageNavEnv, shipped_episodes
-    from .episode_sets import stratified_order
+    from ..agent.components import AgentConfig, DebitPerception, DebitPerceptionConfig, LearnedMapper
+    from ..agent.navigator import ANSAgent
+    from ..runs.episode_sets import stratified_order
+    from ..sim.envs import ImageNavEnv, shipped_episodes
 
     eps = stratified_order(shipped_episodes("val"))[:episodes]
     settings = [("gt_map_gt_pose_oracle", AgentConfig(mapper="gt", pose="gt", perception="oracle"))]
@@ -266,15 +266,15 @@ def bench_agent(
 
 
 def bench_lockstep(ks: tuple[int, ...] = (1, 4, 16), episodes: int = 16, max_steps: int = 100) -> dict:
-    """The default pipeline's steps/s with K episodes in lockstep (``ans_debit.batching``), the same val
+    """The default pipeline's steps/s with K episodes in lockstep (``ans_debit.runs.batching``), the same val
     episodes for every K (their scenes loaded before the clock starts); each K's records are compared with
     K = 1's (they must be identical), and which batch sizes the networks ran batched is reported."""
     from dataclasses import replace
 
-    from .batching import Batcher
-    from .config import RunConfig
-    from .runner import resolve, run_lockstep
-    from .sim.scenes import keep_at_least, load_scene
+    from ..runs.batching import Batcher
+    from ..runs.config import RunConfig
+    from ..runs.runner import resolve, run_lockstep
+    from ..sim.scenes import keep_at_least, load_scene
 
     base = RunConfig()
     cfg = replace(
@@ -341,9 +341,9 @@ def bench_recording(episodes: int = 2, max_steps: int = 500, split: str = "val")
 
     from viz.recorder import RerunRecorder
 
-    from .config import RunConfig
-    from .configtools import with_value
-    from .runner import run_episodes
+    from ..base.configtools import with_value
+    from ..runs.config import RunConfig
+    from ..runs.runner import run_episodes
 
     cfg = with_value(RunConfig(), "episodes.num_episodes", episodes)
     cfg = with_value(with_value(cfg, "episodes.split", split), "env.max_steps", max_steps)
@@ -394,17 +394,17 @@ def bench_sweep(
     perception: str = "debit",
     independent: bool = False,
 ) -> dict:
-    """A forked threshold sweep (``ans_debit.sweep``) against one run with the default T on the same
+    """A forked threshold sweep (``ans_debit.runs.sweep``) against one run with the default T on the same
     episodes, one process each: wall times, their ratio, the share of steps shared and the forks; with
     ``independent`` also the sweep run one threshold after another, and whether its lines are the forked
     sweep's, byte for byte."""
     import tempfile
     from pathlib import Path
 
-    from .config import RunConfig
-    from .configtools import with_value
-    from .runner import run_episodes
-    from .sweep import parse_thresholds, run_sweep, threshold_name
+    from ..base.configtools import with_value
+    from ..runs.config import RunConfig
+    from ..runs.runner import run_episodes
+    from ..runs.sweep import parse_thresholds, run_sweep, threshold_name
 
     ts = parse_thresholds(thresholds)
     cfg = with_value(RunConfig(), "episodes.num_episodes", episodes)
@@ -453,11 +453,11 @@ def _workers_child(spec: dict) -> dict:
     next) and a short run's episodes on them."""
     import torch
 
-    from .config import RunConfig
-    from .configtools import from_dict, to_dict
-    from .errors import WorkerError
-    from .runner import _worker_init, _worker_run, describe_job
-    from .workers import OrderedPool
+    from ..base.configtools import from_dict, to_dict
+    from ..base.errors import WorkerError
+    from ..base.workers import OrderedPool
+    from ..runs.config import RunConfig
+    from ..runs.runner import _worker_init, _worker_run, describe_job
 
     torch.set_num_threads(os.cpu_count() or 1)
     float(torch.randn(1 << 22).to(torch.float64).sum())  # the parallel op that poisons a forked child
@@ -500,7 +500,7 @@ def bench_workers(
     stall_s: float = 30.0,
     threads: int = 2,
 ) -> dict:
-    """How worker processes start (``ans_debit.workers``), per start method, each in a fresh process that ran
+    """How worker processes start (``ans_debit.base.workers``), per start method, each in a fresh process that ran
     a parallel torch op first: seconds until ``workers`` workers answer (cold: the process's first pool,
     including a fork server's own start; warm: the next pool), the episodes' wall time on them, whether they
     hung (the watchdog's limit ``stall_s``) and whether their records equal one process's. Each worker runs
@@ -511,9 +511,9 @@ def bench_workers(
 
     import torch
 
-    from .config import RunConfig
-    from .configtools import to_dict, with_value
-    from .runner import resolve, run_one
+    from ..base.configtools import to_dict, with_value
+    from ..runs.config import RunConfig
+    from ..runs.runner import resolve, run_one
 
     cfg = RunConfig()
     for k, v in (
@@ -545,7 +545,7 @@ def bench_workers(
     for m in methods:
         spec = json.dumps({"method": m, "workers": workers, "threads": threads, "config": to_dict(cfg), "jobs": jobs})
         code = (
-            "import json, sys; from ans_debit.bench import _workers_child; "
+            "import json, sys; from ans_debit.tools.bench import _workers_child; "
             "print(json.dumps(_workers_child(json.loads(sys.stdin.read()))))"
         )
         env = {**os.environ, "ANS_DEBIT_WORKER_STALL_S": str(stall_s)}
@@ -589,7 +589,7 @@ def bench_train(models: tuple[str, ...] = ("mapper", "pose"), steps: int = 10, t
     processes during training). Two warm-up steps, then ``steps`` timed ones."""
     import torch
 
-    from .gradcheck import build, cases, cpu_path
+    from ..training.gradcheck import build, cases, cpu_path
 
     unknown = [m for m in models if m not in TRAIN_BENCH]
     if unknown:

@@ -1,5 +1,5 @@
 """A scripted shortest-path agent (privileged, an oracle by name: it reads the true pose and the geodesic
-field through the privileged handle, ``ans_debit.privileged``).
+field through the privileged handle, ``ans_debit.sim.privileged``).
 
 It follows the steepest descent of the goal's geodesic field: it aims at the farthest point of the
 descent path, up to ``lookahead_m`` ahead, that it can reach in a straight line, turns towards it when
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from mapping.frames import wrap_angle
 
-from .sim.motion import Action, step
+from ..sim.motion import Action, step
 
 
 @dataclass(frozen=True)
@@ -36,7 +36,7 @@ class ShortestPathAgent:
         self._turns = 0  # turns made in that mode
 
     def reset(self, seed: int = 0, privileged=None) -> None:
-        """Start an episode; ``privileged`` is the handle (``ans_debit.privileged.EnvPrivileged``)."""
+        """Start an episode; ``privileged`` is the handle (``ans_debit.sim.privileged.EnvPrivileged``)."""
         if privileged is None:
             raise ValueError("the shortest-path agent is an oracle: it needs the privileged handle")
         self.privileged = privileged

@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 
 from mapping.global_map import FUSIONS
 
-from .components import AGENT_KINDS, KINDS, AgentConfig, check_name
-from .configtools import ConfigError, get_value, leaves
-from .goal_object import OBJECT_ESTIMATORS
-from .sim.camera import CameraConfig
-from .sim.motion import NOISE_MODELS, MotionConfig, OdometryConfig
+from ..agent.components import AGENT_KINDS, KINDS, AgentConfig, check_name
+from ..base.configtools import ConfigError, get_value, leaves
+from ..agent.goal_object import OBJECT_ESTIMATORS
+from ..sim.camera import CameraConfig
+from ..sim.motion import NOISE_MODELS, MotionConfig, OdometryConfig
 
 TASKS = ("imagenav", "instance_imagenav")
 SPLITS = ("val", "test", "train")

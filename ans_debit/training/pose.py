@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UserError
+from ..base.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -98,10 +98,10 @@ def trajectories(scene_id: str, data: PoseDataConfig, n: int, seed: int) -> dict
     from mapping.pose_correction import relative_motion
     from mapping.projection import MapperConfig, project_depth
 
-    from .sim.camera import CameraConfig
-    from .sim.motion import Actuation, MotionConfig, Odometry, OdometryConfig, step
-    from .sim.render import Renderer
-    from .sim.scenes import load_scene
+    from ..sim.camera import CameraConfig
+    from ..sim.motion import Actuation, MotionConfig, Odometry, OdometryConfig, step
+    from ..sim.render import Renderer
+    from ..sim.scenes import load_scene
 
     scene = load_scene(scene_id)
     grid, cam, motion = scene.navgrid, CameraConfig(), MotionConfig()
@@ -150,7 +150,7 @@ def trajectories(scene_id: str, data: PoseDataConfig, n: int, seed: int) -> dict
 
 
 def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0) -> list[str]:
-    from .sim.scenes import training_scenes
+    from ..sim.scenes import training_scenes
 
     return training_scenes(0x5E5, seed, c, n, v2_share)
 
@@ -168,7 +168,7 @@ def _chunk_job(args) -> dict:
 
 
 def val_samples(data: PoseDataConfig, seed: int = 0) -> dict:
-    from .sim.scenes import split_scene_ids
+    from ..sim.scenes import split_scene_ids
 
     parts = [
         trajectories(sid, data, 4, 5000 + seed + i) for i, sid in enumerate(split_scene_ids("val")[: data.val_scenes])
@@ -222,13 +222,13 @@ def train(
     show_progress: bool = True,
     command=None,
 ) -> dict:
-    """Run (or continue) a pose-estimator training run in ``out`` (``mapper_training.supervised_run``)."""
+    """Run (or continue) a pose-estimator training run in ``out`` (``training.mapper.supervised_run``)."""
     import torch
 
     from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
     from perception.checkpoints import CheckpointError
 
-    from .mapper_training import supervised_run
+    from .mapper import supervised_run
 
     try:
         cfg = cfg.check()

@@ -1,7 +1,7 @@
 """``ans-debit train mapper`` and ``ans-debit eval mapper``: the depth-free mapper's data, run directory,
 resume, held-out evaluation and metrics (``mapping.learned`` holds the models).
 
-Data. Chunk c holds the views (``ans_debit.pairs.render_pool``: views along shortest paths, half of them
+Data. Chunk c holds the views (``ans_debit.training.pairs.render_pool``: views along shortest paths, half of them
 looking towards the path's goal, the rest anywhere, as the exploring agent looks) of ``scenes_per_chunk``
 training apartments drawn from (seed, c), each frame with its depth image and its label: the depth
 projection (``mapping.projection``, the ``--mapper depth`` patch). Worker processes render the next
@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import Terminated, UserError, WorkerError, raise_if_stop_requested
+from ..base.errors import Terminated, UserError, WorkerError, raise_if_stop_requested
 from .pairs import PoolConfig
 
 
@@ -124,7 +124,7 @@ class MapperDataConfig:
     compression) on a training frame (held-out frames stay clean); 0: the renders as they are."""
 
     def check(self) -> MapperDataConfig:
-        from .sim.occupancy_labels import LABELS
+        from ..sim.occupancy_labels import LABELS
 
         if not 0.0 <= self.v2_share <= 1.0:
             raise ValueError(f"--v2-share {self.v2_share} is outside [0, 1]")
@@ -155,7 +155,7 @@ class MapperDataConfig:
 def _pool_config(data: MapperDataConfig, held_out: bool = False) -> PoolConfig:
     """The views of a training scene (with the camera's jitter; none for ``held_out`` frames); a user's meshes
     take paths from 2 m on (a room may hold no pair 4.5 m apart)."""
-    from .sim.camera import CameraConfig
+    from ..sim.camera import CameraConfig
 
     jitter = {} if held_out else {"height_jitter_m": data.height_jitter_m, "pitch_jitter_deg": data.pitch_jitter_deg}
     near = {"min_path_m": 2.0} if data.scene_files else {}
@@ -166,7 +166,7 @@ def ego_labels(scene, pool, camera, name: str) -> np.ndarray:
     """(N, 2, V, V) uint8 label patches ``name`` (``MapperDataConfig.label``) of a scene's rendered views."""
     from mapping.projection import MapperConfig, project_depth
 
-    from .sim.occupancy_labels import occupancy_label
+    from ..sim.occupancy_labels import occupancy_label
 
     if name == "depth":
         pitch, height = math.radians(camera.pitch_deg), camera.height_m
@@ -190,9 +190,9 @@ def frames_of_scene(
     """rgb (N, H, W, 3) uint8, depth (N, H, W) float16 and ego (N, 2, V, V) uint8 (the ``data.label`` patch)
     of one scene, and ``ego_<name>`` for each of ``extra_labels``. Training frames (not ``held_out``) come from
     the jittered camera and are degraded (``data.image_noise``); labels are those of the true views."""
+    from ..sim.augment import degrade
+    from ..sim.scenes import load_scene
     from .pairs import render_pool
-    from .sim.augment import degrade
-    from .sim.scenes import load_scene
 
     scene = load_scene(scene_id, up=data.scenes_up, scale=data.scenes_scale)
     pool = render_pool(scene, _pool_config(data, held_out), seed)
@@ -208,13 +208,13 @@ def frames_of_scene(
 
 
 def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0, files: tuple[str, ...] = ()) -> list[str]:
-    from .sim.scenes import training_scenes
+    from ..sim.scenes import training_scenes
 
     return training_scenes(0x3A9, seed, c, n, v2_share, files)
 
 
 def _chunk_job(args) -> dict:
-    _, seed, c, data_dict = args  # training.ChunkStream's arguments: (task, seed, chunk, data)
+    _, seed, c, data_dict = args  # training.encoder.ChunkStream's arguments: (task, seed, chunk, data)
     data = MapperDataConfig(**data_dict)
     parts = [
         frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]), data.extra_labels)
@@ -234,7 +234,7 @@ def val_frames(
     """Fixed held-out frames: ``val_frames`` drawn evenly from the first ``scenes`` apartments of ``split`` (of
     v1, and of v2 too when the run trains on it: half each), or from ``scene_ids`` (ids or files, with
     ``data.scenes_up`` and ``data.scenes_scale``); the same frames whatever the label."""
-    from .sim.scenes import split_scene_ids
+    from ..sim.scenes import split_scene_ids
 
     n = scenes or data.val_scenes
     if scene_ids:
@@ -346,7 +346,7 @@ def supervised_run(
     """The loop that ``train mapper`` and ``train pose`` share (checked ``cfg``, the data config ``data``):
     the run directory (config.json checked against the stored one on ``--resume``, commands.txt), the
     model and optimiser from ``build()`` after seeding torch, the train state, the chunks of ``job``
-    rendered by worker processes (``training.ChunkStream``) and mixed over ``data.mix_chunks``, batch k
+    rendered by worker processes (``training.encoder.ChunkStream``) and mixed over ``data.mix_chunks``, batch k
     from ``make_batch(chunk, k)`` with its dropout seeded by (``salt``, seed, k), ``loss_fn(model, batch) ->
     (loss, parts)``, the log, ``evaluate(model, val)`` every ``eval_every`` steps on ``make_val()``,
     checkpoints, and the final model (``mapping.checkpoints.save_model`` with kind ``task``) and curves.
@@ -359,8 +359,8 @@ def supervised_run(
     from perception.train import load_state, save_state
     from viz.figures import training_curves
 
-    from .rundir import RunLock, atomic_write_text, dumps
-    from .training import ChunkStream, _append_csv, _truncate_csv, hardware, lost_renderer, resume_difference
+    from ..base.rundir import RunLock, atomic_write_text, dumps
+    from .encoder import ChunkStream, _append_csv, _truncate_csv, hardware, lost_renderer, resume_difference
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -538,7 +538,7 @@ def train(
 def init_record(init: str) -> dict:
     """The mapper checkpoint a run starts from, as it was when the run began (the file may be replaced
     later, by this run's own export among others): its path, sha256 and the card it carried."""
-    from . import training
+    from . import encoder as training
 
     rec = training.init_record(init)
     card = training._sidecar(init).get("card")
@@ -553,7 +553,7 @@ def initial_weights(path: str, mcfg) -> dict:
     from mapping.checkpoints import load_mapper
     from perception.checkpoints import CheckpointError
 
-    from .configtools import first_difference
+    from ..base.configtools import first_difference
 
     if not Path(path).is_file():
         raise UserError(f"--init '{path}' is not a file; give a mapper checkpoint (.safetensors)")
@@ -607,7 +607,7 @@ def export(run: Path, out: Path, half: bool = False, obstacle_threshold: float |
     from mapping.checkpoints import save_model
     from perception.checkpoints import CheckpointError
 
-    from .rundir import atomic_write_text, dumps
+    from ..base.rundir import atomic_write_text, dumps
 
     run, out = Path(run), Path(out)
     if out.suffix != ".safetensors":

@@ -10,7 +10,7 @@ and a hang in some sizes. Its forward pass and the input gradients are right, so
 What. A ``Case`` is a trainable model at one configuration (the shipped checkpoints' configurations, the
 training commands' defaults and every configuration the test suite trains), with the project's real input
 path (uint8 frames through the model's own ``preprocess``, pose-estimator inputs from
-``pose_training.inputs``), its real loss and its real optimiser. ``check_case`` runs one forward-backward pass
+``training.pose.inputs``), its real loss and its real optimiser. ``check_case`` runs one forward-backward pass
 with oneDNN (torch's default) and the same pass with oneDNN disabled (torch's own im2col + BLAS
 convolutions, the reference), from the same weights, batch and dropout masks, and compares every parameter's
 gradient: relative error ||g - g_ref|| / max(||g_ref||, ``GRAD_FLOOR`` ||G_ref||) per parameter tensor, where
@@ -302,7 +302,7 @@ def build(case: Case) -> Trainable:
     if case.kind == "pose":
         from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
 
-        from .pose_training import inputs
+        from .pose import inputs
 
         cfg = dict(case.config)
         if "target_scale" in cfg:
@@ -481,7 +481,7 @@ def check_isolated(
     for n_threads in threads:
         todo = list(chosen)
         while todo:
-            cmd = [sys.executable, "-m", "ans_debit.gradcheck", "--threads", str(n_threads), "--batch-size"]
+            cmd = [sys.executable, "-m", "ans_debit.training.gradcheck", "--threads", str(n_threads), "--batch-size"]
             cmd += [str(batch_size), "--seed", str(seed), *todo]
             p = subprocess.run(cmd, capture_output=True, text=True, env=child_env)
             started = None

@@ -1,6 +1,6 @@
 """The privileged handle: the one way ground truth reaches an agent's components.
 
-Only components that are oracles by name (``gt``, ``oracle``; ``ans_debit.components`` marks them) are
+Only components that are oracles by name (``gt``, ``oracle``; ``ans_debit.agent.components`` marks them) are
 given a handle; every other component sees the agent's sensors and nothing else. The runner makes one
 handle per environment (``EnvPrivileged``); it reads the environment's current state on each call.
 
@@ -54,7 +54,7 @@ class EnvPrivileged:
     def _on_grid(self, mask: np.ndarray, spec: GridSpec) -> np.ndarray:
         """(rows, cols) bool: a navigation-grid mask resampled on a grid ``spec`` of the episode frame (cell
         centres; False outside the scene)."""
-        from .sim.motion import from_episode_frame
+        from .motion import from_episode_frame
 
         env = self._env
         rows, cols = np.mgrid[0 : spec.rows, 0 : spec.cols]

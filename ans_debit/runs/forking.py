@@ -36,7 +36,7 @@ import functools
 import sys
 from dataclasses import dataclass, field, replace
 
-from .agent import threshold_rhs
+from ..agent.navigator import threshold_rhs
 from .config import RunConfig
 
 SHARED_TYPE_NAMES = ("Scene", "NavGrid", "Renderer")
@@ -223,7 +223,7 @@ def _holds_tracked(o, depth: int = 0) -> bool:
 
 def tracked_config(cfg: RunConfig, key: str, value) -> RunConfig:
     """``cfg`` with ``key`` set to ``value`` in a section that counts the key's reads (``_Reads``)."""
-    from .configtools import get_value, with_value
+    from ..base.configtools import get_value, with_value
 
     path, _, name = key.rpartition(".")
     owner = get_value(cfg, path) if path else cfg

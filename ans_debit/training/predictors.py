@@ -22,7 +22,7 @@ SEES_DEPTH = {"constant": False, "oracle": True, "matching": True, "debit": Fals
 
 def train_pairs(n: int = 300, scenes: int = 6, seed: int = 0, progress=None) -> PairSet:
     """A fixed train pair set (``scenes`` training apartments drawn with ``seed``)."""
-    from .sim.scenes import TRAIN_SEED_RANGE
+    from ..sim.scenes import TRAIN_SEED_RANGE
 
     rng = np.random.default_rng(np.random.SeedSequence([0x7A2, seed]))
     ids = [f"procedural:v1/{int(s)}" for s in rng.choice(TRAIN_SEED_RANGE[1], scenes, replace=False)]

@@ -1,7 +1,7 @@
 """``ans-debit train croco|rpev``: the training data rendered by the simulator, the run directory, resume,
 held-out evaluation and figures around ``perception.train``.
 
-Data. Training runs on chunks: chunk c is the view pools (``ans_debit.pairs``) of ``scenes_per_chunk``
+Data. Training runs on chunks: chunk c is the view pools (``ans_debit.training.pairs``) of ``scenes_per_chunk``
 training apartments drawn from (seed, c), with their pairs labelled; chunk c serves the steps
 c * steps_per_chunk .. (c + 1) * steps_per_chunk - 1. Worker processes (``workers``) render the next
 ``prefetch`` chunks while the model trains on the current one. Batch k takes ``batch_size`` pairs of its
@@ -46,7 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import Terminated, UserError, WorkerError, raise_if_stop_requested
+from ..base.errors import Terminated, UserError, WorkerError, raise_if_stop_requested
+from ..base.rundir import file_sha
 from .pairs import PoolConfig
 
 
@@ -83,7 +84,7 @@ class DataConfig:
 
 # ------------------------------------------------------------------------------------------ data
 def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0) -> list[str]:
-    from .sim.scenes import training_scenes
+    from ..sim.scenes import training_scenes
 
     return training_scenes(0x7C0, seed, c, n, v2_share)
 
@@ -91,10 +92,10 @@ def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0) -> list[str]:
 def _chunk_job(args) -> dict:
     """Render and label chunk c (a pure function of its arguments)."""
     task, seed, c, data_dict = args
+    from ..sim.camera import CameraConfig
+    from ..sim.labels import correspondence, visibility
+    from ..sim.scenes import load_scene
     from .pairs import render_pool
-    from .sim.camera import CameraConfig
-    from .sim.labels import correspondence, visibility
-    from .sim.scenes import load_scene
 
     data = DataConfig(
         **{
@@ -178,7 +179,7 @@ def view_groups(pool, g: int, rng) -> list[np.ndarray]:
 def label_group(pool, members: np.ndarray) -> np.ndarray:
     """The labels of every ordered pair of a group (``ordered_pairs`` order): (t, R, v*, co-visibility,
     correspondence) as for separate pairs, each visibility computed once for both of its uses."""
-    from .sim.labels import correspondence, relative_pose, visibility
+    from ..sim.labels import correspondence, relative_pose, visibility
 
     def view(x):
         return pool.depth[x], float(pool.hfov[x]), pool.T[x]
@@ -199,8 +200,7 @@ class ChunkStream:
     ``job((task, seed, c, asdict(data)))`` (``_chunk_job`` here; the mapper and pose trainers give theirs)."""
 
     def __init__(self, task: str, seed: int, data, first_chunk: int = 0, job=None):
-        from .pairs import worker_signals
-        from .workers import OrderedPool
+        from ..base.workers import OrderedPool, worker_signals
 
         self.task, self.seed, self.data = task, seed, data
         self.job = job or _chunk_job
@@ -375,8 +375,8 @@ def balanced(idx: np.ndarray, v: np.ndarray, share: float, rng) -> np.ndarray:
 # ------------------------------------------------------------------------------------- evaluation
 def val_data(task: str, data: DataConfig, seed: int) -> dict:
     """Fixed held-out pairs from the first ``val_scenes`` val apartments (same every run and step)."""
+    from ..sim.scenes import split_scene_ids
     from .pairs import build_pools, pairs_from_pools
-    from .sim.scenes import split_scene_ids
 
     pools = build_pools(split_scene_ids("val")[: data.val_scenes], data.pool, seed=1000 + seed)
     ps, _ = pairs_from_pools(pools, min(data.val_pairs, sum(int((p.part >= 0).sum()) for p in pools.values())), seed)
@@ -571,7 +571,7 @@ def train(
     from perception.train import freeze, load_state, make_optimizer, save_state, train_step
     from viz.figures import training_curves
 
-    from .rundir import RunLock, atomic_write_text, dumps
+    from ..base.rundir import RunLock, atomic_write_text, dumps
 
     try:
         cfg = cfg.check()
@@ -745,7 +745,7 @@ def resume_difference(old: dict, now: dict) -> tuple[str, object, object] | None
     """The first difference between a run's config.json (``old``) and the settings of its resume (``now``),
     both JSON forms, or None. A setting added since the run began (``LEGACY``) and absent from
     ``old`` is no difference when ``now`` has its old default: the run went that way."""
-    from .configtools import first_difference
+    from ..base.configtools import first_difference
 
     return first_difference(old, without_legacy(old, now))
 
@@ -880,7 +880,7 @@ def _stage(run: Path, command_of=None) -> dict:
             stage["init_sha256"] = rec.get("sha256")
         else:  # a run from before init.json: the file's hash now
             init = _init_path(t["init"])
-            stage["init_sha256"] = _file_sha(init) if init.is_file() else None
+            stage["init_sha256"] = file_sha(init) if init.is_file() else None
     return stage
 
 
@@ -907,19 +907,11 @@ def _init_json(run: Path) -> dict | None:
     return doc if isinstance(doc, dict) else None
 
 
-def _file_sha(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def init_record(init: str) -> dict:
     """The checkpoint a run starts from (``--init``), recorded when it starts: its path, sha256 and the
     stages on its card (None for a file without a card: a training run's own model, a foreign release)."""
     path = _init_path(init)
-    rec = {"init": init, "path": str(path), "sha256": _file_sha(path) if path.is_file() else None, "card_stages": None}
+    rec = {"init": init, "path": str(path), "sha256": file_sha(path) if path.is_file() else None, "card_stages": None}
     if path.is_file() and not _is_run_model(path):
         stages = (_sidecar(path).get("card") or {}).get("stages")
         if isinstance(stages, list):
@@ -984,7 +976,7 @@ def export(run: Path, out: Path, half: bool = False, command_of=None) -> dict:
     from perception.checkpoints import CheckpointError, load, save
     from perception.model import Binocular
 
-    from .rundir import atomic_write_text, dumps
+    from ..base.rundir import atomic_write_text, dumps
 
     run, out = Path(run), Path(out)
     if out.suffix != ".safetensors":

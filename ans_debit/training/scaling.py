@@ -74,7 +74,7 @@ def spent_before(run: Path) -> tuple[float, int]:
     checkpoint's card, or the run it came from and the ones before that; (0, 0) from scratch."""
     from perception.checkpoints import CheckpointError, resolve
 
-    from .training import _sidecar
+    from .encoder import _sidecar
 
     try:
         init = json.loads((run / "config.json").read_text()).get("train", {}).get("init")
@@ -119,9 +119,9 @@ def score_run(run: Path, pairs_dir: Path, tau: float = 0.1, progress=None, point
     ``scores.jsonl``), in step order."""
     from perception.rpev_metrics import evaluate, negative_scores
 
+    from ..base.rundir import file_sha
     from .pairs import PART_NAMES, read_negatives, read_pair_set
     from .predictors import predict_checkpoint
-    from .training import _file_sha
 
     ps, meta = read_pair_set(pairs_dir)
     negs = read_negatives(pairs_dir)
@@ -138,7 +138,7 @@ def score_run(run: Path, pairs_dir: Path, tau: float = 0.1, progress=None, point
     s0, p0 = spent_before(run)
     for snap in thin(snapshots(run), points):
         card = json.loads(snap.with_suffix(".json").read_text())
-        key = (_file_sha(snap), meta["sha256"])
+        key = (file_sha(snap), meta["sha256"])
         if key not in done:
             pred = predict_checkpoint(ps, snap)
             res = evaluate(pred, {"t": ps.t, "R": ps.R, "v": ps.v}, ps.part, PART_NAMES, tau=tau)

@@ -53,13 +53,13 @@ PRELOAD = (
     "open3d",
     "cv2",
     "skfmm",
-    "ans_debit.runner",
-    "ans_debit.agent",
-    "ans_debit.sweep",
-    "ans_debit.training",
-    "ans_debit.mapper_training",
-    "ans_debit.pose_training",
-    "ans_debit.pairs",
+    "ans_debit.runs.runner",
+    "ans_debit.agent.navigator",
+    "ans_debit.runs.sweep",
+    "ans_debit.training.encoder",
+    "ans_debit.training.mapper",
+    "ans_debit.training.pose",
+    "ans_debit.training.pairs",
 )
 """Modules the fork server imports once, so that a worker starts in milliseconds. Importing them runs no
 torch operation (nothing happens at import in this project), so the server never starts an OpenMP pool."""
@@ -469,3 +469,9 @@ class RayPool:
             except Exception:  # noqa: BLE001 - best effort: the job is pure
                 pass
         self._refs.clear()  # Ray itself stays up for the process's next pool (ray.shutdown at exit)
+
+
+def worker_signals() -> None:
+    """In a worker process: the parent handles Ctrl-C; SIGTERM ends it (the parent sees that and stops too)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)

@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -157,3 +158,12 @@ def read_records(path: Path, episodes: list) -> tuple[list[dict], bool]:
         records.append(rec)
     # a torn tail is rewritten: dropped if it was half a record, given its newline if it was a whole one
     return records, torn_tail
+
+
+def file_sha(path: Path) -> str:
+    """The SHA-256 of a file's bytes (hex)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

@@ -3,7 +3,7 @@ and the visibility switch that turns exploration into goal seeking.
 
 The agent contract (habitat-lab's): ``reset`` starts an episode, ``act(obs)`` returns an action, and
 ``obs`` carries only the agent's sensors (``sensors``: rgb, imagegoal, the odometry pose, and depth where
-the configured mapper declares a depth sensor). The components come from ``ans_debit.components``;
+the configured mapper declares a depth sensor). The components come from ``ans_debit.agent.components``;
 oracle components (named gt / oracle) get the privileged handle, the others see nothing but ``obs``.
 The map starts at ``agent.map.size_m`` around the start pose and grows when the agent nears an edge.
 
@@ -38,7 +38,7 @@ consecutive plans, or stale: no supporting estimate for ``stale_steps`` steps wh
 stands within ``stale_radius_m`` of the fused point without having stopped.
 
 The evidence rule (``agent.switch.rule=evidence``; the rule above is ``first``, the paper's). Every step
-updates a goal belief on the map (``ans_debit.belief``): a sighting (v > T) adds v times a Gaussian where
+updates a goal belief on the map (``ans_debit.agent.belief``): a sighting (v > T) adds v times a Gaussian where
 it places the goal, and the cells the agent sees this step lose evidence unless v is near T. The agent
 seeks the belief's peak once it reaches ``evidence_level * T``, follows the peak as it moves, and explores
 again when it falls below ``evidence_release`` times that level.
@@ -68,10 +68,10 @@ from mapping.global_map import GlobalMap
 from perception.types import RPEV
 from planning.fmm import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, RIGHT, STOP, FMMPlanner, disk
 
+from ..sim.camera import CameraConfig
 from .belief import GoalBelief
 from .components import AgentConfig, BuildContext, build, check_name, sensors_of, with_confirm_ratio
 from .goal_object import ObjectSighting, footprint_point, sighting_from_rpev
-from .sim.camera import CameraConfig
 
 APPROACH_MAX_STEPS = 20  # confirm_approach: the most steps of the walk to a confirmed estimate before STOP
 
@@ -104,7 +104,7 @@ def goal_point_from_t(pose: Pose2D, t: np.ndarray) -> tuple[float, float]:
 class ANSAgent:
     """The navigator. ``reset(seed, privileged)`` starts an episode, ``act(obs)`` gives the next action;
     ``obs`` holds the keys in ``sensors`` and nothing else reaches the agent. ``privileged`` is the handle
-    for oracle components (``ans_debit.privileged``); it may be None when none is configured."""
+    for oracle components (``ans_debit.sim.privileged``); it may be None when none is configured."""
 
     def __init__(
         self, config: AgentConfig = AgentConfig(), camera: CameraConfig = CameraConfig(), task: str = "imagenav"
@@ -120,7 +120,8 @@ class ANSAgent:
         self.config = config = with_confirm_ratio(config)
         self.camera = camera
         self.task = task
-        # Instance-ImageNav seeks the object (``ans_debit.goal_object``); with object=camera it is ImageNav's agent
+        # Instance-ImageNav seeks the object (``ans_debit.agent.goal_object``); with object=camera it is ImageNav's
+        # agent
         self.object_mode = config.instance.object if task == "instance_imagenav" else None
         if self.object_mode == "camera":
             self.object_mode = None
@@ -192,7 +193,7 @@ class ANSAgent:
     def _over(self, x: float, factor: str | None = None, strict: bool = True) -> bool:
         """``x > T`` (``strict``; else ``x >= T``), T times the switch setting ``factor`` where one is named.
         Under the ``first`` rule every use of T is one of these comparisons, so an exact forking sweep
-        (``ans_debit.forking``) can tell from ``threshold_tests`` which thresholds would have decided alike."""
+        (``ans_debit.runs.forking``) can tell from ``threshold_tests`` which thresholds would have decided alike."""
         x = float(x)
         if self.threshold_tests is not None:
             self.threshold_tests.append((x, factor, strict))
@@ -231,7 +232,7 @@ class ANSAgent:
     def act(self, obs: dict) -> int:
         cfg = self.config
         self.begin_goal(obs)
-        # what a lockstep batch (ans_debit.batching) computes for this observation: the detector's "rpev" (a
+        # what a lockstep batch (ans_debit.runs.batching) computes for this observation: the detector's "rpev" (a
         # future), the mapper's "ego"; the same numbers this step would compute
         pre, self.prefetched = self.prefetched or {}, None
         # the detector reads only the observation: it may run while the mapper and the pose work
@@ -313,7 +314,7 @@ class ANSAgent:
         return any(math.hypot(xz[0] - x, xz[1] - z) <= r for x, z in self.belief.rejected_points)
 
     def _evidence(self, pose: Pose2D, rpev: RPEV, seen: np.ndarray) -> None:
-        """The evidence rule (``ans_debit.belief``): update the goal belief, switch on its peak."""
+        """The evidence rule (``ans_debit.agent.belief``): update the goal belief, switch on its peak."""
         cfg = self.config.switch
         T = cfg.threshold
         rng = math.hypot(float(rpev.t[0]), float(rpev.t[2]))

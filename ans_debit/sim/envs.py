@@ -15,12 +15,12 @@ from gymnasium import spaces
 
 from mapping.frames import Pose2D
 
-from .sim import episodes as ep_mod
-from .sim.episodes import Episode, goal_camera_pose, object_footprint, read_episodes
-from .sim.labels import relative_pose, visibility
-from .sim.motion import Action, Actuation, MotionConfig, Odometry, OdometryConfig, step, to_episode_frame
-from .sim.render import CameraConfig, Renderer
-from .sim.scenes import TRAIN_SEED_RANGE, load_scene
+from . import episodes as ep_mod
+from .episodes import Episode, goal_camera_pose, object_footprint, read_episodes
+from .labels import relative_pose, visibility
+from .motion import Action, Actuation, MotionConfig, Odometry, OdometryConfig, step, to_episode_frame
+from .render import CameraConfig, Renderer
+from .scenes import TRAIN_SEED_RANGE, load_scene
 
 SHIPPED = {
     ("imagenav", "val"): "imagenav_val.json.gz",
@@ -168,7 +168,7 @@ class ImageNavEnv(gym.Env):
     def _goal_distance(self, x: float, z: float) -> float:
         return self.grid.sample_field(self._goal_field, x, z)
 
-    # privileged accessors (ans_debit.privileged.EnvPrivileged reads these for oracle components)
+    # privileged accessors (ans_debit.sim.privileged.EnvPrivileged reads these for oracle components)
     def goal_distance(self) -> float:
         """Geodesic distance (metres) from the agent to the goal."""
         return float(self._dist)

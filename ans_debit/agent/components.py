@@ -1,6 +1,6 @@
 """The navigator's plug-in components and its configuration: one registry from name to factory.
 
-Four kinds of component make the ANS + DEBiT navigator (``ans_debit.agent``):
+Four kinds of component make the ANS + DEBiT navigator (``ans_debit.agent.navigator``):
 
 ==========  ====================================================  ==========================================
 kind        contract                                              registered
@@ -17,7 +17,7 @@ policy      ``__call__(obstacle, explored, cell) -> cell|None``   ``frontier``
 ``REGISTRY[kind][name]`` is a ``Component``: its factory, the ``AgentConfig`` field that holds its settings
 (its config type), the observation keys it reads beyond ``rgb``, ``imagegoal`` and ``pose`` (``depth``:
 the agent then declares a depth sensor), and whether it is an oracle. Oracles, and only they, are named
-``gt`` or ``oracle``; only they receive the privileged handle (``ans_debit.privileged``). The command
+``gt`` or ``oracle``; only they receive the privileged handle (``ans_debit.sim.privileged``). The command
 line's ``--mapper/--pose/--perception/--policy`` choices, their help and the errors for unknown names
 come from here, so a new component is one registration (an entry here and, if it has settings, its config
 field in ``AgentConfig`` below).
@@ -42,21 +42,21 @@ from perception.types import RPEV
 from planning.fmm import PlannerConfig
 from planning.frontier import FrontierConfig, FrontierPolicy
 
+from ..sim.camera import CameraConfig
 from .oracle import ShortestPathConfig
-from .sim.camera import CameraConfig
 
 BASE_SENSORS = ("rgb", "imagegoal", "pose")
 """What every agent observes: its camera, the goal image and the odometry reading."""
 
 KINDS = ("mapper", "pose", "perception", "policy")
 AGENT_KINDS = ("ans", "shortest-path")
-"""``ans`` is the navigator; ``shortest-path`` the privileged oracle agent (``ans_debit.oracle``)."""
+"""``ans`` is the navigator; ``shortest-path`` the privileged oracle agent (``ans_debit.agent.oracle``)."""
 
 
 # ------------------------------------------------------------------------------------------ configs
 @dataclass(frozen=True)
 class SwitchConfig:
-    """The explore -> seek switch (``ans_debit.agent``)."""
+    """The explore -> seek switch (``ans_debit.agent.navigator``)."""
 
     threshold: float = 0.5
     """T: the first estimate with v > T switches to seek."""
@@ -74,7 +74,7 @@ class SwitchConfig:
     """...while standing within this of the fused goal (metres)."""
     rule: str = "first"
     """first: the paper's rule above (the first estimate with v > T switches, estimates are fused by a
-    v-weighted mean); evidence: a goal belief on the map (``ans_debit.belief``) that sightings (v > T) add to
+    v-weighted mean); evidence: a goal belief on the map (``ans_debit.agent.belief``) that sightings (v > T) add to
     and looks that find nothing take from, sought once its peak reaches ``evidence_level * T``."""
     evidence_level: float = 2.0
     """evidence: the belief's peak that switches to seek, in units of T (about two sightings at v = T)."""
@@ -123,7 +123,7 @@ class SwitchConfig:
 @dataclass(frozen=True)
 class InstanceConfig:
     """Instance-ImageNav (``episodes.task=instance_imagenav``): the navigator seeks the goal object, not the
-    goal camera (``ans_debit.goal_object``). ImageNav ignores this section."""
+    goal camera (``ans_debit.agent.goal_object``). ImageNav ignores this section."""
 
     object: str = "axis"
     """How a sighting places the object: axis (the first mapped obstacle along the goal camera's optical
@@ -160,7 +160,7 @@ class OraclePerceptionConfig:
     noise: float = 0.0
     """Noise level: t gets N(0, (0.1 m * level * (1 + |t|/2))^2) per axis, v gets N(0, (0.1 * level)^2)."""
     profile: str | None = None
-    """A detector-noise profile (``eval rpev --profile-out``; ``ans_debit.noise_profile``): the labels get
+    """A detector-noise profile (``eval rpev --profile-out``; ``ans_debit.agent.noise_profile``): the labels get
     that detector's measured errors instead of ``noise``."""
     profile_scale: float = 1.0
     """The profile's errors times this (0: none, 1: as measured, 2: twice as large)."""
@@ -514,7 +514,7 @@ class DebitPerception:
 
     def result(self, r, att, seconds: float) -> RPEV:
         """The step's prediction from the model's output ``r`` (one row) and attention ``att`` (or None), which
-        took ``seconds`` (a lockstep batch, ``ans_debit.batching``, hands each agent its row here)."""
+        took ``seconds`` (a lockstep batch, ``ans_debit.runs.batching``, hands each agent its row here)."""
         self.seconds += seconds
         self.calls += 1
         self.attention = None if att is None else att[0].numpy()

@@ -2,7 +2,7 @@
 sweep.csv / sweep.json / sweep.md / sweep.png over them.
 
 Each episode runs once for all the thresholds up to each step where the switch's decision depends on T,
-and is forked there (``ans_debit.forking``): every T's directory gets the lines, summary and all that an
+and is forked there (``ans_debit.runs.forking``): every T's directory gets the lines, summary and all that an
 independent ``ans-debit run`` with that T writes, byte for byte, for a share of the compute. Settings that
 cannot fork exactly (``forking.fork_problem``: the evidence rule, a recording) and ``--independent`` run
 one threshold after another, as independent runs; ``sweep.md`` says which way a sweep ran and why."""
@@ -14,10 +14,10 @@ import math
 from pathlib import Path
 
 from .config import ADDED_KEYS, RunConfig
-from .configtools import first_difference, to_dict
-from .errors import UserError
+from ..base.configtools import first_difference, to_dict
+from ..base.errors import UserError
 from .evaluation import _num
-from .rundir import RunLock, atomic_write_text, dumps
+from ..base.rundir import RunLock, atomic_write_text, dumps
 from .runner import _execution_order, _is_empty, _prepare, chosen_ids, resolve, run_episodes
 
 # -------------------------------------------------------------------------------------- sweeps
@@ -78,7 +78,7 @@ def threshold_name(t: float) -> str:
 def parse_vary(spec: str, cfg: RunConfig | None = None) -> tuple[str, list]:
     """``KEY=V1,V2,...`` (``--vary``): a config key swept beside T and its values, typed as ``--set`` types
     them; at least one value, none twice."""
-    from .configtools import ConfigError, apply_override, get_value
+    from ..base.configtools import ConfigError, apply_override, get_value
 
     cfg = RunConfig() if cfg is None else cfg
     if "=" not in spec:
@@ -209,7 +209,7 @@ def run_sweep(
         )  # fmt: skip
     out_dir = Path(out_dir)
     if ray_address:
-        from .workers import connect_ray
+        from ..base.workers import connect_ray
 
         connect_ray(ray_address, workers)  # not installed, unreachable: one line, before anything is written
     if not resume and not _is_empty(out_dir):
@@ -272,7 +272,7 @@ def run_sweep(
 def _vary_problem(key: str, bases: list[RunConfig], recording: bool) -> str | None:
     """Why the values of ``key`` cannot share their episodes' prefixes exactly (``forking.run_forked_grid``),
     or None: they must differ in that key alone, on the same episodes, each forking over T."""
-    from .configtools import get_value, with_value
+    from ..base.configtools import get_value, with_value
     from .forking import fork_problem
 
     if recording:
@@ -298,7 +298,7 @@ def _run_varied_sweep(
     sweep's files over all of them in ``out_dir``. Where the values can share prefixes exactly
     (``_vary_problem``) each episode runs once for all values and thresholds and forks where the setting is
     read or T decides; otherwise the values run one after another, each a forked (or not) threshold sweep."""
-    from .configtools import with_value
+    from ..base.configtools import with_value
     from .forking import fork_problem
 
     key, values = vary
@@ -306,7 +306,7 @@ def _run_varied_sweep(
     if len(set(names)) != len(names):
         raise UserError(f"--vary {key}: a value is given twice")
     if ray_address:
-        from .workers import connect_ray
+        from ..base.workers import connect_ray
 
         connect_ray(ray_address, workers)
     if not resume and not _is_empty(out_dir):
@@ -428,7 +428,7 @@ def _check_meta(out_dir: Path, meta: dict) -> None:
 def _fork_job(job):
     from . import runner
     from .forking import run_forked_grid
-    from .sim.episodes import Episode
+    from ..sim.episodes import Episode
 
     index, ep_dict, ts, key, values = job
     recs, st = run_forked_grid(runner._WORKER_CFG, ts, index, Episode.from_habitat(ep_dict), key, values)
@@ -453,12 +453,12 @@ def _run_forked_sweep(
 
     from tqdm import tqdm
 
-    from .configtools import with_value
-    from .errors import Terminated, WorkerError, raise_if_stop_requested, uninterrupted
+    from ..base.configtools import with_value
+    from ..base.errors import Terminated, WorkerError, raise_if_stop_requested, uninterrupted
     from .evaluation import write_summary
     from .forking import ForkStats, run_forked_grid, with_threshold
     from .runner import lost_worker, make_pool
-    from .sim.meshio import SceneLoadError
+    from ..sim.meshio import SceneLoadError
 
     if workers < 1:
         raise UserError(f"--workers must be at least 1, not {workers}")

@@ -33,9 +33,9 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from .config import RunConfig
-from .configtools import with_value
-from .errors import UserError
-from .rundir import atomic_write_text, dumps
+from ..base.configtools import with_value
+from ..base.errors import UserError
+from ..base.rundir import atomic_write_text, dumps
 
 OOD_SEEDS = (50_000, 50_013)
 """``ood``: procedural seeds 50,000-50,013, in no split (``sim.scenes.split_of`` says "unassigned")."""
@@ -78,7 +78,7 @@ class SceneSet:
 
 def parse_scene_sets(text: str, up: str = "y", scale: float = 1.0) -> list[SceneSet]:
     """``--scenes``: comma-separated items, each a set (module docstring); a one-line error for anything else."""
-    from .sim.procedural import SCENE_PREFIX, parse_seed_range, scene_id_for
+    from ..sim.procedural import SCENE_PREFIX, parse_seed_range, scene_id_for
 
     sets: list[SceneSet] = []
     for item in (p.strip() for p in text.split(",")):
@@ -127,10 +127,10 @@ def parse_arms(text: str) -> list[str]:
 # ---------------------------------------------------------------------------------------- episodes
 def draw_episodes(s: SceneSet, per_bin: int, per_scene: int, seed: int, progress=None) -> list:
     """The episodes of set ``s`` (module docstring), drawn by the project's own generator."""
-    from .sim.episodes import DEFAULT_BINS, EpisodeGenConfig, generate_episodes
-    from .sim.meshio import SceneLoadError
-    from .sim.render import Renderer
-    from .sim.scenes import load_scene
+    from ..sim.episodes import DEFAULT_BINS, EpisodeGenConfig, generate_episodes
+    from ..sim.meshio import SceneLoadError
+    from ..sim.render import Renderer
+    from ..sim.scenes import load_scene
 
     eps = []
     for k, sid in enumerate(s.scenes):
@@ -154,7 +154,7 @@ def draw_episodes(s: SceneSet, per_bin: int, per_scene: int, seed: int, progress
 def set_episodes(s: SceneSet, folder: Path, per_bin: int, per_scene: int, seed: int, progress=None) -> Path:
     """``folder/episodes.json.gz`` of set ``s``: drawn once (``set.json`` records how); a folder drawn with other
     settings is refused in one line."""
-    from .sim.episodes import write_episodes
+    from ..sim.episodes import write_episodes
 
     spec = {"set": asdict(s), "per_bin": per_bin, "episodes_per_scene": per_scene, "seed": seed}
     if s.kind == "procedural":
@@ -209,7 +209,7 @@ def run_report(
     from tqdm import tqdm
 
     from .runner import run_episodes
-    from .sim.episodes import read_episodes
+    from ..sim.episodes import read_episodes
 
     out = Path(out)
     for s in sets:
@@ -290,7 +290,7 @@ def report_markdown(rows: list[dict], sets: list[SceneSet], out: Path) -> str:
     lines = [
         "# Out-of-distribution report",
         "",
-        "Every arm runs the same episodes with the same seeds (`ans_debit/generalization.py`). SR: success rate "
+        "Every arm runs the same episodes with the same seeds (`ans_debit/runs/generalization.py`). SR: success rate "
         "(Wilson 95% interval); DTG: distance to goal at the end (m, bootstrap interval); switched: episodes whose "
         "detector switched to seek; false switch: switches where the goal was not in view, per episode; wrong STOP: "
         "STOP outside the success distance, per episode; frame IoU: the mapper's patch against the true occupancy "

@@ -1,0 +1,1 @@
+"""Tools beside the command line: ``bench`` (the ``ans-debit bench`` figures, as JSON)."""
