@@ -167,3 +167,64 @@ def test_start_picks_the_component(tmp_path):
     assert small.navgrid.is_navigable(4.7, 2.2) and not small.navgrid.is_navigable(1.0, 1.0)
     with pytest.raises(SceneLoadError, match="not navigable"):
         load_scene(str(path), start=(3.95, 0.0, 2.2))
+
+
+def _read_pgm(path) -> np.ndarray:
+    """A binary PGM (P5, 8 bits) read by hand: the magic, width, height and maximum (comments skipped), then
+    the rows."""
+    raw = path.read_bytes()
+    tokens, i = [], 0
+    while len(tokens) < 4:
+        while raw[i : i + 1].isspace():
+            i += 1
+        if raw[i : i + 1] == b"#":
+            while raw[i : i + 1] not in (b"\n", b"\r"):
+                i += 1
+            continue
+        j = i
+        while not raw[j : j + 1].isspace():
+            j += 1
+        tokens.append(raw[i:j])
+        i = j
+    assert tokens[0] == b"P5" and int(tokens[3]) == 255
+    w, h = int(tokens[1]), int(tokens[2])
+    return np.frombuffer(raw[i + 1 : i + 1 + w * h], np.uint8).reshape(h, w)
+
+
+def test_a_real_buildings_floor_plan_becomes_the_scene_its_pixels_describe(tmp_path):
+    """The Willow Garage office's floor plan (tests/data/willow.yaml, a ROS map_server map; PROVENANCE.md),
+    a 24 x 20 m part of it cut out here so that the test is quick: every occupied pixel is an obstacle of the
+    scene's grid, nearly every free pixel clear of the walls by more than the agent's radius is navigable, and the
+    navigable area is no more than the free pixels' (ROS: row 0 is the top of the map, y up -> world z = -y)."""
+    from pathlib import Path
+
+    import cv2
+
+    data = Path(__file__).parent / "data"
+    assert "resolution: 0.1" in (data / "willow.yaml").read_text()
+    full = _read_pgm(data / "willow-full.pgm")
+    assert full.shape == (587, 540)
+    part = full[150:350, 100:340]  # offices and corridors of the building's north part
+    cv2.imwrite(str(tmp_path / "part.pgm"), part)
+    (tmp_path / "part.yaml").write_text("image: part.pgm\nresolution: 0.1\norigin: [3.0, -1.0, 0.0]\n")
+    g = load_ros_map(tmp_path / "part.yaml").navgrid
+    occupancy = (255 - part.astype(float)) / 255
+    occupied, free = occupancy > 0.65, occupancy < 0.196
+    assert occupied.sum() > 1000 and free.sum() > 20000
+    H = part.shape[0]
+
+    def world(r, c):
+        return 3.0 + (c + 0.5) * 0.1, -(-1.0 + (H - r - 0.5) * 0.1)
+
+    rng = np.random.default_rng(0)
+    cells = np.argwhere(occupied)
+    assert not any(g.is_navigable(*world(r, c)) for r, c in cells[rng.choice(len(cells), 400, replace=False)])
+    # the free pixels 0.2 m from anything else, in the largest piece they form (the grid keeps one piece)
+    n, labels = cv2.connectedComponents(
+        (cv2.erode(free.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0).astype(np.uint8)
+    )
+    largest = 1 + int(np.argmax(np.bincount(labels.ravel())[1:]))
+    clear = np.argwhere(labels == largest)
+    ok = [g.is_navigable(*world(r, c)) for r, c in clear[rng.choice(len(clear), 400, replace=False)]]
+    assert np.mean(ok) > 0.97, np.mean(ok)
+    assert 0.5 * free.sum() * 0.01 < g.navigable_area_m2 <= free.sum() * 0.01
