@@ -136,8 +136,8 @@ class Batcher:
 
         from perception.model import Binocular
 
-        from ..agent.navigator import ANSAgent
         from ..agent.components import DebitPerception, LearnedMapper
+        from ..agent.navigator import ANSAgent
 
         debit: dict[int, list] = {}
         mapper: dict[tuple, list] = {}

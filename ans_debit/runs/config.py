@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 from mapping.global_map import FUSIONS
 
 from ..agent.components import AGENT_KINDS, KINDS, AgentConfig, check_name
-from ..base.configtools import ConfigError, get_value, leaves
 from ..agent.goal_object import OBJECT_ESTIMATORS
+from ..base.configtools import ConfigError, get_value, leaves
 from ..sim.camera import CameraConfig
 from ..sim.motion import NOISE_MODELS, MotionConfig, OdometryConfig
 

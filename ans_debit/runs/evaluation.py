@@ -10,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import RunConfig
 from ..base.configtools import to_dict
-from .metrics import summarize
 from ..base.rundir import atomic_write_text, dumps, finite_or_none
+from .config import RunConfig
+from .metrics import summarize
 
 FALSE_SWITCH_VISIBILITY = 0.02
 """A switch is false when the true visibility v* at the switch step is below this (less than one of

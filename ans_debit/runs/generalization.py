@@ -32,10 +32,10 @@ import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from .config import RunConfig
 from ..base.configtools import with_value
 from ..base.errors import UserError
 from ..base.rundir import atomic_write_text, dumps
+from .config import RunConfig
 
 OOD_SEEDS = (50_000, 50_013)
 """``ood``: procedural seeds 50,000-50,013, in no split (``sim.scenes.split_of`` says "unassigned")."""
@@ -208,8 +208,8 @@ def run_report(
     exist are continued, so the same call again finishes an interrupted report."""
     from tqdm import tqdm
 
-    from .runner import run_episodes
     from ..sim.episodes import read_episodes
+    from .runner import run_episodes
 
     out = Path(out)
     for s in sets:

@@ -32,15 +32,15 @@ import numpy as np
 from tqdm import tqdm
 
 from ..agent.components import with_confirm_ratio
-from .config import ADDED_KEYS, CONFIG_VERSION, RunConfig, check
 from ..base.configtools import ConfigError, first_difference, from_dict, to_dict
-from .episode_sets import content_sha256, stratified_order, train_episodes
 from ..base.errors import Terminated, UserError, WorkerError, raise_if_stop_requested, uninterrupted
+from ..base.rundir import RunLock, atomic_write_text, dumps, finite_or_none, read_records
+from ..base.workers import beat
+from ..sim.episodes import Episode
+from .config import ADDED_KEYS, CONFIG_VERSION, RunConfig, check
+from .episode_sets import content_sha256, stratified_order, train_episodes
 from .evaluation import FALSE_SWITCH_VISIBILITY, Tracker, _object_error, write_summary
 from .metrics import episode_metrics
-from ..base.rundir import RunLock, atomic_write_text, dumps, finite_or_none, read_records
-from ..sim.episodes import Episode
-from ..base.workers import beat
 
 __all__ = ["RunConfig", "UserError", "resolve", "run_episodes", "run_one"]
 
@@ -371,8 +371,8 @@ def run_lockstep(cfg: RunConfig, todo, k: int, batcher=None) -> Iterator[dict]:
     """Run the episodes ``todo`` ((index, Episode), in order) K at a time in lockstep; yield their records in
     the order of ``todo`` (a finished episode's slot takes the next one at once; a record waits for those
     before it). Each episode has its own environment (``new_env``); ``batcher``: a ``batching.Batcher``."""
-    from .batching import Batcher
     from ..sim import scenes
+    from .batching import Batcher
 
     if k < 1:
         raise ValueError(f"batch size {k} is below 1")

@@ -13,11 +13,11 @@ import json
 import math
 from pathlib import Path
 
-from .config import ADDED_KEYS, RunConfig
 from ..base.configtools import first_difference, to_dict
 from ..base.errors import UserError
-from .evaluation import _num
 from ..base.rundir import RunLock, atomic_write_text, dumps
+from .config import ADDED_KEYS, RunConfig
+from .evaluation import _num
 from .runner import _execution_order, _is_empty, _prepare, chosen_ids, resolve, run_episodes
 
 # -------------------------------------------------------------------------------------- sweeps
@@ -426,9 +426,9 @@ def _check_meta(out_dir: Path, meta: dict) -> None:
 
 
 def _fork_job(job):
+    from ..sim.episodes import Episode
     from . import runner
     from .forking import run_forked_grid
-    from ..sim.episodes import Episode
 
     index, ep_dict, ts, key, values = job
     recs, st = run_forked_grid(runner._WORKER_CFG, ts, index, Episode.from_habitat(ep_dict), key, values)
@@ -455,10 +455,10 @@ def _run_forked_sweep(
 
     from ..base.configtools import with_value
     from ..base.errors import Terminated, WorkerError, raise_if_stop_requested, uninterrupted
+    from ..sim.meshio import SceneLoadError
     from .evaluation import write_summary
     from .forking import ForkStats, run_forked_grid, with_threshold
     from .runner import lost_worker, make_pool
-    from ..sim.meshio import SceneLoadError
 
     if workers < 1:
         raise UserError(f"--workers must be at least 1, not {workers}")
