@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from ans_debit.agent.components import AgentConfig, SwitchConfig
-from ans_debit.agent.navigator import ANSAgent, Mode, goal_point_from_t
+from ans_debit.agent.goal_switch import Mode, goal_point_from_t
+from ans_debit.agent.navigator import ANSAgent
 from ans_debit.runs.episode_sets import stratified_order
 from ans_debit.sim.envs import ImageNavEnv, shipped_episodes
 from ans_debit.sim.privileged import EnvPrivileged

@@ -8,7 +8,7 @@ import pytest
 
 from ans_debit.agent.belief import GoalBelief
 from ans_debit.agent.components import SwitchConfig
-from ans_debit.agent.navigator import Mode
+from ans_debit.agent.goal_switch import Mode
 from mapping.frames import GridSpec, Pose2D
 from perception.types import RPEV
 from planning.fmm import FORWARD, LEFT, RIGHT, STOP
@@ -70,34 +70,34 @@ def test_a_rejected_place_stays_empty_and_the_belief_grows_with_the_map():
 def test_the_evidence_rule_needs_more_than_one_sighting_and_forgets_a_lone_one():
     a = make(rule="evidence", evidence_level=2.0, evidence_miss=0.5)
     seen = np.zeros(a.map.spec.shape, bool)
-    a._evidence(P0, est(2.0, v=0.9), seen)  # one sighting: 0.9 < 2 T = 1.0
+    a.goal.evidence(P0, est(2.0, v=0.9), seen)  # one sighting: 0.9 < 2 T = 1.0
     assert a.mode == Mode.EXPLORE and a.switch_step is None
     everything = np.ones(a.map.spec.shape, bool)
     for _ in range(3):  # looking at it and seeing nothing (v = 0) fades it: 0.9 * 0.5^3
-        a._evidence(P0, est(2.0, v=0.0), everything)
+        a.goal.evidence(P0, est(2.0, v=0.0), everything)
     assert a.belief.peak()[0] == pytest.approx(0.9 * 0.125, rel=0.06)
-    a._evidence(P0, est(2.0, v=0.8), seen)  # a second sighting there: 0.11 + 0.8 < 1.0, not yet
+    a.goal.evidence(P0, est(2.0, v=0.8), seen)  # a second sighting there: 0.11 + 0.8 < 1.0, not yet
     assert a.mode == Mode.EXPLORE
     # two sightings in a row at the same place do: seek its peak, recorded as the switch step
     b = make(rule="evidence", evidence_level=2.0)
     b.step_i = 4
-    b._evidence(P0, est(2.0, v=0.6), seen)
-    b._evidence(P0, est(2.0, v=0.6), seen)
+    b.goal.evidence(P0, est(2.0, v=0.6), seen)
+    b.goal.evidence(P0, est(2.0, v=0.6), seen)
     assert b.mode == Mode.SEEK and b.switch_step == 4 and np.allclose(b.fused, [0.0, -2.0], atol=0.05)
     # T keeps its meaning: v == T is not a sighting
     c = make(rule="evidence", evidence_level=0.5)
-    c._evidence(P0, est(2.0, v=T), seen)
+    c.goal.evidence(P0, est(2.0, v=T), seen)
     assert c.belief.peak() == (0.0, None) and c.mode == Mode.EXPLORE
 
 
 def test_the_evidence_rule_falls_back_when_the_peak_fades():
     a = make(rule="evidence", evidence_level=1.0, evidence_release=0.5, evidence_miss=1.0)
     seen = np.zeros(a.map.spec.shape, bool)
-    a._evidence(P0, est(2.0, v=0.9), seen)
+    a.goal.evidence(P0, est(2.0, v=0.9), seen)
     assert a.mode == Mode.SEEK
-    a._evidence(P0, est(2.0, v=0.2), np.ones(a.map.spec.shape, bool))  # factor 1 - (1 - 0.4) = 0.4: 0.36 < 0.25?
+    a.goal.evidence(P0, est(2.0, v=0.2), np.ones(a.map.spec.shape, bool))  # factor 1 - (1 - 0.4) = 0.4: 0.36 < 0.25?
     assert a.mode == Mode.SEEK  # 0.36 >= 0.5 * 0.5
-    a._evidence(P0, est(2.0, v=0.2), np.ones(a.map.spec.shape, bool))  # 0.144 < 0.25
+    a.goal.evidence(P0, est(2.0, v=0.2), np.ones(a.map.spec.shape, bool))  # 0.144 < 0.25
     assert a.mode == Mode.EXPLORE and a.fused is None
 
 
@@ -105,7 +105,7 @@ def test_look_before_stop_turns_to_the_goal_heading_and_stops_only_on_confirmati
     # the goal camera 0.3 m ahead, looking to the agent's left (its forward axis is the agent's -x)
     left = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # R: goal forward (0,0,1) -> (-1,0,0)
     a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_ratio=0.6)
-    a._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
+    a.goal.switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
     a.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), left, 0.1)  # arriving: not seen from here
     assert _seek_at(a, P0) == LEFT and a.confirm["yaw"] == pytest.approx(math.pi / 2)
     pose = P0
@@ -117,17 +117,17 @@ def test_look_before_stop_turns_to_the_goal_heading_and_stops_only_on_confirmati
     assert _seek_at(a, pose) == STOP and a.mode == Mode.STOP
     # not confirmed: the place is rejected, exploring resumes, and an estimate there no longer switches
     b = make(confirm_stop=True, stop_distance_m=0.35, confirm_max_turns=2)
-    b._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
+    b.goal.switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
     b.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), left, 0.05)
     assert _seek_at(b, P0) == LEFT and _seek_at(b, Pose2D(0.0, 0.0, 0.17)) == LEFT
     assert _seek_at(b, Pose2D(0.0, 0.0, 0.35)) is None  # two turns spent, best v 0.05 < 0.6 T
     assert b.mode == Mode.EXPLORE and b.rejections == 1 and b.fused is None
-    b._switch(P0, RPEV(np.array([0.0, 0.0, 0.4]), left, 0.9))
+    b.goal.switch(P0, RPEV(np.array([0.0, 0.0, 0.4]), left, 0.9))
     assert b.mode == Mode.EXPLORE and b.switch_step == 0
     # a goal heading to the right turns right
     right = left.T
     c = make(confirm_stop=True, stop_distance_m=0.35)
-    c._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), right, 0.9))
+    c.goal.switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), right, 0.9))
     c.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), right, 0.1)
     assert _seek_at(c, P0) == RIGHT
 
@@ -139,7 +139,7 @@ def test_a_weak_near_view_stops_only_with_a_confirm_ratio_below_one(ratio, stops
     left = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
     extra = {} if ratio is None else {"confirm_ratio": ratio}
     a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_max_turns=2, **extra)
-    a._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
+    a.goal.switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
     a.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), left, 0.45)
     assert _seek_at(a, P0) == LEFT and _seek_at(a, Pose2D(0.0, 0.0, 0.17)) == LEFT
     out = _seek_at(a, Pose2D(0.0, 0.0, 0.35))  # two turns spent
@@ -157,7 +157,7 @@ def test_with_confirm_facing_only_a_view_facing_the_goal_heading_confirms(facing
     left = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
     for facing_v, stops in ((0.4, False), (0.9, True)):
         a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_facing=facing)
-        a._switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
+        a.goal.switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
         a.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9)  # on arrival: v > T, near, facing away
         out = _seek_at(a, P0)
         if not facing:
@@ -178,7 +178,7 @@ def test_with_confirm_approach_a_confirmed_goal_farther_on_is_walked_to_before_s
     STOPs where it stands; with ``confirm_approach`` it walks forward to that estimate (no second look: the
     views on the way are ignored) and STOPs there."""
     a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_approach=approach)
-    a._switch(P0, est(0.3))
+    a.goal.switch(P0, est(0.3))
     a.last_rpev = est(0.8)  # facing the goal's heading (R = I): no turn needed
     out = _seek_at(a, P0)
     if not approach:
@@ -242,7 +242,7 @@ def test_an_unreachable_peak_is_forgotten_so_the_agent_does_not_switch_straight_
     sightings may build it again), else its peak would switch back at the next step, for the whole episode."""
     a = make(rule="evidence", evidence_level=1.0, unreachable_steps=3)
     seen = np.zeros(a.map.spec.shape, bool)
-    a._evidence(P0, est(2.0, v=0.9), seen)
+    a.goal.evidence(P0, est(2.0, v=0.9), seen)
     assert a.mode == Mode.SEEK
     gr, gc = a.map.spec.world_to_cell(0.0, -2.0)
     a.map.data[0, gr - 8 : gr + 9, gc - 8 : gc + 9] = 1.0  # a box of obstacles around the goal
@@ -250,8 +250,8 @@ def test_an_unreachable_peak_is_forgotten_so_the_agent_does_not_switch_straight_
     for _ in range(2):
         assert _seek_at(a, P0) is not None and a.mode == Mode.SEEK
     assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE
-    a._evidence(P0, est(2.0, v=0.0), seen)  # nothing new seen: no switch back
+    a.goal.evidence(P0, est(2.0, v=0.0), seen)  # nothing new seen: no switch back
     assert a.mode == Mode.EXPLORE and a.belief.peak()[0] < 1.0 * T  # only the bump's tail is left
     assert not a.belief.rejected.any()  # not rejected for good: a new sighting there counts again
-    a._evidence(P0, est(2.0, v=0.9), seen)
+    a.goal.evidence(P0, est(2.0, v=0.9), seen)
     assert a.mode == Mode.SEEK

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from ans_debit.agent.components import AgentConfig, SwitchConfig
-from ans_debit.agent.navigator import ANSAgent, Mode, goal_point_from_t
+from ans_debit.agent.goal_switch import Mode, goal_point_from_t
+from ans_debit.agent.navigator import ANSAgent
 from mapping.frames import Pose2D
 from perception.types import RPEV
 from planning.fmm import STOP
@@ -43,55 +44,55 @@ def test_goal_point_is_forward_and_right_of_the_pose():
 
 def test_first_estimate_above_t_switches_and_is_recorded():
     a = make()
-    a._switch(P0, est(2.0, v=T))  # v == T is not above T
+    a.goal.switch(P0, est(2.0, v=T))  # v == T is not above T
     assert a.mode == Mode.EXPLORE and a.fused is None and a.since_support == 1
     a.step_i = 7
-    a._switch(P0, est(2.0, v=T + 0.01))
+    a.goal.switch(P0, est(2.0, v=T + 0.01))
     assert a.mode == Mode.SEEK and a.switch_step == 7 and a.since_support == 0
     assert np.allclose(a.fused, [0.0, -2.0]) and a.fused_w == pytest.approx(T + 0.01)
 
 
 def test_fusion_is_v_weighted_and_gates_outliers():
     a = make(gate_m=1.5)
-    a._switch(P0, est(2.0, v=0.6))
-    a._switch(P0, est(3.0, v=0.9))  # 1 m away: within the gate, full weight
+    a.goal.switch(P0, est(2.0, v=0.6))
+    a.goal.switch(P0, est(3.0, v=0.9))  # 1 m away: within the gate, full weight
     expect = (0.6 * -2.0 + 0.9 * -3.0) / 1.5
     assert np.allclose(a.fused, [0.0, expect]) and a.fused_w == pytest.approx(1.5)
-    a._switch(P0, est(9.0, v=1.0))  # far outlier: a tenth of its weight
+    a.goal.switch(P0, est(9.0, v=1.0))  # far outlier: a tenth of its weight
     expect2 = (expect * 1.5 + -9.0 * 0.1) / 1.6
     assert np.allclose(a.fused, [0.0, expect2]) and a.fused_w == pytest.approx(1.6)
 
 
 def test_the_latch_keeps_fusing_above_release_ratio_times_t():
     a = make(release_ratio=0.8)
-    a._switch(P0, est(2.0, v=0.9))
-    a._switch(P0, est(2.0, right=1.0, v=0.45))  # 0.45 > 0.8 * 0.5 = 0.4: still fused
+    a.goal.switch(P0, est(2.0, v=0.9))
+    a.goal.switch(P0, est(2.0, right=1.0, v=0.45))  # 0.45 > 0.8 * 0.5 = 0.4: still fused
     assert a.fused_w == pytest.approx(1.35) and a.since_support == 0 and a.mode == Mode.SEEK
-    a._switch(P0, est(2.0, right=1.0, v=0.39))  # below the release level: not fused
+    a.goal.switch(P0, est(2.0, right=1.0, v=0.39))  # below the release level: not fused
     assert a.fused_w == pytest.approx(1.35) and a.since_support == 1 and a.mode == Mode.SEEK
     a.mode = Mode.EXPLORE  # once exploring again, only v > T switches
-    a._switch(P0, est(2.0, v=0.45))
+    a.goal.switch(P0, est(2.0, v=0.45))
     assert a.mode == Mode.EXPLORE and a.since_support == 2
 
 
 def test_a_zero_visibility_estimate_above_a_zero_threshold_has_a_floor_weight():
     a = ANSAgent(AgentConfig(mapper="depth", pose="odometry", perception="none", switch=SwitchConfig(threshold=0.0)))
     a.reset(0)
-    a._switch(P0, est(2.0, v=1e-6))
+    a.goal.switch(P0, est(2.0, v=1e-6))
     assert a.mode == Mode.SEEK and a.fused_w == pytest.approx(1e-3)
 
 
 def _seek_at(a, pose):
     a.map.mark_agent(pose)
-    return a._seek(pose, a._cell(pose))
+    return a.goal.seek(pose, a._cell(pose))
 
 
 def test_stop_when_the_fused_goal_is_reached():
     a = make(stop_distance_m=0.35)
-    a._switch(P0, est(0.3))  # 0.3 m ahead: the planner distance is below 0.35 m
+    a.goal.switch(P0, est(0.3))  # 0.3 m ahead: the planner distance is below 0.35 m
     assert _seek_at(a, P0) == STOP and a.mode == Mode.STOP
     b = make(stop_distance_m=0.35)
-    b._switch(P0, est(2.0))
+    b.goal.switch(P0, est(2.0))
     action = _seek_at(b, P0)
     assert action != STOP and b.mode == Mode.SEEK and b.last_plan.reachable
     assert b.last_plan.distance_cells * 0.05 == pytest.approx(2.0, abs=0.2)
@@ -100,14 +101,14 @@ def test_stop_when_the_fused_goal_is_reached():
 def test_by_default_the_agent_looks_before_it_stops():
     a = ANSAgent(AgentConfig(mapper="depth", pose="odometry", perception="none", switch=SwitchConfig(threshold=T)))
     a.reset(0)
-    a._switch(P0, est(0.3))  # arrived, as in the test above: the default agent looks instead of stopping,
+    a.goal.switch(P0, est(0.3))  # arrived, as in the test above: the default agent looks instead of stopping,
     # and with no detector view to confirm the goal it rejects the place and explores again
     assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE and len(a.belief.rejected_points) == 1
 
 
 def test_an_unreachable_goal_falls_back_to_exploring_after_n_plans():
     a = make(unreachable_steps=3)
-    a._switch(P0, est(2.0))
+    a.goal.switch(P0, est(2.0))
     gr, gc = a.map.spec.world_to_cell(0.0, -2.0)
     a.map.data[0, gr - 8 : gr + 9, gc - 8 : gc + 9] = 1.0  # a box of obstacles around the goal
     a.map.data[0, gr - 3 : gr + 4, gc - 3 : gc + 4] = 0.0
@@ -118,23 +119,23 @@ def test_an_unreachable_goal_falls_back_to_exploring_after_n_plans():
 
 def test_a_stale_estimate_near_the_agent_falls_back():
     a = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
-    a._switch(P0, est(0.8))
+    a.goal.switch(P0, est(0.8))
     a.since_support = 5
     assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE  # 0.8 m away and unsupported for 5 steps
     b = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
-    b._switch(P0, est(1.6))
+    b.goal.switch(P0, est(1.6))
     b.since_support = 5
     assert _seek_at(b, P0) is not None and b.mode == Mode.SEEK  # farther than the stale radius: keep going
     c = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
-    c._switch(P0, est(0.8))
+    c.goal.switch(P0, est(0.8))
     c.since_support = 4
     assert _seek_at(c, P0) is not None and c.mode == Mode.SEEK  # not stale yet
     d = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
-    d._switch(P0, est(0.8))
+    d.goal.switch(P0, est(0.8))
     d.since_support = 9  # unsupported for longer than stale_steps (while it was still far, say)
     assert _seek_at(d, P0) is None and d.mode == Mode.EXPLORE
     e = make(stale_steps=5, stale_radius_m=1.0, stop_distance_m=0.1)
-    e._switch(P0, est(1.0))
+    e.goal.switch(P0, est(1.0))
     e.since_support = 5
     assert _seek_at(e, P0) is not None and e.mode == Mode.SEEK  # exactly at the stale radius: not inside it
 
@@ -167,7 +168,7 @@ def test_goal_cells_are_a_disk_centred_on_the_fused_point():
     k = a.config.planner.goal_radius_cells
     for xz in [(0.0, -2.0), (1.3, 0.45), (-0.7, 2.2)]:
         r, c = a.map.spec.world_to_cell(*xz)
-        cells = a._goal_cells(xz)
+        cells = a.goal.goal_cells(xz)
         assert cells.mean(0).tolist() == [r, c]  # symmetric about the point's cell
         assert (np.abs(cells - [r, c]) <= k).all() and [r, c] in cells.tolist()
         assert len(cells) == int(((np.arange(-k, k + 1)[:, None] ** 2 + np.arange(-k, k + 1) ** 2) <= k * k + k).sum())
@@ -179,7 +180,7 @@ def test_a_reachable_goal_behind_a_wall_stops_only_within_half_the_stop_distance
     # wide between the agent and the goal makes the path much longer than 1 m
     a = make(stop_distance_m=1.0)
     pose = Pose2D(0.5, 1.5, 0.0)  # off the origin, so that x and z both enter the distance
-    a._switch(pose, est(ahead))
+    a.goal.switch(pose, est(ahead))
     ar, ac = a.map.spec.world_to_cell(pose.x, pose.z)
     a.map.data[0, ar - 5 : ar - 3, ac - 40 : ac + 41] = 1.0
     action = _seek_at(a, pose)
@@ -191,7 +192,7 @@ def test_a_reachable_goal_behind_a_wall_stops_only_within_half_the_stop_distance
 def test_an_unreachable_goal_stops_within_the_stop_distance(ahead, stops):
     a = make(stop_distance_m=0.4, unreachable_steps=100)
     pose = Pose2D(-1.0, 0.7, 0.0)
-    a._switch(pose, est(ahead))
+    a.goal.switch(pose, est(ahead))
     gr, gc = a.map.spec.world_to_cell(*a.fused)
     a.map.data[0, gr - 2 : gr + 3, gc - 2 : gc + 3] = 1.0  # the goal inside an obstacle: unreachable
     action = _seek_at(a, pose)
@@ -201,26 +202,26 @@ def test_an_unreachable_goal_stops_within_the_stop_distance(ahead, stops):
 
 def test_after_a_fall_back_new_estimates_fuse_from_scratch():
     a = make(unreachable_steps=1)
-    a._switch(P0, est(2.0))
+    a.goal.switch(P0, est(2.0))
     gr, gc = a.map.spec.world_to_cell(0.0, -2.0)
     a.map.data[0, gr - 8 : gr + 9, gc - 8 : gc + 9] = 1.0
     a.map.data[0, gr - 3 : gr + 4, gc - 3 : gc + 4] = 0.0
     assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE and a.fused_w == 0.0
-    a._switch(P0, est(1.0, right=1.0, v=0.8))
-    a._switch(P0, est(1.0, right=2.0, v=0.6))
+    a.goal.switch(P0, est(1.0, right=1.0, v=0.8))
+    a.goal.switch(P0, est(1.0, right=2.0, v=0.6))
     assert a.fused_w == pytest.approx(1.4) and np.allclose(a.fused, [(0.8 * 1.0 + 0.6 * 2.0) / 1.4, -1.0])
 
 
 def test_an_estimate_exactly_at_the_gate_keeps_its_weight():
     a = make(gate_m=1.0)
-    a._switch(P0, est(2.0, v=0.5 + 0.25))
-    a._switch(P0, est(3.0, v=0.5 + 0.25))  # exactly 1.0 m from the fused point: not beyond the gate
+    a.goal.switch(P0, est(2.0, v=0.5 + 0.25))
+    a.goal.switch(P0, est(3.0, v=0.5 + 0.25))  # exactly 1.0 m from the fused point: not beyond the gate
     assert a.fused_w == pytest.approx(1.5)
 
 
 def test_the_unreachable_count_restarts_after_a_reachable_plan():
     a = make(unreachable_steps=3)
-    a._switch(P0, est(2.0))
+    a.goal.switch(P0, est(2.0))
     assert _seek_at(a, P0) is not None and a.unreachable == 0  # reachable
     gr, gc = a.map.spec.world_to_cell(0.0, -2.0)
     a.map.data[0, gr - 8 : gr + 9, gc - 8 : gc + 9] = 1.0  # now boxed in
@@ -234,7 +235,7 @@ def test_seeking_passes_the_visited_cells_to_the_planner():
     """A wall whose dilation closes its one-cell gap: the goal beyond is reachable only through cells the
     agent has visited (forced free)."""
     a = make()
-    a._switch(P0, est(2.0))
+    a.goal.switch(P0, est(2.0))
     r, c = a.map.spec.world_to_cell(0.0, -1.0)
     a.map.data[0, r, :] = 1.0
     a.map.data[0, r, c] = 0.0
