@@ -14,7 +14,7 @@ The belief is a layer over the global map's cells (``GridSpec``; it grows with t
   kept at zero for the rest of the episode.
 
 The agent seeks the belief's peak once it reaches ``level`` (``evidence_level * T``) and falls back to
-exploring when the peak drops below ``release`` times that level (``ans_debit.agent.navigator``).
+exploring when the peak drops below ``release`` times that level (``ans_debit.agent.goal_switch``).
 """
 
 from __future__ import annotations

@@ -56,7 +56,7 @@ AGENT_KINDS = ("ans", "shortest-path")
 # ------------------------------------------------------------------------------------------ configs
 @dataclass(frozen=True)
 class SwitchConfig:
-    """The explore -> seek switch (``ans_debit.agent.navigator``)."""
+    """The explore -> seek switch (``ans_debit.agent.goal_switch``)."""
 
     threshold: float = 0.5
     """T: the first estimate with v > T switches to seek."""
