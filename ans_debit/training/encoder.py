@@ -31,6 +31,9 @@ finished run (and the runs it started from) into a shipped checkpoint with its c
 Scale-out: ``--device cuda``; under ``torchrun`` (WORLD_SIZE > 1) each process trains on its share of every
 batch with DistributedDataParallel (gloo on CPU, nccl on GPU); rank 0 writes the files, and every rank
 writes ``weights-rank<r>.sha256`` at the end so that the ranks can be checked to agree.
+
+The run directory, its resume and the loop around the step are the trainers' common ones
+(``ans_debit.training.scaffold``); this module holds the data, the model and the step.
 """
 
 from __future__ import annotations
@@ -40,15 +43,15 @@ import hashlib
 import json
 import os
 import time
-from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..base.errors import Terminated, UserError, WorkerError, raise_if_stop_requested
+from ..base.errors import UserError
 from ..base.rundir import file_sha
 from .pairs import PoolConfig
+from .scaffold import TrainingRun, hardware, run_steps
 
 
 @dataclass(frozen=True)
@@ -193,51 +196,6 @@ def label_group(pool, members: np.ndarray) -> np.ndarray:
         corr = correspondence(*view(o), *view(q))
         rows.append((*rp.t, *rp.R.reshape(-1), vis[(q, o)].v, *vis[(o, q)].patches.reshape(-1), *corr))
     return np.array(rows, np.float32)
-
-
-class ChunkStream:
-    """Chunks in order, rendered ``prefetch`` ahead by ``workers`` processes (module docstring): chunk c is
-    ``job((task, seed, c, asdict(data)))`` (``_chunk_job`` here; the mapper and pose trainers give theirs)."""
-
-    def __init__(self, task: str, seed: int, data, first_chunk: int = 0, job=None):
-        from ..base.workers import OrderedPool, worker_signals
-
-        self.task, self.seed, self.data = task, seed, data
-        self.job = job or _chunk_job
-        self.next_chunk = first_chunk
-        self.pool = (
-            OrderedPool(data.workers, initializer=worker_signals, describe=lambda a: f"training chunk {a[2]}")
-            if data.workers > 0
-            else None
-        )
-        self.ready: deque = deque()
-        self.waited_s = 0.0
-        for _ in range(data.prefetch):
-            self._submit()
-
-    def _submit(self):
-        args = (self.task, self.seed, self.next_chunk, asdict(self.data))
-        if self.pool:
-            self.pool.submit(self.job, args)
-        else:
-            self.ready.append(self.job(args))
-        self.next_chunk += 1
-
-    def get(self) -> dict:
-        t = time.perf_counter()
-        out = self.pool.get() if self.pool else self.ready.popleft()
-        self.waited_s += time.perf_counter() - t
-        self._submit()
-        return out
-
-    def close(self):
-        if self.pool is not None:
-            self.pool.close()
-
-
-def lost_renderer(e: WorkerError, step: int, out: Path) -> WorkerError:
-    """The one-line error of a training run that lost a rendering worker: the state is saved, go on."""
-    return WorkerError(f"{e}; the train state at step {step} is saved in '{out}': continue with --resume")
 
 
 def to_tensor(rgb: np.ndarray):
@@ -427,51 +385,6 @@ def evaluate_model(model, task: str, val: dict, tau: float) -> dict:
 
 
 # ------------------------------------------------------------------------------------------ a run
-def _append_csv(path: Path, row: dict) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow({k: ("" if v is None else v) for k, v in row.items()})
-        f.flush()
-
-
-def _truncate_csv(path: Path, step: int) -> None:
-    """Drop the rows after ``step`` (a resumed run writes them again)."""
-    if not path.exists():
-        return
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
-        return
-    keep = [r for r in rows if int(r["step"]) <= step]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(keep)
-
-
-def hardware(device: str = "cpu") -> dict:
-    """What a run ran on: CPU model, cores, torch version, and the GPU where there is one."""
-    import platform
-
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    doc = {"cpu": cpu, "cores": os.cpu_count(), "torch": torch.__version__, "device": device}
-    if device.startswith("cuda") and torch.cuda.is_available():
-        doc["gpu"] = torch.cuda.get_device_name(0)
-    return doc
-
-
 def seconds_from_log(path: Path) -> float:
     """Training seconds of a run as its log.csv has them (every 10 steps: pairs / pairs_per_s); for runs
     whose state does not record them."""
@@ -565,13 +478,10 @@ def train(
     """Run (or continue) a training run in ``out`` (module docstring); returns the final evaluation.
     ``command`` (the command line) is appended to ``commands.txt``."""
     import torch
-    from tqdm import tqdm
 
     from perception.checkpoints import save
-    from perception.train import freeze, load_state, make_optimizer, save_state, train_step
+    from perception.train import freeze, make_optimizer, train_step
     from viz.figures import training_curves
-
-    from ..base.rundir import RunLock, atomic_write_text, dumps
 
     try:
         cfg = cfg.check()
@@ -595,131 +505,60 @@ def train(
         dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
     out = Path(out)
     doc = {"train": asdict(cfg), "data": asdict(data)}
-    cfg_path, state_path = out / "config.json", out / "state.safetensors"
-    if rank == 0:
-        if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not resume:
-            raise UserError(f"training directory '{out}' already exists; pass --resume or choose another --out")
-        out.mkdir(parents=True, exist_ok=True)
-    lock = RunLock(out) if rank == 0 else None
-    if lock:
-        lock.__enter__()
-    try:
-        if cfg_path.exists():
-            d = resume_difference(json.loads(cfg_path.read_text()), json.loads(dumps(doc)))
-            if d is not None:
-                raise UserError(
-                    f"--resume: '{cfg_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} "
-                    f"there, {json.dumps(d[2])} now"
-                )
-        elif rank == 0:
-            atomic_write_text(cfg_path, dumps(doc, indent=2) + "\n")
-            if cfg.init:
-                # what the run started from, as it was then: the file at that path may be replaced later
-                # (a shipped checkpoint overwritten by this run's own export), its card with it
-                atomic_write_text(out / "init.json", dumps(init_record(cfg.init), indent=2) + "\n")
-        if rank == 0 and command:
-            with open(out / "commands.txt", "a") as fh:
-                fh.write(command + "\n")
+    init = (lambda: init_record(cfg.init)) if cfg.init else None
+    with TrainingRun(out, doc, resume, command, resume_difference, init, rank) as run:
         torch.manual_seed(cfg.seed)
         model = build_model(cfg).to(cfg.device)
         freeze(model, cfg)
         opt = make_optimizer(model, cfg)
-        step, seconds_before = 0, 0.0
-        if resume and state_path.exists():
-            meta = load_state(state_path, model, opt)
-            step = int(meta["step"])
-            seconds_before = float(meta.get("train_seconds", -1.0))
-            if seconds_before < 0:  # a state from before the trainer recorded its seconds
-                seconds_before = seconds_from_log(out / "log.csv") if rank == 0 else 0.0
-            if rank == 0:
-                _truncate_csv(out / "log.csv", step)
-                _truncate_csv(out / "eval.csv", step)
+        step = run.restore(model, opt, seconds_from_log)
         net = model
         if world > 1:
             from torch.nn.parallel import DistributedDataParallel
 
             net = DistributedDataParallel(model)
         val = val_data(cfg.task, data, cfg.seed) if rank == 0 else None
-        first = max(0, step // data.steps_per_chunk - data.mix_chunks + 1)
-        stream = ChunkStream(cfg.task, cfg.seed, data, first_chunk=first)
-        recent: deque = deque(maxlen=data.mix_chunks)
-        loaded = first - 1
-        chunk, chunk_id = None, None
-        bar = tqdm(
-            total=cfg.steps,
-            initial=step,
+
+        def one_step(chunk, step):
+            batch = make_batch(
+                cfg.task,
+                chunk,
+                step,
+                cfg.seed,
+                cfg.batch_size,
+                cfg.mask_ratio,
+                model.config.num_patches,
+                rank,
+                world,
+                data.balance_v,
+            )
+            batch = {k: v.to(cfg.device) for k, v in batch.items()}
+            logs = train_step(net, opt, batch, step, cfg, model.config.patch_size)
+            return {k: round(v, 6) for k, v in logs.items()}, logs["loss"]
+
+        def snapshot(step, extra):
+            snap = out / "snapshots" / f"step-{step:07d}.safetensors"
+            snap.parent.mkdir(exist_ok=True)
+            save(model, snap, {"train": asdict(cfg), "steps": step, "pairs_seen": step * per_step, **extra})
+
+        step, result, extra = run_steps(
+            run,
+            cfg,
+            data,
+            cfg.task,
+            _chunk_job,
+            one_step,
+            lambda: evaluate_model(model, cfg.task, val, cfg.tau),
+            model,
+            opt,
+            step,
+            merge=merge_chunks,
+            rate_name="pairs",
+            per_step=per_step,
             desc=f"train {cfg.task}",
-            unit="step",
-            disable=(None if show_progress else True) if rank == 0 else True,
+            bar_disable=None if show_progress else True,
+            snapshot=snapshot,
         )
-        t_last, pairs_since, wait_before = time.perf_counter(), 0, 0.0
-        t_start = t_last
-
-        def extra() -> dict:
-            return {"train_seconds": round(seconds_before + time.perf_counter() - t_start, 2)}
-
-        result: dict = {}
-        try:
-            while step < cfg.steps:
-                if chunk_id != step // data.steps_per_chunk:
-                    chunk_id = step // data.steps_per_chunk
-                    while loaded < chunk_id:  # the same chunks in the mix wherever a run was resumed
-                        recent.append(stream.get())
-                        loaded += 1
-                    chunk = merge_chunks(recent)
-                batch = make_batch(
-                    cfg.task,
-                    chunk,
-                    step,
-                    cfg.seed,
-                    cfg.batch_size,
-                    cfg.mask_ratio,
-                    model.config.num_patches,
-                    rank,
-                    world,
-                    data.balance_v,
-                )
-                batch = {k: v.to(cfg.device) for k, v in batch.items()}
-                logs = train_step(net, opt, batch, step, cfg, model.config.patch_size)
-                step += 1
-                pairs_since += per_step
-                bar.update(1)
-                bar.set_postfix(loss=f"{logs['loss']:.4f}")
-                if rank == 0 and (step % 10 == 0 or step == cfg.steps):
-                    now = time.perf_counter()
-                    waited = stream.waited_s - wait_before
-                    _append_csv(
-                        out / "log.csv",
-                        {
-                            "step": step,
-                            **{k: round(v, 6) for k, v in logs.items()},
-                            "pairs_per_s": round(pairs_since / (now - t_last), 2),
-                            "wait_fraction": round(waited / (now - t_last), 4),
-                        },
-                    )
-                    t_last, pairs_since, wait_before = now, 0, stream.waited_s
-                if rank == 0 and (step % cfg.eval_every == 0 or step == cfg.steps):
-                    result = {"step": step, **evaluate_model(model, cfg.task, val, cfg.tau)}
-                    _append_csv(out / "eval.csv", result)
-                if step % cfg.ckpt_every == 0 or step == cfg.steps:
-                    if rank == 0:
-                        save_state(state_path, model, opt, step, extra())
-                if rank == 0 and cfg.snapshot_every and step % cfg.snapshot_every == 0:
-                    snap = out / "snapshots" / f"step-{step:07d}.safetensors"
-                    snap.parent.mkdir(exist_ok=True)
-                    save(model, snap, {"train": asdict(cfg), "steps": step, "pairs_seen": step * per_step, **extra()})
-                raise_if_stop_requested()
-        except (KeyboardInterrupt, Terminated):
-            if rank == 0:
-                save_state(state_path, model, opt, step, extra())
-            raise
-        except WorkerError as e:
-            if rank == 0:
-                save_state(state_path, model, opt, step, extra())
-            raise lost_renderer(e, step, out) from None
-        finally:
-            stream.close()
-            bar.close()
         if rank == 0:
             meta = {
                 "train": asdict(cfg),
@@ -736,9 +575,6 @@ def train(
         if world > 1:
             (out / f"weights-rank{rank}.sha256").write_text(weights_sha256(model) + "\n")
         return result
-    finally:
-        if lock:
-            lock.__exit__(None, None, None)
 
 
 def resume_difference(old: dict, now: dict) -> tuple[str, object, object] | None:

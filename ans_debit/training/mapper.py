@@ -24,13 +24,12 @@ from __future__ import annotations
 import json
 import math
 import time
-from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from ..base.errors import Terminated, UserError, WorkerError, raise_if_stop_requested
+from ..base.errors import UserError
 from .pairs import PoolConfig
 
 
@@ -214,7 +213,7 @@ def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0, files: tuple[
 
 
 def _chunk_job(args) -> dict:
-    _, seed, c, data_dict = args  # training.encoder.ChunkStream's arguments: (task, seed, chunk, data)
+    _, seed, c, data_dict = args  # training.scaffold.ChunkStream's arguments: (task, seed, chunk, data)
     data = MapperDataConfig(**data_dict)
     parts = [
         frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]), data.extra_labels)
@@ -343,123 +342,67 @@ def supervised_run(
     command: str | None = None,
     init: dict | None = None,
 ) -> dict:
-    """The loop that ``train mapper`` and ``train pose`` share (checked ``cfg``, the data config ``data``):
-    the run directory (config.json checked against the stored one on ``--resume``, commands.txt), the
-    model and optimiser from ``build()`` after seeding torch, the train state, the chunks of ``job``
-    rendered by worker processes (``training.encoder.ChunkStream``) and mixed over ``data.mix_chunks``, batch k
-    from ``make_batch(chunk, k)`` with its dropout seeded by (``salt``, seed, k), ``loss_fn(model, batch) ->
-    (loss, parts)``, the log, ``evaluate(model, val)`` every ``eval_every`` steps on ``make_val()``,
-    checkpoints, and the final model (``mapping.checkpoints.save_model`` with kind ``task``) and curves.
-    ``init``: the record of the checkpoint the run starts from (``init_record``), written to ``init.json``
-    when the run begins."""
+    """The step that ``train mapper`` and ``train pose`` share (checked ``cfg``, the data config ``data``), in
+    the trainers' common run (``training.scaffold``): the model and optimiser from ``build()`` after seeding
+    torch, the chunks of ``job``, batch k from ``make_batch(chunk, k)`` with its dropout seeded by (``salt``,
+    seed, k), ``loss_fn(model, batch) -> (loss, parts)``, AdamW's step on the clipped gradient,
+    ``evaluate(model, val)`` on ``make_val()``, and the final model (``mapping.checkpoints.save_model`` with
+    kind ``task``) and curves. ``init``: the record of the checkpoint the run starts from (``init_record``)."""
     import torch
-    from tqdm import tqdm
 
     from mapping.checkpoints import save_model
-    from perception.train import load_state, save_state
     from viz.figures import training_curves
 
-    from ..base.rundir import RunLock, atomic_write_text, dumps
-    from .encoder import ChunkStream, _append_csv, _truncate_csv, hardware, lost_renderer, resume_difference
+    from .encoder import resume_difference
+    from .scaffold import TrainingRun, hardware, run_steps
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     out = Path(out)
     doc = {"train": {"task": task, **asdict(cfg)}, "data": asdict(data)}
-    cfg_path, state_path = out / "config.json", out / "state.safetensors"
-    if out.exists() and any(p.name != ".lock" for p in out.iterdir()) and not resume:
-        raise UserError(f"training directory '{out}' already exists; pass --resume or choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    with RunLock(out):
-        if cfg_path.exists():
-            d = resume_difference(json.loads(cfg_path.read_text()), json.loads(dumps(doc)))
-            if d is not None:
-                raise UserError(
-                    f"--resume: '{cfg_path}' was made with other settings: {d[0]} is {json.dumps(d[1])} "
-                    f"there, {json.dumps(d[2])} now"
-                )
-        else:
-            atomic_write_text(cfg_path, dumps(doc, indent=2) + "\n")
-            if init is not None:
-                atomic_write_text(out / "init.json", dumps(init, indent=2) + "\n")
-        if command:
-            with open(out / "commands.txt", "a") as fh:
-                fh.write(command + "\n")
+    with TrainingRun(out, doc, resume, command, resume_difference, init) as run:
         torch.manual_seed(cfg.seed)
         model, opt = build()
-        step, seconds_before = 0, 0.0
-        if resume and state_path.exists():
-            meta = load_state(state_path, model, opt)
-            step, seconds_before = int(meta["step"]), float(meta.get("train_seconds", 0.0))
-            _truncate_csv(out / "log.csv", step)
-            _truncate_csv(out / "eval.csv", step)
+        step = run.restore(model, opt)
         val = make_val()
-        first = max(0, step // data.steps_per_chunk - data.mix_chunks + 1)
-        stream = ChunkStream(task, cfg.seed, data, first_chunk=first, job=job)
-        recent: deque = deque(maxlen=data.mix_chunks)
-        loaded, chunk, chunk_id = first - 1, None, None
-        bar = tqdm(total=cfg.steps, initial=step, desc=f"train {title}", unit="step", disable=not show_progress)
-        t_last, seen_since, wait_before = time.perf_counter(), 0, 0.0
-        t_start = t_last
 
-        def extra() -> dict:
-            return {"train_seconds": round(seconds_before + time.perf_counter() - t_start, 2)}
+        def one_step(chunk, step):
+            batch = {k: v.to(cfg.device) for k, v in make_batch(chunk, step).items()}
+            model.train()
+            torch.manual_seed(int(np.random.SeedSequence([salt, cfg.seed, step]).generate_state(1)[0]))
+            for g in opt.param_groups:
+                g["lr"] = get_lr(step, cfg)
+            loss, parts = loss_fn(model, batch)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            loss_value = float(loss.detach())
+            figures = {
+                "loss": round(loss_value, 6),
+                **{k: round(v, 6) for k, v in parts.items()},
+                "grad_norm": round(float(gn), 6),
+                "lr": get_lr(step, cfg),
+            }
+            return figures, loss_value
 
-        result: dict = {}
-        try:
-            while step < cfg.steps:
-                if chunk_id != step // data.steps_per_chunk:
-                    chunk_id = step // data.steps_per_chunk
-                    while loaded < chunk_id:
-                        recent.append(stream.get())
-                        loaded += 1
-                    chunk = {k: np.concatenate([c[k] for c in recent]) for k in recent[0]}
-                batch = {k: v.to(cfg.device) for k, v in make_batch(chunk, step).items()}
-                model.train()
-                torch.manual_seed(int(np.random.SeedSequence([salt, cfg.seed, step]).generate_state(1)[0]))
-                for g in opt.param_groups:
-                    g["lr"] = get_lr(step, cfg)
-                loss, parts = loss_fn(model, batch)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                opt.step()
-                step += 1
-                seen_since += cfg.batch_size
-                bar.update(1)
-                loss_value = float(loss.detach())
-                bar.set_postfix(loss=f"{loss_value:.4f}")
-                if step % 10 == 0 or step == cfg.steps:
-                    now = time.perf_counter()
-                    waited = stream.waited_s - wait_before
-                    _append_csv(
-                        out / "log.csv",
-                        {
-                            "step": step,
-                            "loss": round(loss_value, 6),
-                            **{k: round(v, 6) for k, v in parts.items()},
-                            "grad_norm": round(float(gn), 6),
-                            "lr": get_lr(step - 1, cfg),
-                            f"{rate_name}_per_s": round(seen_since / (now - t_last), 2),
-                            "wait_fraction": round(waited / (now - t_last), 4),
-                        },
-                    )
-                    t_last, seen_since, wait_before = now, 0, stream.waited_s
-                if step % cfg.eval_every == 0 or step == cfg.steps:
-                    result = {"step": step, **evaluate(model, val)}
-                    _append_csv(out / "eval.csv", result)
-                if step % cfg.ckpt_every == 0 or step == cfg.steps:
-                    save_state(state_path, model, opt, step, extra())
-                raise_if_stop_requested()
-        except (KeyboardInterrupt, Terminated):
-            save_state(state_path, model, opt, step, extra())
-            raise
-        except WorkerError as e:
-            save_state(state_path, model, opt, step, extra())
-            raise lost_renderer(e, step, out) from None
-        finally:
-            stream.close()
-            bar.close()
+        step, result, extra = run_steps(
+            run,
+            cfg,
+            data,
+            task,
+            job,
+            one_step,
+            lambda: evaluate(model, val),
+            model,
+            opt,
+            step,
+            merge=lambda recent: {k: np.concatenate([c[k] for c in recent]) for k in recent[0]},
+            rate_name=rate_name,
+            per_step=cfg.batch_size,
+            desc=f"train {title}",
+            bar_disable=not show_progress,
+        )
         meta = {
             "train": doc["train"],
             "data": doc["data"],

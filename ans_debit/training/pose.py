@@ -156,7 +156,7 @@ def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0) -> list[str]:
 
 
 def _chunk_job(args) -> dict:
-    _, seed, c, data_dict = args  # training.ChunkStream's arguments: (task, seed, chunk, data)
+    _, seed, c, data_dict = args  # training.scaffold.ChunkStream's arguments: (task, seed, chunk, data)
     data = PoseDataConfig(**data_dict)
     parts = [
         trajectories(
