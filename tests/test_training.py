@@ -102,7 +102,8 @@ def test_range_weights_against_counting_by_hand():
 def test_a_run_from_before_a_setting_existed_resumes_with_its_old_default_only():
     from dataclasses import asdict
 
-    from ans_debit.training.encoder import DataConfig, resume_difference
+    from ans_debit.training.encoder import DataConfig
+    from ans_debit.training.lineage import resume_difference
 
     now = json.loads(json.dumps({"train": asdict(TrainConfig(task="rpev")), "data": asdict(DataConfig())}))
     old = json.loads(json.dumps(now))
@@ -691,7 +692,7 @@ def test_the_remade_command_keeps_the_goal_camera_and_reads_older_configs():
 def test_resume_check_reads_nested_settings_added_later():
     """A training run's config.json from before ``data.pool.goal_camera`` existed resumes under the agent's
     camera (the value it ran with), and is refused under another one."""
-    from ans_debit.training.encoder import resume_difference
+    from ans_debit.training.lineage import resume_difference
 
     old = {"train": {"steps": 3}, "data": {"pool": {"goals": 6}}}
     same = {"train": {"steps": 3}, "data": {"pool": {"goals": 6, "goal_camera": "agent"}}}
@@ -706,7 +707,7 @@ def test_lineage_keeps_the_card_the_run_started_from_when_that_file_is_replaced(
     ship step): exporting again must list the run once, with the hash of the file it started from."""
     from ans_debit.base.errors import UserError
     from ans_debit.base.rundir import file_sha as _file_sha
-    from ans_debit.training.encoder import init_record, lineage
+    from ans_debit.training.lineage import init_record, lineage
 
     ship = tmp_path / "ship" / "enc.safetensors"
     ship.parent.mkdir()

@@ -94,7 +94,7 @@ def command_from_config(doc: dict, out: str) -> str | None:
     from dataclasses import asdict
 
     from ..base.rundir import dumps
-    from ..training.encoder import FLAGS, LEGACY, get_key, without_legacy
+    from ..training.lineage import FLAGS, LEGACY, get_key, without_legacy
 
     t = doc["train"]
     argv = ["train", t["task"]]
@@ -120,7 +120,7 @@ def command_from_config(doc: dict, out: str) -> str | None:
 
 def cmd_train_export(args) -> int:
     from ..base.rundir import dumps
-    from ..training.encoder import export
+    from ..training.lineage import export
 
     try:
         task = json.loads((Path(args.run) / "config.json").read_text())["train"]["task"]

@@ -353,7 +353,7 @@ def supervised_run(
     from mapping.checkpoints import save_model
     from viz.figures import training_curves
 
-    from .encoder import resume_difference
+    from .lineage import resume_difference
     from .scaffold import TrainingRun, hardware, run_steps
 
     if cfg.threads:
@@ -481,10 +481,11 @@ def train(
 def init_record(init: str) -> dict:
     """The mapper checkpoint a run starts from, as it was when the run began (the file may be replaced
     later, by this run's own export among others): its path, sha256 and the card it carried."""
-    from . import encoder as training
+    from .lineage import _sidecar
+    from .lineage import init_record as record
 
-    rec = training.init_record(init)
-    card = training._sidecar(init).get("card")
+    rec = record(init)
+    card = _sidecar(init).get("card")
     return {**rec, "card": card if isinstance(card, dict) else None}
 
 

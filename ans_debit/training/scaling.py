@@ -74,7 +74,7 @@ def spent_before(run: Path) -> tuple[float, int]:
     checkpoint's card, or the run it came from and the ones before that; (0, 0) from scratch."""
     from perception.checkpoints import CheckpointError, resolve
 
-    from .encoder import _sidecar
+    from .lineage import _sidecar
 
     try:
         init = json.loads((run / "config.json").read_text()).get("train", {}).get("init")
