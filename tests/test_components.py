@@ -202,6 +202,18 @@ def test_every_module_belongs_to_a_wing_and_imports_only_the_wings_below_it():
     assert wrong_way_imports(ROOT) == []
 
 
+@pytest.fixture(scope="module")
+def source_copy(tmp_path_factory):
+    """The project's packages copied once for the planting tests (each restores the file it planted in)."""
+    import shutil
+
+    root = tmp_path_factory.mktemp("source")
+    for pkg in ("ans_debit", "mapping", "planning", "perception", "viz"):
+        shutil.copytree(ROOT / pkg, root / pkg, ignore=shutil.ignore_patterns("*.pyc", "weights", "data"))
+    assert wrong_way_imports(root) == []
+    return root
+
+
 @pytest.mark.parametrize(
     "where, line",
     [
@@ -215,14 +227,13 @@ def test_every_module_belongs_to_a_wing_and_imports_only_the_wings_below_it():
         ("ans_debit/sim/navgrid.py", "if TYPE_CHECKING:\n    from .scene import Scene"),
     ],
 )
-def test_the_import_order_check_catches_a_planted_wrong_way_import(tmp_path, where, line):
-    import shutil
-
-    for pkg in ("ans_debit", "mapping", "planning", "perception", "viz"):
-        shutil.copytree(ROOT / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("*.pyc", "weights", "data"))
-    assert wrong_way_imports(tmp_path) == []
-    f = tmp_path / where
-    f.write_text(f.read_text() + "\n\n" + line.replace("\\n", "\n") + "\n")
-    found = wrong_way_imports(tmp_path)
+def test_the_import_order_check_catches_a_planted_wrong_way_import(source_copy, where, line):
+    f = source_copy / where
+    original = f.read_text()
+    try:
+        f.write_text(original + "\n\n" + line + "\n")
+        found = wrong_way_imports(source_copy)
+    finally:
+        f.write_text(original)
     module = where.removesuffix(".py").replace("/", ".")
     assert found and all(x.startswith(module + " ") for x in found), found
