@@ -84,25 +84,6 @@ class GoalSwitch:
     """The goal decisions of one episode (module docstring). ``agent`` is the navigator whose map, planner,
     config and threshold comparisons (``_over``) it reads; the state below is the switch's own."""
 
-    STATE = (
-        "mode",
-        "switch_step",
-        "fused",
-        "fused_w",
-        "since_support",
-        "unreachable",
-        "belief",
-        "sightings",
-        "confirm",
-        "rejections",
-        "refines",
-        "approaching",
-        "object_sightings",
-        "object_confirmed",
-        "_footprint",
-    )
-    """The state variables; ``ANSAgent`` reads and sets them under the same names."""
-
     def __init__(self, agent):
         self.agent = agent
         self.mode = Mode.EXPLORE

@@ -313,10 +313,24 @@ class ANSAgent:
         return out.action if out.action != STOP else FORWARD
 
 
+SWITCH_VIEW = (
+    "mode",
+    "switch_step",
+    "fused",
+    "fused_w",
+    "since_support",
+    "unreachable",
+    "belief",
+    "confirm",
+    "rejections",
+    "refines",
+)
+"""The goal switch's state that runs, recordings and tests read (and tests set) through the agent."""
+
+
 def _switch_state(name: str) -> property:
-    """One of the goal switch's state variables, read and set through the agent as before its move."""
     return property(lambda self: getattr(self.goal, name), lambda self, v: setattr(self.goal, name, v))
 
 
-for _name in GoalSwitch.STATE:
+for _name in SWITCH_VIEW:
     setattr(ANSAgent, _name, _switch_state(_name))
