@@ -308,63 +308,82 @@ def run_forked_grid(
     ``runner.run_one`` gives with those settings, and the step counts (``lengths`` by (value index, T)). The
     branches part where T decides (``split_by_answers``) and where the setting is read (the section above).
     ``cfg`` must fork exactly over T (``fork_problem``)."""
-    from .runner import EpisodeRun
-
     problem = fork_problem(cfg)
     if problem is not None:
         raise ValueError(f"these runs cannot fork exactly: {problem}")
-    group = list(dict.fromkeys(float(t) for t in thresholds))
-    vals = list(values) if key is not None else [None]
-    stats = ForkStats()
-    out: dict[tuple[int, float], dict] = {}
+    grid = _Grid(cfg, index, ep, key, list(values) if key is not None else [None], snapshot_every)
+    grid.seed(list(dict.fromkeys(float(t) for t in thresholds)))
+    while grid.stack:
+        grid.branch(*grid.stack.pop())
+    grid.stats.total = sum(grid.stats.lengths.values())
+    return grid.out, grid.stats
 
-    def cfg_of(vi: int, t: float) -> RunConfig:
-        c = with_threshold(cfg, t)
-        return tracked_config(c, key, vals[vi]) if key is not None else c
 
-    def start(vi: int, tg: list[float], first: bool = False):
+class _Grid:
+    """``run_forked_grid``'s branches: a stack of (run, value indices, thresholds, shared objects), each
+    run until it ends or parts (``branch``), its record given to every (value, T) it still stands for."""
+
+    def __init__(self, cfg: RunConfig, index: int, ep, key: str | None, vals: list, snapshot_every: int):
+        self.cfg, self.index, self.ep, self.key, self.vals = cfg, index, ep, key, vals
+        self.snapshot_every = snapshot_every
+        self.stats = ForkStats()
+        self.out: dict[tuple[int, float], dict] = {}
+        self.stack: list[tuple] = []
+
+    def cfg_of(self, vi: int, t: float) -> RunConfig:
+        c = with_threshold(self.cfg, t)
+        return tracked_config(c, self.key, self.vals[vi]) if self.key is not None else c
+
+    def start(self, vi: int, tg: list[float], first: bool = False):
         """A branch from the episode's start, and whether starting read the setting. Only the first has the
         process's cached environment (``runner._env_for``); the others, which run beside it, their own."""
-        from .runner import new_env
+        from .runner import EpisodeRun, new_env
 
         n0 = _Reads.n
-        with _counting(key is not None):
-            c = cfg_of(vi, tg[0])
-            run = EpisodeRun(c, index, ep) if first else EpisodeRun(c, index, ep, env=new_env(c, True))
+        with _counting(self.key is not None):
+            c = self.cfg_of(vi, tg[0])
+            run = (
+                EpisodeRun(c, self.index, self.ep)
+                if first
+                else EpisodeRun(c, self.index, self.ep, env=new_env(c, True))
+            )
         return run, _Reads.n != n0
 
-    def swapped(run, shared, vi: int, tg: list[float]):
+    def seed(self, group: list[float]) -> None:
+        """The first branches: one for every value where starting reads the setting, else one for all."""
+        root, read = self.start(0, group, first=True)
+        if read and len(self.vals) > 1:  # the setting decides from the first step: every value on its own
+            self.stats.value_forks += len(self.vals) - 1
+            self.stats.first_reads.append(0)
+            self.stack.append((root, [0], group, shared_objects(root)))
+            for vi in range(1, len(self.vals)):
+                b = self.start(vi, group)[0]
+                self.stack.append((b, [vi], group, shared_objects(b)))
+        else:
+            self.stack.append((root, list(range(len(self.vals))), group, shared_objects(root)))
+
+    def swapped(self, run, shared, vi: int, tg: list[float]):
         """A copy of ``run`` with value ``vi`` (or, where it cannot be swapped, that value from the start)."""
         try:
-            return fork_with_value(run, shared, key, vals[vi]), shared
+            return fork_with_value(run, shared, self.key, self.vals[vi]), shared
         except CannotSwap:
-            stats.restarted += 1
-            b = start(vi, tg)[0]
+            self.stats.restarted += 1
+            b = self.start(vi, tg)[0]
             return b, shared_objects(b)
 
-    def part(src, vg: list[int], tg: list[float], shared, at: int | None) -> None:
+    def part(self, src, vg: list[int], tg: list[float], shared, at: int | None) -> None:
         """The values ``vg[1:]`` go on as copies of ``src``, each with its own value swapped in; ``at``: the
         step the setting was first read (counted in the stats), None where only the record read it."""
         if at is not None:
-            stats.value_forks += len(vg) - 1
-            stats.first_reads.append(at)
+            self.stats.value_forks += len(vg) - 1
+            self.stats.first_reads.append(at)
         for vi in vg[1:]:
-            b, sh = swapped(src, shared, vi, tg)
-            stack.append((b, [vi], tg, sh))
+            b, sh = self.swapped(src, shared, vi, tg)
+            self.stack.append((b, [vi], tg, sh))
 
-    root, read = start(0, group, first=True)
-    stack = []
-    if read and len(vals) > 1:  # the setting decides from the first step: every value on its own
-        stats.value_forks += len(vals) - 1
-        stats.first_reads.append(0)
-        stack.append((root, [0], group, shared_objects(root)))
-        for vi in range(1, len(vals)):
-            b = start(vi, group)[0]
-            stack.append((b, [vi], group, shared_objects(b)))
-    else:
-        stack.append((root, list(range(len(vals))), group, shared_objects(root)))
-    while stack:
-        run, vg, tg, shared = stack.pop()
+    def branch(self, run, vg: list[int], tg: list[float], shared) -> None:
+        """Run one branch to its end, parting off the thresholds and values that answer otherwise."""
+        stats = self.stats
         tracking = len(vg) > 1
         snap = None  # a copy of this branch at most ``snapshot_every`` steps back
         last = _Reads.n
@@ -375,7 +394,7 @@ def run_forked_grid(
                     run.step()
                     stats.executed += 1
                     continue
-                if snap is None or run.steps - snap.steps >= snapshot_every:
+                if snap is None or run.steps - snap.steps >= self.snapshot_every:
                     with _counting(False):
                         snap = fork(run, shared)
                     snap.agent.threshold_tests = None
@@ -389,37 +408,44 @@ def run_forked_grid(
                 if len(classes) == 1 and not read:
                     continue
                 with _counting(False):
-                    before = fork(snap, shared)  # the state before this step: the snapshot, run on to here
-                    while before.steps < run.steps - 1:
-                        before.step()
-                        stats.executed += 1
-                        stats.replayed += 1
-                    if read:  # the other values run this step again, each with its own value
-                        part(before, vg, tg, shared, run.steps)
+                    if self._split(run, snap, vg, tg, shared, classes, read):
                         vg, tracking = vg[:1], False
-                    stats.forks += len(classes) - 1
-                    for k, cls in enumerate(classes[1:]):
-                        b = before if k == len(classes) - 2 else fork(before, shared)
-                        b.cfg = with_threshold(b.cfg, cls[0])
-                        b.agent.config = b.cfg.agent
-                        stack.append((b, vg, cls, shared))
                 tg = classes[0]  # the branch's own threshold answers as it did: it goes on
             run.agent.threshold_tests = None
             if tracking and _Reads.n != last:  # the last ``done`` read it: the others go on from here
                 with _counting(False):
-                    part(run, vg, tg, shared, run.steps)
+                    self.part(run, vg, tg, shared, run.steps)
                 vg, tracking = vg[:1], False
             last = _Reads.n
             rec = run.record()
             if tracking and _Reads.n != last:  # never read while running, but the record reads it
                 with _counting(False):
-                    part(run, vg, tg, shared, None)  # done already: each copy only makes its record
+                    self.part(run, vg, tg, shared, None)  # done already: each copy only makes its record
                 vg = vg[:1]
             elif tracking:
                 stats.never_read += 1
         for vi in vg:
             for t in tg:
-                out[(vi, t)] = rec
+                self.out[(vi, t)] = rec
                 stats.lengths[(vi, t)] = run.steps
-    stats.total = sum(stats.lengths.values())
-    return out, stats
+
+    def _split(self, run, snap, vg: list[int], tg: list[float], shared, classes: list, read: bool) -> bool:
+        """The step ``run`` just took parted its thresholds into ``classes`` (the first stays with it) or
+        read the setting: the others go on from a copy of the state before that step (the snapshot, run on
+        to there). True when the other values parted off (the branch then keeps only its own)."""
+        stats = self.stats
+        before = fork(snap, shared)
+        while before.steps < run.steps - 1:
+            before.step()
+            stats.executed += 1
+            stats.replayed += 1
+        if read:  # the other values run this step again, each with its own value
+            self.part(before, vg, tg, shared, run.steps)
+            vg = vg[:1]
+        stats.forks += len(classes) - 1
+        for k, cls in enumerate(classes[1:]):
+            b = before if k == len(classes) - 2 else fork(before, shared)
+            b.cfg = with_threshold(b.cfg, cls[0])
+            b.agent.config = b.cfg.agent
+            self.stack.append((b, vg, cls, shared))
+        return read

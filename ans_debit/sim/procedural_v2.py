@@ -30,6 +30,7 @@ import math
 import numpy as np
 
 from . import textures as tx
+from .furnishing import Furnisher
 from .procedural import (
     DOOR_H,
     FURNITURE,
@@ -37,7 +38,6 @@ from .procedural import (
     WALL_T,
     Door,
     _doors,
-    _Furnisher,
     _layout,
     _light_color,
     _shared_edge,
@@ -207,7 +207,7 @@ def _scene_materials(b: MeshBuilder, rng) -> dict:
 
 
 # ---------------------------------------------------------------------------------------- furnishing
-class _Furnisher2(_Furnisher):
+class _Furnisher2(Furnisher):
     """v1's furnisher with v2's clutter and wall fittings."""
 
     def add2(self, kind: str) -> None:
@@ -224,14 +224,10 @@ class _Furnisher2(_Furnisher):
             return
         o, ex, ez, fp = spot
         self.taken.append(fp)
-        self.b.current_object = len(self.objects)
-        lo_all, hi_all = self._emit_piece(kind, o, ex, ez, size, m)
-        self.b.current_object = -1
-        self.objects.append(
-            SceneObject(len(self.objects), kind, self.room.index, tuple(map(float, lo_all)), tuple(map(float, hi_all)))
-        )
+        boxes, cyl = self._parts(kind, size, m)
+        self._build(kind, o, ex, ez, boxes, cyl, [])
 
-    def _emit_piece(self, kind, o, ex, ez, s, m):
+    def _parts(self, kind, s, m):
         """Boxes and cylinders of one piece in its local frame (x along the wall, z out of it, y up)."""
         rng = self.rng
         boxes, cyl = [], []
@@ -261,17 +257,7 @@ class _Furnisher2(_Furnisher):
             boxes.append(((-0.2, 1.55, 0.2), (0.2, 1.58, 0.24), m["metal"]))
         else:  # pole: a thin column from floor to ceiling
             cyl.append(((0.0, 0.0, 0.1), rng.uniform(0.03, 0.09), self.wall_h, m["metal"]))
-        lo_all, hi_all = np.full(3, np.inf), np.full(3, -np.inf)
-        for lo, hi, mat in boxes:
-            wlo, whi = self._to_world(o, ex, ez, lo, hi)
-            self.b.box(wlo, whi, mat)
-            lo_all, hi_all = np.minimum(lo_all, wlo), np.maximum(hi_all, whi)
-        for (lx, ly, lz), r, h, mat in cyl:
-            p = o + lx * ex + lz * ez
-            self.b.cylinder((p[0], ly, p[1]), r, h, mat)
-            lo_all = np.minimum(lo_all, (p[0] - r, ly, p[1] - r))
-            hi_all = np.maximum(hi_all, (p[0] + r, ly + h, p[1] + r))
-        return lo_all, hi_all
+        return boxes, cyl
 
     def monitors(self) -> None:
         """A monitor on some desks and tables of the room (what ``add`` placed there)."""
