@@ -1,87 +1,14 @@
-"""``pairs make`` and ``eval rpev | scaling | mapper | generalization``: pair sets, the metrics of the learned
-parts, and the out-of-distribution report."""
+"""``eval scaling | mapper | generalization`` (and the parsers of ``pairs make`` and ``eval rpev``, whose commands
+are in ``cli.pairs``): the metrics of the learned parts and the out-of-distribution report."""
 
 from __future__ import annotations
 
-import json
 import sys
 from pathlib import Path
 
 from ..base.errors import Terminated, UserError
 from .common import SEED, _choice, _number
-
-
-# ----------------------------------------------------------------------------------------------- pairs
-def _scene_list(args) -> list[str]:
-    from ..sim.scenes import split_scene_ids
-
-    if args.scenes:
-        return [s.strip() for s in args.scenes.split(",") if s.strip()]
-    ids = split_scene_ids(args.split)
-    return ids[: args.max_scenes] if args.split != "train" else ids[: args.max_scenes]
-
-
-def _pair_set(args, show_progress=True):
-    """The pair set of an eval command: a folder, or pairs made on the fly from scenes."""
-    from ..training.pairs import read_negatives, read_pair_set
-
-    if args.pairs_dir:
-        try:
-            ps, meta = read_pair_set(args.pairs_dir)
-            negatives = read_negatives(args.pairs_dir)
-        except ValueError as e:
-            raise UserError(str(e)) from None
-        return ps, {**meta, **({"negatives": negatives} if negatives is not None else {})}
-    return _make_pairs(args, show_progress)
-
-
-def _make_pairs(args, show_progress=True):
-    from dataclasses import asdict
-
-    from tqdm import tqdm
-
-    from ..sim.meshio import SceneLoadError
-    from ..training.pairs import PoolConfig, PoolError, build_pools, negatives_from_pools, pairs_from_pools
-
-    scenes = _scene_list(args)
-    cfg = PoolConfig(goals=args.goals, goal_camera=args.goal_camera)
-    try:
-        with tqdm(total=len(scenes), desc="view pools", unit="scene", disable=None if show_progress else True) as bar:
-            pools = build_pools(
-                scenes,
-                cfg,
-                args.seed,
-                workers=args.workers,
-                up=args.up,
-                scenes_dir=args.scenes_dir,
-                progress=bar.update,
-            )
-        ps, names = pairs_from_pools(pools, args.pairs, args.seed)
-        n_neg = args.pairs // 2 if args.negatives is None else args.negatives
-        negatives = negatives_from_pools(pools, n_neg, args.seed) if n_neg else None
-    except SceneLoadError as e:
-        raise UserError(str(e)) from None
-    except PoolError as e:
-        raise UserError(str(e)) from None
-    meta = {"pool_config": asdict(cfg), "seed": args.seed, "scenes": names, "pairs": len(ps.v)}
-    return ps, {**meta, **({"negatives": negatives} if negatives is not None else {})}
-
-
-def cmd_pairs_make(args) -> int:
-    from ..training.pairs import write_pair_set
-
-    out = Path(args.out)
-    if out.exists() and any(out.iterdir()):
-        raise UserError(f"'{out}' already exists and is not empty; choose another --out")
-    ps, meta = _make_pairs(args)
-    negatives = meta.pop("negatives", None)
-    try:
-        doc = write_pair_set(out, ps, meta.pop("scenes"), meta, negatives)
-    except OSError as e:
-        raise UserError(f"cannot write the pair set to '{out}': {e.strerror}") from None
-    keys = ("pairs", "per_part", "v_mean", "v_positive_fraction", "sha256", "same_apartment_negatives")
-    print(json.dumps({k: doc[k] for k in keys if k in doc}))
-    return 0
+from .pairs import cmd_eval_rpev, cmd_pairs_make
 
 
 def _mapper_scene_ids(text: str) -> list[str]:
@@ -109,16 +36,13 @@ def _mapper_scene_ids(text: str) -> list[str]:
 
 def cmd_eval_mapper(args) -> int:
     import time as _time
-    from dataclasses import replace
-
-    import numpy as np
 
     from mapping.checkpoints import WEIGHTS, load_mapper, resolve
     from perception.checkpoints import CheckpointError
-    from viz.figures import mapper_figure
 
     from ..base.rundir import atomic_write_text, dumps, file_sha
     from ..sim.meshio import SceneLoadError
+    from ..sim.occupancy_labels import LABELS
     from ..training.mapper import MapperDataConfig, frame_metrics, predict_frames, val_frames
     from ..training.pairs import PoolError
 
@@ -132,8 +56,6 @@ def cmd_eval_mapper(args) -> int:
     cam = model.config.camera
     camera = {"width_px": cam.width_px, "height_px": cam.height_px, "hfov_deg": cam.hfov_deg}
     camera.update(height_m=cam.height_m, pitch_deg=cam.pitch_deg)
-    from ..sim.occupancy_labels import LABELS
-
     data = MapperDataConfig(
         val_frames=args.frames, camera=camera, label=args.label, scenes_up=args.up, scenes_scale=args.scale
     )
@@ -148,10 +70,32 @@ def cmd_eval_mapper(args) -> int:
     res["obstacle_threshold"] = model.obstacle_threshold
     where = {"scene_ids": ids} if ids else {"split": args.split, "scenes": args.scenes}
     res.update(**where, label=args.label, **frame_metrics(pred, frames["ego"]))
-    # the naive reference: every frame gets the per-cell majority patch of frames from two train apartments
+    res.update(_mapper_references(pred, frames, camera, args.label))
+    res["seconds"] = round(_time.perf_counter() - t0, 1)
+    out = Path(args.out) if args.out else None
+    if out is not None:
+        _mapper_frames_figure(out, path, pred, frames, args.label, args.split, ids)
+    if args.episodes:
+        res["episodes"] = _mapper_episodes(args, path, out)
+    if out is not None:
+        atomic_write_text(out / "eval-mapper.json", dumps(res, indent=2) + "\n")
+    print(dumps(res, indent=None if args.json else 2))
+    return 0
+
+
+def _mapper_references(pred, frames: dict, camera: dict, label: str) -> dict:
+    """The figures beside the mapper's: the naive reference (every frame gets the per-cell majority patch of
+    frames from two train apartments), the mapper against each label, and how far the labels agree with
+    each other (one patch cannot score high against two labels that disagree: Jaccard distance is a
+    metric, so per frame IoU(P, A) + IoU(P, B) <= 1 + IoU(A, B))."""
+    import numpy as np
+
+    from ..sim.occupancy_labels import LABELS
+    from ..training.mapper import MapperDataConfig, frame_metrics, val_frames
+
     train = val_frames(MapperDataConfig(val_frames=10**9, camera=camera), 0, "train", 2, extra_labels=LABELS)
     const = {k: (train[f"ego_{k}"].mean(0) > 0.5).astype(np.uint8) for k in LABELS}
-    res["constant"] = frame_metrics(np.broadcast_to(const[args.label], pred.shape), frames["ego"])
+    res: dict = {"constant": frame_metrics(np.broadcast_to(const[label], pred.shape), frames["ego"])}
     res["by_label"] = {
         k: {
             **frame_metrics(pred, frames[f"ego_{k}"]),
@@ -159,182 +103,61 @@ def cmd_eval_mapper(args) -> int:
         }
         for k in LABELS
     }
-    # how far the labels agree with each other: one patch cannot score high against two labels that disagree
-    # (Jaccard distance is a metric: per frame IoU(P, A) + IoU(P, B) <= 1 + IoU(A, B))
     res["label_agreement"] = {
         f"{a}_vs_{b}": frame_metrics(frames[f"ego_{a}"], frames[f"ego_{b}"])
         for i, a in enumerate(LABELS)
         for b in LABELS[i + 1 :]
     }
-    res["seconds"] = round(_time.perf_counter() - t0, 1)
-    out = Path(args.out) if args.out else None
-    if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        k = np.linspace(0, len(pred) - 1, 8).astype(int)
-        names = {"depth": "depth projection", "visible": "true, visible", "anticipated": "true, anticipated"}
-        shown = {names[n]: frames[f"ego_{n}"][k] for n in ("depth", "visible")}
-        if args.label == "anticipated":
-            shown[names["anticipated"]] = frames["ego_anticipated"][k]
-        title = f"{path.name}, {args.split if not ids else ', '.join(ids[:3]) + ('...' if len(ids) > 3 else '')}"
-        mapper_figure(out / "mapper-frames.png", frames["rgb"][k], pred[k], shown, title)
-    if args.episodes:
-        from ..runs.config import RunConfig, check
-        from ..runs.runner import run_episodes
-
-        base = RunConfig()
-        cfg = replace(
-            base,
-            agent=replace(
-                base.agent,
-                mapper="learned",
-                pose="gt",
-                perception="oracle",
-                learned=replace(base.agent.learned, checkpoint=str(path)),
-            ),
-            env=replace(base.env, max_steps=args.max_steps),
-            episodes=replace(base.episodes, split=args.split, num_episodes=args.episodes),
-        )
-        run_dir = (out or Path(_time.strftime("runs/eval-mapper-%Y%m%d-%H%M%S"))) / "episodes"
-        s = run_episodes(check(cfg), run_dir, show_progress=not args.json)
-        res["episodes"] = {
-            "run": str(run_dir),
-            "count": s.get("episodes"),
-            "map_obstacle_iou": s.get("map_obstacle_iou"),
-            "explored_area_error_m2": s.get("explored_area_error_m2"),
-            "explored_area_abs_error_m2": s.get("explored_area_abs_error_m2"),
-            "success_rate": s.get("success_rate"),
-        }
-    if out is not None:
-        atomic_write_text(out / "eval-mapper.json", dumps(res, indent=2) + "\n")
-    print(dumps(res, indent=None if args.json else 2))
-    return 0
+    return res
 
 
-def cmd_eval_rpev(args) -> int:
+def _mapper_frames_figure(out: Path, path: Path, pred, frames: dict, label: str, split: str, ids) -> None:
+    """--out: eight of the frames with the mapper's patches beside the labels' (mapper-frames.png)."""
     import numpy as np
-    from tqdm import tqdm
 
-    from perception.rpev_metrics import evaluate, negative_scores, rotation_error_deg
-    from viz.figures import rpev_figure
+    from viz.figures import mapper_figure
 
-    from ..base.rundir import dumps
-    from ..training import predictors as P
-    from ..training.pairs import PART_NAMES
+    out.mkdir(parents=True, exist_ok=True)
+    k = np.linspace(0, len(pred) - 1, 8).astype(int)
+    names = {"depth": "depth projection", "visible": "true, visible", "anticipated": "true, anticipated"}
+    shown = {names[n]: frames[f"ego_{n}"][k] for n in ("depth", "visible")}
+    if label == "anticipated":
+        shown[names["anticipated"]] = frames["ego_anticipated"][k]
+    title = f"{path.name}, {split if not ids else ', '.join(ids[:3]) + ('...' if len(ids) > 3 else '')}"
+    mapper_figure(out / "mapper-frames.png", frames["rgb"][k], pred[k], shown, title)
 
-    if args.checkpoint and args.predictor:
-        raise UserError("give --checkpoint FILE or --predictor NAME (constant, oracle, matching), not both")
-    checkpoint = args.checkpoint
-    if not args.predictor:
-        from perception.checkpoints import CheckpointError, resolve
 
-        try:  # no choice: the shipped encoder
-            checkpoint = str(resolve(args.checkpoint))
-        except CheckpointError as e:
-            raise UserError(str(e)) from None
-    cal = None
-    if args.range_calibration:
-        from perception.calibration import CalibrationError, load
+def _mapper_episodes(args, path: Path, out: Path | None) -> dict:
+    """--episodes N: the mapper in the navigator (oracle perception, true pose) on the split's episodes."""
+    import time as _time
+    from dataclasses import replace
 
-        if args.predictor:
-            raise UserError("--range-calibration applies to a DEBiT checkpoint, not to --predictor")
-        try:
-            cal = load(args.range_calibration)
-        except CalibrationError as e:
-            raise UserError(str(e)) from None
-    ps, meta = _pair_set(args, not args.json)
-    negatives = meta.pop("negatives", None)
-    name = args.predictor or "debit"
-    quiet = True if args.json else None
+    from ..runs.config import RunConfig, check
+    from ..runs.runner import run_episodes
 
-    def predict(pairs, what: str) -> dict:
-        with tqdm(total=len(pairs.v), desc=f"{name} {what}", unit="pair", disable=quiet) as bar:
-            if name == "oracle":
-                return P.predict_oracle(pairs)
-            if name == "constant":
-                return P.predict_constant(pairs, P.train_pairs())
-            if name == "matching":
-                return P.predict_matching(pairs, P.calibrated_matching_config(P.train_pairs()), progress=bar.update)
-            from perception.checkpoints import CheckpointError
-
-            try:
-                return P.predict_checkpoint(pairs, checkpoint, progress=bar.update)
-            except CheckpointError as e:
-                raise UserError(str(e)) from None
-
-    raw = predict(ps, "predictions")
-    pred = raw
-    if cal is not None:
-        from perception.calibration import apply
-
-        pred = {**raw, "t": apply(raw["t"], cal)}
-    labels = {"t": ps.t, "R": ps.R, "v": ps.v}
-    res = evaluate(pred, labels, ps.part, PART_NAMES, tau=args.tau)
-    res.update(predictor=name, sees_depth=P.SEES_DEPTH[name], checkpoint=checkpoint, pairs_sha256=meta.get("sha256"))
-    if cal is not None:
-        res["range_calibration"] = str(args.range_calibration)
-    if args.calibration_out:
-        from perception.calibration import CalibrationError, fit
-
-        from ..base.rundir import atomic_write_text, file_sha
-
-        try:
-            doc = fit(
-                raw["t"],
-                ps.t,
-                ps.v,
-                np.asarray(raw["v"]),
-                tau=args.tau,
-                min_v=args.calibration_min_v,
-                per_knot=args.calibration_per_knot,
-            )
-        except CalibrationError as e:
-            raise UserError(str(e)) from None
-        doc.update(
-            predictor=name,
-            checkpoint=checkpoint,
-            checkpoint_sha256=file_sha(Path(checkpoint)) if checkpoint else None,
-            pairs_sha256=meta.get("sha256"),
-        )
-        try:
-            atomic_write_text(Path(args.calibration_out), dumps(doc, indent=2) + "\n")
-        except OSError as e:
-            raise UserError(f"cannot write the calibration to '{args.calibration_out}': {e.strerror}") from None
-    neg = predict(negatives, "same-apartment negatives") if negatives is not None else None
-    neg_v = neg["v"] if neg is not None else None
-    if neg_v is not None:
-        res["same_apartment_negatives"] = negative_scores(neg_v)
-    if args.profile_out:
-        from ..agent.noise_profile import make_profile
-        from ..base.rundir import atomic_write_text
-
-        prof = make_profile(
-            pred,
-            ps,
-            neg_v,
-            source=f"{name} {checkpoint or ''} on {meta.get('sha256', '')[:12]}",
-            negatives_t=None if neg is None else neg["t"],
-        )
-        try:
-            atomic_write_text(Path(args.profile_out), dumps(prof, indent=2) + "\n")
-        except OSError as e:
-            raise UserError(f"cannot write the profile to '{args.profile_out}': {e.strerror}") from None
-    if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        t_err = np.linalg.norm(pred["t"] - ps.t, axis=1)
-        r_err = rotation_error_deg(np.asarray(pred["R"]), ps.R.astype(float))
-        rpev_figure(
-            out / f"rpev-{name}.png", name, np.asarray(pred["v"]), ps.v, t_err, r_err, ps.geodesic, ps.v > args.tau
-        )
-        (out / f"rpev-{name}.json").write_text(dumps(res, indent=2) + "\n")
-    print(
-        dumps(res)
-        if args.json
-        else dumps(
-            {k: res[k] for k in ("predictor", "pairs", "pose_acc_1m10deg", "pose_acc_2m20deg", "vis_acc", "vis_mae")}
-        )
+    base = RunConfig()
+    cfg = replace(
+        base,
+        agent=replace(
+            base.agent,
+            mapper="learned",
+            pose="gt",
+            perception="oracle",
+            learned=replace(base.agent.learned, checkpoint=str(path)),
+        ),
+        env=replace(base.env, max_steps=args.max_steps),
+        episodes=replace(base.episodes, split=args.split, num_episodes=args.episodes),
     )
-    return 0
+    run_dir = (out or Path(_time.strftime("runs/eval-mapper-%Y%m%d-%H%M%S"))) / "episodes"
+    s = run_episodes(check(cfg), run_dir, show_progress=not args.json)
+    return {
+        "run": str(run_dir),
+        "count": s.get("episodes"),
+        "map_obstacle_iou": s.get("map_obstacle_iou"),
+        "explored_area_error_m2": s.get("explored_area_error_m2"),
+        "explored_area_abs_error_m2": s.get("explored_area_abs_error_m2"),
+        "success_rate": s.get("success_rate"),
+    }
 
 
 def cmd_eval_scaling(args) -> int:

@@ -17,8 +17,8 @@ from ..base.configtools import first_difference, to_dict
 from ..base.errors import UserError
 from ..base.rundir import RunLock, atomic_write_text, dumps
 from .config import ADDED_KEYS, RunConfig
-from .evaluation import _num
-from .runner import _execution_order, _is_empty, _prepare, chosen_ids, resolve, run_episodes
+from .runner import _execution_order, _is_empty, _prepare, chosen_ids, make_dir, resolve, run_episodes
+from .sweep_tables import _how_it_ran, _how_it_ran_varied, _sweep_row, _value_text, _write_tables, threshold_name
 
 # -------------------------------------------------------------------------------------- sweeps
 MAX_THRESHOLDS = 1000
@@ -66,15 +66,6 @@ def parse_thresholds(spec: str) -> list[float]:
     return ts
 
 
-def threshold_name(t: float) -> str:
-    """The sub-run directory of threshold t: ``T_0.50`` (two decimals where they are exact, up to six
-    otherwise: ``T_0.501``), so distinct thresholds never share a directory."""
-    s = f"{t:.2f}"
-    if float(s) != round(t, 6):
-        s = f"{t:.6f}".rstrip("0")
-    return f"T_{s}"
-
-
 def parse_vary(spec: str, cfg: RunConfig | None = None) -> tuple[str, list]:
     """``KEY=V1,V2,...`` (``--vary``): a config key swept beside T and its values, typed as ``--set`` types
     them; at least one value, none twice."""
@@ -105,12 +96,6 @@ def parse_vary(spec: str, cfg: RunConfig | None = None) -> tuple[str, list]:
     return key, values
 
 
-def _value_text(v) -> str:
-    if v is None or isinstance(v, bool):
-        return json.dumps(v)
-    return repr(v) if isinstance(v, float) else str(v)
-
-
 def variant_name(key: str, value) -> str:
     """The folder of one value of the swept key: ``agent.switch.stop_distance_m=0.25`` (``T_<t>`` folders
     inside)."""
@@ -120,61 +105,6 @@ def variant_name(key: str, value) -> str:
             f"--vary {key}: the value '{text}' cannot name a folder; choose values without / \\ : * ? \" < > |"
         )
     return f"{key}={text}"
-
-
-SWEEP_COLUMNS = [
-    "threshold",
-    "episodes",
-    "success_rate",
-    "sr_lo",
-    "sr_hi",
-    "spl",
-    "spl_lo",
-    "spl_hi",
-    "soft_spl",
-    "soft_spl_lo",
-    "soft_spl_hi",
-    "dtg",
-    "dtg_lo",
-    "dtg_hi",
-    "mean_switch_step",
-    "false_switch_rate",
-    "switched_fraction",
-    "wrong_stop_rate",
-]
-
-
-def _sweep_row(t: float, s: dict) -> dict:
-    def ci(k, j):
-        c = s.get(f"{k}_ci95")
-        return c[j] if c else None
-
-    return {
-        "threshold": t,
-        "episodes": s["episodes"],
-        "success_rate": s.get("success_rate"),
-        "sr_lo": ci("success_rate", 0),
-        "sr_hi": ci("success_rate", 1),
-        "spl": s.get("spl"),
-        "spl_lo": ci("spl", 0),
-        "spl_hi": ci("spl", 1),
-        "soft_spl": s.get("soft_spl"),
-        "soft_spl_lo": ci("soft_spl", 0),
-        "soft_spl_hi": ci("soft_spl", 1),
-        "dtg": s.get("distance_to_goal"),
-        "dtg_lo": ci("distance_to_goal", 0),
-        "dtg_hi": ci("distance_to_goal", 1),
-        "mean_switch_step": s.get("mean_switch_step"),
-        "false_switch_rate": s.get("false_switch_rate"),
-        "switched_fraction": s.get("switched_fraction"),
-        "wrong_stop_rate": s.get("wrong_stop_rate"),
-    }
-
-
-def _csv_cell(v) -> str:
-    if v is None:
-        return ""
-    return f"{v:.6g}" if isinstance(v, float) else str(v)
 
 
 def run_sweep(
@@ -208,20 +138,10 @@ def run_sweep(
             stats_out, ray_address,
         )  # fmt: skip
     out_dir = Path(out_dir)
-    if ray_address:
-        from ..base.workers import connect_ray
-
-        connect_ray(ray_address, workers)  # not installed, unreachable: one line, before anything is written
-    if not resume and not _is_empty(out_dir):
-        raise UserError(
-            f"sweep directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
-        )
+    _check_sweep_dir(out_dir, resume, workers, ray_address)
     base, episodes = resolve(cfg)
     meta = {"thresholds": thresholds, "config": to_dict(base)}
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"cannot write to sweep directory '{out_dir}': {e.strerror}") from None
+    make_dir(out_dir, "sweep directory")
     why = "--independent" if independent else fork_problem(base, recording=recorder_factory is not None)
     if len(thresholds) == 1 and why is None:
         why = "one threshold"
@@ -269,6 +189,19 @@ def run_sweep(
     return rows
 
 
+def _check_sweep_dir(out_dir: Path, resume: bool, workers: int, ray_address: str | None) -> None:
+    """Before anything is written: Ray reachable (one line where it is not installed or unreachable), and a
+    new sweep's directory empty."""
+    if ray_address:
+        from ..base.workers import connect_ray
+
+        connect_ray(ray_address, workers)
+    if not resume and not _is_empty(out_dir):
+        raise UserError(
+            f"sweep directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
+        )
+
+
 def _vary_problem(key: str, bases: list[RunConfig], recording: bool) -> str | None:
     """Why the values of ``key`` cannot share their episodes' prefixes exactly (``forking.run_forked_grid``),
     or None: they must differ in that key alone, on the same episodes, each forking over T."""
@@ -299,37 +232,18 @@ def _run_varied_sweep(
     (``_vary_problem``) each episode runs once for all values and thresholds and forks where the setting is
     read or T decides; otherwise the values run one after another, each a forked (or not) threshold sweep."""
     from ..base.configtools import with_value
-    from .forking import fork_problem
 
     key, values = vary
     names = [variant_name(key, v) for v in values]
     if len(set(names)) != len(names):
         raise UserError(f"--vary {key}: a value is given twice")
-    if ray_address:
-        from ..base.workers import connect_ray
-
-        connect_ray(ray_address, workers)
-    if not resume and not _is_empty(out_dir):
-        raise UserError(
-            f"sweep directory '{out_dir}' already exists; pass --resume to continue it or choose another --out"
-        )
+    _check_sweep_dir(out_dir, resume, workers, ray_address)
     base, episodes = resolve(cfg)
     resolved = [resolve(with_value(cfg, key, v)) for v in values]  # each value checked before anything is written
     bases = [r[0] for r in resolved]
     meta = {"thresholds": thresholds, "vary": {"key": key, "values": values}, "config": to_dict(base)}
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise UserError(f"cannot write to sweep directory '{out_dir}': {e.strerror}") from None
-    why_t = "--independent" if independent else fork_problem(base, recording=recorder_factory is not None)
-    why_v = "--independent" if independent else _vary_problem(key, bases, recorder_factory is not None)
-    if why_v is None and any([e.episode_id for e in r[1]] != [e.episode_id for e in episodes] for r in resolved):
-        why_v = f"{key} changes the episodes"
-    if why_v is None and why_t is not None:
-        why_v = why_t
-    if why_v is None and len(values) == 1:
-        why_v = "one value"
-    rows: list[dict] = []
+    make_dir(out_dir, "sweep directory")
+    why_v = _why_values(key, values, base, bases, episodes, resolved, independent, recorder_factory is not None)
     with RunLock(out_dir):
         _check_meta(out_dir, meta)
         if why_v is None:
@@ -339,39 +253,15 @@ def _run_varied_sweep(
             summaries, stats = _run_forked_sweep(
                 bases[0], episodes, thresholds, out_dir, workers, show_progress, ray_address, (key, values, names)
             )
-            k = 0
-            for vi, v in enumerate(values):
-                vrows = [_sweep_row(t, summaries[k + j]) for j, t in enumerate(thresholds)]
-                k += len(thresholds)
-                vdir = out_dir / names[vi]
-                _check_meta(vdir, {"thresholds": thresholds, "config": to_dict(bases[vi])})
-                _write_tables(
-                    vdir, bases[vi], vrows,
-                    f"This folder is the part with {names[vi]} of a sweep of {key} beside T ('{out_dir}/sweep.md' says "
-                    f"how it ran: forked across the values and the thresholds, the same lines as independent runs).",
-                )  # fmt: skip
-                rows.extend({key: v, **r} for r in vrows)
+            rows = _varied_tables(out_dir, key, values, names, bases, thresholds, summaries)
         else:
             if show_progress:
                 print(f"{len(values)} values of {key}, one after another ({why_v}) -> {out_dir}")
             stats = None
-            sub_stats: dict = {}
-            for v, name in zip(values, names):
-                factory = None
-                if recorder_factory is not None:
-                    factory = lambda t, tname, name=name: recorder_factory(t, f"{name}/{tname}")  # noqa: E731
-                one: dict = {}
-                vrows = run_sweep(
-                    with_value(cfg, key, v), thresholds, out_dir / name, workers=workers,
-                    resume=resume or (out_dir / name).exists(), show_progress=show_progress,
-                    recorder_factory=factory, independent=independent, stats_out=one, ray_address=ray_address,
-                )  # fmt: skip
-                for k2 in ("episodes_run", "executed_steps", "independent_steps", "forks", "replayed_steps"):
-                    if k2 in one:
-                        sub_stats[k2] = sub_stats.get(k2, 0) + one[k2]
-                sub_stats["forked"] = one.get("forked")
-                sub_stats["why"] = one.get("why")
-                rows.extend({key: v, **r} for r in vrows)
+            rows, sub_stats = _varied_one_by_one(
+                cfg, key, values, names, thresholds, out_dir, workers, resume, show_progress, recorder_factory,
+                independent, ray_address,
+            )  # fmt: skip
         if stats_out is not None:
             stats_out.update(values_forked=why_v is None, values_why=why_v)
             if stats is not None:
@@ -389,20 +279,66 @@ def _run_varied_sweep(
     return rows
 
 
-def _write_tables(out_dir: Path, cfg: RunConfig, rows: list[dict], how: str, vary_key: str | None = None) -> None:
-    """sweep.csv, sweep.md (``how``: how it ran) and sweep.png of one threshold sweep (``rows``: ``_sweep_row``
-    by T), or of a sweep of ``vary_key`` beside T (its value the first column, a colour per value)."""
-    from viz.figures import sweep_plot
+def _why_values(key, values, base, bases, episodes, resolved, independent, recording) -> str | None:
+    """Why the values of a varied sweep run one after another (None: they fork from shared prefixes)."""
+    from .forking import fork_problem
 
-    def cell(r, c):
-        v = r[c]
-        return _value_text(v) if c == vary_key and (v is None or isinstance(v, bool)) else _csv_cell(v)
+    why_t = "--independent" if independent else fork_problem(base, recording=recording)
+    why_v = "--independent" if independent else _vary_problem(key, bases, recording)
+    if why_v is None and any([e.episode_id for e in r[1]] != [e.episode_id for e in episodes] for r in resolved):
+        why_v = f"{key} changes the episodes"
+    if why_v is None and why_t is not None:
+        why_v = why_t
+    if why_v is None and len(values) == 1:
+        why_v = "one value"
+    return why_v
 
-    cols = ([vary_key] if vary_key is not None else []) + SWEEP_COLUMNS
-    csv = ",".join(cols) + "\n" + "".join(",".join(cell(r, c) for c in cols) + "\n" for r in rows)
-    atomic_write_text(out_dir / "sweep.csv", csv)
-    atomic_write_text(out_dir / "sweep.md", sweep_markdown(cfg, rows, how, vary_key=vary_key))
-    sweep_plot(out_dir / "sweep.png", rows, series=vary_key)
+
+def _varied_tables(out_dir: Path, key: str, values, names, bases, thresholds, summaries) -> list[dict]:
+    """The forked varied sweep's rows (value by value, T by T), each value's folder given its own tables."""
+    rows: list[dict] = []
+    k = 0
+    for vi, v in enumerate(values):
+        vrows = [_sweep_row(t, summaries[k + j]) for j, t in enumerate(thresholds)]
+        k += len(thresholds)
+        vdir = out_dir / names[vi]
+        _check_meta(vdir, {"thresholds": thresholds, "config": to_dict(bases[vi])})
+        _write_tables(
+            vdir, bases[vi], vrows,
+            f"This folder is the part with {names[vi]} of a sweep of {key} beside T ('{out_dir}/sweep.md' says "
+            f"how it ran: forked across the values and the thresholds, the same lines as independent runs).",
+        )  # fmt: skip
+        rows.extend({key: v, **r} for r in vrows)
+    return rows
+
+
+def _varied_one_by_one(
+    cfg, key, values, names, thresholds, out_dir: Path, workers, resume, show_progress, recorder_factory, independent,
+    ray_address,
+) -> tuple[list[dict], dict]:  # fmt: skip
+    """The varied sweep's values one after another, each a threshold sweep of its own folder: the rows and
+    the step counts summed over the values."""
+    from ..base.configtools import with_value
+
+    rows: list[dict] = []
+    sub_stats: dict = {}
+    for v, name in zip(values, names):
+        factory = None
+        if recorder_factory is not None:
+            factory = lambda t, tname, name=name: recorder_factory(t, f"{name}/{tname}")  # noqa: E731
+        one: dict = {}
+        vrows = run_sweep(
+            with_value(cfg, key, v), thresholds, out_dir / name, workers=workers,
+            resume=resume or (out_dir / name).exists(), show_progress=show_progress,
+            recorder_factory=factory, independent=independent, stats_out=one, ray_address=ray_address,
+        )  # fmt: skip
+        for k2 in ("episodes_run", "executed_steps", "independent_steps", "forks", "replayed_steps"):
+            if k2 in one:
+                sub_stats[k2] = sub_stats.get(k2, 0) + one[k2]
+        sub_stats["forked"] = one.get("forked")
+        sub_stats["why"] = one.get("why")
+        rows.extend({key: v, **r} for r in vrows)
+    return rows, sub_stats
 
 
 def _check_meta(out_dir: Path, meta: dict) -> None:
@@ -457,8 +393,8 @@ def _run_forked_sweep(
     from ..base.errors import Terminated, WorkerError, raise_if_stop_requested, uninterrupted
     from ..sim.meshio import SceneLoadError
     from .evaluation import write_summary
-    from .forking import ForkStats, run_forked_grid, with_threshold
-    from .runner import lost_worker, make_pool
+    from .forking import ForkStats, with_threshold
+    from .runner import append_record, lost_worker
 
     if workers < 1:
         raise UserError(f"--workers must be at least 1, not {workers}")
@@ -473,20 +409,11 @@ def _run_forked_sweep(
     with ExitStack() as stack:
         records = {}
         for c, sub in subs.items():
-            try:
-                sub.mkdir(parents=True, exist_ok=True)
-            except OSError as e:
-                raise UserError(f"cannot write to run directory '{sub}': {e.strerror}") from None
+            make_dir(sub, "run directory")
             stack.enter_context(RunLock(sub))
             records[c] = _prepare(sub, cfgs[c], episodes, resume=True)
         done = {c: {r["index"] for r in recs} for c, recs in records.items()}
-        chosen = chosen_ids(base.episodes.ids, episodes)
-        order = _execution_order(episodes, set.intersection(*done.values()), chosen)
-        wanted = len(episodes) if chosen is None else len(chosen)
-        jobs = []  # (index, episode, thresholds, value indices): what the episode still needs, as a grid
-        for i, e in order:
-            todo = [c for c in cells if i not in done[c]]
-            jobs.append((i, e, sorted({t for _, t in todo}, key=thresholds.index), sorted({vi for vi, _ in todo})))
+        jobs, wanted = _grid_jobs(base, episodes, cells, done, thresholds)
         bar = tqdm(
             total=wanted,
             initial=wanted - len(jobs),
@@ -498,30 +425,13 @@ def _run_forked_sweep(
         pool = None
         try:
             with bar:
-                if not ray_address and (workers == 1 or len(jobs) <= 1):
-                    results = (
-                        (i, vis, *run_forked_grid(base, ts, i, e, key, [values[v] for v in vis]))
-                        for i, e, ts, vis in jobs
-                    )
-                else:
-                    pool = make_pool(workers, ray_address, base)
-                    args = [(i, e.to_habitat(), ts, key, [values[v] for v in vis]) for i, e, ts, vis in jobs]
-                    results = (
-                        (i, vis, recs, st) for (i, recs, st), (_, _, _, vis) in zip(pool.imap(_fork_job, args), jobs)
-                    )
+                results, pool = _grid_results(base, jobs, key, values, workers, ray_address)
                 for i, vis, recs, st in results:
                     for (k, t), rec in recs.items():
                         c = (vis[k], t)
                         if i in done[c]:
                             continue  # run again only because the grid is rectangular
-                        try:
-                            files[c].write(dumps(rec) + "\n")
-                            files[c].flush()
-                        except OSError as e:
-                            raise UserError(
-                                f"cannot write '{subs[c] / 'episodes.jsonl'}': {e.strerror}; the finished episodes "
-                                f"are kept, continue with --resume"
-                            ) from None
+                        append_record(files[c], subs[c] / "episodes.jsonl", rec)
                         records[c].append(rec)
                     stats.add(st)
                     runs += 1
@@ -544,80 +454,29 @@ def _run_forked_sweep(
     return summaries, (stats, runs)
 
 
-def sweep_markdown(cfg: RunConfig, rows: list[dict], how: str, vary_key: str | None = None) -> str:
-    """sweep.md: the settings, ``how`` the sweep ran, and a row per T (per value of ``vary_key`` and T)."""
-    a, e = cfg.agent, cfg.episodes
-    title = "# Threshold sweep" if vary_key is None else f"# Sweep of {vary_key} beside the threshold T"
-    head = "| T | SR | SPL | soft-SPL | DTG (m) | mean switch step | false-switch rate |"
-    rule = "|---|---|---|---|---|---|---|"
-    if vary_key is not None:
-        head, rule = f"| {vary_key} " + head, "|---" + rule
-    md = [
-        title,
-        "",
-        f"agent {a.kind}, mapper {a.mapper}, pose {a.pose}, perception {a.perception} (oracle noise "
-        f"{a.oracle.noise}), {e.task} {e.file or 'split ' + str(e.split)}, {rows[0]['episodes']} episodes per T",
-        "",
-        how,
-        "",
-        head,
-        rule,
-    ]
-    for r in rows:
-        lead = "" if vary_key is None else f"| {_value_text(r[vary_key])} "
-
-        def ci(k, lo, hi, fmt, r=r):
-            return f"{_num(r[k], fmt)} [{_num(r[lo], fmt)}, {_num(r[hi], fmt)}]"
-
-        md.append(
-            f"{lead}| {threshold_name(r['threshold'])[2:]} | {ci('success_rate', 'sr_lo', 'sr_hi', '.3f')} | "
-            f"{ci('spl', 'spl_lo', 'spl_hi', '.3f')} | {ci('soft_spl', 'soft_spl_lo', 'soft_spl_hi', '.3f')} | "
-            f"{ci('dtg', 'dtg_lo', 'dtg_hi', '.2f')} | {_num(r['mean_switch_step'], '.1f')} | "
-            f"{_num(r['false_switch_rate'], '.3f')} |"
-        )
-    return "\n".join(md) + "\n"
+def _grid_jobs(base: RunConfig, episodes, cells, done: dict, thresholds) -> tuple[list, int]:
+    """What each episode still needs, as a grid: (index, episode, thresholds, value indices) in the run's
+    order, and how many episodes the sweep has in all."""
+    chosen = chosen_ids(base.episodes.ids, episodes)
+    order = _execution_order(episodes, set.intersection(*done.values()), chosen)
+    wanted = len(episodes) if chosen is None else len(chosen)
+    jobs = []
+    for i, e in order:
+        todo = [c for c in cells if i not in done[c]]
+        jobs.append((i, e, sorted({t for _, t in todo}, key=thresholds.index), sorted({vi for vi, _ in todo})))
+    return jobs, wanted
 
 
-def _how_it_ran_varied(key: str, why: str | None, stats, sub_stats: dict | None) -> str:
-    if why is not None:
-        inner = ""
-        if sub_stats and sub_stats.get("why") is None and sub_stats.get("forked"):
-            inner = " (each value's thresholds forked where T decides)"
-        elif sub_stats and sub_stats.get("why"):
-            inner = f" (each value's thresholds one after another: {sub_stats['why']})"
-        return f"Each value of {key} ran on its own, one after another ({why}){inner}."
-    st, runs = stats
-    if not runs:
-        return f"Episodes forked across the values of {key} and the thresholds (nothing was left to run in this call)."
-    reads = st.first_reads
-    at_start = sum(1 for r in reads if r == 0)
-    later = [r for r in reads if r > 0]
-    parts = [f"{at_start} at the start"] if at_start else []
-    if later:
-        parts.append(f"{len(later)} later (mean step {sum(later) / len(later):.1f})")
-    read_txt = ", ".join(parts) if parts else "none"
-    restarted = (
-        f"; {st.restarted} values run again from the start, their setting held where a copy cannot swap it"
-        if st.restarted
-        else ""
-    )
-    return (
-        f"Episodes forked across the values of {key} where it is read, and across the thresholds where T decides "
-        f"(exact: the same lines as independent runs); this call ran {runs} episodes in {st.executed} steps for the "
-        f"{st.total} of independent runs ({st.shared_share:.1%} shared; {st.forks} threshold forks, "
-        f"{st.value_forks} value forks: reads of {key} that parted values {read_txt}; {st.never_read} branches "
-        f"never read it; {st.replayed} steps replayed{restarted})."
-    )
+def _grid_results(base: RunConfig, jobs: list, key, values, workers: int, ray_address):
+    """(index, value indices, records by (value position, T), ForkStats) of each job in order, here or from
+    a pool, and the pool (None)."""
+    from .forking import run_forked_grid
+    from .runner import make_pool
 
-
-def _how_it_ran(why: str | None, stats) -> str:
-    if why is not None:
-        return f"Each threshold ran on its own, one after another ({why})."
-    st, runs = stats
-    if not runs:
-        return "Episodes forked across the thresholds where T decides (nothing was left to run in this call)."
-    return (
-        f"Episodes forked across the thresholds where T decides (exact: the same lines as independent runs); "
-        f"this call ran {runs} episodes in {st.executed} steps for the {st.total} of independent runs "
-        f"({st.shared_share:.1%} shared; {st.forks} forks, {st.replayed} steps replayed to reach them)."
-    )
+    if not ray_address and (workers == 1 or len(jobs) <= 1):
+        return (
+            (i, vis, *run_forked_grid(base, ts, i, e, key, [values[v] for v in vis])) for i, e, ts, vis in jobs
+        ), None
+    pool = make_pool(workers, ray_address, base)
+    args = [(i, e.to_habitat(), ts, key, [values[v] for v in vis]) for i, e, ts, vis in jobs]
+    return ((i, vis, recs, st) for (i, recs, st), (_, _, _, vis) in zip(pool.imap(_fork_job, args), jobs)), pool
