@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.agent.components import AgentConfig, SwitchConfig
+from ans_debit.agent.config import AgentConfig, SwitchConfig
 from ans_debit.agent.goal_switch import Mode, goal_point_from_t
 from ans_debit.agent.navigator import ANSAgent
 from ans_debit.runs.episode_sets import stratified_order

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from ans_debit.agent.belief import GoalBelief
-from ans_debit.agent.components import SwitchConfig
+from ans_debit.agent.config import SwitchConfig
 from ans_debit.agent.goal_switch import Mode
 from mapping.frames import GridSpec, Pose2D
 from perception.types import RPEV
@@ -194,7 +194,7 @@ def test_with_confirm_approach_a_confirmed_goal_farther_on_is_walked_to_before_s
 def test_the_confirm_ratio_left_unset_is_the_perceptions_own_and_the_run_records_it():
     from dataclasses import replace
 
-    from ans_debit.agent.components import AgentConfig, with_confirm_ratio
+    from ans_debit.agent.config import AgentConfig, with_confirm_ratio
     from ans_debit.runs.config import RunConfig
     from ans_debit.runs.runner import resolve
 

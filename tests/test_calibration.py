@@ -81,7 +81,8 @@ def test_bad_files_are_refused_with_what_to_do(tmp_path):
 
 
 def test_the_debit_component_maps_its_distances(tmp_path):
-    from ans_debit.agent.components import DebitPerception, DebitPerceptionConfig
+    from ans_debit.agent.components import DebitPerception
+    from ans_debit.agent.config import DebitPerceptionConfig
 
     doubling = {"kind": C.KIND, "version": 1, "knots": [[1e-4, 2e-4], [100.0, 200.0]]}  # twice as far
     path = tmp_path / "cal.json"

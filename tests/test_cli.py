@@ -198,7 +198,8 @@ def test_bench_agent_times_the_shipped_encoder_with_and_without_the_goal_cache(c
 
 
 def test_the_default_goal_detector_is_the_shipped_encoder():
-    from ans_debit.agent.components import AgentConfig, DebitPerception, DebitPerceptionConfig
+    from ans_debit.agent.components import DebitPerception
+    from ans_debit.agent.config import AgentConfig, DebitPerceptionConfig
     from perception.checkpoints import SHIPPED, load
 
     assert AgentConfig().perception == "debit" and AgentConfig().debit.checkpoint is None

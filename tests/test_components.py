@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ans_debit.agent.components import KINDS, REGISTRY, AgentConfig, is_oracle_config, sensors_of
+from ans_debit.agent.components import KINDS, REGISTRY, is_oracle_config, sensors_of
+from ans_debit.agent.config import AgentConfig
 from ans_debit.agent.navigator import ANSAgent
 from ans_debit.cli import main
 from ans_debit.runs.episode_sets import stratified_order

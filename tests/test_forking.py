@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from ans_debit.agent.components import SwitchConfig
+from ans_debit.agent.config import SwitchConfig
 from ans_debit.agent.navigator import threshold_rhs
 from ans_debit.base.configtools import with_value
 from ans_debit.runs.config import RunConfig

@@ -134,7 +134,7 @@ def test_the_agent_seeks_the_object_and_stops_beside_it(iin_env):
     """Oracle perception on the true map and pose, two short val episodes: with the object estimate the
     agent STOPs within the success distance of the object; seeking the goal camera (the ImageNav target,
     object=camera) it STOPs at the camera, farther away."""
-    from ans_debit.agent.components import AgentConfig, InstanceConfig
+    from ans_debit.agent.config import AgentConfig, InstanceConfig
     from ans_debit.agent.navigator import ANSAgent
     from ans_debit.sim.privileged import EnvPrivileged
 
@@ -158,7 +158,8 @@ def test_the_agent_seeks_the_object_and_stops_beside_it(iin_env):
 
 
 def test_only_the_object_oracle_gets_the_privileged_handle():
-    from ans_debit.agent.components import AgentConfig, InstanceConfig, is_oracle_config
+    from ans_debit.agent.components import is_oracle_config
+    from ans_debit.agent.config import AgentConfig, InstanceConfig
     from ans_debit.agent.navigator import ANSAgent
 
     cfg = AgentConfig(mapper="depth", pose="odometry", perception="matching", instance=InstanceConfig(object="gt"))
@@ -178,7 +179,7 @@ def test_resume_of_an_instance_run_written_before_the_object_estimate(tmp_path):
     object=camera (said in one line); an ImageNav run without the section resumes under the defaults."""
     from dataclasses import replace
 
-    from ans_debit.agent.components import InstanceConfig
+    from ans_debit.agent.config import InstanceConfig
     from ans_debit.base.configtools import to_dict
     from ans_debit.base.errors import UserError
     from ans_debit.runs.config import RunConfig
@@ -269,7 +270,7 @@ def test_a_steep_goal_camera_gets_a_second_circle_looking_down(iin_env):
     LOOK_DOWN, a circle, LOOK_UP;
     the map does not change while the camera is tilted (the mappers read level views); the env's pitch
     follows. A level goal camera (or ImageNav) never tilts."""
-    from ans_debit.agent.components import AgentConfig, InstanceConfig
+    from ans_debit.agent.config import AgentConfig, InstanceConfig
     from ans_debit.agent.navigator import ANSAgent
     from ans_debit.sim.privileged import EnvPrivileged
 
@@ -296,7 +297,7 @@ def test_a_steep_goal_camera_gets_a_second_circle_looking_down(iin_env):
 
 
 def test_by_default_the_agent_never_tilts(iin_env):
-    from ans_debit.agent.components import AgentConfig
+    from ans_debit.agent.config import AgentConfig
     from ans_debit.agent.navigator import ANSAgent
     from ans_debit.sim.privileged import EnvPrivileged
 

@@ -235,7 +235,7 @@ def test_checkpoint_round_trip_and_clear_errors(tmp_path):
 
 def test_the_component_refuses_another_camera(tmp_path):
     from ans_debit.agent.components import LearnedMapper as Component
-    from ans_debit.agent.components import LearnedMapperSettings
+    from ans_debit.agent.config import LearnedMapperSettings
     from ans_debit.sim.camera import CameraConfig
 
     m = LearnedMapper(LearnedMapperConfig(width=8, input_px=64))
@@ -250,7 +250,7 @@ def test_the_component_calls_obstacles_above_its_threshold(tmp_path):
     """agent.learned.obstacle_threshold: obstacle cells are those whose sigmoid exceeds it (counted here from
     the raw logits), explored stays at 0.5; a stricter level marks a subset."""
     from ans_debit.agent.components import LearnedMapper as Component
-    from ans_debit.agent.components import LearnedMapperSettings
+    from ans_debit.agent.config import LearnedMapperSettings
     from ans_debit.sim.camera import CameraConfig
 
     torch.manual_seed(3)
@@ -286,7 +286,7 @@ def test_a_checkpoint_carries_its_obstacle_level(tmp_path):
     import json
 
     from ans_debit.agent.components import LearnedMapper as Component
-    from ans_debit.agent.components import LearnedMapperSettings
+    from ans_debit.agent.config import LearnedMapperSettings
     from ans_debit.sim.camera import CameraConfig
     from mapping.checkpoints import load_mapper, obstacle_level
     from perception.checkpoints import CheckpointError
@@ -496,7 +496,8 @@ def test_corrected_pose_integrates_odometry_motion_from_its_own_estimate():
 
 
 def test_default_navigator_uses_no_depth_and_no_ground_truth():
-    from ans_debit.agent.components import BASE_SENSORS, AgentConfig, is_oracle_config, sensors_of
+    from ans_debit.agent.components import BASE_SENSORS, is_oracle_config, sensors_of
+    from ans_debit.agent.config import AgentConfig
     from ans_debit.runs.config import RunConfig
 
     a = RunConfig().agent

@@ -92,7 +92,8 @@ def test_the_navigator_runs_with_the_learned_perception_interfaces(tmp_path):
     once per episode and the cross-attention is kept for the recording."""
     import torch
 
-    from ans_debit.agent.components import AgentConfig, DebitPerceptionConfig, is_oracle_config
+    from ans_debit.agent.components import is_oracle_config
+    from ans_debit.agent.config import AgentConfig, DebitPerceptionConfig
     from ans_debit.agent.navigator import ANSAgent
     from ans_debit.sim.envs import ImageNavEnv, shipped_episodes
     from perception.checkpoints import save

@@ -144,7 +144,8 @@ def test_the_oracle_draws_once_per_view_so_errors_do_not_average_away(monkeypatc
     again from the same cell and heading gives the same reading, another view a fresh draw; 0 draws every
     step."""
     import ans_debit.agent.noise_profile as N
-    from ans_debit.agent.components import OraclePerception, OraclePerceptionConfig
+    from ans_debit.agent.components import OraclePerception
+    from ans_debit.agent.config import OraclePerceptionConfig
     from mapping.frames import Pose2D
 
     ps, pred, neg = _measured(n=600)

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from ans_debit.agent.components import AgentConfig, SwitchConfig
+from ans_debit.agent.config import AgentConfig, SwitchConfig
 from ans_debit.agent.goal_switch import Mode, goal_point_from_t
 from ans_debit.agent.navigator import ANSAgent
 from mapping.frames import Pose2D

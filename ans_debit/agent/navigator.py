@@ -44,7 +44,8 @@ from perception.types import RPEV
 from planning.fmm import FORWARD, LEFT, LOOK_DOWN, LOOK_UP, STOP, FMMPlanner, disk
 
 from ..sim.camera import CameraConfig
-from .components import AgentConfig, BuildContext, build, check_name, sensors_of, with_confirm_ratio
+from .components import BuildContext, build, check_name, sensors_of
+from .config import AgentConfig, with_confirm_ratio
 from .goal_switch import GoalSwitch, Mode
 
 

@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 
 from mapping.global_map import FUSIONS
 
-from ..agent.components import AGENT_KINDS, KINDS, AgentConfig, check_name
+from ..agent.components import AGENT_KINDS, KINDS, check_name
+from ..agent.config import AgentConfig
 from ..agent.goal_object import OBJECT_ESTIMATORS
 from ..base.configtools import ConfigError, get_value, leaves
 from ..sim.camera import CameraConfig

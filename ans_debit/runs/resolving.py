@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ..agent.components import with_confirm_ratio
+from ..agent.config import with_confirm_ratio
 from ..base.configtools import ConfigError
 from ..base.errors import UserError
 from ..sim.episodes import Episode
@@ -163,7 +163,8 @@ def _mapping_checkpoint_sha(path: str | None, default: str, kind: str, cfg: RunC
     try:
         p = resolve(path, WEIGHTS / default)
         if kind == "mapper":
-            from ..agent.components import LearnedMapper, LearnedMapperSettings
+            from ..agent.components import LearnedMapper
+            from ..agent.config import LearnedMapperSettings
 
             # loads it (once per process: the episodes reuse it) and checks it against the camera
             LearnedMapper(LearnedMapperSettings(checkpoint=str(p), threads=0), cfg.env.camera)

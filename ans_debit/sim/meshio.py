@@ -60,8 +60,6 @@ def load_mesh(
     floor_y: float | None = None,
 ) -> Scene:
     """Read a mesh file into a ``Scene`` (see the module docstring). ``start`` is a world point (x, y, z)."""
-    import trimesh
-
     path = Path(path)
     if not path.is_file():
         raise SceneLoadError(f"scene file '{path}' does not exist; give the path to a .glb/.gltf/.obj/.ply file")
@@ -74,20 +72,7 @@ def load_mesh(
         raise SceneLoadError(f"--up must be 'y' or 'z', not '{up}'")
     if not (scale > 0 and math.isfinite(scale)):
         raise SceneLoadError(f"scale must be a positive number, not {scale}")
-    try:
-        loaded = trimesh.load(str(path), force="scene", process=False)
-    except Exception as e:  # trimesh raises many types for malformed files
-        raise SceneLoadError(f"could not read '{path}' as a mesh ({type(e).__name__}: {e})") from None
-    meshes = []
-    for node in loaded.graph.nodes_geometry:
-        transform, geom_name = loaded.graph[node]
-        g = loaded.geometry[geom_name]
-        if not hasattr(g, "faces") or len(g.faces) == 0:
-            continue
-        v = trimesh.transformations.transform_points(np.asarray(g.vertices, float), transform)
-        meshes.append((v, np.asarray(g.faces, np.int64), g.visual))
-    if not meshes:
-        raise SceneLoadError(f"'{path}' holds no triangles")
+    meshes = _read_meshes(path)
     rng = np.random.default_rng(0)
     b = MeshBuilder(rng)
     all_corners, all_uv, all_mat, all_cc = [], [], [], []
@@ -97,32 +82,8 @@ def load_mesh(
             v = np.stack([v[:, 0], v[:, 2], -v[:, 1]], -1)
         v = v * scale
         corners = v[f]
-        kind = getattr(vis, "kind", None)
-        uv = getattr(vis, "uv", None)
-        cc = np.ones((len(f), 3, 3), np.float32)
-        if kind == "vertex" and getattr(vis, "vertex_colors", None) is not None:
-            vc = np.asarray(vis.vertex_colors, np.float32)[:, :3] / 255.0
-            cc = vc[f]
-            any_vc = True
-            m = b.material(f"vc{len(b.materials)}", np.full((1, 1, 3), 255, np.uint8), 1.0)
-            uvc = np.zeros((len(f), 3, 2), np.float32)
-        elif kind == "face" and getattr(vis, "face_colors", None) is not None:
-            fc = np.asarray(vis.face_colors, np.float32)[:, :3] / 255.0
-            cc = np.repeat(fc[:, None], 3, 1)
-            any_vc = True
-            m = b.material(f"fc{len(b.materials)}", np.full((1, 1, 3), 255, np.uint8), 1.0)
-            uvc = np.zeros((len(f), 3, 2), np.float32)
-        else:
-            img, base = _material_texture(vis)
-            if img is not None and uv is not None and len(uv) == len(v):
-                tex = np.clip(img.astype(np.float32) * base[None, None], 0, 255).astype(np.uint8)
-                m = b.material(f"tex{len(b.materials)}", tex, 1.0)
-                uvc = np.asarray(uv, np.float32)[f]
-            else:
-                m = b.material(
-                    f"col{len(b.materials)}", np.clip(base * 255 + 0.5, 0, 255).astype(np.uint8)[None, None], 1.0
-                )
-                uvc = np.zeros((len(f), 3, 2), np.float32)
+        m, uvc, cc, coloured = _appearance(b, vis, v, f)
+        any_vc = any_vc or coloured
         all_corners.append(corners.astype(np.float32))
         all_uv.append(uvc.astype(np.float32))
         all_mat.append(np.full(len(f), m, np.int32))
@@ -150,6 +111,53 @@ def load_mesh(
     scene.floor_y = float(floor_y) if floor_y is not None else detect_floor(scene, start)
     scene.meta["floor_y"] = scene.floor_y
     return scene
+
+
+def _read_meshes(path: Path) -> list[tuple[np.ndarray, np.ndarray, object]]:
+    """Every triangle mesh of the file's scene graph: (vertices in the file's world frame, faces, visual)."""
+    import trimesh
+
+    try:
+        loaded = trimesh.load(str(path), force="scene", process=False)
+    except Exception as e:  # trimesh raises many types for malformed files
+        raise SceneLoadError(f"could not read '{path}' as a mesh ({type(e).__name__}: {e})") from None
+    meshes = []
+    for node in loaded.graph.nodes_geometry:
+        transform, geom_name = loaded.graph[node]
+        g = loaded.geometry[geom_name]
+        if not hasattr(g, "faces") or len(g.faces) == 0:
+            continue
+        v = trimesh.transformations.transform_points(np.asarray(g.vertices, float), transform)
+        meshes.append((v, np.asarray(g.faces, np.int64), g.visual))
+    if not meshes:
+        raise SceneLoadError(f"'{path}' holds no triangles")
+    return meshes
+
+
+def _white() -> np.ndarray:
+    return np.full((1, 1, 3), 255, np.uint8)
+
+
+def _appearance(b: MeshBuilder, vis, v: np.ndarray, f: np.ndarray):
+    """One mesh's look: (its material in ``b``, corner UVs, corner colours, whether the colours are the
+    file's): vertex or face colours on a white material, else the texture (with UVs) times the base
+    colour, else the base colour alone."""
+    kind = getattr(vis, "kind", None)
+    uv = getattr(vis, "uv", None)
+    no_uv = np.zeros((len(f), 3, 2), np.float32)
+    if kind == "vertex" and getattr(vis, "vertex_colors", None) is not None:
+        vc = np.asarray(vis.vertex_colors, np.float32)[:, :3] / 255.0
+        return b.material(f"vc{len(b.materials)}", _white(), 1.0), no_uv, vc[f], True
+    if kind == "face" and getattr(vis, "face_colors", None) is not None:
+        fc = np.asarray(vis.face_colors, np.float32)[:, :3] / 255.0
+        return b.material(f"fc{len(b.materials)}", _white(), 1.0), no_uv, np.repeat(fc[:, None], 3, 1), True
+    cc = np.ones((len(f), 3, 3), np.float32)
+    img, base = _material_texture(vis)
+    if img is not None and uv is not None and len(uv) == len(v):
+        tex = np.clip(img.astype(np.float32) * base[None, None], 0, 255).astype(np.uint8)
+        return b.material(f"tex{len(b.materials)}", tex, 1.0), np.asarray(uv, np.float32)[f], cc, False
+    col = np.clip(base * 255 + 0.5, 0, 255).astype(np.uint8)[None, None]
+    return b.material(f"col{len(b.materials)}", col, 1.0), no_uv, cc, False
 
 
 def detect_floor(scene: Scene, start: tuple[float, float, float] | None = None, bin_m: float = 0.05) -> float:

@@ -125,7 +125,7 @@ def _rollout(env, agent, obs: dict, max_steps: int) -> int:
 
 def _episode_state(n_steps: int = 150, mapper: str = "depth", pose: str = "gt"):
     """An ANS agent after ``n_steps`` steps of a val episode (a realistic map to plan on)."""
-    from ..agent.components import AgentConfig
+    from ..agent.config import AgentConfig
     from ..agent.navigator import ANSAgent
     from ..runs.episode_sets import stratified_order
     from ..sim.envs import ImageNavEnv, shipped_episodes
@@ -197,7 +197,8 @@ def bench_agent(
     import tempfile
     from dataclasses import replace
 
-    from ..agent.components import AgentConfig, DebitPerception, DebitPerceptionConfig, LearnedMapper
+    from ..agent.components import DebitPerception, LearnedMapper
+    from ..agent.config import AgentConfig, DebitPerceptionConfig
     from ..agent.navigator import ANSAgent
     from ..runs.episode_sets import stratified_order
     from ..sim.envs import ImageNavEnv, shipped_episodes

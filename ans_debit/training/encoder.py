@@ -446,7 +446,6 @@ def train(
 
     from perception.checkpoints import save
     from perception.train import freeze, make_optimizer, train_step
-    from viz.figures import training_curves
 
     try:
         cfg = cfg.check()
@@ -454,20 +453,7 @@ def train(
         raise UserError(str(e)) from None
     check_data(cfg, data)
     per_step = pairs_per_step(cfg, data)
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    if data.group_views and (cfg.batch_size // data.group_views) % world:
-        raise UserError(
-            f"the {cfg.batch_size // data.group_views} view groups a step are not a multiple of the {world} processes"
-        )
-    if cfg.batch_size % world:
-        raise UserError(f"--batch-size {cfg.batch_size} is not a multiple of the {world} processes")
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    if world > 1:
-        import torch.distributed as dist
-
-        dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+    rank, world = _processes(cfg, data)
     out = Path(out)
     doc = {"train": asdict(cfg), "data": asdict(data)}
     init = (lambda: init_record(cfg.init)) if cfg.init else None
@@ -525,21 +511,51 @@ def train(
             snapshot=snapshot,
         )
         if rank == 0:
-            meta = {
-                "train": asdict(cfg),
-                "steps": step,
-                "pairs_seen": step * per_step,
-                "views_encoded": step * cfg.batch_size * (1 if data.group_views else 2),
-                **extra(),
-                "processes": world,
-                "hardware": hardware(cfg.device),
-                "final_eval": result,
-            }
-            save(model, out / "model.safetensors", meta)
-            training_curves(out / "loss.png", out / "log.csv", out / "eval.csv", cfg.task)
+            _finish(model, cfg, data, out, step, per_step, extra(), world, result)
         if world > 1:
             (out / f"weights-rank{rank}.sha256").write_text(weights_sha256(model) + "\n")
         return result
+
+
+def _processes(cfg, data: DataConfig) -> tuple[int, int]:
+    """(rank, world size) of this process (torchrun's environment; one process without it), the batch
+    checked to split evenly over them, torch's threads set and the process group joined."""
+    import torch
+
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    if data.group_views and (cfg.batch_size // data.group_views) % world:
+        raise UserError(
+            f"the {cfg.batch_size // data.group_views} view groups a step are not a multiple of the {world} processes"
+        )
+    if cfg.batch_size % world:
+        raise UserError(f"--batch-size {cfg.batch_size} is not a multiple of the {world} processes")
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.init_process_group("nccl" if cfg.device.startswith("cuda") else "gloo")
+    return rank, world
+
+
+def _finish(model, cfg, data: DataConfig, out: Path, step: int, per_step: int, extra: dict, world: int, result) -> None:
+    """The run's model.safetensors (with what it saw, where it ran and its final evaluation) and loss.png."""
+    from perception.checkpoints import save
+    from viz.figures import training_curves
+
+    meta = {
+        "train": asdict(cfg),
+        "steps": step,
+        "pairs_seen": step * per_step,
+        "views_encoded": step * cfg.batch_size * (1 if data.group_views else 2),
+        **extra,
+        "processes": world,
+        "hardware": hardware(cfg.device),
+        "final_eval": result,
+    }
+    save(model, out / "model.safetensors", meta)
+    training_curves(out / "loss.png", out / "log.csv", out / "eval.csv", cfg.task)
 
 
 def default_out(task: str) -> Path:

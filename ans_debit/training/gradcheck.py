@@ -272,110 +272,126 @@ class Trainable:
 
 def build(case: Case) -> Trainable:
     """The case's model (random weights from torch's current seed) with its loss, batches and optimiser."""
+    builders = {"mapper": _build_mapper, "pose": _build_pose, "debit": _build_debit}
+    if case.kind not in builders:
+        raise ValueError(f"unknown model kind '{case.kind}'")
+    return builders[case.kind](case)
+
+
+def _build_mapper(case: Case) -> Trainable:
+    """The learned mapper on random frames, random depth and random obstacle / explored patches."""
     import torch
 
-    if case.kind == "mapper":
-        from mapping.learned import CameraSpec, LearnedMapper, LearnedMapperConfig, mapper_loss
-        from mapping.projection import MapperConfig
+    from mapping.learned import CameraSpec, LearnedMapper, LearnedMapperConfig, mapper_loss
+    from mapping.projection import MapperConfig
 
-        cfg = dict(case.config)
-        cfg["camera"] = CameraSpec(**cfg.get("camera", {}))
-        cfg["projection"] = MapperConfig(**cfg.get("projection", {}))
-        model = LearnedMapper(LearnedMapperConfig(**cfg))
-        cam = model.config.camera
-        V = model.config.projection.vision_range_cells
+    cfg = dict(case.config)
+    cfg["camera"] = CameraSpec(**cfg.get("camera", {}))
+    cfg["projection"] = MapperConfig(**cfg.get("projection", {}))
+    model = LearnedMapper(LearnedMapperConfig(**cfg))
+    cam = model.config.camera
+    V = model.config.projection.vision_range_cells
 
-        def batch(rng, n):
-            return {
-                "rgb": torch.from_numpy(rng.integers(0, 256, (n, cam.height_px, cam.width_px, 3), dtype=np.uint8)),
-                "ego": torch.from_numpy((rng.random((n, 2, V, V)) < 0.3).astype(np.uint8)),
-                "depth": torch.from_numpy(rng.uniform(0.3, 6.0, (n, cam.height_px, cam.width_px)).astype(np.float32)),
-            }
+    def batch(rng, n):
+        return {
+            "rgb": torch.from_numpy(rng.integers(0, 256, (n, cam.height_px, cam.width_px, 3), dtype=np.uint8)),
+            "ego": torch.from_numpy((rng.random((n, 2, V, V)) < 0.3).astype(np.uint8)),
+            "depth": torch.from_numpy(rng.uniform(0.3, 6.0, (n, cam.height_px, cam.width_px)).astype(np.float32)),
+        }
 
-        return Trainable(
-            model,
-            batch,
-            lambda m, b: {**b, "x": m.preprocess(b["rgb"])},
-            lambda m, p: mapper_loss(m, m(p["x"]), p)[0],
-            lambda: torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4),
+    return Trainable(
+        model,
+        batch,
+        lambda m, b: {**b, "x": m.preprocess(b["rgb"])},
+        lambda m, p: mapper_loss(m, m(p["x"]), p)[0],
+        lambda: torch.optim.AdamW(model.parameters(), lr=1e-3, weight_decay=1e-4),
+    )
+
+
+def _build_pose(case: Case) -> Trainable:
+    """The pose estimator on random map patches and sensed motions."""
+    import torch
+
+    from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
+
+    from .pose import inputs
+
+    cfg = dict(case.config)
+    if "target_scale" in cfg:
+        cfg["target_scale"] = tuple(cfg["target_scale"])
+    model = PoseEstimator(PoseEstimatorConfig(**cfg))
+    V = model.config.vision_range_cells
+    scale = torch.tensor(model.config.target_scale, dtype=torch.float32)
+
+    def batch(rng, n):
+        prev = (rng.random((n, 2, V, V)) < 0.3).astype(np.float32)
+        cur = (rng.random((n, 2, V, V)) < 0.3).astype(np.float32)
+        sensed = np.stack([rng.uniform(0, 0.25, n), rng.normal(0, 0.02, n), rng.normal(0, 0.1, n)], 1)
+        target = rng.normal(0, 0.02, (n, 3)).astype(np.float32)
+        return {"x": torch.from_numpy(inputs(model, prev, cur, sensed)), "y": torch.from_numpy(target) / scale}
+
+    return Trainable(
+        model,
+        batch,
+        lambda m, b: b,
+        lambda m, p: ((m(p["x"]) - p["y"]) ** 2).mean(),
+        lambda: torch.optim.Adam(model.parameters(), lr=1e-3),
+    )
+
+
+def _build_debit(case: Case) -> Trainable:
+    """DEBiT (CroCo's masked reconstruction or the RPEV heads) on random image pairs and labels."""
+    import torch
+
+    from perception.config import DebitConfig, variant
+    from perception.model import Binocular
+    from perception.train import TrainConfig, croco_loss, make_optimizer, rpev_loss
+
+    cfg = dict(case.config)
+    croco = bool(cfg.get("croco_head", False))
+    tc = TrainConfig(task="croco" if croco else "rpev", **case.train)
+    if set(cfg) <= {"variant", "croco_head", "rpev_head"}:
+        dc = variant(cfg.pop("variant"), **cfg)
+    else:
+        dc = DebitConfig(**cfg)
+    model = Binocular(dc)
+    S, P = dc.img_size, dc.patch_size
+    N = (S // P) ** 2
+
+    def batch(rng, n):
+        out = {
+            "obs": torch.from_numpy(rng.integers(0, 256, (n, S, S, 3), dtype=np.uint8)),
+            "goal": torch.from_numpy(rng.integers(0, 256, (n, S, S, 3), dtype=np.uint8)),
+            "t": torch.from_numpy(rng.normal(0, 2, (n, 3)).astype(np.float32)),
+            "R": torch.from_numpy(_random_rotations(rng, n).astype(np.float32)),
+            "v": torch.from_numpy(rng.random(n).astype(np.float32)),
+            "covis": torch.from_numpy((rng.random((n, N)) < 0.4).astype(np.float32)),
+            "corr": torch.from_numpy(np.where(rng.random((n, N)) < 0.4, rng.integers(0, N, (n, N)), -1)),
+        }
+        keep = np.zeros((n, N), bool)
+        keep[:, : max(1, round(N * (1 - tc.mask_ratio)))] = True
+        out["keep"] = torch.from_numpy(rng.permuted(keep, axis=1))
+        return out
+
+    def prepare(m, b):
+        return {**b, "obs_x": Binocular.preprocess(b["obs"]), "goal_x": Binocular.preprocess(b["goal"])}
+
+    def loss(m, b):
+        obs, goal = b["obs_x"], b["goal_x"]
+        if croco:
+            return croco_loss(m(obs, goal, b["keep"]), obs, b["keep"], P)
+        if tc.corr_weight > 0:
+            m.last_cross_attention(True)
+        out = m(obs, goal)
+        att = m.attention_map() if tc.corr_weight > 0 else None
+        covis = b["covis"] if tc.covis_weight > 0 else None
+        corr = b["corr"] if tc.corr_weight > 0 else None
+        total, _ = rpev_loss(
+            out, b["t"], b["R"], b["v"], tc.tau, tc.rot_reg, covis, tc.covis_weight, att, corr, tc.corr_weight
         )
-    if case.kind == "pose":
-        from mapping.pose_estimator import PoseEstimator, PoseEstimatorConfig
+        return total
 
-        from .pose import inputs
-
-        cfg = dict(case.config)
-        if "target_scale" in cfg:
-            cfg["target_scale"] = tuple(cfg["target_scale"])
-        model = PoseEstimator(PoseEstimatorConfig(**cfg))
-        V = model.config.vision_range_cells
-        scale = torch.tensor(model.config.target_scale, dtype=torch.float32)
-
-        def batch(rng, n):
-            prev = (rng.random((n, 2, V, V)) < 0.3).astype(np.float32)
-            cur = (rng.random((n, 2, V, V)) < 0.3).astype(np.float32)
-            sensed = np.stack([rng.uniform(0, 0.25, n), rng.normal(0, 0.02, n), rng.normal(0, 0.1, n)], 1)
-            target = rng.normal(0, 0.02, (n, 3)).astype(np.float32)
-            return {"x": torch.from_numpy(inputs(model, prev, cur, sensed)), "y": torch.from_numpy(target) / scale}
-
-        return Trainable(
-            model,
-            batch,
-            lambda m, b: b,
-            lambda m, p: ((m(p["x"]) - p["y"]) ** 2).mean(),
-            lambda: torch.optim.Adam(model.parameters(), lr=1e-3),
-        )
-    if case.kind == "debit":
-        from perception.config import DebitConfig, variant
-        from perception.model import Binocular
-        from perception.train import TrainConfig, croco_loss, make_optimizer, rpev_loss
-
-        cfg = dict(case.config)
-        croco = bool(cfg.get("croco_head", False))
-        tc = TrainConfig(task="croco" if croco else "rpev", **case.train)
-        if set(cfg) <= {"variant", "croco_head", "rpev_head"}:
-            dc = variant(cfg.pop("variant"), **cfg)
-        else:
-            dc = DebitConfig(**cfg)
-        model = Binocular(dc)
-        S, P = dc.img_size, dc.patch_size
-        N = (S // P) ** 2
-
-        def batch(rng, n):
-            out = {
-                "obs": torch.from_numpy(rng.integers(0, 256, (n, S, S, 3), dtype=np.uint8)),
-                "goal": torch.from_numpy(rng.integers(0, 256, (n, S, S, 3), dtype=np.uint8)),
-                "t": torch.from_numpy(rng.normal(0, 2, (n, 3)).astype(np.float32)),
-                "R": torch.from_numpy(_random_rotations(rng, n).astype(np.float32)),
-                "v": torch.from_numpy(rng.random(n).astype(np.float32)),
-                "covis": torch.from_numpy((rng.random((n, N)) < 0.4).astype(np.float32)),
-                "corr": torch.from_numpy(np.where(rng.random((n, N)) < 0.4, rng.integers(0, N, (n, N)), -1)),
-            }
-            keep = np.zeros((n, N), bool)
-            keep[:, : max(1, round(N * (1 - tc.mask_ratio)))] = True
-            out["keep"] = torch.from_numpy(rng.permuted(keep, axis=1))
-            return out
-
-        def prepare(m, b):
-            return {**b, "obs_x": Binocular.preprocess(b["obs"]), "goal_x": Binocular.preprocess(b["goal"])}
-
-        def loss(m, b):
-            obs, goal = b["obs_x"], b["goal_x"]
-            if croco:
-                return croco_loss(m(obs, goal, b["keep"]), obs, b["keep"], P)
-            if tc.corr_weight > 0:
-                m.last_cross_attention(True)
-            out = m(obs, goal)
-            att = m.attention_map() if tc.corr_weight > 0 else None
-            covis = b["covis"] if tc.covis_weight > 0 else None
-            corr = b["corr"] if tc.corr_weight > 0 else None
-            total, _ = rpev_loss(
-                out, b["t"], b["R"], b["v"], tc.tau, tc.rot_reg, covis, tc.covis_weight, att, corr, tc.corr_weight
-            )
-            return total
-
-        return Trainable(model, batch, prepare, loss, lambda: make_optimizer(model, tc))
-    raise ValueError(f"unknown model kind '{case.kind}'")
+    return Trainable(model, batch, prepare, loss, lambda: make_optimizer(model, tc))
 
 
 # ---------------------------------------------------------------------------------------- check
