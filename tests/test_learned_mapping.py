@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from ans_debit.training.mapper import MapperDataConfig, MapperTrainConfig, frame_metrics, train
+from ans_debit.training.mapper import MapperTrainConfig, train
+from ans_debit.training.mapper_data import MapperDataConfig, frame_metrics
 from mapping.checkpoints import load_mapper, save_mapper
 from mapping.frames import GridSpec, Pose2D
 from mapping.global_map import GlobalMap, MapConfig

@@ -22,7 +22,7 @@ def test_v1_scenes_are_what_they_were(seed):
 
 def test_pool_keys_and_chunk_scenes_of_v1_runs_are_what_they_were():
     from ans_debit.training import pose as pose_training
-    from ans_debit.training.mapper import chunk_scenes
+    from ans_debit.training.mapper_data import chunk_scenes
     from ans_debit.training.pairs import PoolConfig
 
     assert PoolConfig().key() == "1167fb2e0a3d" and PoolConfig(goals=16).key() == "dc4150901f0b"  # (at 7508d70)
@@ -79,7 +79,7 @@ def test_degrade_is_seeded_and_changes_the_image():
 
 
 def test_jittered_views_keep_their_own_camera_and_labels():
-    from ans_debit.training.mapper import MapperDataConfig, ego_labels, frames_of_scene
+    from ans_debit.training.mapper_data import MapperDataConfig, ego_labels, frames_of_scene
     from ans_debit.training.pairs import PoolConfig, render_pool
     from mapping.projection import MapperConfig, project_depth
 

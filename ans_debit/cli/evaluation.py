@@ -43,7 +43,7 @@ def cmd_eval_mapper(args) -> int:
     from ..base.rundir import atomic_write_text, dumps, file_sha
     from ..sim.meshio import SceneLoadError
     from ..sim.occupancy_labels import LABELS
-    from ..training.mapper import MapperDataConfig, frame_metrics, predict_frames, val_frames
+    from ..training.mapper_data import MapperDataConfig, frame_metrics, predict_frames, val_frames
     from ..training.pairs import PoolError
 
     try:
@@ -91,7 +91,7 @@ def _mapper_references(pred, frames: dict, camera: dict, label: str) -> dict:
     import numpy as np
 
     from ..sim.occupancy_labels import LABELS
-    from ..training.mapper import MapperDataConfig, frame_metrics, val_frames
+    from ..training.mapper_data import MapperDataConfig, frame_metrics, val_frames
 
     train = val_frames(MapperDataConfig(val_frames=10**9, camera=camera), 0, "train", 2, extra_labels=LABELS)
     const = {k: (train[f"ego_{k}"].mean(0) > 0.5).astype(np.uint8) for k in LABELS}

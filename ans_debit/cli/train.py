@@ -280,7 +280,8 @@ def _optional(parse):
 
 
 def _add_train_mapper(tr) -> None:
-    from ..training.mapper import MapperDataConfig, MapperTrainConfig
+    from ..training.mapper import MapperTrainConfig
+    from ..training.mapper_data import MapperDataConfig
 
     t, d = MapperTrainConfig(), MapperDataConfig()
     p = tr.add_parser("mapper", help="the depth-free mapper: RGB to the egocentric patch (mapping.learned)")
@@ -438,7 +439,8 @@ def cmd_train_pose(args) -> int:
 def cmd_train_mapper(args) -> int:
     from dataclasses import fields
 
-    from ..training.mapper import MapperDataConfig, MapperTrainConfig, default_out, train
+    from ..training.mapper import MapperTrainConfig, default_out, train
+    from ..training.mapper_data import MapperDataConfig
 
     cfg = MapperTrainConfig(**{f.name: getattr(args, f.name) for f in fields(MapperTrainConfig)})
     data = MapperDataConfig(
