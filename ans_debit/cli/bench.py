@@ -121,7 +121,7 @@ def cmd_bench_sweep(args) -> int:
 
 
 def cmd_bench_workers(args) -> int:
-    from ..tools.bench import bench_workers
+    from ..tools.bench_workers import bench_workers
 
     methods = _names(args.methods)
     bad = [m for m in methods if m not in ("forkserver", "spawn", "fork")]
