@@ -181,6 +181,40 @@ def _distance_to_navigable(grid, x: float, z: float) -> float:
 
 
 def _episode_on_scene(e: Episode, scene, grid, file, tol_m, tol_rel, pos_tol, floor_tol) -> list[Problem]:
+    out, outside = _placement_problems(e, scene, grid, file, pos_tol, floor_tol)
+    if outside:
+        return out
+    eid = e.episode_id
+    sx, _sy, sz = e.start_position
+    gx, _gy, gz = e.goal_position
+    if e.is_instance:
+        objs = {o.object_id: o for o in scene.objects}
+        if int(e.goal_object_id) not in objs:
+            out.append(
+                Problem(
+                    file,
+                    eid,
+                    "goals[0].object_id",
+                    f"scene '{e.scene_id}' has no object {e.goal_object_id} ({len(objs)} objects)",
+                )
+            )
+            return out
+        if out:
+            return out
+        field = grid.geodesic_field_to_mask(object_footprint(grid, objs[int(e.goal_object_id)]))
+        ssx, ssz = grid.snap(sx, sz)
+        recomputed = grid.sample_field(field, ssx, ssz)
+    else:
+        if out:
+            return out
+        ssx, ssz = grid.snap(sx, sz)
+        recomputed = grid.geodesic_distance(ssx, ssz, gx, gz)
+    return _geodesic_problems(e, file, recomputed, tol_m, tol_rel)
+
+
+def _placement_problems(e: Episode, scene, grid, file, pos_tol, floor_tol) -> tuple[list[Problem], bool]:
+    """Where the start and the goal lie: on the floor's height, on navigable floor, inside the scene's
+    bounds; and whether the goal lies outside them (nothing more can then be checked)."""
     out = []
     eid = e.episode_id
     lo, hi = scene.bounds
@@ -217,7 +251,7 @@ def _episode_on_scene(e: Episode, scene, grid, file, tol_m, tol_rel, pos_tol, fl
                 f"x [{lo[0]:.2f}, {hi[0]:.2f}], z [{lo[2]:.2f}, {hi[2]:.2f}]",
             )
         )
-        return out
+        return out, True
     gd = _distance_to_navigable(grid, gx, gz)
     if gd > pos_tol:
         what = "goal camera" if e.is_instance else "goal"
@@ -230,28 +264,13 @@ def _episode_on_scene(e: Episode, scene, grid, file, tol_m, tol_rel, pos_tol, fl
                 "navigable floor: inside an obstacle or off the floor (habitat's goals lie on its navmesh)",
             )
         )
-    if e.is_instance:
-        objs = {o.object_id: o for o in scene.objects}
-        if int(e.goal_object_id) not in objs:
-            out.append(
-                Problem(
-                    file,
-                    eid,
-                    "goals[0].object_id",
-                    f"scene '{e.scene_id}' has no object {e.goal_object_id} ({len(objs)} objects)",
-                )
-            )
-            return out
-        if out:
-            return out
-        field = grid.geodesic_field_to_mask(object_footprint(grid, objs[int(e.goal_object_id)]))
-        ssx, ssz = grid.snap(sx, sz)
-        recomputed = grid.sample_field(field, ssx, ssz)
-    else:
-        if out:
-            return out
-        ssx, ssz = grid.snap(sx, sz)
-        recomputed = grid.geodesic_distance(ssx, ssz, gx, gz)
+    return out, False
+
+
+def _geodesic_problems(e: Episode, file, recomputed: float, tol_m, tol_rel) -> list[Problem]:
+    """The start-goal geodesic distance this scene gives (``recomputed``) against the file's."""
+    out = []
+    eid = e.episode_id
     if not math.isfinite(recomputed):
         out.append(Problem(file, eid, "goals[0].position", "the goal is unreachable from the start on this scene"))
     elif math.isfinite(e.geodesic_distance):

@@ -130,6 +130,30 @@ def make_batch(chunk: dict, step: int, seed: int, batch_size: int, aux_label: st
     return batch
 
 
+def _supervised_step(model, opt, batch: dict, loss_fn, cfg, salt: int, step: int) -> tuple[dict, float]:
+    """One AdamW step on the clipped gradient of ``loss_fn``, its dropout seeded by (``salt``, seed, step):
+    the log row's figures and the loss."""
+    import torch
+
+    model.train()
+    torch.manual_seed(int(np.random.SeedSequence([salt, cfg.seed, step]).generate_state(1)[0]))
+    for g in opt.param_groups:
+        g["lr"] = get_lr(step, cfg)
+    loss, parts = loss_fn(model, batch)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+    opt.step()
+    loss_value = float(loss.detach())
+    figures = {
+        "loss": round(loss_value, 6),
+        **{k: round(v, 6) for k, v in parts.items()},
+        "grad_norm": round(float(gn), 6),
+        "lr": get_lr(step, cfg),
+    }
+    return figures, loss_value
+
+
 def supervised_run(
     cfg,
     data,
@@ -175,23 +199,7 @@ def supervised_run(
 
         def one_step(chunk, step):
             batch = {k: v.to(cfg.device) for k, v in make_batch(chunk, step).items()}
-            model.train()
-            torch.manual_seed(int(np.random.SeedSequence([salt, cfg.seed, step]).generate_state(1)[0]))
-            for g in opt.param_groups:
-                g["lr"] = get_lr(step, cfg)
-            loss, parts = loss_fn(model, batch)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            gn = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            opt.step()
-            loss_value = float(loss.detach())
-            figures = {
-                "loss": round(loss_value, 6),
-                **{k: round(v, 6) for k, v in parts.items()},
-                "grad_norm": round(float(gn), 6),
-                "lr": get_lr(step, cfg),
-            }
-            return figures, loss_value
+            return _supervised_step(model, opt, batch, loss_fn, cfg, salt, step)
 
         step, result, extra = run_steps(
             run,

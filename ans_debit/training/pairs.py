@@ -137,6 +137,49 @@ def _object_goal(renderer, scene, rng):
     return aimed
 
 
+def _goal_camera(r, rng, mode: str, aimed, gx, gz, cam: CameraConfig) -> tuple[CameraConfig, float, float]:
+    """The goal view's camera, yaw and pitch (degrees): aimed at the object (``aimed``, mode object), an
+    Instance-ImageNav camera (its own field of view, height and pitch), or the agent's own camera."""
+    if mode == "object":
+        _, _, ghfov, gh, gyaw, gpitch = aimed
+        gcam = CameraConfig(width_px=cam.width_px, height_px=cam.height_px, hfov_deg=ghfov, height_m=gh)
+        return gcam, gyaw, gpitch
+    gyaw = _goal_yaw(r, rng, float(gx), float(gz))
+    if mode == "instance":
+        gcam = CameraConfig(
+            width_px=cam.width_px,
+            height_px=cam.height_px,
+            hfov_deg=float(rng.uniform(40, 90)),
+            height_m=float(rng.uniform(0.8, 1.6)),
+        )
+        return gcam, gyaw, float(rng.uniform(-20, 10))
+    return cam, gyaw, cam.pitch_deg
+
+
+def _path_views(rng, config: PoolConfig, path, d: np.ndarray, gx, gz, floor_y: float) -> list[tuple]:
+    """Views along the path, ``views_per_part`` in each part of ``PARTS`` (by the geodesic distance ``d`` of
+    the path's points to the goal), as (camera-to-world, distance, part): a share looking towards the goal,
+    the rest anywhere, the camera's height and pitch jittered where the config says so."""
+    cam = config.camera
+    views = []
+    for k, (lo, hi) in enumerate(PARTS):
+        on = np.nonzero((d > lo if k else d >= lo) & (d <= hi))[0]
+        if len(on) == 0:
+            continue
+        for i in rng.choice(on, size=min(config.views_per_part, len(on)), replace=False):
+            px, pz = (float(v) for v in path[i])
+            if rng.random() < config.toward_goal_prob:
+                yaw = math.atan2(-(gx - px), -(gz - pz)) + float(rng.uniform(-math.pi / 4, math.pi / 4))
+            else:
+                yaw = float(rng.uniform(-math.pi, math.pi))
+            h, pitch = cam.height_m, cam.pitch_deg
+            if config.height_jitter_m or config.pitch_jitter_deg:  # (drawn only then: old pools stay the same)
+                h += float(rng.uniform(-config.height_jitter_m, config.height_jitter_m))
+                pitch += float(rng.uniform(-config.pitch_jitter_deg, config.pitch_jitter_deg))
+            views.append((camera_to_world(px, pz, yaw, h, math.radians(pitch), floor_y), float(d[i]), k))
+    return views
+
+
 def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
     """Draw and render the views of one scene (module docstring)."""
     from ..sim.render import Renderer
@@ -170,44 +213,13 @@ def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
         if len(path) < 2:
             continue
         d = np.array([grid.sample_field(field_, float(px), float(pz)) for px, pz in path])
-        # the goal view
-        if mode == "object":  # aimed at the object
-            _, _, ghfov, gh, gyaw, gpitch = aimed
-            gcam = CameraConfig(width_px=cam.width_px, height_px=cam.height_px, hfov_deg=ghfov, height_m=gh)
-        else:
-            gyaw = _goal_yaw(r, rng, float(gx), float(gz))
-        if mode == "instance":
-            gcam = CameraConfig(
-                width_px=cam.width_px,
-                height_px=cam.height_px,
-                hfov_deg=float(rng.uniform(40, 90)),
-                height_m=float(rng.uniform(0.8, 1.6)),
-            )
-            gpitch = float(rng.uniform(-20, 10))
-        elif mode == "agent":
-            gcam, gpitch = cam, cam.pitch_deg
+        gcam, gyaw, gpitch = _goal_camera(r, rng, mode, aimed if mode == "object" else None, gx, gz, cam)
         g_index = len(Ts)
         Tg = camera_to_world(float(gx), float(gz), gyaw, gcam.height_m, math.radians(gpitch), grid.floor_y)
         f = r.render_T(Tg, gcam)
         rgb.append(f.rgb), depth.append(f.depth), Ts.append(Tg), hfov.append(gcam.hfov_deg)
         goal_of.append(g_index), geo.append(0.0), part.append(-1)
-        # views along the path, by part
-        views = []
-        for k, (lo, hi) in enumerate(PARTS):
-            on = np.nonzero((d > lo if k else d >= lo) & (d <= hi))[0]
-            if len(on) == 0:
-                continue
-            for i in rng.choice(on, size=min(config.views_per_part, len(on)), replace=False):
-                px, pz = (float(v) for v in path[i])
-                if rng.random() < config.toward_goal_prob:
-                    yaw = math.atan2(-(gx - px), -(gz - pz)) + float(rng.uniform(-math.pi / 4, math.pi / 4))
-                else:
-                    yaw = float(rng.uniform(-math.pi, math.pi))
-                h, pitch = cam.height_m, cam.pitch_deg
-                if config.height_jitter_m or config.pitch_jitter_deg:  # (drawn only then: old pools stay the same)
-                    h += float(rng.uniform(-config.height_jitter_m, config.height_jitter_m))
-                    pitch += float(rng.uniform(-config.pitch_jitter_deg, config.pitch_jitter_deg))
-                views.append((camera_to_world(px, pz, yaw, h, math.radians(pitch), grid.floor_y), float(d[i]), k))
+        views = _path_views(rng, config, path, d, gx, gz, grid.floor_y)
         frames = r.render_batch_T(np.stack([v[0] for v in views]), cam) if views else []
         for (T, dist, k), fr in zip(views, frames):
             rgb.append(fr.rgb), depth.append(fr.depth), Ts.append(T), hfov.append(cam.hfov_deg)

@@ -203,6 +203,46 @@ class TrainingRun:
         return step
 
 
+class _Mix:
+    """The chunk step k trains on: the merge of the ``mix_chunks`` most recent chunks up to chunk
+    k // ``steps_per_chunk``, the same wherever a run was resumed."""
+
+    def __init__(self, stream, data, merge: Callable, first: int):
+        self.stream, self.data, self.merge = stream, data, merge
+        self.recent: deque = deque(maxlen=data.mix_chunks)
+        self.loaded, self.chunk, self.chunk_id = first - 1, None, None
+
+    def at(self, step: int):
+        if self.chunk_id != step // self.data.steps_per_chunk:
+            self.chunk_id = step // self.data.steps_per_chunk
+            while self.loaded < self.chunk_id:
+                self.recent.append(self.stream.get())
+                self.loaded += 1
+            self.chunk = self.merge(self.recent)
+        return self.chunk
+
+
+class _Rate:
+    """A log row's throughput since the last row: ``<name>_per_s`` and the share of the time spent waiting
+    for data."""
+
+    def __init__(self, stream, name: str):
+        self.stream, self.name = stream, name
+        self.t_last, self.seen_since, self.wait_before = time.perf_counter(), 0, 0.0
+
+    def row(self, step: int, figures: dict) -> dict:
+        now = time.perf_counter()
+        waited = self.stream.waited_s - self.wait_before
+        row = {
+            "step": step,
+            **figures,
+            f"{self.name}_per_s": round(self.seen_since / (now - self.t_last), 2),
+            "wait_fraction": round(waited / (now - self.t_last), 4),
+        }
+        self.t_last, self.seen_since, self.wait_before = now, 0, self.stream.waited_s
+        return row
+
+
 def run_steps(
     run: TrainingRun,
     cfg,
@@ -236,11 +276,10 @@ def run_steps(
     out, rank = run.out, run.rank
     first = max(0, step // data.steps_per_chunk - data.mix_chunks + 1)
     stream = ChunkStream(task, cfg.seed, data, job, first_chunk=first)
-    recent: deque = deque(maxlen=data.mix_chunks)
-    loaded, chunk, chunk_id = first - 1, None, None
+    mix = _Mix(stream, data, merge, first)
     bar = tqdm(total=cfg.steps, initial=step, desc=desc, unit="step", disable=bar_disable if rank == 0 else True)
-    t_last, seen_since, wait_before = time.perf_counter(), 0, 0.0
-    t_start = t_last
+    rate = _Rate(stream, rate_name)
+    t_start = rate.t_last
 
     def extra() -> dict:
         return {"train_seconds": round(run.seconds_before + time.perf_counter() - t_start, 2)}
@@ -253,30 +292,13 @@ def run_steps(
     result: dict = {}
     try:
         while step < cfg.steps:
-            if chunk_id != step // data.steps_per_chunk:
-                chunk_id = step // data.steps_per_chunk
-                while loaded < chunk_id:  # the same chunks in the mix wherever a run was resumed
-                    recent.append(stream.get())
-                    loaded += 1
-                chunk = merge(recent)
-            figures, loss = step_fn(chunk, step)
+            figures, loss = step_fn(mix.at(step), step)
             step += 1
-            seen_since += per_step
+            rate.seen_since += per_step
             bar.update(1)
             bar.set_postfix(loss=f"{loss:.4f}")
             if rank == 0 and (step % 10 == 0 or step == cfg.steps):
-                now = time.perf_counter()
-                waited = stream.waited_s - wait_before
-                append_csv(
-                    out / "log.csv",
-                    {
-                        "step": step,
-                        **figures,
-                        f"{rate_name}_per_s": round(seen_since / (now - t_last), 2),
-                        "wait_fraction": round(waited / (now - t_last), 4),
-                    },
-                )
-                t_last, seen_since, wait_before = now, 0, stream.waited_s
+                append_csv(out / "log.csv", rate.row(step, figures))
             if rank == 0 and (step % cfg.eval_every == 0 or step == cfg.steps):
                 result = {"step": step, **evaluate()}
                 append_csv(out / "eval.csv", result)
