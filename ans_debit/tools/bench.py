@@ -178,6 +178,37 @@ def bench_planner(repeats: int = 30) -> dict:
     }
 
 
+def _time_agent(cfg, eps, max_steps: int) -> dict:
+    """One setting's steps/s over ``eps`` (after an untimed warm-up: torch imports much of itself lazily on
+    the first forward pass, about 4 s here, which is start-up, not the navigator's speed), and the DEBiT
+    encoder's and the learned mapper's own ms per step where the setting has them."""
+    from dataclasses import replace
+
+    from ..agent.components import DebitPerception, LearnedMapper
+    from ..agent.navigator import ANSAgent
+    from ..sim.envs import ImageNavEnv
+
+    env = ImageNavEnv(episodes=eps, depth_sensor=True)
+    agent = ANSAgent(replace(cfg))
+    _rollout(env, agent, _start(env, agent, 0), 3)
+    steps, t_total, enc_s, enc_calls, map_s, map_calls = 0, 0.0, 0.0, 0, 0.0, 0
+    for i in range(len(eps)):
+        obs = _start(env, agent, i)
+        t = time.perf_counter()
+        steps += _rollout(env, agent, obs, max_steps)
+        t_total += time.perf_counter() - t
+        if isinstance(agent.perception, DebitPerception):
+            enc_s, enc_calls = enc_s + agent.perception.seconds, enc_calls + agent.perception.calls
+        if isinstance(agent.mapper, LearnedMapper):
+            map_s, map_calls = map_s + agent.mapper.seconds, map_calls + agent.mapper.calls
+    out = {"steps_per_s": round(steps / t_total, 1), "steps": steps}
+    if enc_calls:
+        out["encoder_ms_per_step"] = round(enc_s / enc_calls * 1000, 2)
+    if map_calls:
+        out["learned_mapper_ms_per_step"] = round(map_s / map_calls * 1000, 2)
+    return out
+
+
 def bench_agent(
     episodes: int = 3,
     max_steps: int = 200,
@@ -195,13 +226,10 @@ def bench_agent(
     pipeline with that many episodes in lockstep (``bench_lockstep``, on max(K) episodes of at most
     ``batch_max_steps`` steps; empty: not timed)."""
     import tempfile
-    from dataclasses import replace
 
-    from ..agent.components import DebitPerception, LearnedMapper
     from ..agent.config import AgentConfig, DebitPerceptionConfig
-    from ..agent.navigator import ANSAgent
     from ..runs.episode_sets import stratified_order
-    from ..sim.envs import ImageNavEnv, shipped_episodes
+    from ..sim.envs import shipped_episodes
 
     eps = stratified_order(shipped_episodes("val"))[:episodes]
     settings = [("gt_map_gt_pose_oracle", AgentConfig(mapper="gt", pose="gt", perception="oracle"))]
@@ -233,28 +261,7 @@ def bench_agent(
                     settings.append((f"depth_map_odometry_pose_{v}_{'cached' if cache else 'uncached'}_goal", cfg))
                 if v == "shipped":  # the default pipeline: no depth, no ground truth
                     settings.append(("learned_map_corrected_pose_shipped_debit (default)", AgentConfig()))
-    res = {}
-    for name, cfg in settings:
-        env = ImageNavEnv(episodes=eps, depth_sensor=True)
-        agent = ANSAgent(replace(cfg))
-        # an untimed warm-up: torch imports much of itself lazily on the first forward pass (about 4 s
-        # here), which is start-up, not the navigator's speed
-        _rollout(env, agent, _start(env, agent, 0), 3)
-        steps, t_total, enc_s, enc_calls, map_s, map_calls = 0, 0.0, 0.0, 0, 0.0, 0
-        for i in range(len(eps)):
-            obs = _start(env, agent, i)
-            t = time.perf_counter()
-            steps += _rollout(env, agent, obs, max_steps)
-            t_total += time.perf_counter() - t
-            if isinstance(agent.perception, DebitPerception):
-                enc_s, enc_calls = enc_s + agent.perception.seconds, enc_calls + agent.perception.calls
-            if isinstance(agent.mapper, LearnedMapper):
-                map_s, map_calls = map_s + agent.mapper.seconds, map_calls + agent.mapper.calls
-        res[name] = {"steps_per_s": round(steps / t_total, 1), "steps": steps}
-        if enc_calls:
-            res[name]["encoder_ms_per_step"] = round(enc_s / enc_calls * 1000, 2)
-        if map_calls:
-            res[name]["learned_mapper_ms_per_step"] = round(map_s / map_calls * 1000, 2)
+    res = {name: _time_agent(cfg, eps, max_steps) for name, cfg in settings}
     for v in variants if "debit" in perceptions else ():
         a = res[f"depth_map_odometry_pose_{v}_cached_goal"]["encoder_ms_per_step"]
         b = res[f"depth_map_odometry_pose_{v}_uncached_goal"]["encoder_ms_per_step"]

@@ -357,11 +357,46 @@ def _load_run_model(path: Path, task: str):
     return load_mapper(path)
 
 
+def _init_of(run: Path) -> dict | None:
+    """The card's record of the checkpoint a run started from (its init.json), or None."""
+    try:
+        started = json.loads((run / "init.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(started, dict):
+        return None
+    before = started.get("card") or {}
+    return {
+        "path": started.get("path"),
+        "sha256": started.get("sha256"),
+        "command": before.get("command"),
+        "steps": before.get("steps"),
+        "train_seconds": before.get("train_seconds"),
+    }
+
+
+def _stored_vs_trained(model, back, task: str) -> float:
+    """The largest difference between the trained model's outputs and the stored one's on 4 random inputs."""
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    if task == "pose":
+        V = model.config.vision_range_cells
+        x = (torch.rand(4, 4, V, V, generator=g) > 0.7).float()
+        with torch.no_grad():
+            a, b = model(x), back(x)
+    else:
+        cam = model.config.camera
+        x = torch.randint(0, 256, (4, cam.height_px, cam.width_px, 3), dtype=torch.uint8, generator=g)
+        with torch.no_grad():
+            a, b = model(model.preprocess(x)), back(back.preprocess(x))
+    return float((a - b).abs().max())
+
+
 def export(run: Path, out: Path, half: bool = False, obstacle_threshold: float | None = None) -> dict:
     """A finished mapper or pose-estimator run's model as a checkpoint to ship (``out`` .safetensors + .json)
     with its card data; the stored model is checked against the trained one on random inputs. A mapper
     carries ``obstacle_threshold`` (None: ``obstacle_level`` of its run, w / (1 + w))."""
-    import torch
 
     from mapping.checkpoints import save_model
     from perception.checkpoints import CheckpointError
@@ -398,19 +433,9 @@ def export(run: Path, out: Path, half: bool = False, obstacle_threshold: float |
             "dtype": "float16" if half else "float32",
         }
     }
-    try:
-        started = json.loads((run / "init.json").read_text())
-    except (OSError, ValueError):
-        started = None
-    if isinstance(started, dict):
-        before = started.get("card") or {}
-        meta["card"]["init"] = {
-            "path": started.get("path"),
-            "sha256": started.get("sha256"),
-            "command": before.get("command"),
-            "steps": before.get("steps"),
-            "train_seconds": before.get("train_seconds"),
-        }
+    init = _init_of(run)
+    if init is not None:
+        meta["card"]["init"] = init
     if task == "mapper":
         from mapping.checkpoints import obstacle_level
 
@@ -421,19 +446,7 @@ def export(run: Path, out: Path, half: bool = False, obstacle_threshold: float |
         meta["card"]["obstacle_threshold_from"] = "run" if obstacle_threshold is None else "export"
     out.parent.mkdir(parents=True, exist_ok=True)
     save_model(model, task, out, meta, half=half)
-    back = _load_run_model(out, task)
-    g = torch.Generator().manual_seed(0)
-    if task == "pose":
-        V = model.config.vision_range_cells
-        x = (torch.rand(4, 4, V, V, generator=g) > 0.7).float()
-        with torch.no_grad():
-            a, b = model(x), back(x)
-    else:
-        cam = model.config.camera
-        x = torch.randint(0, 256, (4, cam.height_px, cam.width_px, 3), dtype=torch.uint8, generator=g)
-        with torch.no_grad():
-            a, b = model(model.preprocess(x)), back(back.preprocess(x))
-    diff = float((a - b).abs().max())
+    diff = _stored_vs_trained(model, _load_run_model(out, task), task)
     meta["card"]["stored_vs_trained_max_abs_diff"] = diff
     side = out.with_suffix(".json")
     full = json.loads(side.read_text())
