@@ -5,6 +5,7 @@ import math
 import os
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -744,3 +745,59 @@ def test_lineage_keeps_the_card_the_run_started_from_when_that_file_is_replaced(
     ship.with_suffix(".json").write_text(json.dumps({"card": {"stages": lineage(old)}}))
     with pytest.raises(UserError, match="own export"):
         lineage(old)
+
+
+def _chunk_of(args):
+    return {"c": np.array([args[2]])}
+
+
+@dataclass(frozen=True)
+class _TinyData:
+    steps_per_chunk: int = 2
+    mix_chunks: int = 1
+    workers: int = 0
+    prefetch: int = 1
+
+
+def test_a_signal_in_the_middle_of_a_step_is_saved_after_the_whole_step(tmp_path):
+    """SIGTERM while a step is half done (the forward pass has moved batch-norm statistics, the optimiser has
+    not stepped): the train state saved on the way out holds that step whole, so --resume repeats nothing."""
+    import signal
+    from types import SimpleNamespace
+
+    from ans_debit.base.errors import Terminated, reset_stop
+    from ans_debit.cli import _on_signal
+    from ans_debit.training.scaffold import TrainingRun, run_steps
+    from perception.train import load_state
+
+    model = torch.nn.Linear(1, 1, bias=False)
+    torch.nn.init.zeros_(model.weight)
+    opt = torch.optim.SGD(model.parameters(), lr=1.0)
+    cfg = SimpleNamespace(steps=6, eval_every=100, ckpt_every=100, seed=0)
+    data = _TinyData()
+
+    def one_step(chunk, step):
+        with torch.no_grad():
+            model.weight += 1.0  # the first half of the update
+        if step == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+        with torch.no_grad():
+            model.weight += 1.0  # the second half
+        return {"loss": 0.0}, 0.0
+
+    previous = signal.signal(signal.SIGTERM, _on_signal)
+    reset_stop()
+    try:
+        with TrainingRun(tmp_path / "run", {"x": 1}, False, None, lambda a, b: None) as run:
+            with pytest.raises(Terminated):
+                run_steps(
+                    run, cfg, data, "t", _chunk_of, one_step, dict, model, opt, 0,
+                    merge=lambda recent: recent[-1], rate_name="x", per_step=1, desc="t", bar_disable=True,
+                )  # fmt: skip
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        reset_stop()
+    saved = torch.nn.Linear(1, 1, bias=False)
+    meta = load_state(tmp_path / "run" / "state.safetensors", saved, torch.optim.SGD(saved.parameters(), lr=1.0))
+    assert meta["step"] == 3
+    assert float(saved.weight.detach()) == 2.0 * meta["step"]  # every saved step whole: 6, not the 5 of a half step

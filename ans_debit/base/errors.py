@@ -57,7 +57,12 @@ def defer(exc: BaseException) -> bool:
 
 
 class uninterrupted:
-    """A block a signal must not cut in half (writing a summary): the interruption is raised at its end."""
+    """A block a signal must not cut in half (writing a summary): the interruption is raised at its end, or,
+    with ``raise_at_exit=False`` (a training step: its log row, evaluation and checkpoint still belong to
+    it), at the caller's next ``raise_if_stop_requested``."""
+
+    def __init__(self, raise_at_exit: bool = True):
+        self.raise_at_exit = raise_at_exit
 
     def __enter__(self):
         global _defer_depth
@@ -68,7 +73,7 @@ class uninterrupted:
         _defer_depth -= 1
         if not _defer_depth and _deferred is not None:
             pending, _deferred = _deferred, None
-            if exc[0] is None:
+            if exc[0] is None and self.raise_at_exit:
                 raise pending
         return False
 

@@ -29,7 +29,7 @@ from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
-from ..base.errors import Terminated, UserError, WorkerError, raise_if_stop_requested
+from ..base.errors import Terminated, UserError, WorkerError, raise_if_stop_requested, uninterrupted
 
 
 def append_csv(path: Path, row: dict) -> None:
@@ -292,8 +292,10 @@ def run_steps(
     result: dict = {}
     try:
         while step < cfg.steps:
-            figures, loss = step_fn(mix.at(step), step)
-            step += 1
+            chunk = mix.at(step)
+            with uninterrupted(raise_at_exit=False):  # a signal waits for the step: no half-made update is saved
+                figures, loss = step_fn(chunk, step)
+                step += 1
             rate.seen_since += per_step
             bar.update(1)
             bar.set_postfix(loss=f"{loss:.4f}")
