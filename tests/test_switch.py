@@ -11,7 +11,7 @@ from ans_debit.agent.goal_switch import Mode, goal_point_from_t
 from ans_debit.agent.navigator import ANSAgent
 from mapping.frames import Pose2D
 from perception.types import RPEV
-from planning.fmm import STOP
+from planning.fmm import LEFT, RIGHT, STOP
 
 T = 0.5
 
@@ -104,6 +104,37 @@ def test_by_default_the_agent_looks_before_it_stops():
     a.goal.switch(P0, est(0.3))  # arrived, as in the test above: the default agent looks instead of stopping,
     # and with no detector view to confirm the goal it rejects the place and explores again
     assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE and len(a.belief.rejected_points) == 1
+
+
+def _look_with(votes: int, v: float, dist: float, turns: int = 6):
+    """Arrived at an estimate 0.3 m ahead whose goal camera faces the other way (the look turns ``turns`` times
+    before it judges), every view of the look placing the goal ``dist`` ahead with ``v``: the actions."""
+    a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_votes=votes,
+             confirm_max_turns=turns, confirm_max_refines=0)  # fmt: skip
+    behind = np.array([[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])  # the goal camera turned half a turn
+    a.goal.switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), behind, 0.9))
+    a.last_rpev = est(dist, v=v)
+    actions = []
+    while len(actions) < 20:
+        actions.append(_seek_at(a, P0))
+        if actions[-1] in (STOP, None):
+            break
+    return a, actions
+
+
+def test_with_confirm_votes_views_just_under_t_of_a_near_goal_confirm_the_stop():
+    """A detector out of its world sees the goal it stands at just under T, view after view: with
+    ``confirm_votes`` 3 the third view of the look that places it within the confirm distance with
+    v >= release_ratio x T (0.8 x 0.5 = 0.4) STOPs; without votes, with views under 0.4, or with views that
+    place the goal beyond the confirm distance, the place is rejected as before."""
+    a, acts = _look_with(3, 0.45, 0.5)
+    assert acts == [LEFT, LEFT, STOP] or acts == [RIGHT, RIGHT, STOP], acts
+    assert a.mode == Mode.STOP and a.rejections == 0
+    for votes, v, dist in ((0, 0.45, 0.5), (3, 0.39, 0.5), (3, 0.45, 1.2)):
+        b, acts = _look_with(votes, v, dist)
+        assert acts[-1] is None and len(acts) == 7 and b.rejections == 1 and b.mode == Mode.EXPLORE, (votes, v, dist)
+    c, acts = _look_with(3, 0.45, 0.5, turns=1)  # the look judged after one turn: two votes are not three
+    assert acts[-1] is None and c.rejections == 1
 
 
 def test_an_unreachable_goal_falls_back_to_exploring_after_n_plans():

@@ -80,6 +80,10 @@ class SwitchConfig:
     """Look before STOP: a view that sees the goal (v > T) farther than ``confirm_distance_m`` moves the
     target to that view's estimate (the goal is near, the estimate was off) instead of rejecting the place,
     at most this many times in a row; 0: such a view does not confirm and the place is judged as above."""
+    confirm_votes: int = 0
+    """Look before STOP: also STOP once this many views of the look (any heading) placed the goal within
+    ``confirm_distance_m`` with v >= ``release_ratio`` x T (views of a goal the agent stands at, each just under
+    T); 0: only the views above decide (docs/generalization.md)."""
 
 
 @dataclass(frozen=True)

@@ -45,8 +45,10 @@ the oracle's 0.6, a detector's 1, which leaves only the first; with ``confirm_ap
 placed beyond ``stop_distance_m`` is walked to first). A view that sees the goal (v > T) but farther away
 refines the target: the agent seeks that view's estimate and looks again there (at most
 ``confirm_max_refines`` times in a row: most wrong STOPs are a metre or two off, not at the wrong place).
-Otherwise the place is rejected (no estimate within ``reject_radius_m`` of it counts again) and exploration
-resumes.
+With ``confirm_votes`` N > 0 the look also STOPs once N of its views (any heading) placed the goal within
+``confirm_distance_m`` with v >= ``release_ratio`` x T: a detector out of its training world often sees a
+goal it stands at just under T, view after view. Otherwise the place is rejected (no estimate within
+``reject_radius_m`` of it counts again) and exploration resumes.
 """
 
 from __future__ import annotations
@@ -280,6 +282,9 @@ class GoalSwitch:
             return STOP
         if r is not None and self.refines < cfg.confirm_max_refines and self.agent._over(r.v):
             return self._refine(pose, r)
+        if cfg.confirm_votes and r is not None and self._vote(pose, r):
+            self.mode = Mode.STOP
+            return STOP
         if near:
             c["best"] = max(c.get("best", 0.0), float(r.v))
         if turn is not None:
@@ -294,6 +299,14 @@ class GoalSwitch:
         self.confirm, self.mode, self.fused, self.fused_w = None, Mode.EXPLORE, None, 0.0
         self.object_sightings, self.object_confirmed = [], False
         return None
+
+    def _vote(self, pose: Pose2D, r: RPEV) -> bool:
+        """``confirm_votes``: count this view of the look (any heading) if it places the goal within
+        ``confirm_distance_m`` with v >= ``release_ratio`` x T; True once ``confirm_votes`` views have."""
+        cfg = self.agent.config.switch
+        if self._view_distance(pose, r) <= cfg.confirm_distance_m and self.agent._over(r.v, "release_ratio", False):
+            self.confirm["votes"] = self.confirm.get("votes", 0) + 1
+        return self.confirm.get("votes", 0) >= cfg.confirm_votes
 
     def _approach(self, pose: Pose2D, rpev: RPEV) -> int | None:
         """Confirmed, the goal placed farther than ``stop_distance_m``: walk to this view's estimate and STOP
