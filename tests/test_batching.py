@@ -22,34 +22,36 @@ def make_cfg(**kw) -> RunConfig:
 
 
 def test_lockstep_records_equal_one_by_one_default_pipeline():
-    """The default pipeline (learned mapper, corrected pose, DEBiT), five val episodes three at a time: the
-    slots refill as episodes end at different steps, and the records come back in order, equal. (A low T
-    makes the agent go for the first faint sighting and STOP early, so that the episodes end apart; the look
-    judging every view, not only the one facing the goal's heading, lets those STOPs come within 90 steps.)"""
-    over = {"episodes.num_episodes": 5, "env.max_steps": 90, "agent.switch.threshold": 0.05}
+    """The default pipeline (learned mapper, corrected pose, DEBiT), five val episodes two at a time: a slot
+    refills while the other episode goes on (episode 3 STOPs early, episode 4 takes its slot beside episode 2),
+    and the records come back in order, equal. (A low T makes the agent go for the first faint sighting and
+    STOP early, so that the episodes end apart; the look judging every view, not only the one facing the goal's
+    heading, lets that STOP come within 60 steps.)"""
+    over = {"episodes.num_episodes": 5, "env.max_steps": 60, "agent.switch.threshold": 0.05}
     cfg, eps = resolve(make_cfg(**over, **{"agent.switch.confirm_facing": False}))
     todo = list(enumerate(eps))
     single = [run_one(cfg, i, e) for i, e in todo]
     b = Batcher()
-    batched = list(run_lockstep(cfg, todo, 3, b))
+    batched = list(run_lockstep(cfg, todo, 2, b))
     assert [r["index"] for r in batched] == [i for i, _ in todo]
     for a, c in zip(single, batched):
         assert json.dumps(a, sort_keys=True) == json.dumps(c, sort_keys=True), a["index"]
-    assert len({r["steps"] for r in single}) > 1, "the episodes should end at different steps here"
+    steps = [r["steps"] for r in single]
+    assert steps[3] < steps[2] == 60, f"episode 3 should end before episode 2 here, so that 4 refills its slot: {steps}"
     # the networks did run on batches (the check of the first batch of each size passed on this machine, or
     # this test is not testing the batched path)
     trusted = b.trusted()
-    assert set(trusted) == {"debit", "mapper"} and "3" in trusted["debit"], trusted
+    assert set(trusted) == {"debit", "mapper"} and "2" in trusted["debit"], trusted
     assert any(trusted["debit"].values()), f"no batch of the detector was trusted here: {trusted}"
     assert b.seconds["perception"] > 0 and b.seconds["mapper"] > 0
 
 
 def test_run_directory_lines_equal_across_batch_sizes_and_workers(tmp_path):
-    cfg = make_cfg(**{"episodes.num_episodes": 4, "env.max_steps": 40, "agent.perception": "oracle"})
+    cfg = make_cfg(**{"episodes.num_episodes": 3, "env.max_steps": 40, "agent.perception": "oracle"})
     ref = tmp_path / "k1"
     run_episodes(cfg, ref, show_progress=False)
     lines = (ref / "episodes.jsonl").read_text()
-    for name, kw in (("k4", dict(batch_episodes=4)), ("k2w2", dict(batch_episodes=2, workers=2))):
+    for name, kw in (("k3", dict(batch_episodes=3)), ("k2w2", dict(batch_episodes=2, workers=2))):
         run_episodes(cfg, tmp_path / name, show_progress=False, **kw)
         assert (tmp_path / name / "episodes.jsonl").read_text() == lines, name
         a, b = (json.loads((d / "summary.json").read_text()) for d in (ref, tmp_path / name))

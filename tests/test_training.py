@@ -290,7 +290,7 @@ def test_two_processes_under_torchrun_hold_the_same_weights(tmp_path):
 
 
 @pytest.mark.trains
-def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path):
+def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path, capsys):
     """CroCo run -> RPEV run from it -> export: the card holds both stages; the RPEV stage's command, run
     again, makes the same weights; float16 storage halves the file and barely moves the outputs."""
     import shlex
@@ -343,15 +343,18 @@ def test_export_records_every_stage_and_its_command_remakes_the_run(tmp_path):
     assert card2["stages"][2]["init_card"] == str(out) and card2["total_pairs_seen"] == 3 * 2 * 4
     rec = json.loads((tmp_path / "more" / "init.json").read_text())
     assert rec["card_stages"] == card["stages"] and card2["stages"][2]["init_sha256"] == rec["sha256"]
-    # user mistakes: one line each
+    # user mistakes: one line each (in this process: the CLI's own error path, without another start-up)
+    from ans_debit.cli import main
+
+    capsys.readouterr()
     for args, msg in (
         ([str(tmp_path / "again"), "--out", str(out)], "already exists"),
         ([str(tmp_path / "nowhere"), "--out", str(tmp_path / "x.safetensors")], "not a finished training run"),
         ([str(tmp_path / "again"), "--out", str(tmp_path / "x.pt")], "must end in .safetensors"),
         ([str(tmp_path / "more"), "--out", str(tmp_path / "y.safetensors"), "--obstacle-threshold", "0.6"], "mapper's"),
     ):
-        r = run([*cli, "train", "export", *args])
-        assert r.returncode == 2 and r.stderr.count("\n") == 1 and msg in r.stderr, r.stderr
+        code, err = main(["train", "export", *args]), capsys.readouterr().err
+        assert code == 2 and err.count("\n") == 1 and msg in err and "Traceback" not in err, err
 
 
 def test_merged_chunks_keep_every_pair_on_its_own_images():
