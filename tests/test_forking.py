@@ -50,8 +50,8 @@ def test_split_by_answers_against_direct_comparisons():
 
 def test_forked_sweep_equals_independent_runs_default_pipeline(tmp_path):
     """The default pipeline (learned mapper, corrected pose, DEBiT): two val episodes whose switch steps
-    differ across the thresholds within the step cap (at T = 0.1 they switch at steps 7 and 82, at T = 0.9
-    not at all), so the sweep forks in both."""
+    differ across the thresholds within the step cap (with the shipped encoder both switch within 90 steps
+    at T = 0.1 and not at all at T = 0.9), so the sweep forks in both."""
     cfg = make_cfg(**{"episodes.num_episodes": 2, "env.max_steps": 90})
     ts = [0.1, 0.9]
     stats: dict = {}

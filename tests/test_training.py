@@ -693,6 +693,33 @@ def test_the_remade_command_keeps_the_goal_camera_and_reads_older_configs():
     assert old is not None and "--goal-camera agent" in old
 
 
+def test_every_encoder_training_flag_is_spelled_out_on_the_card():
+    """Each option of ``train croco|rpev`` that sets the run's config has its entry in ``lineage.FLAGS``, so
+    a stage trained with it keeps a command on its card (``--v2-share`` had none: a stage trained on v2
+    scenes was exported with the command None); and that command makes the same config again."""
+    import json
+    from dataclasses import asdict
+
+    from ans_debit.base.rundir import dumps
+    from ans_debit.cli import build_parser
+    from ans_debit.cli.train import command_from_config, train_configs
+    from ans_debit.training.lineage import FLAGS
+
+    parser = build_parser()
+    sub = next(a for a in parser._subparsers._group_actions if a.dest == "command").choices["train"]
+    rpev = next(a for a in sub._subparsers._group_actions).choices["rpev"]
+    options = {s[2:] for a in rpev._actions for s in a.option_strings if s.startswith("--")}
+    not_settings = {"help", "out", "resume", "json", "freeze-encoder"}  # freeze: a switch, spelled out apart
+    assert options - not_settings == {f for f, _ in FLAGS}
+    argv = ["train", "rpev", "--variant", "debit-n", "--v2-share", "0.5", "--out", "R"]
+    cfg, data = train_configs(parser.parse_args(argv))
+    doc = json.loads(dumps({"train": asdict(cfg), "data": asdict(data)}))
+    cmd = command_from_config(doc, "R")
+    assert cmd is not None and "--v2-share 0.5" in cmd
+    again = train_configs(parser.parse_args(cmd.split()[1:]))
+    assert json.loads(dumps({"train": asdict(again[0]), "data": asdict(again[1])})) == doc
+
+
 def test_resume_check_reads_nested_settings_added_later():
     """A training run's config.json from before ``data.pool.goal_camera`` existed resumes under the agent's
     camera (the value it ran with), and is refused under another one."""

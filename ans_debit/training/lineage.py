@@ -280,6 +280,7 @@ FLAGS = (
     ("workers", "data.workers"),
     ("val-scenes", "data.val_scenes"),
     ("val-pairs", "data.val_pairs"),
+    ("v2-share", "data.v2_share"),
     ("device", "train.device"),
     ("threads", "train.threads"),
 )
