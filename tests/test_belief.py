@@ -172,6 +172,29 @@ def test_with_confirm_facing_only_a_view_facing_the_goal_heading_confirms(facing
         assert a.mode == (Mode.STOP if stops else Mode.EXPLORE)
 
 
+@pytest.mark.parametrize("tol", [None, 5.0, 25.0, 35.0])
+def test_confirm_facing_deg_lets_a_view_short_of_the_heading_confirm(tol):
+    """The goal's believed heading 90 deg to the left; the agent turns towards it, every view placing the goal
+    0.3 m away, v 0.9 only on the views within 35 deg of the heading. By default (half a turn, and 5 deg, the
+    same) it STOPs on the view that faces the heading, after 9 turns; with ``confirm_facing_deg`` 25 on the
+    view 20 deg short of it, after 7; with 35 on the first view with v > T (30 deg short, after 6); a view
+    outside the tolerance with v > T refines nothing here (``confirm_max_refines`` 0) and confirms nothing."""
+    left = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+    a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_facing=True,
+             confirm_facing_deg=tol, confirm_max_refines=0)  # fmt: skip
+    a.goal.switch(P0, RPEV(np.array([0.0, 0.0, 0.3]), left, 0.9))
+    out, k = None, 0
+    while k < 12:
+        yaw = 10.0 * k
+        a.last_rpev = RPEV(np.array([0.0, 0.0, 0.3]), np.eye(3), 0.9 if 90.0 - yaw <= 35.0 else 0.3)
+        out = _seek_at(a, Pose2D(0.0, 0.0, math.radians(yaw)))
+        if out != LEFT:
+            break
+        k += 1
+    assert out == STOP and a.mode == Mode.STOP and a.rejections == 0
+    assert k == {None: 9, 5.0: 9, 25.0: 7, 35.0: 6}[tol], (tol, k)
+
+
 @pytest.mark.parametrize("approach", [False, True])
 def test_with_confirm_approach_a_confirmed_goal_farther_on_is_walked_to_before_stop(approach):
     """Arrived at the target, the view confirms (v 0.9) but places the goal 0.8 m ahead: by default the agent

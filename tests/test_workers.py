@@ -60,6 +60,16 @@ def test_a_job_exception_is_raised_in_the_parent_with_its_type():
     assert got == [0, 1, 2]
 
 
+def test_a_job_exception_names_its_job_and_where_the_worker_raised_it():
+    """The parent's traceback ends at ``get()``: the exception carries the worker's frames (the line that
+    raised) and the job's name, so a failing training chunk says which one it was."""
+    with OrderedPool(1, describe=lambda a: f"training chunk {a}") as pool:
+        with pytest.raises(KeyError) as info:
+            list(pool.imap(_fail, range(6)))
+    notes = "\n".join(getattr(info.value, "__notes__", []))
+    assert "training chunk 3" in notes and "test_workers.py" in notes and 'raise KeyError(f"job {x}")' in notes, notes
+
+
 def test_the_initializer_runs_in_each_worker():
     with OrderedPool(2, initializer=_ignore_sigint) as pool:
         pool.submit(signal.getsignal, signal.SIGINT)

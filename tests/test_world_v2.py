@@ -9,6 +9,7 @@ import pytest
 
 from ans_debit.sim import procedural, procedural_v2
 from ans_debit.sim.augment import degrade
+from ans_debit.sim.scene import Room
 from ans_debit.sim.scenes import load_scene, split_scene_ids
 
 V1_DIGESTS = {0: "4e62154ebb912c98", 10000: "3a7bbb063dc28226", 20000: "b91734d0e3f115fe", 50000: "418b17c0f86a0592"}
@@ -59,6 +60,32 @@ def test_v2_is_deterministic_valid_and_varied():
     assert len(styles) >= 3  # apartment, office, hall, open among these seeds
     assert {"window", "chair", "boxes"} <= families, families
     assert procedural_v2.build_apartment(1, 0).digest() != procedural_v2.build_apartment(2, 0).digest()
+
+
+class _Boxes:
+    """A mesh builder that only records its boxes."""
+
+    def __init__(self):
+        self.boxes = []
+
+    def box(self, lo, hi, mat):
+        self.boxes.append((lo, hi, mat))
+
+
+def test_a_hall_too_narrow_for_partitions_still_builds():
+    """v2 seed 8072 draws a hall under 3 m across: placing a partition 1.5 m off its walls raised
+    (``high - low < 0``) and stopped a mapper training run at that chunk; now such a hall gets none, and a
+    wide one still does."""
+    s = load_scene("procedural:v2/8072")
+    assert s.meta["style"] == "hall" and procedural.rooms_reachable(s, s.navgrid)
+    mats = {"wall": "wall", "fabric": "fabric"}
+    for seed in range(5):
+        b = _Boxes()
+        assert procedural_v2._hall_structure(b, np.random.default_rng(seed), Room(0, "hall", (0, 0, 2.8, 6)), mats, 2.5) == []
+    wide = [_Boxes() for _ in range(5)]
+    for seed, b in enumerate(wide):
+        procedural_v2._hall_structure(b, np.random.default_rng(seed), Room(0, "hall", (0, 0, 8, 8)), mats, 2.5)
+    assert sum(len(b.boxes) for b in wide) > 0
 
 
 def test_open_plans_have_wide_openings_without_lintels():

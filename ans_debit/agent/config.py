@@ -68,6 +68,12 @@ class SwitchConfig:
     2026-12-22): any view of the look, the first one on arrival included. On 56 val episodes it took the
     shipped encoder's wrong STOPs from 9 to 4 and its goals from 35 to 38, on the other seeds 16 -> 9 and
     26 -> 29; the oracle on the true map kept 0.964 (docs/switch-and-stop.md)."""
+    confirm_facing_deg: float | None = None
+    """Look before STOP with ``confirm_facing``: a view within this many degrees of the goal's believed heading
+    counts as facing it, on the way there included (the agent still turns until it faces the heading within
+    half a turn). None (the default): half a turn (``turn_angle_deg`` / 2). The believed heading is the mean of
+    the sightings' predicted goal orientations, often 10-20 degrees off: a view of the goal with v > T a turn
+    or two short of it is a view of the goal (docs/generalization.md)."""
     confirm_approach: bool = False
     """Look before STOP: a confirming view that places the goal farther than ``stop_distance_m`` sends the
     agent to that view's estimate first, where it STOPs without another look (at once if the planner finds

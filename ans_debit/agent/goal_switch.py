@@ -39,7 +39,7 @@ again when it falls below ``evidence_release`` times that level.
 
 Look before STOP (``agent.switch.confirm_stop``, either rule). Arrived at the target, the agent turns to
 face the goal camera's believed heading (the v-weighted mean of the sightings' goal orientations near the
-target) and STOPs once a view facing it (``confirm_facing``; else any view of the look) gives v > T with the
+target) and STOPs once a view facing it (``confirm_facing``: within ``confirm_facing_deg``, by default half a turn; else any view of the look) gives v > T with the
 goal within ``confirm_distance_m`` (or, facing it, if the best such view gave ``confirm_ratio * T``: by default
 the oracle's 0.6, a detector's 1, which leaves only the first; with ``confirm_approach`` a confirmed goal
 placed beyond ``stop_distance_m`` is walked to first). A view that sees the goal (v > T) but farther away
@@ -263,16 +263,21 @@ class GoalSwitch:
         ``confirm_distance_m``, or once facing it if the best such view on the way gave v >= ``confirm_ratio``
         * T (standing a little off the goal camera's spot, the truth itself is often below T); otherwise
         reject the place (``reject_radius_m``) and go back to exploring (None). With ``confirm_facing`` only
-        the views facing the heading (within half a turn) confirm; the views on the way may still refine."""
+        the views facing the heading (within ``confirm_facing_deg``, by default half a turn) confirm; the views on
+        the way may still refine."""
         cfg = self.agent.config.switch
         c = self.confirm
         r = self.agent.last_rpev
         turn = None  # the turn that faces the goal's believed heading, None once facing it (or given up)
+        facing = True  # within confirm_facing_deg of that heading (or no heading known, or the turns spent)
         if c["yaw"] is not None and c["turns"] < cfg.confirm_max_turns:
             err = (c["yaw"] - pose.yaw + math.pi) % (2 * math.pi) - math.pi
-            if abs(math.degrees(err)) > self.agent.config.turn_angle_deg / 2:
+            half = self.agent.config.turn_angle_deg / 2
+            if abs(math.degrees(err)) > half:
                 turn = LEFT if err > 0 else RIGHT
-        judged = turn is None or not cfg.confirm_facing  # a view that may confirm
+            tol = half if cfg.confirm_facing_deg is None else max(half, cfg.confirm_facing_deg)
+            facing = abs(math.degrees(err)) <= tol
+        judged = facing or not cfg.confirm_facing  # a view that may confirm
         dist = self._view_distance(pose, r) if r is not None and judged else math.inf
         near = dist <= cfg.confirm_distance_m
         if near and self.agent._over(r.v):

@@ -38,6 +38,7 @@ import os
 import signal
 import threading
 import time
+import traceback
 import weakref
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -134,6 +135,8 @@ def _loop(conn, slot, beats, env, threads, initializer, initargs) -> None:
         try:
             reply = ("ok", fn(arg))
         except BaseException as e:  # noqa: BLE001 - re-raised in the parent
+            if not isinstance(e, (UserError, Terminated)):  # where it was raised: the parent's traceback ends at get()
+                e.add_note("raised in the worker process at:\n" + "".join(traceback.format_tb(e.__traceback__)[-4:]).rstrip())
             reply = ("err", e)
         try:
             conn.send(reply)
@@ -291,6 +294,8 @@ class OrderedPool:
         except (EOFError, OSError):
             self._died(w, arg, number)
         if status == "err":
+            if not isinstance(value, (UserError, Terminated)):
+                value.add_note(f"(in {self._what(w, arg, number)})")
             raise value
         return value
 

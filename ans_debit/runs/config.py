@@ -135,6 +135,7 @@ ADDED_KEYS: dict[str, object] = {
     "episodes.ids": None,
     "agent.map.bump_memory": False,
     "agent.switch.confirm_votes": 0,
+    "agent.switch.confirm_facing_deg": None,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -193,6 +194,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.switch.confirm_max_turns": (0, 1000, True, True),
     "agent.switch.confirm_max_refines": (0, 1000, True, True),
     "agent.switch.confirm_votes": (0, 1000, True, True),
+    "agent.switch.confirm_facing_deg": (0, 180, True, True),
     "agent.switch.confirm_ratio": (0, 1, True, True),
     "agent.switch.reject_radius_m": (0, INF, True, False),
     "agent.planner.step_size_cells": (1, 1000, True, True),

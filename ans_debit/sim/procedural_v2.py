@@ -412,6 +412,8 @@ def _hall_structure(b, rng, room: Room, mats: dict, wall_h: float) -> list:
         horizontal = rng.random() < 0.5
         length = rng.uniform(1.5, 4.0)
         h = wall_h if rng.random() < 0.3 else rng.uniform(1.2, 1.8)
+        if x1 - x0 < 3.0 or z1 - z0 < 3.0:  # no room for a partition 1.5 m off the walls (v2 seed 8072)
+            continue
         cx, cz = rng.uniform(x0 + 1.5, x1 - 1.5), rng.uniform(z0 + 1.5, z1 - 1.5)
         if horizontal:
             lo, hi = (cx - length / 2, 0.0, cz - 0.05), (cx + length / 2, h, cz + 0.05)
