@@ -79,9 +79,9 @@ def test_a_hall_too_narrow_for_partitions_still_builds():
     s = load_scene("procedural:v2/8072")
     assert s.meta["style"] == "hall" and procedural.rooms_reachable(s, s.navgrid)
     mats = {"wall": "wall", "fabric": "fabric"}
+    narrow = Room(0, "hall", (0, 0, 2.8, 6))
     for seed in range(5):
-        b = _Boxes()
-        assert procedural_v2._hall_structure(b, np.random.default_rng(seed), Room(0, "hall", (0, 0, 2.8, 6)), mats, 2.5) == []
+        assert procedural_v2._hall_structure(_Boxes(), np.random.default_rng(seed), narrow, mats, 2.5) == []
     wide = [_Boxes() for _ in range(5)]
     for seed, b in enumerate(wide):
         procedural_v2._hall_structure(b, np.random.default_rng(seed), Room(0, "hall", (0, 0, 8, 8)), mats, 2.5)

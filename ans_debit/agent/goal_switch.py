@@ -37,18 +37,18 @@ it places the goal, and the cells the agent sees this step lose evidence unless 
 seeks the belief's peak once it reaches ``evidence_level * T``, follows the peak as it moves, and explores
 again when it falls below ``evidence_release`` times that level.
 
-Look before STOP (``agent.switch.confirm_stop``, either rule). Arrived at the target, the agent turns to
-face the goal camera's believed heading (the v-weighted mean of the sightings' goal orientations near the
-target) and STOPs once a view facing it (``confirm_facing``: within ``confirm_facing_deg``, by default half a turn; else any view of the look) gives v > T with the
-goal within ``confirm_distance_m`` (or, facing it, if the best such view gave ``confirm_ratio * T``: by default
-the oracle's 0.6, a detector's 1, which leaves only the first; with ``confirm_approach`` a confirmed goal
-placed beyond ``stop_distance_m`` is walked to first). A view that sees the goal (v > T) but farther away
-refines the target: the agent seeks that view's estimate and looks again there (at most
-``confirm_max_refines`` times in a row: most wrong STOPs are a metre or two off, not at the wrong place).
-With ``confirm_votes`` N > 0 the look also STOPs once N of its views (any heading) placed the goal within
-``confirm_distance_m`` with v >= ``release_ratio`` x T: a detector out of its training world often sees a
-goal it stands at just under T, view after view. Otherwise the place is rejected (no estimate within
-``reject_radius_m`` of it counts again) and exploration resumes.
+Look before STOP (``agent.switch.confirm_stop``, either rule). Arrived at the target, the agent turns to face
+the goal camera's believed heading (the v-weighted mean of the sightings' goal orientations near the target)
+and STOPs once a view facing it (``confirm_facing``: within ``confirm_facing_deg``, by default half a turn;
+else any view of the look) gives v > T with the goal within ``confirm_distance_m`` (or, facing it, if the best
+such view gave ``confirm_ratio * T``: by default the oracle's 0.6, a detector's 1, which leaves only the
+first; with ``confirm_approach`` a confirmed goal placed beyond ``stop_distance_m`` is walked to first). A
+view that sees the goal (v > T) but farther away refines the target: the agent seeks that view's estimate and
+looks again there (at most ``confirm_max_refines`` times in a row: most wrong STOPs are a metre or two off,
+not at the wrong place). With ``confirm_votes`` N > 0 the look also STOPs once N of its views (any heading)
+placed the goal within ``confirm_distance_m`` with v >= ``release_ratio`` x T: a detector out of its training
+world often sees a goal it stands at just under T, view after view. Otherwise the place is rejected (no
+estimate within ``reject_radius_m`` of it counts again) and exploration resumes.
 """
 
 from __future__ import annotations

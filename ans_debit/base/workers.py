@@ -135,8 +135,9 @@ def _loop(conn, slot, beats, env, threads, initializer, initargs) -> None:
         try:
             reply = ("ok", fn(arg))
         except BaseException as e:  # noqa: BLE001 - re-raised in the parent
-            if not isinstance(e, (UserError, Terminated)):  # where it was raised: the parent's traceback ends at get()
-                e.add_note("raised in the worker process at:\n" + "".join(traceback.format_tb(e.__traceback__)[-4:]).rstrip())
+            if not isinstance(e, (UserError, Terminated)):  # the parent's traceback ends at get(): say where
+                frames = "".join(traceback.format_tb(e.__traceback__)[-4:]).rstrip()
+                e.add_note("raised in the worker process at:\n" + frames)
             reply = ("err", e)
         try:
             conn.send(reply)
