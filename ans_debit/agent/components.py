@@ -11,7 +11,8 @@ pose        ``__call__(obs) -> Pose2D`` in the episode frame;     ``corrected`` 
             optionally ``correct(pose, ego, map, res)``           ``odometry`` (the pose sensor), ``gt``
 perception  ``reset(goal_rgb)``, ``__call__(obs) -> RPEV``        ``oracle`` (simulator labels), ``none``,
                                                                   ``matching`` (features), ``debit``
-policy      ``__call__(obstacle, explored, cell) -> cell|None``   ``frontier``
+policy      ``__call__(obstacle, explored, cell) -> cell|None``;  ``frontier``, ``learned`` (ANS's PPO
+            optionally ``observe(map, pose)`` before each call    policy, ``planning.learned``)
 ==========  ====================================================  ==========================================
 
 ``REGISTRY[kind][name]`` is a ``Component``: its factory, the ``AgentConfig`` field that holds its settings
@@ -307,6 +308,12 @@ class DebitPerception:
         return RPEV(t, r.R[0].numpy().astype(float), float(r.v[0]))
 
 
+def _learned_policy(config, resolution_m: float):
+    from planning.learned import LearnedPolicy
+
+    return LearnedPolicy(config, resolution_m)
+
+
 def _with_threads(threads: int, factory, *args):
     """``factory(*args)`` after setting torch's thread count (0: leave it) for the networks it runs."""
     if threads:
@@ -383,6 +390,12 @@ REGISTRY: dict[str, dict[str, Component]] = {
             lambda c, ctx: FrontierPolicy(c, ctx.map_resolution_m),
             "nearest large frontier (utility = size / (1 + distance / scale))",
             "frontier",
+        ),
+        "learned": Component(
+            lambda c, ctx: _learned_policy(c, ctx.map_resolution_m),
+            "ANS's learned global policy (PPO on the map-level environment; the shipped one, or "
+            "agent.policy_net.checkpoint)",
+            "policy_net",
         ),
     },
 }

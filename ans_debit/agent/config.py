@@ -12,6 +12,7 @@ from mapping.projection import MapperConfig
 from perception.matching import MatchingConfig
 from planning.fmm import PlannerConfig
 from planning.frontier import FrontierConfig
+from planning.policy_config import LearnedPolicyConfig
 
 from .oracle import ShortestPathConfig
 
@@ -219,6 +220,8 @@ class AgentConfig:
     instance: InstanceConfig = field(default_factory=InstanceConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     frontier: FrontierConfig = field(default_factory=FrontierConfig)
+    policy_net: LearnedPolicyConfig = field(default_factory=LearnedPolicyConfig)
+    """The learned global policy's settings (``--policy learned``, ``planning.learned``)."""
     projection: MapperConfig = field(default_factory=MapperConfig)
     learned: LearnedMapperSettings = field(default_factory=LearnedMapperSettings)
     correction: CorrectionConfig = field(default_factory=CorrectionConfig)

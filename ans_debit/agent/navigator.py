@@ -19,7 +19,8 @@ One step (``ANSAgent.act``):
    DEBiT beside the learned mapper runs in a second thread from the step's start, while 1-2 run
    (``agent.parallel_perception``; the result is the same);
 4. the goal switch (``GoalSwitch``, below) decides between explore and seek;
-5. explore: the frontier policy picks a long-term goal every ``global_every_steps`` steps (or when the
+5. explore: the global policy (``frontier``, or ``learned``: ANS's PPO policy, which reads the whole map
+   and the pose belief) picks a long-term goal every ``global_every_steps`` steps (or when the
    goal was reached or became unreachable); when no frontier is left, the agent revisits the explored
    place farthest from its trajectory and turns a full circle there (image goals are views, so having
    mapped a place is not the same as having looked at it from everywhere); seek: the target is the
@@ -286,6 +287,9 @@ class ANSAgent:
             else:
                 self.policy.forget_goal(failed=True)
             self.ltg = None
+        observe = getattr(self.policy, "observe", None)  # a policy that reads the whole map (the learned one)
+        if observe is not None:
+            observe(self.map, pose)
         if (self.ltg is None or self.step_i % cfg.global_every_steps == 0) and not self.revisiting:
             self.ltg = self.policy(self.map.obstacle, self.map.explored, rc)
         elif self.revisiting and self.step_i % cfg.global_every_steps == 0 and self.spin_left == 0:

@@ -136,6 +136,9 @@ ADDED_KEYS: dict[str, object] = {
     "agent.map.bump_memory": False,
     "agent.switch.confirm_votes": 0,
     "agent.switch.confirm_facing_deg": None,
+    "agent.policy_net.checkpoint": None,
+    "agent.policy_net.blacklist_radius_cells": 12,
+    "agent.policy_net.threads": 0,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -211,6 +214,8 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.frontier.keep_radius_cells": (0, 100_000, True, True),
     "agent.frontier.blacklist_radius_cells": (0, 100_000, True, True),
     "agent.frontier.obstacle_dilation_cells": (0, 50, True, True),
+    "agent.policy_net.blacklist_radius_cells": (0, 100_000, True, True),
+    "agent.policy_net.threads": (0, 256, True, True),
     "agent.projection.resolution_m": (0, 1, False, True),
     "agent.projection.vision_range_cells": (2, 1024, True, True),
     "agent.projection.obstacle_min_height_m": (0, 10, True, True),

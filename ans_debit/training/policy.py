@@ -1,0 +1,517 @@
+"""``ans-debit train policy``: ANS's global policy trained with PPO (stable-baselines3) on the map-level
+exploration environment (``ans_debit.sim.explore_env``); ``ans-debit eval exploration``: coverage of the
+learned, frontier and random-goal policies on a scene set.
+
+Why stable-baselines3: a maintained, tested PPO (clipped objective, GAE, value loss, minibatch epochs) whose
+rollout and update code is small enough to make resumable exactly; the project supplies the environment, the
+network (``planning.learned.MapEncoder`` as its features extractor, stable-baselines3's actor and critic
+heads on top) and the seeding.
+
+Seeding. Environment i's k-th episode is drawn from (seed, i, k) alone (``EpisodeSeeds``): its scene (a new
+one every ``episodes_per_scene`` episodes: (seed, i, k // episodes_per_scene)), start and noise. An update
+collects ``n_envs`` whole episodes (``n_steps`` = the episode's decisions), so every update starts on fresh
+episodes and the run's state at an update boundary is the networks, the optimiser, the random generators
+(torch, numpy, python) and the episode counters: ``state.safetensors`` (+ ``.json``), written every
+``ckpt_every`` updates; ``--resume`` continues from it and repeats the uninterrupted run exactly.
+
+Run directory (``--out``): ``config.json``, ``log.csv`` (per update: mean return, mean final coverage of
+the update's episodes, environment steps/s, updates/s), ``eval.csv`` (every ``eval_every`` updates: the
+mean-action policy on fixed held-out episodes of val apartments: explored m^2 and coverage at 250 / 500
+steps), ``curve.png`` (coverage against environment steps), ``state.safetensors``, ``model.safetensors`` +
+``model.json`` (the deployed actor, ``planning.learned.PolicyNet``), ``commands.txt``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from ..base.errors import UserError
+from ..sim.explore_env import ExploreEnvConfig, MapExploreEnv
+
+
+@dataclass(frozen=True)
+class PolicyTrainConfig:
+    """``train policy`` (module docstring)."""
+
+    seed: int = 0
+    updates: int = 200
+    """PPO updates (each: ``n_envs`` episodes, then ``n_epochs`` passes over them)."""
+    n_envs: int = 4
+    episode_steps: int = 500
+    """Low-level steps per training episode (decisions: / 25)."""
+    episodes_per_scene: int = 4
+    v2_share: float = 0.0
+    """Share of the training scenes drawn from generator v2 (``sim.procedural_v2``)."""
+    lr: float = 2.5e-4
+    n_epochs: int = 4
+    batch_size: int = 40
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_range: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    log_std_init: float = -0.5
+    eval_every: int = 10
+    """Updates between held-out evaluations (0: none)."""
+    eval_scenes: int = 4
+    """First val apartments of the held-out evaluation..."""
+    eval_starts: int = 2
+    """...times this many starts each."""
+    ckpt_every: int = 5
+    threads: int = 1
+
+    def check(self) -> PolicyTrainConfig:
+        if self.episode_steps % 25:
+            raise UserError(f"--episode-steps {self.episode_steps} is not a multiple of 25 (the decision period)")
+        if self.n_envs < 1 or self.updates < 1:
+            raise UserError("--n-envs and --updates must be at least 1")
+        if (self.n_envs * self.episode_steps // 25) % self.batch_size:
+            raise UserError(
+                f"--batch-size {self.batch_size} does not divide the {self.n_envs * self.episode_steps // 25} "
+                "decisions of an update (n_envs x episode_steps / 25)"
+            )
+        if not 0.0 <= self.v2_share <= 1.0:
+            raise UserError(f"--v2-share {self.v2_share} is outside [0, 1]")
+        return self
+
+
+def derive(*keys: int) -> int:
+    return int(np.random.SeedSequence([int(k) for k in keys]).generate_state(1)[0])
+
+
+def training_scene(seed: int, env_index: int, block: int, v2_share: float) -> str:
+    """The training apartment of (seed, env, block of episodes): v1's train split, or v2's with ``v2_share``."""
+    from ..sim.scenes import split_scene_ids
+
+    rng = np.random.default_rng(derive(seed, env_index, block, 7))
+    version = "v2" if rng.random() < v2_share else "v1"
+    ids = split_scene_ids("train", version)
+    return ids[int(rng.integers(len(ids)))]
+
+
+class EpisodeSeeds(gym.Wrapper):
+    """Episode k of environment ``index`` comes from (seed, index, k) alone (module docstring); the final
+    ``info`` of every finished episode is kept in ``finished``."""
+
+    def __init__(self, env: MapExploreEnv, seed: int, index: int, v2_share: float, start_episode: int = 0):
+        super().__init__(env)
+        self.seed_, self.index, self.v2_share = seed, index, v2_share
+        self.episode = start_episode
+        self.finished: list[dict] = []
+
+    def reset(self, *, seed=None, options=None):
+        k = self.episode
+        self.episode += 1
+        block = k // self.env.unwrapped.config.episodes_per_scene
+        scene = training_scene(self.seed_, self.index, block, self.v2_share)
+        return self.env.reset(seed=derive(self.seed_, self.index, k), options={"scene": scene})
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        if term or trunc:
+            self.finished.append(info)
+        return obs, r, term, trunc, info
+
+
+def env_config(cfg: PolicyTrainConfig) -> ExploreEnvConfig:
+    return ExploreEnvConfig(max_steps=cfg.episode_steps, episodes_per_scene=cfg.episodes_per_scene)
+
+
+def _extractor_class():
+    import torch
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+    from planning.learned import MapEncoder
+    from planning.policy_config import PolicyNetConfig
+
+    class SB3MapEncoder(BaseFeaturesExtractor):
+        """``MapEncoder`` as stable-baselines3's features extractor."""
+
+        def __init__(self, observation_space, net: dict):
+            cfg = PolicyNetConfig(**net)
+            super().__init__(observation_space, cfg.features)
+            self.encoder = MapEncoder(cfg)
+
+        def forward(self, obs) -> torch.Tensor:
+            return self.encoder(obs)
+
+    return SB3MapEncoder
+
+
+def net_config(env_cfg: ExploreEnvConfig):
+    from planning.policy_config import PolicyNetConfig
+
+    return PolicyNetConfig(
+        cells=env_cfg.local_cells,
+        local_res_m=env_cfg.local_res_m,
+        global_res_m=env_cfg.global_res_m,
+        goal_range_m=env_cfg.goal_range_m,
+        steps_per_goal=env_cfg.steps_per_goal,
+    )
+
+
+def build(cfg: PolicyTrainConfig, start_episodes: list[int] | None = None):
+    """(PPO model, the wrappers): a fresh model seeded by ``cfg.seed`` over ``n_envs`` seeded environments."""
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    torch.set_num_threads(cfg.threads)
+    ecfg = env_config(cfg)
+    wrappers = [
+        EpisodeSeeds(MapExploreEnv(ecfg), cfg.seed, i, cfg.v2_share, (start_episodes or [0] * cfg.n_envs)[i])
+        for i in range(cfg.n_envs)
+    ]
+    venv = DummyVecEnv([(lambda w=w: w) for w in wrappers])
+    ncfg = net_config(ecfg)
+    net = {k: v for k, v in asdict(ncfg).items()}
+    model = PPO(
+        "MultiInputPolicy",
+        venv,
+        learning_rate=cfg.lr,
+        n_steps=cfg.episode_steps // ecfg.steps_per_goal,
+        batch_size=cfg.batch_size,
+        n_epochs=cfg.n_epochs,
+        gamma=cfg.gamma,
+        gae_lambda=cfg.gae_lambda,
+        clip_range=cfg.clip_range,
+        ent_coef=cfg.ent_coef,
+        vf_coef=cfg.vf_coef,
+        max_grad_norm=cfg.max_grad_norm,
+        policy_kwargs={
+            "features_extractor_class": _extractor_class(),
+            "features_extractor_kwargs": {"net": net},
+            "net_arch": {"pi": [ncfg.hidden], "vf": [ncfg.hidden]},
+            "log_std_init": cfg.log_std_init,
+        },
+        seed=cfg.seed,
+        device="cpu",
+        verbose=0,
+    )
+    return model, wrappers
+
+
+ALIASES = ("pi_features_extractor.", "vf_features_extractor.")
+
+
+def policy_tensors(model) -> dict:
+    """The policy's tensors, without the aliases of the shared features extractor."""
+    return {
+        k: v.detach().clone().contiguous() for k, v in model.policy.state_dict().items() if not k.startswith(ALIASES)
+    }
+
+
+def deployed(model, ncfg):
+    """``planning.learned.PolicyNet`` with the actor's weights of a PPO model."""
+    from planning.learned import PolicyNet
+
+    net = PolicyNet(ncfg)
+    sd = model.policy.state_dict()
+    mapping = {}
+    for k in net.state_dict():
+        if k.startswith("encoder."):
+            mapping[k] = "features_extractor." + k
+        elif k.startswith("pi."):
+            mapping[k] = "mlp_extractor.policy_net." + k[len("pi.") :]
+        elif k.startswith("action."):
+            mapping[k] = "action_net." + k[len("action.") :]
+    net.load_state_dict({k: sd[v].detach().clone() for k, v in mapping.items()})
+    return net.eval()
+
+
+# ------------------------------------------------------------------------------------------ state
+def save_state(path: Path, model, wrappers, update: int, extra: dict) -> None:
+    import torch
+    from safetensors.torch import save_file
+
+    from ..base.rundir import atomic_write_text, dumps
+
+    t = {"policy." + k: v for k, v in policy_tensors(model).items()}
+    opt = model.policy.optimizer.state_dict()
+    for idx, st in opt["state"].items():
+        for name, v in st.items():
+            t[f"opt.{idx}.{name}"] = torch.as_tensor(v).clone().contiguous()
+    t["rng.torch"] = torch.get_rng_state().clone()
+    np_state = np.random.get_state()
+    t["rng.numpy.keys"] = torch.from_numpy(np.asarray(np_state[1], np.int64))
+    tmp = path.with_name(path.name + ".tmp")
+    save_file(t, str(tmp))
+    meta = {
+        "update": update,
+        "num_timesteps": int(model.num_timesteps),
+        "n_updates": int(model._n_updates),
+        "episodes": [w.episode for w in wrappers],
+        "opt_groups": opt["param_groups"],
+        "numpy": [np_state[0], int(np_state[2]), int(np_state[3]), float(np_state[4])],
+        "python": _py_state(),
+        **extra,
+    }
+    atomic_write_text(path.with_name(path.name + ".json"), dumps(meta, indent=1) + "\n")
+    tmp.replace(path)
+
+
+def _py_state() -> list:
+    v, s, g = random.getstate()
+    return [v, list(s), g]
+
+
+def load_state(path: Path, model, wrappers) -> dict:
+    import torch
+    from safetensors.torch import load_file
+
+    t = load_file(str(path))
+    meta = json.loads(path.with_name(path.name + ".json").read_text())
+    pol = {k[len("policy.") :]: v for k, v in t.items() if k.startswith("policy.")}
+    missing, unexpected = model.policy.load_state_dict(pol, strict=False)
+    missing = [k for k in missing if not k.startswith(ALIASES)]
+    if missing or unexpected:
+        raise UserError(
+            f"'{path}' does not match this run's policy (missing {missing[:1]}, unexpected {unexpected[:1]})"
+        )
+    opt = model.policy.optimizer.state_dict()
+    state: dict = {}
+    for k, v in t.items():
+        if k.startswith("opt."):
+            _, idx, name = k.split(".", 2)
+            state.setdefault(int(idx), {})[name] = v
+    opt["state"] = state
+    opt["param_groups"] = meta["opt_groups"]
+    model.policy.optimizer.load_state_dict(opt)
+    torch.set_rng_state(t["rng.torch"])
+    n = meta["numpy"]
+    np.random.set_state((n[0], t["rng.numpy.keys"].numpy().astype(np.uint32), n[1], n[2], n[3]))
+    v, s, g = meta["python"]
+    random.setstate((v, tuple(s), g))
+    model.num_timesteps = meta["num_timesteps"]
+    model._n_updates = meta["n_updates"]
+    for w, k in zip(wrappers, meta["episodes"]):
+        w.episode = k - 1  # the episode in progress at the boundary is reset again by learn()
+    model._last_obs = None
+    return meta
+
+
+# ----------------------------------------------------------------------------------- evaluation
+def eval_episodes(n_scenes: int, starts: int, version: str = "v1", split: str = "val") -> list[tuple[str, int]]:
+    """Fixed held-out (scene, seed) pairs: the first ``n_scenes`` apartments of a split, ``starts`` seeds each."""
+    from ..sim.scenes import split_scene_ids
+
+    ids = split_scene_ids(split, version)[:n_scenes]
+    return [(s, derive(12345, i, j)) for i, s in enumerate(ids) for j in range(starts)]
+
+
+def rollout(env: MapExploreEnv, choose, scene: str, seed: int, marks=(250, 500, 1000)) -> dict:
+    """One exploration episode; ``choose(env) -> action`` each decision. Explored m^2 and coverage at each
+    step count of ``marks`` within the episode's length."""
+    env.reset(seed=seed, options={"scene": scene})
+    out: dict = {"scene": scene, "seed": seed}
+    done = False
+    while not done:
+        _, _, term, trunc, info = env.step(choose(env))
+        done = term or trunc
+        if info["steps"] in marks:
+            out[f"explored_m2_{info['steps']}"] = round(info["explored_m2"], 3)
+            out[f"coverage_{info['steps']}"] = round(info["coverage"], 4)
+    out["collisions"] = info["collisions"]
+    return out
+
+
+def learned_chooser(net):
+    def choose(env: MapExploreEnv):
+        return net.act(env._obs())
+
+    return choose
+
+
+def frontier_chooser():
+    from planning.frontier import FrontierPolicy
+
+    state = {"policy": None, "driver": None}
+
+    def choose(env: MapExploreEnv):
+        d = env.driver
+        if state["driver"] is not d:
+            state["policy"], state["driver"] = FrontierPolicy(resolution_m=d.map.spec.resolution_m), d
+        p = state["policy"]
+        shape = d.map.spec.shape
+        if getattr(p, "_shape", shape) != shape:  # the map grew: follow its growth (top-left)
+            top = int(round((p._origin[1] - d.map.spec.origin_z) / d.map.spec.resolution_m))
+            left = int(round((p._origin[0] - d.map.spec.origin_x) / d.map.spec.resolution_m))
+            p.shift(top, left)
+        p._shape, p._origin = shape, (d.map.spec.origin_x, d.map.spec.origin_z)
+        cell = d.cell()
+        rc = (int(cell[0]), int(cell[1]))
+        if p.goal is not None and math.hypot(p.goal[0] - cell[0], p.goal[1] - cell[1]) * d.map.spec.resolution_m < 0.5:
+            p.forget_goal(failed=True)
+        g = p(d.map.obstacle, d.map.explored, rc)
+        return _action_of(env, rc, g)
+
+    return choose
+
+
+def random_chooser(seed: int):
+    rng = np.random.default_rng(seed)
+
+    def choose(env: MapExploreEnv):
+        return rng.uniform(-1.0, 1.0, 2)
+
+    return choose
+
+
+def _action_of(env: MapExploreEnv, rc, goal) -> np.ndarray:
+    """The action whose goal is cell ``goal`` (None: stay)."""
+    if goal is None:
+        return np.zeros(2)
+    n = env.config.goal_range_m / env.driver.map.spec.resolution_m
+    return np.clip(np.array([(goal[0] - rc[0]) / n, (goal[1] - rc[1]) / n]), -1.0, 1.0)
+
+
+def evaluate(net, episodes: list[tuple[str, int]], ecfg: ExploreEnvConfig) -> dict:
+    env = MapExploreEnv(ecfg)
+    rows = [rollout(env, learned_chooser(net), s, seed) for s, seed in episodes]
+    keys = [k for k in rows[0] if k.startswith(("explored", "coverage"))]
+    return {k: float(np.mean([r[k] for r in rows])) for k in keys}
+
+
+# ------------------------------------------------------------------------------------------ train
+def curve_png(run: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=110)
+    log = _csv(run / "log.csv")
+    if log:
+        x = [float(r["env_steps"]) for r in log]
+        y = [float(r["train_coverage"]) for r in log]
+        k = max(1, len(y) // 20)
+        ys = np.convolve(y, np.ones(k) / k, mode="valid")
+        ax.plot(x[k - 1 :], ys, color="0.6", label="training episodes (running mean)")
+    ev = _csv(run / "eval.csv")
+    if ev:
+        ax.plot(
+            [float(r["env_steps"]) for r in ev],
+            [float(r["coverage_500"]) for r in ev],
+            "o-",
+            label="held-out val, 500 steps",
+        )
+    ax.set_xlabel("environment steps (low-level)")
+    ax.set_ylabel("coverage (explored free floor)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    tmp = run / "curve.png.tmp"
+    fig.savefig(tmp, format="png")
+    plt.close(fig)
+    tmp.replace(run / "curve.png")
+
+
+def _csv(path: Path) -> list[dict]:
+    import csv
+
+    if not path.is_file():
+        return []
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _append(path: Path, row: dict) -> None:
+    new = not path.is_file()
+    with path.open("a") as f:
+        if new:
+            f.write(",".join(row) + "\n")
+        f.write(",".join(str(v) for v in row.values()) + "\n")
+        f.flush()
+
+
+def train(cfg: PolicyTrainConfig, out: Path, resume: bool = False, show_progress: bool = True) -> dict:
+    from ..base.rundir import RunLock, atomic_write_text, dumps
+
+    cfg = cfg.check()
+    out = Path(out)
+    conf = out / "config.json"
+    if conf.is_file() and not resume:
+        raise UserError(f"'{out}' already holds a run; pass --resume to continue it or choose another --out")
+    if resume and not conf.is_file():
+        raise UserError(f"'{out}' holds no run to resume (no config.json)")
+    out.mkdir(parents=True, exist_ok=True)
+    with RunLock(out):
+        if resume:
+            saved = json.loads(conf.read_text())
+            mine = asdict(cfg)
+            diff = sorted(k for k in set(saved) | set(mine) if k != "updates" and saved.get(k) != mine.get(k))
+            if diff:
+                raise UserError(
+                    f"--resume with other settings than the run's ({', '.join(diff)}); only --updates may change"
+                )
+            atomic_write_text(conf, dumps(mine, indent=1) + "\n")
+        else:
+            atomic_write_text(conf, dumps(asdict(cfg), indent=1) + "\n")
+        return _train(cfg, out, resume, show_progress)
+
+
+def _train(cfg: PolicyTrainConfig, out: Path, resume: bool, show_progress: bool) -> dict:
+    from tqdm import tqdm
+
+    from mapping.checkpoints import save_model
+
+    model, wrappers = build(cfg)
+    state = out / "state.safetensors"
+    start = 0
+    if resume and state.is_file():
+        start = load_state(state, model, wrappers)["update"]
+        for p in ("log.csv", "eval.csv"):  # rows written after the state are redone
+            rows = [r for r in _csv(out / p) if int(r["update"]) <= start]
+            if (out / p).is_file():
+                (out / p).unlink()
+            for r in rows:
+                _append(out / p, r)
+    ecfg = env_config(cfg)
+    ncfg = net_config(ecfg)
+    held = eval_episodes(cfg.eval_scenes, cfg.eval_starts)
+    per_update = cfg.n_envs * (cfg.episode_steps // ecfg.steps_per_goal)
+    bar = tqdm(total=cfg.updates, initial=start, desc="train policy", unit="update", disable=not show_progress)
+    t_run = time.perf_counter()
+    for u in range(start + 1, cfg.updates + 1):
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=per_update, reset_num_timesteps=False)
+        dt = time.perf_counter() - t0
+        done = [i for w in wrappers for i in w.finished]
+        for w in wrappers:
+            w.finished.clear()
+        row = {
+            "update": u,
+            "env_steps": u * per_update * ecfg.steps_per_goal,
+            "train_coverage": round(float(np.mean([d["coverage"] for d in done])) if done else float("nan"), 4),
+            "train_explored_m2": round(float(np.mean([d["explored_m2"] for d in done])) if done else float("nan"), 3),
+            "env_steps_per_s": round(per_update * ecfg.steps_per_goal / dt, 1),
+            "decisions_per_s": round(per_update / dt, 2),
+            "updates_per_s": round(1.0 / dt, 4),
+        }
+        _append(out / "log.csv", row)
+        if cfg.eval_every and u % cfg.eval_every == 0:
+            ev = evaluate(deployed(model, ncfg), held, replace(ecfg, max_steps=500))
+            _append(
+                out / "eval.csv",
+                {"update": u, "env_steps": row["env_steps"], **{k: round(v, 4) for k, v in ev.items()}},
+            )
+            bar.set_postfix(cov=f"{ev.get('coverage_500', float('nan')):.3f}")
+        if u % cfg.ckpt_every == 0 or u == cfg.updates:
+            save_state(out / "state.safetensors", model, wrappers, u, {})
+            curve_png(out)
+        bar.update(1)
+    bar.close()
+    net = deployed(model, ncfg)
+    meta = {"train": asdict(cfg), "updates": cfg.updates, "seconds_this_session": round(time.perf_counter() - t_run, 1)}
+    save_model(net, "global-policy", out / "model.safetensors", meta)
+    curve_png(out)
+    return {"out": str(out), "updates": cfg.updates, **(_csv(out / "eval.csv") or [{}])[-1]}
