@@ -142,6 +142,21 @@ def cmd_bench_workers(args) -> int:
     return 0
 
 
+def cmd_bench_explore_env(args) -> int:
+    from ..training.policy import bench_env, coverage_check
+    from .evaluation import _scene_list
+
+    res = bench_env(args.scene, args.decisions, args.seed)
+    if args.check_scenes:
+        rows = coverage_check(
+            _scene_list(args.check_scenes, "y", 1.0), args.seed, args.check_steps, show_progress=not args.json
+        )
+        res["coverage_check"] = rows
+        res["mean_abs_difference_m2"] = round(sum(abs(r["difference_m2"]) for r in rows) / len(rows), 2)
+    print(json.dumps(res) if args.json else json.dumps(res, indent=2))
+    return 0
+
+
 def cmd_bench_recording(args) -> int:
     from ..tools.bench import bench_recording
 
@@ -307,6 +322,20 @@ def _add_sim_and_bench(sub) -> None:
     )
     bk.add_argument("--json", action="store_true", help="one line of JSON")
     bk.set_defaults(func=cmd_bench_workers)
+    be = b.add_parser(
+        "explore-env", help="the map-level exploration environment: global steps/s, and coverage against the simulator"
+    )
+    be.add_argument("--scene", default="procedural:v1/5", help="scene of the speed figure")
+    be.add_argument("--decisions", type=_number(int, 1, 100_000), default=40)
+    be.add_argument(
+        "--check-scenes",
+        default="",
+        help="scene sets (as eval generalization's --scenes) to replay in the full simulator (default: none)",
+    )
+    be.add_argument("--check-steps", type=_number(int, 25, 100_000), default=500)
+    be.add_argument("--seed", type=SEED, default=0)
+    be.add_argument("--json", action="store_true")
+    be.set_defaults(func=cmd_bench_explore_env)
     br = b.add_parser("recording", help="--rrd cost: MB per 100 steps on disk and decoded, s/step with and without")
     br.add_argument("--episodes", type=_number(int, 1, 420), default=2)
     br.add_argument("--max-steps", type=_number(int, 1, 100_000), default=500)

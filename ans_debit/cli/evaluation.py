@@ -333,6 +333,7 @@ def _add_pairs_and_eval(sub) -> None:
     em.add_argument("--json", action="store_true")
     em.set_defaults(func=cmd_eval_mapper)
     _add_generalization(ev)
+    _add_exploration(ev)
 
 
 def cmd_eval_generalization(args) -> int:
@@ -404,3 +405,51 @@ def _add_generalization(ev) -> None:
     eg.add_argument("--config", default=None, metavar="FILE", help="start from this config")
     eg.add_argument("--json", action="store_true", help="print the report as JSON")
     eg.set_defaults(func=cmd_eval_generalization)
+
+
+def _scene_list(text: str, up: str, scale: float) -> list[str]:
+    from ..runs.generalization import parse_scene_sets
+
+    return [sc for s in parse_scene_sets(text, up=up, scale=scale) for sc in s.scenes]
+
+
+def cmd_eval_exploration(args) -> int:
+    from ..base.rundir import dumps
+    from ..training.policy import POLICIES, explore_eval
+
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    bad = [p for p in policies if p not in POLICIES]
+    if bad or not policies:
+        raise UserError(f"--policies: '{args.policies}' is not a comma list of {', '.join(POLICIES)}")
+    summary = explore_eval(
+        _scene_list(args.scenes, args.up, args.scale),
+        policies,
+        starts=args.starts,
+        seed=args.seed,
+        max_steps=args.max_steps,
+        checkpoint=args.checkpoint,
+        out=Path(args.out) if args.out else None,
+        show_progress=not args.json,
+        up=args.up,
+        scale=args.scale,
+    )
+    print(dumps(summary))
+    return 0
+
+
+def _add_exploration(ev) -> None:
+    ee = ev.add_parser(
+        "exploration",
+        help="exploration-only episodes in the map-level environment: explored area and coverage of global policies",
+    )
+    ee.add_argument("--scenes", required=True, help="scene sets, as eval generalization's --scenes")
+    ee.add_argument("--policies", default="learned,frontier,random", help="comma list of learned, frontier, random")
+    ee.add_argument("--starts", type=_number(int, 1, 1000), default=2, help="seeded starts per scene")
+    ee.add_argument("--max-steps", type=_number(int, 25, 100_000), default=1000, help="steps per episode")
+    ee.add_argument("--checkpoint", default=None, help="the learned policy (default: the shipped one)")
+    ee.add_argument("--seed", type=SEED, default=0)
+    ee.add_argument("--up", type=_choice("up axis", ("y", "z")), default="y")
+    ee.add_argument("--scale", type=_number(float, 0, 1e6, lo_open=True), default=1.0)
+    ee.add_argument("--out", default=None, help="folder for episodes.jsonl, summary.json and coverage.png")
+    ee.add_argument("--json", action="store_true", help="no progress bar")
+    ee.set_defaults(func=cmd_eval_exploration)

@@ -255,6 +255,7 @@ def _add_train(sub) -> None:
         p.set_defaults(func=cmd_train)
     _add_train_mapper(tr)
     _add_train_pose(tr)
+    _add_train_policy(tr)
     ex = tr.add_parser("export", help="a finished run's model as a checkpoint to ship, with its card data")
     ex.add_argument("run", help="the run directory (the runs its --init came from are recorded too)")
     ex.add_argument("--out", required=True, help="FILE.safetensors (FILE.json is written beside it)")
@@ -448,3 +449,56 @@ def cmd_train_mapper(args) -> int:
     )
     out = Path(args.out) if args.out else default_out()
     return _run_trainer(train, cfg, data, out, args)
+
+
+def _add_train_policy(tr) -> None:
+    from ..training.policy import PolicyTrainConfig
+
+    t = PolicyTrainConfig()
+    p = tr.add_parser(
+        "policy", help="ANS's global policy: PPO on the map-level exploration environment (planning.learned)"
+    )
+    p.add_argument("--updates", type=_number(int, 1, 10_000_000), default=t.updates, help="PPO updates")
+    p.add_argument("--n-envs", type=_number(int, 1, 256), default=t.n_envs, help="episodes per update")
+    p.add_argument(
+        "--episode-steps", type=_number(int, 25, 100_000), default=t.episode_steps, help="low-level steps an episode"
+    )
+    p.add_argument("--episodes-per-scene", type=_number(int, 1, 1000), default=t.episodes_per_scene)
+    p.add_argument("--v2-share", type=_number(float, 0, 1), default=t.v2_share)
+    p.add_argument("--lr", type=_number(float, 0, 1, lo_open=True), default=t.lr)
+    p.add_argument("--n-epochs", type=_number(int, 1, 1000), default=t.n_epochs)
+    p.add_argument("--batch-size", type=_number(int, 1, 65_536), default=t.batch_size)
+    p.add_argument("--gamma", type=_number(float, 0, 1), default=t.gamma)
+    p.add_argument("--gae-lambda", type=_number(float, 0, 1), default=t.gae_lambda)
+    p.add_argument("--clip-range", type=_number(float, 0, 10, lo_open=True), default=t.clip_range)
+    p.add_argument("--ent-coef", type=_number(float, 0, 10), default=t.ent_coef)
+    p.add_argument("--vf-coef", type=_number(float, 0, 100), default=t.vf_coef)
+    p.add_argument("--max-grad-norm", type=_number(float, 0, 1e6, lo_open=True), default=t.max_grad_norm)
+    p.add_argument("--log-std-init", type=_number(float, -10, 10), default=t.log_std_init)
+    p.add_argument("--eval-every", type=_number(int, 0, 10_000_000), default=t.eval_every)
+    p.add_argument("--eval-scenes", type=_number(int, 1, 14), default=t.eval_scenes)
+    p.add_argument("--eval-starts", type=_number(int, 1, 100), default=t.eval_starts)
+    p.add_argument("--ckpt-every", type=_number(int, 1, 10_000_000), default=t.ckpt_every)
+    p.add_argument("--seed", type=SEED, default=t.seed)
+    p.add_argument("--threads", type=_number(int, 1, 256), default=t.threads)
+    p.add_argument("--out", default=None, help="run directory (default runs/train-policy-<time>)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out exactly (--updates may grow)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_train_policy)
+
+
+def cmd_train_policy(args) -> int:
+    from dataclasses import fields
+
+    from ..base.rundir import dumps
+    from ..training.policy import PolicyTrainConfig, train
+
+    cfg = PolicyTrainConfig(**{f.name: getattr(args, f.name) for f in fields(PolicyTrainConfig)})
+    out = Path(args.out) if args.out else Path("runs") / time.strftime("train-policy-%Y%m%d-%H%M%S")
+    try:
+        res = train(cfg, out, resume=args.resume, show_progress=not args.json, command=_command_line(args))
+    except (KeyboardInterrupt, Terminated) as e:
+        print(f"ans-debit: interrupted; the train state is in {out} (continue with --resume)", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
+    print(dumps(res))
+    return 0

@@ -56,6 +56,10 @@ class ExploreEnvConfig:
     """Scene specs to draw from (empty: v1's train split)."""
     episodes_per_scene: int = 4
     """Episodes on one scene before the next is drawn."""
+    up: str = "y"
+    """Up axis of mesh files among ``scenes``."""
+    scale: float = 1.0
+    """Metres per unit of mesh files among ``scenes``."""
     max_steps: int = 500
     """Low-level steps per episode."""
     steps_per_goal: int = 25
@@ -326,7 +330,7 @@ class MapExploreEnv(gym.Env):
     def _load(self, spec: str):
         from .scenes import load_scene
 
-        grid = load_scene(spec).navgrid
+        grid = load_scene(spec, up=self.config.up, scale=self.config.scale).navgrid
         self._scene_key, self._grid = spec, grid
         return grid
 

@@ -433,7 +433,9 @@ def _append(path: Path, row: dict) -> None:
         f.flush()
 
 
-def train(cfg: PolicyTrainConfig, out: Path, resume: bool = False, show_progress: bool = True) -> dict:
+def train(
+    cfg: PolicyTrainConfig, out: Path, resume: bool = False, show_progress: bool = True, command: str | None = None
+) -> dict:
     from ..base.rundir import RunLock, atomic_write_text, dumps
 
     cfg = cfg.check()
@@ -456,6 +458,9 @@ def train(cfg: PolicyTrainConfig, out: Path, resume: bool = False, show_progress
             atomic_write_text(conf, dumps(mine, indent=1) + "\n")
         else:
             atomic_write_text(conf, dumps(asdict(cfg), indent=1) + "\n")
+        if command:
+            with (out / "commands.txt").open("a") as f:
+                f.write(command + "\n")
         return _train(cfg, out, resume, show_progress)
 
 
@@ -515,3 +520,202 @@ def _train(cfg: PolicyTrainConfig, out: Path, resume: bool, show_progress: bool)
     save_model(net, "global-policy", out / "model.safetensors", meta)
     curve_png(out)
     return {"out": str(out), "updates": cfg.updates, **(_csv(out / "eval.csv") or [{}])[-1]}
+
+
+# ------------------------------------------------------------------------------ eval exploration
+POLICIES = ("learned", "frontier", "random")
+
+
+def scene_episodes(scenes: list[str], starts: int, seed: int) -> list[tuple[str, int]]:
+    """(scene, seed) pairs: ``starts`` seeded starts per scene."""
+    return [(s, derive(seed, i, j)) for i, s in enumerate(scenes) for j in range(starts)]
+
+
+def chooser(name: str, checkpoint: str | None, seed: int):
+    if name == "learned":
+        from planning.learned import load_policy
+
+        return learned_chooser(load_policy(checkpoint))
+    if name == "frontier":
+        return frontier_chooser()
+    if name == "random":
+        return random_chooser(seed)
+    raise UserError(f"unknown policy '{name}'; choose from {', '.join(POLICIES)}")
+
+
+def explore_eval(
+    scenes: list[str],
+    policies: list[str],
+    starts: int = 2,
+    seed: int = 0,
+    max_steps: int = 1000,
+    checkpoint: str | None = None,
+    out: Path | None = None,
+    show_progress: bool = True,
+    up: str = "y",
+    scale: float = 1.0,
+) -> dict:
+    """Exploration-only episodes in the map-level environment: every policy on the same (scene, start)
+    pairs; explored m^2 and coverage at 250 / 500 / 1,000 steps (means, and 95% bootstrap intervals of the
+    mean coverage). Per-episode rows are appended to ``out/episodes.jsonl``; ``out/summary.json`` and
+    ``out/coverage.png`` are written at the end."""
+    from tqdm import tqdm
+
+    from ..base.rundir import atomic_write_text, dumps
+
+    eps = scene_episodes(scenes, starts, seed)
+    if max_steps % 25:
+        raise UserError(f"--max-steps {max_steps} is not a multiple of 25 (the decision period)")
+    env = MapExploreEnv(ExploreEnvConfig(max_steps=max_steps, episodes_per_scene=10**9, up=up, scale=scale))
+    rows: list[dict] = []
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    f = (out / "episodes.jsonl").open("w") if out is not None else None
+    try:
+        bar = tqdm(total=len(eps) * len(policies), desc="eval exploration", disable=not show_progress)
+        for name in policies:
+            for k, (scene, s) in enumerate(eps):
+                row = {"policy": name, **rollout(env, chooser(name, checkpoint, derive(seed, k, 99)), scene, s)}
+                rows.append(row)
+                if f is not None:
+                    f.write(json.dumps(row) + "\n")
+                    f.flush()
+                bar.update(1)
+        bar.close()
+    finally:
+        if f is not None:
+            f.close()
+    summary: dict = {"scenes": scenes, "starts": starts, "seed": seed, "episodes": len(eps), "policies": {}}
+    rng = np.random.default_rng(0)
+    for name in policies:
+        mine = [r for r in rows if r["policy"] == name]
+        d: dict = {}
+        for k in mine[0]:
+            if k.startswith(("explored_m2_", "coverage_")):
+                v = np.array([r[k] for r in mine], float)
+                d[k] = round(float(v.mean()), 4)
+                if k.startswith("coverage_") and len(v) > 1:
+                    boots = v[rng.integers(0, len(v), (2000, len(v)))].mean(1)
+                    d[k + "_ci95"] = [
+                        round(float(np.quantile(boots, 0.025)), 4),
+                        round(float(np.quantile(boots, 0.975)), 4),
+                    ]
+        summary["policies"][name] = d
+    if out is not None:
+        atomic_write_text(out / "summary.json", dumps(summary, indent=1) + "\n")
+        _coverage_png(summary, out / "coverage.png")
+    return summary
+
+
+def _coverage_png(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.5), dpi=110)
+    for name, d in summary["policies"].items():
+        marks = sorted(int(k.split("_")[1]) for k in d if k.startswith("coverage_") and not k.endswith("ci95"))
+        ys = [d[f"coverage_{m}"] for m in marks]
+        lo = [d.get(f"coverage_{m}_ci95", [y, y])[0] for m, y in zip(marks, ys)]
+        hi = [d.get(f"coverage_{m}_ci95", [y, y])[1] for m, y in zip(marks, ys)]
+        ax.plot(marks, ys, "o-", label=name)
+        ax.fill_between(marks, lo, hi, alpha=0.15)
+    ax.set_xlabel("steps")
+    ax.set_ylabel("coverage (explored free floor)")
+    ax.set_title(f"{summary['episodes']} episodes on {len(summary['scenes'])} scenes", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".tmp")
+    fig.savefig(tmp, format="png")
+    plt.close(fig)
+    tmp.replace(path)
+
+
+# ------------------------------------------------------------------------ against the simulator
+def coverage_check(
+    scenes: list[str], seed: int = 0, steps: int = 500, up: str = "y", scale: float = 1.0, show_progress: bool = False
+) -> list[dict]:
+    """The map-level environment against the full simulator: per scene, an episode of the frontier policy in
+    the map-level environment records its long-term goals (episode-frame metres); the same start, noise seed
+    and goals (each at the same decision) are replayed by the same driver whose patches are the depth
+    projection of rendered frames (``mapping.projection.project_depth`` of ``sim.render``). Explored m^2 of
+    the true map at ``steps`` from both, and their difference."""
+    from tqdm import tqdm
+
+    from mapping.projection import MapperConfig, project_depth
+
+    from ..sim.camera import CameraConfig
+    from ..sim.explore_env import Driver
+    from ..sim.render import Renderer
+    from ..sim.scenes import load_scene
+
+    ecfg = ExploreEnvConfig(max_steps=steps, episodes_per_scene=10**9, up=up, scale=scale)
+    cam, proj = CameraConfig(), MapperConfig()
+    out = []
+    for i, spec in enumerate(tqdm(scenes, desc="coverage check", disable=not show_progress)):
+        s = derive(seed, i)
+        env = MapExploreEnv(ecfg)
+        env.reset(seed=s, options={"scene": spec})
+        grid = env._grid
+        choose = frontier_chooser()
+        goals = []
+        t0 = time.perf_counter()
+        done = False
+        while not done:
+            a = choose(env)
+            r, c = env.goal_of(a)
+            goals.append(env.driver.map.spec.cell_to_world(r, c))
+            _, _, term, trunc, info = env.step(a)
+            done = term or trunc
+        t_map = time.perf_counter() - t0
+        map_m2 = info["explored_m2"]
+        # the same episode with rendered depth
+        renderer = Renderer(load_scene(spec, up=up, scale=scale))
+
+        def sense(pose, renderer=renderer):
+            return project_depth(renderer.render(pose, cam).depth, cam.hfov_deg, cam.height_m, proj)
+
+        env.reset(seed=s, options={"scene": spec})  # the same start, its generator where the first episode's was
+        start, rng = env.driver.start, env.np_random
+        t0 = time.perf_counter()
+        d = Driver(grid, start, ecfg, rng, sense)
+        for gx, gz in goals:
+            d.drive(d.map.spec.world_to_cell(gx, gz), ecfg.steps_per_goal)
+        t_sim = time.perf_counter() - t0
+        out.append(
+            {
+                "scene": spec,
+                "map_level_m2": round(map_m2, 2),
+                "simulator_m2": round(d.explored_m2(), 2),
+                "difference_m2": round(map_m2 - d.explored_m2(), 2),
+                "map_level_coverage": round(info["coverage"], 4),
+                "simulator_coverage": round(d.coverage(), 4),
+                "map_level_s": round(t_map, 2),
+                "simulator_s": round(t_sim, 2),
+            }
+        )
+    return out
+
+
+def bench_env(scene: str = "procedural:v1/5", decisions: int = 40, seed: int = 0) -> dict:
+    """Decisions (global steps) and low-level steps per second of the map-level environment under the random
+    policy, on one thread, with the scene already loaded; and one PPO update's time at the training defaults
+    is in ``log.csv`` of a run (``updates_per_s``)."""
+    import torch
+
+    torch.set_num_threads(1)
+    env = MapExploreEnv(ExploreEnvConfig(max_steps=decisions * 25, episodes_per_scene=10**9))
+    env.reset(seed=seed, options={"scene": scene})
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    for _ in range(decisions):
+        env.step(rng.uniform(-1, 1, 2))
+    dt = time.perf_counter() - t0
+    return {
+        "scene": scene,
+        "decisions": decisions,
+        "global_steps_per_s": round(decisions / dt, 2),
+        "env_steps_per_s": round(decisions * 25 / dt, 1),
+    }
