@@ -70,6 +70,9 @@ class ExploreEnvConfig:
     """The camera's horizontal field of view."""
     floor_near_m: float = 1.25
     """Floor nearer than this ahead is below the image (camera height / tan(VFOV / 2))."""
+    occluder_min_height_m: float = 1.0
+    """Only obstacles reaching above this height (over the floor) block the view: the camera (1.25 m) sees
+    the floor beyond a bed, a table or a low box. 0: every obstacle of the grid blocks it."""
     n_rays: int = 91
     """Rays cast across the field of view for occlusion."""
     local_cells: int = 64
@@ -131,11 +134,13 @@ class Footprint:
         out[ok] = mask[r[ok], c[ok]]
         return out
 
-    def __call__(self, obstacle: np.ndarray, floor: np.ndarray, spec: GridSpec, pose: Pose2D) -> EgoMap:
-        """The patch seen from world ``pose`` on a grid whose ``obstacle`` cells block the view and whose
-        ``floor`` cells are free floor."""
+    def __call__(
+        self, obstacle: np.ndarray, floor: np.ndarray, spec: GridSpec, pose: Pose2D, occluder: np.ndarray | None = None
+    ) -> EgoMap:
+        """The patch seen from world ``pose`` on a grid with ``obstacle`` cells, ``floor`` cells (free floor)
+        and ``occluder`` cells that block the view (default: the obstacles)."""
         x, z = self.to_world(pose, self.ray_fwd, self.ray_right)
-        hit = self._lookup(obstacle, spec, x, z).reshape(self.n_rays, -1)
+        hit = self._lookup(obstacle if occluder is None else occluder, spec, x, z).reshape(self.n_rays, -1)
         first = np.where(hit.any(1), hit.argmax(1), hit.shape[1])
         reach = np.append(self.ray_d, np.inf)[first]  # distance of each ray's first obstacle sample
         cx, cz = self.to_world(pose, self.fwd, self.right)
@@ -146,6 +151,23 @@ class Footprint:
         expl = obst | (visible & fl & self.floor_ok)
         V = self.V
         return EgoMap(obst.reshape(V, V).astype(np.float32), expl.reshape(V, V).astype(np.float32))
+
+
+def occluders(scene, grid, min_height_m: float) -> np.ndarray:
+    """Obstacle cells of ``grid`` whose surfaces reach above ``min_height_m`` over the floor (0: all of them)."""
+    if min_height_m <= 0:
+        return grid.obstacle
+    from .navgrid import _band_points
+
+    V = scene.vertices[scene.triangles].astype(np.float64)
+    fy = grid.floor_y
+    P = _band_points(V, fy + min_height_m, fy + grid.config.agent_height_m, grid.spec.resolution_m / 2)
+    tall = np.zeros(grid.spec.shape, bool)
+    if len(P):
+        r, c = grid.spec.world_to_cell(P[:, 0], P[:, 2])
+        ok = grid.spec.in_bounds(r, c)
+        tall[r[ok], c[ok]] = True
+    return tall & grid.obstacle
 
 
 def pooled_window(data: np.ndarray, centre: tuple[int, int], cells: int, factor: int) -> np.ndarray:
@@ -207,6 +229,8 @@ class Driver:
         self.free_m2 = float(self.free.sum()) * grid.spec.resolution_m**2
         self.steps = 0
         self.collisions = 0
+        self.trajectory: list[Pose2D] = [start]
+        """The true world poses, the start's first."""
         self.goal: tuple[int, int] | None = None
         self._field, self._age, self._bumped = None, 0, False
         self._observe()
@@ -253,6 +277,7 @@ class Driver:
         self.pose = res_step.pose
         self.belief = self.odometry.update(before_true, self.pose, action)
         self.collisions += int(res_step.collided)
+        self.trajectory.append(self.pose)
         moved = math.hypot(self.belief.x - before_belief.x, self.belief.z - before_belief.z)
         self._bumped = self.planner.note_motion(cell, before_belief.yaw, action, moved) is not None
         self.steps += 1
@@ -330,13 +355,15 @@ class MapExploreEnv(gym.Env):
     def _load(self, spec: str):
         from .scenes import load_scene
 
-        grid = load_scene(spec, up=self.config.up, scale=self.config.scale).navgrid
+        scene = load_scene(spec, up=self.config.up, scale=self.config.scale)
+        grid = scene.navgrid
         self._scene_key, self._grid = spec, grid
+        self._occluder = occluders(scene, grid, self.config.occluder_min_height_m)
         return grid
 
     def sense(self, pose: Pose2D) -> EgoMap:
         g = self._grid
-        return self.footprint(g.obstacle, g.free, g.spec, pose)
+        return self.footprint(g.obstacle, g.free, g.spec, pose, self._occluder)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
