@@ -1,0 +1,188 @@
+"""The learned ANS global policy: PPO training resumes exactly, the deployed actor is PPO's mean action, the
+navigator's plug-in asks the network (and the frontier policy once the network's goal was dropped), and the
+command line's errors."""
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from mapping.checkpoints import save_model
+from planning.learned import LearnedPolicy, PolicyNet, load_policy
+from planning.policy_config import LearnedPolicyConfig, PolicyNetConfig
+
+TINY = dict(n_envs=1, episode_steps=50, batch_size=2, eval_every=0, ckpt_every=1, episodes_per_scene=100)
+
+
+@pytest.mark.trains
+def test_training_resumed_from_its_state_repeats_the_uninterrupted_run(tmp_path):
+    from ans_debit.training.policy import PolicyTrainConfig, train
+
+    train(PolicyTrainConfig(updates=3, **TINY), tmp_path / "a", show_progress=False)
+    train(PolicyTrainConfig(updates=2, **TINY), tmp_path / "b", show_progress=False)
+    train(PolicyTrainConfig(updates=3, **TINY), tmp_path / "b", resume=True, show_progress=False)
+    a, b = load_file(str(tmp_path / "a/model.safetensors")), load_file(str(tmp_path / "b/model.safetensors"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    rows_a = (tmp_path / "a/log.csv").read_text().splitlines()
+    rows_b = (tmp_path / "b/log.csv").read_text().splitlines()
+    cols = rows_a[0].split(",").index("train_coverage") + 1  # the timing columns differ
+    assert [r.split(",")[:cols] for r in rows_a] == [r.split(",")[:cols] for r in rows_b]
+    # the weights moved: PPO did update
+    init = PolicyNet(load_policy(tmp_path / "a").config).state_dict()
+    assert any(not torch.equal(init[k], a[k]) for k in a)
+    # other settings than the run's are refused on --resume (only --updates may change)
+    from ans_debit.base.errors import UserError
+
+    with pytest.raises(UserError, match="lr"):
+        train(PolicyTrainConfig(updates=4, **{**TINY, "lr": 1e-3}), tmp_path / "b", resume=True, show_progress=False)
+
+
+@pytest.mark.trains
+def test_the_deployed_actor_is_ppos_mean_action():
+    from ans_debit.sim.explore_env import ExploreEnvConfig, MapExploreEnv
+    from ans_debit.training.policy import PolicyTrainConfig, build, deployed, net_config
+
+    model, wrappers = build(PolicyTrainConfig(**TINY))
+    with torch.no_grad():  # make the mean action depend on the input
+        for p in model.policy.parameters():
+            p.add_(torch.randn_like(p) * 0.05)
+    env = MapExploreEnv(ExploreEnvConfig(scenes=("procedural:v1/10000",), max_steps=50))
+    obs, _ = env.reset(seed=1)
+    env.step(np.array([0.4, -0.3], np.float32))
+    obs = env._obs()
+    net = deployed(model, net_config(env.config))
+    want, _ = model.predict(obs, deterministic=True)
+    assert np.allclose(net.act(obs), np.clip(want, -1, 1), atol=1e-6)
+    other = {"map": np.zeros_like(obs["map"]), "heading": obs["heading"]}
+    assert not np.allclose(net.act(other), net.act(obs))
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    torch.manual_seed(0)
+    net = PolicyNet(PolicyNetConfig())
+    with torch.no_grad():
+        net.action.bias[:] = torch.tensor([0.25, -0.25])
+    path = tmp_path_factory.mktemp("policy") / "p.safetensors"
+    save_model(net, "global-policy", path)
+    return path
+
+
+def test_checkpoint_round_trip_and_wrong_kind_refused(checkpoint, tmp_path):
+    from perception.checkpoints import CheckpointError
+
+    a, b = PolicyNet(PolicyNetConfig()), load_policy(checkpoint)
+    obs = {"map": np.random.default_rng(0).random((8, 64, 64)).astype(np.float32), "heading": np.array([0.0, 1.0])}
+    torch.manual_seed(0)
+    a = PolicyNet(PolicyNetConfig())
+    with torch.no_grad():
+        a.action.bias[:] = torch.tensor([0.25, -0.25])
+    assert np.array_equal(a.act(obs), b.act(obs))
+    doc = json.loads(checkpoint.with_suffix(".json").read_text())
+    doc["kind"] = "mapper"
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(checkpoint.read_bytes())
+    bad.with_suffix(".json").write_text(json.dumps(doc))
+    with pytest.raises(CheckpointError, match="not a global-policy model"):
+        load_policy(bad)
+
+
+def test_the_plugin_asks_the_network_and_gives_way_to_the_frontier_policy_on_a_dropped_goal(checkpoint):
+    from ans_debit.sim.explore_env import goal_cell, policy_observation
+    from mapping.frames import Pose2D
+    from mapping.global_map import GlobalMap, MapConfig
+
+    gmap = GlobalMap.centred(MapConfig())
+    gmap.data[1, 200:280, 200:280] = 1.0  # explored square around the start, walls on two sides
+    gmap.data[0, 200:280, 200] = 1.0
+    gmap.data[0, 200, 200:280] = 1.0
+    pose = Pose2D(0.0, 0.0, 0.0)
+    gmap.mark_agent(pose)
+    pol = LearnedPolicy(LearnedPolicyConfig(checkpoint=str(checkpoint)), 0.05)
+    with pytest.raises(RuntimeError, match="observe"):
+        pol(gmap.obstacle, gmap.explored, (240, 240))
+    pol.observe(gmap, pose)
+    g = pol(gmap.obstacle, gmap.explored, (240, 240))
+    a = pol.net.act(policy_observation(gmap, pose, replace_cfg()))
+    assert g == goal_cell(a, (240, 240), gmap.spec, pol.net.config.goal_range_m) and pol.fallbacks == 0
+    pol.forget_goal(failed=True)
+    g2 = pol(gmap.obstacle, gmap.explored, (240, 240))  # the same map: the network's goal again -> frontier's
+    assert pol.fallbacks == 1 and g2 != g and g2 is not None
+    assert gmap.explored[g2] > 0.5  # a frontier cell
+    pol.reset()
+    assert pol(gmap.obstacle, gmap.explored, (240, 240)) == g
+
+
+def replace_cfg():
+    from ans_debit.sim.explore_env import ExploreEnvConfig
+
+    return ExploreEnvConfig()
+
+
+def test_the_navigator_runs_with_the_learned_policy_and_its_goals_are_the_networks(checkpoint):
+    from ans_debit.agent.config import AgentConfig
+    from ans_debit.agent.navigator import ANSAgent
+    from ans_debit.runs.episode_sets import stratified_order
+    from ans_debit.sim.envs import ImageNavEnv, shipped_episodes
+    from ans_debit.sim.privileged import EnvPrivileged
+
+    eps = stratified_order(shipped_episodes("val"))[:1]
+    cfg = AgentConfig(
+        mapper="depth",
+        pose="gt",
+        perception="none",
+        policy="learned",
+        policy_net=LearnedPolicyConfig(checkpoint=str(checkpoint)),
+    )
+    env = ImageNavEnv(episodes=eps, depth_sensor=True)
+    agent = ANSAgent(cfg)
+    obs, info = env.reset(seed=0, options={"episode_index": 0})
+    agent.reset(0, EnvPrivileged(env))
+    from ans_debit.sim.explore_env import goal_cell
+
+    pol = agent.policy
+    asked = []
+    act = pol.net.act
+
+    def recording_act(o):  # what the network saw and answered, and where the agent was then
+        a = act(o)
+        s = pol._map.spec
+        cell = s.world_to_cell(pol._pose.x, pol._pose.z)
+        asked.append(goal_cell(a, cell, s, pol.net.config.goal_range_m))
+        return a
+
+    pol.net.act = recording_act
+    checked = 0
+    for _ in range(120):
+        n = len(asked)
+        obs, _, term, _, info = env.step(agent.act({k: obs[k] for k in agent.sensors}))
+        if len(asked) > n and pol.fallbacks == 0 and not agent.revisiting:
+            assert agent.ltg == asked[-1]  # the long-term goal is the network's answer
+            checked += 1
+        assert not term  # never sees the goal: it only explores
+    assert checked >= 4  # a decision every 25 steps (and after each arrival)
+    moved = np.hypot(*(np.array(agent.trajectory[-1]) - np.array(agent.trajectory[0])))
+    assert moved > 0.5
+
+
+def test_eval_exploration_refuses_an_unknown_policy_in_one_line():
+    r = subprocess.run(
+        [sys.executable, "-m", "ans_debit.cli", "eval", "exploration", "--scenes", "procedural:v1/5", "--policies", "x"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode != 0 and "--policies" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    r = subprocess.run(
+        [sys.executable, "-m", "ans_debit.cli", "train", "policy", "--episode-steps", "60", "--out", "/nonexistent/x"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode != 0 and "multiple of 25" in r.stderr and "Traceback" not in r.stderr
