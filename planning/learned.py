@@ -11,14 +11,15 @@ map-level environment ``ans_debit.sim.explore_env``). Here:
 - ``PolicyNet``: the encoder, the actor's hidden layer (tanh, as stable-baselines3's ``mlp_extractor``) and
   its mean action in [-1, 1]^2 (PPO's Gaussian mean; the deployed policy takes the mean);
 - ``LearnedPolicy``: the navigator's ``GlobalPolicy`` (``planning.frontier``): the goal of the network's
-  action (``ans_debit.sim.explore_env.goal_cell``: offsets of ``action * goal_range_m`` from the agent),
+  action (``planning.policy_obs.goal_cell``: offsets of ``action * goal_range_m`` from the agent),
   unless that goal lies within ``blacklist_radius_cells`` of a goal the navigator already dropped (reached or
   unreachable) in this episode: then the frontier policy's goal (which the network would otherwise ask for
   again and again on an unchanged map). Without any frontier left and a dropped goal it returns None, as the
   frontier policy does (the navigator then revisits).
 
-Checkpoints: ``NAME.safetensors`` + ``NAME.json`` (``mapping.checkpoints.save_model``; kind
-``global-policy``), nothing unpickled. The shipped one is ``planning/weights/global-policy.safetensors``.
+Checkpoints: ``NAME.safetensors`` + ``NAME.json`` (``mapping.checkpoints.save_model``; kind ``global-policy``),
+nothing unpickled; ``ans_debit.agent.components.global_policy_model`` loads one. The shipped one is
+``planning/weights/global-policy.safetensors`` (``WEIGHTS``).
 """
 
 from __future__ import annotations
@@ -32,9 +33,11 @@ from torch import nn
 
 from .frontier import FrontierConfig, FrontierPolicy
 from .policy_config import LearnedPolicyConfig, PolicyNetConfig
+from .policy_obs import goal_cell, policy_observation
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 KIND = "global-policy"
+SHIPPED = WEIGHTS / "global-policy.safetensors"
 
 
 class MapEncoder(nn.Module):
@@ -82,36 +85,17 @@ class PolicyNet(nn.Module):
         return np.clip(a, -1.0, 1.0)
 
 
-def load_policy(path: str | Path | None = None) -> PolicyNet:
-    """The policy of a checkpoint (None: the shipped one; a training run's directory: its export)."""
-    from mapping.checkpoints import load_model, resolve
-
-    p = resolve(path, WEIGHTS / "global-policy.safetensors")
-    return load_model(p, KIND, PolicyNetConfig, PolicyNet)
-
-
-_LOADED: dict = {}
-
-
-def cached_policy(path: str | None) -> PolicyNet:
-    """``load_policy`` once per process and checkpoint."""
-    key = str(path or "")
-    if key not in _LOADED:
-        _LOADED.clear()
-        _LOADED[key] = load_policy(path)
-    return _LOADED[key]
-
-
 class LearnedPolicy:
     """``GlobalPolicy`` of the learned network (module docstring). The navigator hands it its map and pose
     belief (``observe``) before each call."""
 
-    def __init__(self, config: LearnedPolicyConfig | None = None, resolution_m: float = 0.05):
+    def __init__(self, net: PolicyNet, config: LearnedPolicyConfig | None = None, resolution_m: float = 0.05):
+        """``net``: the network (``ans_debit.agent.components.global_policy_model`` loads a checkpoint's)."""
         config = config or LearnedPolicyConfig()
         if config.threads:
             torch.set_num_threads(config.threads)
         self.config = config
-        self.net = cached_policy(config.checkpoint)
+        self.net = net
         self.resolution_m = resolution_m
         self.fallback = FrontierPolicy(
             FrontierConfig(blacklist_radius_cells=config.blacklist_radius_cells), resolution_m
@@ -145,17 +129,12 @@ class LearnedPolicy:
         self._map, self._pose = gmap, pose
 
     def observation(self) -> dict:
-        from ans_debit.sim.explore_env import ExploreEnvConfig, policy_observation
-
         c = self.net.config
-        env_cfg = ExploreEnvConfig(local_cells=c.cells, local_res_m=c.local_res_m, global_res_m=c.global_res_m)
-        return policy_observation(self._map, self._pose, env_cfg)
+        return policy_observation(self._map, self._pose, c.cells, c.local_res_m, c.global_res_m)
 
     def __call__(
         self, obstacle: np.ndarray, explored: np.ndarray, agent_cell: tuple[int, int]
     ) -> tuple[int, int] | None:
-        from ans_debit.sim.explore_env import goal_cell
-
         if self._map is None:
             raise RuntimeError("LearnedPolicy needs the navigator's map: call observe(map, pose) first")
         a = self.net.act(self.observation())

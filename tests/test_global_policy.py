@@ -5,15 +5,15 @@ command line's errors."""
 import json
 import subprocess
 import sys
-from dataclasses import replace
 
 import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
 
+from ans_debit.agent.components import load_global_policy as load_policy
 from mapping.checkpoints import save_model
-from planning.learned import LearnedPolicy, PolicyNet, load_policy
+from planning.learned import LearnedPolicy, PolicyNet
 from planning.policy_config import LearnedPolicyConfig, PolicyNetConfig
 
 TINY = dict(n_envs=1, episode_steps=50, batch_size=2, eval_every=0, ckpt_every=1, episodes_per_scene=100)
@@ -103,12 +103,12 @@ def test_the_plugin_asks_the_network_and_gives_way_to_the_frontier_policy_on_a_d
     gmap.data[0, 200, 200:280] = 1.0
     pose = Pose2D(0.0, 0.0, 0.0)
     gmap.mark_agent(pose)
-    pol = LearnedPolicy(LearnedPolicyConfig(checkpoint=str(checkpoint)), 0.05)
+    pol = LearnedPolicy(load_policy(checkpoint), LearnedPolicyConfig(), 0.05)
     with pytest.raises(RuntimeError, match="observe"):
         pol(gmap.obstacle, gmap.explored, (240, 240))
     pol.observe(gmap, pose)
     g = pol(gmap.obstacle, gmap.explored, (240, 240))
-    a = pol.net.act(policy_observation(gmap, pose, replace_cfg()))
+    a = pol.net.act(policy_observation(gmap, pose))
     assert g == goal_cell(a, (240, 240), gmap.spec, pol.net.config.goal_range_m) and pol.fallbacks == 0
     pol.forget_goal(failed=True)
     g2 = pol(gmap.obstacle, gmap.explored, (240, 240))  # the same map: the network's goal again -> frontier's
@@ -116,12 +116,6 @@ def test_the_plugin_asks_the_network_and_gives_way_to_the_frontier_policy_on_a_d
     assert gmap.explored[g2] > 0.5  # a frontier cell
     pol.reset()
     assert pol(gmap.obstacle, gmap.explored, (240, 240)) == g
-
-
-def replace_cfg():
-    from ans_debit.sim.explore_env import ExploreEnvConfig
-
-    return ExploreEnvConfig()
 
 
 def test_the_navigator_runs_with_the_learned_policy_and_its_goals_are_the_networks(checkpoint):
@@ -172,7 +166,17 @@ def test_the_navigator_runs_with_the_learned_policy_and_its_goals_are_the_networ
 
 def test_eval_exploration_refuses_an_unknown_policy_in_one_line():
     r = subprocess.run(
-        [sys.executable, "-m", "ans_debit.cli", "eval", "exploration", "--scenes", "procedural:v1/5", "--policies", "x"],
+        [
+            sys.executable,
+            "-m",
+            "ans_debit.cli",
+            "eval",
+            "exploration",
+            "--scenes",
+            "procedural:v1/5",
+            "--policies",
+            "x",
+        ],
         capture_output=True,
         text=True,
         timeout=120,

@@ -308,10 +308,32 @@ class DebitPerception:
         return RPEV(t, r.R[0].numpy().astype(float), float(r.v[0]))
 
 
+_POLICIES: dict = {}
+
+
+def load_global_policy(path=None):
+    """The learned global policy of a checkpoint (None: the shipped one; a training run's directory: its
+    ``model.safetensors``); ``CheckpointError`` with one line for anything unusable."""
+    from mapping.checkpoints import load_model, resolve
+    from planning.learned import KIND, SHIPPED, PolicyNet
+    from planning.policy_config import PolicyNetConfig
+
+    return load_model(resolve(path, SHIPPED), KIND, PolicyNetConfig, PolicyNet)
+
+
+def global_policy_model(path: str | None):
+    """``load_global_policy``, once per process and checkpoint."""
+    key = str(path or "")
+    if key not in _POLICIES:
+        _POLICIES.clear()
+        _POLICIES[key] = load_global_policy(path)
+    return _POLICIES[key]
+
+
 def _learned_policy(config, resolution_m: float):
     from planning.learned import LearnedPolicy
 
-    return LearnedPolicy(config, resolution_m)
+    return LearnedPolicy(global_policy_model(config.checkpoint), config, resolution_m)
 
 
 def _with_threads(threads: int, factory, *args):

@@ -44,6 +44,7 @@ from mapping.frames import GridSpec, Pose2D
 from mapping.global_map import EXPLORED, VISITED, GlobalMap, MapConfig
 from mapping.projection import EgoMap
 from planning.fmm import FORWARD, LEFT, STOP, FMMPlanner, PlannerConfig
+from planning.policy_obs import goal_cell, policy_observation, pooled_window  # noqa: F401 (re-exported)
 
 from .motion import Actuation, MotionConfig, Odometry, OdometryConfig, step
 
@@ -168,45 +169,6 @@ def occluders(scene, grid, min_height_m: float) -> np.ndarray:
         ok = grid.spec.in_bounds(r, c)
         tall[r[ok], c[ok]] = True
     return tall & grid.obstacle
-
-
-def pooled_window(data: np.ndarray, centre: tuple[int, int], cells: int, factor: int) -> np.ndarray:
-    """``(C, cells, cells)``: the map channels ``data`` in a window of ``cells * factor`` map cells centred on
-    ``centre`` (row, col), max-pooled by ``factor``; zero outside the map."""
-    C, H, W = data.shape
-    side = cells * factor
-    r0, c0 = centre[0] - side // 2, centre[1] - side // 2
-    out = np.zeros((C, side, side), np.float32)
-    sr0, sr1 = max(r0, 0), min(r0 + side, H)
-    sc0, sc1 = max(c0, 0), min(c0 + side, W)
-    if sr0 < sr1 and sc0 < sc1:
-        out[:, sr0 - r0 : sr1 - r0, sc0 - c0 : sc1 - c0] = data[:, sr0:sr1, sc0:sc1]
-    if factor > 1:
-        out = out.reshape(C, cells, factor, cells, factor).max(axis=(2, 4))
-    return out
-
-
-def policy_observation(gmap: GlobalMap, pose: Pose2D, config: ExploreEnvConfig) -> dict:
-    """ANS's global-policy input (module docstring) from a navigator's map and its pose belief."""
-    res = gmap.spec.resolution_m
-    centre = gmap.spec.world_to_cell(pose.x, pose.z)
-    G = config.local_cells
-    local = pooled_window(gmap.data, centre, G, max(int(round(config.local_res_m / res)), 1))
-    glob = pooled_window(gmap.data, centre, G, max(int(round(config.global_res_m / res)), 1))
-    return {
-        "map": np.concatenate([local, glob]).astype(np.float32),
-        "heading": np.array([math.sin(pose.yaw), math.cos(pose.yaw)], np.float32),
-    }
-
-
-def goal_cell(action: np.ndarray, agent_cell: tuple[int, int], spec: GridSpec, goal_range_m: float) -> tuple[int, int]:
-    """The long-term goal of an action in [-1, 1]^2 (clipped): (row, col) offsets of ``action * goal_range_m``
-    from the agent, kept inside the map."""
-    a = np.clip(np.asarray(action, float).reshape(2), -1.0, 1.0)
-    n = goal_range_m / spec.resolution_m
-    r = int(np.clip(round(agent_cell[0] + a[0] * n), 0, spec.rows - 1))
-    c = int(np.clip(round(agent_cell[1] + a[1] * n), 0, spec.cols - 1))
-    return r, c
 
 
 class Driver:
@@ -384,7 +346,8 @@ class MapExploreEnv(gym.Env):
         return self._obs(), self._info()
 
     def _obs(self) -> dict:
-        return policy_observation(self.driver.map, self.driver.belief, self.config)
+        c = self.config
+        return policy_observation(self.driver.map, self.driver.belief, c.local_cells, c.local_res_m, c.global_res_m)
 
     def _info(self) -> dict:
         d = self.driver

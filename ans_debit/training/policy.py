@@ -533,9 +533,9 @@ def scene_episodes(scenes: list[str], starts: int, seed: int) -> list[tuple[str,
 
 def chooser(name: str, checkpoint: str | None, seed: int):
     if name == "learned":
-        from planning.learned import load_policy
+        from ..agent.components import load_global_policy
 
-        return learned_chooser(load_policy(checkpoint))
+        return learned_chooser(load_global_policy(checkpoint))
     if name == "frontier":
         return frontier_chooser()
     if name == "random":
