@@ -39,3 +39,5 @@ class LearnedPolicyConfig:
     """A network goal this close to a goal dropped in this episode gives way to the frontier policy's."""
     threads: int = 0
     """torch threads for the network (0: leave torch's setting)."""
+    checkpoint_sha256: str | None = None
+    """Recorded by the runner: the checkpoint's SHA-256 (and its JSON's)."""

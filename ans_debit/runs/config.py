@@ -110,6 +110,7 @@ RESOLVED_KEYS = (
     "agent.learned.checkpoint_sha256",
     "agent.oracle.profile_sha256",
     "agent.correction.estimator_sha256",
+    "agent.policy_net.checkpoint_sha256",
 )
 """Recorded by the runner, refused by ``--set``."""
 
@@ -139,6 +140,7 @@ ADDED_KEYS: dict[str, object] = {
     "agent.policy_net.checkpoint": None,
     "agent.policy_net.blacklist_radius_cells": 12,
     "agent.policy_net.threads": 0,
+    "agent.policy_net.checkpoint_sha256": None,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The

@@ -128,7 +128,29 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
     if a.kind == "ans" and a.pose == "corrected" and a.correction.estimator:
         sha = _mapping_checkpoint_sha(a.correction.estimator_checkpoint, "pose-estimator.safetensors", "pose", cfg)
         a = replace(a, correction=replace(a.correction, estimator_sha256=sha))
+    if a.kind == "ans" and a.policy == "learned":
+        a = replace(
+            a, policy_net=replace(a.policy_net, checkpoint_sha256=_policy_checkpoint_sha(a.policy_net.checkpoint))
+        )
     return replace(cfg, agent=a), selected
+
+
+def _policy_checkpoint_sha(path: str | None) -> str:
+    """SHA-256 of the learned global policy's checkpoint (and its JSON) after checking that it loads; a
+    one-line error otherwise, before anything is written."""
+    from mapping.checkpoints import resolve
+    from perception.checkpoints import CheckpointError
+    from planning.learned import SHIPPED
+
+    from ..agent.components import global_policy_model
+    from ..base.rundir import file_sha
+
+    try:
+        p = resolve(path, SHIPPED)
+        global_policy_model(str(p))
+    except CheckpointError as e:
+        raise UserError(f"{e} (another one: --set agent.policy_net.checkpoint=FILE)") from None
+    return file_sha(p) + file_sha(p.with_suffix(".json"))[:16]
 
 
 def chosen_ids(ids: str | None, episodes: list[Episode]) -> set[int] | None:
