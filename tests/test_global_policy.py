@@ -190,3 +190,29 @@ def test_eval_exploration_refuses_an_unknown_policy_in_one_line():
         timeout=120,
     )
     assert r.returncode != 0 and "multiple of 25" in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize("mapper,pose,perception", [("learned", "corrected", "debit"), ("gt", "odometry", "oracle")])
+def test_the_learned_policy_plugs_into_other_components(checkpoint, mapper, pose, perception):
+    from ans_debit.agent.config import AgentConfig
+    from ans_debit.agent.navigator import ANSAgent
+    from ans_debit.runs.episode_sets import stratified_order
+    from ans_debit.sim.envs import ImageNavEnv, shipped_episodes
+    from ans_debit.sim.privileged import EnvPrivileged
+
+    ep = stratified_order(shipped_episodes("val"))[2:3]
+    cfg = AgentConfig(
+        mapper=mapper,
+        pose=pose,
+        perception=perception,
+        policy="learned",
+        policy_net=LearnedPolicyConfig(checkpoint=str(checkpoint)),
+        initial_spin=False,
+    )
+    env = ImageNavEnv(episodes=ep, depth_sensor=mapper != "learned")
+    agent = ANSAgent(cfg)
+    obs, _ = env.reset(seed=1, options={"episode_index": 0})
+    agent.reset(1, EnvPrivileged(env))
+    for _ in range(30):
+        obs, *_ = env.step(agent.act({k: obs[k] for k in agent.sensors}))
+    assert agent.policy.last_action is not None and agent.ltg is not None
