@@ -9,7 +9,8 @@ map-level environment ``ans_debit.sim.explore_env``). Here:
   strided 1 x 1 convolution, which the suite's convolution audit refuses), a linear layer, the heading
   (sin, cos) concatenated, a second linear layer: ``features`` values;
 - ``PolicyNet``: the encoder, the actor's hidden layer (tanh, as stable-baselines3's ``mlp_extractor``) and
-  its mean action in [-1, 1]^2 (PPO's Gaussian mean; the deployed policy takes the mean);
+  its mean action in [-1, 1]^2 and PPO's log standard deviation (the deployed policy takes the mean, or with
+  ``agent.policy_net.sample`` draws from the Gaussian with the episode's seeded generator, as in training);
 - ``LearnedPolicy``: the navigator's ``GlobalPolicy`` (``planning.frontier``): the goal of the network's
   action (``planning.policy_obs.goal_cell``: offsets of ``action * goal_range_m`` from the agent),
   unless that goal lies within ``blacklist_radius_cells`` of a goal the navigator already dropped (reached or
@@ -73,15 +74,20 @@ class PolicyNet(nn.Module):
         self.encoder = MapEncoder(config)
         self.pi = nn.Sequential(nn.Linear(config.features, config.hidden), nn.Tanh())
         self.action = nn.Linear(config.hidden, 2)
+        self.log_std = nn.Parameter(torch.zeros(2))
+        """PPO's state-independent log standard deviation of the Gaussian policy."""
 
     def forward(self, obs: dict) -> torch.Tensor:
         return self.action(self.pi(self.encoder(obs)))
 
-    def act(self, obs: dict) -> np.ndarray:
-        """The mean action of one observation (numpy arrays), clipped to [-1, 1]^2."""
+    def act(self, obs: dict, rng: np.random.Generator | None = None) -> np.ndarray:
+        """The mean action of one observation (numpy arrays), or with ``rng`` a draw of the Gaussian policy
+        (as PPO acts while training), clipped to [-1, 1]^2."""
         with torch.no_grad():
             t = {k: torch.from_numpy(np.asarray(v, np.float32)[None]) for k, v in obs.items()}
-            a = self(t)[0].numpy()
+            a = self(t)[0].numpy().astype(np.float64)
+        if rng is not None:
+            a = a + np.exp(self.log_std.detach().numpy().astype(np.float64)) * rng.standard_normal(2)
         return np.clip(a, -1.0, 1.0)
 
 
@@ -89,9 +95,19 @@ class LearnedPolicy:
     """``GlobalPolicy`` of the learned network (module docstring). The navigator hands it its map and pose
     belief (``observe``) before each call."""
 
-    def __init__(self, net: PolicyNet, config: LearnedPolicyConfig | None = None, resolution_m: float = 0.05):
-        """``net``: the network (``ans_debit.agent.components.global_policy_model`` loads a checkpoint's)."""
+    def __init__(
+        self,
+        net: PolicyNet,
+        config: LearnedPolicyConfig | None = None,
+        resolution_m: float = 0.05,
+        rng: np.random.Generator | None = None,
+    ):
+        """``net``: the network (``ans_debit.agent.components.global_policy_model`` loads a checkpoint's);
+        ``rng``: the episode's generator, for ``config.sample``."""
         config = config or LearnedPolicyConfig()
+        if config.sample and rng is None:
+            raise ValueError("agent.policy_net.sample needs a seeded generator")
+        self.rng = rng if config.sample else None
         if config.threads:
             torch.set_num_threads(config.threads)
         self.config = config
@@ -137,7 +153,7 @@ class LearnedPolicy:
     ) -> tuple[int, int] | None:
         if self._map is None:
             raise RuntimeError("LearnedPolicy needs the navigator's map: call observe(map, pose) first")
-        a = self.net.act(self.observation())
+        a = self.net.act(self.observation(), self.rng)
         self.last_action = a
         cell = goal_cell(a, agent_cell, self._map.spec, self.net.config.goal_range_m)
         R = self.config.blacklist_radius_cells

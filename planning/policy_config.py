@@ -39,5 +39,7 @@ class LearnedPolicyConfig:
     """A network goal this close to a goal dropped in this episode gives way to the frontier policy's."""
     threads: int = 0
     """torch threads for the network (0: leave torch's setting)."""
+    sample: bool = False
+    """Draw the goal from the policy's Gaussian (the episode's seeded generator) instead of taking its mean."""
     checkpoint_sha256: str | None = None
     """Recorded by the runner: the checkpoint's SHA-256 (and its JSON's)."""

@@ -330,10 +330,10 @@ def global_policy_model(path: str | None):
     return _POLICIES[key]
 
 
-def _learned_policy(config, resolution_m: float):
+def _learned_policy(config, resolution_m: float, rng):
     from planning.learned import LearnedPolicy
 
-    return LearnedPolicy(global_policy_model(config.checkpoint), config, resolution_m)
+    return LearnedPolicy(global_policy_model(config.checkpoint), config, resolution_m, rng)
 
 
 def _with_threads(threads: int, factory, *args):
@@ -414,7 +414,7 @@ REGISTRY: dict[str, dict[str, Component]] = {
             "frontier",
         ),
         "learned": Component(
-            lambda c, ctx: _learned_policy(c, ctx.map_resolution_m),
+            lambda c, ctx: _learned_policy(c, ctx.map_resolution_m, ctx.rng),
             "ANS's learned global policy (PPO on the map-level environment; the shipped one, or "
             "agent.policy_net.checkpoint)",
             "policy_net",

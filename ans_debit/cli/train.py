@@ -123,8 +123,20 @@ def cmd_train_export(args) -> int:
     from ..training.lineage import export
 
     try:
-        task = json.loads((Path(args.run) / "config.json").read_text())["train"]["task"]
-    except (OSError, ValueError, KeyError, TypeError):
+        doc = json.loads((Path(args.run) / "config.json").read_text())
+    except (OSError, ValueError):
+        doc = None
+    from ..training.policy import export as export_policy
+    from ..training.policy import is_policy_run
+
+    if is_policy_run(doc):
+        if args.half or args.obstacle_threshold is not None:
+            raise UserError("--half and --obstacle-threshold are not for a global-policy run; leave them out")
+        print(dumps(export_policy(Path(args.run), Path(args.out))))
+        return 0
+    try:
+        task = doc["train"]["task"]
+    except (KeyError, TypeError):
         task = None
     if args.obstacle_threshold is not None and task not in (None, "mapper"):
         raise UserError(f"--obstacle-threshold is a mapper's setting; leave it out for this {task} run")

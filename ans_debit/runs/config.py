@@ -141,6 +141,7 @@ ADDED_KEYS: dict[str, object] = {
     "agent.policy_net.blacklist_radius_cells": 12,
     "agent.policy_net.threads": 0,
     "agent.policy_net.checkpoint_sha256": None,
+    "agent.policy_net.sample": False,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The

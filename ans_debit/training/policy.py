@@ -224,6 +224,8 @@ def deployed(model, ncfg):
             mapping[k] = "mlp_extractor.policy_net." + k[len("pi.") :]
         elif k.startswith("action."):
             mapping[k] = "action_net." + k[len("action.") :]
+        elif k == "log_std":
+            mapping[k] = "log_std"
     net.load_state_dict({k: sd[v].detach().clone() for k, v in mapping.items()})
     return net.eval()
 
@@ -324,9 +326,11 @@ def rollout(env: MapExploreEnv, choose, scene: str, seed: int, marks=(250, 500, 
     return out
 
 
-def learned_chooser(net):
+def learned_chooser(net, rng: np.random.Generator | None = None):
+    """The network's mean action, or with ``rng`` a draw of its Gaussian."""
+
     def choose(env: MapExploreEnv):
-        return net.act(env._obs())
+        return net.act(env._obs(), rng)
 
     return choose
 
@@ -523,7 +527,7 @@ def _train(cfg: PolicyTrainConfig, out: Path, resume: bool, show_progress: bool)
 
 
 # ------------------------------------------------------------------------------ eval exploration
-POLICIES = ("learned", "frontier", "random")
+POLICIES = ("learned", "learned-sampled", "frontier", "random")
 
 
 def scene_episodes(scenes: list[str], starts: int, seed: int) -> list[tuple[str, int]]:
@@ -532,10 +536,11 @@ def scene_episodes(scenes: list[str], starts: int, seed: int) -> list[tuple[str,
 
 
 def chooser(name: str, checkpoint: str | None, seed: int):
-    if name == "learned":
+    if name in ("learned", "learned-sampled"):
         from ..agent.components import load_global_policy
 
-        return learned_chooser(load_global_policy(checkpoint))
+        rng = np.random.default_rng(seed) if name == "learned-sampled" else None
+        return learned_chooser(load_global_policy(checkpoint), rng)
     if name == "frontier":
         return frontier_chooser()
     if name == "random":
@@ -719,3 +724,41 @@ def bench_env(scene: str = "procedural:v1/5", decisions: int = 40, seed: int = 0
         "global_steps_per_s": round(decisions / dt, 2),
         "env_steps_per_s": round(decisions * 25 / dt, 1),
     }
+
+
+def is_policy_run(doc: dict) -> bool:
+    """Whether a run's config.json is a ``train policy`` run's."""
+    return isinstance(doc, dict) and {"episode_steps", "n_envs", "updates"} <= set(doc)
+
+
+def export(run: Path, out: Path) -> dict:
+    """The deployed actor of a policy run's last train state (finished or not) as a checkpoint with its card
+    data: the commands, updates, environment steps, training seconds, hardware, the last held-out row."""
+    import platform
+
+    from mapping.checkpoints import save_model
+
+    run, out = Path(run), Path(out)
+    if not (run / "state.safetensors").is_file():
+        raise UserError(f"'{run}' has no train state yet (state.safetensors is written every --ckpt-every updates)")
+    cfg = PolicyTrainConfig(**json.loads((run / "config.json").read_text())).check()
+    model, wrappers = build(cfg)
+    meta = load_state(run / "state.safetensors", model, wrappers)
+    u = int(meta["update"])
+    ecfg = env_config(cfg)
+    net = deployed(model, net_config(ecfg))
+    log = [r for r in _csv(run / "log.csv") if int(r["update"]) <= u]
+    ev = [r for r in _csv(run / "eval.csv") if int(r["update"]) <= u]
+    card = {
+        "train": asdict(cfg),
+        "commands": (run / "commands.txt").read_text().splitlines() if (run / "commands.txt").is_file() else [],
+        "updates": u,
+        "env_steps": u * cfg.n_envs * cfg.episode_steps,
+        "decisions": u * cfg.n_envs * (cfg.episode_steps // ecfg.steps_per_goal),
+        "train_seconds": round(sum(1.0 / float(r["updates_per_s"]) for r in log), 1),
+        "hardware": f"{platform.processor() or platform.machine()}, {cfg.threads} thread(s)",
+        "held_out_last": ev[-1] if ev else None,
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_model(net, "global-policy", out, card)
+    return {"out": str(out), "updates": u, "env_steps": card["env_steps"], "train_seconds": card["train_seconds"]}
