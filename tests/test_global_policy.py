@@ -118,7 +118,7 @@ def test_the_plugin_asks_the_network_and_gives_way_to_the_frontier_policy_on_a_d
     assert pol(gmap.obstacle, gmap.explored, (240, 240)) == g
 
 
-def test_the_navigator_runs_with_the_learned_policy_and_its_goals_are_the_networks(checkpoint):
+def test_the_navigator_runs_with_the_learned_policy_and_its_goals_are_the_networks(checkpoint, monkeypatch):
     from ans_debit.agent.config import AgentConfig
     from ans_debit.agent.navigator import ANSAgent
     from ans_debit.runs.episode_sets import stratified_order
@@ -143,14 +143,14 @@ def test_the_navigator_runs_with_the_learned_policy_and_its_goals_are_the_networ
     asked = []
     act = pol.net.act
 
-    def recording_act(o):  # what the network saw and answered, and where the agent was then
-        a = act(o)
+    def recording_act(o, rng=None):  # what the network saw and answered, and where the agent was then
+        a = act(o, rng)
         s = pol._map.spec
         cell = s.world_to_cell(pol._pose.x, pol._pose.z)
         asked.append(goal_cell(a, cell, s, pol.net.config.goal_range_m))
         return a
 
-    pol.net.act = recording_act
+    monkeypatch.setattr(pol.net, "act", recording_act)  # the network is shared: undone after the test
     checked = 0
     for _ in range(120):
         n = len(asked)
