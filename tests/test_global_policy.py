@@ -35,6 +35,14 @@ def test_training_resumed_from_its_state_repeats_the_uninterrupted_run(tmp_path)
     # the weights moved: PPO did update
     init = PolicyNet(load_policy(tmp_path / "a").config).state_dict()
     assert any(not torch.equal(init[k], a[k]) for k in a)
+    # train export of the last state gives the run's own final actor, with its card data
+    from ans_debit.training.policy import export
+
+    res = export(tmp_path / "b", tmp_path / "x.safetensors")
+    x = load_file(str(tmp_path / "x.safetensors"))
+    assert res["updates"] == 3 and all(torch.equal(a[k], x[k]) for k in a)
+    card = json.loads((tmp_path / "x.json").read_text())
+    assert card["kind"] == "global-policy" and card["env_steps"] == 3 * 50 and card["train_seconds"] > 0
     # other settings than the run's are refused on --resume (only --updates may change)
     from ans_debit.base.errors import UserError
 
