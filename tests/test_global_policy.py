@@ -224,3 +224,18 @@ def test_the_learned_policy_plugs_into_other_components(checkpoint, mapper, pose
     for _ in range(30):
         obs, *_ = env.step(agent.act({k: obs[k] for k in agent.sensors}))
     assert agent.policy.last_action is not None and agent.ltg is not None
+
+
+def test_the_shipped_policy_loads_with_its_card_and_acts_inside_the_action_square():
+    from planning.learned import SHIPPED
+
+    net = load_policy(None)
+    card = json.loads(SHIPPED.with_suffix(".json").read_text())
+    assert card["kind"] == "global-policy" and card["commands"] and card["updates"] >= 1
+    assert (SHIPPED.parent / "MODEL_CARD.md").is_file()
+    assert SHIPPED.stat().st_size < 20e6
+    rng = np.random.default_rng(0)
+    obs = {"map": (rng.random((8, 64, 64)) > 0.7).astype(np.float32), "heading": np.array([0.0, 1.0], np.float32)}
+    a = net.act(obs)
+    assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)
+    assert np.array_equal(net.act(obs, np.random.default_rng(3)), net.act(obs, np.random.default_rng(3)))
