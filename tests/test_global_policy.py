@@ -239,3 +239,17 @@ def test_the_shipped_policy_loads_with_its_card_and_acts_inside_the_action_squar
     a = net.act(obs)
     assert a.shape == (2,) and np.all(np.abs(a) <= 1.0)
     assert np.array_equal(net.act(obs, np.random.default_rng(3)), net.act(obs, np.random.default_rng(3)))
+
+
+def test_init_starts_the_actor_from_a_checkpoint(checkpoint):
+    from ans_debit.base.errors import UserError
+    from ans_debit.training.policy import PolicyTrainConfig, build, deployed, env_config, load_actor, net_config
+
+    cfg = PolicyTrainConfig(**TINY)
+    model, _ = build(cfg)
+    load_actor(model, str(checkpoint))
+    got = deployed(model, net_config(env_config(cfg))).state_dict()
+    want = load_policy(checkpoint).state_dict()
+    assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
+    with pytest.raises(UserError, match="--init"):
+        load_actor(model, str(checkpoint.with_name("missing.safetensors")))

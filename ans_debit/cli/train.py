@@ -493,6 +493,7 @@ def _add_train_policy(tr) -> None:
     p.add_argument("--ckpt-every", type=_number(int, 1, 10_000_000), default=t.ckpt_every)
     p.add_argument("--seed", type=SEED, default=t.seed)
     p.add_argument("--threads", type=_number(int, 1, 256), default=t.threads)
+    p.add_argument("--init", default=t.init, help="start the actor from this global-policy checkpoint")
     p.add_argument("--out", default=None, help="run directory (default runs/train-policy-<time>)")
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly (--updates may grow)")
     p.add_argument("--json", action="store_true")

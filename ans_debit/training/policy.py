@@ -68,6 +68,8 @@ class PolicyTrainConfig:
     """...times this many starts each."""
     ckpt_every: int = 5
     threads: int = 1
+    init: str = ""
+    """Start the actor from this global-policy checkpoint (the critic starts fresh); empty: from scratch."""
 
     def check(self) -> PolicyTrainConfig:
         if self.episode_steps % 25:
@@ -228,6 +230,36 @@ def deployed(model, ncfg):
             mapping[k] = "log_std"
     net.load_state_dict({k: sd[v].detach().clone() for k, v in mapping.items()})
     return net.eval()
+
+
+def load_actor(model, path: str) -> None:
+    """The deployed actor of a global-policy checkpoint into a PPO model (the reverse of ``deployed``)."""
+    import torch
+
+    from perception.checkpoints import CheckpointError
+
+    from ..agent.components import load_global_policy
+
+    try:
+        net = load_global_policy(path)
+    except CheckpointError as e:
+        raise UserError(f"--init: {e}") from None
+    sd = {}
+    for k, v in net.state_dict().items():
+        if k.startswith("encoder."):
+            sd["features_extractor." + k] = v
+        elif k.startswith("pi."):
+            sd["mlp_extractor.policy_net." + k[len("pi.") :]] = v
+        elif k.startswith("action."):
+            sd["action_net." + k[len("action.") :]] = v
+        elif k == "log_std":
+            sd["log_std"] = v
+    own = model.policy.state_dict()
+    bad = [k for k, v in sd.items() if k not in own or tuple(own[k].shape) != tuple(v.shape)]
+    if bad:
+        raise UserError(f"--init: '{path}' does not fit this run's network ({bad[0]}); train with its settings")
+    with torch.no_grad():
+        model.policy.load_state_dict({**own, **sd})
 
 
 # ------------------------------------------------------------------------------------------ state
@@ -454,7 +486,10 @@ def train(
         if resume:
             saved = json.loads(conf.read_text())
             mine = asdict(cfg)
-            diff = sorted(k for k in set(saved) | set(mine) if k != "updates" and saved.get(k) != mine.get(k))
+            defaults = asdict(PolicyTrainConfig())  # a setting added since the run was written: its default
+            diff = sorted(
+                k for k in set(saved) | set(mine) if k != "updates" and saved.get(k, defaults.get(k)) != mine.get(k)
+            )
             if diff:
                 raise UserError(
                     f"--resume with other settings than the run's ({', '.join(diff)}); only --updates may change"
@@ -476,6 +511,8 @@ def _train(cfg: PolicyTrainConfig, out: Path, resume: bool, show_progress: bool)
     model, wrappers = build(cfg)
     state = out / "state.safetensors"
     start = 0
+    if cfg.init and not (resume and state.is_file()):
+        load_actor(model, cfg.init)
     if resume and state.is_file():
         start = load_state(state, model, wrappers)["update"]
         for p in ("log.csv", "eval.csv"):  # rows written after the state are redone
