@@ -23,9 +23,9 @@ TINY = dict(n_envs=1, episode_steps=50, batch_size=2, eval_every=0, ckpt_every=1
 def test_training_resumed_from_its_state_repeats_the_uninterrupted_run(tmp_path):
     from ans_debit.training.policy import PolicyTrainConfig, train
 
-    train(PolicyTrainConfig(updates=3, **TINY), tmp_path / "a", show_progress=False)
-    train(PolicyTrainConfig(updates=2, **TINY), tmp_path / "b", show_progress=False)
-    train(PolicyTrainConfig(updates=3, **TINY), tmp_path / "b", resume=True, show_progress=False)
+    train(PolicyTrainConfig(updates=2, **TINY), tmp_path / "a", show_progress=False)
+    train(PolicyTrainConfig(updates=1, **TINY), tmp_path / "b", show_progress=False)
+    train(PolicyTrainConfig(updates=2, **TINY), tmp_path / "b", resume=True, show_progress=False)
     a, b = load_file(str(tmp_path / "a/model.safetensors")), load_file(str(tmp_path / "b/model.safetensors"))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
     rows_a = (tmp_path / "a/log.csv").read_text().splitlines()
@@ -40,14 +40,14 @@ def test_training_resumed_from_its_state_repeats_the_uninterrupted_run(tmp_path)
 
     res = export(tmp_path / "b", tmp_path / "x.safetensors")
     x = load_file(str(tmp_path / "x.safetensors"))
-    assert res["updates"] == 3 and all(torch.equal(a[k], x[k]) for k in a)
+    assert res["updates"] == 2 and all(torch.equal(a[k], x[k]) for k in a)
     card = json.loads((tmp_path / "x.json").read_text())
-    assert card["kind"] == "global-policy" and card["env_steps"] == 3 * 50 and card["train_seconds"] > 0
+    assert card["kind"] == "global-policy" and card["env_steps"] == 2 * 50 and card["train_seconds"] > 0
     # other settings than the run's are refused on --resume (only --updates may change)
     from ans_debit.base.errors import UserError
 
     with pytest.raises(UserError, match="lr"):
-        train(PolicyTrainConfig(updates=4, **{**TINY, "lr": 1e-3}), tmp_path / "b", resume=True, show_progress=False)
+        train(PolicyTrainConfig(updates=3, **{**TINY, "lr": 1e-3}), tmp_path / "b", resume=True, show_progress=False)
 
 
 @pytest.mark.trains
