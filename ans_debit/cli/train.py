@@ -503,15 +503,8 @@ def _add_train_policy(tr) -> None:
 def cmd_train_policy(args) -> int:
     from dataclasses import fields
 
-    from ..base.rundir import dumps
     from ..training.policy import PolicyTrainConfig, train
 
     cfg = PolicyTrainConfig(**{f.name: getattr(args, f.name) for f in fields(PolicyTrainConfig)})
     out = Path(args.out) if args.out else Path("runs") / time.strftime("train-policy-%Y%m%d-%H%M%S")
-    try:
-        res = train(cfg, out, resume=args.resume, show_progress=not args.json, command=_command_line(args))
-    except (KeyboardInterrupt, Terminated) as e:
-        print(f"ans-debit: interrupted; the train state is in {out} (continue with --resume)", file=sys.stderr)
-        return 143 if isinstance(e, Terminated) else 130
-    print(dumps(res))
-    return 0
+    return _run_trainer(lambda cfg, _data, out, **kw: train(cfg, out, **kw), cfg, None, out, args)
