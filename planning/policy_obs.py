@@ -28,11 +28,18 @@ def pooled_window(data: np.ndarray, centre: tuple[int, int], cells: int, factor:
 
 def policy_observation(gmap, pose, cells: int = 64, local_res_m: float = 0.10, global_res_m: float = 0.40) -> dict:
     """ANS's global-policy input (module docstring) from a navigator's map (``mapping.global_map.GlobalMap``)
-    and its pose belief (``Pose2D``)."""
+    and its pose belief (``Pose2D``).
+
+    The obstacle channel is kept to the explored cells: a map built from the sensors (the environment's, the
+    depth projection's, the learned mapper's) has its obstacles inside what it explored already, but the oracle
+    mapper (``agent.mapper gt``) writes the scene's whole true obstacle map, unseen rooms included, which the
+    policy never saw in training and which would tell it the floor plan of what is left to explore."""
     res = gmap.spec.resolution_m
+    data = gmap.data.copy()
+    data[0] *= data[1] > 0
     centre = gmap.spec.world_to_cell(pose.x, pose.z)
-    local = pooled_window(gmap.data, centre, cells, max(int(round(local_res_m / res)), 1))
-    glob = pooled_window(gmap.data, centre, cells, max(int(round(global_res_m / res)), 1))
+    local = pooled_window(data, centre, cells, max(int(round(local_res_m / res)), 1))
+    glob = pooled_window(data, centre, cells, max(int(round(global_res_m / res)), 1))
     return {
         "map": np.concatenate([local, glob]).astype(np.float32),
         "heading": np.array([math.sin(pose.yaw), math.cos(pose.yaw)], np.float32),

@@ -253,3 +253,52 @@ def test_init_starts_the_actor_from_a_checkpoint(checkpoint):
     assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
     with pytest.raises(UserError, match="--init"):
         load_actor(model, str(checkpoint.with_name("missing.safetensors")))
+
+
+def test_the_policy_sees_obstacles_only_where_the_map_is_explored():
+    """The oracle mapper writes the scene's whole obstacle map; the policy was trained on maps whose obstacles
+    lie inside what was seen, so an obstacle outside the explored cells must not reach its input."""
+    from mapping.frames import GridSpec, Pose2D
+    from mapping.global_map import GlobalMap
+    from planning.policy_obs import policy_observation
+
+    gm = GlobalMap(GridSpec(rows=256, cols=256, resolution_m=0.05, origin_x=-6.4, origin_z=-6.4))
+    gm.data[1, 100:156, 100:156] = 1.0  # explored: a 2.8 m square around the agent (cell 128, 128)
+    gm.data[0, 120, 100:156] = 1.0  # a seen wall inside it
+    gm.data[0, 30, :] = 1.0  # a wall far outside it, unseen
+    obs = policy_observation(gm, Pose2D(0.0, 0.0, 0.0), cells=64, local_res_m=0.10, global_res_m=0.40)
+    # the global window: 512 map cells centred on cell 128 (rows -128..383), 8 map cells per window cell
+    want = np.zeros((64, 64), np.float32)
+    want[(120 + 128) // 8, (100 + 128) // 8 : (155 + 128) // 8 + 1] = 1.0
+    assert np.array_equal(obs["map"][4], want)
+    assert obs["map"][5].sum() > 0 and gm.data[0, 30].sum() == 256, "the navigator's own map was changed"
+
+
+
+def test_actor_and_critic_have_their_own_encoders_unless_shared():
+    from ans_debit.training.policy import PolicyTrainConfig, build, policy_tensors
+
+    model, _ = build(PolicyTrainConfig(**TINY))
+    p = model.policy
+    assert p.pi_features_extractor is not p.vf_features_extractor
+    assert any(k.startswith("vf_features_extractor.") for k in policy_tensors(model))
+    shared, _ = build(PolicyTrainConfig(**TINY, share_extractor=True))
+    assert shared.policy.pi_features_extractor is shared.policy.vf_features_extractor
+    assert not any(k.startswith(("vf_features_extractor.", "pi_features_extractor.")) for k in policy_tensors(shared))
+
+
+def test_a_log_gaining_a_column_keeps_its_rows(tmp_path):
+    import csv
+
+    from ans_debit.training.policy import _append
+
+    f = tmp_path / "eval.csv"
+    _append(f, {"update": 10, "coverage_500": 0.5})
+    _append(f, {"update": 20, "coverage_500": 0.6, "action_spread": 0.2})
+    _append(f, {"update": 30, "coverage_500": 0.7, "action_spread": 0.3})
+    rows = list(csv.DictReader(f.open()))
+    assert [(r["update"], r["coverage_500"], r["action_spread"]) for r in rows] == [
+        ("10", "0.5", ""),
+        ("20", "0.6", "0.2"),
+        ("30", "0.7", "0.3"),
+    ]

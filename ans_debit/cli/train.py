@@ -487,6 +487,11 @@ def _add_train_policy(tr) -> None:
     p.add_argument("--vf-coef", type=_number(float, 0, 100), default=t.vf_coef)
     p.add_argument("--max-grad-norm", type=_number(float, 0, 1e6, lo_open=True), default=t.max_grad_norm)
     p.add_argument("--log-std-init", type=_number(float, -10, 10), default=t.log_std_init)
+    p.add_argument(
+        "--share-extractor",
+        action="store_true",
+        help="one map encoder for actor and critic (stable-baselines3's default; runs before 2026-12-24 used it)",
+    )
     p.add_argument("--eval-every", type=_number(int, 0, 10_000_000), default=t.eval_every)
     p.add_argument("--eval-scenes", type=_number(int, 1, 14), default=t.eval_scenes)
     p.add_argument("--eval-starts", type=_number(int, 1, 100), default=t.eval_starts)

@@ -60,6 +60,11 @@ class PolicyTrainConfig:
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     log_std_init: float = -0.5
+    share_extractor: bool = False
+    """One map encoder for the actor and the critic (stable-baselines3's default). Off: each has its own. A
+    shared encoder is pulled by the value loss (returns of tens of m^2) until its features saturate the actor's
+    tanh layer, and the actor's mean action stops depending on the map: the first run (update 125) ended with
+    one constant goal offset for every observation."""
     eval_every: int = 10
     """Updates between held-out evaluations (0: none)."""
     eval_scenes: int = 4
@@ -84,6 +89,10 @@ class PolicyTrainConfig:
         if not 0.0 <= self.v2_share <= 1.0:
             raise UserError(f"--v2-share {self.v2_share} is outside [0, 1]")
         return self
+
+
+LEGACY = {"share_extractor": True}
+"""What a run written before a setting existed did (``--resume`` compares a run's settings with these)."""
 
 
 def derive(*keys: int) -> int:
@@ -194,6 +203,7 @@ def build(cfg: PolicyTrainConfig, start_episodes: list[int] | None = None):
             "features_extractor_kwargs": {"net": net},
             "net_arch": {"pi": [ncfg.hidden], "vf": [ncfg.hidden]},
             "log_std_init": cfg.log_std_init,
+            "share_features_extractor": cfg.share_extractor,
         },
         seed=cfg.seed,
         device="cpu",
@@ -202,14 +212,18 @@ def build(cfg: PolicyTrainConfig, start_episodes: list[int] | None = None):
     return model, wrappers
 
 
-ALIASES = ("pi_features_extractor.", "vf_features_extractor.")
+def aliases(model) -> tuple[str, ...]:
+    """Prefixes of the policy's state-dict keys that name a module stored under another key too:
+    ``pi_features_extractor`` is always ``features_extractor``; ``vf_features_extractor`` is too when shared."""
+    if model.policy.share_features_extractor:
+        return ("pi_features_extractor.", "vf_features_extractor.")
+    return ("pi_features_extractor.",)
 
 
 def policy_tensors(model) -> dict:
-    """The policy's tensors, without the aliases of the shared features extractor."""
-    return {
-        k: v.detach().clone().contiguous() for k, v in model.policy.state_dict().items() if not k.startswith(ALIASES)
-    }
+    """The policy's tensors, each module once."""
+    skip = aliases(model)
+    return {k: v.detach().clone().contiguous() for k, v in model.policy.state_dict().items() if not k.startswith(skip)}
 
 
 def deployed(model, ncfg):
@@ -306,7 +320,7 @@ def load_state(path: Path, model, wrappers) -> dict:
     meta = json.loads(path.with_name(path.name + ".json").read_text())
     pol = {k[len("policy.") :]: v for k, v in t.items() if k.startswith("policy.")}
     missing, unexpected = model.policy.load_state_dict(pol, strict=False)
-    missing = [k for k in missing if not k.startswith(ALIASES)]
+    missing = [k for k in missing if not k.startswith(aliases(model))]
     if missing or unexpected:
         raise UserError(
             f"'{path}' does not match this run's policy (missing {missing[:1]}, unexpected {unexpected[:1]})"
@@ -411,10 +425,29 @@ def _action_of(env: MapExploreEnv, rc, goal) -> np.ndarray:
 
 
 def evaluate(net, episodes: list[tuple[str, int]], ecfg: ExploreEnvConfig) -> dict:
+    """Mean explored m^2 and coverage of the held-out episodes, and ``action_spread``: the standard deviation of
+    the network's mean actions over all their decisions (the mean of the two axes). Near 0 the actor has
+    collapsed to one goal offset whatever the map (``PolicyTrainConfig.share_extractor``)."""
     env = MapExploreEnv(ecfg)
-    rows = [rollout(env, learned_chooser(net), s, seed) for s, seed in episodes]
+    actions: list[np.ndarray] = []
+    choose = learned_chooser(net)
+
+    def logged(e):
+        a = choose(e)
+        actions.append(a)
+        return a
+
+    rows = [rollout(env, logged, s, seed) for s, seed in episodes]
     keys = [k for k in rows[0] if k.startswith(("explored", "coverage"))]
-    return {k: float(np.mean([r[k] for r in rows])) for k in keys}
+    out = {k: float(np.mean([r[k] for r in rows])) for k in keys}
+    out["action_spread"] = action_spread(actions)
+    return out
+
+
+def action_spread(actions) -> float:
+    """Mean over the two action axes of the standard deviation of ``actions`` (N, 2)."""
+    a = np.asarray(actions, float).reshape(-1, 2)
+    return float(a.std(axis=0).mean()) if len(a) > 1 else 0.0
 
 
 # ------------------------------------------------------------------------------------------ train
@@ -461,11 +494,25 @@ def _csv(path: Path) -> list[dict]:
 
 
 def _append(path: Path, row: dict) -> None:
-    new = not path.is_file()
+    """Append ``row`` to a CSV file, flushed; a column the file lacks (a run begun by an older version) gets
+    the file rewritten once with it, the old rows empty there."""
+    from ..base.rundir import atomic_write_text
+
+    if path.is_file():
+        with path.open() as f:
+            header = f.readline().strip().split(",")
+        if header != list(row):
+            rows = _csv(path)
+            cols = header + [k for k in row if k not in header]
+            text = ",".join(cols) + "\n" + "".join(",".join(str(r.get(k) or "") for k in cols) + "\n" for r in rows)
+            atomic_write_text(path, text)
+            header = cols
+        line = ",".join(str(row.get(k, "")) for k in header)
+    else:
+        path.write_text(",".join(row) + "\n")
+        line = ",".join(str(v) for v in row.values())
     with path.open("a") as f:
-        if new:
-            f.write(",".join(row) + "\n")
-        f.write(",".join(str(v) for v in row.values()) + "\n")
+        f.write(line + "\n")
         f.flush()
 
 
@@ -486,7 +533,7 @@ def train(
         if resume:
             saved = json.loads(conf.read_text())
             mine = asdict(cfg)
-            defaults = asdict(PolicyTrainConfig())  # a setting added since the run was written: its default
+            defaults = {**asdict(PolicyTrainConfig()), **LEGACY}  # a setting added since the run was written
             diff = sorted(
                 k for k in set(saved) | set(mine) if k != "updates" and saved.get(k, defaults.get(k)) != mine.get(k)
             )
@@ -778,7 +825,7 @@ def export(run: Path, out: Path) -> dict:
     run, out = Path(run), Path(out)
     if not (run / "state.safetensors").is_file():
         raise UserError(f"'{run}' has no train state yet (state.safetensors is written every --ckpt-every updates)")
-    cfg = PolicyTrainConfig(**json.loads((run / "config.json").read_text())).check()
+    cfg = PolicyTrainConfig(**{**LEGACY, **json.loads((run / "config.json").read_text())}).check()
     model, wrappers = build(cfg)
     meta = load_state(run / "state.safetensors", model, wrappers)
     u = int(meta["update"])
