@@ -274,7 +274,6 @@ def test_the_policy_sees_obstacles_only_where_the_map_is_explored():
     assert obs["map"][5].sum() > 0 and gm.data[0, 30].sum() == 256, "the navigator's own map was changed"
 
 
-
 def test_actor_and_critic_have_their_own_encoders_unless_shared():
     from ans_debit.training.policy import PolicyTrainConfig, build, policy_tensors
 
