@@ -7,7 +7,8 @@ map-level environment ``ans_debit.sim.explore_env``). Here:
 
 - ``MapEncoder``: four 3 x 3 convolutions (stride 1, each but the last followed by a 2 x 2 max-pool; no
   strided 1 x 1 convolution, which the suite's convolution audit refuses), a linear layer, the heading
-  (sin, cos) concatenated, a second linear layer: ``features`` values;
+  (sin, cos) concatenated, a second linear layer (each linear layer with a layer norm before its ReLU where
+  ``PolicyNetConfig.feature_norm``): ``features`` values;
 - ``PolicyNet``: the encoder, the actor's hidden layer (tanh, as stable-baselines3's ``mlp_extractor``) and
   its mean action in [-1, 1]^2 and PPO's log standard deviation (the deployed policy takes the mean, or with
   ``agent.policy_net.sample`` draws from the Gaussian with the episode's seeded generator, as in training);
@@ -56,8 +57,10 @@ class MapEncoder(nn.Module):
             cin = cout
         self.conv = nn.Sequential(*layers)
         flat = w[-1] * (config.cells // 8) ** 2
-        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(flat, config.features), nn.ReLU())
-        self.joint = nn.Sequential(nn.Linear(config.features + 2, config.features), nn.ReLU())
+        F = config.features
+        norm = (lambda: [nn.LayerNorm(F)]) if config.feature_norm else (lambda: [])
+        self.fc = nn.Sequential(nn.Flatten(), nn.Linear(flat, F), *norm(), nn.ReLU())
+        self.joint = nn.Sequential(nn.Linear(F + 2, F), *norm(), nn.ReLU())
         self.features = config.features
 
     def forward(self, obs: dict) -> torch.Tensor:

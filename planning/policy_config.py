@@ -20,6 +20,11 @@ class PolicyNetConfig:
     global_res_m: float = 0.40
     goal_range_m: float = 12.8
     steps_per_goal: int = 25
+    feature_norm: bool = False
+    """A layer norm after each of the encoder's two linear layers (before their ReLU). Without it the features
+    grow with the filled part of the map and with training until the actor's tanh layer saturates and its
+    mean action stops depending on the map (``ans_debit.training.policy.PolicyTrainConfig.feature_norm``).
+    False for checkpoints written before it existed."""
 
     def check(self) -> PolicyNetConfig:
         if self.cells % 8:

@@ -73,7 +73,7 @@ def test_the_deployed_actor_is_ppos_mean_action():
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     torch.manual_seed(0)
-    net = PolicyNet(PolicyNetConfig())
+    net = PolicyNet(PolicyNetConfig(feature_norm=True))  # what train policy builds
     with torch.no_grad():
         net.action.bias[:] = torch.tensor([0.25, -0.25])
     path = tmp_path_factory.mktemp("policy") / "p.safetensors"
@@ -84,10 +84,11 @@ def checkpoint(tmp_path_factory):
 def test_checkpoint_round_trip_and_wrong_kind_refused(checkpoint, tmp_path):
     from perception.checkpoints import CheckpointError
 
-    a, b = PolicyNet(PolicyNetConfig()), load_policy(checkpoint)
+    b = load_policy(checkpoint)
+    assert b.config.feature_norm
     obs = {"map": np.random.default_rng(0).random((8, 64, 64)).astype(np.float32), "heading": np.array([0.0, 1.0])}
     torch.manual_seed(0)
-    a = PolicyNet(PolicyNetConfig())
+    a = PolicyNet(PolicyNetConfig(feature_norm=True))
     with torch.no_grad():
         a.action.bias[:] = torch.tensor([0.25, -0.25])
     assert np.array_equal(a.act(obs), b.act(obs))
@@ -253,6 +254,10 @@ def test_init_starts_the_actor_from_a_checkpoint(checkpoint):
     assert got.keys() == want.keys() and all(torch.equal(got[k], want[k]) for k in want)
     with pytest.raises(UserError, match="--init"):
         load_actor(model, str(checkpoint.with_name("missing.safetensors")))
+    old = checkpoint.with_name("no-norm.safetensors")  # a checkpoint of another network: refused, not half-loaded
+    save_model(PolicyNet(PolicyNetConfig()), "global-policy", old)
+    with pytest.raises(UserError, match="feature_norm"):
+        load_actor(model, str(old))
 
 
 def test_the_policy_sees_obstacles_only_where_the_map_is_explored():

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import argparse
+
 import json
 import sys
 import time
@@ -491,6 +493,12 @@ def _add_train_policy(tr) -> None:
         "--share-extractor",
         action="store_true",
         help="one map encoder for actor and critic (stable-baselines3's default; runs before 2026-12-24 used it)",
+    )
+    p.add_argument(
+        "--feature-norm",
+        action=argparse.BooleanOptionalAction,
+        default=t.feature_norm,
+        help="layer norms in the map encoder (--no-feature-norm: as runs before 2026-12-24)",
     )
     p.add_argument("--eval-every", type=_number(int, 0, 10_000_000), default=t.eval_every)
     p.add_argument("--eval-scenes", type=_number(int, 1, 14), default=t.eval_scenes)

@@ -61,6 +61,10 @@ class PolicyTrainConfig:
     max_grad_norm: float = 0.5
     log_std_init: float = -0.5
     share_extractor: bool = False
+    feature_norm: bool = True
+    """Layer norms in the map encoder (``PolicyNetConfig.feature_norm``). Off, the second run (own encoders)
+    collapsed too: the actor's features grew fivefold in 20 updates and its actions' spread over the held-out
+    decisions fell from 0.033 to 0.007."""
     """One map encoder for the actor and the critic (stable-baselines3's default). Off: each has its own. A
     shared encoder is pulled by the value loss (returns of tens of m^2) until its features saturate the actor's
     tanh layer, and the actor's mean action stops depending on the map: the first run (update 125) ended with
@@ -91,7 +95,7 @@ class PolicyTrainConfig:
         return self
 
 
-LEGACY = {"share_extractor": True}
+LEGACY = {"share_extractor": True, "feature_norm": False}
 """What a run written before a setting existed did (``--resume`` compares a run's settings with these)."""
 
 
@@ -150,6 +154,7 @@ def _extractor_class():
         def __init__(self, observation_space, net: dict):
             cfg = PolicyNetConfig(**net)
             super().__init__(observation_space, cfg.features)
+            self.encoder_config = cfg
             self.encoder = MapEncoder(cfg)
 
         def forward(self, obs) -> torch.Tensor:
@@ -158,10 +163,11 @@ def _extractor_class():
     return SB3MapEncoder
 
 
-def net_config(env_cfg: ExploreEnvConfig):
+def net_config(env_cfg: ExploreEnvConfig, feature_norm: bool = True):
     from planning.policy_config import PolicyNetConfig
 
     return PolicyNetConfig(
+        feature_norm=feature_norm,
         cells=env_cfg.local_cells,
         local_res_m=env_cfg.local_res_m,
         global_res_m=env_cfg.global_res_m,
@@ -183,7 +189,7 @@ def build(cfg: PolicyTrainConfig, start_episodes: list[int] | None = None):
         for i in range(cfg.n_envs)
     ]
     venv = DummyVecEnv([(lambda w=w: w) for w in wrappers])
-    ncfg = net_config(ecfg)
+    ncfg = net_config(ecfg, cfg.feature_norm)
     net = {k: v for k, v in asdict(ncfg).items()}
     model = PPO(
         "MultiInputPolicy",
@@ -258,6 +264,14 @@ def load_actor(model, path: str) -> None:
         net = load_global_policy(path)
     except CheckpointError as e:
         raise UserError(f"--init: {e}") from None
+    mine = json.loads(json.dumps(asdict(model.policy.features_extractor.encoder_config)))  # tuples as lists
+    theirs = json.loads(json.dumps(asdict(net.config)))
+    diff = sorted(k for k in mine if mine[k] != theirs.get(k))
+    if diff:
+        raise UserError(
+            f"--init: '{path}' is another network ({', '.join(f'{k} {theirs.get(k)} vs {mine[k]}' for k in diff)}); "
+            "train with its settings"
+        )
     sd = {}
     for k, v in net.state_dict().items():
         if k.startswith("encoder."):
@@ -569,7 +583,7 @@ def _train(cfg: PolicyTrainConfig, out: Path, resume: bool, show_progress: bool)
             for r in rows:
                 _append(out / p, r)
     ecfg = env_config(cfg)
-    ncfg = net_config(ecfg)
+    ncfg = net_config(ecfg, cfg.feature_norm)
     held = eval_episodes(cfg.eval_scenes, cfg.eval_starts)
     per_update = cfg.n_envs * (cfg.episode_steps // ecfg.steps_per_goal)
     bar = tqdm(total=cfg.updates, initial=start, desc="train policy", unit="update", disable=not show_progress)
@@ -830,7 +844,7 @@ def export(run: Path, out: Path) -> dict:
     meta = load_state(run / "state.safetensors", model, wrappers)
     u = int(meta["update"])
     ecfg = env_config(cfg)
-    net = deployed(model, net_config(ecfg))
+    net = deployed(model, net_config(ecfg, cfg.feature_norm))
     log = [r for r in _csv(run / "log.csv") if int(r["update"]) <= u]
     ev = [r for r in _csv(run / "eval.csv") if int(r["update"]) <= u]
     card = {
