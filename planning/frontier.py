@@ -169,6 +169,11 @@ class FrontierPolicy:
         if best is None:
             self.goal = None
             return None
+        B = cfg.blacklist_radius_cells
+        if self.goal is not None and any(
+            (self.goal[0] - r) ** 2 + (self.goal[1] - c) ** 2 <= B * B for r, c in self.blacklist
+        ):
+            self.goal = None  # dropped by the caller without forget_goal (a policy that falls back on this one)
         if self.goal is not None:  # keep the current goal while its frontier survives and is competitive
             gr, gc = self.goal[0] - r0, self.goal[1] - c0
             R = cfg.keep_radius_cells

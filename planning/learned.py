@@ -140,7 +140,10 @@ class LearnedPolicy:
     def forget_goal(self, failed: bool = True) -> None:
         if self.goal is not None:
             self.dropped.append(self.goal)
-            self.fallback.blacklist.append(self.goal)
+            if self.fallback.goal == self.goal:  # the frontier policy's goal: it must let go of it too
+                self.fallback.forget_goal(failed=True)
+            else:
+                self.fallback.blacklist.append(self.goal)
         self.goal = None
 
     def observe(self, gmap, pose) -> None:

@@ -3,6 +3,7 @@ navigator's plug-in asks the network (and the frontier policy once the network's
 command line's errors."""
 
 import json
+import math
 import subprocess
 import sys
 
@@ -123,8 +124,30 @@ def test_the_plugin_asks_the_network_and_gives_way_to_the_frontier_policy_on_a_d
     g2 = pol(gmap.obstacle, gmap.explored, (240, 240))  # the same map: the network's goal again -> frontier's
     assert pol.fallbacks == 1 and g2 != g and g2 is not None
     assert gmap.explored[g2] > 0.5  # a frontier cell
+    pol.forget_goal(failed=True)  # the frontier policy's goal, dropped: it must let go of it as well
+    assert pol.fallback.goal is None and g2 in pol.fallback.blacklist
+    g3 = pol(gmap.obstacle, gmap.explored, (240, 240))
+    assert g3 is None or math.hypot(g3[0] - g2[0], g3[1] - g2[1]) > LearnedPolicyConfig().blacklist_radius_cells
     pol.reset()
     assert pol(gmap.obstacle, gmap.explored, (240, 240)) == g
+
+
+def test_the_frontier_policy_never_keeps_a_goal_that_was_blacklisted_behind_its_back():
+    """A diagonal frontier: its cells 12-14 cells from the goal lie outside the blacklist's circle but inside
+    the keep rule's square, so a kept goal blacklisted without forget_goal (as the learned policy's fallback
+    was) came back at every call, and the agent turned on the spot for the rest of the episode."""
+    from planning.frontier import FrontierConfig, FrontierPolicy
+
+    rows, cols = np.mgrid[0:300, 0:300]
+    explored = (rows + cols < 300).astype(np.float32)  # one frontier: the diagonal r + c = 299
+    obstacle = np.zeros_like(explored)
+    fp = FrontierPolicy(FrontierConfig(), 0.05)
+    g = (60, 221)  # 12.7 cells from the diagonal: outside the 12-cell blacklist circle, inside the keep square
+    fp.goal = g
+    fp.blacklist.append(g)
+    g2 = fp(obstacle, explored, (100, 100))
+    assert g2 is not None and math.hypot(g2[0] - g[0], g2[1] - g[1]) > FrontierConfig().blacklist_radius_cells, g2
+    assert g2[0] + g2[1] == 299
 
 
 def test_the_navigator_runs_with_the_learned_policy_and_its_goals_are_the_networks(checkpoint, monkeypatch):
@@ -306,3 +329,21 @@ def test_a_log_gaining_a_column_keeps_its_rows(tmp_path):
         ("20", "0.6", "0.2"),
         ("30", "0.7", "0.3"),
     ]
+
+
+def test_the_shipped_policy_s_goal_depends_on_the_map():
+    """A collapsed actor (one goal offset whatever it sees: what a shared encoder did to the first PPO run)
+    passes every shape check; its mean actions over real observations of different apartments must spread."""
+    from ans_debit.sim.explore_env import ExploreEnvConfig, MapExploreEnv
+    from ans_debit.training.policy import action_spread
+
+    net = load_policy(None)
+    env = MapExploreEnv(ExploreEnvConfig(max_steps=100))
+    rng = np.random.default_rng(0)
+    actions = []
+    for seed, scene in ((1, "procedural:v1/10000"), (2, "procedural:v1/10005"), (3, "procedural:v1/10009")):
+        obs, _ = env.reset(seed=seed, options={"scene": scene})
+        for _ in range(3):
+            actions.append(net.act(obs))
+            obs, *_ = env.step(rng.uniform(-1, 1, 2))
+    assert action_spread(actions) > 0.05, np.round(actions, 3)
