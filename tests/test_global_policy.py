@@ -48,7 +48,7 @@ def test_training_resumed_from_its_state_repeats_the_uninterrupted_run(tmp_path)
     from ans_debit.base.errors import UserError
 
     with pytest.raises(UserError, match="lr"):
-        train(PolicyTrainConfig(updates=3, **{**TINY, "lr": 1e-3}), tmp_path / "b", resume=True, show_progress=False)
+        train(PolicyTrainConfig(updates=3, **{**TINY, "lr": 2.5e-4}), tmp_path / "b", resume=True, show_progress=False)
 
 
 @pytest.mark.trains

@@ -50,8 +50,10 @@ class PolicyTrainConfig:
     episodes_per_scene: int = 4
     v2_share: float = 0.0
     """Share of the training scenes drawn from generator v2 (``sim.procedural_v2``)."""
-    lr: float = 2.5e-4
-    n_epochs: int = 4
+    lr: float = 1e-3
+    """With ``n_epochs`` 8: the recipe A/B's winner (``docs/global-policy.md``: 2.5e-4 and 4 epochs learned slower
+    and its actor's goals depended on the map far less)."""
+    n_epochs: int = 8
     batch_size: int = 40
     gamma: float = 0.99
     gae_lambda: float = 0.95
