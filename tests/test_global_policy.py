@@ -347,3 +347,19 @@ def test_the_shipped_policy_s_goal_depends_on_the_map():
             actions.append(net.act(obs))
             obs, *_ = env.step(rng.uniform(-1, 1, 2))
     assert action_spread(actions) > 0.05, np.round(actions, 3)
+
+
+def test_a_run_written_before_the_encoder_settings_resumes_only_as_it_was_built(tmp_path):
+    """Runs begun before share_extractor / feature_norm existed shared one encoder without layer norms; a
+    resume with today's defaults would build another network and must say so instead of loading half of it."""
+    from dataclasses import asdict
+
+    from ans_debit.base.errors import UserError
+    from ans_debit.training.policy import PolicyTrainConfig, train
+
+    old = asdict(PolicyTrainConfig(updates=2, **TINY))
+    del old["share_extractor"], old["feature_norm"]
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run/config.json").write_text(json.dumps(old))
+    with pytest.raises(UserError, match="feature_norm, share_extractor"):
+        train(PolicyTrainConfig(updates=3, **TINY), tmp_path / "run", resume=True, show_progress=False)
