@@ -63,14 +63,14 @@ class PolicyTrainConfig:
     max_grad_norm: float = 0.5
     log_std_init: float = -0.5
     share_extractor: bool = False
-    feature_norm: bool = True
-    """Layer norms in the map encoder (``PolicyNetConfig.feature_norm``). Off, the second run (own encoders)
-    collapsed too: the actor's features grew fivefold in 20 updates and its actions' spread over the held-out
-    decisions fell from 0.033 to 0.007."""
     """One map encoder for the actor and the critic (stable-baselines3's default). Off: each has its own. A
     shared encoder is pulled by the value loss (returns of tens of m^2) until its features saturate the actor's
     tanh layer, and the actor's mean action stops depending on the map: the first run (update 125) ended with
     one constant goal offset for every observation."""
+    feature_norm: bool = True
+    """Layer norms in the map encoder (``PolicyNetConfig.feature_norm``). Off, the second run (own encoders)
+    collapsed too: the actor's features grew fivefold in 20 updates and its actions' spread over the held-out
+    decisions fell from 0.033 to 0.007."""
     eval_every: int = 10
     """Updates between held-out evaluations (0: none)."""
     eval_scenes: int = 4
