@@ -56,6 +56,10 @@ class FrontierConfig:
     """Frontier cells this close to a reached / failed goal are ignored (cells)."""
     obstacle_dilation_cells: int = 3
     """Free space for the distance pass and frontier cells keeps this far from obstacles (cells)."""
+    start_distance_scale_m: float | None = None
+    """Search outward from the start: a frontier's utility is also divided by (1 + D / this), D its geodesic
+    distance from where the episode began (metres). An ImageNav goal lies a few metres from the start, and
+    without this term the agent follows big frontiers far away. None: off (pure exploration)."""
 
 
 class FrontierPolicy:
@@ -67,6 +71,7 @@ class FrontierPolicy:
 
     def reset(self) -> None:
         self.goal: tuple[int, int] | None = None
+        self.start: tuple[int, int] | None = None
         self.blacklist: list[tuple[int, int]] = []
         self.last_frontiers: np.ndarray | None = None
 
@@ -74,6 +79,8 @@ class FrontierPolicy:
         """Follow a map that grew by ``top`` rows and ``left`` columns at its start."""
         if self.goal is not None:
             self.goal = (self.goal[0] + top, self.goal[1] + left)
+        if self.start is not None:
+            self.start = (self.start[0] + top, self.start[1] + left)
         self.blacklist = [(r + top, c + left) for r, c in self.blacklist]
         self.last_frontiers = None
 
@@ -118,6 +125,8 @@ class FrontierPolicy:
     ) -> tuple[int, int] | None:
         cfg = self.config
         ar, ac = int(agent_cell[0]), int(agent_cell[1])
+        if self.start is None:
+            self.start = (ar, ac)
         # work in the bounding box of the explored area (plus the agent), with a margin
         er, ec = np.nonzero(explored[::4, ::4] > 0.5)
         m = 12
@@ -141,6 +150,15 @@ class FrontierPolicy:
         src = np.zeros(fr.shape, bool)
         src[la, lc] = True
         dist = fmm_distance(trav, src)
+        dist_start = None
+        if cfg.start_distance_scale_m is not None:
+            sr, sc = self.start[0] - r0, self.start[1] - c0
+            if 0 <= sr < trav.shape[0] and 0 <= sc < trav.shape[1]:
+                t2 = trav.copy()
+                t2[max(sr - 1, 0) : sr + 2, max(sc - 1, 0) : sc + 2] = True
+                s2 = np.zeros(fr.shape, bool)
+                s2[sr, sc] = True
+                dist_start = fmm_distance(t2, s2)
         best, best_u = None, -1.0
         utils = []
         ys, xs = np.nonzero(labels)
@@ -159,6 +177,11 @@ class FrontierPolicy:
                 continue
             dmin = float(d[fin].min())
             u = size / (1.0 + dmin * self.resolution_m / cfg.distance_scale_m)
+            if dist_start is not None:
+                ds = dist_start[cy_, cx_]
+                ds = ds[np.isfinite(ds)]
+                if len(ds):
+                    u /= 1.0 + float(ds.min()) * self.resolution_m / cfg.start_distance_scale_m
             cy, cx = cents[k][1], cents[k][0]
             ry, rx = cy_[fin], cx_[fin]
             j = int(np.argmin((ry - cy) ** 2 + (rx - cx) ** 2))

@@ -100,6 +100,39 @@ def test_frontier_policy_picks_the_open_side_and_keeps_its_goal():
     assert pol.blacklist and pol.goal is None
 
 
+def _corridor(pad_cols: int = 0):
+    """A 40-cell-wide corridor, explored from column 20 to 179: a 20-cell door in the wall at its left end, the
+    right end open (a bigger frontier)."""
+    ob = np.zeros((200, 220 + pad_cols), np.float32)
+    ex = np.zeros_like(ob)
+    c = pad_cols
+    ex[80:120, c + 20 : c + 180] = 1
+    ob[79, c + 20 : c + 180] = ob[120, c + 20 : c + 180] = 1
+    ob[80:90, c + 20] = ob[110:120, c + 20] = 1
+    return ob, ex
+
+
+def test_frontier_start_prior_searches_outward_from_the_start():
+    ob, ex = _corridor()
+    plain = FrontierPolicy(FrontierConfig(), 0.05)
+    prior = FrontierPolicy(FrontierConfig(start_distance_scale_m=0.5), 0.05)
+    for pol in (plain, prior):
+        pol(ob, ex, (100, 30))  # the first call: the start
+    # the agent walked to the right end: the big frontier there is near it, the door is near the start
+    assert plain(ob, ex, (100, 150))[1] > 150
+    prior.goal = None
+    assert prior(ob, ex, (100, 150))[1] < 40
+    # the map grows by 120 columns at its left: the start moves with it
+    prior.shift(0, 120)
+    prior.goal = None
+    ob2, ex2 = _corridor(pad_cols=120)
+    assert prior(ob2, ex2, (100, 270))[1] < 160
+    prior.reset()  # a new episode: its first call is the new start
+    assert prior.start is None
+    prior(ob, ex, (100, 170))
+    assert prior(ob, ex, (100, 170))[1] > 150
+
+
 def test_no_frontier_when_closed():
     ob = np.zeros((60, 60), np.float32)
     ex = np.zeros((60, 60), np.float32)
