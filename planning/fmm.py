@@ -63,6 +63,10 @@ class PlannerConfig:
     """Plan in a window around agent and goal rather than on the whole map."""
     window_margin_cells: int = 60
     """Margin of the planning window around agent and goal (cells)."""
+    narrow_retry: bool = True
+    """A goal unreachable at the current dilation is planned again at ``min_dilation_cells`` (the body
+    radius) before it counts as unreachable: a doorway or a gap between furniture that the safety margin
+    closes. The narrower dilation holds until the goal changes."""
     approach_unreachable: bool = True
     """A goal the map cuts off: head for the reachable cell nearest to it (straight-line distance) instead of
     turning in place, so that the agent looks at what closes the way (a spurious obstacle of a learned map
@@ -141,6 +145,7 @@ class FMMPlanner:
         self._best = math.inf
         self._since_best = 0
         self._goal_key = None
+        self._wide = None  # the dilation before a narrow retry lowered it for the current goal
         self._stuck_width = 1
         self._tried_forward = False
         self.replans = 0
@@ -275,6 +280,8 @@ class FMMPlanner:
         key = (len(goal_cells), tuple(goal_cells[0]) if len(goal_cells) else None)
         if key != self._goal_key:
             self._goal_key, self._best, self._since_best = key, math.inf, 0
+            if self._wide is not None:  # a new goal: the safety margin again
+                self.dilation, self._wide = max(self._wide, self.dilation), None
         win, field, trav = self._solve_windowed(obstacle, visited, (ar, ac), goal_cells)
         r0, r1, c0, c1 = win
         la, lc = ar - r0, ac - c0
@@ -285,6 +292,17 @@ class FMMPlanner:
             r0, r1, c0, c1 = win
             la, lc = ar - r0, ac - c0
             d_agent = float(field[la, lc])
+        if not math.isfinite(d_agent) and cfg.narrow_retry and self.dilation > cfg.min_dilation_cells:
+            wide, self.dilation = self.dilation, cfg.min_dilation_cells
+            w2, f2, t2 = self._solve_windowed(obstacle, visited, (ar, ac), goal_cells)
+            d2 = float(f2[ar - w2[0], ac - w2[2]])
+            if math.isfinite(d2):  # a gap the margin closed: go through it at the body radius
+                self._wide = wide if self._wide is None else self._wide
+                win, field, trav, d_agent = w2, f2, t2, d2
+                r0, r1, c0, c1 = win
+                la, lc = ar - r0, ac - c0
+            else:
+                self.dilation = wide
         # progress bookkeeping and replanning
         if d_agent < self._best - 0.5:
             self._best, self._since_best = d_agent, 0

@@ -100,6 +100,26 @@ def test_frontier_policy_picks_the_open_side_and_keeps_its_goal():
     assert pol.blacklist and pol.goal is None
 
 
+def test_a_gap_the_safety_margin_closes_is_tried_at_the_body_radius():
+    ob = np.zeros((100, 100), np.float32)
+    ob[50, :45] = ob[50, 51:] = 1  # a wall with a 6-cell gap: closed at dilation 3, open at 2
+    goal = np.array([[80, 48]])
+    strict = FMMPlanner(PlannerConfig(narrow_retry=False), ob.shape, 0.05, 10.0)
+    assert not strict.plan(ob, (20.5, 48.5), 0.0, goal).reachable
+    pl = FMMPlanner(PlannerConfig(), ob.shape, 0.05, 10.0)
+    out = pl.plan(ob, (20.5, 48.5), 0.0, goal)
+    assert out.reachable and pl.dilation == 2
+    # the path goes through the gap: about the straight line (60 cells), not around the map
+    assert 58 <= out.distance_cells <= 64
+    # a goal on this side: the safety margin is back
+    near = pl.plan(ob, (20.5, 48.5), 0.0, np.array([[20, 80]]))
+    assert near.reachable and pl.dilation == 3
+    # a wall with no gap is unreachable at any dilation, and the margin stays
+    ob[50, :] = 1
+    pl2 = FMMPlanner(PlannerConfig(approach_unreachable=False), ob.shape, 0.05, 10.0)
+    assert not pl2.plan(ob, (20.5, 48.5), 0.0, goal).reachable and pl2.dilation == 3
+
+
 def _corridor(pad_cols: int = 0):
     """A 40-cell-wide corridor, explored from column 20 to 179: a 20-cell door in the wall at its left end, the
     right end open (a bigger frontier)."""

@@ -206,6 +206,10 @@ class AgentConfig:
     initial_spin: bool = True
     """Turn a full circle at the start (turns cost no path length) to map the surroundings and look for the
     goal before choosing where to go."""
+    look_every_m: float | None = None
+    """While exploring, turn a full circle after each this many metres walked since the last circle (turns
+    cost no path length; a view that shows the goal needs the goal camera's direction). None: only the
+    initial circle."""
     parallel_perception: bool = True
     """Run the goal detector in a second thread while the mapper and the pose work on the same observation
     (both read only the observation; the step's result is the same, bit for bit). Only for detectors that

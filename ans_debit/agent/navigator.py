@@ -113,6 +113,7 @@ class ANSAgent:
         self.revisiting = False
         self.revisit_done: list[tuple[int, int]] = []
         self.spin_left = 0
+        self.walked_since_look = 0.0  # metres walked since the last full circle (``look_every_m``)
         self.last_pose: Pose2D | None = None
         self.last_action: int | None = None
         self.last_plan = None
@@ -198,6 +199,7 @@ class ANSAgent:
         cell = self._cell(pose)
         if self.last_pose is not None and self.last_action is not None:
             moved = math.hypot(pose.x - self.last_pose.x, pose.z - self.last_pose.z)
+            self.walked_since_look += moved
             bump = self.planner.note_motion(self._cell(self.last_pose), self.last_pose.yaw, self.last_action, moved)
             if bump is not None:  # a wall the map missed: kept for good, and nothing is seen through it
                 reach = 1.12 * self.config.projection.vision_range_cells * self.config.projection.resolution_m
@@ -296,8 +298,11 @@ class ANSAgent:
             fresh = self.policy(self.map.obstacle, self.map.explored, rc)  # new frontiers take precedence
             if fresh is not None:
                 self.ltg, self.revisiting = fresh, False
+        if cfg.look_every_m is not None and self.spin_left == 0 and self.walked_since_look >= cfg.look_every_m:
+            self.spin_left = self.full_turn_steps  # look around: the views beside and behind the way walked
         if self.spin_left > 0:
             self.spin_left -= 1
+            self.walked_since_look = 0.0
             return LEFT
         if self.ltg is None:  # no frontier left: revisit the explored place farthest from the trajectory
             self.ltg = self._revisit_goal(rc)
