@@ -147,3 +147,53 @@ def test_bumps_are_kept_and_forgotten_only_when_they_alone_close_every_way(eps):
     agent.map.bumped |= ring
     out = agent._plan((r, c), pose.yaw, goal)
     assert out.reachable and not agent.map.bumped.any() and agent.bumps_forgotten == 1
+
+
+def _left_runs(actions, at_least):
+    """(start, end) of the runs of at least ``at_least`` consecutive LEFT actions."""
+    from planning.fmm import LEFT
+
+    runs, start = [], None
+    for i, a in enumerate(list(actions) + [None]):
+        if a == LEFT and start is None:
+            start = i
+        elif a != LEFT and start is not None:
+            if i - start >= at_least:
+                runs.append((start, i))
+            start = None
+    return runs
+
+
+def test_look_every_m_turns_a_full_circle_after_each_stretch_walked(eps):
+    def go(look):
+        cfg = AgentConfig(
+            mapper="gt",
+            pose="gt",
+            perception="oracle",
+            switch=SwitchConfig(threshold=1.0),
+            initial_spin=False,
+            look_every_m=look,
+        )
+        env = ImageNavEnv(episodes=eps, depth_sensor=True)
+        agent = ANSAgent(cfg)
+        obs, info = env.reset(seed=0, options={"episode_index": 0})
+        agent.reset(0, EnvPrivileged(env))
+        acts, where = [], [tuple(info["agent_pose"][:2])]
+        for _ in range(160):
+            acts.append(agent.act({k: obs[k] for k in agent.sensors}))
+            obs, _, term, _, info = env.step(acts[-1])
+            where.append(tuple(info["agent_pose"][:2]))
+        return acts, where, agent.full_turn_steps
+
+    from planning.fmm import FORWARD
+
+    acts, where, full = go(1.0)
+    walk = [math.dist(where[i], where[i + 1]) if a == FORWARD else 0.0 for i, a in enumerate(acts)]
+    runs = _left_runs(acts, full)
+    assert len(runs) >= 2
+    prev = 0
+    for s, e in runs:
+        walked = sum(walk[prev:s])
+        assert 1.0 <= walked <= 1.0 + 0.3, (s, walked)  # the circle follows the first metre walked
+        prev = e
+    assert not _left_runs(go(None)[0], full)  # without it: no circle on the way

@@ -199,7 +199,8 @@ class ANSAgent:
         cell = self._cell(pose)
         if self.last_pose is not None and self.last_action is not None:
             moved = math.hypot(pose.x - self.last_pose.x, pose.z - self.last_pose.z)
-            self.walked_since_look += moved
+            if self.last_action == FORWARD:  # (a turn's actuation noise is no walk)
+                self.walked_since_look += moved
             bump = self.planner.note_motion(self._cell(self.last_pose), self.last_pose.yaw, self.last_action, moved)
             if bump is not None:  # a wall the map missed: kept for good, and nothing is seen through it
                 reach = 1.12 * self.config.projection.vision_range_cells * self.config.projection.resolution_m
