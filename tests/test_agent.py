@@ -197,3 +197,40 @@ def test_look_every_m_turns_a_full_circle_after_each_stretch_walked(eps):
         assert 1.0 <= walked <= 1.0 + 0.3, (s, walked)  # the circle follows the first metre walked
         prev = e
     assert not _left_runs(go(None)[0], full)  # without it: no circle on the way
+
+
+def test_circle_gain_counts_the_unseen_ground_in_sight():
+    """Against a brute-force count: every unexplored cell within range whose straight line from the agent
+    crosses no obstacle."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(5)
+    n, res = 160, 0.05
+    ob = np.zeros((n, n), np.float32)
+    ob[40:120, 100] = 1  # a wall east of the agent
+    ob[60:64, 60:70] = 1  # a box
+    ex = np.zeros((n, n), np.float32)
+    ex[50:110, 50:100] = 1  # what the map has seen
+    ex[rng.random((n, n)) < 0.05] = 1
+    cfg = AgentConfig()
+    R = cfg.projection.vision_range_cells * cfg.projection.resolution_m / res
+    fake = SimpleNamespace(
+        map=SimpleNamespace(obstacle=ob, explored=ex, spec=SimpleNamespace(resolution_m=res, shape=(n, n))),
+        config=cfg,
+    )
+    got = ANSAgent.circle_gain_m2(fake, (80.0, 80.0))
+    want = 0
+    for r in range(n):
+        for c in range(n):
+            d = math.hypot(r - 80, c - 80)
+            if d < 1 or d > R or ex[r, c] > 0.5:
+                continue
+            k = int(2 * d) + 2
+            line = [(round(80 + (r - 80) * t), round(80 + (c - 80) * t)) for t in np.linspace(0, 1, k)]
+            if not any(ob[a, b] > 0.5 for a, b in line):
+                want += 1
+    want *= res * res
+    assert want > 3.0
+    assert abs(got - want) <= 0.15 * want, (got, want)
+    ex[:] = 1
+    assert ANSAgent.circle_gain_m2(fake, (80.0, 80.0)) == 0.0

@@ -210,6 +210,10 @@ class AgentConfig:
     """While exploring, turn a full circle after each this many metres walked since the last circle (turns
     cost no path length; a view that shows the goal needs the goal camera's direction). None: only the
     initial circle."""
+    look_min_new_m2: float = 0.0
+    """...but only where the circle would see at least this much ground the map has not seen (m^2, rays
+    cast on the agent's own map to the projection's range, stopped by its obstacles): no circle is spent
+    where everything around is already mapped."""
     parallel_perception: bool = True
     """Run the goal detector in a second thread while the mapper and the pose work on the same observation
     (both read only the observation; the step's result is the same, bit for bit). Only for detectors that

@@ -279,6 +279,23 @@ class ANSAgent:
             return None
         return divmod(k, d.shape[1])
 
+    def circle_gain_m2(self, cell, rays: int = 72) -> float:
+        """Ground (m^2) a full circle here would see that the map has not: rays from ``cell`` to the
+        projection's range over the agent's own map, each stopped by the first obstacle cell; every sample is
+        weighted by the ring area it stands for (2 pi r / rays cells at radius r)."""
+        m = self.map
+        res = m.spec.resolution_m
+        R = int(round(self.config.projection.vision_range_cells * self.config.projection.resolution_m / res))
+        a = np.linspace(0.0, 2.0 * math.pi, rays, endpoint=False)
+        r = np.arange(1, R + 1, dtype=float)
+        rr = np.rint(cell[0] + np.sin(a)[:, None] * r[None]).astype(int)
+        cc = np.rint(cell[1] + np.cos(a)[:, None] * r[None]).astype(int)
+        inside = (rr >= 0) & (rr < m.spec.shape[0]) & (cc >= 0) & (cc < m.spec.shape[1])
+        rr, cc = np.clip(rr, 0, m.spec.shape[0] - 1), np.clip(cc, 0, m.spec.shape[1] - 1)
+        open_ = np.cumsum((m.obstacle[rr, cc] > 0.5) | ~inside, axis=1) == 0
+        new = open_ & (m.explored[rr, cc] < 0.5)
+        return float((new * (2.0 * math.pi * r / rays)[None]).sum() * res * res)
+
     def _explore(self, pose: Pose2D, cell) -> int:
         cfg = self.config
         rc = (int(cell[0]), int(cell[1]))
@@ -299,7 +316,12 @@ class ANSAgent:
             fresh = self.policy(self.map.obstacle, self.map.explored, rc)  # new frontiers take precedence
             if fresh is not None:
                 self.ltg, self.revisiting = fresh, False
-        if cfg.look_every_m is not None and self.spin_left == 0 and self.walked_since_look >= cfg.look_every_m:
+        if (
+            cfg.look_every_m is not None
+            and self.spin_left == 0
+            and self.walked_since_look >= cfg.look_every_m
+            and (cfg.look_min_new_m2 <= 0 or self.circle_gain_m2(cell) >= cfg.look_min_new_m2)
+        ):
             self.spin_left = self.full_turn_steps  # look around: the views beside and behind the way walked
         if self.spin_left > 0:
             self.spin_left -= 1
