@@ -264,7 +264,7 @@ def test_the_window_is_re_solved_exactly_above_two_margins():
 def test_an_unreachable_goal_falls_back_to_the_whole_map_once():
     ob = wide()
     ob[:, 100] = 1  # a wall with no opening
-    cfg = PlannerConfig(use_window=True, window_margin_cells=10, approach_unreachable=False)
+    cfg = PlannerConfig(use_window=True, window_margin_cells=10, approach_unreachable=False, narrow_retry=False)
     pl = FMMPlanner(cfg, ob.shape, 0.05, 10.0)
     out = pl.plan(ob, (30.5, 90.5), 0.0, np.array([[30, 110]]))
     assert not out.reachable and out.window == (0, 60, 0, 200) and pl.window_fallbacks == 1 and pl.solves == 2
