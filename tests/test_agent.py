@@ -165,7 +165,7 @@ def _left_runs(actions, at_least):
 
 
 def test_look_every_m_turns_a_full_circle_after_each_stretch_walked(eps):
-    def go(look):
+    def go(look, until=None):
         cfg = AgentConfig(
             mapper="gt",
             pose="gt",
@@ -173,6 +173,7 @@ def test_look_every_m_turns_a_full_circle_after_each_stretch_walked(eps):
             switch=SwitchConfig(threshold=1.0),
             initial_spin=False,
             look_every_m=look,
+            look_until_step=until,
         )
         env = ImageNavEnv(episodes=eps, depth_sensor=True)
         agent = ANSAgent(cfg)
@@ -197,6 +198,8 @@ def test_look_every_m_turns_a_full_circle_after_each_stretch_walked(eps):
         assert 1.0 <= walked <= 1.0 + 0.3, (s, walked)  # the circle follows the first metre walked
         prev = e
     assert not _left_runs(go(None)[0], full)  # without it: no circle on the way
+    late = runs[1][0]  # with a step limit before the second circle: only the first one
+    assert [s for s, _ in _left_runs(go(1.0, until=late)[0], full)] == [runs[0][0]]
 
 
 def test_circle_gain_counts_the_unseen_ground_in_sight():

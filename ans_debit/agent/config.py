@@ -214,6 +214,9 @@ class AgentConfig:
     """...but only where the circle would see at least this much ground the map has not seen (m^2, rays
     cast on the agent's own map to the projection's range, stopped by its obstacles): no circle is spent
     where everything around is already mapped."""
+    look_until_step: int | None = None
+    """...and only before this step: a long search goes on at full speed (a circle is 360 / turn_angle_deg
+    steps of the episode's budget). None: at any step."""
     parallel_perception: bool = True
     """Run the goal detector in a second thread while the mapper and the pose work on the same observation
     (both read only the observation; the step's result is the same, bit for bit). Only for detectors that

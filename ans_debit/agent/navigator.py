@@ -320,6 +320,7 @@ class ANSAgent:
             cfg.look_every_m is not None
             and self.spin_left == 0
             and self.walked_since_look >= cfg.look_every_m
+            and (cfg.look_until_step is None or self.step_i < cfg.look_until_step)
             and (cfg.look_min_new_m2 <= 0 or self.circle_gain_m2(cell) >= cfg.look_min_new_m2)
         ):
             self.spin_left = self.full_turn_steps  # look around: the views beside and behind the way walked
