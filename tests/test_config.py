@@ -90,6 +90,9 @@ def test_bad_overrides_name_the_key(assignment, msg):
         ("episodes.split=none", "no episodes"),
         ("agent.map.fusion=mean", "'agent.map.fusion' = 'mean' is not one of max, logodds"),
         ("agent.map.hit=0", "'agent.map.hit'"),
+        ("agent.look_every_m=0", "'agent.look_every_m' = 0.0 must be greater than 0"),
+        ("agent.look_min_new_m2=-1", "'agent.look_min_new_m2' = -1.0 must be at least 0"),
+        ("agent.frontier.start_distance_scale_m=-2", "must be greater than 0"),
     ],
 )
 def test_check_refuses_out_of_range_values(assignment, msg):

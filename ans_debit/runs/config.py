@@ -142,6 +142,11 @@ ADDED_KEYS: dict[str, object] = {
     "agent.policy_net.threads": 0,
     "agent.policy_net.checkpoint_sha256": None,
     "agent.policy_net.sample": False,
+    "agent.planner.narrow_retry": False,
+    "agent.look_every_m": None,
+    "agent.look_min_new_m2": 0.0,
+    "agent.look_until_step": None,
+    "agent.frontier.start_distance_scale_m": None,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -178,6 +183,10 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "seed": (0, 2**63 - 1, True, True),
     "version": (CONFIG_VERSION, CONFIG_VERSION, True, True),
     "agent.global_every_steps": (1, 10_000, True, True),
+    "agent.look_every_m": (0, INF, False, False),
+    "agent.look_min_new_m2": (0, INF, True, False),
+    "agent.look_until_step": (0, 10_000_000, True, True),
+    "agent.frontier.start_distance_scale_m": (0, INF, False, False),
     "agent.turn_angle_deg": (0, 180, False, True),
     "agent.switch.threshold": (0, 1, True, True),
     "agent.switch.release_ratio": (0, 1, False, True),
