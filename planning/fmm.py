@@ -63,10 +63,13 @@ class PlannerConfig:
     """Plan in a window around agent and goal rather than on the whole map."""
     window_margin_cells: int = 60
     """Margin of the planning window around agent and goal (cells)."""
-    narrow_retry: bool = True
+    narrow_retry: bool = False
     """A goal unreachable at the current dilation is planned again at ``min_dilation_cells`` (the body
     radius) before it counts as unreachable: a doorway or a gap between furniture that the safety margin
-    closes. The narrower dilation holds until the goal changes."""
+    closes. The narrower dilation holds until the goal changes. Off by default: with oracle perception on the
+    true map and pose it won 2 goals and lost none (v1 70,000-, 80,000-; val and Willow unchanged), but in the
+    default pipeline, whose learned map shows gaps that are not there, it won 3 and lost 5 (val and v1
+    70,000-, 56 each; docs/global-policy.md)."""
     approach_unreachable: bool = True
     """A goal the map cuts off: head for the reachable cell nearest to it (straight-line distance) instead of
     turning in place, so that the agent looks at what closes the way (a spurious obstacle of a learned map

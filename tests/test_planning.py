@@ -106,7 +106,7 @@ def test_a_gap_the_safety_margin_closes_is_tried_at_the_body_radius():
     goal = np.array([[80, 48]])
     strict = FMMPlanner(PlannerConfig(narrow_retry=False), ob.shape, 0.05, 10.0)
     assert not strict.plan(ob, (20.5, 48.5), 0.0, goal).reachable
-    pl = FMMPlanner(PlannerConfig(), ob.shape, 0.05, 10.0)
+    pl = FMMPlanner(PlannerConfig(narrow_retry=True), ob.shape, 0.05, 10.0)
     out = pl.plan(ob, (20.5, 48.5), 0.0, goal)
     assert out.reachable and pl.dilation == 2
     # the path goes through the gap: about the straight line (60 cells), not around the map
@@ -116,7 +116,7 @@ def test_a_gap_the_safety_margin_closes_is_tried_at_the_body_radius():
     assert near.reachable and pl.dilation == 3
     # a wall with no gap is unreachable at any dilation, and the margin stays
     ob[50, :] = 1
-    pl2 = FMMPlanner(PlannerConfig(approach_unreachable=False), ob.shape, 0.05, 10.0)
+    pl2 = FMMPlanner(PlannerConfig(approach_unreachable=False, narrow_retry=True), ob.shape, 0.05, 10.0)
     assert not pl2.plan(ob, (20.5, 48.5), 0.0, goal).reachable and pl2.dilation == 3
 
 
