@@ -165,7 +165,7 @@ def _left_runs(actions, at_least):
 
 
 def test_look_every_m_turns_a_full_circle_after_each_stretch_walked(eps):
-    def go(look, until=None):
+    def go(look, until=None, within=None):
         cfg = AgentConfig(
             mapper="gt",
             pose="gt",
@@ -174,6 +174,7 @@ def test_look_every_m_turns_a_full_circle_after_each_stretch_walked(eps):
             initial_spin=False,
             look_every_m=look,
             look_until_step=until,
+            look_within_m=within,
         )
         env = ImageNavEnv(episodes=eps, depth_sensor=True)
         agent = ANSAgent(cfg)
@@ -200,6 +201,11 @@ def test_look_every_m_turns_a_full_circle_after_each_stretch_walked(eps):
     assert not _left_runs(go(None)[0], full)  # without it: no circle on the way
     late = runs[1][0]  # with a step limit before the second circle: only the first one
     assert [s for s, _ in _left_runs(go(1.0, until=late)[0], full)] == [runs[0][0]]
+    far = max(math.dist(where[s], where[0]) for s, _ in runs)
+    assert far > 1.0
+    acts_w, where_w, _ = go(1.0, within=0.5 * far)  # near the start only
+    near = [math.dist(where_w[s], where_w[0]) for s, _ in _left_runs(acts_w, full)]
+    assert near and max(near) <= 0.5 * far + 0.05
 
 
 def test_circle_gain_counts_the_unseen_ground_in_sight():

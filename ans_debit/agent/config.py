@@ -214,6 +214,9 @@ class AgentConfig:
     """...but only where the circle would see at least this much ground the map has not seen (m^2, rays
     cast on the agent's own map to the projection's range, stopped by its obstacles): no circle is spent
     where everything around is already mapped."""
+    look_within_m: float | None = None
+    """...and only within this straight-line distance of where the episode began (metres): an ImageNav goal
+    lies a few metres from the start, and far from it the search goes on at full speed. None: anywhere."""
     look_until_step: int | None = None
     """...and only before this step: a long search goes on at full speed (a circle is 360 / turn_angle_deg
     steps of the episode's budget). None: at any step."""

@@ -114,6 +114,7 @@ class ANSAgent:
         self.revisit_done: list[tuple[int, int]] = []
         self.spin_left = 0
         self.walked_since_look = 0.0  # metres walked since the last full circle (``look_every_m``)
+        self.start_xz: tuple[float, float] | None = None  # the first pose of the episode (``look_within_m``)
         self.last_pose: Pose2D | None = None
         self.last_action: int | None = None
         self.last_plan = None
@@ -197,6 +198,8 @@ class ANSAgent:
             pose = self.pose_source.correct(pose, ego, self.map, self.mapper.resolution_m)
         self._grow(pose)
         cell = self._cell(pose)
+        if self.start_xz is None:
+            self.start_xz = (pose.x, pose.z)
         if self.last_pose is not None and self.last_action is not None:
             moved = math.hypot(pose.x - self.last_pose.x, pose.z - self.last_pose.z)
             if self.last_action == FORWARD:  # (a turn's actuation noise is no walk)
@@ -321,6 +324,10 @@ class ANSAgent:
             and self.spin_left == 0
             and self.walked_since_look >= cfg.look_every_m
             and (cfg.look_until_step is None or self.step_i < cfg.look_until_step)
+            and (
+                cfg.look_within_m is None
+                or math.hypot(pose.x - self.start_xz[0], pose.z - self.start_xz[1]) <= cfg.look_within_m
+            )
             and (cfg.look_min_new_m2 <= 0 or self.circle_gain_m2(cell) >= cfg.look_min_new_m2)
         ):
             self.spin_left = self.full_turn_steps  # look around: the views beside and behind the way walked

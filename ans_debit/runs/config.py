@@ -146,6 +146,7 @@ ADDED_KEYS: dict[str, object] = {
     "agent.look_every_m": None,
     "agent.look_min_new_m2": 0.0,
     "agent.look_until_step": None,
+    "agent.look_within_m": None,
     "agent.frontier.start_distance_scale_m": None,
 }
 """Settings added to this config version after run directories were written without them, and the value
@@ -186,6 +187,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.look_every_m": (0, INF, False, False),
     "agent.look_min_new_m2": (0, INF, True, False),
     "agent.look_until_step": (0, 10_000_000, True, True),
+    "agent.look_within_m": (0, INF, True, False),
     "agent.frontier.start_distance_scale_m": (0, INF, False, False),
     "agent.turn_angle_deg": (0, 180, False, True),
     "agent.switch.threshold": (0, 1, True, True),
