@@ -10,7 +10,8 @@ cluster's geodesic distance d (cells, over the dilated free space, unexplored co
 
     U = size / (1 + d * resolution_m / distance_scale_m)
 
-(bigger and closer frontiers first). The goal is the cluster's cell nearest to its centroid.
+(bigger and closer frontiers first; with ``start_distance_scale_m`` s, also divided by 1 + D / s, D the
+cluster's geodesic distance from the episode's start). The goal is the cluster's cell nearest to its centroid.
 Oscillation: the current goal is kept while a frontier cluster is still within ``keep_radius_cells`` of
 it and its utility is at least ``1 / switch_ratio`` of the best one; goals the agent reached, or that
 became unreachable, are blacklisted (frontier cells within ``blacklist_radius_cells`` of them are
@@ -58,8 +59,9 @@ class FrontierConfig:
     """Free space for the distance pass and frontier cells keeps this far from obstacles (cells)."""
     start_distance_scale_m: float | None = None
     """Search outward from the start: a frontier's utility is also divided by (1 + D / this), D its geodesic
-    distance from where the episode began (metres). An ImageNav goal lies a few metres from the start, and
-    without this term the agent follows big frontiers far away. None: off (pure exploration)."""
+    distance from where the episode began (the agent's cell at this policy's first call in the episode; metres).
+    An ImageNav goal lies a few metres from the start, and without this term the agent follows big frontiers far
+    away. None: off (pure exploration)."""
 
 
 class FrontierPolicy:
