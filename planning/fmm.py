@@ -80,6 +80,21 @@ class PlannerConfig:
     18 -> 20: out of distribution 5 episodes won and 3 lost, on val 2 goals more. Off, the
     agent turns in place, gives up after ``unreachable_steps`` plans and switches straight back at the next
     sighting: where the learned map cuts the goal off, it never leaves its start."""
+    no_reverse_turn: bool = False
+    """A turn that would undo the last one (LEFT after RIGHT, or RIGHT after LEFT) while the heading is within
+    one turn of the short-term goal's bearing goes FORWARD instead: with actuation noise and a pose that
+    jitters by a fraction of a cell, a bearing between two headings otherwise makes the agent turn back and
+    forth in place for tens of steps."""
+    probe_cells: int = 0
+    """A goal the map cuts off, the agent already as near as the map lets it come (``approach_unreachable``
+    finds no nearer cell): plan again with the mapped obstacles forgotten within this many cells of the agent,
+    so that it walks into what closes the way. A real obstacle stops it and its collision cells (kept, as with
+    ``keep_collisions_unreachable``) close that way; an obstacle the learned map saw where there is none is
+    walked through. 0: turn in place until the seek gives up (``switch.unreachable_steps``)."""
+    keep_collisions_unreachable: bool = False
+    """A goal still unreachable with the collision cells forgotten is cut off by the map itself, not by them:
+    keep them. False: every plan to such a goal forgets every collision, so an approach to the nearest
+    reachable cell (``approach_unreachable``) bumps into the same unmapped obstacle step after step."""
 
 
 class PlannerOutput(NamedTuple):
@@ -93,6 +108,8 @@ class PlannerOutput(NamedTuple):
     reachable: bool
     field: np.ndarray
     window: tuple[int, int, int, int]
+    probing: bool = False
+    """Unreachable on the map, and walking into what closes the way (``probe_cells``)."""
 
 
 def disk(radius: int) -> np.ndarray:
@@ -153,6 +170,9 @@ class FMMPlanner:
         self._tried_forward = False
         self.replans = 0
         self.window_fallbacks = 0
+        self.probes = 0
+        self._last_action = None  # the last action taken (note_motion), for no_reverse_turn
+        self.reverse_turns_skipped = 0
         """Plans solved on the whole map because no window was enough."""
         self.solves = 0
         """Fast-marching solves so far (a plan takes one, or two when its window had to grow, or more)."""
@@ -169,6 +189,7 @@ class FMMPlanner:
     def note_motion(self, cell: tuple[float, float], yaw: float, action: int, moved_m: float) -> tuple[int, int] | None:
         """After an action: a short forward step marks the cells ahead as blocked. Returns the cell straight
         ahead that the agent bumped into (row, col; for the map's bump memory), or None without a collision."""
+        self._last_action = action
         if action != FORWARD:
             return None
         self._tried_forward = True
@@ -289,12 +310,18 @@ class FMMPlanner:
         r0, r1, c0, c1 = win
         la, lc = ar - r0, ac - c0
         d_agent = float(field[la, lc])
-        if not math.isfinite(d_agent) and self.collision.any():  # collisions closed every way: forget them
-            self.collision[:] = False
-            win, field, trav = self._solve_windowed(obstacle, visited, (ar, ac), goal_cells)
-            r0, r1, c0, c1 = win
-            la, lc = ar - r0, ac - c0
-            d_agent = float(field[la, lc])
+        if not math.isfinite(d_agent) and self.collision.any():
+            # collisions closed every way: forget them; a goal the map itself cuts off keeps them (the approach
+            # to the nearest reachable cell would bump into the same unmapped obstacle again)
+            kept, self.collision = self.collision, np.zeros_like(self.collision)
+            w2, f2, t2 = self._solve_windowed(obstacle, visited, (ar, ac), goal_cells)
+            d2 = float(f2[ar - w2[0], ac - w2[2]])
+            if math.isfinite(d2) or not (cfg.keep_collisions_unreachable or cfg.probe_cells > 0):
+                win, field, trav, d_agent = w2, f2, t2, d2
+                r0, r1, c0, c1 = win
+                la, lc = ar - r0, ac - c0
+            else:
+                self.collision = kept
         if not math.isfinite(d_agent) and cfg.narrow_retry and self.dilation > cfg.min_dilation_cells:
             wide, self.dilation = self.dilation, cfg.min_dilation_cells
             w2, f2, t2 = self._solve_windowed(obstacle, visited, (ar, ac), goal_cells)
@@ -321,13 +348,34 @@ class FMMPlanner:
             near = (
                 self._nearest_reachable(obstacle, visited, (ar, ac), goal_cells) if cfg.approach_unreachable else None
             )
-            if near is None:
+            if near is not None:
+                solved = self._solve_windowed(obstacle, visited, (ar, ac), np.array([near]))
+            else:  # as near as the map lets it come: walk into what closes the way (probe_cells), or turn
+                solved = self._probe(obstacle, visited, (ar, ac), goal_cells) if cfg.probe_cells > 0 else None
+            if solved is None:
                 return PlannerOutput(LEFT, (ar, ac), math.inf, False, field, (r0, r1, c0, c1))
-            win, field, trav = self._solve_windowed(obstacle, visited, (ar, ac), np.array([near]))
+            win, field, trav = solved
             action, stg = self._step(field, trav, win, agent_cell, yaw)
-            return PlannerOutput(action, stg, math.inf, False, field, win)
+            return PlannerOutput(action, stg, math.inf, False, field, win, near is None)
         action, stg = self._step(field, trav, win, agent_cell, yaw)
         return PlannerOutput(action, stg, d_agent, True, field, (r0, r1, c0, c1))
+
+    def _probe(self, obstacle, visited, agent, goal_cells):
+        """Standing as near as the map lets it come to a goal the map cuts off: plan again with the mapped
+        obstacles forgotten within ``probe_cells`` of the agent (its collision cells kept), so that it walks
+        into what closes the way; a real obstacle stops it and is marked (``note_motion``), a phantom of a
+        learned map is walked through. None when the goal stays cut off even so."""
+        ar, ac = agent
+        k = self.config.probe_cells
+        ob = np.array(obstacle, copy=True)
+        r0, r1, c0, c1 = max(ar - k, 0), min(ar + k + 1, self.shape[0]), max(ac - k, 0), min(ac + k + 1, self.shape[1])
+        rr, cc = np.mgrid[r0:r1, c0:c1]
+        ob[r0:r1, c0:c1][(rr - ar) ** 2 + (cc - ac) ** 2 <= k * k] = 0
+        win, field, trav = self._solve_windowed(ob, visited, agent, goal_cells)
+        if not math.isfinite(float(field[ar - win[0], ac - win[2]])):
+            return None
+        self.probes += 1
+        return win, field, trav
 
     def _nearest_reachable(self, obstacle, visited, agent, goal_cells) -> tuple[int, int] | None:
         """The cell the agent can reach that lies nearest (straight line) to the goal cells, ties to the
@@ -380,6 +428,11 @@ class FMMPlanner:
             # a little over half a turn, so that an error of exactly half a turn cannot flip-flop
             half = 0.55 * math.radians(self.turn_angle_deg)
             action = LEFT if err > half else RIGHT if err < -half else FORWARD
+            back = {LEFT: RIGHT, RIGHT: LEFT}.get(action)
+            if cfg.no_reverse_turn and back is not None and self._last_action == back:
+                if abs(err) < math.radians(self.turn_angle_deg):  # the last turn overshot: as near as a turn gets
+                    action = FORWARD
+                    self.reverse_turns_skipped += 1
         return action, (stg[0] + r0, stg[1] + c0)
 
     @staticmethod

@@ -243,3 +243,46 @@ def test_circle_gain_counts_the_unseen_ground_in_sight():
     assert abs(got - want) <= 0.15 * want, (got, want)
     ex[:] = 1
     assert ANSAgent.circle_gain_m2(fake, (80.0, 80.0)) == 0.0
+
+
+def _explored_room(agent, half_m=2.0):
+    """The agent's map: a 4 x 4 m room around the origin, explored, walled, and walked all over (every cell
+    within 1.5 m of the trajectory): no frontier and no revisit point left for the plain rule."""
+    m, s = agent.map, agent.map.spec
+    r0, c0 = s.world_to_cell(-half_m, -half_m)
+    r1, c1 = s.world_to_cell(half_m, half_m)
+    m.data[1, r0 : r1 + 1, c0 : c1 + 1] = 1.0
+    m.data[0, r0 : r1 + 1, c0], m.data[0, r0 : r1 + 1, c1], m.data[0, r0, c0 : c1 + 1], m.data[0, r1, c0 : c1 + 1] = (
+        1.0, 1.0, 1.0, 1.0,
+    )  # fmt: skip
+    for x in np.arange(-1.5, 1.6, 0.5):  # a lawn-mower walk every 0.5 m
+        for z in np.arange(-1.5, 1.6, 0.1):
+            r, c = s.world_to_cell(float(x), float(z))
+            m.data[3, r, c] = 1.0
+    return r0, c0, r1, c1
+
+
+def test_revisit_again_goes_on_touring_a_map_explored_without_the_goal():
+    """A map explored and walked all over: the plain agent has no revisit point left (it would turn in place
+    for the rest of the episode); with ``revisit_again`` it gets one inside the room, at least 1.5 m from the
+    agent and from every earlier revisit point, and a new round starts once those are used up (never straight
+    back to the last one)."""
+    plain = ANSAgent(AgentConfig(mapper="depth", pose="odometry", perception="none"))
+    plain.reset(0)
+    _explored_room(plain)
+    here = plain.map.spec.world_to_cell(0.0, 0.0)
+    assert plain._revisit_goal(here) is None
+    a = ANSAgent(AgentConfig(mapper="depth", pose="odometry", perception="none", revisit_again=True))
+    a.reset(0)
+    r0, c0, r1, c1 = _explored_room(a)
+    res = a.map.spec.resolution_m
+    points = []
+    for _ in range(12):
+        p = a._revisit_goal(here)
+        assert p is not None and r0 < p[0] < r1 and c0 < p[1] < c1
+        assert math.hypot(p[0] - here[0], p[1] - here[1]) * res >= 1.5
+        if a.revisit_done:
+            assert math.hypot(p[0] - a.revisit_done[-1][0], p[1] - a.revisit_done[-1][1]) * res >= 1.5
+        points.append(p)
+        a.revisit_done.append(p)
+    assert len(set(points)) >= 3  # a tour, not one place

@@ -93,6 +93,8 @@ def test_bad_overrides_name_the_key(assignment, msg):
         ("agent.look_every_m=0", "'agent.look_every_m' = 0.0 must be greater than 0"),
         ("agent.look_min_new_m2=-1", "'agent.look_min_new_m2' = -1.0 must be at least 0"),
         ("agent.frontier.start_distance_scale_m=-2", "must be greater than 0"),
+        ("agent.planner.probe_cells=-1", "'agent.planner.probe_cells' = -1 "),
+        ("agent.switch.past_obstacle_m=11", "'agent.switch.past_obstacle_m' = 11.0 is outside [0, 10]"),
     ],
 )
 def test_check_refuses_out_of_range_values(assignment, msg):

@@ -697,3 +697,90 @@ def test_a_collision_names_the_cell_straight_ahead():
     assert pl.note_motion((30.0, 30.0), math.pi / 2, FORWARD, 0.05) == (30, 28)  # facing -X
     assert pl.note_motion((30.0, 30.0), 0.0, FORWARD, 0.25) is None
     assert pl.note_motion((30.0, 30.0), 0.0, LEFT, 0.0) is None
+
+
+def _bearing_yaw(stg, cell):
+    """The yaw that faces map cell ``stg`` (its centre) from the fractional ``cell`` (forward is -row at yaw 0)."""
+    dr, dc = stg[0] + 0.5 - cell[0], stg[1] + 0.5 - cell[1]
+    return math.atan2(-dc, -dr)
+
+
+def test_no_reverse_turn_goes_forward_instead_of_undoing_the_last_turn():
+    """Heading 7 degrees off the short-term goal (over the 5.5 degree threshold, under one 10 degree turn):
+    the plain planner turns LEFT; with ``no_reverse_turn`` it goes FORWARD when its last action was RIGHT
+    (a turn back), still turns LEFT after a LEFT or a FORWARD, and turns at 12 degrees whatever came before."""
+    cell, goal = (50.5, 30.5), np.array([[10, 24]])
+    stg = planner().plan(empty(), cell, 0.0, goal).short_term_goal
+    want = _bearing_yaw(stg, cell)
+    for err_deg, last, option, expect in (
+        (7, RIGHT, True, FORWARD),
+        (7, RIGHT, False, LEFT),
+        (7, LEFT, True, LEFT),
+        (7, FORWARD, True, LEFT),
+        (7, None, True, LEFT),
+        (12, RIGHT, True, LEFT),
+        (-7, LEFT, True, FORWARD),
+        (-7, RIGHT, True, RIGHT),
+    ):
+        pl = planner(no_reverse_turn=option)
+        if last is not None:
+            pl.note_motion(cell, 0.0, last, 0.25)
+        out = pl.plan(empty(), cell, want - math.radians(err_deg), goal)
+        assert out.short_term_goal == stg
+        assert out.action == expect, (err_deg, last, option)
+
+
+def _sealed_box():
+    ob = empty(60)
+    ob[33:48, 28:49] = 1
+    ob[36:45, 31:46] = 0  # a closed box with walls 3 cells thick around the goal
+    return ob, np.array([[40, 38]])
+
+
+def test_keep_collisions_unreachable_keeps_marks_that_do_not_close_the_way():
+    """A goal the map seals off: forgetting the collision cells does not open it, so with
+    ``keep_collisions_unreachable`` they stay; without it every such plan forgets them."""
+    ob, goal = _sealed_box()
+    for keep in (True, False):
+        pl = planner(keep_collisions_unreachable=keep)
+        pl.collision[5:8, 5:20] = True
+        out = pl.plan(ob, (10.5, 10.5), 0.0, goal)
+        assert not out.reachable
+        assert pl.collision[5:8, 5:20].all() == keep and pl.collision.any() == keep
+    pl = planner(keep_collisions_unreachable=True)  # marks that do close the way are still forgotten
+    ob2 = empty()
+    ob2[30, 1:-1] = 1
+    ob2[30, 25:35] = 0
+    pl.collision[28:33, 24:36] = True
+    assert pl.plan(ob2, (50.5, 30.5), 0.0, np.array([[10, 30]])).reachable and not pl.collision.any()
+
+
+def _room_with_goal_outside():
+    """A closed room (rows 20-40, cols 10-50, walls 2 cells thick) and a goal 8 cells past its top wall."""
+    ob = np.zeros((80, 60), np.float32)
+    ob[18:20, 8:52] = ob[40:42, 8:52] = 1
+    ob[18:42, 8:10] = ob[18:42, 50:52] = 1
+    return ob, np.array([[10, 30]])
+
+
+def test_probe_walks_into_what_seals_off_the_goal_from_the_nearest_cell():
+    """Standing at the room's cell nearest to a goal outside it (the approach finds none nearer), the plain
+    planner turns in place; with ``probe_cells`` covering the wall it plans through it (``probing``, still
+    unreachable) and heads for the goal; a wall beyond ``probe_cells`` keeps it turning. The probe keeps the
+    collision cells (a real wall, once bumped, closes that way)."""
+    ob, goal = _room_with_goal_outside()
+    cell = (23.5, 30.5)  # the first row clear of the top wall's dilation
+    plain = planner((80, 60), dilation_cells=3).plan(ob, cell, 0.0, goal)
+    assert not plain.reachable and plain.action == LEFT and not plain.probing
+    pl = planner((80, 60), dilation_cells=3, probe_cells=10)
+    out = pl.plan(ob, cell, 0.0, goal)
+    assert not out.reachable and out.probing and math.isinf(out.distance_cells) and pl.probes == 1
+    assert out.short_term_goal[0] < 23 and abs(out.short_term_goal[1] - 30) <= 1  # straight up, at the wall
+    assert out.action == FORWARD
+    far = planner((80, 60), dilation_cells=3, probe_cells=3).plan(ob, cell, 0.0, goal)  # the wall is 4-5 cells away
+    assert far.action == LEFT and not far.probing
+    pl = planner((80, 60), dilation_cells=3, probe_cells=10)
+    pl.collision[17:22, 25:36] = True  # bumped into the wall ahead: marks the probe cannot clear
+    pl.collision[15:17, 8:52] = True
+    sealed = pl.plan(ob, cell, 0.0, goal)
+    assert not sealed.probing and pl.collision.any()

@@ -87,6 +87,14 @@ class SwitchConfig:
     """Look before STOP: a view that sees the goal (v > T) farther than ``confirm_distance_m`` moves the
     target to that view's estimate (the goal is near, the estimate was off) instead of rejecting the place,
     at most this many times in a row; 0: such a view does not confirm and the place is judged as above."""
+    probe_max_steps: int = 60
+    """Plans of an episode that walk into what cuts the target off (``planner.probe_cells``) and so do not
+    count towards ``unreachable_steps``; after these the seek gives up as before."""
+    past_obstacle_m: float = 0.0
+    """A sighting's estimate that falls on a mapped obstacle (within the body radius) moves on along the view
+    ray to the first clear cell, at most this far (metres): the goal camera stood where an agent can, and a
+    detector under-ranges a goal seen past furniture (``GoalSwitch.past_obstacle``). 0: estimates stay where
+    the detector put them. ImageNav only (an object estimate lies on the object)."""
     confirm_votes: int = 0
     """Look before STOP: also STOP once this many views of the look (any heading) placed the goal within
     ``confirm_distance_m`` with v >= ``release_ratio`` x T (views of a goal the agent stands at, each just under
@@ -220,6 +228,12 @@ class AgentConfig:
     look_until_step: int | None = None
     """...and only before this step: a long search goes on at full speed (a circle is 360 / turn_angle_deg
     steps of the episode's budget). None: at any step."""
+    revisit_again: bool = False
+    """Once no frontier is left and every explored place lies within 1.5 m of the trajectory (the revisit
+    points of ``ANSAgent._revisit_goal`` used up), go on revisiting: the explored place farthest from the
+    earlier revisit points alone, each with a full circle, starting the round again when those run out too.
+    False: the agent turns in place for the rest of the episode (a map it has fully explored without seeing
+    the goal)."""
     parallel_perception: bool = True
     """Run the goal detector in a second thread while the mapper and the pose work on the same observation
     (both read only the observation; the step's result is the same, bit for bit). Only for detectors that

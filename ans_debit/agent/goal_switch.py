@@ -94,6 +94,7 @@ class GoalSwitch:
         self.fused_w = 0.0
         self.since_support = 0
         self.unreachable = 0
+        self.probed = 0  # plans of this episode that walked into what cut the target off (planner.probe_cells)
         self.belief = GoalBelief(agent.map.spec)
         self.sightings: list[tuple[float, float, float, float, float]] = []  # x, z, heading dx, dz, v
         self.confirm: dict | None = None
@@ -112,6 +113,35 @@ class GoalSwitch:
         hx, hz = agent_to_frame(pose, float(d[2]), float(d[0]))
         self.sightings.append((float(est[0]), float(est[1]), hx - pose.x, hz - pose.z, float(rpev.v)))
         return est
+
+    def past_obstacle(self, pose: Pose2D, est, max_m: float) -> tuple[float, float]:
+        """A goal camera stands where the agent could: an estimate that falls on a mapped obstacle (within the
+        body radius, ``planner.min_dilation_cells``) moves on along the view ray from ``pose`` to the first
+        cell clear of it, at most ``max_m`` farther (a detector under-ranges a goal seen past furniture). An
+        estimate already clear, or with no clear cell within reach, stays where it is."""
+        spec = self.agent.map.spec
+        ob = self.agent.map.blocked > 0.5
+        k = self.agent.config.planner.min_dilation_cells
+        x0, z0 = float(est[0]), float(est[1])
+        dx, dz = x0 - pose.x, z0 - pose.z
+        n = math.hypot(dx, dz)
+        if n < 1e-6:
+            return x0, z0
+
+        def clear(x: float, z: float) -> bool:
+            r, c = spec.world_to_cell(x, z)
+            if not spec.in_bounds(r, c):
+                return True
+            return not ob[max(r - k, 0) : r + k + 1, max(c - k, 0) : c + k + 1].any()
+
+        if clear(x0, z0):
+            return x0, z0
+        step = spec.resolution_m
+        for i in range(1, int(max_m / step) + 1):
+            x, z = x0 + dx / n * step * i, z0 + dz / n * step * i
+            if clear(x, z):
+                return x, z
+        return x0, z0
 
     def _rejected(self, xz) -> bool:
         r = self.agent.config.switch.reject_radius_m
@@ -165,6 +195,8 @@ class GoalSwitch:
         est = self._sighting(pose, rpev)
         if obj is not None:
             est = np.array(obj)
+        elif cfg.past_obstacle_m > 0:
+            est = np.array(self.past_obstacle(pose, est, cfg.past_obstacle_m))
         w = max(rpev.v, 1e-3)
         if self.fused is not None and np.linalg.norm(est - self.fused) > cfg.gate_m:
             w *= 0.1
@@ -364,7 +396,12 @@ class GoalSwitch:
                 return self._look_before_stop(pose)
             self.mode = Mode.STOP
             return STOP
-        self.unreachable = 0 if out.reachable else self.unreachable + 1
+        if out.reachable:
+            self.unreachable = 0
+        elif out.probing and self.probed < cfg.probe_max_steps:  # walking into what closes the way
+            self.probed += 1
+        else:
+            self.unreachable += 1
         stale = self.since_support >= cfg.stale_steps and straight < cfg.stale_radius_m
         if self.unreachable >= cfg.unreachable_steps or stale:
             if cfg.rule == "evidence":  # the belief forgets the place, or its peak would switch straight back

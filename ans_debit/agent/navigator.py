@@ -269,10 +269,22 @@ class ANSAgent:
 
     def _revisit_goal(self, rc) -> tuple[int, int] | None:
         """Once no frontier is left: the explored free cell farthest from every visited cell (and from earlier
-        revisit points), at least 1.5 m away; the agent goes there and turns a full circle."""
+        revisit points), at least 1.5 m away; the agent goes there and turns a full circle. With
+        ``revisit_again``, when none is left: the farthest from the earlier revisit points alone (a new round
+        once those are used up too)."""
+        out = self._revisit_from(rc, trajectory=True)
+        if out is None and self.config.revisit_again:
+            out = self._revisit_from(rc, trajectory=False)
+            if out is None and self.revisit_done:
+                self.revisit_done = self.revisit_done[-1:]  # a new round (not straight back to the last one)
+                out = self._revisit_from(rc, trajectory=False)
+        return out
+
+    def _revisit_from(self, rc, trajectory: bool) -> tuple[int, int] | None:
         res = self.map.spec.resolution_m
         free = (self.map.explored > 0.5) & ~(cv2.dilate((self.map.obstacle > 0.5).astype(np.uint8), disk(4)) > 0)
-        seen = (self.map.data[3] > 0.5).astype(np.uint8)
+        seen = (self.map.data[3] > 0.5).astype(np.uint8) if trajectory else np.zeros(free.shape, np.uint8)
+        seen[rc[0], rc[1]] = 1  # (on the trajectory already; the one cell to keep away from without it)
         for r, c in self.revisit_done:
             seen[r, c] = 1
         d = cv2.distanceTransform((1 - seen).astype(np.uint8), cv2.DIST_L2, 5)

@@ -148,6 +148,12 @@ ADDED_KEYS: dict[str, object] = {
     "agent.look_until_step": None,
     "agent.look_within_m": None,
     "agent.frontier.start_distance_scale_m": None,
+    "agent.planner.no_reverse_turn": False,
+    "agent.planner.probe_cells": 0,
+    "agent.planner.keep_collisions_unreachable": False,
+    "agent.revisit_again": False,
+    "agent.switch.probe_max_steps": 60,
+    "agent.switch.past_obstacle_m": 0.0,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -211,6 +217,8 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.switch.confirm_max_turns": (0, 1000, True, True),
     "agent.switch.confirm_max_refines": (0, 1000, True, True),
     "agent.switch.confirm_votes": (0, 1000, True, True),
+    "agent.switch.probe_max_steps": (0, 100_000, True, True),
+    "agent.switch.past_obstacle_m": (0, 10, True, True),
     "agent.switch.confirm_facing_deg": (0, 180, True, True),
     "agent.switch.confirm_ratio": (0, 1, True, True),
     "agent.switch.reject_radius_m": (0, INF, True, False),
@@ -218,6 +226,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.planner.dilation_cells": (0, 50, True, True),
     "agent.planner.min_dilation_cells": (0, 50, True, True),
     "agent.planner.goal_radius_cells": (0, 100, True, True),
+    "agent.planner.probe_cells": (0, 1000, True, True),
     "agent.planner.collision_threshold_m": (0, 10, True, True),
     "agent.planner.collision_length_cells": (1, 100, True, True),
     "agent.planner.stuck_steps": (1, 100_000, True, True),
