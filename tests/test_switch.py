@@ -296,34 +296,3 @@ def test_probing_plans_do_not_count_as_unreachable_up_to_their_budget():
     b.goal.switch(P0, est(2.0))
     b._plan = lambda cell, yaw, goal_cells: probing._replace(probing=False)
     assert _seek_at(b, P0) == FORWARD and b.unreachable == 1 and b.goal.probed == 0
-
-
-def test_past_obstacle_moves_an_estimate_on_a_mapped_obstacle_along_the_view_ray():
-    """An estimate 2 m ahead that lands inside a mapped block 2.0-2.5 m ahead moves on along the ray to the
-    first cell clear of it by the body radius (2 cells of 5 cm past 2.5 m, a naive scan's answer); with the
-    option off, an estimate already clear, or a block longer than ``past_obstacle_m``, it stays."""
-    a = make(past_obstacle_m=1.0)
-    s = a.map.spec
-    k = a.config.planner.min_dilation_cells
-    r_near, c = s.world_to_cell(0.0, -2.0)
-    r_far, _ = s.world_to_cell(0.0, -2.5)
-    a.map.data[0, r_far : r_near + 1, c - 10 : c + 11] = 1.0  # rows grow with z: -2.5 m is the upper row
-    a.goal.switch(P0, est(2.0))
-    # naive reference: walk the ray cell by cell until the disk of radius k is clear of the block
-    expect = None
-    for i in range(1, 21):
-        z = -2.0 - 0.05 * i
-        r, _ = s.world_to_cell(0.0, z)
-        if not a.map.data[0, r - k : r + k + 1, c - k : c + k + 1].any():
-            expect = z
-            break
-    assert expect is not None and -2.7 < expect < -2.5
-    assert a.fused[0] == pytest.approx(0.0, abs=1e-9) and a.fused[1] == pytest.approx(expect)
-    b = make(past_obstacle_m=1.0)
-    b.goal.switch(P0, est(1.0))  # clear already
-    assert np.allclose(b.fused, [0.0, -1.0])
-    for cfg, fwd in (({"past_obstacle_m": 0.0}, 2.0), ({"past_obstacle_m": 0.3}, 2.0)):
-        d = make(**cfg)
-        d.map.data[0, r_far : r_near + 1, c - 10 : c + 11] = 1.0
-        d.goal.switch(P0, est(fwd))
-        assert np.allclose(d.fused, [0.0, -2.0]), cfg

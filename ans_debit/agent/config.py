@@ -90,11 +90,6 @@ class SwitchConfig:
     probe_max_steps: int = 60
     """Plans of an episode that walk into what cuts the target off (``planner.probe_cells``) and so do not
     count towards ``unreachable_steps``; after these the seek gives up as before."""
-    past_obstacle_m: float = 0.0
-    """A sighting's estimate that falls on a mapped obstacle (within the body radius) moves on along the view
-    ray to the first clear cell, at most this far (metres): the goal camera stood where an agent can, and a
-    detector under-ranges a goal seen past furniture (``GoalSwitch.past_obstacle``). 0: estimates stay where
-    the detector put them. ImageNav only (an object estimate lies on the object)."""
     confirm_votes: int = 0
     """Look before STOP: also STOP once this many views of the look (any heading) placed the goal within
     ``confirm_distance_m`` with v >= ``release_ratio`` x T (views of a goal the agent stands at, each just under

@@ -114,35 +114,6 @@ class GoalSwitch:
         self.sightings.append((float(est[0]), float(est[1]), hx - pose.x, hz - pose.z, float(rpev.v)))
         return est
 
-    def past_obstacle(self, pose: Pose2D, est, max_m: float) -> tuple[float, float]:
-        """A goal camera stands where the agent could: an estimate that falls on a mapped obstacle (within the
-        body radius, ``planner.min_dilation_cells``) moves on along the view ray from ``pose`` to the first
-        cell clear of it, at most ``max_m`` farther (a detector under-ranges a goal seen past furniture). An
-        estimate already clear, or with no clear cell within reach, stays where it is."""
-        spec = self.agent.map.spec
-        ob = self.agent.map.blocked > 0.5
-        k = self.agent.config.planner.min_dilation_cells
-        x0, z0 = float(est[0]), float(est[1])
-        dx, dz = x0 - pose.x, z0 - pose.z
-        n = math.hypot(dx, dz)
-        if n < 1e-6:
-            return x0, z0
-
-        def clear(x: float, z: float) -> bool:
-            r, c = spec.world_to_cell(x, z)
-            if not spec.in_bounds(r, c):
-                return True
-            return not ob[max(r - k, 0) : r + k + 1, max(c - k, 0) : c + k + 1].any()
-
-        if clear(x0, z0):
-            return x0, z0
-        step = spec.resolution_m
-        for i in range(1, int(max_m / step) + 1):
-            x, z = x0 + dx / n * step * i, z0 + dz / n * step * i
-            if clear(x, z):
-                return x, z
-        return x0, z0
-
     def _rejected(self, xz) -> bool:
         r = self.agent.config.switch.reject_radius_m
         return any(math.hypot(xz[0] - x, xz[1] - z) <= r for x, z in self.belief.rejected_points)
@@ -195,8 +166,6 @@ class GoalSwitch:
         est = self._sighting(pose, rpev)
         if obj is not None:
             est = np.array(obj)
-        elif cfg.past_obstacle_m > 0:
-            est = np.array(self.past_obstacle(pose, est, cfg.past_obstacle_m))
         w = max(rpev.v, 1e-3)
         if self.fused is not None and np.linalg.norm(est - self.fused) > cfg.gate_m:
             w *= 0.1

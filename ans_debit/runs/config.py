@@ -153,7 +153,6 @@ ADDED_KEYS: dict[str, object] = {
     "agent.planner.keep_collisions_unreachable": False,
     "agent.revisit_again": False,
     "agent.switch.probe_max_steps": 60,
-    "agent.switch.past_obstacle_m": 0.0,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -218,7 +217,6 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.switch.confirm_max_refines": (0, 1000, True, True),
     "agent.switch.confirm_votes": (0, 1000, True, True),
     "agent.switch.probe_max_steps": (0, 100_000, True, True),
-    "agent.switch.past_obstacle_m": (0, 10, True, True),
     "agent.switch.confirm_facing_deg": (0, 180, True, True),
     "agent.switch.confirm_ratio": (0, 1, True, True),
     "agent.switch.reject_radius_m": (0, INF, True, False),
