@@ -110,6 +110,9 @@ class PlannerOutput(NamedTuple):
     window: tuple[int, int, int, int]
     probing: bool = False
     """Unreachable on the map, and walking into what closes the way (``probe_cells``)."""
+    nearest: bool = False
+    """Unreachable on the map, and no reachable cell lies nearer to the goal than the agent's
+    (``approach_unreachable``): as near as the map lets it come."""
 
 
 def disk(radius: int) -> np.ndarray:
@@ -352,11 +355,12 @@ class FMMPlanner:
                 solved = self._solve_windowed(obstacle, visited, (ar, ac), np.array([near]))
             else:  # as near as the map lets it come: walk into what closes the way (probe_cells), or turn
                 solved = self._probe(obstacle, visited, (ar, ac), goal_cells) if cfg.probe_cells > 0 else None
+            nearest = cfg.approach_unreachable and near is None
             if solved is None:
-                return PlannerOutput(LEFT, (ar, ac), math.inf, False, field, (r0, r1, c0, c1))
+                return PlannerOutput(LEFT, (ar, ac), math.inf, False, field, (r0, r1, c0, c1), False, nearest)
             win, field, trav = solved
             action, stg = self._step(field, trav, win, agent_cell, yaw)
-            return PlannerOutput(action, stg, math.inf, False, field, win, near is None)
+            return PlannerOutput(action, stg, math.inf, False, field, win, near is None, nearest)
         action, stg = self._step(field, trav, win, agent_cell, yaw)
         return PlannerOutput(action, stg, d_agent, True, field, (r0, r1, c0, c1))
 

@@ -686,9 +686,11 @@ def test_an_unreachable_goal_is_approached_to_the_nearest_reachable_cell():
             break
         cell = (out.short_term_goal[0] + 0.5, out.short_term_goal[1] + 0.5)
     assert math.hypot(int(cell[0]) - 40, int(cell[1]) - 38) <= best + 1.5
-    assert out.action == LEFT  # nothing nearer: turn in place
+    assert out.action == LEFT and out.nearest  # nothing nearer: turn in place
+    first = planner(approach_unreachable=True).plan(ob, (10.5, 10.5), 0.0, goal)
+    assert not first.nearest  # far from the box: a nearer cell to head for
     off = planner(approach_unreachable=False).plan(ob, (10.5, 10.5), 0.0, goal)
-    assert off.action == LEFT and off.short_term_goal == (10, 10) and not off.reachable
+    assert off.action == LEFT and off.short_term_goal == (10, 10) and not off.reachable and not off.nearest
 
 
 def test_a_collision_names_the_cell_straight_ahead():
@@ -771,10 +773,10 @@ def test_probe_walks_into_what_seals_off_the_goal_from_the_nearest_cell():
     ob, goal = _room_with_goal_outside()
     cell = (23.5, 30.5)  # the first row clear of the top wall's dilation
     plain = planner((80, 60), dilation_cells=3).plan(ob, cell, 0.0, goal)
-    assert not plain.reachable and plain.action == LEFT and not plain.probing
+    assert not plain.reachable and plain.action == LEFT and not plain.probing and plain.nearest
     pl = planner((80, 60), dilation_cells=3, probe_cells=10)
     out = pl.plan(ob, cell, 0.0, goal)
-    assert not out.reachable and out.probing and math.isinf(out.distance_cells) and pl.probes == 1
+    assert not out.reachable and out.probing and out.nearest and math.isinf(out.distance_cells) and pl.probes == 1
     assert out.short_term_goal[0] < 23 and abs(out.short_term_goal[1] - 30) <= 1  # straight up, at the wall
     assert out.action == FORWARD
     far = planner((80, 60), dilation_cells=3, probe_cells=3).plan(ob, cell, 0.0, goal)  # the wall is 4-5 cells away

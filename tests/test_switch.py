@@ -278,21 +278,48 @@ def test_seeking_passes_the_visited_cells_to_the_planner():
     assert not a.last_plan.reachable
 
 
-def test_probing_plans_do_not_count_as_unreachable_up_to_their_budget():
-    """A plan that walks into what cuts the target off (``PlannerOutput.probing``) leaves the unreachable count
-    alone for ``probe_max_steps`` plans of the episode; then it counts, and the seek gives up as before."""
+def test_approach_plans_that_get_on_do_not_count_as_unreachable_up_to_their_budget():
+    """Unreachable plans that probe (``PlannerOutput.probing``) or bring the agent nearer to the target than it
+    has been leave the unreachable count alone for ``approach_max_steps`` plans of the episode; standing still,
+    or once the budget is spent, they count and the seek gives up as before; with the budget 0 (the default)
+    every one counts."""
     from planning.fmm import FORWARD, PlannerOutput
 
-    a = make(unreachable_steps=3, probe_max_steps=4)
-    a.goal.switch(P0, est(2.0))
     probing = PlannerOutput(FORWARD, (0, 0), math.inf, False, np.zeros((1, 1)), (0, 1, 0, 1), True)
+    a = make(unreachable_steps=3, approach_max_steps=4)
+    a.goal.switch(P0, est(2.0))
     a._plan = lambda cell, yaw, goal_cells: probing
     for k in range(4):
         assert _seek_at(a, P0) == FORWARD and a.unreachable == 0 and a.goal.probed == k + 1
     assert _seek_at(a, P0) == FORWARD and a.unreachable == 1  # the budget spent: counted
     assert _seek_at(a, P0) == FORWARD and a.unreachable == 2
     assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE
-    b = make(unreachable_steps=3, probe_max_steps=4)  # a plain unreachable plan counts at once
+    plain = probing._replace(probing=False)
+    b = make(unreachable_steps=3, approach_max_steps=10)
     b.goal.switch(P0, est(2.0))
-    b._plan = lambda cell, yaw, goal_cells: probing._replace(probing=False)
-    assert _seek_at(b, P0) == FORWARD and b.unreachable == 1 and b.goal.probed == 0
+    b._plan = lambda cell, yaw, goal_cells: plain
+    assert _seek_at(b, P0) == FORWARD and b.unreachable == 0 and b.goal.probed == 1  # the first: nearer than inf
+    for k in range(2):  # standing still: no nearer
+        assert _seek_at(b, P0) == FORWARD and b.unreachable == k + 1
+    for z in (-0.1, -0.2):  # walking towards the target at (0, -2): nearer each time
+        assert _seek_at(b, Pose2D(0.0, z, 0.0)) == FORWARD and b.unreachable == 2
+    assert _seek_at(b, Pose2D(0.0, -0.22, 0.0)) is None and b.mode == Mode.EXPLORE  # 2 cm: not on
+    c = make(unreachable_steps=3)  # the default budget 0: counted at once
+    c.goal.switch(P0, est(2.0))
+    c._plan = lambda cell, yaw, goal_cells: probing
+    assert _seek_at(c, P0) == FORWARD and c.unreachable == 1 and c.goal.probed == 0
+
+
+def test_reach_nearest_m_looks_where_the_map_lets_it_come_no_nearer():
+    """A target the map cuts off, the planner finding no nearer cell (``nearest``): within ``reach_nearest_m``
+    it counts as reached (the paper's agent STOPs); farther, without the flag, or with the option off, not."""
+    from planning.fmm import PlannerOutput
+
+    at = PlannerOutput(LEFT, (0, 0), math.inf, False, np.zeros((1, 1)), (0, 1, 0, 1), False, True)
+    for fwd, nearest, option, stops in ((0.8, True, 1.0, True), (1.2, True, 1.0, False), (0.8, False, 1.0, False),
+                                        (0.8, True, None, False)):  # fmt: skip
+        a = make(reach_nearest_m=option)
+        a.goal.switch(P0, est(fwd))
+        out = at._replace(nearest=nearest)
+        a._plan = lambda cell, yaw, goal_cells, o=out: o
+        assert (_seek_at(a, P0) == STOP) == stops, (fwd, nearest, option)

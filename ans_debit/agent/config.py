@@ -87,9 +87,17 @@ class SwitchConfig:
     """Look before STOP: a view that sees the goal (v > T) farther than ``confirm_distance_m`` moves the
     target to that view's estimate (the goal is near, the estimate was off) instead of rejecting the place,
     at most this many times in a row; 0: such a view does not confirm and the place is judged as above."""
-    probe_max_steps: int = 60
-    """Plans of an episode that walk into what cuts the target off (``planner.probe_cells``) and so do not
-    count towards ``unreachable_steps``; after these the seek gives up as before."""
+    approach_max_steps: int = 0
+    """Plans of an episode towards a target the map cuts off that do not count towards
+    ``unreachable_steps``, because they get on: the agent comes nearer (straight line, 5 cm) to the target
+    than it has been since the seek began, or walks into what closes the way (``planner.probe_cells``).
+    After these every unreachable plan counts again. 0: every unreachable plan counts (an approach that is
+    still closing in is given up after ``unreachable_steps`` plans)."""
+    reach_nearest_m: float | None = None
+    """A target the map cuts off counts as reached (the look before STOP judges it, or STOP) where the
+    planner finds no reachable cell nearer to it (``PlannerOutput.nearest``) and it lies within this
+    straight-line distance (metres; ``confirm_distance_m`` is the look's own reach). None: only within
+    ``stop_distance_m``."""
     confirm_votes: int = 0
     """Look before STOP: also STOP once this many views of the look (any heading) placed the goal within
     ``confirm_distance_m`` with v >= ``release_ratio`` x T (views of a goal the agent stands at, each just under

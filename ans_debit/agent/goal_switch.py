@@ -94,7 +94,8 @@ class GoalSwitch:
         self.fused_w = 0.0
         self.since_support = 0
         self.unreachable = 0
-        self.probed = 0  # plans of this episode that walked into what cut the target off (planner.probe_cells)
+        self.probed = 0  # plans of this episode that approached a target the map cut off (approach_max_steps)
+        self.nearest_m = math.inf  # the nearest the agent came (straight line) to the current seek's target
         self.belief = GoalBelief(agent.map.spec)
         self.sightings: list[tuple[float, float, float, float, float]] = []  # x, z, heading dx, dz, v
         self.confirm: dict | None = None
@@ -141,7 +142,7 @@ class GoalSwitch:
         peak, xz = self.belief.peak()
         level = cfg.evidence_level * max(T, 1e-3)
         if self.mode == Mode.EXPLORE and xz is not None and peak >= level:
-            self.mode, self.fused, self.fused_w = Mode.SEEK, np.array(xz), peak
+            self.mode, self.fused, self.fused_w, self.nearest_m = Mode.SEEK, np.array(xz), peak, math.inf
             if self.switch_step is None:
                 self.switch_step = self.agent.step_i
         elif self.mode == Mode.SEEK:
@@ -175,7 +176,7 @@ class GoalSwitch:
         self.fused_w += w
         self.since_support = 0
         if self.mode == Mode.EXPLORE:
-            self.mode = Mode.SEEK
+            self.mode, self.nearest_m = Mode.SEEK, math.inf
             if self.switch_step is None:
                 self.switch_step = self.agent.step_i
 
@@ -352,6 +353,8 @@ class GoalSwitch:
         straight = math.hypot(pose.x - self.fused[0], pose.z - self.fused[1])
         # reached: by the planner's distance, or (goal inside mapped obstacles) by the straight-line one
         reached = dist_m < cfg.stop_distance_m or straight < (0.5 if out.reachable else 1.0) * cfg.stop_distance_m
+        if cfg.reach_nearest_m is not None and out.nearest and straight <= cfg.reach_nearest_m:
+            reached = True  # as near as the map lets it come, and near enough for the look to judge
         if self.approaching:  # (a bounded walk: a confirmed goal is not given up)
             if reached or not out.reachable or self.approaching > APPROACH_MAX_STEPS:
                 self.mode = Mode.STOP
@@ -367,10 +370,11 @@ class GoalSwitch:
             return STOP
         if out.reachable:
             self.unreachable = 0
-        elif out.probing and self.probed < cfg.probe_max_steps:  # walking into what closes the way
-            self.probed += 1
+        elif self.probed < cfg.approach_max_steps and (out.probing or straight < self.nearest_m - 0.05):
+            self.probed += 1  # an approach to what cuts the target off that gets on: not given up on
         else:
             self.unreachable += 1
+        self.nearest_m = min(self.nearest_m, straight)
         stale = self.since_support >= cfg.stale_steps and straight < cfg.stale_radius_m
         if self.unreachable >= cfg.unreachable_steps or stale:
             if cfg.rule == "evidence":  # the belief forgets the place, or its peak would switch straight back

@@ -152,7 +152,8 @@ ADDED_KEYS: dict[str, object] = {
     "agent.planner.probe_cells": 0,
     "agent.planner.keep_collisions_unreachable": False,
     "agent.revisit_again": False,
-    "agent.switch.probe_max_steps": 60,
+    "agent.switch.approach_max_steps": 0,
+    "agent.switch.reach_nearest_m": None,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -216,7 +217,8 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.switch.confirm_max_turns": (0, 1000, True, True),
     "agent.switch.confirm_max_refines": (0, 1000, True, True),
     "agent.switch.confirm_votes": (0, 1000, True, True),
-    "agent.switch.probe_max_steps": (0, 100_000, True, True),
+    "agent.switch.approach_max_steps": (0, 100_000, True, True),
+    "agent.switch.reach_nearest_m": (0, 10, True, True),
     "agent.switch.confirm_facing_deg": (0, 180, True, True),
     "agent.switch.confirm_ratio": (0, 1, True, True),
     "agent.switch.reject_radius_m": (0, INF, True, False),
