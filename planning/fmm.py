@@ -80,21 +80,25 @@ class PlannerConfig:
     18 -> 20: out of distribution 5 episodes won and 3 lost, on val 2 goals more. Off, the
     agent turns in place, gives up after ``unreachable_steps`` plans and switches straight back at the next
     sighting: where the learned map cuts the goal off, it never leaves its start."""
-    no_reverse_turn: bool = False
+    no_reverse_turn: bool = True
     """A turn that would undo the last one (LEFT after RIGHT, or RIGHT after LEFT) while the heading is within
     one turn of the short-term goal's bearing goes FORWARD instead: with actuation noise and a pose that
     jitters by a fraction of a cell, a bearing between two headings otherwise makes the agent turn back and
-    forth in place for tens of steps."""
-    probe_cells: int = 0
+    forth in place for tens of steps (78 steps an episode, on average, in 16 traced failures of the default
+    pipeline on v1 70,000-). On by default since 2026-12-24, with ``probe_cells``, ``keep_collisions_unreachable``
+    and ``revisit_again`` (docs/generalization.md, "The seek loop, traced"). False: the turns as before."""
+    probe_cells: int = 20
     """A goal the map cuts off, the agent already as near as the map lets it come (``approach_unreachable``
     finds no nearer cell): plan again with the mapped obstacles forgotten within this many cells of the agent,
     so that it walks into what closes the way. A real obstacle stops it and its collision cells (kept, as with
     ``keep_collisions_unreachable``) close that way; an obstacle the learned map saw where there is none is
-    walked through. 0: turn in place until the seek gives up (``switch.unreachable_steps``)."""
-    keep_collisions_unreachable: bool = False
+    walked through. 20 (1 m) by default since 2026-12-24 (docs/generalization.md, "The seek loop, traced"). 0:
+    turn in place until the seek gives up (``switch.unreachable_steps``)."""
+    keep_collisions_unreachable: bool = True
     """A goal still unreachable with the collision cells forgotten is cut off by the map itself, not by them:
     keep them. False: every plan to such a goal forgets every collision, so an approach to the nearest
-    reachable cell (``approach_unreachable``) bumps into the same unmapped obstacle step after step."""
+    reachable cell (``approach_unreachable``) bumps into the same unmapped obstacle step after step. On by default
+    since 2026-12-24 (and always with ``probe_cells``)."""
 
 
 class PlannerOutput(NamedTuple):
@@ -354,7 +358,8 @@ class FMMPlanner:
             if near is not None:
                 solved = self._solve_windowed(obstacle, visited, (ar, ac), np.array([near]))
             else:  # as near as the map lets it come: walk into what closes the way (probe_cells), or turn
-                solved = self._probe(obstacle, visited, (ar, ac), goal_cells) if cfg.probe_cells > 0 else None
+                probe = cfg.probe_cells > 0 and cfg.approach_unreachable  # (without the approach: anywhere)
+                solved = self._probe(obstacle, visited, (ar, ac), goal_cells) if probe else None
             nearest = cfg.approach_unreachable and near is None
             if solved is None:
                 return PlannerOutput(LEFT, (ar, ac), math.inf, False, field, (r0, r1, c0, c1), False, nearest)

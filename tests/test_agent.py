@@ -201,11 +201,12 @@ def test_look_every_m_turns_a_full_circle_after_each_stretch_walked(eps):
     assert not _left_runs(go(None)[0], full)  # without it: no circle on the way
     late = runs[1][0]  # with a step limit before the second circle: only the first one
     assert [s for s, _ in _left_runs(go(1.0, until=late)[0], full)] == [runs[0][0]]
-    far = max(math.dist(where[s], where[0]) for s, _ in runs)
-    assert far > 1.0
-    acts_w, where_w, _ = go(1.0, within=0.5 * far)  # near the start only
+    dists = [math.dist(where[s], where[0]) for s, _ in runs]
+    lim = min(dists) + 0.05  # the nearest circle's distance from the start: circles beyond it are left out
+    assert max(dists) > lim + 0.25, dists
+    acts_w, where_w, _ = go(1.0, within=lim)  # near the start only
     near = [math.dist(where_w[s], where_w[0]) for s, _ in _left_runs(acts_w, full)]
-    assert near and max(near) <= 0.5 * far + 0.05
+    assert near and max(near) <= lim + 0.05, (near, lim)
 
 
 def test_circle_gain_counts_the_unseen_ground_in_sight():
@@ -267,7 +268,7 @@ def test_revisit_again_goes_on_touring_a_map_explored_without_the_goal():
     for the rest of the episode); with ``revisit_again`` it gets one inside the room, at least 1.5 m from the
     agent and from every earlier revisit point, and a new round starts once those are used up (never straight
     back to the last one)."""
-    plain = ANSAgent(AgentConfig(mapper="depth", pose="odometry", perception="none"))
+    plain = ANSAgent(AgentConfig(mapper="depth", pose="odometry", perception="none", revisit_again=False))
     plain.reset(0)
     _explored_room(plain)
     here = plain.map.spec.world_to_cell(0.0, 0.0)

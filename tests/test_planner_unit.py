@@ -673,7 +673,7 @@ def test_an_unreachable_goal_is_approached_to_the_nearest_reachable_cell():
     ob[33:48, 28:49] = 1
     ob[36:45, 31:46] = 0  # a closed box with walls 3 cells thick (the agent's forced-free block cannot bridge it)
     goal = np.array([[40, 38]])
-    pl = planner(approach_unreachable=True)
+    pl = planner(approach_unreachable=True, probe_cells=0)  # the approach alone (no probe at the nearest cell)
     cell = (10.5, 10.5)
     trav = pl.traversible(ob, None, (10, 10))
     reach = _bfs_reachable(trav, (10, 10))
@@ -687,7 +687,7 @@ def test_an_unreachable_goal_is_approached_to_the_nearest_reachable_cell():
         cell = (out.short_term_goal[0] + 0.5, out.short_term_goal[1] + 0.5)
     assert math.hypot(int(cell[0]) - 40, int(cell[1]) - 38) <= best + 1.5
     assert out.action == LEFT and out.nearest  # nothing nearer: turn in place
-    first = planner(approach_unreachable=True).plan(ob, (10.5, 10.5), 0.0, goal)
+    first = planner(approach_unreachable=True, probe_cells=0).plan(ob, (10.5, 10.5), 0.0, goal)
     assert not first.nearest  # far from the box: a nearer cell to head for
     off = planner(approach_unreachable=False).plan(ob, (10.5, 10.5), 0.0, goal)
     assert off.action == LEFT and off.short_term_goal == (10, 10) and not off.reachable and not off.nearest
@@ -744,7 +744,7 @@ def test_keep_collisions_unreachable_keeps_marks_that_do_not_close_the_way():
     ``keep_collisions_unreachable`` they stay; without it every such plan forgets them."""
     ob, goal = _sealed_box()
     for keep in (True, False):
-        pl = planner(keep_collisions_unreachable=keep)
+        pl = planner(keep_collisions_unreachable=keep, probe_cells=0)  # (a probe keeps them in any case)
         pl.collision[5:8, 5:20] = True
         out = pl.plan(ob, (10.5, 10.5), 0.0, goal)
         assert not out.reachable
@@ -772,7 +772,7 @@ def test_probe_walks_into_what_seals_off_the_goal_from_the_nearest_cell():
     collision cells (a real wall, once bumped, closes that way)."""
     ob, goal = _room_with_goal_outside()
     cell = (23.5, 30.5)  # the first row clear of the top wall's dilation
-    plain = planner((80, 60), dilation_cells=3).plan(ob, cell, 0.0, goal)
+    plain = planner((80, 60), dilation_cells=3, probe_cells=0).plan(ob, cell, 0.0, goal)
     assert not plain.reachable and plain.action == LEFT and not plain.probing and plain.nearest
     pl = planner((80, 60), dilation_cells=3, probe_cells=10)
     out = pl.plan(ob, cell, 0.0, goal)

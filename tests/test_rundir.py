@@ -168,19 +168,9 @@ def test_a_run_written_before_a_setting_existed_resumes_with_its_old_value(full_
     code, _, err = call(capsys, "run", "--episodes", "3", *BASE, "--out", run, "--resume")
     assert_one_line_error(code, err, 'is "<missing>" there')
     assert any(f'{k} is "<missing>" there' in err for k in changed), err
-    # given the old value of one, it names the other
-    code, _, err = call(
-        capsys,
-        "run",
-        "--episodes",
-        "3",
-        *BASE,
-        "--set",
-        "agent.planner.approach_unreachable=false",
-        "--out",
-        run,
-        "--resume",
-    )
+    # given the old values of all the others, it names the one left
+    others = [a for k in changed if k != "agent.map.fusion" for a in ("--set", f"{k}={ADDED_KEYS[k]}")]
+    code, _, err = call(capsys, "run", "--episodes", "3", *BASE, *others, "--out", run, "--resume")
     assert_one_line_error(code, err, 'agent.map.fusion is "<missing>" there, "logodds" now')
     assert snapshot(run) == before
     old = [a for k in changed for a in ("--set", f"{k}={ADDED_KEYS[k]}")]

@@ -231,12 +231,13 @@ class AgentConfig:
     look_until_step: int | None = None
     """...and only before this step: a long search goes on at full speed (a circle is 360 / turn_angle_deg
     steps of the episode's budget). None: at any step."""
-    revisit_again: bool = False
+    revisit_again: bool = True
     """Once no frontier is left and every explored place lies within 1.5 m of the trajectory (the revisit
     points of ``ANSAgent._revisit_goal`` used up), go on revisiting: the explored place farthest from the
     earlier revisit points alone, each with a full circle, starting the round again when those run out too.
-    False: the agent turns in place for the rest of the episode (a map it has fully explored without seeing
-    the goal)."""
+    On by default since 2026-12-24 (two of 16 traced failures on v1 70,000- had turned in place for 515 and 562
+    of their 1,000 steps; docs/generalization.md). False: the agent turns in place for the rest of the episode
+    (a map it has fully explored without seeing the goal)."""
     parallel_perception: bool = True
     """Run the goal detector in a second thread while the mapper and the pose work on the same observation
     (both read only the observation; the step's result is the same, bit for bit). Only for detectors that
