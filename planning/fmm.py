@@ -177,12 +177,14 @@ class FMMPlanner:
         self._tried_forward = False
         self.replans = 0
         self.window_fallbacks = 0
-        self.probes = 0
-        self._last_action = None  # the last action taken (note_motion), for no_reverse_turn
-        self.reverse_turns_skipped = 0
         """Plans solved on the whole map because no window was enough."""
         self.solves = 0
         """Fast-marching solves so far (a plan takes one, or two when its window had to grow, or more)."""
+        self.probes = 0
+        """Plans that walked into what sealed the goal off (``probe_cells``)."""
+        self.reverse_turns_skipped = 0
+        """Turns back that ``no_reverse_turn`` replaced by FORWARD."""
+        self._last_action = None  # the last action taken (note_motion), for no_reverse_turn
 
     def grow(self, top: int, left: int, shape: tuple[int, int]) -> None:
         """Follow a map that grew by ``top`` rows and ``left`` columns at its start, to ``shape``."""
