@@ -182,8 +182,6 @@ class FMMPlanner:
         """Fast-marching solves so far (a plan takes one, or two when its window had to grow, or more)."""
         self.probes = 0
         """Plans that walked into what sealed the goal off (``probe_cells``)."""
-        self.reverse_turns_skipped = 0
-        """Turns back that ``no_reverse_turn`` replaced by FORWARD."""
         self._last_action = None  # the last action taken (note_motion), for no_reverse_turn
 
     def grow(self, top: int, left: int, shape: tuple[int, int]) -> None:
@@ -439,11 +437,9 @@ class FMMPlanner:
             # a little over half a turn, so that an error of exactly half a turn cannot flip-flop
             half = 0.55 * math.radians(self.turn_angle_deg)
             action = LEFT if err > half else RIGHT if err < -half else FORWARD
-            back = {LEFT: RIGHT, RIGHT: LEFT}.get(action)
-            if cfg.no_reverse_turn and back is not None and self._last_action == back:
-                if abs(err) < math.radians(self.turn_angle_deg):  # the last turn overshot: as near as a turn gets
-                    action = FORWARD
-                    self.reverse_turns_skipped += 1
+            undoes = (action, self._last_action) in ((LEFT, RIGHT), (RIGHT, LEFT))
+            if cfg.no_reverse_turn and undoes and abs(err) < math.radians(self.turn_angle_deg):
+                action = FORWARD  # the last turn overshot: as near as a turn gets
         return action, (stg[0] + r0, stg[1] + c0)
 
     @staticmethod
