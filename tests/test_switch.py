@@ -286,7 +286,7 @@ def test_approach_plans_that_get_on_do_not_count_as_unreachable_up_to_their_budg
     from planning.fmm import FORWARD, PlannerOutput
 
     probing = PlannerOutput(FORWARD, (0, 0), math.inf, False, np.zeros((1, 1)), (0, 1, 0, 1), True)
-    a = make(unreachable_steps=3, approach_max_steps=4)
+    a = make(unreachable_steps=3, approach_max_steps=4, probe_max_steps=0)
     a.goal.switch(P0, est(2.0))
     a._plan = lambda cell, yaw, goal_cells: probing
     for k in range(4):
@@ -295,7 +295,7 @@ def test_approach_plans_that_get_on_do_not_count_as_unreachable_up_to_their_budg
     assert _seek_at(a, P0) == FORWARD and a.unreachable == 2
     assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE
     plain = probing._replace(probing=False)
-    b = make(unreachable_steps=3, approach_max_steps=10)
+    b = make(unreachable_steps=3, approach_max_steps=10, probe_max_steps=0)
     b.goal.switch(P0, est(2.0))
     b._plan = lambda cell, yaw, goal_cells: plain
     assert _seek_at(b, P0) == FORWARD and b.unreachable == 0 and b.goal.probed == 1  # the first: nearer than inf
@@ -304,10 +304,34 @@ def test_approach_plans_that_get_on_do_not_count_as_unreachable_up_to_their_budg
     for z in (-0.1, -0.2):  # walking towards the target at (0, -2): nearer each time
         assert _seek_at(b, Pose2D(0.0, z, 0.0)) == FORWARD and b.unreachable == 2
     assert _seek_at(b, Pose2D(0.0, -0.22, 0.0)) is None and b.mode == Mode.EXPLORE  # 2 cm: not on
-    c = make(unreachable_steps=3)  # the default budget 0: counted at once
+    c = make(unreachable_steps=3, probe_max_steps=0)  # the default budget 0: counted at once
     c.goal.switch(P0, est(2.0))
     c._plan = lambda cell, yaw, goal_cells: probing
     assert _seek_at(c, P0) == FORWARD and c.unreachable == 1 and c.goal.probed == 0
+
+
+def test_probing_plans_do_not_count_as_unreachable_up_to_their_own_budget():
+    """Unreachable plans that probe leave the unreachable count alone for ``probe_max_steps`` plans of the
+    episode (across seeks: the budget is the episode's), then count; a plain unreachable plan counts at once;
+    with the budget 0 a probing plan counts too."""
+    from planning.fmm import FORWARD, PlannerOutput
+
+    probing = PlannerOutput(FORWARD, (0, 0), math.inf, False, np.zeros((1, 1)), (0, 1, 0, 1), True)
+    a = make(unreachable_steps=3, probe_max_steps=3)
+    a.goal.switch(P0, est(2.0))
+    a._plan = lambda cell, yaw, goal_cells: probing
+    for k in range(3):
+        assert _seek_at(a, P0) == FORWARD and a.unreachable == 0 and a.goal.probe_plans == k + 1
+    assert _seek_at(a, P0) == FORWARD and a.unreachable == 1  # spent: counted
+    assert a.goal.probed == 0  # (approach_max_steps 0: its own counter untouched)
+    b = make(unreachable_steps=3, probe_max_steps=3)
+    b.goal.switch(P0, est(2.0))
+    b._plan = lambda cell, yaw, goal_cells: probing._replace(probing=False)
+    assert _seek_at(b, P0) == FORWARD and b.unreachable == 1 and b.goal.probe_plans == 0
+    c = make(unreachable_steps=3, probe_max_steps=0)
+    c.goal.switch(P0, est(2.0))
+    c._plan = lambda cell, yaw, goal_cells: probing
+    assert _seek_at(c, P0) == FORWARD and c.unreachable == 1
 
 
 def test_reach_nearest_m_looks_where_the_map_lets_it_come_no_nearer():

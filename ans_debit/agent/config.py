@@ -78,7 +78,9 @@ class SwitchConfig:
     confirm_approach: bool = False
     """Look before STOP: a confirming view that places the goal farther than ``stop_distance_m`` sends the
     agent to that view's estimate first, where it STOPs without another look (at once if the planner finds
-    no way there). False: STOP where the confirming view was seen."""
+    no way there, after at most ``goal_switch.APPROACH_MAX_STEPS`` steps). False (the default): STOP where the
+    confirming view was seen. Against the default of 2026-12-25, paired on 338 episodes of eight sets, it won
+    one goal and lost one, and cost SPL up to 0.014 (docs/generalization.md)."""
     confirm_max_turns: int = 18
     """At most this many turns to face the goal's heading before judging the view."""
     reject_radius_m: float = 1.0
@@ -87,6 +89,11 @@ class SwitchConfig:
     """Look before STOP: a view that sees the goal (v > T) farther than ``confirm_distance_m`` moves the
     target to that view's estimate (the goal is near, the estimate was off) instead of rejecting the place,
     at most this many times in a row; 0: such a view does not confirm and the place is judged as above."""
+    probe_max_steps: int = 0
+    """Plans of an episode that probe (``planner.probe_cells``: standing as near as the map lets it come, the
+    agent walks into what cuts the target off) that do not count towards ``unreachable_steps``; after these
+    a probing plan counts like any unreachable one. 0 (the default): every probing plan counts. The seek-loop
+    A/B of docs/generalization.md ran with 60; paired against 0 on 168 episodes it won 2 goals and lost 1."""
     approach_max_steps: int = 0
     """Plans of an episode towards a target the map cuts off that do not count towards
     ``unreachable_steps``, because they get on: the agent comes nearer (straight line, 5 cm) to the target

@@ -94,6 +94,7 @@ class GoalSwitch:
         self.fused_w = 0.0
         self.since_support = 0
         self.unreachable = 0
+        self.probe_plans = 0  # plans of this episode that probed, not counted as unreachable (probe_max_steps)
         self.probed = 0  # plans of this episode that approached a target the map cut off (approach_max_steps)
         self.nearest_m = math.inf  # the nearest the agent came (straight line) to the current seek's target
         self.belief = GoalBelief(agent.map.spec)
@@ -370,6 +371,8 @@ class GoalSwitch:
             return STOP
         if out.reachable:
             self.unreachable = 0
+        elif out.probing and self.probe_plans < cfg.probe_max_steps:  # walking into what closes the way
+            self.probe_plans += 1
         elif self.probed < cfg.approach_max_steps and (out.probing or straight < self.nearest_m - 0.05):
             self.probed += 1  # an approach to what cuts the target off that gets on: not given up on
         else:
