@@ -324,6 +324,10 @@ def test_probing_plans_do_not_count_as_unreachable_up_to_their_own_budget():
         assert _seek_at(a, P0) == FORWARD and a.unreachable == 0 and a.goal.probe_plans == k + 1
     assert _seek_at(a, P0) == FORWARD and a.unreachable == 1  # spent: counted
     assert a.goal.probed == 0  # (approach_max_steps 0: its own counter untouched)
+    assert _seek_at(a, P0) == FORWARD and a.unreachable == 2
+    assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE  # given up
+    a.goal.switch(P0, est(1.5))  # a new seek in the same episode: the budget is not renewed
+    assert _seek_at(a, P0) == FORWARD and a.unreachable == 1 and a.goal.probe_plans == 3
     b = make(unreachable_steps=3, probe_max_steps=3)
     b.goal.switch(P0, est(2.0))
     b._plan = lambda cell, yaw, goal_cells: probing._replace(probing=False)
