@@ -96,6 +96,7 @@ def test_bad_overrides_name_the_key(assignment, msg):
         ("agent.planner.probe_cells=-1", "'agent.planner.probe_cells' = -1 "),
         ("agent.switch.approach_max_steps=-1", "'agent.switch.approach_max_steps' = -1 "),
         ("agent.switch.probe_max_steps=-2", "'agent.switch.probe_max_steps' = -2 "),
+        ("agent.switch.reject_for_steps=-1", "'agent.switch.reject_for_steps' = -1 "),
     ],
 )
 def test_check_refuses_out_of_range_values(assignment, msg):

@@ -106,6 +106,26 @@ def test_by_default_the_agent_looks_before_it_stops():
     assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE and len(a.belief.rejected_points) == 1
 
 
+@pytest.mark.parametrize("keep", [0, 50])
+def test_a_rejected_place_hides_its_sightings_for_reject_for_steps_then_switches_again(keep):
+    """The look rejects the place it arrived at (no view confirms): sightings of it no longer switch the agent,
+    for ``reject_for_steps`` steps (0: for the rest of the episode); a place elsewhere still does."""
+    a = make(confirm_stop=True, reject_for_steps=keep)
+    a.goal.switch(P0, est(0.3))
+    assert _seek_at(a, P0) is None and a.mode == Mode.EXPLORE and a.goal.rejected_steps == [a.step_i]
+    a.step_i += 49
+    a.goal.switch(P0, est(0.4))  # within reject_radius_m of it: hidden
+    assert a.mode == Mode.EXPLORE
+    a.step_i += 1
+    a.goal.switch(P0, est(0.4))  # 50 steps on: hidden only for good
+    assert a.mode == (Mode.EXPLORE if keep == 0 else Mode.SEEK)
+    b = make(confirm_stop=True, reject_for_steps=keep)
+    b.goal.switch(P0, est(0.3))
+    _seek_at(b, P0)
+    b.goal.switch(P0, est(2.5))  # 2.2 m from the rejected place: seen at once
+    assert b.mode == Mode.SEEK
+
+
 def _look_with(votes: int, v: float, dist: float, turns: int = 6):
     """Arrived at an estimate 0.3 m ahead whose goal camera faces the other way (the look turns ``turns`` times
     before it judges), every view of the look placing the goal ``dist`` ahead with ``v``: the actions."""

@@ -84,7 +84,11 @@ class SwitchConfig:
     confirm_max_turns: int = 18
     """At most this many turns to face the goal's heading before judging the view."""
     reject_radius_m: float = 1.0
-    """A rejected place: no estimate within this of it counts again (metres)."""
+    """A rejected place: no estimate within this of it counts again (metres)..."""
+    reject_for_steps: int = 0
+    """...for this many steps after the look rejected it (the ``first`` rule: then sightings of it switch the
+    agent back, for another look); 0: for the rest of the episode. The look rejects goals the agent stands at
+    as well as false places (docs/generalization.md)."""
     confirm_max_refines: int = 3
     """Look before STOP: a view that sees the goal (v > T) farther than ``confirm_distance_m`` moves the
     target to that view's estimate (the goal is near, the estimate was off) instead of rejecting the place,

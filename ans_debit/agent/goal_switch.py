@@ -101,6 +101,7 @@ class GoalSwitch:
         self.sightings: list[tuple[float, float, float, float, float]] = []  # x, z, heading dx, dz, v
         self.confirm: dict | None = None
         self.rejections = 0
+        self.rejected_steps: list[int] = []  # the step of each of belief.rejected_points (reject_for_steps)
         self.refines = 0  # refinements in a row of the look before STOP (reset by a rejection)
         self.approaching = 0  # confirmed: steps walked so far to the confirming view's estimate (confirm_approach)
         self.object_sightings: list[tuple[ObjectSighting, float]] = []  # fused into the object estimate, weights
@@ -117,8 +118,12 @@ class GoalSwitch:
         return est
 
     def _rejected(self, xz) -> bool:
-        r = self.agent.config.switch.reject_radius_m
-        return any(math.hypot(xz[0] - x, xz[1] - z) <= r for x, z in self.belief.rejected_points)
+        cfg = self.agent.config.switch
+        now, r, k = self.agent.step_i, cfg.reject_radius_m, cfg.reject_for_steps
+        return any(
+            math.hypot(xz[0] - x, xz[1] - z) <= r and (not k or now - at < k)
+            for (x, z), at in zip(self.belief.rejected_points, self.rejected_steps)
+        )
 
     def evidence(self, pose: Pose2D, rpev: RPEV, seen: np.ndarray) -> None:
         """The evidence rule (``ans_debit.agent.belief``): update the goal belief, switch on its peak."""
@@ -302,6 +307,7 @@ class GoalSwitch:
             self.mode = Mode.STOP
             return STOP
         self.belief.reject(float(c["target"][0]), float(c["target"][1]), cfg.reject_radius_m)
+        self.rejected_steps.append(self.agent.step_i)
         self.rejections += 1
         self.refines = 0
         self.confirm, self.mode, self.fused, self.fused_w = None, Mode.EXPLORE, None, 0.0
