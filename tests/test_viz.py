@@ -312,6 +312,32 @@ def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path)
     assert sum("place rejected at" in e for e in events) == run["rejected_places"]
 
 
+def test_a_rejected_place_turns_light_brown_once_its_reject_for_steps_have_passed(tmp_path):
+    """The ``first`` rule with ``reject_for_steps`` 15: every arrival is rejected (an impossible confirming
+    distance); 15 steps after a rejection its mark turns from brown to light brown, relabelled, with an event."""
+    flags = ["--max-steps", "150", "--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--threshold", "0.2"]
+    sets = ["--set", "agent.switch.confirm_stop=true", "--set", "agent.switch.confirm_distance_m=0.001"]
+    sets += ["--set", "agent.switch.confirm_ratio=1", "--set", "agent.switch.reject_for_steps=15"]
+    rec = _record(tmp_path, *flags, *sets)
+    run = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()][0]
+    rows = _rows(rec / "episode-000.rrd")
+    assert run["rejected_places"] >= 1
+    brown, light = (int.from_bytes(bytes([*PALETTE[k], 255]), "big") for k in ("rejected", "rejected_expired"))
+    marks = [(step, r) for step, r in rows.get("/map/rejected", []) if r.get("Points2D:positions") is not None]
+    events = [r["TextLog:text"][0] for s, r in rows.get("/log/episode", []) if r.get("TextLog:text") is not None]
+    rejected = [int(e.split()[0]) for e in events if "place rejected at" in e and "hidden for" not in e]
+    expired = [int(e.split()[0]) for e in events if "hidden for 15 steps: a sighting there switches again" in e]
+    # hidden for the 15 acts from the one that rejected it: the rejection's event follows that act, the
+    # expiry's precedes the 15th act after it
+    assert rejected and expired[0] == rejected[0] + 14, events
+    assert len(expired) <= len(rejected)  # once per place
+    first = [r for step, r in marks if step is not None and step < expired[0]]
+    after = [r for step, r in marks if step is not None and step >= expired[0]]
+    assert first and first[-1]["Points2D:colors"] == [brown] and first[-1]["Points2D:labels"] == ["rejected"]
+    assert after[0]["Points2D:colors"][0] == light
+    assert after[0]["Points2D:labels"][0] == "rejected, may be looked at again"
+
+
 def test_an_instance_imagenav_recording_shows_the_goal_object_and_the_object_estimate(tmp_path):
     """Instance-ImageNav: the goal object's true footprint is a closed dark-green outline on both maps and a
     box in the world, the goal camera keeps its own marker, and the estimate is labelled the object's."""

@@ -29,6 +29,7 @@ PALETTE: dict[str, tuple[int, int, int]] = {
     "goal": (20, 170, 60),
     "goal_estimate": (250, 215, 0),
     "rejected": (140, 70, 20),
+    "rejected_expired": (180, 150, 120),
     "believed_path": (40, 90, 230),
     "goal_object": (0, 100, 0),
 }
@@ -38,7 +39,7 @@ LEGEND = (
     "**map colours**: unknown grey, free cream, obstacle black, visited blue, frontier magenta; "
     "trajectory light red, agent dark red, planned path cyan, long-term goal orange, goal estimate yellow (the "
     "evidence rule's goal belief yellow iso-lines at a quarter, half and three quarters of its peak, rejected "
-    "places brown), true goal green (Instance-ImageNav: the goal camera; the goal object's true footprint a "
+    "places brown, light brown once `agent.switch.reject_for_steps` has passed), true goal green (Instance-ImageNav: the goal camera; the goal object's true footprint a "
     "dark green outline, the object estimate yellow); on the true map the believed path is blue"
 )
 """The palette in words, for the recording's episode panel."""

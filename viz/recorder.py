@@ -244,6 +244,7 @@ class RerunRecorder:
         self.belief_logged = False
         self.rejected_logged = None
         self.rejected_count = 0
+        self.rejected_hiding: list[bool] = []  # per rejected place: still hiding its sightings (reject_for_steps)
         self.true_key = None
         self.true_grid = None
         self.true_traj: list = []
@@ -594,20 +595,29 @@ class RerunRecorder:
                 f"place rejected at x {x:.1f}, z {z:.1f} m: the look before STOP did not confirm the goal", "WARN"
             )
         self.rejected_count = len(pts)
+        goal = getattr(agent, "goal", None)
+        hiding = goal.rejected_hiding() if hasattr(goal, "rejected_hiding") else [True] * len(pts)
+        for (x, z), was, now in zip(pts, self.rejected_hiding, hiding):
+            if was and not now:
+                self._event(
+                    f"place rejected at x {x:.1f}, z {z:.1f} m hidden for "
+                    f"{agent.config.switch.reject_for_steps} steps: a sighting there switches again"
+                )
+        self.rejected_hiding = hiding
         # in crop pixels: logged again when the crop moves too, or the marks would drift off their places
-        if pts and (len(pts), r0, c0) != self.rejected_logged:
+        if pts and (tuple(hiding), r0, c0) != self.rejected_logged:
             spec, res = agent.map.spec, agent.map.spec.resolution_m
             rec.log(
                 "map/rejected",
                 rr.Points2D(
                     [[(x - spec.origin_x) / res - c0, (z - spec.origin_z) / res - r0] for x, z in pts],
-                    colors=[PALETTE["rejected"]],
+                    colors=[PALETTE["rejected" if h else "rejected_expired"] for h in hiding],
                     radii=rr.Radius.ui_points(6.0),
-                    labels=["rejected"] * len(pts),
+                    labels=["rejected" if h else "rejected, may be looked at again" for h in hiding],
                     draw_order=29,
                 ),
             )
-            self.rejected_logged = (len(pts), r0, c0)
+            self.rejected_logged = (tuple(hiding), r0, c0)
 
     def _log_tiles(self, classes: np.ndarray, spec, window, t: int) -> None:
         """The map inside ``window`` as tiles on the map's own grid of t cells (``map/tiles/rRRRcCCC``, each

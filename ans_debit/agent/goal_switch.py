@@ -117,12 +117,19 @@ class GoalSwitch:
         self.sightings.append((float(est[0]), float(est[1]), hx - pose.x, hz - pose.z, float(rpev.v)))
         return est
 
-    def _rejected(self, xz) -> bool:
+    def rejected_hiding(self) -> list[bool]:
+        """For each of ``belief.rejected_points``: whether it still hides its sightings. Under the ``first``
+        rule a place hides them for ``reject_for_steps`` steps after its rejection (0: for good); the evidence
+        rule's belief forgets a rejected place for good."""
         cfg = self.agent.config.switch
-        now, r, k = self.agent.step_i, cfg.reject_radius_m, cfg.reject_for_steps
+        k = cfg.reject_for_steps if cfg.rule == "first" else 0
+        return [not k or self.agent.step_i - at < k for at in self.rejected_steps]
+
+    def _rejected(self, xz) -> bool:
+        r = self.agent.config.switch.reject_radius_m
         return any(
-            math.hypot(xz[0] - x, xz[1] - z) <= r and (not k or now - at < k)
-            for (x, z), at in zip(self.belief.rejected_points, self.rejected_steps)
+            hiding and math.hypot(xz[0] - x, xz[1] - z) <= r
+            for (x, z), hiding in zip(self.belief.rejected_points, self.rejected_hiding())
         )
 
     def evidence(self, pose: Pose2D, rpev: RPEV, seen: np.ndarray) -> None:
