@@ -39,8 +39,9 @@ LEGEND = (
     "**map colours**: unknown grey, free cream, obstacle black, visited blue, frontier magenta; "
     "trajectory light red, agent dark red, planned path cyan, long-term goal orange, goal estimate yellow (the "
     "evidence rule's goal belief yellow iso-lines at a quarter, half and three quarters of its peak, rejected "
-    "places brown, light brown once `agent.switch.reject_for_steps` has passed), true goal green (Instance-ImageNav: the goal camera; the goal object's true footprint a "
-    "dark green outline, the object estimate yellow); on the true map the believed path is blue"
+    "places brown, light brown once `agent.switch.reject_for_steps` has passed), true goal green "
+    "(Instance-ImageNav: the goal camera; the goal object's true footprint a dark green outline, the object "
+    "estimate yellow); on the true map the believed path is blue"
 )
 """The palette in words, for the recording's episode panel."""
 
