@@ -85,10 +85,12 @@ class SwitchConfig:
     """At most this many turns to face the goal's heading before judging the view."""
     reject_radius_m: float = 1.0
     """A rejected place: no estimate within this of it counts again (metres)..."""
-    reject_for_steps: int = 0
+    reject_for_steps: int = 300
     """...for this many steps after the look rejected it (the ``first`` rule: then sightings of it switch the
-    agent back, for another look); 0: for the rest of the episode. The look rejects goals the agent stands at
-    as well as false places (docs/generalization.md)."""
+    agent back, for another look); 0: for the rest of the episode (the default until 2026-12-25). The look
+    rejects goals the agent stands at as well as false places; against 0, paired on 268 episodes of eight
+    sets, 300 won 13 goals and lost none, and left the oracle twins' 168 episodes as they were
+    (docs/generalization.md)."""
     confirm_max_refines: int = 3
     """Look before STOP: a view that sees the goal (v > T) farther than ``confirm_distance_m`` moves the
     target to that view's estimate (the goal is near, the estimate was off) instead of rejecting the place,
