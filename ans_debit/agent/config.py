@@ -83,13 +83,6 @@ class SwitchConfig:
     one goal and lost one, and cost SPL up to 0.014 (docs/generalization.md)."""
     confirm_max_turns: int = 18
     """At most this many turns to face the goal's heading before judging the view."""
-    spin_best: bool = False
-    """The ``first`` rule: the initial spin's views do not switch as they come; at its last view the one with
-    the highest v switches if v > T (the spin costs no path length). Out of the training world the detector's
-    v on views without the goal rises (on the Willow floor plan a quarter of them pass T = 0.5, in the artist
-    room half, on val 1%) while its ranking holds, so the first view over T is often a false one and the best
-    of the spin a true one (docs/generalization.md, "The start spin's best view"). False (the default): the
-    first view of the spin with v > T switches."""
     reject_radius_m: float = 1.0
     """A rejected place: no estimate within this of it counts again (metres)..."""
     reject_for_steps: int = 300

@@ -102,7 +102,6 @@ class GoalSwitch:
         self.confirm: dict | None = None
         self.rejections = 0
         self.rejected_steps: list[int] = []  # the step of each of belief.rejected_points (reject_for_steps)
-        self.spin_views: list[tuple[Pose2D, RPEV]] = []  # the initial spin's views so far (spin_best)
         self.refines = 0  # refinements in a row of the look before STOP (reset by a rejection)
         self.approaching = 0  # confirmed: steps walked so far to the confirming view's estimate (confirm_approach)
         self.object_sightings: list[tuple[ObjectSighting, float]] = []  # fused into the object estimate, weights
@@ -164,22 +163,6 @@ class GoalSwitch:
                 self.mode, self.fused, self.fused_w = Mode.EXPLORE, None, 0.0
             else:
                 self.fused, self.fused_w = np.array(xz), peak
-
-    def hold_spin_view(self, pose: Pose2D, rpev: RPEV) -> bool:
-        """``spin_best``: while the initial spin turns (exploring, no switch yet) hold this view instead of
-        switching on it; at the spin's last view switch on the held view with the highest v (``switch``
-        compares it with T, at the pose it was seen from). True when the view was held."""
-        a = self.agent
-        if not (a.config.switch.spin_best and a.config.initial_spin and self.mode == Mode.EXPLORE):
-            return False
-        if self.switch_step is not None or a.step_i >= a.full_turn_steps:
-            return False
-        self.spin_views.append((pose, rpev))
-        if a.step_i == a.full_turn_steps - 1:
-            best = max(self.spin_views, key=lambda view: float(view[1].v))
-            self.spin_views = []
-            self.switch(*best)
-        return True
 
     def switch(self, pose: Pose2D, rpev: RPEV) -> None:
         """Fuse an estimate with v above the (hysteresis) threshold; latch into seek mode."""

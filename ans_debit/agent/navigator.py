@@ -226,7 +226,7 @@ class ANSAgent:
                 else self.map.seen(self.last_ego, pose, self.mapper.resolution_m)
             )
             self.goal.evidence(pose, rpev, seen)
-        elif tilted or not self.goal.hold_spin_view(pose, rpev):
+        else:
             self.goal.switch(pose, rpev)
         if self.object_mode and self.mode == Mode.SEEK and self.confirm is None:
             self.goal.approach_check(pose, rpev)

@@ -157,7 +157,6 @@ ADDED_KEYS: dict[str, object] = {
     "agent.switch.confirm_approach": False,
     "agent.switch.probe_max_steps": 0,
     "agent.switch.reject_for_steps": 0,
-    "agent.switch.spin_best": False,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
