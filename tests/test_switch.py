@@ -214,6 +214,79 @@ def test_act_spins_first_then_seeks_with_scripted_estimates():
     assert a.step_i == 5 and len(a.trajectory) == 5
 
 
+def _spin(a, script, steps):
+    """``steps`` acts of agent ``a`` turning in place at the origin (the pose sensor's yaw one turn step a step),
+    its detector returning ``script``'s estimates in order: the actions."""
+    seq = iter(script)
+
+    class Scripted:
+        def reset(self, goal):
+            pass
+
+        def __call__(self, obs):
+            return next(seq)
+
+    a.perception = Scripted()
+    obs = {k: np.zeros((112, 112, 3), np.uint8) for k in ("rgb", "imagegoal")}
+    obs["depth"] = np.zeros((112, 112), np.float32)
+    actions = []
+    for k in range(steps):
+        obs["pose"] = np.array([0.0, 0.0, 2.0 * math.pi * k / a.full_turn_steps], np.float32)
+        actions.append(a.act(obs))
+    return actions
+
+
+@pytest.mark.parametrize("calibrated", [False, True])
+def test_a_calibrated_threshold_switches_at_the_spins_end_on_its_best_view_from_where_it_was_seen(calibrated):
+    """The spin's views pass T at step 1 (v 0.6) and best at step 4 (v 0.95, 3 m ahead): the paper's rule
+    switches on step 1's view; with ``background_quantile`` the agent turns the whole spin, then switches on
+    step 4's view (over T and over the spin's median 0.1 + 0.2), placed from step 4's heading, not the current
+    one."""
+    a = make(background_quantile=0.5 if calibrated else 0.0)
+    n = a.full_turn_steps
+    vs = [0.1, 0.6, 0.2, 0.3, 0.95, 0.7] + [0.1] * (n - 6)
+    script = [est(3.0 if k == 4 else 1.0, v=v) for k, v in enumerate(vs)] + [est(1.0, v=0.9)] * 3
+    actions = _spin(a, script, n + 1)
+    yaw = [np.float32(2.0 * math.pi * k / n) for k in range(n)]
+    if not calibrated:
+        assert actions[0] == LEFT and a.switch_step == 1
+        return
+    assert actions[: n - 1] == [LEFT] * (n - 1) and a.switch_step == n - 1 and a.mode == Mode.SEEK
+    best = goal_point_from_t(Pose2D(0.0, 0.0, float(yaw[4])), est(3.0).t)
+    here = goal_point_from_t(Pose2D(0.0, 0.0, float(yaw[n - 1])), est(3.0).t)
+    assert math.dist(best, here) > 1.0
+    # step n (after the spin) adds its estimate to the fused point: read the fused point of the switch itself
+    b = make(background_quantile=0.5)
+    _spin(b, script, n)
+    assert np.allclose(b.goal.fused, best, atol=1e-6)
+
+
+def test_a_calibrated_threshold_without_a_view_over_T_switches_on_the_first_one_after_the_spin():
+    a = make(background_quantile=0.5)
+    n = a.full_turn_steps
+    actions = _spin(a, [est(1.0, v=0.4)] * n + [est(1.0, v=0.2), est(2.0, v=0.8), est(2.0, v=0.8)], n + 3)
+    assert actions[:n] == [LEFT] * n and a.switch_step == n + 1 and a.mode == Mode.SEEK
+
+
+@pytest.mark.parametrize("q,switch_at", [(0.25, "spin"), (0.5, "later"), (0.0, "first")])
+def test_where_every_view_passes_T_the_background_decides(q, switch_at):
+    """A detector out of its world: three quarters of the spin's views pass T (v 0.65, the others 0.3; the
+    best 0.8), then views of 0.75 and of 0.95. The spin's 25% quantile is 0.5625 (linear, between its 9th and
+    10th of 36: + 0.2 = 0.7625, so its best view passes); its median 0.65 (+ 0.2 = 0.85: only the 0.95 views
+    after the spin pass); the paper's rule switches at once."""
+    a = make(background_quantile=q)
+    n = a.full_turn_steps
+    vs = [0.65, 0.65, 0.65, 0.3] * (n // 4)
+    vs[6] = 0.8
+    actions = _spin(a, [est(1.0, v=v) for v in vs] + [est(1.0, v=0.75)] * 3 + [est(1.0, v=0.95)] * 2, n + 5)
+    if switch_at == "first":
+        assert a.switch_step == 0
+    elif switch_at == "spin":
+        assert a.switch_step == n - 1 and actions[: n - 1] == [LEFT] * (n - 1)
+    else:
+        assert a.switch_step == n + 3, a.goal.background()
+
+
 def test_goal_cells_are_a_disk_centred_on_the_fused_point():
     a = make()
     k = a.config.planner.goal_radius_cells
