@@ -83,16 +83,6 @@ class SwitchConfig:
     one goal and lost one, and cost SPL up to 0.014 (docs/generalization.md)."""
     confirm_max_turns: int = 18
     """At most this many turns to face the goal's heading before judging the view."""
-    background_quantile: float = 0.0
-    """A threshold calibrated per episode (the ``first`` rule; 0, the default: off). Out of the training world
-    the detector's v on views without the goal rises (on the Willow floor plan a quarter of them pass T = 0.5,
-    in the artist room half, on val 1%) while its ranking holds (docs/generalization.md, "The detector out of
-    its world"). With q > 0 the initial spin's views are held, not switched on as they come; from the spin's
-    last view on, every comparison with T (the switch, the seek's hysteresis, the look before STOP) also needs
-    v above the q-quantile of the v of every view of the episode so far plus ``background_margin``; at the
-    spin's last view its held view with the highest v switches if it passes."""
-    background_margin: float = 0.2
-    """...the margin over that quantile (v units)."""
     reject_radius_m: float = 1.0
     """A rejected place: no estimate within this of it counts again (metres)..."""
     reject_for_steps: int = 300

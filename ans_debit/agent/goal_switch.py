@@ -102,8 +102,6 @@ class GoalSwitch:
         self.confirm: dict | None = None
         self.rejections = 0
         self.rejected_steps: list[int] = []  # the step of each of belief.rejected_points (reject_for_steps)
-        self.spin_views: list[tuple[Pose2D, RPEV]] = []  # the initial spin's views so far (background_quantile)
-        self.v_seen: list[float] = []  # the detector's v of every level view so far (background_quantile)
         self.refines = 0  # refinements in a row of the look before STOP (reset by a rejection)
         self.approaching = 0  # confirmed: steps walked so far to the confirming view's estimate (confirm_approach)
         self.object_sightings: list[tuple[ObjectSighting, float]] = []  # fused into the object estimate, weights
@@ -165,30 +163,6 @@ class GoalSwitch:
                 self.mode, self.fused, self.fused_w = Mode.EXPLORE, None, 0.0
             else:
                 self.fused, self.fused_w = np.array(xz), peak
-
-    def background(self) -> float | None:
-        """``background_quantile``: the q-quantile of v over the episode's views so far, plus the margin, from
-        the initial spin's last view on (None before, or when off)."""
-        cfg, a = self.agent.config.switch, self.agent
-        if cfg.background_quantile <= 0 or len(self.v_seen) < (a.full_turn_steps if a.config.initial_spin else 1):
-            return None
-        return float(np.quantile(np.asarray(self.v_seen), cfg.background_quantile)) + cfg.background_margin
-
-    def hold_spin_view(self, pose: Pose2D, rpev: RPEV) -> bool:
-        """``background_quantile``: while the initial spin turns (exploring, no switch yet) hold this view
-        instead of switching on it; at the spin's last view switch on the held view with the highest v
-        (``switch`` compares it with T and the background, at the pose it was seen from). True when held."""
-        a = self.agent
-        if not (a.config.switch.background_quantile > 0 and a.config.initial_spin and self.mode == Mode.EXPLORE):
-            return False
-        if self.switch_step is not None or a.step_i >= a.full_turn_steps:
-            return False
-        self.spin_views.append((pose, rpev))
-        if a.step_i == a.full_turn_steps - 1:
-            best = max(self.spin_views, key=lambda view: float(view[1].v))
-            self.spin_views = []
-            self.switch(*best)
-        return True
 
     def switch(self, pose: Pose2D, rpev: RPEV) -> None:
         """Fuse an estimate with v above the (hysteresis) threshold; latch into seek mode."""

@@ -147,11 +147,6 @@ class ANSAgent:
         if self.threshold_tests is not None:
             self.threshold_tests.append((x, factor, strict))
         rhs = threshold_rhs(self.config.switch, factor)
-        bg = self.goal.background()  # (T-independent: a forking sweep's classes of T hold with it)
-        if bg is not None:
-            bg *= 1.0 if factor is None else getattr(self.config.switch, factor)
-            if not (x > bg if strict else x >= bg):
-                return False
         return x > rhs if strict else x >= rhs
 
     def _cell(self, pose: Pose2D) -> tuple[float, float]:
@@ -232,10 +227,7 @@ class ANSAgent:
             )
             self.goal.evidence(pose, rpev, seen)
         else:
-            if not tilted:
-                self.goal.v_seen.append(float(rpev.v))
-            if tilted or not self.goal.hold_spin_view(pose, rpev):
-                self.goal.switch(pose, rpev)
+            self.goal.switch(pose, rpev)
         if self.object_mode and self.mode == Mode.SEEK and self.confirm is None:
             self.goal.approach_check(pose, rpev)
         action = self._glance() if tilted else None

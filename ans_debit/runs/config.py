@@ -157,8 +157,6 @@ ADDED_KEYS: dict[str, object] = {
     "agent.switch.confirm_approach": False,
     "agent.switch.probe_max_steps": 0,
     "agent.switch.reject_for_steps": 0,
-    "agent.switch.background_quantile": 0.0,
-    "agent.switch.background_margin": 0.2,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -224,8 +222,6 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "agent.switch.confirm_votes": (0, 1000, True, True),
     "agent.switch.probe_max_steps": (0, 100_000, True, True),
     "agent.switch.reject_for_steps": (0, 10_000_000, True, True),
-    "agent.switch.background_quantile": (0, 1, True, False),
-    "agent.switch.background_margin": (0, 1, True, True),
     "agent.switch.approach_max_steps": (0, 100_000, True, True),
     "agent.switch.reach_nearest_m": (0, 10, True, True),
     "agent.switch.confirm_facing_deg": (0, 180, True, True),
