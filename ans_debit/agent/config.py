@@ -88,9 +88,9 @@ class SwitchConfig:
     reject_for_steps: int = 300
     """...for this many steps after the look rejected it (the ``first`` rule: then sightings of it switch the
     agent back, for another look); 0: for the rest of the episode (the default until 2026-12-25). The look
-    rejects goals the agent stands at as well as false places; against 0, paired on 268 episodes of six sets,
-    300 won 13 goals and lost none, and left 146 episodes of the oracle twins as they were
-    (docs/generalization.md)."""
+    rejects goals the agent stands at as well as false places; against 0, paired on 352 episodes of seven
+    sets, 300 won 13 goals and lost 1 (on v1 140,000-, chosen on by nothing, 0 and 1 of 84), and left 146
+    episodes of the oracle twins as they were (docs/generalization.md)."""
     confirm_max_refines: int = 3
     """Look before STOP: a view that sees the goal (v > T) farther than ``confirm_distance_m`` moves the
     target to that view's estimate (the goal is near, the estimate was off) instead of rejecting the place,
