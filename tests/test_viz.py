@@ -286,16 +286,22 @@ def test_only_viz_imports_rerun_at_runtime():
     assert p.stdout.strip() == "False"
 
 
+def _rejecting_run(tmp_path, *sets):
+    """150 steps of the oracle on the true map and pose with T = 0.2 (its visibility passes T a few steps in)
+    and the look before STOP demanding an impossible distance, so that every arrival is rejected, recorded:
+    (the episode's record, the recording's rows)."""
+    flags = ["--max-steps", "150", "--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--threshold", "0.2"]
+    sets = ("--set", "agent.switch.confirm_stop=true", "--set", "agent.switch.confirm_distance_m=0.001") + sets
+    rec = _record(tmp_path, *flags, *sets, "--set", "agent.switch.confirm_ratio=1")
+    run = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()][0]
+    return run, _rows(rec / "episode-000.rrd")
+
+
 def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path):
     """The oracle's visibility passes T = 0.2 a few steps in: the belief layer appears (the goal-estimate
     colour's iso-lines), and with the look before STOP demanding an impossible
     distance every arrival is rejected and marked."""
-    flags = ["--max-steps", "150", "--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--threshold", "0.2"]
-    sets = ["--set", "agent.switch.rule=evidence", "--set", "agent.switch.confirm_stop=true"]
-    sets += ["--set", "agent.switch.confirm_distance_m=0.001", "--set", "agent.switch.confirm_ratio=1"]
-    rec = _record(tmp_path, *flags, *sets)
-    run = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()][0]
-    rows = _rows(rec / "episode-000.rrd")
+    run, rows = _rejecting_run(tmp_path, "--set", "agent.switch.rule=evidence")
     lines = [r for s, r in rows.get("/map/belief", []) if r.get("LineStrips2D:strips") is not None]
     assert lines and run["switch_step"] is not None
     last = lines[-1]
@@ -315,12 +321,7 @@ def test_the_evidence_rule_records_its_goal_belief_and_rejected_places(tmp_path)
 def test_a_rejected_place_turns_light_brown_once_its_reject_for_steps_have_passed(tmp_path):
     """The ``first`` rule with ``reject_for_steps`` 15: every arrival is rejected (an impossible confirming
     distance); 15 steps after a rejection its mark turns from brown to light brown, relabelled, with an event."""
-    flags = ["--max-steps", "150", "--mapper", "gt", "--pose", "gt", "--perception", "oracle", "--threshold", "0.2"]
-    sets = ["--set", "agent.switch.confirm_stop=true", "--set", "agent.switch.confirm_distance_m=0.001"]
-    sets += ["--set", "agent.switch.confirm_ratio=1", "--set", "agent.switch.reject_for_steps=15"]
-    rec = _record(tmp_path, *flags, *sets)
-    run = [json.loads(line) for line in (tmp_path / "r" / "episodes.jsonl").read_text().splitlines()][0]
-    rows = _rows(rec / "episode-000.rrd")
+    run, rows = _rejecting_run(tmp_path, "--set", "agent.switch.reject_for_steps=15")
     assert run["rejected_places"] >= 1
     brown, light = (int.from_bytes(bytes([*PALETTE[k], 255]), "big") for k in ("rejected", "rejected_expired"))
     marks = [(step, r) for step, r in rows.get("/map/rejected", []) if r.get("Points2D:positions") is not None]
