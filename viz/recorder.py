@@ -595,8 +595,7 @@ class RerunRecorder:
                 f"place rejected at x {x:.1f}, z {z:.1f} m: the look before STOP did not confirm the goal", "WARN"
             )
         self.rejected_count = len(pts)
-        goal = getattr(agent, "goal", None)
-        hiding = goal.rejected_hiding() if hasattr(goal, "rejected_hiding") else [True] * len(pts)
+        hiding = agent.goal.rejected_hiding()  # (an agent with a belief has its goal switch)
         for (x, z), was, now in zip(pts, self.rejected_hiding, hiding):
             if was and not now:
                 self._event(
