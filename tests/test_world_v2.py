@@ -42,7 +42,7 @@ def test_v2_ids_splits_and_errors():
     assert procedural.parse_seed_range("procedural:v2/3-5") == ("v2", 3, 5) and procedural.parse_seed_range("x") is None
     assert split_scene_ids("val", "v2")[0] == "procedural:v2/10000"
     with pytest.raises(ValueError, match="unknown procedural generator version"):
-        procedural.parse_scene_ref("procedural:v3/1")
+        procedural.parse_scene_ref("procedural:v9/1")
     with pytest.raises(ValueError, match="not a procedural scene or range"):
         procedural.parse_seed_range("procedural:v2/9-3")
 

@@ -21,6 +21,10 @@ def train_configs(args):
     from ..training.encoder import DataConfig
     from ..training.pairs import PoolConfig
 
+    if args.v2_share + args.v3_share > 1.0:
+        raise UserError(
+            f"--v2-share {args.v2_share} and --v3-share {args.v3_share} add up to more than 1; lower one of them"
+        )
     cfg = TrainConfig(
         task=args.train_command,
         variant=args.variant,
@@ -56,6 +60,7 @@ def train_configs(args):
         balance_v=args.balance_v,
         group_views=args.group_views,
         v2_share=args.v2_share,
+        v3_share=args.v3_share,
         workers=args.workers,
         val_scenes=args.val_scenes,
         val_pairs=args.val_pairs,
@@ -259,6 +264,13 @@ def _add_train(sub) -> None:
             type=_number(float, 0, 1),
             default=0.0,
             help="share of training scenes from generator v2 (more layouts, surfaces, clutter, light)",
+        )
+        p.add_argument(
+            "--v3-share",
+            type=_number(float, 0, 1),
+            default=0.0,
+            help="share of training scenes from generator v3 (plain interiors: floor plans, one surface for a "
+            "building, untextured); with --v2-share at most 1 in all",
         )
         p.add_argument("--device", default="cpu")
         p.add_argument("--threads", type=_number(int, 0, 256), default=0)

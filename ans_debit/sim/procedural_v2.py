@@ -457,9 +457,12 @@ def _furnish(b, rng, rooms, room_mats, doors, objects, wall_h, exterior) -> None
             f.wall_fitting("radiator", rng.uniform(0.6, 1.4), 0.6, 0.12, 0.1, m["white"])
 
 
-def build_apartment(seed: int, attempt: int = 0) -> Scene:
-    """One generation attempt (no validity check): see ``generate``."""
-    rng = np.random.default_rng(np.random.SeedSequence([GENERATOR_SALT, int(seed), int(attempt)]))
+def build_apartment(seed: int, attempt: int = 0, look=None) -> Scene:
+    """One generation attempt (no validity check): see ``generate``. ``look`` (``procedural_v3.Look``, drawn
+    from this attempt's generator) restyles the same machinery into generator v3's plain interiors; None: v2."""
+    salt = GENERATOR_SALT if look is None else look.SALT
+    rng = np.random.default_rng(np.random.SeedSequence([salt, int(seed), int(attempt)]))
+    look = None if look is None else look.draw(rng)
     style = str(list(STYLES)[int(rng.choice(len(STYLES), p=list(STYLES.values())))])
     rects, corridor = layout(rng, style)
     doors = _doors(rng, rects, corridor) if len(rects) > 1 else []
@@ -469,9 +472,14 @@ def build_apartment(seed: int, attempt: int = 0) -> Scene:
     base = _scene_materials(b, rng)
     kinds = _kinds(rng, len(rects), corridor, style)
     rooms = [Room(i, kinds[i], tuple(map(float, r))) for i, r in enumerate(rects)]
-    room_mats = [_room_materials(b, rng, r.kind, base) for r in rooms]
+    if look is not None and look.shared_surfaces:  # one wall, floor... for the whole building
+        room_mats = [_room_materials(b, rng, rooms[0].kind, base)] * len(rooms)
+    else:
+        room_mats = [_room_materials(b, rng, r.kind, base) for r in rooms]
     _shell(b, rng, rooms, room_mats, rects, doors, opened, wall_h)
-    _door_leaves(b, rng, doors, opened, base)
+    furnished = look is None or look.furnished
+    if furnished:
+        _door_leaves(b, rng, doors, opened, base)
     xs = [c for r in rects for c in (r[0], r[2])]
     zs = [c for r in rects for c in (r[1], r[3])]
     exterior = {
@@ -481,14 +489,16 @@ def build_apartment(seed: int, attempt: int = 0) -> Scene:
         < 1e-6
     }
     objects: list[SceneObject] = []
-    _furnish(b, rng, rooms, room_mats, doors, objects, wall_h, exterior)
+    if furnished:
+        _furnish(b, rng, rooms, room_mats, doors, objects, wall_h, exterior)
+    version = GENERATOR_VERSION if look is None else look.VERSION
     scene = b.build(
-        scene_id_for(seed, GENERATOR_VERSION),
-        _lighting(rng, rooms, wall_h),
+        scene_id_for(seed, version),
+        _lighting(rng, rooms, wall_h) if look is None else look.lighting(rng, rooms, wall_h),
         rooms=rooms,
         objects=objects,
         meta={
-            "generator": GENERATOR_VERSION,
+            "generator": version,
             "seed": int(seed),
             "attempt": int(attempt),
             "style": style,
@@ -496,9 +506,12 @@ def build_apartment(seed: int, attempt: int = 0) -> Scene:
             "doors": [d.__dict__ for d in doors],
             "opened": sorted(opened),
             "corridor": corridor,
+            **({} if look is None else {"look": look.kind}),
         },
     )
     scene.tri_light = assign_room_lights(scene.vertices, scene.triangles, rooms)
+    if look is not None:
+        look.finish(rng, scene)
     return scene
 
 

@@ -281,6 +281,7 @@ FLAGS = (
     ("val-scenes", "data.val_scenes"),
     ("val-pairs", "data.val_pairs"),
     ("v2-share", "data.v2_share"),
+    ("v3-share", "data.v3_share"),
     ("device", "train.device"),
     ("threads", "train.threads"),
 )
@@ -308,6 +309,7 @@ LEGACY = {
     "train.init": "",
     "data.aux_label": "",
     "data.v2_share": 0.0,
+    "data.v3_share": 0.0,
     "data.scenes": "",
     "data.scenes_up": "y",
     "data.scenes_scale": 1.0,

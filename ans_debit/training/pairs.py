@@ -20,7 +20,8 @@ deg, a height of 0.8-1.6 m and a pitch of -20..+10 deg, rendered at the agent's 
 point looking anywhere. ``goal_camera="object"``: the goal view is an Instance-ImageNav goal as the episodes
 draw it (``sim.episodes.object_camera``): a piece of furniture seen from 1.0-2.5 m, aimed at its centre
 (yaw and pitch), at least 5% of the view on the object. ``goal_camera="mixed"``: each goal view is the
-agent's or an ``object`` one with equal odds (one set of pairs for both tasks).
+agent's or an ``object`` one with equal odds (one set of pairs for both tasks); in a scene without such furniture
+(generator v3's bare floor plans) every goal view is the agent's.
 
 A pair set (``ans-debit pairs make``) is a folder: ``pairs.npz`` (views and pair indices with labels),
 ``pairs.json`` (config, scenes, counts, a content hash) and ``pairs.png`` (histograms of v* and of the
@@ -123,6 +124,13 @@ def _goal_yaw(renderer, rng, x, z) -> float:
     return yaw
 
 
+def _has_goal_objects(scene) -> bool:
+    """Whether ``scene`` holds furniture an Instance-ImageNav goal view can be aimed at."""
+    from ..sim.episodes import INSTANCE_CATEGORIES
+
+    return any(o.category in INSTANCE_CATEGORIES for o in scene.objects)
+
+
 def _object_goal(renderer, scene, rng):
     """An ``object`` goal camera (``sim.episodes.object_camera``) whose view shows its object, or None."""
     from ..sim.episodes import INSTANCE_CATEGORIES, object_camera, object_coverage
@@ -191,12 +199,15 @@ def render_pool(scene, config: PoolConfig, seed: int) -> ViewPool:
     rng = np.random.default_rng(np.random.SeedSequence([0x9A1, int(seed)]))
     cam = config.camera
     rgb, depth, Ts, hfov, goal_of, geo, part = [], [], [], [], [], [], []
+    has_objects = _has_goal_objects(scene)
     tries = 0
     while len({g for g in goal_of}) < config.goals and tries < 50 * config.goals:
         tries += 1
         mode = config.goal_camera
         if mode == "mixed":
             mode = "object" if rng.random() < 0.5 else "agent"
+            if mode == "object" and not has_objects:  # a bare scene (v3's floor plans): the agent's goal views
+                mode = "agent"
         if mode == "object":
             aimed = _object_goal(r, scene, rng)
             if aimed is None:
