@@ -23,7 +23,8 @@ def test_v1_and_v2_draws_of_the_trainers_are_what_they_were():
     from ans_debit.training.encoder import chunk_scenes
 
     # at 327af99, before v3: the encoder's chunk 3 of seed 0 with half of its scenes from v2
-    assert chunk_scenes(0, 3, 4, 0.5) == ["procedural:v1/2708", "procedural:v1/3462", "procedural:v2/9531", "procedural:v1/879"]
+    before = ["procedural:v1/2708", "procedural:v1/3462", "procedural:v2/9531", "procedural:v1/879"]
+    assert chunk_scenes(0, 3, 4, 0.5) == before
     assert chunk_scenes(0, 3, 4, 0.5, 0.0) == chunk_scenes(0, 3, 4, 0.5)
     drawn = [s for c in range(60) for s in training_scenes(0x7C0, 1, c, 4, 0.25, v3_share=0.4)]
     shares = {v: np.mean([s.startswith(f"procedural:{v}/") for s in drawn]) for v in ("v1", "v2", "v3")}
