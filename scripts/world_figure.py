@@ -1,6 +1,7 @@
-"""docs/figures/world-v1-v2.png: the agent's views of the training world before and after generator v2, beside the
-artist-made room: a row of v1 apartments, three rows of v2 interiors (one scene each, its layout style in the
-title) and a row of the habitat test stage (tests/data/simple_room.glb, Z-up). Each view looks along the longest
+"""docs/figures/world-v1-v2-v3.png: the agent's views of the training world's three generators beside the scenes it
+is judged on outside it: a row of v1 apartments, four rows of v2 interiors and three of v3's plain ones (one
+scene each, its layout style and v3's look in the title), a row of the Willow floor plan (tests/data/willow.yaml)
+and a row of the habitat test stage (tests/data/simple_room.glb, Z-up). Each view looks along the longest
 open direction from a random navigable point. Usage: .venv/bin/python scripts/world_figure.py [OUT.png]"""
 
 import sys
@@ -28,20 +29,24 @@ def views(scene, n: int, seed: int) -> list:
     return out
 
 
-def main(out: str = "docs/figures/world-v1-v2.png") -> None:
+def main(out: str = "docs/figures/world-v1-v2-v3.png") -> None:
     rows = [
         ("v1 (val apartments)", [load_scene(f"procedural:v1/{s}") for s in (10000, 10003, 10006, 10009)], 1),
         ("v2", [load_scene("procedural:v2/1")], 4),
         ("v2", [load_scene("procedural:v2/9")], 4),
         ("v2", [load_scene("procedural:v2/23")], 4),
         ("v2", [load_scene("procedural:v2/4")], 4),
+        ("v3", [load_scene("procedural:v3/2")], 4),
+        ("v3", [load_scene("procedural:v3/4")], 4),
+        ("v3", [load_scene("procedural:v3/8")], 4),
+        ("Willow floor plan", [load_scene("tests/data/willow.yaml")], 4),
         ("artist-made room", [load_scene("tests/data/simple_room.glb", up="z")], 4),
     ]
     fig, ax = plt.subplots(len(rows), 4, figsize=(11, 2.9 * len(rows)))
     for i, (name, scenes, per) in enumerate(rows):
         imgs, titles = [], []
         for k, sc in enumerate(scenes):
-            style = sc.meta.get("style")
+            style = ", ".join(str(sc.meta[k]) for k in ("style", "look") if sc.meta.get(k))
             for img in views(sc, per, 100 * i + k):
                 imgs.append(img)
                 titles.append(f"{name}: {sc.scene_id.split('/')[-1]}" + (f" ({style})" if style else ""))
