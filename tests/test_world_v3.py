@@ -33,6 +33,20 @@ def test_v1_and_v2_draws_of_the_trainers_are_what_they_were():
         training_scenes(0x7C0, 1, 0, 4, 0.7, v3_share=0.4)
 
 
+def test_the_mapper_and_pose_trainers_draw_v3_too():
+    from ans_debit.training import pose
+    from ans_debit.training.mapper_data import MapperDataConfig, chunk_scenes
+
+    for draw in (lambda c: chunk_scenes(0, c, 4, 0.2, (), 0.5), lambda c: pose.chunk_scenes(0, c, 4, 0.2, 0.5)):
+        drawn = [s for c in range(30) for s in draw(c)]
+        assert 0.3 < np.mean([s.startswith("procedural:v3/") for s in drawn]) < 0.7
+    assert chunk_scenes(0, 3, 2, 0.0, (), 0.0) == ["procedural:v1/657", "procedural:v1/4207"]  # v1 runs as before
+    with pytest.raises(ValueError, match="--v3-share 0.9 is outside"):
+        MapperDataConfig(v2_share=0.2, v3_share=0.9).check()
+    with pytest.raises(ValueError, match="--v3-share 0.9 is outside"):
+        pose.PoseDataConfig(v2_share=0.2, v3_share=0.9).check()
+
+
 def test_v3_ids_and_generators():
     assert procedural.parse_scene_ref("procedural:v3/12") == ("v3", 12)
     assert GENERATORS["v3"] is procedural_v3.generate

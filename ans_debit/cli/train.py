@@ -374,6 +374,12 @@ def _add_train_mapper(tr) -> None:
         help="share of training scenes from generator v2 (more layouts, surfaces, clutter, light); the rest v1",
     )
     p.add_argument(
+        "--v3-share",
+        type=_number(float, 0, 1),
+        default=d.v3_share,
+        help="share of training scenes from generator v3 (plain interiors); with --v2-share at most 1 in all",
+    )
+    p.add_argument(
         "--scenes",
         default=d.scenes,
         help="train on these meshes instead (comma-separated files, --scenes-up, --scenes-scale): labels from "
@@ -442,6 +448,9 @@ def _add_train_pose(tr) -> None:
     )
     p.add_argument(
         "--v2-share", type=_number(float, 0, 1), default=d.v2_share, help="share of training scenes from generator v2"
+    )
+    p.add_argument(
+        "--v3-share", type=_number(float, 0, 1), default=d.v3_share, help="share of training scenes from generator v3"
     )
     p.add_argument("--device", default=t.device)
     p.add_argument("--threads", type=_number(int, 0, 256), default=t.threads)

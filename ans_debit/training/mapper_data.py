@@ -36,6 +36,9 @@ class MapperDataConfig:
     v2_share: float = 0.0
     """The share of training scenes from generator v2 (``sim.procedural_v2``: more layouts, surfaces, clutter
     and light), the rest from v1; its val frames then come from both generators' val scenes, half each."""
+    v3_share: float = 0.0
+    """The share from generator v3 (``sim.procedural_v3``: plain interiors); ``v2_share + v3_share`` at most 1.
+    The val frames stay v1's (and v2's with ``v2_share``)."""
     scenes: str = ""
     """Train on these meshes instead (comma-separated files: a user's own scans; labels from their geometry),
     with ``scenes_up`` and ``scenes_scale``."""
@@ -54,6 +57,8 @@ class MapperDataConfig:
 
         if not 0.0 <= self.v2_share <= 1.0:
             raise ValueError(f"--v2-share {self.v2_share} is outside [0, 1]")
+        if not 0.0 <= self.v3_share <= 1.0 - self.v2_share:
+            raise ValueError(f"--v3-share {self.v3_share} is outside [0, 1 - --v2-share]")
         if not 0.0 <= self.image_noise <= 1.0:
             raise ValueError(f"--image-noise {self.image_noise} is outside [0, 1]")
         if self.height_jitter_m < 0 or self.pitch_jitter_deg < 0:
@@ -133,10 +138,12 @@ def frames_of_scene(
     return out
 
 
-def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0, files: tuple[str, ...] = ()) -> list[str]:
+def chunk_scenes(
+    seed: int, c: int, n: int, v2_share: float = 0.0, files: tuple[str, ...] = (), v3_share: float = 0.0
+) -> list[str]:
     from ..sim.scenes import training_scenes
 
-    return training_scenes(0x3A9, seed, c, n, v2_share, files)
+    return training_scenes(0x3A9, seed, c, n, v2_share, files, v3_share)
 
 
 def _chunk_job(args) -> dict:
@@ -144,7 +151,7 @@ def _chunk_job(args) -> dict:
     data = MapperDataConfig(**data_dict)
     parts = [
         frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]), data.extra_labels)
-        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.scene_files))
+        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.scene_files, data.v3_share))
     ]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 

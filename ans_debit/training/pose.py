@@ -70,10 +70,14 @@ class PoseDataConfig:
     """patches learned: the mapper (a file or a train run); empty: the shipped one."""
     v2_share: float = 0.0
     """The share of training scenes from generator v2 (as ``train mapper --v2-share``; val stays v1's)."""
+    v3_share: float = 0.0
+    """The share from generator v3 (plain interiors); ``v2_share + v3_share`` at most 1."""
 
     def check(self) -> PoseDataConfig:
         if not 0.0 <= self.v2_share <= 1.0:
             raise ValueError(f"--v2-share {self.v2_share} is outside [0, 1]")
+        if not 0.0 <= self.v3_share <= 1.0 - self.v2_share:
+            raise ValueError(f"--v3-share {self.v3_share} is outside [0, 1 - --v2-share]")
         if self.patches not in ("depth", "learned"):
             raise ValueError(f"--patches '{self.patches}' is not one of depth, learned")
         if self.patches == "depth" and self.mapper_checkpoint:
@@ -149,10 +153,10 @@ def trajectories(scene_id: str, data: PoseDataConfig, n: int, seed: int) -> dict
     }
 
 
-def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0) -> list[str]:
+def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0, v3_share: float = 0.0) -> list[str]:
     from ..sim.scenes import training_scenes
 
-    return training_scenes(0x5E5, seed, c, n, v2_share)
+    return training_scenes(0x5E5, seed, c, n, v2_share, v3_share=v3_share)
 
 
 def _chunk_job(args) -> dict:
@@ -162,7 +166,7 @@ def _chunk_job(args) -> dict:
         trajectories(
             sid, data, data.trajectories_per_scene, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0])
         )
-        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share))
+        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.v3_share))
     ]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
