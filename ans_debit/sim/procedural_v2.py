@@ -457,12 +457,13 @@ def _furnish(b, rng, rooms, room_mats, doors, objects, wall_h, exterior) -> None
             f.wall_fitting("radiator", rng.uniform(0.6, 1.4), 0.6, 0.12, 0.1, m["white"])
 
 
-def build_apartment(seed: int, attempt: int = 0, look=None) -> Scene:
-    """One generation attempt (no validity check): see ``generate``. ``look`` (``procedural_v3.Look``, drawn
-    from this attempt's generator) restyles the same machinery into generator v3's plain interiors; None: v2."""
-    salt = GENERATOR_SALT if look is None else look.SALT
+def build_apartment(seed: int, attempt: int = 0, looks=None) -> Scene:
+    """One generation attempt (no validity check): see ``generate``. ``looks`` (the class
+    ``procedural_v3.Look``: its salt, its version, ``draw``) restyles the same machinery into generator v3's plain
+    interiors, one look drawn from this attempt's generator; None: v2."""
+    salt = GENERATOR_SALT if looks is None else looks.SALT
     rng = np.random.default_rng(np.random.SeedSequence([salt, int(seed), int(attempt)]))
-    look = None if look is None else look.draw(rng)
+    look = None if looks is None else looks.draw(rng)
     style = str(list(STYLES)[int(rng.choice(len(STYLES), p=list(STYLES.values())))])
     rects, corridor = layout(rng, style)
     doors = _doors(rng, rects, corridor) if len(rects) > 1 else []

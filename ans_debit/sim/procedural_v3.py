@@ -83,7 +83,7 @@ class Look:
 
 def build_apartment(seed: int, attempt: int = 0) -> Scene:
     """One generation attempt (no validity check): v2's ``build_apartment`` with a ``Look``."""
-    return procedural_v2.build_apartment(seed, attempt, look=Look)
+    return procedural_v2.build_apartment(seed, attempt, looks=Look)
 
 
 def generate(seed: int) -> Scene:
