@@ -21,9 +21,10 @@ def train_configs(args):
     from ..training.encoder import DataConfig
     from ..training.pairs import PoolConfig
 
-    if args.v2_share + args.v3_share > 1.0:
+    if args.v2_share + args.v3_share + args.v4_share > 1.0 + 1e-9:
         raise UserError(
-            f"--v2-share {args.v2_share} and --v3-share {args.v3_share} add up to more than 1; lower one of them"
+            f"--v2-share {args.v2_share}, --v3-share {args.v3_share} and --v4-share {args.v4_share} add up to "
+            "more than 1; lower one of them"
         )
     cfg = TrainConfig(
         task=args.train_command,
@@ -61,6 +62,7 @@ def train_configs(args):
         group_views=args.group_views,
         v2_share=args.v2_share,
         v3_share=args.v3_share,
+        v4_share=args.v4_share,
         workers=args.workers,
         val_scenes=args.val_scenes,
         val_pairs=args.val_pairs,
@@ -272,6 +274,13 @@ def _add_train(sub) -> None:
             help="share of training scenes from generator v3 (plain interiors: floor plans, one surface for a "
             "building, untextured); with --v2-share at most 1 in all",
         )
+        p.add_argument(
+            "--v4-share",
+            type=_number(float, 0, 1),
+            default=0.0,
+            help="share of training scenes from generator v4 (scanned floor plans extruded as ROS maps); with "
+            "--v2-share and --v3-share at most 1 in all",
+        )
         p.add_argument("--device", default="cpu")
         p.add_argument("--threads", type=_number(int, 0, 256), default=0)
         p.add_argument("--out", default=None, help="run directory (default runs/train-<task>-<time>)")
@@ -380,6 +389,13 @@ def _add_train_mapper(tr) -> None:
         help="share of training scenes from generator v3 (plain interiors); with --v2-share at most 1 in all",
     )
     p.add_argument(
+        "--v4-share",
+        type=_number(float, 0, 1),
+        default=d.v4_share,
+        help="share of training scenes from generator v4 (scanned floor plans extruded as ROS maps); with "
+        "--v2-share and --v3-share at most 1 in all",
+    )
+    p.add_argument(
         "--scenes",
         default=d.scenes,
         help="train on these meshes instead (comma-separated files, --scenes-up, --scenes-scale): labels from "
@@ -451,6 +467,9 @@ def _add_train_pose(tr) -> None:
     )
     p.add_argument(
         "--v3-share", type=_number(float, 0, 1), default=d.v3_share, help="share of training scenes from generator v3"
+    )
+    p.add_argument(
+        "--v4-share", type=_number(float, 0, 1), default=d.v4_share, help="share of training scenes from generator v4"
     )
     p.add_argument("--device", default=t.device)
     p.add_argument("--threads", type=_number(int, 0, 256), default=t.threads)

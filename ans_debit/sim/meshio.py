@@ -274,12 +274,40 @@ def load_ros_map(path: str | Path, wall_height_m: float = 2.5, seed: int = 0) ->
     known = occupied | free
     if not occupied.any() or not free.any():
         raise SceneLoadError(f"map '{path}' has no occupied or no free cells at the given thresholds")
-    H, W = img.shape
     rng = np.random.default_rng(seed)
     b = MeshBuilder(rng)
     m_wall = b.material("wall", tx.wallpaper(rng, 512), 3.0)
     m_floor = b.material("floor", tx.wood(rng, 512), 4.0)
     m_ceil = b.material("ceiling", tx.plaster(rng, 256), 2.0)
+    extrude_occupancy(b, occupied, known, res, ox, oy, wall_height_m, (m_wall, m_floor, m_ceil))
+    if not b._v:
+        raise SceneLoadError(f"map '{path}' produced no geometry")
+    scene = b.build(
+        str(path),
+        Lighting(ambient=0.55, directional_strength=0.5),
+        meta={"source": str(path), "kind": "ros_map", "resolution": res, "wall_height_m": wall_height_m},
+    )
+    scene.floor_y = 0.0
+    return scene
+
+
+def extrude_occupancy(
+    b: MeshBuilder,
+    occupied: np.ndarray,
+    known: np.ndarray,
+    res: float,
+    ox: float,
+    oy: float,
+    wall_height_m: float,
+    materials: tuple[int, int, int],
+) -> None:
+    """Extrude an occupancy image into ``b``, as ``load_ros_map`` does: occupied pixels become wall boxes
+    ``wall_height_m`` high, known pixels (free or occupied) a floor slab and a ceiling slab; runs along rows
+    and identical runs over consecutive rows are merged into one box. Row 0 is the image's top (ROS map
+    convention), pixel (col, row) spans ROS (ox + col * res, oy + (H - row) * res) downwards, and ROS (x, y)
+    is world (X, -Z). ``materials``: (wall, floor, ceiling)."""
+    H = occupied.shape[0]
+    m_wall, m_floor, m_ceil = materials
 
     def world(col, row):  # image pixel corner -> world (X, Z)
         x = ox + col * res
@@ -291,7 +319,6 @@ def load_ros_map(path: str | Path, wall_height_m: float = 2.5, seed: int = 0) ->
         (known, m_floor, -0.05, 0.0),
         (known, m_ceil, wall_height_m, wall_height_m + 0.05),
     ):
-        # merge runs along rows, then identical runs over consecutive rows, into boxes
         open_runs: dict[tuple[int, int], int] = {}
         for r in range(H + 1):
             runs = set()
@@ -308,15 +335,6 @@ def load_ros_map(path: str | Path, wall_height_m: float = 2.5, seed: int = 0) ->
                     b.box((min(xa, xb), y0, min(za, zb)), (max(xa, xb), y1, max(za, zb)), mat)
             for run in runs:
                 open_runs.setdefault(run, r)
-    if not b._v:
-        raise SceneLoadError(f"map '{path}' produced no geometry")
-    scene = b.build(
-        str(path),
-        Lighting(ambient=0.55, directional_strength=0.5),
-        meta={"source": str(path), "kind": "ros_map", "resolution": res, "wall_height_m": wall_height_m},
-    )
-    scene.floor_y = 0.0
-    return scene
 
 
 def load_scene_file(

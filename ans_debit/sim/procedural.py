@@ -36,9 +36,10 @@ DOOR_H = 2.05
 MAX_ATTEMPTS = 12
 
 
-VERSIONS = ("v1", "v2", "v3")
-"""The generators of this build: ``v1`` (this module), ``v2`` (``procedural_v2``) and ``v3`` (``procedural_v3``,
-plain interiors); ``scenes.GENERATORS`` dispatches on a scene id's version."""
+VERSIONS = ("v1", "v2", "v3", "v4")
+"""The generators of this build: ``v1`` (this module), ``v2`` (``procedural_v2``), ``v3`` (``procedural_v3``,
+plain interiors) and ``v4`` (``procedural_v4``, scanned floor plans extruded as ROS maps); ``scenes.GENERATORS``
+dispatches on a scene id's version."""
 
 
 def scene_id_for(seed: int, version: str = GENERATOR_VERSION) -> str:

@@ -4,6 +4,7 @@ Scene specs
     ``procedural:v1/<seed>``   an embedded apartment (``procedural.generate``);
     ``procedural:v2/<seed>``   an interior of the richer generator v2 (``procedural_v2.generate``);
     ``procedural:v3/<seed>``   a plain interior of generator v3 (``procedural_v3.generate``);
+    ``procedural:v4/<seed>``   a scanned floor plan of generator v4, extruded as a ROS map (``procedural_v4``);
     a file path                a mesh (.glb/.gltf/.obj/.ply) or a ROS map (.yaml), see ``meshio``.
 Relative paths are tried as given, then under ``scenes_dir``.
 
@@ -18,12 +19,17 @@ from __future__ import annotations
 from collections import OrderedDict
 from pathlib import Path
 
-from . import procedural, procedural_v2, procedural_v3
+from . import procedural, procedural_v2, procedural_v3, procedural_v4
 from .meshio import SceneLoadError, load_scene_file
 from .navgrid import NavGridConfig, navgrid_from_scene
 from .scene import Scene
 
-GENERATORS = {"v1": procedural.generate, "v2": procedural_v2.generate, "v3": procedural_v3.generate}
+GENERATORS = {
+    "v1": procedural.generate,
+    "v2": procedural_v2.generate,
+    "v3": procedural_v3.generate,
+    "v4": procedural_v4.generate,
+}
 """Procedural generator version (``procedural.VERSIONS``) -> ``generate(seed) -> Scene``."""
 assert tuple(GENERATORS) == procedural.VERSIONS
 
@@ -65,22 +71,29 @@ def training_scenes(
     v2_share: float = 0.0,
     files: tuple[str, ...] = (),
     v3_share: float = 0.0,
+    v4_share: float = 0.0,
 ):
     """The ``n`` scenes of a trainer's chunk ``chunk`` (each trainer its own ``salt``): distinct training
-    apartments of generator v1, a ``v2_share`` of them of v2 and a ``v3_share`` of v3 (that draw is made only
-    then, so a v1 run's scenes stay what they were, and a v1 + v2 run's too), or, given ``files``, the user's
-    meshes."""
+    apartments of generator v1, a ``v2_share`` of them of v2, a ``v3_share`` of v3 and a ``v4_share`` of v4
+    (that draw is made only then, so a v1 run's scenes stay what they were, and a v1 + v2 run's too; the shares
+    are stacked in that order on one uniform draw, so adding v4 leaves a v2 + v3 run's scenes as they were), or,
+    given ``files``, the user's meshes."""
     import numpy as np
 
-    if v2_share + v3_share > 1.0 + 1e-9:
-        raise ValueError(f"--v2-share {v2_share} and --v3-share {v3_share} add up to more than 1")
+    if v2_share + v3_share + v4_share > 1.0 + 1e-9:
+        raise ValueError(
+            f"--v2-share {v2_share}, --v3-share {v3_share} and --v4-share {v4_share} add up to more than 1"
+        )
     rng = np.random.default_rng(np.random.SeedSequence([salt, seed, chunk]))
     if files:
         return [files[int(k)] for k in rng.integers(0, len(files), n)]
     seeds = rng.choice(TRAIN_SEED_RANGE[1], n, replace=False)
-    if v2_share > 0 or v3_share > 0:
+    if v2_share > 0 or v3_share > 0 or v4_share > 0:
         r = rng.random(n)
-        versions = np.where(r < v2_share, "v2", np.where(r < v2_share + v3_share, "v3", "v1"))
+        edges = np.cumsum([v2_share, v3_share, v4_share])
+        versions = np.where(
+            r < edges[0], "v2", np.where(r < edges[1], "v3", np.where(r < edges[2], "v4", "v1"))
+        )
     else:
         versions = ["v1"] * n
     return [f"procedural:{v}/{int(s)}" for v, s in zip(versions, seeds)]

@@ -84,13 +84,18 @@ class DataConfig:
     v3_share: float = 0.0
     """The share of training scenes from generator v3 (``sim.procedural_v3``, plain interiors: floor plans,
     one surface for a building, untextured); ``v2_share + v3_share`` at most 1."""
+    v4_share: float = 0.0
+    """The share from generator v4 (``sim.procedural_v4``, scanned floor plans extruded as ROS maps);
+    ``v2_share + v3_share + v4_share`` at most 1."""
 
 
 # ------------------------------------------------------------------------------------------ data
-def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0, v3_share: float = 0.0) -> list[str]:
+def chunk_scenes(
+    seed: int, c: int, n: int, v2_share: float = 0.0, v3_share: float = 0.0, v4_share: float = 0.0
+) -> list[str]:
     from ..sim.scenes import training_scenes
 
-    return training_scenes(0x7C0, seed, c, n, v2_share, v3_share=v3_share)
+    return training_scenes(0x7C0, seed, c, n, v2_share, v3_share=v3_share, v4_share=v4_share)
 
 
 def _chunk_job(args) -> dict:
@@ -109,7 +114,8 @@ def _chunk_job(args) -> dict:
     )
     rgbs, a_idx, b_idx, labels, groups, group_labels = [], [], [], [], [], []
     offset = 0
-    for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.v3_share)):
+    scenes = chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.v3_share, data.v4_share)
+    for k, sid in enumerate(scenes):
         pool = render_pool(load_scene(sid), data.pool, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]))
         rgbs.append(pool.rgb)
         if task == "rpev" and data.group_views:

@@ -282,6 +282,7 @@ FLAGS = (
     ("val-pairs", "data.val_pairs"),
     ("v2-share", "data.v2_share"),
     ("v3-share", "data.v3_share"),
+    ("v4-share", "data.v4_share"),
     ("device", "train.device"),
     ("threads", "train.threads"),
 )
@@ -310,6 +311,7 @@ LEGACY = {
     "data.aux_label": "",
     "data.v2_share": 0.0,
     "data.v3_share": 0.0,
+    "data.v4_share": 0.0,
     "data.scenes": "",
     "data.scenes_up": "y",
     "data.scenes_scale": 1.0,

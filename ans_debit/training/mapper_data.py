@@ -39,6 +39,9 @@ class MapperDataConfig:
     v3_share: float = 0.0
     """The share from generator v3 (``sim.procedural_v3``: plain interiors); ``v2_share + v3_share`` at most 1.
     The val frames stay v1's (and v2's with ``v2_share``)."""
+    v4_share: float = 0.0
+    """The share from generator v4 (``sim.procedural_v4``: scanned floor plans extruded as ROS maps);
+    ``v2_share + v3_share + v4_share`` at most 1."""
     scenes: str = ""
     """Train on these meshes instead (comma-separated files: a user's own scans; labels from their geometry),
     with ``scenes_up`` and ``scenes_scale``."""
@@ -59,6 +62,8 @@ class MapperDataConfig:
             raise ValueError(f"--v2-share {self.v2_share} is outside [0, 1]")
         if not 0.0 <= self.v3_share <= 1.0 - self.v2_share:
             raise ValueError(f"--v3-share {self.v3_share} is outside [0, 1 - --v2-share]")
+        if not 0.0 <= self.v4_share <= 1.0 - self.v2_share - self.v3_share + 1e-9:
+            raise ValueError(f"--v4-share {self.v4_share} is outside [0, 1 - --v2-share - --v3-share]")
         if not 0.0 <= self.image_noise <= 1.0:
             raise ValueError(f"--image-noise {self.image_noise} is outside [0, 1]")
         if self.height_jitter_m < 0 or self.pitch_jitter_deg < 0:
@@ -139,17 +144,25 @@ def frames_of_scene(
 
 
 def chunk_scenes(
-    seed: int, c: int, n: int, v2_share: float = 0.0, files: tuple[str, ...] = (), v3_share: float = 0.0
+    seed: int,
+    c: int,
+    n: int,
+    v2_share: float = 0.0,
+    files: tuple[str, ...] = (),
+    v3_share: float = 0.0,
+    v4_share: float = 0.0,
 ) -> list[str]:
     from ..sim.scenes import training_scenes
 
-    return training_scenes(0x3A9, seed, c, n, v2_share, files, v3_share)
+    return training_scenes(0x3A9, seed, c, n, v2_share, files, v3_share, v4_share)
 
 
 def _chunk_job(args) -> dict:
     _, seed, c, data_dict = args  # training.scaffold.ChunkStream's arguments: (task, seed, chunk, data)
     data = MapperDataConfig(**data_dict)
-    scenes = chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.scene_files, data.v3_share)
+    scenes = chunk_scenes(
+        seed, c, data.scenes_per_chunk, data.v2_share, data.scene_files, data.v3_share, data.v4_share
+    )
     parts = [
         frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]), data.extra_labels)
         for k, sid in enumerate(scenes)

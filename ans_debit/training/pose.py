@@ -72,12 +72,16 @@ class PoseDataConfig:
     """The share of training scenes from generator v2 (as ``train mapper --v2-share``; val stays v1's)."""
     v3_share: float = 0.0
     """The share from generator v3 (plain interiors); ``v2_share + v3_share`` at most 1."""
+    v4_share: float = 0.0
+    """The share from generator v4 (scanned floor plans); ``v2_share + v3_share + v4_share`` at most 1."""
 
     def check(self) -> PoseDataConfig:
         if not 0.0 <= self.v2_share <= 1.0:
             raise ValueError(f"--v2-share {self.v2_share} is outside [0, 1]")
         if not 0.0 <= self.v3_share <= 1.0 - self.v2_share:
             raise ValueError(f"--v3-share {self.v3_share} is outside [0, 1 - --v2-share]")
+        if not 0.0 <= self.v4_share <= 1.0 - self.v2_share - self.v3_share + 1e-9:
+            raise ValueError(f"--v4-share {self.v4_share} is outside [0, 1 - --v2-share - --v3-share]")
         if self.patches not in ("depth", "learned"):
             raise ValueError(f"--patches '{self.patches}' is not one of depth, learned")
         if self.patches == "depth" and self.mapper_checkpoint:
@@ -153,10 +157,12 @@ def trajectories(scene_id: str, data: PoseDataConfig, n: int, seed: int) -> dict
     }
 
 
-def chunk_scenes(seed: int, c: int, n: int, v2_share: float = 0.0, v3_share: float = 0.0) -> list[str]:
+def chunk_scenes(
+    seed: int, c: int, n: int, v2_share: float = 0.0, v3_share: float = 0.0, v4_share: float = 0.0
+) -> list[str]:
     from ..sim.scenes import training_scenes
 
-    return training_scenes(0x5E5, seed, c, n, v2_share, v3_share=v3_share)
+    return training_scenes(0x5E5, seed, c, n, v2_share, v3_share=v3_share, v4_share=v4_share)
 
 
 def _chunk_job(args) -> dict:
@@ -166,7 +172,9 @@ def _chunk_job(args) -> dict:
         trajectories(
             sid, data, data.trajectories_per_scene, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0])
         )
-        for k, sid in enumerate(chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.v3_share))
+        for k, sid in enumerate(
+            chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.v3_share, data.v4_share)
+        )
     ]
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
