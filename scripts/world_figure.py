@@ -1,6 +1,7 @@
-"""docs/figures/world-v1-v2-v3.png: the agent's views of the training world's three generators beside the scenes it
-is judged on outside it: a row of v1 apartments, four rows of v2 interiors and three of v3's plain ones (one
-scene each, its layout style and v3's look in the title), a row of the Willow floor plan (tests/data/willow.yaml)
+"""docs/figures/world-generators.png: the agent's views of the training world's four generators beside the scenes it
+is judged on outside it: a row of v1 apartments, four rows of v2 interiors, three of v3's plain ones and two of
+v4's scanned floor plans (one scene each, its layout style and v3's look in the title), a row of the Willow floor
+plan (tests/data/willow.yaml)
 and a row of the habitat test stage (tests/data/simple_room.glb, Z-up). Each view looks along the longest
 open direction from a random navigable point. Usage: .venv/bin/python scripts/world_figure.py [OUT.png]"""
 
@@ -29,7 +30,7 @@ def views(scene, n: int, seed: int) -> list:
     return out
 
 
-def main(out: str = "docs/figures/world-v1-v2-v3.png") -> None:
+def main(out: str = "docs/figures/world-generators.png") -> None:
     rows = [
         ("v1 (val apartments)", [load_scene(f"procedural:v1/{s}") for s in (10000, 10003, 10006, 10009)], 1),
         ("v2", [load_scene("procedural:v2/1")], 4),
@@ -39,6 +40,8 @@ def main(out: str = "docs/figures/world-v1-v2-v3.png") -> None:
         ("v3", [load_scene("procedural:v3/2")], 4),
         ("v3", [load_scene("procedural:v3/4")], 4),
         ("v3", [load_scene("procedural:v3/8")], 4),
+        ("v4", [load_scene("procedural:v4/1")], 4),
+        ("v4", [load_scene("procedural:v4/2")], 4),
         ("Willow floor plan", [load_scene("tests/data/willow.yaml")], 4),
         ("artist-made room", [load_scene("tests/data/simple_room.glb", up="z")], 4),
     ]

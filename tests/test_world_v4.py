@@ -28,7 +28,8 @@ def test_the_ros_map_loader_extrudes_as_before(tmp_path):
 
     cv2.imwrite(str(tmp_path / "crop.pgm"), cv2.imread("tests/data/willow-full.pgm", 0)[200:330, 180:320])
     (tmp_path / "crop.yaml").write_text(
-        "image: crop.pgm\nresolution: 0.1\norigin: [0.0, 0.0, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+        "image: crop.pgm\nresolution: 0.1\norigin: [0.0, 0.0, 0.0]\nnegate: 0\n"
+        "occupied_thresh: 0.65\nfree_thresh: 0.196\n"
     )
     assert load_ros_map(tmp_path / "crop.yaml").digest() == CROP_DIGEST
 
@@ -96,9 +97,7 @@ def test_a_clean_scan_marks_the_walls_inner_face_only():
     face[4, 5:35] = face[25, 5:35] = face[5:25, 4] = face[5:25, 35] = True  # no corner touches the floor
     assert (occ == face).all(), "only the face the scans see is occupied"
     assert (known == (face | floor)).all(), "the inside of a thick wall and the outside are unknown"
-    thick, _ = procedural_v4.scan_map(
-        np.random.default_rng(0), floor, obstacle, 0.05, 1, {**NO_NOISE, "thicken": True}
-    )
+    thick, _ = procedural_v4.scan_map(np.random.default_rng(0), floor, obstacle, 0.05, 1, {**NO_NOISE, "thicken": True})
     assert (thick >= occ).all() and thick[3, 5:35].all() and thick[4, 4] and not thick[2].any()
 
 

@@ -12,8 +12,8 @@ from v2's layouts and extrudes them with the loader's own code (``meshio.extrude
 1. a v2 interior (``procedural_v2.generate``, furnished) gives the true floor and obstacles on the navigable
    grid's 5 cm cells, pooled to the map's resolution (0.05 or 0.1 m);
 2. the scan: obstacle pixels next to free floor are the lidar's hits, the inside of walls and furniture is
-   unknown; a share of the hits is missed (the pixel reads free), free floor gets speckle (chair legs, noise: up to 0.4 points a m^2),
-   a few blobs of floor were never seen (unknown: no floor there);
+   unknown; a share of the hits is missed (the pixel reads free), free floor gets speckle (chair legs, noise:
+   up to 0.4 points a m^2), a few blobs of floor were never seen (unknown: no floor there);
 3. the extrusion, ``wall_height_m`` 2.2-3.0 m, with the loader's wallpaper, wood and plaster most of the time
    (60%) and v2's surface families otherwise, and flat light (ambient 0.4-0.65, a directional light of 0.3-0.6).
 

@@ -91,9 +91,7 @@ def training_scenes(
     if v2_share > 0 or v3_share > 0 or v4_share > 0:
         r = rng.random(n)
         edges = np.cumsum([v2_share, v3_share, v4_share])
-        versions = np.where(
-            r < edges[0], "v2", np.where(r < edges[1], "v3", np.where(r < edges[2], "v4", "v1"))
-        )
+        versions = np.where(r < edges[0], "v2", np.where(r < edges[1], "v3", np.where(r < edges[2], "v4", "v1")))
     else:
         versions = ["v1"] * n
     return [f"procedural:{v}/{int(s)}" for v, s in zip(versions, seeds)]

@@ -160,9 +160,7 @@ def chunk_scenes(
 def _chunk_job(args) -> dict:
     _, seed, c, data_dict = args  # training.scaffold.ChunkStream's arguments: (task, seed, chunk, data)
     data = MapperDataConfig(**data_dict)
-    scenes = chunk_scenes(
-        seed, c, data.scenes_per_chunk, data.v2_share, data.scene_files, data.v3_share, data.v4_share
-    )
+    scenes = chunk_scenes(seed, c, data.scenes_per_chunk, data.v2_share, data.scene_files, data.v3_share, data.v4_share)
     parts = [
         frames_of_scene(sid, data, int(np.random.SeedSequence([seed, c, k]).generate_state(1)[0]), data.extra_labels)
         for k, sid in enumerate(scenes)
