@@ -242,3 +242,26 @@ def test_object_goal_views_are_instance_imagenav_goals(cache, apartment):
     assert (hf == 90.0).any() and (hf != 90.0).any()
     with pytest.raises(ValueError, match="goal_camera"):
         render_pool(apartment, PoolConfig(goals=1, goal_camera="fisheye"), seed=0)
+
+
+def test_pairs_make_scenes_take_procedural_ranges_in_order():
+    from argparse import Namespace
+
+    from ans_debit.base.errors import UserError
+    from ans_debit.cli.pairs import _scene_list
+
+    def scenes(text):
+        return _scene_list(Namespace(scenes=text, split="val", max_scenes=14))
+
+    assert scenes("procedural:v4/7-9, tests/data/willow.yaml,procedural:v1/3") == [
+        "procedural:v4/7",
+        "procedural:v4/8",
+        "procedural:v4/9",
+        "tests/data/willow.yaml",
+        "procedural:v1/3",
+    ]
+    assert scenes("room.glb") == ["room.glb"]  # files are resolved later (with --scenes-dir)
+    bad_ones = (("procedural:v9/1-2", "version of v1"), ("procedural:v1/5-3", "first>-<last>"), (" , ", "no scene"))
+    for bad, why in bad_ones:
+        with pytest.raises(UserError, match=why):
+            scenes(bad)

@@ -10,10 +10,24 @@ from ..base.errors import UserError
 
 
 def _scene_list(args) -> list[str]:
+    """``--scenes``: scene ids, procedural ranges (``procedural:v4/60000-60013``) and files, in order; else the
+    split's first ``--max-scenes``."""
+    from ..sim.procedural import parse_seed_range, scene_id_for
     from ..sim.scenes import split_scene_ids
 
     if args.scenes:
-        return [s.strip() for s in args.scenes.split(",") if s.strip()]
+        ids: list[str] = []
+        for part in (s.strip() for s in args.scenes.split(",")):
+            if not part:
+                continue
+            try:
+                rng = parse_seed_range(part)
+            except ValueError as e:
+                raise UserError(f"--scenes: {e}") from None
+            ids += [part] if rng is None else [scene_id_for(k, rng[0]) for k in range(rng[1], rng[2] + 1)]
+        if not ids:
+            raise UserError("--scenes names no scene; give scene ids, procedural ranges or files, comma-separated")
+        return ids
     ids = split_scene_ids(args.split)
     return ids[: args.max_scenes] if args.split != "train" else ids[: args.max_scenes]
 
