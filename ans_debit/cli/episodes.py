@@ -98,23 +98,22 @@ def cmd_episodes_make_split(args) -> int:
 
 def _procedural_ids(text: str) -> list[str]:
     """``--scene-ids``: procedural scene ids, comma-separated (a range A-B of seeds stands for each seed)."""
-    from ..sim.procedural import SCENE_PREFIX, parse_seed_range, scene_id_for
+    from ..sim.procedural import SCENE_PREFIX, expand_seed_range
 
     ids = []
     for part in (p.strip() for p in text.split(",")):
         if not part:
             continue
         try:
-            rng = parse_seed_range(part)
+            expanded = expand_seed_range(part)
         except ValueError as e:
             raise UserError(f"--scene-ids: {e}, comma-separated") from None
-        if rng is None:
+        if expanded is None:
             raise UserError(
                 f"--scene-ids: '{part}' is not a procedural scene id; write {SCENE_PREFIX}<seed> or "
                 f"{SCENE_PREFIX}<first>-<last>, comma-separated"
             )
-        version, lo, hi = rng
-        ids += [scene_id_for(k, version) for k in range(lo, hi + 1)]
+        ids += expanded
     if not ids:
         raise UserError(f"--scene-ids names no scene; write {SCENE_PREFIX}<seed>, comma-separated")
     if len(set(ids)) != len(ids):

@@ -13,22 +13,22 @@ from .pairs import cmd_eval_rpev, cmd_pairs_make
 
 def _mapper_scene_ids(text: str) -> list[str]:
     """``eval mapper --scene-ids``: procedural ids and ranges (procedural:v2/50000-50003) and mesh files."""
-    from ..sim.procedural import parse_seed_range, scene_id_for
+    from ..sim.procedural import expand_seed_range
 
     ids: list[str] = []
     for part in (p.strip() for p in text.split(",")):
         if not part:
             continue
         try:
-            rng = parse_seed_range(part)
+            expanded = expand_seed_range(part)
         except ValueError as e:
             raise UserError(f"--scene-ids: {e}") from None
-        if rng is None:
+        if expanded is None:
             if not Path(part).is_file():
                 raise UserError(f"--scene-ids: '{part}' is neither a procedural id or range nor an existing file")
             ids.append(part)
         else:
-            ids += [scene_id_for(k, rng[0]) for k in range(rng[1], rng[2] + 1)]
+            ids += expanded
     if not ids:
         raise UserError("--scene-ids names no scene")
     return ids

@@ -12,7 +12,7 @@ from ..base.errors import UserError
 def _scene_list(args) -> list[str]:
     """``--scenes``: scene ids, procedural ranges (``procedural:v4/60000-60013``) and files, in order; else the
     split's first ``--max-scenes``."""
-    from ..sim.procedural import parse_seed_range, scene_id_for
+    from ..sim.procedural import expand_seed_range
     from ..sim.scenes import split_scene_ids
 
     if args.scenes:
@@ -21,10 +21,9 @@ def _scene_list(args) -> list[str]:
             if not part:
                 continue
             try:
-                rng = parse_seed_range(part)
+                ids += expand_seed_range(part) or [part]
             except ValueError as e:
                 raise UserError(f"--scenes: {e}") from None
-            ids += [part] if rng is None else [scene_id_for(k, rng[0]) for k in range(rng[1], rng[2] + 1)]
         if not ids:
             raise UserError("--scenes names no scene; give scene ids, procedural ranges or files, comma-separated")
         return ids

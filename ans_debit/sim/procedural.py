@@ -84,6 +84,15 @@ def parse_seed_range(text: str) -> tuple[str, int, int] | None:
     return version, int(lo), int(hi or lo)
 
 
+def expand_seed_range(text: str) -> list[str] | None:
+    """The scene ids ``parse_seed_range(text)`` stands for, in order; None if ``text`` is not procedural."""
+    rng = parse_seed_range(text)
+    if rng is None:
+        return None
+    version, lo, hi = rng
+    return [scene_id_for(k, version) for k in range(lo, hi + 1)]
+
+
 # ----------------------------------------------------------------------------------------------- layout
 def _split_row(rng, lo: float, hi: float, n: int, min_w: float) -> list[float]:
     """Cut [lo, hi] into n pieces at least min_w wide, with random proportions."""
