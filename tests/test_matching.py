@@ -175,6 +175,58 @@ def test_run_with_debit_and_bad_checkpoints_on_the_command_line(tmp_path, capsys
     assert not (tmp_path / "r2").exists()
 
 
+def test_the_looks_verifier_is_its_own_encoder_recorded_by_hash_and_a_bad_one_is_refused(tmp_path, capsys):
+    """``agent.debit.verify_checkpoint``: the verifier given the shipped checkpoint predicts what the detector
+    itself does for the same goal and view; another checkpoint predicts otherwise, and loading it keeps the
+    detector's model (both stay loaded). A run records the verifier's content hash (the file and its JSON, as
+    hashlib reads them); a verifier that does not exist is one line, before the run directory is made."""
+    import hashlib
+    import json
+
+    import torch
+
+    from ans_debit.agent.components import DebitPerception, debit_model
+    from ans_debit.agent.config import DebitPerceptionConfig
+    from perception.checkpoints import SHIPPED, save
+    from perception.config import variant
+    from perception.model import Binocular
+    from tests.test_rundir import assert_one_line_error, call
+
+    rng = np.random.default_rng(1)
+    goal = rng.integers(0, 256, (112, 112, 3), dtype=np.uint8)
+    obs = {"rgb": rng.integers(0, 256, (112, 112, 3), dtype=np.uint8)}
+    same = DebitPerception(DebitPerceptionConfig(verify_checkpoint=str(SHIPPED)))
+    same.reset(goal)
+    a, b = same(obs), same.verify(obs)
+    assert np.array_equal(a.t, b.t) and np.array_equal(a.R, b.R) and a.v == b.v and same.verify_calls == 1
+    torch.manual_seed(0)
+    ckpt = tmp_path / "p.safetensors"
+    save(Binocular(variant("debit-p")), ckpt)
+    shipped_model = debit_model(None)
+    other = DebitPerception(DebitPerceptionConfig(verify_checkpoint=str(ckpt)))
+    assert other.model is shipped_model and other.verifier is not shipped_model
+    assert debit_model(None) is shipped_model and debit_model(str(ckpt)) is other.verifier  # (not loaded again)
+    other.reset(goal)
+    c = other.verify(obs)
+    assert not np.allclose(c.t, a.t) and other(obs).v == a.v
+    assert DebitPerception(DebitPerceptionConfig()).verify(obs) is None
+
+    code, _, err = call(
+        capsys, "run", "--episodes", "1", "--max-steps", "3", "--set", f"agent.debit.verify_checkpoint={ckpt}",
+        "--out", tmp_path / "r", "--json",
+    )  # fmt: skip
+    assert code == 0, err
+    cfg = json.loads((tmp_path / "r" / "config.json").read_text())["agent"]["debit"]
+    want = hashlib.sha256(ckpt.read_bytes() + ckpt.with_suffix(".json").read_bytes()).hexdigest()
+    assert cfg["verify_checkpoint"] == str(ckpt) and cfg["verify_checkpoint_sha256"] == want
+    code, _, err = call(
+        capsys, "run", "--episodes", "1", "--set", f"agent.debit.verify_checkpoint={tmp_path / 'none.safetensors'}",
+        "--out", tmp_path / "r2",
+    )  # fmt: skip
+    assert_one_line_error(code, err, "does not exist")
+    assert not (tmp_path / "r2").exists()
+
+
 def test_a_missing_shipped_encoder_is_one_line_that_says_how_to_fix_it(tmp_path, capsys, monkeypatch):
     import perception.checkpoints as ck
     from tests.test_rundir import assert_one_line_error, call

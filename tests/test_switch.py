@@ -371,3 +371,50 @@ def test_reach_nearest_m_looks_where_the_map_lets_it_come_no_nearer():
         out = at._replace(nearest=nearest)
         a._plan = lambda cell, yaw, goal_cells, o=out: o
         assert (_seek_at(a, P0) == STOP) == stops, (fwd, nearest, option)
+
+
+class _Verifier:
+    """A detector with a look-before-STOP verifier (``agent.debit.verify_checkpoint``): ``verify`` returns the
+    scripted view and counts its calls."""
+
+    verifier = object()
+
+    def __init__(self, view: RPEV):
+        self.view, self.calls = view, 0
+
+    def verify(self, obs):
+        self.calls += 1
+        return self.view
+
+
+@pytest.mark.parametrize("verifier_v", [None, 0.2, 0.9])
+def test_with_a_verifier_the_look_judges_the_place_by_the_verifiers_view(verifier_v):
+    """Arrived at a place 0.3 m ahead whose every view the detector itself sees with v = 0.9 (it would STOP):
+    a verifier that sees the goal there (0.9) STOPs as before, one that does not (0.2) rejects the place and
+    explores on; without one the detector's view decides. The verifier runs once a step, only in the look."""
+    a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_max_refines=0)
+    fake = None if verifier_v is None else _Verifier(est(0.3, v=verifier_v))
+    if fake is not None:
+        a.perception = fake
+    a._obs = {"rgb": np.zeros((4, 4, 3), np.uint8)}
+    a.goal.switch(P0, est(0.3))
+    a.last_rpev = est(0.3, v=0.9)
+    action = _seek_at(a, P0)
+    if verifier_v == 0.2:
+        assert action is None and a.mode == Mode.EXPLORE and a.rejections == 1
+    else:
+        assert action == STOP and a.mode == Mode.STOP and a.rejections == 0
+    if fake is not None:
+        assert fake.calls == 1 and a.look_rpev() is fake.view and fake.calls == 1  # (cached for the step)
+        assert list(a.look_rpevs) == [a.step_i]
+    else:
+        assert a.look_rpev() is a.last_rpev and a.look_rpevs == {}
+
+
+def test_the_verifier_does_not_run_outside_the_look():
+    """Exploring and seeking read the detector alone: the verifier is not asked while the agent walks."""
+    a = make(confirm_stop=True, stop_distance_m=0.35)
+    fake = a.perception = _Verifier(est(0.3, v=0.2))
+    a._obs = {"rgb": np.zeros((4, 4, 3), np.uint8)}
+    a.goal.switch(P0, est(2.0))
+    assert _seek_at(a, P0) not in (STOP, None) and a.mode == Mode.SEEK and fake.calls == 0

@@ -26,7 +26,8 @@ Entity paths (per episode recording; static = logged once):
 - ``true_map/image`` (logged when the crop or the map changes), ``true_map/true_path``,
   ``true_map/believed_path``, ``true_map/agent``, ``true_map/goal``: the evaluator's view on the same
   crop: the scene's true obstacles, the true path and the path the agent believes it took;
-- ``plots/visibility/{v,T,switch}``: v against the threshold T, the switch marked; ``plots/distance/
+- ``plots/visibility/{v,T,switch}``: v against the threshold T, the switch marked (``v_verify``: the look
+  before STOP's verifier, at the views it judged, with ``agent.debit.verify_checkpoint``); ``plots/distance/
   {planner_target_m,goal_geodesic_m}``: the planner's distance to its current target and the true
   geodesic distance to the goal;
 - ``mode`` (StateChange): explore / seek / stop as coloured lanes;
@@ -336,6 +337,13 @@ class RerunRecorder:
             rr.SeriesPoints(colors=[(220, 40, 40)], names=["switch"], markers=["diamond"], marker_sizes=[8.0]),
             static=True,
         )
+        rec.log(
+            "plots/visibility/v_verify",
+            rr.SeriesPoints(
+                colors=[(40, 160, 90)], names=["the look's verifier v"], markers=["circle"], marker_sizes=[4.0]
+            ),
+            static=True,
+        )
         self.cur_step = 0
         self._event(
             f"start: {ep.episode_id} in {ep.scene_id} ({ep.difficulty}), "
@@ -555,6 +563,9 @@ class RerunRecorder:
         thr = float(agent.config.switch.threshold)
         rec.log("plots/visibility/v", rr.Scalars(float(v)))
         rec.log("plots/visibility/T", rr.Scalars(thr))
+        look = getattr(agent, "look_rpevs", {}).get(agent.step_i - 1)  # (act has counted the step)
+        if look is not None:  # the look before STOP's verifier judged this view (agent.debit.verify_checkpoint)
+            rec.log("plots/visibility/v_verify", rr.Scalars(float(look.v)))
         if agent.switch_step is not None and not self.switch_logged:
             self.switch_logged = True
             rec.log("plots/visibility/switch", rr.Scalars(float(v) if math.isfinite(v) else thr))

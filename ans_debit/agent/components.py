@@ -237,14 +237,18 @@ _MODELS: dict = {}
 
 
 def debit_model(path: str | None):
-    """The model of a checkpoint (None: the shipped encoder), loaded once per process."""
+    """The model of a checkpoint (None: the shipped encoder), loaded once per process; the two used last are
+    kept (the detector and its ``verify_checkpoint``)."""
     from perception.checkpoints import load, resolve
 
     key = str(resolve(path).resolve())
-    if key not in _MODELS:
-        _MODELS.clear()
-        _MODELS[key] = load(key).eval()
-    return _MODELS[key]
+    model = _MODELS.pop(key, None)
+    if model is None:
+        model = load(key).eval()
+    _MODELS[key] = model  # (the newest last)
+    while len(_MODELS) > 2:
+        del _MODELS[next(iter(_MODELS))]
+    return model
 
 
 class DebitPerception:
@@ -273,6 +277,11 @@ class DebitPerception:
             self.calibrate = partial(apply, cal=load(config.range_calibration))
         self.cache_goal = config.cache_goal
         self.goal = None
+        self.verifier = None if config.verify_checkpoint is None else debit_model(config.verify_checkpoint)
+        """The encoder of ``verify_checkpoint`` (the look before STOP's judge), or None."""
+        self._verify_goal_img = None
+        self._verify_goal = None
+        self.verify_calls = 0
         self.attention = None
         self.seconds, self.calls = 0.0, 0
         """Time spent in the encoder at steps (``__call__``) and their number, for ``bench agent``."""
@@ -285,6 +294,24 @@ class DebitPerception:
         img = Binocular.preprocess(torch.from_numpy(goal_rgb[None]))
         with torch.no_grad():
             self.goal = self.model.goal_memory(img) if self.cache_goal else img
+        self._verify_goal_img, self._verify_goal = img, None  # encoded by the verifier at its first look
+
+    def verify(self, obs: dict) -> RPEV | None:
+        """The ``verify_checkpoint`` encoder's prediction for this observation (None without one); no range
+        calibration (that belongs to the main checkpoint)."""
+        if self.verifier is None:
+            return None
+        import torch
+
+        from perception.model import Binocular
+
+        with torch.no_grad():
+            if self._verify_goal is None:
+                img = self._verify_goal_img
+                self._verify_goal = self.verifier.goal_memory(img) if self.cache_goal else img
+            r = self.verifier.rpev(Binocular.preprocess(torch.from_numpy(obs["rgb"][None])), self._verify_goal)
+        self.verify_calls += 1
+        return RPEV(r.t[0].numpy().astype(float), r.R[0].numpy().astype(float), float(r.v[0]))
 
     def __call__(self, obs: dict) -> RPEV:
         import torch

@@ -189,6 +189,14 @@ class DebitPerceptionConfig:
     the predicted distance to the goal is mapped through it. None: as predicted."""
     checkpoint_sha256: str | None = None
     """Recorded by the runner: the content hash of the checkpoint (and of its JSON config for ours)."""
+    verify_checkpoint: str | None = None
+    """A second checkpoint (as ``checkpoint``) that judges the look before STOP: while the agent looks, every
+    decision of the look (confirm, refine, votes) reads this encoder's (t, R, v) of the view instead of the
+    main one's, which still decides the switch and the seek. A detector trained for precision on scenes like
+    the user's can veto the places the main one switches to there. It runs only during looks (its goal image
+    is encoded at the first). None (the default): the main encoder judges its own places."""
+    verify_checkpoint_sha256: str | None = None
+    """Recorded by the runner: the content hash of ``verify_checkpoint``."""
     range_calibration_sha256: str | None = None
     """Recorded by the runner: the content hash of the range calibration."""
 

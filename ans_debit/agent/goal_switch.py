@@ -282,7 +282,7 @@ class GoalSwitch:
         the way may still refine."""
         cfg = self.agent.config.switch
         c = self.confirm
-        r = self.agent.last_rpev
+        r = self.agent.look_rpev()  # the verifier's view where one is configured (agent.debit.verify_checkpoint)
         turn = None  # the turn that faces the goal's believed heading, None once facing it (or given up)
         facing = True  # within confirm_facing_deg of that heading (or no heading known, or the turns spent)
         if c["yaw"] is not None and c["turns"] < cfg.confirm_max_turns:

@@ -119,6 +119,10 @@ class ANSAgent:
         self.last_action: int | None = None
         self.last_plan = None
         self.last_rpev: RPEV | None = None
+        self.look_rpevs: dict[int, RPEV] = {}
+        """The verifier's prediction (``agent.debit.verify_checkpoint``) at each step of this episode the look
+        before STOP judged; empty without a verifier."""
+        self._obs: dict | None = None
         self.last_ego = None
         self.bumps_forgotten = 0
         """Times the bumped cells were forgotten because they alone closed every way (``_plan``)."""
@@ -218,6 +222,7 @@ class ANSAgent:
         if tilted:  # the prediction in the level camera's frame, which every rule below reads
             rpev = level_rpev(rpev, math.radians(self.pitch_deg))
         self.last_rpev = rpev
+        self._obs = obs
         if cfg.switch.rule == "evidence":
             # a tilted view registers nothing, so it sees no cell
             seen = (
@@ -244,6 +249,20 @@ class ANSAgent:
         self.last_pose, self.last_action = pose, action
         self.step_i += 1
         return int(action)
+
+    def look_rpev(self) -> RPEV | None:
+        """The prediction the look before STOP judges this step's view by: the verifier's
+        (``agent.debit.verify_checkpoint``, computed once a step, only when asked) where one is configured,
+        else the detector's own (``last_rpev``)."""
+        verify = getattr(self.perception, "verify", None)
+        if verify is None or getattr(self.perception, "verifier", None) is None or self._obs is None:
+            return self.last_rpev
+        if self.step_i not in self.look_rpevs:
+            r = verify(self._obs)
+            if self.pitch_deg != 0.0:
+                r = level_rpev(r, math.radians(self.pitch_deg))
+            self.look_rpevs[self.step_i] = r
+        return self.look_rpevs[self.step_i]
 
     def _glance(self) -> int:
         """Tilted: go on turning the circle while exploring, else (done, or the goal seen) look up again."""

@@ -107,6 +107,7 @@ RESOLVED_KEYS = (
     "episodes.selected_sha256",
     "agent.debit.checkpoint_sha256",
     "agent.debit.range_calibration_sha256",
+    "agent.debit.verify_checkpoint_sha256",
     "agent.learned.checkpoint_sha256",
     "agent.oracle.profile_sha256",
     "agent.correction.estimator_sha256",
@@ -157,6 +158,8 @@ ADDED_KEYS: dict[str, object] = {
     "agent.switch.confirm_approach": False,
     "agent.switch.probe_max_steps": 0,
     "agent.switch.reject_for_steps": 0,
+    "agent.debit.verify_checkpoint": None,
+    "agent.debit.verify_checkpoint_sha256": None,
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The

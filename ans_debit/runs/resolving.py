@@ -102,6 +102,9 @@ def resolve(cfg: RunConfig, show_progress: bool = False) -> tuple[RunConfig, lis
             ),
         )
     a = cfg.agent
+    if a.perception == "debit" and a.debit.verify_checkpoint:
+        sha = _checkpoint_sha(a.debit.verify_checkpoint)
+        a = replace(a, debit=replace(a.debit, verify_checkpoint_sha256=sha))
     if a.perception == "debit" and a.debit.range_calibration:
         from perception.calibration import CalibrationError, load
 
