@@ -116,7 +116,19 @@ def test_command(t: Target, workdir: Path) -> list[str]:
     in the first file, before the later files' heavier imports (the renderer, the agent) are paid for."""
     stages = [
         shlex.join(
-            [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", f, *(["-k", t.k] if t.k else [])]
+            [
+                sys.executable,
+                "-m",
+                "pytest",
+                "-x",
+                "-q",
+                "-p",
+                "no:cacheprovider",
+                "-n",
+                "0",
+                f,
+                *(["-k", t.k] if t.k else []),
+            ]
         )
         for f in test_files(t, workdir)
     ]

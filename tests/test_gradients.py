@@ -117,7 +117,7 @@ def test_the_check_fails_with_the_fix_reverted_on_the_avx2_path(threads):
     caps itself.)"""
     env = {**os.environ, **AVX2}
     try:
-        reverted = _run([sys.executable, "-c", PLANT, str(threads), "revert"], env)
+        reverted = _run([sys.executable, "-c", PLANT, str(threads), "revert"], env, timeout_s=30)
     except subprocess.TimeoutExpired:
         reverted = None  # oneDNN's kernel spun: the fault, seen another way
     lines = [json.loads(s[7:]) for s in reverted.stdout.splitlines() if s.startswith("RESULT ")] if reverted else []
@@ -166,15 +166,12 @@ def test_the_tests_that_train_pass_on_the_avx2_kernel_path(request):
     """The tests marked ``trains`` again, with oneDNN, ATen and MKL capped at AVX2: the path of AMD and older
     Intel CPUs, exercised on every machine that runs the suite (an AVX-512 CI machine included). The pass
     is started when collection ends (conftest), beside the rest of the suite; this test waits for it."""
-    from conftest import AVX2_CAPS, avx2_pass_key
+    from conftest import AVX2_CAPS, avx2_pass_result
 
     if os.environ.get("ONEDNN_MAX_CPU_ISA", "").upper() == "AVX2":
         pytest.skip("this whole session already runs on the AVX2 kernel path (ONEDNN_MAX_CPU_ISA=AVX2)")
     assert AVX2_CAPS == AVX2
-    proc, log = request.config.stash[avx2_pass_key]
-    rc = proc.wait(timeout=1800)
-    log.seek(0)
-    out = log.read()
+    rc, out = avx2_pass_result(request.config, 1800)
     tail = out.strip().splitlines()[-1] if out.strip() else ""
     assert rc == 0, out[-6000:]
     assert " passed" in tail and "failed" not in tail and "error" not in tail, tail

@@ -225,6 +225,10 @@ def test_the_looks_verifier_is_its_own_encoder_recorded_by_hash_and_a_bad_one_is
     )  # fmt: skip
     assert_one_line_error(code, err, "does not exist")
     assert not (tmp_path / "r2").exists()
+    code, _, err = call(
+        capsys, "run", "--episodes", "1", "--set", "agent.debit.verify_rule=both", "--out", tmp_path / "r3"
+    )
+    assert_one_line_error(code, err, "'agent.debit.verify_rule' = 'both' is not one of replace, either")
 
 
 def test_a_missing_shipped_encoder_is_one_line_that_says_how_to_fix_it(tmp_path, capsys, monkeypatch):

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from tests.multiprocess_paths import MAPPERS, POSES, commands
+from tests.multiprocess_paths import ROOM as ROOM_MESH
 
 ROOT = Path(__file__).resolve().parents[1]
 LIMIT_S = 60
@@ -22,18 +23,25 @@ LIMIT_S = 60
 
 @pytest.fixture(scope="module")
 def paths(tmp_path_factory):
+    """Every command of ``multiprocess_paths.py``, in two script processes side by side (each poisons its own
+    OpenMP pool first, then runs every other command), the room's episodes made once beforehand."""
     out = tmp_path_factory.mktemp("mp")
     env = {**os.environ, "MP_PATHS_LIMIT_S": str(LIMIT_S), "ANS_DEBIT_WORKER_STALL_S": "20"}
-    try:
-        subprocess.run(
-            [sys.executable, str(ROOT / "tests" / "multiprocess_paths.py"), str(out)],
-            env=env,
-            cwd=ROOT,
-            timeout=900,
-            capture_output=True,
-        )
-    except subprocess.TimeoutExpired:
-        pass  # the commands that did not report are failures below
+    room = ["episodes", "generate", "--scene", str(ROOM_MESH), "--up", "z", "--n", "4", "--seed", "0"]
+    subprocess.run(
+        [sys.executable, "-m", "ans_debit.cli", *room, "--out", str(out / "room-episodes.json.gz")],
+        env=env, cwd=ROOT, timeout=300, capture_output=True,
+    )  # fmt: skip
+    names = list(commands(out))
+    script = [sys.executable, str(ROOT / "tests" / "multiprocess_paths.py"), str(out)]
+    procs = [subprocess.Popen([*script, *names[k::2]], env=env, cwd=ROOT, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL) for k in range(2)]  # fmt: skip
+    for p in procs:
+        try:
+            p.wait(timeout=900)
+        except subprocess.TimeoutExpired:
+            p.kill()  # the commands that did not report are failures below
+            p.wait()
     return out
 
 

@@ -418,3 +418,20 @@ def test_the_verifier_does_not_run_outside_the_look():
     a._obs = {"rgb": np.zeros((4, 4, 3), np.uint8)}
     a.goal.switch(P0, est(2.0))
     assert _seek_at(a, P0) not in (STOP, None) and a.mode == Mode.SEEK and fake.calls == 0
+
+
+@pytest.mark.parametrize(("own_v", "verifier_v", "stops"), [(0.9, 0.2, True), (0.2, 0.9, True), (0.2, 0.3, False)])
+def test_with_verify_rule_either_a_view_either_encoder_sees_the_goal_in_confirms(own_v, verifier_v, stops):
+    """``agent.debit.verify_rule=either``: the look reads, view by view, the prediction of the two encoders with
+    the higher v, so a place that either sees the goal at (v > T within the confirm distance) is confirmed."""
+    from dataclasses import replace
+
+    a = make(confirm_stop=True, stop_distance_m=0.35, confirm_distance_m=1.0, confirm_max_refines=0)
+    a.config = replace(a.config, debit=replace(a.config.debit, verify_rule="either"))
+    fake = a.perception = _Verifier(est(0.3, v=verifier_v))
+    a._obs = {"rgb": np.zeros((4, 4, 3), np.uint8)}
+    a.goal.switch(P0, est(0.3))
+    a.last_rpev = est(0.3, v=own_v)
+    action = _seek_at(a, P0)
+    assert (action == STOP and a.mode == Mode.STOP) if stops else (action is None and a.rejections == 1)
+    assert a.look_rpev() is (a.last_rpev if own_v >= verifier_v else fake.view)

@@ -195,6 +195,10 @@ class DebitPerceptionConfig:
     main one's, which still decides the switch and the seek. A detector trained for precision on scenes like
     the user's can veto the places the main one switches to there. It runs only during looks (its goal image
     is encoded at the first). None (the default): the main encoder judges its own places."""
+    verify_rule: str = "replace"
+    """How the look reads the two encoders with ``verify_checkpoint``: replace (the verifier's prediction alone, a
+    veto on the detector's places) or either (of the two, the prediction with the higher v, view by view: a
+    place either encoder sees the goal at confirms)."""
     verify_checkpoint_sha256: str | None = None
     """Recorded by the runner: the content hash of ``verify_checkpoint``."""
     range_calibration_sha256: str | None = None

@@ -252,8 +252,8 @@ class ANSAgent:
 
     def look_rpev(self) -> RPEV | None:
         """The prediction the look before STOP judges this step's view by: the verifier's
-        (``agent.debit.verify_checkpoint``, computed once a step, only when asked) where one is configured,
-        else the detector's own (``last_rpev``)."""
+        (``agent.debit.verify_checkpoint``, computed once a step, only when asked) where one is configured (with
+        ``verify_rule`` either: the one of the two with the higher v), else the detector's own (``last_rpev``)."""
         verify = getattr(self.perception, "verify", None)
         if verify is None or getattr(self.perception, "verifier", None) is None or self._obs is None:
             return self.last_rpev
@@ -262,7 +262,10 @@ class ANSAgent:
             if self.pitch_deg != 0.0:
                 r = level_rpev(r, math.radians(self.pitch_deg))
             self.look_rpevs[self.step_i] = r
-        return self.look_rpevs[self.step_i]
+        r = self.look_rpevs[self.step_i]
+        if self.config.debit.verify_rule == "either" and self.last_rpev is not None and self.last_rpev.v >= r.v:
+            return self.last_rpev
+        return r
 
     def _glance(self) -> int:
         """Tilted: go on turning the circle while exploring, else (done, or the goal seen) look up again."""

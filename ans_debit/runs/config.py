@@ -160,6 +160,7 @@ ADDED_KEYS: dict[str, object] = {
     "agent.switch.reject_for_steps": 0,
     "agent.debit.verify_checkpoint": None,
     "agent.debit.verify_checkpoint_sha256": None,
+    "agent.debit.verify_rule": "replace",
 }
 """Settings added to this config version after run directories were written without them, and the value
 those runs went with: ``--resume`` of such a run accepts their absence while the value is that one. (The
@@ -318,6 +319,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
 CHOICES: dict[str, tuple[str, ...]] = {
     "agent.kind": AGENT_KINDS,
     "agent.switch.rule": ("first", "evidence"),
+    "agent.debit.verify_rule": ("replace", "either"),
     "agent.instance.object": OBJECT_ESTIMATORS,
     "agent.map.fusion": FUSIONS,
     "agent.matching.detector": ("sift", "orb"),

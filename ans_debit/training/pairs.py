@@ -270,7 +270,7 @@ def load_pool(scene, config: PoolConfig, seed: int, use_cache: bool = True) -> V
     pool = render_pool(scene, config, seed)
     if use_cache:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp.npz")
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp.npz")  # (processes that render the same pool at once)
         np.savez(tmp, **pool._asdict())
         os.replace(tmp, path)
     return pool
