@@ -21,10 +21,16 @@ TINY = dict(n_envs=1, episode_steps=50, batch_size=2, eval_every=0, ckpt_every=1
 
 
 @pytest.mark.trains
-def test_training_resumed_from_its_state_repeats_the_uninterrupted_run(tmp_path):
+def test_training_resumed_from_its_state_repeats_the_uninterrupted_run(tmp_path, monkeypatch):
+    import tempfile
+
     from ans_debit.training.policy import PolicyTrainConfig, train
 
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
     train(PolicyTrainConfig(updates=2, **TINY), tmp_path / "a", show_progress=False)
+    # no log folder of stable-baselines3's left in the temporary folder (torch may keep its inductor cache there)
+    assert not [p.name for p in (tmp_path / "tmp").iterdir() if p.name.startswith("SB3-")]
     train(PolicyTrainConfig(updates=1, **TINY), tmp_path / "b", show_progress=False)
     train(PolicyTrainConfig(updates=2, **TINY), tmp_path / "b", resume=True, show_progress=False)
     a, b = load_file(str(tmp_path / "a/model.safetensors")), load_file(str(tmp_path / "b/model.safetensors"))

@@ -217,6 +217,10 @@ def build(cfg: PolicyTrainConfig, start_episodes: list[int] | None = None):
         device="cpu",
         verbose=0,
     )
+    from stable_baselines3.common.logger import Logger
+
+    # no outputs: stable-baselines3's own default makes a folder in /tmp (SB3-<time>) at every learn()
+    model.set_logger(Logger(folder=None, output_formats=[]))
     return model, wrappers
 
 
