@@ -254,11 +254,10 @@ class ANSAgent:
         """The prediction the look before STOP judges this step's view by: the verifier's
         (``agent.debit.verify_checkpoint``, computed once a step, only when asked) where one is configured (with
         ``verify_rule`` either: the one of the two with the higher v), else the detector's own (``last_rpev``)."""
-        verify = getattr(self.perception, "verify", None)
-        if verify is None or getattr(self.perception, "verifier", None) is None or self._obs is None:
+        if getattr(self.perception, "verifier", None) is None or self._obs is None:
             return self.last_rpev
         if self.step_i not in self.look_rpevs:
-            r = verify(self._obs)
+            r = self.perception.verify(self._obs)
             if self.pitch_deg != 0.0:
                 r = level_rpev(r, math.radians(self.pitch_deg))
             self.look_rpevs[self.step_i] = r

@@ -27,8 +27,7 @@ def _scene_list(args) -> list[str]:
         if not ids:
             raise UserError("--scenes names no scene; give scene ids, procedural ranges or files, comma-separated")
         return ids
-    ids = split_scene_ids(args.split)
-    return ids[: args.max_scenes] if args.split != "train" else ids[: args.max_scenes]
+    return split_scene_ids(args.split)[: args.max_scenes]
 
 
 def _pair_set(args, show_progress=True):
